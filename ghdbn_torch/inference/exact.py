@@ -1,0 +1,206 @@
+"""Exact filtering in the GHDBN by its flat (XH, XL) form, exploiting the ITM's sparsity.
+
+Notation: B = batch, T = time, H = XH states, L = XL states, E = allowed XL transitions (ITM
+edges both ways plus self loops), D = features.
+
+With EL_t depending on (XL_t, XH_t) and EH folded into B (see :func:`..models.cpt.high_transition`),
+one step of the flat chain is
+
+    P(h', l' | h, l) = (1 − e[h, l]) δ(h', h) A_h[l, l'] + e[h, l] B[h, h'] π_{h'}[l'],
+
+so the forward message α_t(h', l') ∝ N(y_t | l') [Σ_l α(h', l)(1 − e[h', l]) A_{h'}[l, l']
++ π_{h'}[l'] Σ_h B[h, h'] Σ_l α(h, l) e[h, l]]. The first term is a block-diagonal sparse product
+(H blocks, E non-zeros each), the second a rank-H update: a step costs O(B (H E + H²)), never
+O(B (H L)²). Messages are kept scaled (sum one per stream), in the layout (H, L, B), and the
+log-normalisers add up to log p(y_1:t).
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from .emission import GaussianEmission
+
+__all__ = ["FlatKernel", "forward_filter", "StreamingFilter", "sequence_log_likelihood"]
+
+
+class FlatKernel:
+    """The flat transition compiled once from the CPTs; :meth:`step` is the per-frame hot path.
+
+    Args:
+        high_init: (H,) P(XH_1).
+        high_step: (H, H) B, the XH transition taken when EL fires.
+        low_init: (H, L) π_h.
+        low_trans: (H, L, L) A_h, zero off the allowed transitions.
+        end_low: (H, L) e[h, l].
+        mode: ``"sparse"`` (CSR block-diagonal product), ``"dense"`` (batched L×L blocks) or
+            ``"auto"`` (sparse when under a quarter of the block entries are allowed).
+    """
+
+    def __init__(self, high_init: Tensor, high_step: Tensor, low_init: Tensor, low_trans: Tensor,
+                 end_low: Tensor, mode: str = "auto"):
+        H, L = low_init.shape
+        self.H, self.L = H, L
+        stay = (1 - end_low)[:, :, None] * low_trans  # (H, L, L): l -> l' without ending
+        self.start = high_init[:, None] * low_init  # (H, L)
+        self.high_step_t = high_step.transpose(0, 1).contiguous()  # (H', H)
+        self.low_init = low_init[:, :, None]  # (H, L, 1)
+        self.end_low = end_low[:, :, None]  # (H, L, 1)
+        nnz = int((low_trans[0] > 0).sum()) if H else 0
+        if mode == "auto":
+            mode = "sparse" if nnz < 0.25 * L * L else "dense"
+        if mode not in ("sparse", "dense"):
+            raise ValueError(f"mode must be 'auto', 'sparse' or 'dense', got {mode!r}")
+        self.mode = mode
+        if mode == "dense":
+            self.stay_t = stay.transpose(1, 2).contiguous()  # (H, L', L)
+        else:
+            # rows (h, l'), cols (h, l): the transpose of the block-diagonal stay matrix, as CSR.
+            st = stay.transpose(1, 2)
+            h, lp, l_ = torch.nonzero(st > 0, as_tuple=True)
+            rows = h * L + lp
+            cols = h * L + l_
+            vals = st[h, lp, l_]
+            counts = torch.bincount(rows, minlength=H * L)
+            crow = torch.zeros(H * L + 1, dtype=torch.long, device=stay.device)
+            crow[1:] = torch.cumsum(counts, 0)
+            self.stay_csr = torch.sparse_csr_tensor(crow, cols, vals, size=(H * L, H * L))
+
+    def _emit(self, pred: Tensor, logb: Tensor) -> tuple[Tensor, Tensor]:
+        """Multiply by the emission (B, L) and rescale; returns α (H, L, B) and log c (B,)."""
+        m = logb.max(-1, keepdim=True).values
+        alpha = pred * torch.exp(logb - m).transpose(0, 1)[None]
+        c = alpha.sum((0, 1))
+        bad = ~(c > 0)
+        if bool(bad.any()):  # every likely node underflowed: redo those streams in log space
+            logp = torch.log(pred[:, :, bad]) + logb[bad].transpose(0, 1)[None]
+            lse = torch.logsumexp(logp.reshape(-1, logp.shape[-1]), 0)
+            alpha[:, :, bad] = torch.exp(logp - lse)
+            c = c.clone()
+            c[bad] = 1.0
+            m = m.clone()
+            m[bad, 0] = lse
+        return alpha / c, torch.log(c) + m[:, 0]
+
+    def init(self, logb: Tensor) -> tuple[Tensor, Tensor]:
+        """First frame: (B, L) emission log-probs -> α_1 (H, L, B), log p(y_1) (B,)."""
+        return self._emit(self.start[:, :, None].expand(-1, -1, logb.shape[0]), logb)
+
+    def predict(self, alpha: Tensor) -> Tensor:
+        """One-step prediction P(h', l' | y_1:t) (H, L, B) from α_t (H, L, B)."""
+        if self.mode == "dense":
+            stay = torch.bmm(self.stay_t, alpha)
+        else:
+            stay = (self.stay_csr @ alpha.reshape(self.H * self.L, -1)).reshape(alpha.shape)
+        ends = (alpha * self.end_low).sum(1)  # (H, B): P(h, EL_t = 1 | y_1:t)
+        switch = self.high_step_t @ ends  # (H', B)
+        return stay + self.low_init * switch[:, None, :]
+
+    def step(self, alpha: Tensor, logb: Tensor) -> tuple[Tensor, Tensor]:
+        """α_{t-1} (H, L, B), emission log-probs (B, L) -> α_t (H, L, B), log p(y_t | y_1:t-1) (B,)."""
+        return self._emit(self.predict(alpha), logb)
+
+
+def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths: Tensor | None,
+                   time_chunk: int = 256, progress=None) -> tuple[Tensor, Tensor]:
+    """Filter a batch: obs (B, T, D), lengths (B,) or None -> P(XH_t | y_1:t) (B, T, H), log p (B,).
+
+    Positions at or past a stream's length hold zeros and do not change its log-likelihood.
+    """
+    B, T, _ = obs.shape
+    post = obs.new_zeros(B, T, kernel.H)
+    loglik = obs.new_zeros(B)
+    alpha = None
+    for t0 in range(0, T, time_chunk):
+        logb_chunk = emission.log_prob(obs[:, t0:t0 + time_chunk])  # (B, t, L)
+        for k in range(logb_chunk.shape[1]):
+            t = t0 + k
+            if alpha is None:
+                new_alpha, logc = kernel.init(logb_chunk[:, k])
+            else:
+                new_alpha, logc = kernel.step(alpha, logb_chunk[:, k])
+            if lengths is not None:
+                live = t < lengths  # (B,)
+                if alpha is not None:
+                    new_alpha = torch.where(live[None, None], new_alpha, alpha)
+                logc = torch.where(live, logc, torch.zeros_like(logc))
+                post[:, t] = new_alpha.sum(1).transpose(0, 1) * live[:, None]
+            else:
+                post[:, t] = new_alpha.sum(1).transpose(0, 1)
+            alpha = new_alpha
+            loglik = loglik + logc
+        if progress is not None:
+            progress.update(logb_chunk.shape[1])
+    return post, loglik
+
+
+class StreamingFilter:
+    """Exact filter for a live feed: one call of :meth:`step` per frame.
+
+    Args:
+        kernel: the compiled flat transition.
+        emission: the compiled Gaussians.
+        batch_size: None for one stream (``step`` takes (D,), returns (H,)), else B streams.
+
+    Attributes:
+        log_likelihood: log p(y_1:t) so far, shape () or (B,).
+        t: frames seen.
+    """
+
+    def __init__(self, kernel: FlatKernel, emission: GaussianEmission, batch_size: int | None, dim: int):
+        self.kernel, self.emission = kernel, emission
+        self.batch_size, self.dim = batch_size, dim
+        self.alpha: Tensor | None = None
+        self.t = 0
+        b = 1 if batch_size is None else batch_size
+        self._loglik = emission.means.new_zeros(b)
+
+    @property
+    def log_likelihood(self) -> Tensor:
+        return self._loglik[0] if self.batch_size is None else self._loglik
+
+    def step(self, y: Tensor) -> Tensor:
+        """Take one frame, (D,) or (B, D); return P(XH_t | y_1:t), (H,) or (B, H)."""
+        from ..models.validation import check_frame
+
+        y = check_frame(y, self.dim, self.batch_size, self.emission.means)
+        logb = self.emission.log_prob(y)
+        if self.alpha is None:
+            self.alpha, logc = self.kernel.init(logb)
+        else:
+            self.alpha, logc = self.kernel.step(self.alpha, logb)
+        self._loglik = self._loglik + logc
+        self.t += 1
+        post = self.alpha.sum(1).transpose(0, 1)
+        return post[0] if self.batch_size is None else post
+
+
+def sequence_log_likelihood(low_init: Tensor, low_trans: Tensor, end_low: Tensor, logb: Tensor) -> Tensor:
+    """log p(y_1:T, EL_1:T-1 = 0, EL_T = 1 | XH = m) for M candidate submodels at once.
+
+    A complete demonstration is one run of one XH's low-level sequence: it starts from π_m, moves
+    by A_m without ending for T − 1 steps and ends at T.
+
+    Args:
+        low_init: (M, L) π.
+        low_trans: (M, L, L) A.
+        end_low: (M, L) e.
+        logb: (T, L) emission log-probs of the demonstration.
+
+    Returns:
+        (M,) log-likelihoods.
+    """
+    stay_t = ((1 - end_low)[:, :, None] * low_trans).transpose(1, 2)  # (M, L', L)
+    m = logb.max(-1, keepdim=True).values
+    b = torch.exp(logb - m)  # (T, L)
+    tiny = torch.finfo(logb.dtype).tiny
+    alpha = low_init * b[0]
+    c = alpha.sum(-1, keepdim=True).clamp_min(tiny)
+    alpha = alpha / c
+    ll = torch.log(c[:, 0]) + m[0]
+    for t in range(1, logb.shape[0]):
+        alpha = torch.bmm(stay_t, alpha[:, :, None])[:, :, 0] * b[t]
+        c = alpha.sum(-1, keepdim=True).clamp_min(tiny)
+        alpha = alpha / c
+        ll = ll + torch.log(c[:, 0]) + m[t]
+    return ll + torch.log((alpha * end_low).sum(-1).clamp_min(tiny))

@@ -1,0 +1,109 @@
+"""Conditional probability tables of the GHDBN and how they follow the ITM's growth events.
+
+Notation: H = XH states, L = XL states (ITM nodes), D = features. Every CPT is a tensor whose
+rightmost dimension is the child and whose leading dimensions are its parents:
+
+* ``high_init``  (H,)       P(XH_1 = h)
+* ``high_trans`` (H, H)     P(XH_t = h' | XH_{t-1} = h, EH_{t-1} = 0, EL_{t-1} = 1)
+* ``end_high``   (H,)       P(EH_t = 1 | XH_t = h, EL_t = 1)
+* ``low_init``   (H, L)     π_h[l] = P(XL_t = l | XH_t = h, a new low-level sequence starts)
+* ``low_trans``  (H, L, L)  A_h[l, l'] = P(XL_t = l' | XL_{t-1} = l, XH = h, EL_{t-1} = 0);
+  zero off the ITM's edges and self loops
+* ``end_low``    (H, L)     e[h, l] = P(EL_t = 1 | XL_t = l, XH_t = h)
+* ``covariances`` (L, D, D) the Gaussian of Y given XL = l, whose mean is ITM node l.
+
+A growth event changes these tensors once (:func:`apply_event`); entries of states the event did
+not touch keep their learned values. Rows whose support changed are renormalised.
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ItmEvent
+
+__all__ = ["LOW_TABLES", "apply_event", "normalise", "delete_index", "append_index", "high_transition"]
+
+# Buffers of the GHDBN that carry an XL dimension, with the dims that index XL.
+LOW_TABLES: dict[str, tuple[int, ...]] = {
+    "low_init": (1,),
+    "low_trans": (1, 2),
+    "end_low": (1,),
+    "low_init_count": (),
+    "low_trans_count": (1,),
+    "end_low_count": (1,),
+    "covariances": (0,),
+    "cov_count": (0,),
+}
+
+
+def normalise(t: Tensor, dim: int = -1) -> Tensor:
+    """Rows scaled to sum to one along ``dim``; an all-zero row stays zero."""
+    s = t.sum(dim, keepdim=True)
+    return t / torch.where(s > 0, s, torch.ones_like(s))
+
+
+def delete_index(t: Tensor, dims: tuple[int, ...], i: int) -> Tensor:
+    """``t`` with index ``i`` removed along each of ``dims``."""
+    for d in dims:
+        keep = torch.arange(t.shape[d], device=t.device) != i
+        t = t[(slice(None),) * d + (keep,)]
+    return t
+
+
+def append_index(t: Tensor, dims: tuple[int, ...], fill: float | Tensor = 0.0) -> Tensor:
+    """``t`` grown by one index at the end of each of ``dims``, new entries set to ``fill``."""
+    for d in dims:
+        shape = list(t.shape)
+        shape[d] = 1
+        pad = torch.zeros(shape, dtype=t.dtype, device=t.device)
+        pad += fill if not isinstance(fill, Tensor) else fill.to(t)
+        t = torch.cat([t, pad], d)
+    return t
+
+
+def high_transition(high_trans: Tensor, end_high: Tensor, high_init: Tensor) -> Tensor:
+    """B[h, h'] = (1 − EH[h]) A^H[h, h'] + EH[h] P(XH_1 = h'): the XH step taken when EL fires."""
+    eh = end_high[:, None]
+    return (1 - eh) * high_trans + eh * high_init[None, :]
+
+
+def apply_event(tables: dict[str, Tensor], event: ItmEvent, *, new_edge_prob: float, end_init: float,
+                cov_init: Tensor) -> dict[str, Tensor]:
+    """The CPTs after one ITM event; ``tables`` maps the names of :data:`LOW_TABLES` to tensors.
+
+    Args:
+        tables: current tensors (not modified; a new dict is returned).
+        event: the ITM change.
+        new_edge_prob: mass given to a new transition before its row is renormalised.
+        end_init: end probability of a new node, for every XH.
+        cov_init: (D, D) covariance of a new node.
+    """
+    t = dict(tables)
+    a, b = event.a, event.b
+    if event.kind == ADD_NODE:
+        t["low_init"] = normalise(append_index(t["low_init"], (1,), 0.0))
+        trans = append_index(t["low_trans"], (1, 2), 0.0)
+        trans[:, -1, -1] = 1.0  # a new node can only stay until its edges arrive
+        t["low_trans"] = trans
+        t["end_low"] = append_index(t["end_low"], (1,), end_init)
+        t["low_trans_count"] = append_index(t["low_trans_count"], (1,), 0.0)
+        t["end_low_count"] = append_index(t["end_low_count"], (1,), 0.0)
+        t["covariances"] = torch.cat([t["covariances"], cov_init.to(t["covariances"])[None]], 0)
+        t["cov_count"] = append_index(t["cov_count"], (0,), 0.0)
+    elif event.kind == REMOVE_NODE:
+        for name, dims in LOW_TABLES.items():
+            t[name] = delete_index(t[name], dims, a)
+        t["low_init"] = normalise(t["low_init"])
+        t["low_trans"] = normalise(t["low_trans"])
+    elif event.kind in (ADD_EDGE, REMOVE_EDGE):
+        trans = t["low_trans"].clone()
+        value = new_edge_prob if event.kind == ADD_EDGE else 0.0
+        trans[:, a, b] = value
+        trans[:, b, a] = value
+        rows = trans[:, [a, b], :]
+        trans[:, [a, b], :] = normalise(rows)
+        t["low_trans"] = trans
+    else:  # pragma: no cover - the ITM emits only the four kinds
+        raise ValueError(f"unknown ITM event {event!r}")
+    return t

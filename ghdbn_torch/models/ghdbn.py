@@ -1,0 +1,512 @@
+"""The Growing Hierarchical Dynamic Bayesian Network (paper section II, Fig. 1 and 2).
+
+Notation: B = batch, T = time, H = XH states (complex actions), L = XL states (elementary
+behaviours, one per ITM node), D = features. The CPT buffers and their shapes are listed in
+:mod:`ghdbn_torch.models.cpt`.
+
+Learning (:meth:`GHDBN.learn`) takes one complete demonstration at a time, without labels:
+
+1. every frame goes through the ITM; each node/edge event resizes or masks the CPTs once;
+2. a fresh XH is fitted to the demonstration alone by EM(η) and the demonstration is scored under
+   it and under every existing XH (complete-sequence likelihoods);
+3. the growth criterion (:mod:`.growth`) either adds the fresh XH or assigns the demonstration to
+   the best existing one, whose CPTs then take an EM(η) pass over it (paper eq. 2);
+4. the node covariances take an EM(η) pass with the XL posterior of the chosen XH;
+5. two existing XH whose per-frame scores on the demonstration differ by less than
+   ``merge_threshold`` (both within the growth threshold of the best) merge.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor, nn
+
+from ..inference.emission import GaussianEmission
+from ..inference.exact import FlatKernel, StreamingFilter, forward_filter, sequence_log_likelihood
+from ..inference.online_em import EMSettings, LowParams, covariance_pass, em_pass
+from . import cpt
+from .growth import GROWTH_CRITERIA, free_parameters, should_grow
+from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ITM
+from .validation import check_lengths, check_sequence
+
+__all__ = ["GHDBN", "LearnReport", "FlatHMM"]
+
+FILTER_METHODS = ("exact", "particle", "rbpf")
+
+
+@dataclass
+class LearnReport:
+    """What one call of :meth:`GHDBN.learn` did.
+
+    Attributes:
+        high_state: the XH state the demonstration was assigned to (after any merge).
+        created: a new XH state was added for it.
+        merged: pairs (kept, removed) of XH states merged, indices as before the merge.
+        frames: T.
+        scores: per-frame log-likelihood of the demonstration under each XH that existed before.
+        fresh_score: per-frame log-likelihood under the fresh XH fitted to it alone.
+        statistic: the growth statistic compared (see :mod:`.growth`).
+        log_likelihood_before: per-frame log-likelihood under the assigned XH before its update
+            (None when created).
+        log_likelihood_after: per-frame log-likelihood under the assigned XH after learning.
+        nodes_added, nodes_removed, edges_added, edges_removed: ITM events of this demonstration.
+        num_high_states, num_low_states: sizes after learning.
+    """
+
+    high_state: int
+    created: bool
+    merged: list[tuple[int, int]] = field(default_factory=list)
+    frames: int = 0
+    scores: list[float] = field(default_factory=list)
+    fresh_score: float = float("nan")
+    statistic: float = float("nan")
+    log_likelihood_before: float | None = None
+    log_likelihood_after: float = float("nan")
+    nodes_added: int = 0
+    nodes_removed: int = 0
+    edges_added: int = 0
+    edges_removed: int = 0
+    num_high_states: int = 0
+    num_low_states: int = 0
+
+
+@dataclass
+class FlatHMM:
+    """The GHDBN as one HMM over K = H·L flat states k = h·L + l.
+
+    Attributes:
+        log_init: (K,) log P(z_1 = k).
+        log_trans: (K, K) log P(z_t = k' | z_{t-1} = k).
+        means: (K, D) Gaussian means.
+        covariances: (K, D, D) Gaussian covariances.
+        high_of: (K,) long, the XH of each flat state.
+        low_of: (K,) long, the XL of each flat state.
+    """
+
+    log_init: Tensor
+    log_trans: Tensor
+    means: Tensor
+    covariances: Tensor
+    high_of: Tensor
+    low_of: Tensor
+
+
+_HIGH_TABLES = ("high_init", "high_trans", "end_high", "high_count")
+
+
+class GHDBN(nn.Module):
+    """A two-level GHDBN over D-dimensional Gaussian observations, grown online without labels.
+
+    Args:
+        obs_dim: feature dimension D.
+        e_max: ITM insertion distance; default ``0.5 * sqrt(D)``, suited to features
+            standardised to unit variance.
+        itm_epsilon: ITM winner learning rate ε.
+        max_nodes: cap on XL states.
+        eta: EM(η) rate η (the forgetting rate).
+        eta_schedule: ``"adaptive"`` (1/count, never below η) or ``"fixed"`` (η, as in the paper).
+        voting: use Voting-EM.
+        covariance: ``"learned"`` (EM(η)) or ``"fixed"`` (kept at ``init_variance``·I).
+        init_variance: variance of a new node's Gaussian; default ``(e_max / 2)²``.
+        min_variance: floor of the learned covariances (times I).
+        growth: ``"lrt"``, ``"bic"`` or ``"chi2"`` (see :mod:`.growth`).
+        growth_threshold: nats per frame for ``"lrt"``.
+        chi2_alpha: significance level for ``"chi2"``.
+        merge_threshold: nats per frame under which two XH merge; None disables merging.
+        new_edge_prob: mass a new ITM edge gets in each row before renormalisation.
+        prob_floor: smallest probability of an allowed transition or prior entry after learning.
+        end_floor: the end probabilities e stay in [end_floor, 1 − end_floor].
+        fit_passes: EM(η) passes that fit the fresh XH to a demonstration.
+        dtype, device: of the buffers.
+    """
+
+    def __init__(self, obs_dim: int, *, e_max: float | None = None, itm_epsilon: float = 0.05,
+                 max_nodes: int = 150, eta: float = 0.05, eta_schedule: str = "adaptive", voting: bool = False,
+                 covariance: str = "learned", init_variance: float | None = None, min_variance: float = 1e-2,
+                 growth: str = "lrt", growth_threshold: float = 0.25, chi2_alpha: float = 0.01,
+                 merge_threshold: float | None = 0.02, new_edge_prob: float = 0.1, prob_floor: float = 1e-4,
+                 end_floor: float = 1e-3, fit_passes: int = 2, dtype: torch.dtype = torch.float32,
+                 device: torch.device | str | None = None):
+        super().__init__()
+        if not isinstance(obs_dim, int) or isinstance(obs_dim, bool) or obs_dim < 1:
+            raise ValueError(f"obs_dim must be a positive int, got {obs_dim!r}")
+        if e_max is None:
+            e_max = 0.5 * math.sqrt(obs_dim)
+        if init_variance is None:
+            init_variance = (e_max / 2.0) ** 2
+        if eta_schedule not in ("adaptive", "fixed"):
+            raise ValueError(f"eta_schedule must be 'adaptive' or 'fixed', got {eta_schedule!r}")
+        if covariance not in ("learned", "fixed"):
+            raise ValueError(f"covariance must be 'learned' or 'fixed', got {covariance!r}")
+        if growth not in GROWTH_CRITERIA:
+            raise ValueError(f"growth must be one of {GROWTH_CRITERIA}, got {growth!r}")
+        if not (0 < eta <= 1):
+            raise ValueError(f"eta must lie in (0, 1], got {eta!r}")
+        if not (0 < min_variance <= init_variance):
+            raise ValueError(f"need 0 < min_variance <= init_variance, got {min_variance!r}, {init_variance!r}")
+        if not (0 < end_floor < 0.5) or not (0 < prob_floor < 1) or not (0 < new_edge_prob <= 1):
+            raise ValueError("end_floor must lie in (0, 0.5), prob_floor in (0, 1), new_edge_prob in (0, 1]")
+        if not isinstance(fit_passes, int) or fit_passes < 1:
+            raise ValueError(f"fit_passes must be an int >= 1, got {fit_passes!r}")
+        self.config = dict(
+            obs_dim=obs_dim, e_max=float(e_max), itm_epsilon=float(itm_epsilon), max_nodes=int(max_nodes),
+            eta=float(eta), eta_schedule=eta_schedule, voting=bool(voting), covariance=covariance,
+            init_variance=float(init_variance), min_variance=float(min_variance), growth=growth,
+            growth_threshold=float(growth_threshold), chi2_alpha=float(chi2_alpha),
+            merge_threshold=None if merge_threshold is None else float(merge_threshold),
+            new_edge_prob=float(new_edge_prob), prob_floor=float(prob_floor), end_floor=float(end_floor),
+            fit_passes=int(fit_passes),
+        )
+        self.obs_dim = obs_dim
+        self.itm = ITM(obs_dim, e_max=e_max, epsilon=itm_epsilon, max_nodes=max_nodes)
+        f = dict(dtype=dtype, device=device)
+        self.register_buffer("high_init", torch.zeros(0, **f))
+        self.register_buffer("high_trans", torch.zeros(0, 0, **f))
+        self.register_buffer("end_high", torch.zeros(0, **f))
+        self.register_buffer("high_count", torch.zeros(0, **f))
+        self.register_buffer("low_init", torch.zeros(0, 0, **f))
+        self.register_buffer("low_trans", torch.zeros(0, 0, 0, **f))
+        self.register_buffer("end_low", torch.zeros(0, 0, **f))
+        self.register_buffer("low_init_count", torch.zeros(0, **f))
+        self.register_buffer("low_trans_count", torch.zeros(0, 0, **f))
+        self.register_buffer("end_low_count", torch.zeros(0, 0, **f))
+        self.register_buffer("covariances", torch.zeros(0, obs_dim, obs_dim, **f))
+        self.register_buffer("cov_count", torch.zeros(0, **f))
+        self.itm.to(**f)
+
+    # ------------------------------------------------------------------ sizes and derived tensors
+    @property
+    def num_high_states(self) -> int:
+        """H, the number of complex actions learned."""
+        return int(self.high_init.shape[0])
+
+    @property
+    def num_low_states(self) -> int:
+        """L, the number of elementary behaviours (ITM nodes)."""
+        return self.itm.num_nodes
+
+    @property
+    def means(self) -> Tensor:
+        """(L, D) emission means: the ITM nodes."""
+        return self.itm.nodes
+
+    @property
+    def allowed(self) -> Tensor:
+        """(L, L) bool: allowed XL transitions, the ITM edges plus self loops."""
+        L = self.num_low_states
+        return self.itm.adjacency | torch.eye(L, dtype=torch.bool, device=self.itm.adjacency.device)
+
+    @property
+    def high_step(self) -> Tensor:
+        """(H, H) B: the XH transition taken when a low-level sequence ends (EH folded in)."""
+        return cpt.high_transition(self.high_trans, self.end_high, self.high_init)
+
+    @property
+    def em_settings(self) -> EMSettings:
+        c = self.config
+        return EMSettings(eta=c["eta"], schedule=c["eta_schedule"], voting=c["voting"],
+                          learn_covariance=c["covariance"] == "learned", min_variance=c["min_variance"])
+
+    def _like(self) -> Tensor:
+        return self.high_init if self.high_init.numel() else self.covariances.new_zeros(1)
+
+    def _require_trained(self) -> None:
+        if self.num_high_states == 0:
+            raise RuntimeError("the model has learned nothing yet: call learn(demo) with a demonstration first")
+
+    def emission(self) -> GaussianEmission:
+        """The node Gaussians compiled for evaluation."""
+        return GaussianEmission(self.means, self.covariances)
+
+    def kernel(self, mode: str = "auto") -> FlatKernel:
+        """The flat transition compiled for filtering (see :class:`FlatKernel`)."""
+        self._require_trained()
+        return FlatKernel(self.high_init, self.high_step, self.low_init, self.low_trans, self.end_low, mode=mode)
+
+    # ------------------------------------------------------------------ structure events
+    def _low_tables(self) -> dict[str, Tensor]:
+        return {name: getattr(self, name) for name in cpt.LOW_TABLES}
+
+    def _apply_itm_events(self, events, counts: dict[str, int]) -> None:
+        if not events:
+            return
+        tables = self._low_tables()
+        cov_init = self.config["init_variance"] * torch.eye(self.obs_dim, dtype=self.covariances.dtype,
+                                                              device=self.covariances.device)
+        end_init = min(max(0.05, self.config["end_floor"]), 1 - self.config["end_floor"])
+        for ev in events:
+            tables = cpt.apply_event(tables, ev, new_edge_prob=self.config["new_edge_prob"], end_init=end_init,
+                                     cov_init=cov_init)
+            counts[ev.kind] += 1
+        for name, t in tables.items():
+            setattr(self, name, t)
+
+    def _params_of(self, h: int) -> LowParams:
+        return LowParams(self.low_init[h].clone(), self.low_trans[h].clone(), self.end_low[h].clone(),
+                         self.low_init_count[h].clone(), self.low_trans_count[h].clone(),
+                         self.end_low_count[h].clone())
+
+    def _fresh_params(self) -> LowParams:
+        L = self.num_low_states
+        z = self.low_init.new_zeros
+        allowed = self.allowed.to(self.low_trans.dtype)
+        end0 = min(max(0.05, self.config["end_floor"]), 1 - self.config["end_floor"])
+        return LowParams(z(L) + 1.0 / L, cpt.normalise(allowed), z(L) + end0, z(()), z(L), z(L))
+
+    def _floored(self, p: LowParams) -> LowParams:
+        """Keep every allowed entry ≥ prob_floor (renormalised) and e within [end_floor, 1 − end_floor]."""
+        fl, ef = self.config["prob_floor"], self.config["end_floor"]
+        allowed = self.allowed.to(p.trans.dtype)
+        p.trans = cpt.normalise(torch.clamp(p.trans, min=fl) * allowed)
+        p.init = cpt.normalise(torch.clamp(p.init, min=fl))
+        p.end = torch.clamp(p.end, ef, 1 - ef)
+        return p
+
+    def _write_params(self, h: int, p: LowParams) -> None:
+        for name, value in (("low_init", p.init), ("low_trans", p.trans), ("end_low", p.end),
+                            ("low_init_count", p.init_count), ("low_trans_count", p.trans_count),
+                            ("end_low_count", p.end_count)):
+            t = getattr(self, name).clone()
+            t[h] = value
+            setattr(self, name, t)
+
+    def _append_high(self, p: LowParams) -> int:
+        H = self.num_high_states
+        for name, value in (("low_init", p.init), ("low_trans", p.trans), ("end_low", p.end),
+                            ("low_init_count", p.init_count), ("low_trans_count", p.trans_count),
+                            ("end_low_count", p.end_count)):
+            setattr(self, name, torch.cat([getattr(self, name), value[None].to(getattr(self, name))], 0))
+        trans = cpt.append_index(self.high_trans, (0, 1), 0.0)
+        trans[-1] = 1.0
+        trans[:, -1] = 1.0 if H == 0 else trans[:H, :H].mean()
+        self.high_trans = cpt.normalise(trans)
+        self.end_high = cpt.append_index(self.end_high, (0,), 1.0)
+        self.high_count = cpt.append_index(self.high_count, (0,), 0.0)
+        self.high_init = cpt.append_index(self.high_init, (0,), 0.0)
+        return H
+
+    def _refresh_high_init(self) -> None:
+        self.high_init = cpt.normalise(self.high_count + 1.0)
+
+    # ------------------------------------------------------------------ learning
+    @torch.no_grad()
+    def learn(self, demo) -> LearnReport:
+        """Learn from one complete demonstration (T, D), unlabelled; see the module docstring.
+
+        Returns:
+            A :class:`LearnReport`; ``high_state`` is the XH it was assigned to and ``created``
+            says whether that state is new.
+        """
+        y = check_sequence(demo, self.obs_dim, self._like(), name="demo", allow_batch=False)
+        T = y.shape[0]
+        counts = {ADD_NODE: 0, REMOVE_NODE: 0, ADD_EDGE: 0, REMOVE_EDGE: 0}
+        # 1. the ITM over every frame, each event resizing the CPTs once
+        for t in range(T):
+            self._apply_itm_events(self.itm.update(y[t]), counts)
+        if self.num_low_states < 2:
+            raise ValueError("the first demonstration must hold at least two distinct frames to seed the ITM")
+        s = self.em_settings
+        logb = self.emission().log_prob(y)  # (T, L)
+        # 2. a fresh XH fitted to this demonstration alone
+        fresh = self._fresh_params()
+        for _ in range(self.config["fit_passes"]):
+            fresh.init_count.zero_()
+            fresh.trans_count.zero_()
+            fresh.end_count.zero_()
+            fresh_filtered = em_pass(fresh, logb, s)
+        fresh = self._floored(fresh)
+        H = self.num_high_states
+        cand = [self._params_of(h) for h in range(H)] + [fresh]
+        ll = sequence_log_likelihood(torch.stack([p.init for p in cand]), torch.stack([p.trans for p in cand]),
+                                     torch.stack([p.end for p in cand]), logb)
+        scores = (ll[:H] / T).tolist()
+        fresh_score = float(ll[H]) / T
+        report = LearnReport(high_state=-1, created=False, frames=T, scores=scores, fresh_score=fresh_score)
+        # 3. grow, or assign to the best existing XH
+        if H == 0:
+            grow, stat = True, float("inf")
+        else:
+            best = int(ll[:H].argmax())
+            visited = fresh_filtered.sum(0) > 0.5
+            k = free_parameters(visited, self.allowed)
+            grow, stat = should_grow(self.config["growth"], float(ll[H]), float(ll[best]), T, k,
+                                     self.config["growth_threshold"], self.config["chi2_alpha"])
+        report.statistic = stat
+        if grow:
+            h = self._append_high(fresh)
+            filtered = fresh_filtered
+            report.created = True
+        else:
+            h = best
+            report.log_likelihood_before = scores[h]
+            p = self._params_of(h)
+            filtered = em_pass(p, logb, s)
+            self._write_params(h, self._floored(p))
+        self.high_count[h] += 1.0
+        self._refresh_high_init()
+        # 4. the shared node covariances
+        if s.learn_covariance:
+            covs, cc = self.covariances.clone(), self.cov_count.clone()
+            covariance_pass(y, filtered, self.means, covs, cc, s)
+            self.covariances, self.cov_count = covs, cc
+        # 5. merge existing XH that explain this demonstration equally well
+        if not grow and self.config["merge_threshold"] is not None and H > 1:
+            h = self._merge_similar(ll[:H] / T, h, report)
+        report.high_state = h
+        ll_after = sequence_log_likelihood(self.low_init[h:h + 1], self.low_trans[h:h + 1],
+                                           self.end_low[h:h + 1], self.emission().log_prob(y))
+        report.log_likelihood_after = float(ll_after[0]) / T
+        report.nodes_added, report.nodes_removed = counts[ADD_NODE], counts[REMOVE_NODE]
+        report.edges_added, report.edges_removed = counts[ADD_EDGE], counts[REMOVE_EDGE]
+        report.num_high_states, report.num_low_states = self.num_high_states, self.num_low_states
+        return report
+
+    def _merge_similar(self, per_frame: Tensor, assigned: int, report: LearnReport) -> int:
+        """Merge XH states whose per-frame scores differ by < merge_threshold near the best score."""
+        thr, grow_thr = self.config["merge_threshold"], self.config["growth_threshold"]
+        best = float(per_frame.max())
+        close = [h for h in range(per_frame.shape[0]) if float(per_frame[h]) >= best - grow_thr]
+        removed: list[int] = []
+        for i in close:
+            for j in close:
+                if i < j and i not in removed and j not in removed and abs(float(per_frame[i] - per_frame[j])) < thr:
+                    keep, drop = (i, j) if float(per_frame[i]) >= float(per_frame[j]) else (j, i)
+                    report.merged.append((keep, drop))
+                    removed.append(drop)
+        for keep, drop in sorted(report.merged, key=lambda kd: -kd[1]):
+            self.merge_high(keep, drop)
+            assigned = keep if assigned == drop else assigned
+            assigned -= int(drop < assigned)
+        return assigned
+
+    @torch.no_grad()
+    def merge_high(self, keep: int, drop: int) -> None:
+        """Merge XH state ``drop`` into ``keep``: CPT rows averaged by the evidence each has seen."""
+        H = self.num_high_states
+        if not (0 <= keep < H and 0 <= drop < H) or keep == drop:
+            raise ValueError(f"merge_high needs two different states in [0, {H}), got {keep}, {drop}")
+        c0 = self.em_settings.prior_count
+
+        def mix(a: Tensor, b: Tensor, wa: Tensor, wb: Tensor) -> Tensor:
+            wa, wb = wa + c0, wb + c0
+            return (wa * a + wb * b) / (wa + wb)
+
+        k, d = keep, drop
+        init = mix(self.low_init[k], self.low_init[d], self.low_init_count[k], self.low_init_count[d])
+        trans = mix(self.low_trans[k], self.low_trans[d], self.low_trans_count[k][:, None],
+                    self.low_trans_count[d][:, None])
+        end = mix(self.end_low[k], self.end_low[d], self.end_low_count[k], self.end_low_count[d])
+        p = LowParams(init, trans, end, self.low_init_count[k] + self.low_init_count[d],
+                      self.low_trans_count[k] + self.low_trans_count[d], self.end_low_count[k] + self.end_low_count[d])
+        self._write_params(k, self._floored(p))
+        ht = self.high_trans.clone()
+        ht[:, k] += ht[:, d]
+        ht[k] = mix(ht[k], ht[d], self.high_count[k], self.high_count[d])
+        self.end_high[k] = mix(self.end_high[k], self.end_high[d], self.high_count[k], self.high_count[d])
+        self.high_count[k] += self.high_count[d]
+        self.high_trans = cpt.normalise(cpt.delete_index(ht, (0, 1), d))
+        for name in ("end_high", "high_count", "low_init", "low_trans", "end_low", "low_init_count",
+                     "low_trans_count", "end_low_count"):
+            setattr(self, name, cpt.delete_index(getattr(self, name), (0,), d))
+        self._refresh_high_init()
+
+    # ------------------------------------------------------------------ inference
+    def _prepare(self, obs, lengths):
+        self._require_trained()
+        x = check_sequence(obs, self.obs_dim, self._like())
+        single = x.ndim == 2
+        if single:
+            if lengths is not None:
+                raise ValueError("lengths= is for a batch (B, T, D); a single (T, D) sequence has no lengths")
+            x = x[None]
+        lengths = check_lengths(lengths, x.shape[0], x.shape[1], x.device)
+        return x, lengths, single
+
+    @torch.no_grad()
+    def filter(self, obs, lengths=None, *, method: str = "exact", num_particles: int = 1000,
+               generator: torch.Generator | None = None, **kwargs) -> Tensor:
+        """P(XH_t | y_1:t) for every frame: (T, D) -> (T, H), (B, T, D) -> (B, T, H).
+
+        Args:
+            obs: observations.
+            lengths: (B,) valid lengths of a padded batch; rows past a length are zero.
+            method: ``"exact"`` (default), ``"particle"`` (SMC) or ``"rbpf"`` (Rao-Blackwellised).
+            num_particles: particles per stream for the particle methods.
+            generator: the random source of the particle methods.
+            **kwargs: passed to the particle filter (e.g. ``resampling``, ``ess_threshold``).
+        """
+        if method not in FILTER_METHODS:
+            raise ValueError(f"method must be one of {FILTER_METHODS}, got {method!r}")
+        x, lengths, single = self._prepare(obs, lengths)
+        if method == "exact":
+            post, _ = forward_filter(self.kernel(), self.emission(), x, lengths)
+        else:
+            from ..inference import particles
+
+            post, _ = particles.particle_filter(self, x, lengths, rao_blackwellised=method == "rbpf",
+                                                num_particles=num_particles, generator=generator, **kwargs)
+        return post[0] if single else post
+
+    @torch.no_grad()
+    def log_likelihood(self, obs, lengths=None) -> Tensor:
+        """log p(y_1:T) under the model: (T, D) -> (), (B, T, D) -> (B,)."""
+        x, lengths, single = self._prepare(obs, lengths)
+        _, ll = forward_filter(self.kernel(), self.emission(), x, lengths)
+        return ll[0] if single else ll
+
+    def stream(self, batch_size: int | None = None) -> StreamingFilter:
+        """A streaming exact filter: ``f = model.stream(); p = f.step(y_t)`` once per frame."""
+        if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
+            raise ValueError(f"batch_size must be None or a positive int, got {batch_size!r}")
+        return StreamingFilter(self.kernel(), self.emission(), batch_size, self.obs_dim)
+
+    @torch.no_grad()
+    def flatten(self) -> FlatHMM:
+        """The same model as one flat HMM over (XH, XL); see :class:`FlatHMM`."""
+        self._require_trained()
+        H, L = self.num_high_states, self.num_low_states
+        e = self.end_low[:, :, None, None]  # (H, L, 1, 1)
+        eye = torch.eye(H, dtype=e.dtype, device=e.device)
+        stay = (1 - e) * eye[:, None, :, None] * self.low_trans[:, :, None, :]  # (H, L, H', L')
+        switch = e * self.high_step[:, None, :, None] * self.low_init[None, None, :, :]
+        trans = (stay + switch).reshape(H * L, H * L)
+        init = (self.high_init[:, None] * self.low_init).reshape(-1)
+        idx = torch.arange(H * L, device=init.device)
+        return FlatHMM(log_init=torch.log(init), log_trans=torch.log(trans),
+                       means=self.means.repeat(H, 1), covariances=self.covariances.repeat(H, 1, 1),
+                       high_of=idx // L, low_of=idx % L)
+
+    # ------------------------------------------------------------------ state dict with growing shapes
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
+                              unexpected_keys, error_msgs):
+        for name in list(self._buffers):
+            key = prefix + name
+            if key in state_dict and state_dict[key].shape != self._buffers[name].shape:
+                self._buffers[name] = torch.empty_like(state_dict[key], dtype=self._buffers[name].dtype,
+                                                       device=self._buffers[name].device)
+        for name in ("nodes", "adjacency"):
+            key = prefix + "itm." + name
+            buf = self.itm._buffers[name]
+            if key in state_dict and state_dict[key].shape != buf.shape:
+                self.itm._buffers[name] = torch.empty(state_dict[key].shape, dtype=buf.dtype, device=buf.device)
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
+                                      unexpected_keys, error_msgs)
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path) -> None:
+        """Write the model to ``path`` atomically (safetensors with a JSON header; no pickle)."""
+        from .io import save_model
+
+        save_model(self, path)
+
+    @classmethod
+    def load(cls, path, device: torch.device | str | None = None) -> "GHDBN":
+        """Read a model written by :meth:`save`; refuses truncated, tampered or foreign files."""
+        from .io import load_model
+
+        return load_model(cls, path, device=device)
+
+    def extra_repr(self) -> str:
+        return f"obs_dim={self.obs_dim}, high_states={self.num_high_states}, low_states={self.num_low_states}"

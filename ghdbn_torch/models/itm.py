@@ -1,0 +1,196 @@
+"""Instantaneous Topological Map (Jockusch & Ritter 1999), the growing quantiser behind XL.
+
+Notation: L = number of nodes, D = feature dimension. Node ``i`` has a reference vector
+``w_i = nodes[i]`` and the graph is the symmetric boolean ``adjacency`` (L, L) without self loops.
+
+For one input ξ, with n the nearest and s the second-nearest node (plain Euclidean distances
+throughout, never squared against plain):
+
+1. add the edge n–s if it is absent;
+2. move the winner, ``w_n += ε (ξ − w_n)``;
+3. for every other neighbour m of n: remove the edge n–m when w_s lies inside the Thales sphere
+   over n–m, ``(w_n − w_s)·(w_m − w_s) < 0``; remove m when that leaves it without edges;
+4. when ξ lies outside the Thales sphere over n–s, ``(w_n − ξ)·(w_s − ξ) > 0``, and
+   ``‖ξ − w_n‖ > e_max``, insert a node at ξ joined to n (skipped at ``max_nodes``);
+5. when ``‖w_n − w_s‖ < e_max / 2``, remove s; a neighbour of s that this leaves without edges
+   is joined to n instead (s is merged into n), so no edge dangles and no node is orphaned.
+
+Every change is reported as an :class:`ItmEvent`, in the order it happened, with node indices
+valid at that moment (a removal shifts the indices above it down by one). The GHDBN consumes
+these events to resize or mask its CPT tensors.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["ITM", "ItmEvent", "ADD_NODE", "REMOVE_NODE", "ADD_EDGE", "REMOVE_EDGE"]
+
+ADD_NODE = "add_node"
+REMOVE_NODE = "remove_node"
+ADD_EDGE = "add_edge"
+REMOVE_EDGE = "remove_edge"
+
+
+@dataclass(frozen=True)
+class ItmEvent:
+    """One structural change of the map.
+
+    Attributes:
+        kind: one of ``"add_node"``, ``"remove_node"``, ``"add_edge"``, ``"remove_edge"``.
+        a: the node added or removed, or the first end of the edge.
+        b: the second end of the edge; for ``add_node`` the node it was joined to; else -1.
+    """
+
+    kind: str
+    a: int
+    b: int = -1
+
+
+class ITM(nn.Module):
+    """An Instantaneous Topological Map over a D-dimensional feature space.
+
+    Args:
+        dim: feature dimension D.
+        e_max: insertion threshold (plain distance): a new node is placed at an input farther
+            than this from its nearest node (and outside the Thales sphere of the two nearest).
+        epsilon: winner learning rate ε in [0, 1]; 0 keeps every node where it was inserted.
+        max_nodes: cap on the number of nodes; insertions stop there.
+
+    Buffers:
+        nodes: (L, D) reference vectors.
+        adjacency: (L, L) bool, symmetric, False on the diagonal.
+    """
+
+    def __init__(self, dim: int, e_max: float = 1.0, epsilon: float = 0.0, max_nodes: int = 200):
+        super().__init__()
+        if not isinstance(dim, int) or dim < 1:
+            raise ValueError(f"ITM dim must be a positive int, got {dim!r}")
+        if not (e_max > 0):
+            raise ValueError(f"ITM e_max must be > 0, got {e_max!r}")
+        if not (0.0 <= epsilon <= 1.0):
+            raise ValueError(f"ITM epsilon must lie in [0, 1], got {epsilon!r}")
+        if not isinstance(max_nodes, int) or max_nodes < 2:
+            raise ValueError(f"ITM max_nodes must be an int >= 2, got {max_nodes!r}")
+        self.dim = dim
+        self.e_max = float(e_max)
+        self.epsilon = float(epsilon)
+        self.max_nodes = max_nodes
+        self.register_buffer("nodes", torch.zeros(0, dim))
+        self.register_buffer("adjacency", torch.zeros(0, 0, dtype=torch.bool))
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def num_nodes(self) -> int:
+        """Number of nodes L."""
+        return int(self.nodes.shape[0])
+
+    def edges(self) -> Tensor:
+        """(E, 2) long tensor of undirected edges (i < j)."""
+        return torch.nonzero(torch.triu(self.adjacency, diagonal=1))
+
+    def nearest(self, x: Tensor) -> Tensor:
+        """Index of the nearest node for each row of ``x`` (..., D) -> (...,) long."""
+        return torch.cdist(x.reshape(-1, self.dim).to(self.nodes), self.nodes).argmin(-1).reshape(x.shape[:-1])
+
+    # ------------------------------------------------------------------ updates
+    def _add_node(self, x: Tensor, events: list[ItmEvent], joined_to: int) -> int:
+        L = self.num_nodes
+        self.nodes = torch.cat([self.nodes, x[None]], 0)
+        adj = torch.zeros(L + 1, L + 1, dtype=torch.bool, device=self.adjacency.device)
+        adj[:L, :L] = self.adjacency
+        self.adjacency = adj
+        events.append(ItmEvent(ADD_NODE, L, joined_to))
+        if joined_to >= 0:
+            self._set_edge(L, joined_to, True, events)
+        return L
+
+    def _set_edge(self, i: int, j: int, value: bool, events: list[ItmEvent]) -> None:
+        self.adjacency[i, j] = value
+        self.adjacency[j, i] = value
+        events.append(ItmEvent(ADD_EDGE if value else REMOVE_EDGE, min(i, j), max(i, j)))
+
+    def _remove_node(self, i: int, events: list[ItmEvent]) -> None:
+        for j in torch.nonzero(self.adjacency[i]).flatten().tolist():
+            self._set_edge(i, j, False, events)
+        keep = torch.arange(self.num_nodes, device=self.nodes.device) != i
+        self.nodes = self.nodes[keep]
+        self.adjacency = self.adjacency[keep][:, keep]
+        events.append(ItmEvent(REMOVE_NODE, i))
+
+    def seed(self, x: Tensor) -> list[ItmEvent]:
+        """Start an empty map from two distinct inputs ``x`` (2, D), joined by an edge."""
+        if self.num_nodes:
+            raise RuntimeError("ITM.seed is for an empty map")
+        events: list[ItmEvent] = []
+        self._add_node(x[0], events, -1)
+        self._add_node(x[1], events, 0)
+        return events
+
+    def update(self, x: Tensor) -> list[ItmEvent]:
+        """Apply the five ITM rules for one input ``x`` (D,); returns the events, in order.
+
+        An empty map takes its first node from ``x``; a one-node map takes ``x`` as its second
+        node (joined to the first) unless it coincides with it.
+        """
+        events: list[ItmEvent] = []
+        x = x.to(self.nodes)
+        L = self.num_nodes
+        if L == 0:
+            self._add_node(x, events, -1)
+            return events
+        if L == 1:
+            if float(torch.linalg.vector_norm(x - self.nodes[0])) > 0:
+                self._add_node(x, events, 0)
+            return events
+        d = torch.linalg.vector_norm(self.nodes - x, dim=-1)
+        _, idx = torch.topk(d, 2, largest=False)
+        n, s = idx.tolist()
+        adj = self.adjacency
+        # (1) connect winner and second.
+        if not bool(adj[n, s]):
+            self._set_edge(n, s, True, events)
+        # (2) adapt the winner.
+        if self.epsilon > 0:
+            self.nodes[n] += self.epsilon * (x - self.nodes[n])
+        w = self.nodes
+        wn, ws = w[n], w[s]
+        # (3) edge cleaning: remove n–m when w_s lies inside the Thales sphere over n–m.
+        nbrs = torch.nonzero(adj[n]).flatten()
+        nbrs = nbrs[nbrs != s]
+        if nbrs.numel():
+            inside = ((wn - ws)[None] * (w[nbrs] - ws)).sum(-1) < 0
+            removed = nbrs[inside].tolist()
+            for m in removed:
+                self._set_edge(n, m, False, events)
+            # orphans, highest index first so the others keep their numbers
+            orphans = sorted((m for m in removed if not bool(self.adjacency[m].any())), reverse=True)
+            for m in orphans:
+                self._remove_node(m, events)
+                n -= int(m < n)
+                s -= int(m < s)
+            w = self.nodes
+            wn, ws = w[n], w[s]
+        # (4) node insertion.
+        outside = float(((wn - x) * (ws - x)).sum()) > 0
+        if outside and float(torch.linalg.vector_norm(x - wn)) > self.e_max and self.num_nodes < self.max_nodes:
+            self._add_node(x.clone(), events, n)
+        # (5) remove a second node that crowds the winner; merge it into n.
+        if float(torch.linalg.vector_norm(wn - ws)) < 0.5 * self.e_max and self.num_nodes > 2:
+            s_nbrs = torch.nonzero(self.adjacency[s]).flatten().tolist()
+            for m in s_nbrs:
+                if m != n and int(self.adjacency[m].sum()) == 1:  # s is m's only edge
+                    self._set_edge(n, m, True, events)
+            self._remove_node(s, events)
+            n -= int(s < n)
+            if not bool(self.adjacency[n].any()):  # n's only edge was to s: join n to its nearest node
+                d = torch.linalg.vector_norm(self.nodes - self.nodes[n], dim=-1)
+                d[n] = float("inf")
+                self._set_edge(n, int(d.argmin()), True, events)
+        return events
+
+    # ------------------------------------------------------------------ (de)serialisation
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}, e_max={self.e_max}, epsilon={self.epsilon}, nodes={self.num_nodes}"
