@@ -1,0 +1,94 @@
+"""Resampling schemes of the particle filters, registered by name, and the effective sample size.
+
+Notation: B = streams (any leading batch shape), N = particles.
+
+A scheme maps normalised weights w (..., N) to ancestor indices a (..., N) such that the offspring
+count O_n = #{i : a_i = n} is unbiased, E[O_n] = N w_n (Douc, Cappé & Moulines 2005). All three
+invert the cumulative weights C_n = Σ_{m ≤ n} w_m at N points u_i ∈ [0, 1):
+
+* ``"systematic"`` (the default): u_i = (i + U) / N with one U ~ U[0, 1) per stream;
+* ``"stratified"``: u_i = (i + U_i) / N with independent U_i;
+* ``"multinomial"``: u_i i.i.d. U[0, 1) (sorted, which leaves the law of the counts unchanged).
+
+Randomness enters only through the explicit ``torch.Generator``.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+__all__ = ["RESAMPLERS", "register_resampler", "get_resampler", "resample", "effective_sample_size",
+           "systematic", "stratified", "multinomial"]
+
+Resampler = Callable[[Tensor, torch.Generator | None], Tensor]
+RESAMPLERS: dict[str, Resampler] = {}
+
+
+def register_resampler(name: str) -> Callable[[Resampler], Resampler]:
+    """Decorator: register ``fn(weights (..., N), generator) -> ancestors (..., N)`` under ``name``."""
+
+    def deco(fn: Resampler) -> Resampler:
+        RESAMPLERS[name] = fn
+        return fn
+
+    return deco
+
+
+def get_resampler(name: str) -> Resampler:
+    """The scheme registered as ``name``; a ValueError lists the known names otherwise."""
+    try:
+        return RESAMPLERS[name]
+    except KeyError:
+        raise ValueError(f"resampling must be one of {sorted(RESAMPLERS)}, got {name!r}") from None
+
+
+def _invert(weights: Tensor, u: Tensor) -> Tensor:
+    """Ancestors a_i = min{n : C_n > u_i} for cumulative weights C (..., N) and points u (..., N)."""
+    cdf = torch.cumsum(weights, -1)
+    cdf = cdf / cdf[..., -1:]  # the last entry is exactly one, whatever the rounding
+    idx = torch.searchsorted(cdf.contiguous(), u.contiguous(), right=True)
+    return idx.clamp_(max=weights.shape[-1] - 1)
+
+
+def _uniform(shape, like: Tensor, generator: torch.Generator | None) -> Tensor:
+    return torch.rand(shape, generator=generator, dtype=like.dtype, device=like.device)
+
+
+@register_resampler("systematic")
+def systematic(weights: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    """Systematic resampling: u_i = (i + U) / N, one U per stream."""
+    N = weights.shape[-1]
+    i = torch.arange(N, dtype=weights.dtype, device=weights.device)
+    u = (i + _uniform(weights.shape[:-1] + (1,), weights, generator)) / N
+    return _invert(weights, u)
+
+
+@register_resampler("stratified")
+def stratified(weights: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    """Stratified resampling: u_i = (i + U_i) / N, independent U_i."""
+    N = weights.shape[-1]
+    i = torch.arange(N, dtype=weights.dtype, device=weights.device)
+    u = (i + _uniform(weights.shape, weights, generator)) / N
+    return _invert(weights, u)
+
+
+@register_resampler("multinomial")
+def multinomial(weights: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    """Multinomial resampling: N i.i.d. draws from the categorical w."""
+    u, _ = torch.sort(_uniform(weights.shape, weights, generator), -1)
+    return _invert(weights, u)
+
+
+def resample(weights: Tensor, scheme: str = "systematic", generator: torch.Generator | None = None) -> Tensor:
+    """Ancestor indices (..., N) drawn by the named scheme from normalised weights (..., N)."""
+    return get_resampler(scheme)(weights, generator)
+
+
+def effective_sample_size(log_weights: Tensor) -> Tensor:
+    """ESS = (Σ w)² / Σ w² of unnormalised log-weights (..., N) -> (...); 0 where every weight is 0."""
+    m = log_weights.max(-1, keepdim=True).values
+    w = torch.exp(log_weights - torch.where(torch.isfinite(m), m, torch.zeros_like(m)))
+    s1, s2 = w.sum(-1), (w * w).sum(-1)
+    return torch.where(s2 > 0, s1 * s1 / torch.where(s2 > 0, s2, torch.ones_like(s2)), torch.zeros_like(s1))
