@@ -28,6 +28,7 @@ from .kinematics import reach, reach_duration, slide, tremor
 __all__ = ["ACTIONS", "SceneConfig", "Episode", "generate_episode"]
 
 ACTIONS: tuple[str, ...] = ("approach", "dislocate", "hit", "idle")
+_DRAW_SLACK = 1.0
 
 
 @dataclass(frozen=True)
@@ -75,8 +76,9 @@ class Episode:
         active: ``(T,)`` int, index of the object the current action concerns.
         contact: ``(T,)`` bool, hand touching the active object (or striking it since t - 1).
         label: ``(T,)`` int, index into :data:`ACTIONS`.
-        hand_object_overlap: ``(T, K)`` bool, hand and object disks overlap (one hides part of the
-            other, depending on which is drawn on top).
+        hand_object_overlap: ``(T, K)`` bool, the drawn hand and object disks may overlap (centres
+            closer than the radii plus a pixel): one hides part of the other, depending on which
+            is drawn on top.
         target_overlap: ``(T,)`` bool, the hand or some object covers part of the target.
         segments: ``(action, start, stop)`` frame ranges, stop exclusive.
         config: the scene configuration.
@@ -382,14 +384,16 @@ def _finish(b: _Builder, cfg: SceneConfig, rng: np.random.Generator) -> Episode:
     hand[:, 1] = np.clip(hand[:, 1], r, cfg.height - r)
     active = np.array(b.active)
     dist = np.linalg.norm(objects - hand[:, None, :], axis=-1)
-    overlap = dist < cfg.hand_radius + cfg.object_radius
-    contact = overlap[np.arange(T), active] | np.array(b.strike)
+    touch = dist < cfg.hand_radius + cfg.object_radius
+    contact = touch[np.arange(T), active] | np.array(b.strike)
+    # drawn shapes reach half a pixel beyond their radius, plus anti-aliasing: a pixel of slack
+    overlap = dist < cfg.hand_radius + cfg.object_radius + _DRAW_SLACK
     target = np.repeat(b.target[None], T, axis=0)
     half = cfg.target_size / 2.0
     # a disk of radius r overlaps the square when its centre is within r of it (Chebyshev test
     # on the box grown by r is a slight over-estimate at the corners: safe for masking)
     def covers(p, radius):
-        return np.all(np.abs(p - target) < half + radius, axis=-1)
+        return np.all(np.abs(p - target) < half + radius + _DRAW_SLACK, axis=-1)
     target_overlap = covers(hand, cfg.hand_radius)
     for k in range(cfg.num_objects):
         target_overlap |= covers(objects[:, k], cfg.object_radius)

@@ -1,0 +1,431 @@
+"""Track the hand, objects and target of a tabletop video (paper IV-A's observation step).
+
+Each frame is colour-segmented (:mod:`.segment`); each entity has a constant-velocity Kalman
+filter (``cv2.KalmanFilter``, state ``(x, y, vx, vy)`` in pixels and pixels per frame) that smooths
+its measured centroid and bridges frames where it is hidden. Occlusion reasoning, for disks:
+
+* a blob whose area falls below ``partial_area`` of the entity's usual area while it touches
+  another entity is partly hidden under it; its centre lies on the line from the occluder's centre
+  through the visible part's centroid, at the distance that leaves that visible fraction
+  (:func:`.segment.occluded_distance`);
+* an object that vanishes next to the hand is under it (carried, or covered while grasped): its
+  centre is kept within ``hand radius - object radius`` of the hand, so it moves with the hand;
+* anything else that vanishes follows its filter's prediction (velocity damped).
+
+Coordinates: x right, y down, origin top-left, pixel centres at integers.
+"""
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+import cv2
+import numpy as np
+
+from .segment import Blob, SegmentConfig, Segmenter, occluded_distance
+
+__all__ = ["Track", "TrackerConfig", "Tracker", "track_video", "track_frames", "open_video"]
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Tracker settings. Noise levels are standard deviations in pixels (per frame for motion).
+
+    Attributes:
+        segment: colour segmentation settings.
+        hand_accel: process noise of hand and objects (acceleration, px / frame^2).
+        target_accel: process noise of the (normally static) target.
+        measurement_std: noise of a directly measured centroid.
+        inferred_std: noise of a centre inferred from a partly hidden blob or from the hand.
+        partial_area: a blob below this fraction of its usual area, touching another entity, is
+            taken to be partly hidden.
+        gate: innovations larger than this (px) are rejected as outliers...
+        max_rejects: ...unless this many in a row, when the filter re-acquires.
+        damping: velocity factor per frame while an entity is hidden and not carried.
+        carry_speed: hand speed (px / frame) above which a hidden object is taken to be carried...
+        carry_centring: ...and its offset from the hand's centre shrinks by this factor a frame.
+    """
+
+    segment: SegmentConfig = field(default_factory=SegmentConfig)
+    hand_accel: float = 3.0
+    target_accel: float = 0.05
+    measurement_std: float = 0.25
+    inferred_std: float = 1.0
+    partial_area: float = 0.8
+    gate: float = 60.0
+    max_rejects: int = 3
+    damping: float = 0.8
+    carry_speed: float = 0.5
+    carry_centring: float = 0.8
+
+
+@dataclass
+class Track:
+    """Tracked positions of one video (T frames, K objects), pixels, x right, y down.
+
+    Attributes:
+        hand: ``(T, 2)`` filtered hand centre.
+        objects: ``(T, K, 2)`` filtered object centres.
+        target: ``(T, 2)`` filtered target centre.
+        hand_visible: ``(T,)`` bool, the hand was measured whole in this frame.
+        objects_visible: ``(T, K)`` bool, likewise per object.
+        target_visible: ``(T,)`` bool, likewise for the target.
+        fps: frames per second of the video.
+        size: ``(width, height)`` in pixels.
+        hand_radius, object_radius, target_size: sizes estimated from the blobs (px); the target
+            size is the side of a square of the same area.
+    """
+
+    hand: np.ndarray
+    objects: np.ndarray
+    target: np.ndarray
+    hand_visible: np.ndarray
+    objects_visible: np.ndarray
+    target_visible: np.ndarray
+    fps: float
+    size: tuple[int, int]
+    hand_radius: float = float("nan")
+    object_radius: float = float("nan")
+    target_size: float = float("nan")
+
+    @property
+    def object(self) -> np.ndarray:
+        """``(T, 2)`` the first object."""
+        return self.objects[:, 0]
+
+    @property
+    def object_visible(self) -> np.ndarray:
+        """``(T,)`` visibility of the first object."""
+        return self.objects_visible[:, 0]
+
+    @property
+    def num_frames(self) -> int:
+        """T."""
+        return len(self.hand)
+
+
+def _kalman(accel: float, meas_std: float) -> cv2.KalmanFilter:
+    kf = cv2.KalmanFilter(4, 2)
+    kf.transitionMatrix = np.array([[1, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]], np.float32)
+    kf.measurementMatrix = np.array([[1, 0, 0, 0], [0, 1, 0, 0]], np.float32)
+    g = np.array([[0.5, 0], [0, 0.5], [1, 0], [0, 1]], np.float32)  # white acceleration
+    kf.processNoiseCov = (accel**2 * g @ g.T + 1e-6 * np.eye(4)).astype(np.float32)
+    kf.measurementNoiseCov = (meas_std**2 * np.eye(2)).astype(np.float32)
+    return kf
+
+
+class _Entity:
+    """One tracked thing: its Kalman filter, usual blob area and bookkeeping."""
+
+    def __init__(self, accel: float, cfg: TrackerConfig):
+        self.cfg = cfg
+        self.kf = _kalman(accel, cfg.measurement_std)
+        self.started = False
+        self.area = None  # usual (unoccluded) blob area
+        self.rejects = 0
+        self.last = None  # estimate at the previous frame
+
+    @property
+    def radius(self) -> float:
+        return float(np.sqrt(self.area / np.pi)) if self.area else float("nan")
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.kf.statePost[:2, 0].astype(np.float64)
+
+    def learn_area(self, area: float):
+        if self.area is None or area > self.area:
+            self.area = area if self.area is None else 0.5 * (self.area + area)
+        elif area >= self.cfg.partial_area * self.area:
+            self.area += 0.05 * (area - self.area)
+
+    def is_partial(self, area: float) -> bool:
+        return self.area is not None and area < self.cfg.partial_area * self.area
+
+    def predict(self) -> np.ndarray:
+        if self.started:
+            self.kf.predict()
+        return self.kf.statePre[:2, 0].astype(np.float64)
+
+    def correct(self, z, std: float) -> bool:
+        """Fuse measurement ``z`` (2,), returns False if gated out."""
+        z = np.asarray(z, dtype=np.float32).reshape(2, 1)
+        if not self.started:
+            self.kf.statePost = np.array([[z[0, 0]], [z[1, 0]], [0], [0]], np.float32)
+            self.kf.errorCovPost = np.diag([std**2, std**2, 25.0, 25.0]).astype(np.float32)
+            self.kf.statePre = self.kf.statePost.copy()
+            self.started = True
+            return True
+        if np.hypot(*(z[:, 0] - self.kf.statePre[:2, 0])) > self.cfg.gate and self.rejects < self.cfg.max_rejects:
+            self.rejects += 1
+            self.hold()
+            return False
+        if self.rejects >= self.cfg.max_rejects:  # re-acquire
+            self.kf.statePre = np.array([[z[0, 0]], [z[1, 0]], [0], [0]], np.float32)
+            self.kf.errorCovPre = np.diag([std**2, std**2, 25.0, 25.0]).astype(np.float32)
+        self.rejects = 0
+        self.kf.measurementNoiseCov = (std**2 * np.eye(2)).astype(np.float32)
+        self.kf.correct(z)
+        return True
+
+    def hold(self, damping: float | None = None):
+        """No measurement: keep the prediction, velocity damped."""
+        if not self.started:
+            return
+        d = self.cfg.damping if damping is None else damping
+        self.kf.statePost = self.kf.statePre.copy()
+        self.kf.statePost[2:] *= d
+        self.kf.errorCovPost = self.kf.errorCovPre.copy()
+
+
+class Tracker:
+    """Frame-by-frame tracker; :func:`track_video` drives it over a file.
+
+    Args:
+        num_objects: K, how many blue objects to follow.
+        fps: frame rate recorded in the result.
+        config: tracker settings.
+    """
+
+    def __init__(self, num_objects: int = 1, fps: float = 25.0, config: TrackerConfig | None = None):
+        if num_objects < 1:
+            raise ValueError(f"num_objects must be at least 1, got {num_objects}")
+        self.cfg = config or TrackerConfig()
+        self.segment = Segmenter(self.cfg.segment)
+        self.K, self.fps = num_objects, fps
+        self.hand = _Entity(self.cfg.hand_accel, self.cfg)
+        self.objects = [_Entity(self.cfg.hand_accel, self.cfg) for _ in range(num_objects)]
+        self.target = _Entity(self.cfg.target_accel, self.cfg)
+        self.rows: list[np.ndarray] = []
+        self.size = None
+
+    def _assign(self, blobs: list[Blob], predicted: list[np.ndarray]) -> list[Blob | None]:
+        """Greedy nearest-prediction assignment of blue blobs to objects (unstarted ones last)."""
+        out: list[Blob | None] = [None] * self.K
+        free = list(blobs)
+        order = sorted(range(self.K), key=lambda k: not self.objects[k].started)
+        for k in order:
+            if not free:
+                break
+            if self.objects[k].started:
+                j = int(np.argmin([np.hypot(*(b.centre - predicted[k])) for b in free]))
+            else:
+                j = 0
+            out[k] = free.pop(j)
+        return out
+
+    def update(self, frame: np.ndarray):
+        """Process one BGR frame."""
+        if frame.ndim != 3 or frame.shape[2] != 3:
+            raise ValueError(f"expected a BGR frame (H, W, 3), got shape {frame.shape}")
+        self.size = (frame.shape[1], frame.shape[0])
+        cfg = self.cfg
+        hand_blob, obj_blobs, target_blob = self.segment(frame, self.K)
+        hp = self.hand.predict()
+        op = [o.predict() for o in self.objects]
+        self.target.predict()
+        assigned = self._assign(obj_blobs, op)
+        row = np.full(4 + 2 * self.K + 2 + self.K, np.nan)
+
+        # hand first: it is the usual occluder; a hand bitten by an object on top is inferred
+        hand_seen = False
+        if hand_blob is not None:
+            z, std = hand_blob.centre, cfg.measurement_std
+            occ = self._nearest_full_object(hand_blob, assigned) if self.hand.is_partial(hand_blob.area) else None
+            inferred = self._infer(hand_blob, self.hand, occ[0], occ[1]) if occ is not None else None
+            if inferred is not None:
+                z, std = inferred, cfg.inferred_std
+            else:
+                self.hand.learn_area(hand_blob.area)
+                hand_seen = True
+            if not self.hand.correct(z, std):
+                hand_seen = False
+        else:
+            self.hand.hold()
+        h = self.hand.position if self.hand.started else None
+
+        obj_seen = []
+        for k, (ent, blob) in enumerate(zip(self.objects, assigned)):
+            seen = False
+            near_hand = (h is not None and ent.started and self.hand.area and ent.area
+                         and np.hypot(*(ent.position - h)) < self.hand.radius + ent.radius + 2.0)
+            if blob is not None:
+                z, std = blob.centre, cfg.measurement_std
+                touching = h is not None and self.hand.area and (
+                    np.hypot(*(blob.centre - h)) < self.hand.radius + (ent.radius if ent.area else 0))
+                inferred = None
+                if ent.is_partial(blob.area) and touching and hand_seen:
+                    inferred = self._infer(blob, ent, h, self.hand.radius)
+                if inferred is not None:
+                    z, std = inferred, cfg.inferred_std
+                else:
+                    ent.learn_area(blob.area)
+                    seen = True
+                if not ent.correct(z, std):
+                    seen = False
+            elif near_hand:  # hidden under the hand: keep it within the hand's cover
+                reach = max(self.hand.radius - ent.radius, 0.0)
+                off = ent.last - h
+                if np.hypot(*self.hand.kf.statePost[2:, 0]) > cfg.carry_speed:
+                    off *= cfg.carry_centring  # carried: a grasp holds it under the hand's centre
+                n = np.hypot(*off)
+                z = h + (off * min(1.0, reach / n) if n > 0 else off)
+                ent.correct(z, cfg.inferred_std)
+                ent.kf.statePost[2:] = self.hand.kf.statePost[2:]
+            else:
+                ent.hold()
+            obj_seen.append(seen)
+
+        target_seen = False
+        if target_blob is not None and not self.target.is_partial(target_blob.area):
+            self.target.learn_area(target_blob.area)
+            target_seen = self.target.correct(target_blob.centre, cfg.measurement_std)
+        else:
+            self.target.hold(damping=0.0)
+
+        for e in self.objects:
+            if e.started:
+                e.last = e.position
+
+        def pos(e):
+            return e.position if e.started else (np.nan, np.nan)
+
+        row[0:2] = pos(self.hand)
+        for k, e in enumerate(self.objects):
+            row[2 + 2 * k:4 + 2 * k] = pos(e)
+        row[2 + 2 * self.K:4 + 2 * self.K] = pos(self.target)
+        row[4 + 2 * self.K:] = [hand_seen, *obj_seen, target_seen]
+        self.rows.append(row)
+
+    def _nearest_full_object(self, blob: Blob, assigned):
+        best = None
+        for ent, b in zip(self.objects, assigned):
+            if b is None or ent.area is None or ent.is_partial(b.area):
+                continue
+            d = np.hypot(*(b.centre - blob.centre))
+            if self.hand.area and d < self.hand.radius + ent.radius and (best is None or d < best[2]):
+                best = (b.centre, ent.radius, d)
+        return None if best is None else best[:2]
+
+    def _infer(self, blob: Blob, ent: _Entity, occluder, occluder_radius: float) -> np.ndarray | None:
+        """Centre of a disk partly hidden under an occluder, from its visible part, or ``None``
+        when the blob cannot be such a part (the visible part's centroid always lies beyond the
+        hidden centre, seen from the occluder; a blob closer in is on top, not underneath)."""
+        u = blob.centre - np.asarray(occluder)
+        n = np.hypot(*u)
+        d = occluded_distance(blob.area / ent.area, ent.radius, occluder_radius)
+        if n < d - 1.0 or n < 1e-6:
+            return None
+        return np.asarray(occluder) + u / n * d
+
+    def result(self) -> Track:
+        """The :class:`Track` of all frames so far; entities seen late are back-filled with their
+        first estimate, entities never seen are NaN (with a warning)."""
+        if not self.rows:
+            raise ValueError("no frames were tracked")
+        a = np.array(self.rows)
+        K = self.K
+        pos = a[:, : 4 + 2 * K].reshape(len(a), K + 2, 2)
+        for j in range(K + 2):
+            ok = np.nonzero(~np.isnan(pos[:, j, 0]))[0]
+            if len(ok) == 0:
+                name = "hand" if j == 0 else ("target" if j == K + 1 else f"object {j - 1}")
+                warnings.warn(f"the {name} was never seen; its track is NaN", stacklevel=3)
+            elif ok[0] > 0:
+                pos[: ok[0], j] = pos[ok[0], j]
+        vis = a[:, 4 + 2 * K:].astype(bool)
+        side = float(np.sqrt(self.target.area)) if self.target.area else float("nan")
+        return Track(hand=pos[:, 0], objects=pos[:, 1:K + 1], target=pos[:, K + 1], hand_visible=vis[:, 0],
+                     objects_visible=vis[:, 1:K + 1], target_visible=vis[:, K + 1], fps=float(self.fps),
+                     size=self.size, hand_radius=self.hand.radius, object_radius=self.objects[0].radius,
+                     target_size=side)
+
+
+def open_video(path) -> tuple[cv2.VideoCapture, float, int]:
+    """Open ``path`` for reading with clear errors.
+
+    Returns:
+        ``(capture, fps, declared_frames)``; ``declared_frames`` is 0 when the container says nothing.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: empty file, or not a video OpenCV can decode.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"video not found: {str(path)!r}")
+    if path.is_dir():
+        raise ValueError(f"expected a video file, got a directory: {str(path)!r}")
+    size = os.path.getsize(path)
+    if size == 0:
+        raise ValueError(f"{str(path)!r} is empty (0 bytes); expected a video file (.mp4, .avi, ...)")
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        with open(path, "rb") as f:
+            head = f.read(12)
+        raise ValueError(f"{str(path)!r} ({size} bytes, starting {head!r}) is not a video OpenCV can "
+                         "open: expected a video file (.mp4, .avi, ...); it may be truncated or corrupt")
+    fps = cap.get(cv2.CAP_PROP_FPS)
+    declared = cap.get(cv2.CAP_PROP_FRAME_COUNT)
+    return cap, (fps if fps and fps > 0 and np.isfinite(fps) else 25.0), int(declared) if declared > 0 else 0
+
+
+def track_frames(frames: Iterable[np.ndarray], fps: float = 25.0, num_objects: int = 1,
+                 config: TrackerConfig | None = None) -> Track:
+    """Track an iterable of BGR frames (``(H, W, 3)`` uint8), e.g. decoded elsewhere."""
+    tracker = Tracker(num_objects, fps, config)
+    for frame in frames:
+        tracker.update(frame)
+    return tracker.result()
+
+
+def track_video(path, num_objects: int = 1, config: TrackerConfig | None = None,
+                progress: bool | Callable[[int, int], None] = False) -> Track:
+    """Track the hand, objects and target of a video file.
+
+    Args:
+        path: a video in the Fig. 6 convention (red hand, blue objects, green target, light table).
+        num_objects: K, how many objects to follow.
+        config: tracker settings.
+        progress: ``True`` for a tqdm progress bar, or a callable ``(frames_done, total)``.
+
+    Returns:
+        The :class:`Track` (its ``fps`` read from the container, 25 if it says nothing).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: an empty, non-video or truncated file, or one with no decodable frame.
+    """
+    cap, fps, declared = open_video(path)
+    tracker = Tracker(num_objects, fps, config)
+    bar = None
+    if progress is True:
+        from tqdm import tqdm
+
+        bar = tqdm(total=declared or None, unit="frame", desc=Path(path).name)
+    n = 0
+    try:
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            tracker.update(frame)
+            n += 1
+            if bar is not None:
+                bar.update(1)
+            elif callable(progress):
+                progress(n, declared)
+    finally:
+        cap.release()
+        if bar is not None:
+            bar.close()
+    if n == 0:
+        raise ValueError(f"{str(path)!r} opened but no frame could be decoded; expected a video with "
+                         f"at least one frame (the container declares {declared})")
+    if declared and n < declared - max(2, declared // 100):
+        raise ValueError(f"{str(path)!r} is truncated: its container declares {declared} frames but only "
+                         f"{n} could be decoded")
+    return tracker.result()
