@@ -21,7 +21,7 @@ from .demo import Episode, pick_and_place
 from .scene import CAMERAS, CameraSpec, NaoScene
 from .urdf import default_cache_dir, mesh_free_urdf_text, nao_urdf_path, nao_urdf_text, primitive_urdf_path
 from .video import VideoRecorder, read_video
-from .workspace import TableWorkspace, TabletopLayout, sample_tabletop
+from .workspace import TabletopLayout, TableWorkspace, sample_tabletop
 
 __all__ = [
     "ARM_JOINTS",

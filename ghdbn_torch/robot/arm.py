@@ -26,7 +26,7 @@ import torch
 
 from .urdf import nao_urdf_text
 
-__all__ = ["NaoArm", "IKResult", "ARM_JOINTS"]
+__all__ = ["ARM_JOINTS", "IKResult", "NaoArm"]
 
 ARM_JOINTS = ("RShoulderPitch", "RShoulderRoll", "RElbowYaw", "RElbowRoll", "RWristYaw")
 
@@ -60,7 +60,7 @@ def _kinematic_urdf(urdf_text: str) -> str:
 
 def _joint_origin_xyz(urdf_text: str, joint_name: str) -> tuple[float, float, float]:
     """The ``<origin xyz>`` of one joint of a URDF."""
-    for joint in ET.fromstring(urdf_text).iter("joint"):
+    for joint in ET.fromstring(urdf_text).findall("joint"):
         if joint.get("name") == joint_name:
             origin = joint.find("origin")
             xyz = origin.get("xyz", "0 0 0") if origin is not None else "0 0 0"
@@ -224,7 +224,7 @@ class NaoArm:
         q: torch.Tensor,
         v_hand: torch.Tensor,
         dt: float = 1.0,
-        damping: float = 0.02,
+        damping: float | torch.Tensor = 0.02,
         null_gain: float = 0.0,
         q_rest: torch.Tensor | None = None,
     ) -> torch.Tensor:
@@ -238,7 +238,8 @@ class NaoArm:
             q: ``(B..., J)`` current joint angles (inside the limits).
             v_hand: ``(B..., 3)`` hand-point velocity in ``base_link``, m/s (broadcast against q).
             dt: step duration, s.
-            damping: λ, metres; larger is smoother near singularities, slower to converge.
+            damping: λ, metres, a float or ``(B...,)``; larger is smoother near singularities,
+                slower to converge.
             null_gain: k, 1/s, of the pull toward ``q_rest`` in the Jacobian's null space.
             q_rest: ``(J,)`` or ``(B..., J)`` rest posture; :attr:`rest` if ``None``.
 
@@ -258,11 +259,12 @@ class NaoArm:
             rest = self.rest if q_rest is None else self._check_q(q_rest)
             pull = (null_gain * dt * (rest - q)).unsqueeze(-1)  # (B..., J, 1)
         free = torch.ones(*batch, self.num_joints, dtype=torch.bool, device=self.device)
-        eye3 = torch.eye(3, dtype=self.dtype, device=self.device)
+        lam2 = torch.as_tensor(damping, dtype=self.dtype, device=self.device) ** 2
+        eye3 = torch.eye(3, dtype=self.dtype, device=self.device) * lam2[..., None, None]
         eyej = torch.eye(self.num_joints, dtype=self.dtype, device=self.device)
         for _ in range(self.num_joints):
             jm = jac * free.unsqueeze(-2)
-            pinv = jm.transpose(-1, -2) @ torch.linalg.inv(jm @ jm.transpose(-1, -2) + damping**2 * eye3)
+            pinv = jm.transpose(-1, -2) @ torch.linalg.inv(jm @ jm.transpose(-1, -2) + eye3)
             dq = pinv @ dx
             if pull is not None:
                 dq = dq + (eyej - pinv @ jm) @ (pull * free.unsqueeze(-1))
@@ -281,7 +283,7 @@ class NaoArm:
         q0: torch.Tensor | None = None,
         max_iters: int = 200,
         tol: float = 1e-3,
-        damping: float = 0.02,
+        damping: float = 0.002,
         max_step: float = 0.02,
         null_gain: float = 0.0,
         return_path: bool = False,
@@ -289,14 +291,16 @@ class NaoArm:
         """Iterate :meth:`dls_step` until the hand point reaches ``target``.
 
         Each iteration asks for the hand velocity ``(target − p)`` (dt = 1), shortened to
-        ``max_step`` metres so the linearisation holds. Every iterate stays within the limits.
+        ``max_step`` metres so the linearisation holds, with error-dependent damping
+        ``λ² = damping² + ‖step‖²`` (Sugihara 2011): strong far from the target, light near it,
+        so the last millimetres converge fast. Every iterate stays within the limits.
 
         Args:
             target: ``(B..., 3)`` hand-point targets in ``base_link``, metres.
             q0: ``(B..., J)`` or ``(J,)`` start; :attr:`rest` if ``None``.
             max_iters: most iterations.
             tol: stop when every error is at most this, metres.
-            damping: λ of :meth:`dls_step`, metres.
+            damping: the least λ of :meth:`dls_step`, metres.
             max_step: longest hand displacement asked for per iteration, metres.
             null_gain: null-space pull toward :attr:`rest` per iteration.
             return_path: keep every iterate in :attr:`IKResult.path`.
@@ -318,7 +322,8 @@ class NaoArm:
                 iterations -= 1
                 break
             delta = delta * torch.clamp(max_step / norm.clamp_min(1e-12), max=1.0)
-            q = self.dls_step(q, delta, dt=1.0, damping=damping, null_gain=null_gain)
+            lam = torch.sqrt(damping**2 + (delta * delta).sum(-1))
+            q = self.dls_step(q, delta, dt=1.0, damping=lam, null_gain=null_gain)
             if path is not None:
                 path.append(q)
         error = (target - self.hand_position(q)).norm(dim=-1)
@@ -333,33 +338,40 @@ class NaoArm:
         q0: torch.Tensor | None = None,
         **kwargs,
     ) -> IKResult:
-        """:meth:`solve_ik` from ``q0`` (or :attr:`rest`) and ``restarts`` random starts; best kept.
+        """:meth:`solve_ik` from ``q0`` (or :attr:`rest`), then from random starts where it missed.
 
-        Differential IK is local: joint limits can trap it away from a reachable target. Starting
-        from several postures (drawn with ``generator``) and keeping, per target, the one that
-        ends closest, makes a miss very unlikely. ``path`` is not kept.
+        Differential IK is local: joint limits can trap it away from a reachable target. Targets
+        not reached are solved again, up to ``restarts`` times, from postures drawn with
+        ``generator``; per target the closest result is kept. ``path`` is not kept.
 
         Args:
             target: ``(B..., 3)`` hand-point targets, metres.
-            restarts: number of extra random starts.
+            restarts: most extra attempts per target.
             generator: source of the random starts.
             q0: ``(J,)`` or ``(B..., J)`` first start; :attr:`rest` if ``None``.
             **kwargs: passed to :meth:`solve_ik` (not ``return_path``).
 
         Returns:
-            An :class:`IKResult` whose fields have the batch shape of ``target``.
+            An :class:`IKResult` whose fields have the batch shape of ``target``;
+            ``iterations`` is the total over the attempts.
         """
         target = torch.as_tensor(target, dtype=self.dtype, device=self.device)
         batch = target.shape[:-1]
-        first = self.rest if q0 is None else self._check_q(q0)
-        starts = [first.expand(*batch, self.num_joints)]
-        if restarts:
-            extra = self.sample_configurations(restarts * max(1, batch.numel()), generator, margin=0.05)
-            starts += list(extra.reshape(restarts, *batch, self.num_joints))
-        q0s = torch.stack(starts)  # (R, B..., J)
-        result = self.solve_ik(target.expand(q0s.shape[0], *batch, 3), q0=q0s, **kwargs)
-        best = result.error.argmin(0)  # (B...,)
-        q = torch.gather(result.q, 0, best.unsqueeze(0).unsqueeze(-1).expand(1, *batch, self.num_joints))[0]
-        error = torch.gather(result.error, 0, best.unsqueeze(0))[0]
+        flat = target.reshape(-1, 3)
+        start = self.rest if q0 is None else self._check_q(q0)
+        start = start.expand(*batch, self.num_joints).reshape(-1, self.num_joints)
+        result = self.solve_ik(flat, q0=start, **kwargs)
+        q, error, iterations = result.q.clone(), result.error.clone(), result.iterations
+        for _ in range(restarts):
+            missed = (~(error <= kwargs.get("tol", 1e-3))).nonzero().squeeze(-1)
+            if missed.numel() == 0:
+                break
+            again = self.solve_ik(flat[missed], q0=self.sample_configurations(missed.numel(), generator, 0.05),
+                                  **kwargs)
+            iterations += again.iterations
+            better = again.error < error[missed]
+            q[missed[better]] = again.q[better]
+            error[missed[better]] = again.error[better]
         tol = kwargs.get("tol", 1e-3)
-        return IKResult(q, error, error <= tol, result.iterations, None)
+        return IKResult(q.reshape(*batch, self.num_joints), error.reshape(batch), (error <= tol).reshape(batch),
+                        iterations, None)

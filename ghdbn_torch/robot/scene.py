@@ -31,16 +31,18 @@ Every scene owns one PyBullet connection; use it as a context manager (or call `
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
 import torch
+from typing_extensions import Self
 
 from .arm import NaoArm
 from .urdf import primitive_urdf_path
-from .workspace import GeneratorLike, TableWorkspace, TabletopLayout, sample_tabletop
+from .workspace import GeneratorLike, TabletopLayout, TableWorkspace, sample_tabletop
 
-__all__ = ["NaoScene", "CameraSpec", "CAMERAS"]
+__all__ = ["CAMERAS", "CameraSpec", "NaoScene"]
 
 #: Joint angles (radians) held by the joints outside the right arm: the left arm hangs down.
 REST_POSTURE = {"LShoulderPitch": 1.45, "LShoulderRoll": 0.15, "LElbowYaw": -1.2, "LElbowRoll": -0.5}
@@ -145,6 +147,8 @@ class NaoScene:
         self._released = False
         self.time = 0.0
         self.client = pybullet.connect(pybullet.DIRECT)
+        # A safety net for a scene dropped without close(): disconnect when it is collected.
+        self._finalizer = weakref.finalize(self, pybullet.disconnect, physicsClientId=self.client)
         try:
             self._build(primitive_urdf_path(cache_dir))
         except Exception:
@@ -212,27 +216,19 @@ class NaoScene:
     def close(self) -> None:
         """Disconnect from PyBullet (idempotent)."""
         if self.client >= 0:
-            try:
-                self._pb.disconnect(physicsClientId=self.client)
-            finally:
-                self.client = -1
+            self.client = -1
+            self._finalizer()
 
     @property
     def closed(self) -> bool:
         """Whether :meth:`close` has run."""
         return self.client < 0
 
-    def __enter__(self) -> NaoScene:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-    def __del__(self) -> None:  # a safety net only; use the context manager
-        try:
-            self.close()
-        except Exception:
-            pass
 
     def _check_open(self) -> None:
         if self.client < 0:
@@ -392,9 +388,9 @@ class NaoScene:
         self.step(dt)
         if self.auto_grasp and not self._released and not self.holding and self.contact():
             self.grasp()
-        if self.auto_release and self.holding:
-            if np.linalg.norm(self.object_xy() - self.target_xy()) <= self.release_tol:
-                self.release()
+        near = self.holding and np.linalg.norm(self.object_xy() - self.target_xy()) <= self.release_tol
+        if self.auto_release and near:
+            self.release()
         return self.hand_xy()
 
     def grasp(self) -> bool:

@@ -23,11 +23,11 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 __all__ = [
+    "default_cache_dir",
+    "mesh_free_urdf_text",
     "nao_urdf_path",
     "nao_urdf_text",
-    "mesh_free_urdf_text",
     "primitive_urdf_path",
-    "default_cache_dir",
 ]
 
 #: Box sides (metres) are clipped to this range: large enough to be seen and to collide, small

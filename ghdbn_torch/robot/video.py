@@ -11,6 +11,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+from typing_extensions import Self
 
 __all__ = ["VideoRecorder", "read_video"]
 
@@ -75,7 +76,7 @@ class VideoRecorder:
             self._writer.release()
             self._writer = None
 
-    def __enter__(self) -> VideoRecorder:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc) -> None:

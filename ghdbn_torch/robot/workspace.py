@@ -16,16 +16,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple, Union
+from typing import NamedTuple
 
 import numpy as np
 import torch
 
-__all__ = ["TableWorkspace", "TabletopLayout", "sample_tabletop", "GeneratorLike"]
+__all__ = ["GeneratorLike", "TableWorkspace", "TabletopLayout", "sample_tabletop"]
 
 #: An explicit source of randomness: a ``torch.Generator``, a ``numpy.random.Generator``, or an
 #: int seed (a fresh ``torch.Generator`` seeded with it).
-GeneratorLike = Union[torch.Generator, np.random.Generator, int]
+GeneratorLike = torch.Generator | np.random.Generator | int
 
 
 def _uniform(generator: GeneratorLike, *shape: int) -> np.ndarray:
