@@ -366,6 +366,9 @@ def generate_episode(actions, config: SceneConfig | None = None, seed=None) -> E
     b.strike.append(False)
     b.segments.append((plan[0][0], 0, 1))
     for name, kwargs in plan:
+        kwargs = dict(kwargs)
+        if name != "idle":
+            kwargs = {"obj": kwargs.pop("object", None), **kwargs}
         getattr(b, name)(**kwargs)
     return _finish(b, cfg, rng)
 
