@@ -45,6 +45,8 @@ class TrackerConfig:
         gate: innovations larger than this (px) are rejected as outliers...
         max_rejects: ...unless this many in a row, when the filter re-acquires.
         damping: velocity factor per frame while an entity is hidden and not carried.
+        min_overlap: a blob is inferred from its occluder only when their disks overlap by more
+            than this (px).
         carry_speed: hand speed (px / frame) above which a hidden object is taken to be carried...
         carry_centring: ...and its offset from the hand's centre shrinks by this factor a frame.
     """
@@ -59,6 +61,7 @@ class TrackerConfig:
     max_rejects: int = 3
     damping: float = 0.8
     carry_speed: float = 0.5
+    min_overlap: float = 2.0
     carry_centring: float = 0.8
 
 
@@ -127,6 +130,12 @@ class _Entity:
         self.area = None  # usual (unoccluded) blob area
         self.rejects = 0
         self.last = None  # estimate at the previous frame
+        self.seen = True  # measured whole at the previous frame
+
+    def reset(self, z, std: float):
+        """Restart the filter at ``z`` with zero velocity (after an occlusion)."""
+        self.kf.statePre = np.array([[z[0]], [z[1]], [0], [0]], np.float32)
+        self.kf.errorCovPre = np.diag([std**2, std**2, 4.0, 4.0]).astype(np.float32)
 
     @property
     def radius(self) -> float:
@@ -264,6 +273,8 @@ class Tracker:
                 else:
                     ent.learn_area(blob.area)
                     seen = True
+                    if not ent.seen and ent.started:  # back in full view: trust it afresh
+                        ent.reset(z, std)
                 if not ent.correct(z, std):
                     seen = False
             elif near_hand:  # hidden under the hand: keep it within the hand's cover
@@ -278,6 +289,7 @@ class Tracker:
             else:
                 ent.hold()
             obj_seen.append(seen)
+            ent.seen = seen
 
         target_seen = False
         if target_blob is not None and not self.target.is_partial(target_blob.area):
@@ -316,6 +328,8 @@ class Tracker:
         hidden centre, seen from the occluder; a blob closer in is on top, not underneath)."""
         u = blob.centre - np.asarray(occluder)
         n = np.hypot(*u)
+        if n > ent.radius + occluder_radius - self.cfg.min_overlap:
+            return None  # barely touching: the blob's own centroid is the better estimate
         d = occluded_distance(blob.area / ent.area, ent.radius, occluder_radius)
         if n < d - 1.0 or n < 1e-6:
             return None
