@@ -5,8 +5,14 @@ import numpy as np
 import pytest
 import torch
 
-from ghdbn_torch.vision.features import (angle_between, imitation_features, recognition_features, still_angle,
-                                         track_features, velocity)
+from ghdbn_torch.vision.features import (
+    angle_between,
+    imitation_features,
+    recognition_features,
+    still_angle,
+    track_features,
+    velocity,
+)
 
 
 def _line(start, step, n):

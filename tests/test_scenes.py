@@ -7,8 +7,16 @@ import cv2
 import numpy as np
 import pytest
 
-from ghdbn_torch.scenes import (ACTIONS, RenderOptions, SceneConfig, default_dataset, generate_episode,
-                                read_ground_truth, render_episode, write_ground_truth)
+from ghdbn_torch.scenes import (
+    ACTIONS,
+    RenderOptions,
+    SceneConfig,
+    default_dataset,
+    generate_episode,
+    read_ground_truth,
+    render_episode,
+    write_ground_truth,
+)
 from ghdbn_torch.scenes.kinematics import minimum_jerk_profile, reach, slide
 
 
@@ -159,7 +167,7 @@ def test_ground_truth_round_trip(tmp_path):
 def test_simulate_cli(tmp_path):
     out = tmp_path / "sim"
     r = subprocess.run([sys.executable, "-m", "ghdbn_torch.cli", "simulate", "--videos", "2", "--seed", "5",
-                        "--out", str(out), "--quiet"], capture_output=True, text=True)
+                        "--out", str(out), "--quiet"], capture_output=True, text=True, check=False)
     assert r.returncode == 0, r.stderr
     index = json.loads((out / "index.json").read_text())
     assert len(index["videos"]) == 2

@@ -10,7 +10,7 @@ from ghdbn_torch.scenes import RenderOptions, generate_episode, render_episode
 from ghdbn_torch.vision import track_frames, track_video
 from ghdbn_torch.vision.segment import occluded_distance, visible_fraction
 
-DEGRADED = dict(noise_std=4.0, blur_sigma=0.6, lighting_drift=0.15, jpeg_quality=60)
+DEGRADED = {"noise_std": 4.0, "blur_sigma": 0.6, "lighting_drift": 0.15, "jpeg_quality": 60}
 ACTIVITY = ["idle", "approach", "dislocate", "idle", "hit", "idle"]
 
 
@@ -160,7 +160,7 @@ def test_features_cli(tmp_path):
     video = render_episode(ep, tmp_path / "v.mp4")
     out = tmp_path / "f.csv"
     r = subprocess.run([sys.executable, "-m", "ghdbn_torch.cli", "features", str(video), "--out", str(out)],
-                       capture_output=True, text=True)
+                       capture_output=True, text=True, check=False)
     assert r.returncode == 0, r.stderr
     lines = out.read_text().splitlines()
     assert len(lines) == ep.num_frames + 1 and lines[0].endswith("contact")
@@ -168,5 +168,5 @@ def test_features_cli(tmp_path):
     bad = tmp_path / "bad.mp4"
     bad.write_text("nope")
     r = subprocess.run([sys.executable, "-m", "ghdbn_torch.cli", "features", str(bad), "--out", str(out)],
-                       capture_output=True, text=True)
+                       capture_output=True, text=True, check=False)
     assert r.returncode == 2 and "not a video" in r.stderr

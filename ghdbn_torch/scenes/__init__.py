@@ -9,6 +9,17 @@ from .generator import ACTIONS, Episode, SceneConfig, generate_episode
 from .io import read_ground_truth, write_ground_truth
 from .render import FOURCC_SUFFIX, RenderOptions, render_episode, render_frame
 
-__all__ = ["ACTIONS", "Episode", "SceneConfig", "generate_episode", "default_dataset", "make_dataset",
-           "RenderOptions", "render_episode", "render_frame", "FOURCC_SUFFIX", "write_ground_truth",
-           "read_ground_truth"]
+__all__ = [
+           "ACTIONS",
+           "FOURCC_SUFFIX",
+           "Episode",
+           "RenderOptions",
+           "SceneConfig",
+           "default_dataset",
+           "generate_episode",
+           "make_dataset",
+           "read_ground_truth",
+           "render_episode",
+           "render_frame",
+           "write_ground_truth",
+]

@@ -12,7 +12,7 @@ import numpy as np
 
 from .generator import Episode, SceneConfig, generate_episode
 
-__all__ = ["COMPOSITES", "SINGLES", "default_dataset", "make_dataset", "PAPER_VIDEOS", "PAPER_FRAMES"]
+__all__ = ["COMPOSITES", "PAPER_FRAMES", "PAPER_VIDEOS", "SINGLES", "default_dataset", "make_dataset"]
 
 PAPER_VIDEOS = 24
 PAPER_FRAMES = 1655

@@ -25,7 +25,7 @@ import numpy as np
 
 from .kinematics import reach, reach_duration, slide, tremor
 
-__all__ = ["ACTIONS", "SceneConfig", "Episode", "generate_episode"]
+__all__ = ["ACTIONS", "Episode", "SceneConfig", "generate_episode"]
 
 ACTIONS: tuple[str, ...] = ("approach", "dislocate", "hit", "idle")
 _DRAW_SLACK = 1.0

@@ -16,7 +16,7 @@ import numpy as np
 
 from .generator import ACTIONS, Episode, SceneConfig
 
-__all__ = ["write_ground_truth", "read_ground_truth"]
+__all__ = ["read_ground_truth", "write_ground_truth"]
 
 
 def write_ground_truth(ep: Episode, stem, video: str | None = None) -> tuple[Path, Path]:

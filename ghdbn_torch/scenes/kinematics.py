@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["minimum_jerk_profile", "reach", "tremor", "slide", "reach_duration"]
+__all__ = ["minimum_jerk_profile", "reach", "reach_duration", "slide", "tremor"]
 
 
 def minimum_jerk_profile(num_frames: int) -> np.ndarray:
@@ -55,7 +55,7 @@ def reach(start, end, num_frames: int, curvature: float = 0.0) -> np.ndarray:
 
 def reach_duration(distance: float, mean_speed: float, fps: float, min_frames: int = 6) -> int:
     """Frames a reach of ``distance`` pixels takes at ``mean_speed`` pixels per second."""
-    return max(min_frames, int(round(distance / max(mean_speed, 1e-6) * fps)) + 1)
+    return max(min_frames, round(distance / max(mean_speed, 1e-6) * fps) + 1)
 
 
 def tremor(num_frames: int, std: float, rng: np.random.Generator, correlation: float = 0.6) -> np.ndarray:

@@ -18,7 +18,7 @@ import numpy as np
 
 from .generator import Episode
 
-__all__ = ["RenderOptions", "render_frame", "render_episode", "FOURCC_SUFFIX"]
+__all__ = ["FOURCC_SUFFIX", "RenderOptions", "render_episode", "render_frame"]
 
 # Codecs that opencv-python-headless can both write and read back here, with their container.
 FOURCC_SUFFIX = {"mp4v": ".mp4", "MJPG": ".avi", "XVID": ".avi", "FFV1": ".avi"}
@@ -63,8 +63,8 @@ class RenderOptions:
 
 
 def _disk(img, centre, radius, colour):
-    c = (int(round(centre[0] * _ONE)), int(round(centre[1] * _ONE)))
-    cv2.circle(img, c, int(round(radius * _ONE)), colour, -1, cv2.LINE_AA, _SHIFT)
+    c = (round(centre[0] * _ONE), round(centre[1] * _ONE))
+    cv2.circle(img, c, round(radius * _ONE), colour, -1, cv2.LINE_AA, _SHIFT)
 
 
 def _square(img, centre, side, colour):
@@ -104,7 +104,7 @@ class _Degrader:
                 f += self.rng.normal(0.0, o.noise_std, f.shape).astype(np.float32)
             img = np.clip(f, 0, 255).astype(np.uint8)
         if o.jpeg_quality is not None:
-            ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(o.jpeg_quality)])
+            _, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(o.jpeg_quality)])
             img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
         return img
 

@@ -4,5 +4,17 @@ from .features import imitation_features, recognition_features, still_angle, tra
 from .segment import SegmentConfig, Segmenter
 from .track import Track, Tracker, TrackerConfig, open_video, track_frames, track_video
 
-__all__ = ["Track", "Tracker", "TrackerConfig", "SegmentConfig", "Segmenter", "track_video", "track_frames",
-           "open_video", "recognition_features", "imitation_features", "track_features", "still_angle"]
+__all__ = [
+           "SegmentConfig",
+           "Segmenter",
+           "Track",
+           "Tracker",
+           "TrackerConfig",
+           "imitation_features",
+           "open_video",
+           "recognition_features",
+           "still_angle",
+           "track_features",
+           "track_frames",
+           "track_video",
+]

@@ -11,7 +11,7 @@ import torch
 from .features import IMITATION_NAMES, RECOGNITION_NAMES, track_features
 from .track import track_video
 
-__all__ = ["register", "features"]
+__all__ = ["features", "register"]
 
 
 def features(args: argparse.Namespace) -> int:

@@ -35,8 +35,16 @@ import math
 
 import torch
 
-__all__ = ["recognition_features", "imitation_features", "track_features", "still_angle",
-           "RECOGNITION_NAMES", "IMITATION_NAMES", "velocity", "angle_between"]
+__all__ = [
+    "IMITATION_NAMES",
+    "RECOGNITION_NAMES",
+    "angle_between",
+    "imitation_features",
+    "recognition_features",
+    "still_angle",
+    "track_features",
+    "velocity",
+]
 
 RECOGNITION_NAMES = ("hand_speed", "distance_variation", "hand_object_angle")
 IMITATION_NAMES = ("target_distance", "hand_target_angle", "contact")

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["Blob", "SegmentConfig", "Segmenter", "visible_fraction", "occluded_distance"]
+__all__ = ["Blob", "SegmentConfig", "Segmenter", "occluded_distance", "visible_fraction"]
 
 
 @dataclass(frozen=True)

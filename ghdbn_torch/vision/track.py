@@ -18,16 +18,16 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable
 
 import cv2
 import numpy as np
 
 from .segment import Blob, SegmentConfig, Segmenter, occluded_distance
 
-__all__ = ["Track", "TrackerConfig", "Tracker", "track_video", "track_frames", "open_video"]
+__all__ = ["Track", "Tracker", "TrackerConfig", "open_video", "track_frames", "track_video"]
 
 
 @dataclass(frozen=True)
@@ -233,7 +233,7 @@ class Tracker:
         self.size = (frame.shape[1], frame.shape[0])
         cfg = self.cfg
         hand_blob, obj_blobs, target_blob = self.segment(frame, self.K)
-        hp = self.hand.predict()
+        self.hand.predict()
         op = [o.predict() for o in self.objects]
         self.target.predict()
         assigned = self._assign(obj_blobs, op)
