@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-__all__ = ["EMSettings", "LowParams", "em_pass", "covariance_pass"]
+__all__ = ["EMSettings", "LowParams", "em_pass", "em_pass_active", "active_states", "covariance_pass"]
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ class EMSettings:
 
 @dataclass
 class LowParams:
-    """One XH's low-level CPTs with their statistics (tensors are updated in place by em_pass).
+    """Low-level CPTs of one XH, or of M candidates stacked on a leading dim (updated in place by em_pass).
 
     Attributes:
         init: (L,) π.
@@ -76,65 +76,124 @@ def _rate(count: Tensor, s: EMSettings) -> Tensor:
     return torch.clamp(1.0 / (count + s.prior_count), min=s.eta)
 
 
-def _vote(w: Tensor) -> Tensor:
-    """One-hot at the largest entry of ``w`` (any shape)."""
-    out = torch.zeros_like(w)
-    out.view(-1)[int(w.argmax())] = 1.0
-    return out
+def _vote(w: Tensor, event_dims: int) -> Tensor:
+    """One-hot at the largest entry of each of ``w``'s trailing ``event_dims``-dimensional blocks."""
+    lead = w.shape[: w.ndim - event_dims]
+    flat = w.reshape(*lead, -1)
+    out = torch.zeros_like(flat)
+    out.scatter_(-1, flat.argmax(-1, keepdim=True), 1.0)
+    return out.reshape(w.shape)
 
 
-def em_pass(p: LowParams, logb: Tensor, s: EMSettings) -> Tensor:
-    """Stream one complete demonstration through EM(η), updating ``p`` in place.
+def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Stream one complete demonstration through EM(η) for M candidate XH at once, updating ``p`` in place.
+
+    The tensors of ``p`` carry a leading candidate dimension M: init (M, L), trans (M, L, L),
+    end (M, L), init_count (M,), trans_count (M, L), end_count (M, L).
 
     Args:
-        p: the XH's low-level CPTs and counts.
+        p: the candidates' low-level CPTs and counts.
         logb: (T, L) emission log-probs of the frames.
         s: settings.
+        decay: optional (M, L), multiplied in place by each row's factor Π_t (1 − r_t γ_t): how
+            much the row's entries outside these L columns shrink (see :func:`em_pass_active`).
 
     Returns:
-        (T, L) filtered P(XL_t | y_1:t) within this XH.
+        filtered: (M, T, L) P(XL_t | y_1:t) within each candidate.
+        prequential: (M,) Σ_t log p(y_t | y_1:t-1) with each candidate's parameters as they were
+            when frame t arrived, plus log P(EL_T = 1 | y_1:T): the demonstration's code length
+            while it is being learned, an honest score even for a candidate fitted to it alone.
     """
     T, L = logb.shape
-    b = torch.exp(logb - logb.max(-1, keepdim=True).values)
+    m = logb.max(-1, keepdim=True).values  # (T, 1)
+    b = torch.exp(logb - m)
     tiny = torch.finfo(b.dtype).tiny
-    filtered = torch.empty_like(logb)
+    M = p.init.shape[0]
+    filtered = logb.new_empty(M, T, L)
     # frame 1: the prior π, no parent
     alpha = p.init * b[0]
-    alpha = alpha / alpha.sum().clamp_min(tiny)
-    w = _vote(alpha) if s.voting else alpha
+    c = alpha.sum(-1, keepdim=True).clamp_min(tiny)
+    ll = torch.log(c[:, 0]) + m[0]
+    alpha = alpha / c
+    w = _vote(alpha, 1) if s.voting else alpha
     p.init_count += 1.0
-    p.init += _rate(p.init_count, s) * (w - p.init)
-    filtered[0] = alpha
-    keep = 1 - p.end
+    p.init += _rate(p.init_count, s)[:, None] * (w - p.init)
+    filtered[:, 0] = alpha
     for t in range(1, T):
-        xi = (alpha * keep)[:, None] * p.trans * b[t][None, :]
-        xi = xi / xi.sum().clamp_min(tiny)
-        gamma = xi.sum(1)  # P(XL_{t-1} | y_1:t)
-        alpha = xi.sum(0)  # P(XL_t | y_1:t)
-        filtered[t] = alpha
+        xi = (alpha * (1 - p.end))[:, :, None] * p.trans * b[t]
+        c = xi.sum((1, 2)).clamp_min(tiny)
+        ll = ll + torch.log(c) + m[t]
+        xi = xi / c[:, None, None]
+        gamma = xi.sum(2)  # P(XL_{t-1} | y_1:t), (M, L)
+        alpha = xi.sum(1)  # P(XL_t | y_1:t)
+        filtered[:, t] = alpha
         if s.voting:
-            xi = _vote(xi)
-            gamma = xi.sum(1)
+            xi = _vote(xi, 2)
+            gamma = xi.sum(2)
         p.trans_count += gamma
-        p.trans += _rate(p.trans_count, s)[:, None] * (xi - gamma[:, None] * p.trans)
+        r = _rate(p.trans_count, s)
+        p.trans += r[:, :, None] * (xi - gamma[:, :, None] * p.trans)
+        if decay is not None:
+            decay *= 1 - r * gamma
         p.end_count += gamma  # EL_{t-1} = 0 was observed
         p.end -= _rate(p.end_count, s) * gamma * p.end
-        keep = 1 - p.end
     # the demonstration is complete: EL_T = 1
     g = alpha * p.end
-    g = g / g.sum().clamp_min(tiny)
+    z = g.sum(-1, keepdim=True).clamp_min(tiny)
+    ll = ll + torch.log(z[:, 0])
+    g = g / z
     if s.voting:
-        g = _vote(g)
+        g = _vote(g, 1)
     p.end_count += g
     p.end += _rate(p.end_count, s) * g * (1 - p.end)
-    return filtered
+    return filtered, ll
+
+
+def active_states(logb: Tensor, cutoff: float = 40.0) -> Tensor:
+    """XL states whose emission comes within e^-cutoff of a frame's best at least once: (S,) long.
+
+    Outside them every posterior of the demonstration is below e^-cutoff relative, far under
+    float64's resolution, so learning can run on these S states alone.
+    """
+    return torch.nonzero(((logb - logb.max(-1, keepdim=True).values) > -cutoff).any(0)).flatten()
+
+
+def em_pass_active(p: LowParams, logb: Tensor, s: EMSettings, active: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`em_pass` run on the active XL states only, its result written back into the full tensors.
+
+    Rows of A on active states also lose, to each step's (1 − r γ) factor, the mass of their
+    entries towards inactive states, exactly as the full update would do (those entries' own
+    posterior is zero).
+    """
+    M, L = p.init.shape
+    sub = LowParams(p.init[:, active], p.trans[:, active][:, :, active], p.end[:, active], p.init_count.clone(),
+                    p.trans_count[:, active], p.end_count[:, active])
+    decay = torch.ones_like(sub.end)
+    f, ll = em_pass(sub, logb[:, active], s, decay=decay)
+    # π: the inactive entries shrink by the rate the first frame pulled the active ones with
+    p.init.mul_(1 - _rate(sub.init_count, s)[:, None])
+    p.init[:, active] = sub.init
+    p.init_count.copy_(sub.init_count)
+    rows = p.trans[:, active]  # (M, S, L)
+    rows = rows * decay[:, :, None]
+    rows[:, :, active] = sub.trans
+    p.trans[:, active] = rows
+    p.trans_count[:, active] = sub.trans_count
+    p.end[:, active] = sub.end
+    p.end_count[:, active] = sub.end_count
+    filtered = logb.new_zeros(M, logb.shape[0], L)
+    filtered[:, :, active] = f
+    return filtered, ll
 
 
 def covariance_pass(y: Tensor, weights: Tensor, means: Tensor, covariances: Tensor, cov_count: Tensor,
                     s: EMSettings) -> None:
-    """EM(η) on the node covariances, in place: Σ_l ← Σ_l + r_l w_tl ((y_t − μ_l)(y_t − μ_l)ᵀ + σ²_min I − Σ_l).
+    """EM(η) on the node covariances, in place: Σ_l ← Σ_l + a_tl (S_tl − Σ_l), frame after frame,
 
-    Every target is ≥ σ²_min I and each step is a convex combination, so Σ_l stays ≥ σ²_min I.
+    with S_tl = (y_t − μ_l)(y_t − μ_l)ᵀ + σ²_min I and a_tl = r_tl w_tl. The rates depend only on
+    the counts, never on Σ, so the T steps are taken at once in closed form:
+    Σ_T = Π_t (1 − a_t) Σ_0 + Σ_t a_t Π_{s>t} (1 − a_s) S_t. Every S_t is ≥ σ²_min I and each step
+    is a convex combination, so Σ_l stays ≥ σ²_min I.
 
     Args:
         y: (T, D) frames.
@@ -144,13 +203,19 @@ def covariance_pass(y: Tensor, weights: Tensor, means: Tensor, covariances: Tens
         cov_count: (L,) posterior mass seen by each node, updated in place.
         s: settings.
     """
-    jitter = s.min_variance * torch.eye(y.shape[-1], dtype=y.dtype, device=y.device)
-    diff = y[:, None, :] - means[None]  # (T, L, D)
-    outer = diff[..., :, None] * diff[..., None, :] + jitter  # (T, L, D, D)
     if s.voting:
-        weights = torch.nn.functional.one_hot(weights.argmax(-1), weights.shape[-1]).to(weights)
-    for t in range(y.shape[0]):
-        w = weights[t]
-        cov_count += w
-        rate = _rate(cov_count, s) * w
-        covariances += rate[:, None, None] * (outer[t] - covariances)
+        weights = _vote(weights, 1)
+    active = torch.nonzero(weights.sum(0) > 0).flatten()
+    w = weights[:, active]  # (T, S)
+    counts = cov_count[active] + torch.cumsum(w, 0)  # count after each frame
+    a = _rate(counts, s) * w  # (T, S)
+    keep = 1 - a
+    # suffix products Π_{s>t} (1 − a_s)
+    suffix = torch.flip(torch.cumprod(torch.flip(keep, [0]), 0), [0])
+    after = torch.cat([suffix[1:], torch.ones_like(suffix[:1])], 0)
+    jitter = s.min_variance * torch.eye(y.shape[-1], dtype=y.dtype, device=y.device)
+    diff = y[:, None, :] - means[active][None]  # (T, S, D)
+    coef = a * after  # (T, S)
+    scatter = torch.einsum("ts,tsd,tse->sde", coef, diff, diff) + coef.sum(0)[:, None, None] * jitter
+    covariances[active] = suffix[0][:, None, None] * covariances[active] + scatter
+    cov_count[active] = counts[-1]

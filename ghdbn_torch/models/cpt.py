@@ -72,6 +72,9 @@ def apply_event(tables: dict[str, Tensor], event: ItmEvent, *, new_edge_prob: fl
                 cov_init: Tensor) -> dict[str, Tensor]:
     """The CPTs after one ITM event; ``tables`` maps the names of :data:`LOW_TABLES` to tensors.
 
+    A row of A_h that no data has reached (zero count) is the prior: uniform over its allowed
+    moves, the same prior a fresh XH starts from.
+
     Args:
         tables: current tensors (not modified; a new dict is returned).
         event: the ITM change.
@@ -102,6 +105,10 @@ def apply_event(tables: dict[str, Tensor], event: ItmEvent, *, new_edge_prob: fl
         trans[:, a, b] = value
         trans[:, b, a] = value
         rows = trans[:, [a, b], :]
+        # a row no data has touched keeps the prior, uniform over its allowed moves; a learned
+        # row gives the new edge ``new_edge_prob`` and is renormalised
+        untrained = (t["low_trans_count"][:, [a, b]] == 0)[:, :, None]
+        rows = torch.where(untrained, (rows > 0).to(rows.dtype), rows)
         trans[:, [a, b], :] = normalise(rows)
         t["low_trans"] = trans
     else:  # pragma: no cover - the ITM emits only the four kinds

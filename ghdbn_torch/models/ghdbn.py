@@ -7,10 +7,11 @@ behaviours, one per ITM node), D = features. The CPT buffers and their shapes ar
 Learning (:meth:`GHDBN.learn`) takes one complete demonstration at a time, without labels:
 
 1. every frame goes through the ITM; each node/edge event resizes or masks the CPTs once;
-2. a fresh XH is fitted to the demonstration alone by EM(η) and the demonstration is scored under
-   it and under every existing XH (complete-sequence likelihoods);
+2. one batched EM(η) pass streams the demonstration through every existing XH and a fresh one,
+   each scoring it prequentially (log p(y_t | y_1:t-1) with the parameters learned up to t − 1):
+   a fair score for the fresh XH too, which learns the demonstration while it is scored;
 3. the growth criterion (:mod:`.growth`) either adds the fresh XH or assigns the demonstration to
-   the best existing one, whose CPTs then take an EM(η) pass over it (paper eq. 2);
+   the best existing one, keeping the CPTs that XH reached in the pass (paper eq. 2);
 4. the node covariances take an EM(η) pass with the XL posterior of the chosen XH;
 5. two existing XH whose per-frame scores on the demonstration differ by less than
    ``merge_threshold`` (both within the growth threshold of the best) merge.
@@ -18,6 +19,7 @@ Learning (:meth:`GHDBN.learn`) takes one complete demonstration at a time, witho
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import torch
@@ -25,13 +27,25 @@ from torch import Tensor, nn
 
 from ..inference.emission import GaussianEmission
 from ..inference.exact import FlatKernel, StreamingFilter, forward_filter, sequence_log_likelihood
-from ..inference.online_em import EMSettings, LowParams, covariance_pass, em_pass
+from ..inference.online_em import EMSettings, LowParams, active_states, covariance_pass, em_pass_active
 from . import cpt
 from .growth import GROWTH_CRITERIA, free_parameters, should_grow
 from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ITM
 from .validation import check_lengths, check_sequence
 
 __all__ = ["GHDBN", "LearnReport", "FlatHMM"]
+
+
+@contextmanager
+def single_thread():
+    """Run torch on one intra-op thread: learning is a long chain of small sequential ops, for
+    which thread start-up costs more than it saves (and a busy second core stalls every op)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
 
 FILTER_METHODS = ("exact", "particle", "rbpf")
 
@@ -46,7 +60,9 @@ class LearnReport:
         merged: pairs (kept, removed) of XH states merged, indices as before the merge.
         frames: T.
         scores: per-frame log-likelihood of the demonstration under each XH that existed before.
-        fresh_score: per-frame log-likelihood under the fresh XH fitted to it alone.
+        fresh_score: per-frame prequential log-likelihood under a fresh XH learning it from scratch.
+        adapted_score: per-frame log-likelihood under the best existing XH once adapted to it.
+        fitted_score: per-frame log-likelihood under the fresh XH once fitted to it.
         statistic: the growth statistic compared (see :mod:`.growth`).
         log_likelihood_before: per-frame log-likelihood under the assigned XH before its update
             (None when created).
@@ -61,6 +77,8 @@ class LearnReport:
     frames: int = 0
     scores: list[float] = field(default_factory=list)
     fresh_score: float = float("nan")
+    adapted_score: float = float("nan")
+    fitted_score: float = float("nan")
     statistic: float = float("nan")
     log_likelihood_before: float | None = None
     log_likelihood_after: float = float("nan")
@@ -93,7 +111,10 @@ class FlatHMM:
     low_of: Tensor
 
 
-_HIGH_TABLES = ("high_init", "high_trans", "end_high", "high_count")
+# LowParams attribute -> GHDBN buffer
+_PARAM_BUFFERS = (("init", "low_init"), ("trans", "low_trans"), ("end", "end_low"),
+                  ("init_count", "low_init_count"), ("trans_count", "low_trans_count"),
+                  ("end_count", "end_low_count"))
 
 
 class GHDBN(nn.Module):
@@ -101,7 +122,7 @@ class GHDBN(nn.Module):
 
     Args:
         obs_dim: feature dimension D.
-        e_max: ITM insertion distance; default ``0.5 * sqrt(D)``, suited to features
+        e_max: ITM insertion distance; default ``0.75 * sqrt(D)``, suited to features
             standardised to unit variance.
         itm_epsilon: ITM winner learning rate ε.
         max_nodes: cap on XL states.
@@ -111,8 +132,8 @@ class GHDBN(nn.Module):
         covariance: ``"learned"`` (EM(η)) or ``"fixed"`` (kept at ``init_variance``·I).
         init_variance: variance of a new node's Gaussian; default ``(e_max / 2)²``.
         min_variance: floor of the learned covariances (times I).
-        growth: ``"lrt"``, ``"bic"`` or ``"chi2"`` (see :mod:`.growth`).
-        growth_threshold: nats per frame for ``"lrt"``.
+        growth: ``"adapt"``, ``"lrt"``, ``"bic"`` or ``"chi2"`` (see :mod:`.growth`).
+        growth_threshold: nats per frame for ``"adapt"`` and ``"lrt"``.
         chi2_alpha: significance level for ``"chi2"``.
         merge_threshold: nats per frame under which two XH merge; None disables merging.
         new_edge_prob: mass a new ITM edge gets in each row before renormalisation.
@@ -125,15 +146,15 @@ class GHDBN(nn.Module):
     def __init__(self, obs_dim: int, *, e_max: float | None = None, itm_epsilon: float = 0.05,
                  max_nodes: int = 150, eta: float = 0.05, eta_schedule: str = "adaptive", voting: bool = False,
                  covariance: str = "learned", init_variance: float | None = None, min_variance: float = 1e-2,
-                 growth: str = "lrt", growth_threshold: float = 0.25, chi2_alpha: float = 0.01,
-                 merge_threshold: float | None = 0.02, new_edge_prob: float = 0.1, prob_floor: float = 1e-4,
+                 growth: str = "adapt", growth_threshold: float = 0.3, chi2_alpha: float = 0.01,
+                 merge_threshold: float | None = 0.05, new_edge_prob: float = 0.1, prob_floor: float = 1e-4,
                  end_floor: float = 1e-3, fit_passes: int = 2, dtype: torch.dtype = torch.float32,
                  device: torch.device | str | None = None):
         super().__init__()
         if not isinstance(obs_dim, int) or isinstance(obs_dim, bool) or obs_dim < 1:
             raise ValueError(f"obs_dim must be a positive int, got {obs_dim!r}")
         if e_max is None:
-            e_max = 0.5 * math.sqrt(obs_dim)
+            e_max = 0.75 * math.sqrt(obs_dim)
         if init_variance is None:
             init_variance = (e_max / 2.0) ** 2
         if eta_schedule not in ("adaptive", "fixed"):
@@ -291,7 +312,6 @@ class GHDBN(nn.Module):
         self.high_init = cpt.normalise(self.high_count + 1.0)
 
     # ------------------------------------------------------------------ learning
-    @torch.no_grad()
     def learn(self, demo) -> LearnReport:
         """Learn from one complete demonstration (T, D), unlabelled; see the module docstring.
 
@@ -300,6 +320,10 @@ class GHDBN(nn.Module):
             says whether that state is new.
         """
         y = check_sequence(demo, self.obs_dim, self._like(), name="demo", allow_batch=False)
+        with torch.no_grad(), single_thread():
+            return self._learn(y)
+
+    def _learn(self, y: Tensor) -> LearnReport:
         T = y.shape[0]
         counts = {ADD_NODE: 0, REMOVE_NODE: 0, ADD_EDGE: 0, REMOVE_EDGE: 0}
         # 1. the ITM over every frame, each event resizing the CPTs once
@@ -309,41 +333,53 @@ class GHDBN(nn.Module):
             raise ValueError("the first demonstration must hold at least two distinct frames to seed the ITM")
         s = self.em_settings
         logb = self.emission().log_prob(y)  # (T, L)
-        # 2. a fresh XH fitted to this demonstration alone
-        fresh = self._fresh_params()
-        for _ in range(self.config["fit_passes"]):
-            fresh.init_count.zero_()
-            fresh.trans_count.zero_()
-            fresh.end_count.zero_()
-            fresh_filtered = em_pass(fresh, logb, s)
-        fresh = self._floored(fresh)
+        # 2. the demonstration scored by every existing XH as it stands ...
         H = self.num_high_states
-        cand = [self._params_of(h) for h in range(H)] + [fresh]
-        ll = sequence_log_likelihood(torch.stack([p.init for p in cand]), torch.stack([p.trans for p in cand]),
-                                     torch.stack([p.end for p in cand]), logb)
-        scores = (ll[:H] / T).tolist()
-        fresh_score = float(ll[H]) / T
+        act = active_states(logb)
+        static = (sequence_log_likelihood(self.low_init[:, act], self.low_trans[:, act][:, :, act],
+                                          self.end_low[:, act], logb[:, act]) if H else logb.new_zeros(0))
+        best = int(static.argmax()) if H else -1
+        # ... and, in one batched EM(η) pass, learned by the best of them and by a fresh XH,
+        # the fresh one scored prequentially (each frame predicted before it is learned from)
+        fresh = self._fresh_params()
+        pick = [best] if H else []
+        stacked = LowParams(*(torch.cat([getattr(self, name)[pick], getattr(fresh, attr)[None]], 0)
+                              for attr, name in _PARAM_BUFFERS))
+        filtered, preq = em_pass_active(stacked, logb, s, act)
+        scores, fresh_score = (static / T).tolist(), float(preq[-1]) / T
         report = LearnReport(high_state=-1, created=False, frames=T, scores=scores, fresh_score=fresh_score)
         # 3. grow, or assign to the best existing XH
         if H == 0:
             grow, stat = True, float("inf")
         else:
-            best = int(ll[:H].argmax())
-            visited = fresh_filtered.sum(0) > 0.5
-            k = free_parameters(visited, self.allowed)
-            grow, stat = should_grow(self.config["growth"], float(ll[H]), float(ll[best]), T, k,
+            k = free_parameters(filtered[-1].sum(0) > 0.5, self.allowed)
+            # after the pass: the best XH adapted to the demonstration, and the fresh XH fitted to it
+            fits = [self._floored(LowParams(*(getattr(stacked, attr)[w].clone() for attr, _ in _PARAM_BUFFERS)))
+                    for w in (0, 1)]
+            adapted, fitted = sequence_log_likelihood(torch.stack([f.init[act] for f in fits]),
+                                                      torch.stack([f.trans[act][:, act] for f in fits]),
+                                                      torch.stack([f.end[act] for f in fits]), logb[:, act]).tolist()
+            ll_new = adapted if self.config["growth"] == "adapt" else fitted
+            grow, stat = should_grow(self.config["growth"], ll_new, float(static[best]), T, k,
                                      self.config["growth_threshold"], self.config["chi2_alpha"])
+            report.adapted_score, report.fitted_score = adapted / T, fitted / T
         report.statistic = stat
+        m = -1 if grow else 0
+        chosen = LowParams(*(getattr(stacked, attr)[m] for attr, _ in _PARAM_BUFFERS))
+        filtered = filtered[m]
         if grow:
-            h = self._append_high(fresh)
-            filtered = fresh_filtered
+            for _ in range(self.config["fit_passes"] - 1):  # refine the fresh state on its demonstration
+                refit = LowParams(*(getattr(chosen, attr)[None].clone() for attr, _ in _PARAM_BUFFERS))
+                for attr in ("init_count", "trans_count", "end_count"):
+                    getattr(refit, attr).zero_()
+                f, _ = em_pass_active(refit, logb, s, act)
+                chosen, filtered = LowParams(*(getattr(refit, attr)[0] for attr, _ in _PARAM_BUFFERS)), f[0]
+            h = self._append_high(self._floored(chosen))
             report.created = True
         else:
             h = best
             report.log_likelihood_before = scores[h]
-            p = self._params_of(h)
-            filtered = em_pass(p, logb, s)
-            self._write_params(h, self._floored(p))
+            self._write_params(h, self._floored(chosen))
         self.high_count[h] += 1.0
         self._refresh_high_init()
         # 4. the shared node covariances
@@ -353,10 +389,12 @@ class GHDBN(nn.Module):
             self.covariances, self.cov_count = covs, cc
         # 5. merge existing XH that explain this demonstration equally well
         if not grow and self.config["merge_threshold"] is not None and H > 1:
-            h = self._merge_similar(ll[:H] / T, h, report)
+            h = self._merge_similar(static / T, h, report)
         report.high_state = h
-        ll_after = sequence_log_likelihood(self.low_init[h:h + 1], self.low_trans[h:h + 1],
-                                           self.end_low[h:h + 1], self.emission().log_prob(y))
+        logb = self.emission().log_prob(y)
+        act = active_states(logb)
+        ll_after = sequence_log_likelihood(self.low_init[h:h + 1, act], self.low_trans[h:h + 1][:, act][:, :, act],
+                                           self.end_low[h:h + 1, act], logb[:, act])
         report.log_likelihood_after = float(ll_after[0]) / T
         report.nodes_added, report.nodes_removed = counts[ADD_NODE], counts[REMOVE_NODE]
         report.edges_added, report.edges_removed = counts[ADD_EDGE], counts[REMOVE_EDGE]

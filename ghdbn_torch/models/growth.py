@@ -1,11 +1,16 @@
 """When a demonstration deserves a new XH state (paper II-B and its footnote 4), and when two merge.
 
-After a demonstration y_1:T, ℓ_h = log p(y | XH = h) for every existing h is compared with
-ℓ_new = log p(y | a fresh XH fitted to y alone). Three criteria decide that y is a complex action
-not yet modelled:
+After a demonstration y_1:T, the best existing XH, b = argmax_h ℓ_h with ℓ_h = log p(y | XH = h),
+is compared with a model that represents y itself. Four criteria decide that y is a complex
+action not yet modelled; all compare per frame, so one threshold serves short and long demos:
 
-* ``"lrt"`` (default): the log likelihood ratio per frame, (ℓ_new − max_h ℓ_h) / T, exceeds
-  ``threshold`` nats per frame (per frame, so that one threshold serves short and long demos);
+* ``"adapt"`` (default): ℓ_new is y's log-likelihood under b once b has taken its EM(η) pass
+  over y. The ratio measures how much b had to change to explain y: a repeat of b's action moves
+  it little, an action b never saw (its rows for y's behaviours still at the prior) a lot. It
+  stays reliable with one or two demonstrations per action, where ``"lrt"``'s fresh state, fitted
+  to y alone, over-fits y about as much as it beats b on a new action;
+* ``"lrt"``: ℓ_new = log p(y | a fresh XH fitted to y alone), the paper's test; grows when
+  (ℓ_new − ℓ_b) / T exceeds ``threshold`` nats per frame;
 * ``"bic"``: ℓ_new − k/2 log T > max_h ℓ_h, the fresh state paying for its k free parameters;
 * ``"chi2"``: χ̂² = 2 (ℓ_new − max_h ℓ_h) exceeds the (1 − α) quantile of χ²_k.
 
@@ -20,7 +25,7 @@ import torch
 
 __all__ = ["GROWTH_CRITERIA", "chi2_quantile", "free_parameters", "should_grow"]
 
-GROWTH_CRITERIA = ("lrt", "bic", "chi2")
+GROWTH_CRITERIA = ("adapt", "lrt", "bic", "chi2")
 
 
 def chi2_quantile(q: float, df: float) -> float:
@@ -58,7 +63,7 @@ def should_grow(criterion: str, ll_new: float, ll_best: float, T: int, k: int, t
                 alpha: float) -> tuple[bool, float]:
     """Decide growth; returns (grow, statistic) where the statistic is what was compared."""
     gain = ll_new - ll_best
-    if criterion == "lrt":
+    if criterion in ("adapt", "lrt"):
         stat = gain / T
         return stat > threshold, stat
     if criterion == "bic":

@@ -66,12 +66,14 @@ def load_model(cls, path, device=None):
     except Exception as e:  # safetensors raises its own error types for a bad header or size
         raise ValueError(f"{str(path)!r} is not a readable ghdbn-torch model file (safetensors): {e}") from None
     if meta.get("format") != FORMAT:
-        raise ValueError(f"{str(path)!r} is a safetensors file but not a ghdbn-torch model (format={meta.get('format')!r})")
+        raise ValueError(f"{str(path)!r} is a safetensors file but not a ghdbn-torch model "
+                         f"(format={meta.get('format')!r})")
     if meta.get("format_version") != str(FORMAT_VERSION):
         raise ValueError(f"{str(path)!r} has model format version {meta.get('format_version')!r}; "
                          f"this ghdbn-torch reads version {FORMAT_VERSION}")
     if meta.get("sha256") != _digest(tensors):
-        raise ValueError(f"{str(path)!r} failed its integrity check: the tensors do not match the digest it was saved with")
+        raise ValueError(f"{str(path)!r} failed its integrity check: "
+                         "the tensors do not match the digest it was saved with")
     try:
         config = json.loads(meta["config"])
         dtype = getattr(torch, meta.get("dtype", "float32"))

@@ -1,0 +1,78 @@
+"""Synthetic demonstrations in feature space, with known ground truth, for tests and benchmarks.
+
+Each action is a path through a 3-D space, mapped into D features by a fixed linear embedding that
+spreads it over every feature (scaled so each feature's spread stays comparable as D grows, as
+standardised features would), travelled with a random time warp and duration, plus isotropic
+noise. The paths of different actions differ in shape and place.
+Everything is drawn from an explicit ``torch.Generator``.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+__all__ = ["NUM_SYNTHETIC_ACTIONS", "synthetic_action", "synthetic_activity"]
+
+NUM_SYNTHETIC_ACTIONS = 3
+
+
+def _path(kind: int, s: Tensor, dim: int) -> Tensor:
+    """The noise-free path of action ``kind`` at phases s (T, 1) in [0, 1] -> (T, dim)."""
+    z = torch.zeros(s.shape[0], dim, dtype=s.dtype)  # dim is 3 here
+    if kind == 0:  # a straight sweep along the first axis
+        z[:, 0] = 3 * s[:, 0] - 1.5
+    elif kind == 1:  # a sweep along the second axis, offset in the third
+        z[:, 1] = 3 * s[:, 0] - 1.5
+        z[:, min(2, dim - 1)] += 0.5
+    elif kind == 2:  # a loop in the first two axes, offset the other way
+        z[:, 0] = 1.2 * torch.cos(2 * math.pi * s[:, 0])
+        z[:, 1] = 1.2 * torch.sin(2 * math.pi * s[:, 0])
+        z[:, min(2, dim - 1)] -= 0.5
+    else:
+        raise ValueError(f"synthetic action kind must be in [0, {NUM_SYNTHETIC_ACTIONS}), got {kind}")
+    return z
+
+
+def synthetic_action(kind: int, generator: torch.Generator, dim: int = 3, length: int | None = None,
+                     noise: float = 0.15, dtype: torch.dtype = torch.float32) -> Tensor:
+    """One demonstration (T, dim) of action ``kind`` ∈ {0, 1, 2}.
+
+    Args:
+        kind: which action.
+        generator: the random source.
+        dim: feature dimension (≥ 2).
+        length: T; default uniform in [50, 90).
+        noise: standard deviation of the isotropic noise.
+        dtype: of the result.
+    """
+    if dim < 2:
+        raise ValueError(f"synthetic actions need dim >= 2, got {dim}")
+    T = length or int(torch.randint(50, 90, (1,), generator=generator))
+    warp = float(torch.rand((), generator=generator)) * 0.4 + 0.8
+    s = torch.linspace(0, 1, T, dtype=torch.float64)[:, None] ** warp
+    z = _path(kind, s, 3)
+    y = z @ _embedding(dim) + noise * torch.randn(T, dim, generator=generator, dtype=torch.float64)
+    return y.to(dtype)
+
+
+def _embedding(dim: int) -> Tensor:
+    """A fixed (3, dim) map of the 3-D paths into ``dim`` features, every feature carrying signal.
+
+    Rows are orthonormal for dim ≥ 3 (distances kept); dim = 2 drops the third axis.
+    """
+    if dim == 2:
+        return torch.eye(3, 2, dtype=torch.float64)
+    if dim == 3:
+        return torch.eye(3, dtype=torch.float64)
+    g = torch.Generator().manual_seed(1000 + dim)  # a fixed embedding per dim, not part of the draw
+    q, _ = torch.linalg.qr(torch.randn(dim, 3, generator=g, dtype=torch.float64))
+    return q.T.contiguous() * math.sqrt(dim / 3.0)
+
+
+def synthetic_activity(kinds: list[int], generator: torch.Generator, dim: int = 3, **kwargs) -> tuple[Tensor, Tensor]:
+    """Actions chained into one sequence; returns (T, dim) features and (T,) long labels."""
+    parts = [synthetic_action(k, generator, dim, **kwargs) for k in kinds]
+    labels = torch.cat([torch.full((len(p),), k, dtype=torch.long) for k, p in zip(kinds, parts)])
+    return torch.cat(parts, 0), labels
