@@ -79,7 +79,8 @@ def test_gradcheck_away_from_singular_points():
     torch.manual_seed(0)
     t = torch.arange(6, dtype=torch.float64)
     hand = torch.stack([3 * t + 0.3 * t**2, 1 + 2 * t - 0.1 * t**2], -1).requires_grad_()
-    obj = (torch.tensor([[60.0, 40.0]], dtype=torch.float64) + 0.5 * torch.randn(6, 2, dtype=torch.float64)).requires_grad_()
+    jitter = 0.5 * torch.randn(6, 2, dtype=torch.float64)
+    obj = (torch.tensor([[60.0, 40.0]], dtype=torch.float64) + jitter).requires_grad_()
     target = torch.tensor([[-40.0, 70.0]], dtype=torch.float64).expand(6, 2).clone().requires_grad_()
     assert torch.autograd.gradcheck(lambda h, o: recognition_features(h, o), (hand, obj))
     assert torch.autograd.gradcheck(lambda h, o, g: imitation_features(h, o, g, contact_radius=60.0, softness=5.0),

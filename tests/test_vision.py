@@ -107,14 +107,26 @@ def test_track_frames_in_memory():
     assert np.linalg.norm(tr.hand - ep.hand, axis=1).max() < 1.0
 
 
-def test_missing_entity_is_nan_with_warning():
+def test_missing_entities():
     frames = [np.full((60, 80, 3), 220, np.uint8) for _ in range(3)]
     for f in frames:
         cv2.circle(f, (40, 30), 8, (30, 30, 220), -1)
     with pytest.warns(UserWarning, match="never seen"):
         tr = track_frames(frames)
-    assert np.isnan(tr.object).all() and not tr.object_visible.any()
+    assert np.isnan(tr.target).all() and not tr.target_visible.any()
     np.testing.assert_allclose(tr.hand[-1], [40, 30], atol=0.3)
+    np.testing.assert_allclose(tr.object, tr.hand)  # an unseen object is under the hand
+    assert not tr.object_visible.any()
+
+
+def test_object_in_hand_from_the_first_frame(tmp_path):
+    ep = generate_episode(["dislocate", "hit"], seed=4)  # starts with the object hidden in the hand
+    tr = track_video(render_episode(ep, tmp_path / "v.mp4", RenderOptions(**DEGRADED)))
+    s, e = ep.segments[0][1:]
+    assert not tr.object_visible[s:e].any()
+    assert np.linalg.norm(tr.object[s:e] - ep.object[s:e], axis=1).max() < 5.0
+    free = ~ep.object_overlap
+    assert np.linalg.norm(tr.object - ep.object, axis=1)[free].max() < 5.0
 
 
 def test_occlusion_geometry_inverts():

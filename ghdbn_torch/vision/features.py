@@ -26,8 +26,9 @@ is ``pi / 2`` (:func:`still_angle`): the mean angle between a random direction a
 so a still hand reads neither as moving toward (0) nor away (pi). The change is smooth:
 ``angle = pi/2 + w (theta - pi/2)`` with ``w = |a|^2 / (|a|^2 + s_a^2) * |b|^2 / (|b|^2 + s_b^2)``,
 ``s_a = still_speed`` (px/s, default 1) and ``s_b = still_distance`` (px, default 0.5); at 50 px/s
-and 20 px, ``w > 0.998``, so the angle is within 0.2 % of ``|theta - pi/2|`` of ``theta``. Gradients are finite everywhere, 0 from the
-undefined ``theta`` where ``a`` or ``b`` is exactly 0. Setting a scale to 0 gives a hard switch.
+and 20 px, ``w > 0.998``, so the angle is within 0.2 % of ``|theta - pi/2|`` of ``theta``.
+Gradients are finite everywhere, 0 from the undefined ``theta`` where ``a`` or ``b`` is exactly 0.
+Setting a scale to 0 gives a hard switch.
 """
 from __future__ import annotations
 

@@ -257,7 +257,7 @@ class Tracker:
         h = self.hand.position if self.hand.started else None
 
         obj_seen = []
-        for k, (ent, blob) in enumerate(zip(self.objects, assigned)):
+        for ent, blob in zip(self.objects, assigned):
             seen = False
             near_hand = (h is not None and ent.started and self.hand.area and ent.area
                          and np.hypot(*(ent.position - h)) < self.hand.radius + ent.radius + 2.0)
@@ -336,20 +336,33 @@ class Tracker:
         return np.asarray(occluder) + u / n * d
 
     def result(self) -> Track:
-        """The :class:`Track` of all frames so far; entities seen late are back-filled with their
-        first estimate, entities never seen are NaN (with a warning)."""
+        """The :class:`Track` of all frames so far. Entities seen late are back-filled with their
+        first estimate, or with the hand's track for an object that first shows up from under the
+        hand; an object never seen is taken to have been under the hand throughout, and anything
+        else never seen is NaN (both with a warning)."""
         if not self.rows:
             raise ValueError("no frames were tracked")
         a = np.array(self.rows)
         K = self.K
         pos = a[:, : 4 + 2 * K].reshape(len(a), K + 2, 2)
+        hand_ok = ~np.isnan(pos[:, 0, 0])
+        reach = self.hand.radius + (self.objects[0].radius if self.objects[0].area else 0.0) + 2.0
         for j in range(K + 2):
             ok = np.nonzero(~np.isnan(pos[:, j, 0]))[0]
-            if len(ok) == 0:
+            is_object = 0 < j <= K
+            if len(ok) == 0 and is_object and hand_ok.all():
+                # never in view although the convention has one: it was under the hand throughout
+                warnings.warn(f"object {j - 1} was never seen; assumed under the hand", stacklevel=3)
+                pos[:, j] = pos[:, 0]
+            elif len(ok) == 0:
                 name = "hand" if j == 0 else ("target" if j == K + 1 else f"object {j - 1}")
                 warnings.warn(f"the {name} was never seen; its track is NaN", stacklevel=3)
             elif ok[0] > 0:
-                pos[: ok[0], j] = pos[ok[0], j]
+                first = ok[0]
+                if is_object and hand_ok[:first + 1].all() and np.hypot(*(pos[first, j] - pos[first, 0])) < reach:
+                    pos[:first, j] = pos[:first, 0]  # it emerged from under the hand: it was there
+                else:
+                    pos[:first, j] = pos[first, j]
         vis = a[:, 4 + 2 * K:].astype(bool)
         side = float(np.sqrt(self.target.area)) if self.target.area else float("nan")
         return Track(hand=pos[:, 0], objects=pos[:, 1:K + 1], target=pos[:, K + 1], hand_visible=vis[:, 0],
