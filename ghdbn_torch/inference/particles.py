@@ -2,7 +2,8 @@
 particle filter (ref. [15], Doucet, de Freitas, Murphy & Russell 2000), batched over streams.
 
 Notation: B = streams, N = particles per stream, T = time, H = XH states, L = XL states,
-K = most allowed successors of one XL state, D = features. Tensors are (B, N, ...).
+K = most allowed successors of one XL state, D = features. Tensors are (B, N, ...); a plain-SMC
+particle is one flat index z = h·L + l.
 
 The flat step of the model (see :mod:`.exact`) is
 
@@ -49,27 +50,14 @@ from torch import Tensor
 
 from .emission import GaussianEmission
 from .resampling import get_resampler
+from .sampling import GuideTable, cumulative, invert, take
 
-__all__ = ["ParticleTables", "ParticleFilterStream", "ParticleFilterResult", "particle_filter"]
+__all__ = ["ParticleFilterResult", "ParticleFilterStream", "ParticleTables", "particle_filter"]
 
 DEGENERATE_ACTIONS = ("recover", "raise")
-
-
-def _cdf(p: Tensor) -> Tensor:
-    """Cumulative rows of probabilities p (..., K), normalised, with +inf from the last non-zero on.
-
-    Inverting with ``(cdf <= u).sum(-1)`` for u ∈ [0, 1) then never returns a zero-probability index,
-    whatever the rounding.
-    """
-    c = torch.cumsum(p, -1)
-    c = c / torch.where(c[..., -1:] > 0, c[..., -1:], torch.ones_like(c[..., -1:]))
-    later = torch.flip(torch.cumsum(torch.flip((p > 0).to(torch.int32), [-1]), -1), [-1]) - (p > 0).to(torch.int32)
-    return torch.where(later == 0, torch.full_like(c, math.inf), c)
-
-
-def _invert(cdf: Tensor, u: Tensor) -> Tensor:
-    """Index k ~ the row whose cumulative is ``cdf`` (..., K), from uniforms u (...)."""
-    return (cdf <= u[..., None]).sum(-1)
+# The RBPF computes the stay prediction of every XH in one GEMM (then picks each particle's) up to
+# this many XH states; above it, it groups the particles by XH.
+_GEMM_MAX_HIGH = 6
 
 
 class ParticleTables:
@@ -84,27 +72,35 @@ class ParticleTables:
         emission: the node Gaussians.
 
     Attributes:
-        succ: (H, L, K) long, the allowed successors of each (h, l), padded.
-        succ_cdf: (H, L, K) their cumulative A_h[l, ·] (see :func:`_cdf`).
-        stay: (H, L, L) (1 − e[h, l]) A_h[l, l'], the RBPF's stay prediction.
+        end_flat: (H·L,) e at flat index z = h·L + l.
+        succ: (H·L·K,) long, the allowed successors l' of each z, padded, K per z.
+        succ_table, high_step_table, low_init_table, high_init_table: :class:`GuideTable` of
+            A_h[l, succ], B[h, ·], π_h and P(XH_1).
+        stay_end: (L, H·(L + 1)): for each h the block [(1 − e[h, l]) A_h[l, l'] | e[h, l]], the
+            RBPF's stay prediction and end probability in one product.
     """
 
     def __init__(self, high_init: Tensor, high_step: Tensor, low_init: Tensor, low_trans: Tensor,
                  end_low: Tensor, emission: GaussianEmission):
-        self.H, self.L = low_init.shape
+        H, L = low_init.shape
+        self.H, self.L = H, L
         self.high_init, self.high_step, self.low_init, self.end_low = high_init, high_step, low_init, end_low
         self.emission = emission
-        self.high_init_cdf = _cdf(high_init)
-        self.high_step_cdf = _cdf(high_step)
-        self.low_init_cdf = _cdf(low_init)
+        self.end_flat = end_low.reshape(-1).contiguous()
         K = max(int((low_trans > 0).sum(-1).max()), 1)
         probs, succ = torch.sort(low_trans, -1, descending=True)
-        self.succ = succ[..., :K].contiguous()
-        self.succ_cdf = _cdf(probs[..., :K]).contiguous()
-        self.stay = ((1 - end_low)[:, :, None] * low_trans).contiguous()
+        self.K = K
+        self.succ = succ[..., :K].reshape(-1).contiguous()
+        self.succ_table = GuideTable(probs[..., :K].reshape(H * L, K))
+        self.high_step_table = GuideTable(high_step)
+        self.low_init_table = GuideTable(low_init)
+        self.high_init_table = GuideTable(high_init[None])
+        self.stay = (1 - end_low)[:, :, None] * low_trans  # (H, L, L)
+        blocks = torch.cat([self.stay, end_low[:, :, None]], -1)  # (H, L, L + 1)
+        self.stay_end = blocks.permute(1, 0, 2).reshape(L, H * (L + 1)).contiguous()
 
     @classmethod
-    def from_model(cls, model) -> "ParticleTables":
+    def from_model(cls, model) -> ParticleTables:
         """Compile a trained :class:`~ghdbn_torch.models.ghdbn.GHDBN`."""
         model._require_trained()
         return cls(model.high_init, model.high_step, model.low_init, model.low_trans, model.end_low,
@@ -116,7 +112,7 @@ class ParticleFilterResult(NamedTuple):
 
     Attributes:
         filtered_high_probs: (B, T, H) estimates of P(XH_t | y_1:t); zero past a stream's length.
-        log_likelihood: (B,) estimates of log p(y_1:T) (unbiased in p for SMC and RBPF alike).
+        log_likelihood: (B,) estimates of log p(y_1:T) (their exponentials are unbiased).
     """
 
     filtered_high_probs: Tensor
@@ -134,16 +130,14 @@ class ParticleFilterStream:
         rao_blackwellised: RBPF (sample XH, integrate XL and EL exactly) instead of plain SMC.
         resampling: a scheme of :data:`.resampling.RESAMPLERS` (``"systematic"``, ``"stratified"``,
             ``"multinomial"``).
-        ess_threshold: resample a stream when its ESS < ``ess_threshold · N`` (1 → every frame,
-            0 → never).
+        ess_threshold: resample a stream when its ESS < ``ess_threshold · N`` (1 → whenever the
+            weights are not all equal, 0 → never).
         on_degenerate: ``"recover"`` or ``"raise"``; see the module docstring.
 
     Attributes:
         t: frames seen.
-        high: (B, N) long, XH of each particle.
-        low: (B, N) long, XL of each particle (SMC), or None.
-        low_probs: (B, N, L) α, the exact XL filter of each particle (RBPF), or None.
         log_weights: (B, N) normalised log-weights (logsumexp 0 per stream).
+        low_probs: (B, N, L) α, the exact XL filter of each particle (RBPF), else None.
         num_resamples: (B,) long, how often each stream resampled.
         recoveries: (B,) long, frames at which a stream's weights were degenerate and recovered.
     """
@@ -156,7 +150,8 @@ class ParticleFilterStream:
         if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int)
                                        or batch_size < 1):
             raise ValueError(f"batch_size must be None or a positive int, got {batch_size!r}")
-        if not (isinstance(ess_threshold, (int, float)) and 0.0 <= float(ess_threshold) <= 1.0):
+        if isinstance(ess_threshold, bool) or not (isinstance(ess_threshold, (int, float))
+                                                   and 0.0 <= float(ess_threshold) <= 1.0):
             raise ValueError(f"ess_threshold must be a number in [0, 1], got {ess_threshold!r}")
         if on_degenerate not in DEGENERATE_ACTIONS:
             raise ValueError(f"on_degenerate must be one of {DEGENERATE_ACTIONS}, got {on_degenerate!r}")
@@ -173,18 +168,29 @@ class ParticleFilterStream:
         B, N = (1 if batch_size is None else batch_size), num_particles
         self.B = B
         self.t = 0
-        self.high = torch.zeros(B, N, dtype=torch.long, device=like.device)
-        self.low: Tensor | None = None
+        dev = like.device
+        self._rows = torch.arange(B, device=dev)[:, None]  # (B, 1) stream index
+        self._z = torch.zeros(B, N, dtype=torch.long, device=dev)  # SMC: flat state; RBPF: XH
         self.low_probs: Tensor | None = None
         self.log_weights = like.new_full((B, N), -math.log(N))
         self._loglik = like.new_zeros(B)
-        self.num_resamples = torch.zeros(B, dtype=torch.long, device=like.device)
-        self.recoveries = torch.zeros(B, dtype=torch.long, device=like.device)
+        self.num_resamples = torch.zeros(B, dtype=torch.long, device=dev)
+        self.recoveries = torch.zeros(B, dtype=torch.long, device=dev)
 
     @property
     def log_likelihood(self) -> Tensor:
         """Estimate of log p(y_1:t), shape () or (B,)."""
         return self._loglik[0] if self.batch_size is None else self._loglik
+
+    @property
+    def high(self) -> Tensor:
+        """(B, N) long: the XH of each particle."""
+        return self._z if self.rao_blackwellised else self._z // self.tables.L
+
+    @property
+    def low(self) -> Tensor | None:
+        """(B, N) long: the XL of each particle (SMC), None for the RBPF (see ``low_probs``)."""
+        return None if self.rao_blackwellised else self._z % self.tables.L
 
     # ------------------------------------------------------------------ public steps
     @torch.no_grad()
@@ -204,45 +210,29 @@ class ParticleFilterStream:
         Args:
             logb: (B, L) per-node log-densities of the frame of each stream.
             live: (B,) bool or None; streams marked False keep their state, add nothing to the
-                log-likelihood and get a zero row.
+                log-likelihood and get a zero row (their random draws are still consumed, so a
+                stream's result never depends on the others).
         """
-        if self.t == 0:
-            state, post, logc = self._first(logb)
+        if self.rao_blackwellised:
+            state, post, logc = self._rb_first(logb) if self.t == 0 else self._rb_next(logb)
         else:
-            state, post, logc = self._next(logb)
+            state, post, logc = self._smc_step(logb)
         if live is not None and not bool(live.all()):
-            old = self._state()
-            state = tuple(torch.where(live.view((-1,) + (1,) * (s.dim() - 1)), s, o) for s, o in zip(state, old))
+            old = (self._z, self.low_probs, self.log_weights)
+            state = tuple(None if s is None else torch.where(live.view((-1,) + (1,) * (s.dim() - 1)), s, o)
+                          for s, o in zip(state, old))
             logc = torch.where(live, logc, torch.zeros_like(logc))
             post = post * live[:, None]
-        self._set_state(state)
+        self._z, self.low_probs, self.log_weights = state
         self._loglik = self._loglik + logc
         self.t += 1
         return post
 
-    # ------------------------------------------------------------------ state plumbing
-    def _state(self) -> tuple[Tensor, ...]:
-        third = self.low_probs if self.rao_blackwellised else self.low
-        return self.high, third, self.log_weights
-
-    def _set_state(self, state: tuple[Tensor, ...]) -> None:
-        h, third, lw = state
-        self.high, self.log_weights = h, lw
-        if self.rao_blackwellised:
-            self.low_probs = third
-        else:
-            self.low = third
-
+    # ------------------------------------------------------------------ shared pieces
     def _uniforms(self, k: int) -> Tensor:
         like = self.tables.low_init
         return torch.rand((k, self.B, self.num_particles), generator=self.generator, dtype=like.dtype,
                           device=like.device)
-
-    def _normalise(self, logw: Tensor, logb: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Log-normaliser (B,) and normalised log-weights of ``logw`` (B, N); flags degenerate streams."""
-        lse = torch.logsumexp(logw, -1)
-        bad = ~torch.isfinite(lse)
-        return lse, logw - torch.where(bad, torch.zeros_like(lse), lse)[:, None], bad
 
     def _degenerate(self, bad: Tensor, logb: Tensor) -> Tensor:
         """Apply the degenerate-weights policy to streams ``bad`` (B,); returns their log-increment."""
@@ -261,23 +251,18 @@ class ParticleFilterStream:
         return node_lse - math.log(self.tables.L)
 
     def _maybe_resample(self, logw: Tensor, tensors: list[Tensor]) -> tuple[Tensor, list[Tensor]]:
-        """Resample streams whose ESS < threshold · N: gathers every (B, N, ...) tensor in ``tensors``."""
-        N = self.num_particles
+        """Resample streams whose ESS < threshold · N; gathers every (B, N, ...) tensor of ``tensors``."""
+        B, N = self.B, self.num_particles
         w = torch.exp(logw)
-        ess = 1.0 / (w * w).sum(-1)
-        need = ess < self.ess_threshold * N
+        need = (w * w).sum(-1) * (self.ess_threshold * N) > 1.0  # ESS = 1 / Σ w² < threshold · N
+        # drawn every frame for every stream, so that no stream's randomness depends on the others
+        anc = self._resample(w, self.generator)
         if not bool(need.any()):
             return logw, tensors
-        idx = need.nonzero().flatten()
-        anc = self._resample(w[idx], self.generator)  # (b, N)
-        out = []
-        for x in tensors:
-            x = x.clone()
-            a = anc.view(anc.shape + (1,) * (x.dim() - 2)).expand((-1, -1) + x.shape[2:])
-            x[idx] = torch.gather(x[idx], 1, a)
-            out.append(x)
-        logw = logw.clone()
-        logw[idx] = -math.log(N)
+        anc = torch.where(need[:, None], anc, torch.arange(N, device=anc.device))
+        flat = (self._rows * N + anc).reshape(-1)
+        out = [torch.index_select(x.reshape((B * N,) + x.shape[2:]), 0, flat).view(x.shape) for x in tensors]
+        logw = torch.where(need[:, None], torch.full_like(logw, -math.log(N)), logw)
         self.num_resamples = self.num_resamples + need.to(torch.long)
         return logw, out
 
@@ -285,58 +270,60 @@ class ParticleFilterStream:
         """Σ_n w_n δ(h_n): (B, N) long, (B, N) -> (B, H)."""
         return w.new_zeros(self.B, self.tables.H).scatter_add_(1, h, w)
 
+    @staticmethod
+    def _shift(logb: Tensor) -> Tensor:
+        """m = max_l logb (B, 1), 0 where a frame is impossible under every node."""
+        m = logb.max(-1, keepdim=True).values
+        return torch.where(torch.isfinite(m), m, torch.zeros_like(m))
+
     # ------------------------------------------------------------------ SMC
-    def _first(self, logb: Tensor):
-        if self.rao_blackwellised:
-            return self._rb_first(logb)
-        tb = self.tables
-        u = self._uniforms(2)
-        h = _invert(tb.high_init_cdf.expand(self.B, self.num_particles, -1), u[0])
-        low = _invert(tb.low_init_cdf[h], u[1])
-        return self._smc_weigh(h, low, self.log_weights, logb)
-
-    def _next(self, logb: Tensor):
-        if self.rao_blackwellised:
-            return self._rb_next(logb)
-        tb = self.tables
-        h, low = self.high, self.low
-        u = self._uniforms(3)
-        end = u[0] < tb.end_low[h, low]
-        k = _invert(tb.succ_cdf[h, low], u[1])
-        new_low = torch.gather(tb.succ[h, low], -1, k[..., None])[..., 0]
-        new_h = h
-        if bool(end.any()):
-            sel = end.nonzero(as_tuple=True)
-            hs = _invert(tb.high_step_cdf[h[sel]], u[1][sel])
-            new_h = h.clone()
-            new_h[sel] = hs
-            new_low[sel] = _invert(tb.low_init_cdf[hs], u[2][sel])
-        return self._smc_weigh(new_h, new_low, self.log_weights, logb)
-
-    def _smc_weigh(self, h: Tensor, low: Tensor, logw: Tensor, logb: Tensor):
-        """Weight propagated particles by N(y_t | μ_l), estimate, then resample if the ESS is low."""
-        logw = logw + torch.gather(logb, 1, low)
-        lse, logw, bad = self._normalise(logw, logb)
+    def _smc_step(self, logb: Tensor):
+        """Propagate by (1) (bootstrap proposal), weight by N(y_t | μ_l), estimate, maybe resample."""
+        tb, L = self.tables, self.tables.L
+        if self.t == 0:
+            u = self._uniforms(2)
+            h = tb.high_init_table.sample(torch.zeros_like(self._z), u[0])
+            z = h * L + tb.low_init_table.sample(h, u[1])
+        else:
+            z = self._z
+            u = self._uniforms(3)
+            end = u[0] < take(tb.end_flat, z)
+            h = z // L
+            l_stay = take(tb.succ, z * tb.K + tb.succ_table.sample(z, u[1]))
+            h_sw = tb.high_step_table.sample(h, u[1])
+            l_sw = tb.low_init_table.sample(h_sw, u[2])
+            h = torch.where(end, h_sw, h)
+            z = h * L + torch.where(end, l_sw, l_stay)
+        inc = take(logb, self._rows * L + z % L)  # log N(y_t | μ_{l_n}), (B, N)
+        m = self._shift(inc)
+        logw = self.log_weights + (inc - m)  # shifted by the best particle: exact at any |log N|
+        lse = torch.logsumexp(logw, -1)
+        bad = ~torch.isfinite(lse)
+        logw = logw - torch.where(bad, torch.zeros_like(lse), lse)[:, None]
+        lse = lse + m[:, 0]
         if bool(bad.any()):
-            lse = lse.clone()
+            lse = torch.where(bad, torch.zeros_like(lse), lse)
             lse[bad] = self._degenerate(bad, logb)
-            idx = bad.nonzero().flatten()
-            u = self._uniforms(1)[0][idx]
-            low = low.clone()
-            low[idx] = _invert(_cdf(torch.softmax(logb[idx], -1))[:, None, :], u)
-            logw = logw.clone()
-            logw[idx] = -math.log(self.num_particles)
-        post = self._high_post(h, torch.exp(logw))
-        logw, (h, low) = self._maybe_resample(logw, [h, low])
-        return (h, low, logw), post, lse
+            redraw = invert(cumulative(torch.softmax(logb, -1))[:, None, :], self._uniforms(1)[0])
+            z = torch.where(bad[:, None], h * L + redraw, z)
+            logw = torch.where(bad[:, None], torch.full_like(logw, -math.log(self.num_particles)), logw)
+        post = self._high_post(z // L, torch.exp(logw))
+        logw, (z,) = self._maybe_resample(logw, [z])
+        return (z, None, logw), post, lse
 
     # ------------------------------------------------------------------ RBPF
     def _scaled(self, logb: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """b = exp(logb − m) (B, L), m (B,), and c[h] = Σ_l π_h[l] b(l) (B, H)."""
-        m = logb.max(-1).values
-        m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
-        b = torch.exp(logb - m[:, None])
-        return b, m, b @ self.tables.low_init.transpose(0, 1)
+        m = self._shift(logb)
+        b = torch.exp(logb - m)
+        return b, m[:, 0], b @ self.tables.low_init.transpose(0, 1)
+
+    def _restart(self, b: Tensor, c: Tensor, h: Tensor) -> Tensor:
+        """α = π_h b / c[h] for each particle: b (B, L), c (B, H), h (B, N) -> (B, N, L)."""
+        tb = self.tables
+        start = tb.low_init[None] * b[:, None, :] / c.clamp_min(torch.finfo(c.dtype).tiny)[..., None]
+        rows = (self._rows * tb.H + h).reshape(-1)
+        return torch.index_select(start.reshape(-1, tb.L), 0, rows).view(self.B, self.num_particles, tb.L)
 
     def _rb_first(self, logb: Tensor):
         tb = self.tables
@@ -346,75 +333,73 @@ class ParticleFilterStream:
         logc = torch.log(Z) + m
         bad = ~(Z > 0)
         if bool(bad.any()):  # recovery: α ∝ b over every node, h from the prior
-            logc = logc.clone()
+            logc = torch.where(bad, torch.zeros_like(logc), logc)
             logc[bad] = self._degenerate(bad, logb)
             b = torch.where(bad[:, None], torch.softmax(logb, -1), b)
             opt = torch.where(bad[:, None], tb.high_init[None].expand_as(opt), opt)
         post = opt / opt.sum(-1, keepdim=True)
-        h = _invert(_cdf(opt)[:, None, :], self._uniforms(1)[0])  # (B, N)
-        alpha = b[:, None, :].expand(-1, self.num_particles, -1)
-        if not bad.any():
-            alpha = tb.low_init[h] * alpha
-        else:
-            alpha = torch.where(bad[:, None, None], alpha, tb.low_init[h] * alpha)
-        alpha = alpha / alpha.sum(-1, keepdim=True).clamp_min(torch.finfo(alpha.dtype).tiny)
-        logw = self.log_weights.new_full((self.B, self.num_particles), -math.log(self.num_particles))
+        h = invert(cumulative(opt)[:, None, :], self._uniforms(1)[0])  # (B, N)
+        alpha = self._restart(b, c, h)
+        if bool(bad.any()):
+            alpha = torch.where(bad[:, None, None], b[:, None, :].expand_as(alpha), alpha)
+        logw = torch.full_like(self.log_weights, -math.log(self.num_particles))
         return (h, alpha, logw), post, logc
 
-    def _stay_prediction(self, h: Tensor, alpha: Tensor) -> Tensor:
-        """Σ_l α_n(l) (1 − e[h_n, l]) A_{h_n}[l, ·] for every particle: (B, N), (B, N, L) -> (B, N, L)."""
+    def _stay_and_end(self, h: Tensor, alpha: Tensor) -> Tensor:
+        """[Σ_l α_n(l)(1 − e[h_n, l]) A_{h_n}[l, ·] | p_n] for every particle: -> (B, N, L + 1)."""
         tb = self.tables
-        if tb.H == 1:
-            return alpha @ tb.stay[0]
-        flat_h, flat_a = h.reshape(-1), alpha.reshape(-1, tb.L)
-        out = torch.empty_like(flat_a)
-        order = torch.argsort(flat_h)
-        counts = torch.bincount(flat_h, minlength=tb.H).tolist()
-        start = 0
-        for hh, n in enumerate(counts):
-            if n:
-                rows = order[start:start + n]
-                out[rows] = flat_a[rows] @ tb.stay[hh]
-                start += n
-        return out.view_as(alpha)
+        H, L = tb.H, tb.L
+        flat_a = alpha.reshape(-1, L)
+        if H <= _GEMM_MAX_HIGH:
+            out = (flat_a @ tb.stay_end).view(-1, H, L + 1)
+            pick = (torch.arange(out.shape[0], device=h.device) * H + h.reshape(-1))
+            return torch.index_select(out.view(-1, L + 1), 0, pick).view(self.B, self.num_particles, L + 1)
+        flat_h = h.reshape(-1)
+        res = flat_a.new_empty(flat_a.shape[0], L + 1)
+        blocks = tb.stay_end.view(L, H, L + 1)
+        for hh in range(H):
+            rows = (flat_h == hh).nonzero().flatten()
+            if rows.numel():
+                res.index_copy_(0, rows, torch.index_select(flat_a, 0, rows) @ blocks[:, hh])
+        return res.view(self.B, self.num_particles, L + 1)
 
     def _rb_next(self, logb: Tensor):
         tb = self.tables
-        h, alpha, logw = self.high, self.low_probs, self.log_weights
+        h, alpha, logw = self._z, self.low_probs, self.log_weights
         b, m, c = self._scaled(logb)
-        p_end = (alpha * tb.end_low[h]).sum(-1)  # (B, N)
-        stay = self._stay_prediction(h, alpha) * b[:, None, :]  # (B, N, L), unnormalised
+        se = self._stay_and_end(h, alpha)
+        stay = se[..., :tb.L] * b[:, None, :]  # (B, N, L), unnormalised
+        p_end = se[..., tb.L]
         w_stay = stay.sum(-1)  # (B, N)
-        w_switch = p_end[..., None] * tb.high_step[h] * c[:, None, :]  # (B, N, H)
+        w_switch = p_end[..., None] * torch.index_select(tb.high_step, 0, h.reshape(-1)).view(
+            self.B, self.num_particles, tb.H) * c[:, None, :]  # (B, N, H)
         Z = w_stay + w_switch.sum(-1)
-        lse, new_logw, bad = self._normalise(logw + torch.log(Z), logb)
+        new_logw = logw + torch.log(Z)
+        lse = torch.logsumexp(new_logw, -1)
+        bad = ~torch.isfinite(lse)
+        new_logw = new_logw - torch.where(bad, torch.zeros_like(lse), lse)[:, None]
         logc = lse + m
-        if bool(bad.any()):
-            logc = logc.clone()
+        if bool(bad.any()):  # recovery: α ∝ b over every node, h kept
+            logc = torch.where(bad, torch.zeros_like(logc), logc)
             logc[bad] = self._degenerate(bad, logb)
-            sm = torch.softmax(logb, -1)
-            stay = torch.where(bad[:, None, None], sm[:, None, :].expand_as(stay), stay)
+            sm = torch.softmax(logb, -1)[:, None, :].expand_as(stay)
+            stay = torch.where(bad[:, None, None], sm, stay)
             w_stay = torch.where(bad[:, None], torch.ones_like(w_stay), w_stay)
             w_switch = torch.where(bad[:, None, None], torch.zeros_like(w_switch), w_switch)
             Z = torch.where(bad[:, None], torch.ones_like(Z), Z)
             new_logw = torch.where(bad[:, None], torch.full_like(new_logw, -math.log(self.num_particles)),
                                    new_logw)
         # P(XH_t | y_1:t), the option integrated out: Σ_n w'_n (w^0_n δ(h_n) + w^{·}_n) / Z_n, w' ∝ w Z
-        w_new = torch.exp(new_logw)
-        r = w_new / torch.where(Z > 0, Z, torch.ones_like(Z))
+        r = torch.exp(new_logw) / torch.where(Z > 0, Z, torch.ones_like(Z))
         post = self._high_post(h, r * w_stay) + (r[..., None] * w_switch).sum(1)
         post = post / post.sum(-1, keepdim=True)
-        # sample the option ∝ (w^0, w^{h'}) (locally optimal proposal), then update α
-        options = torch.cat([w_stay[..., None], w_switch], -1)  # (B, N, 1 + H)
-        k = _invert(_cdf(options), self._uniforms(1)[0])
+        # the option ∝ (w^0, w^{h'}) (locally optimal proposal), then α
+        k = invert(cumulative(torch.cat([w_stay[..., None], w_switch], -1)), self._uniforms(1)[0])
         switched = k > 0
         new_h = torch.where(switched, k - 1, h)
         alpha = stay / w_stay.clamp_min(torch.finfo(stay.dtype).tiny)[..., None]
         if bool(switched.any()):
-            sel = switched.nonzero(as_tuple=True)
-            hs = new_h[sel]
-            a = tb.low_init[hs] * b[sel[0]]
-            alpha[sel] = a / a.sum(-1, keepdim=True).clamp_min(torch.finfo(a.dtype).tiny)
+            alpha = torch.where(switched[..., None], self._restart(b, c, new_h), alpha)
         new_logw, (new_h, alpha) = self._maybe_resample(new_logw, [new_h, alpha])
         return (new_h, alpha, new_logw), post, logc
 

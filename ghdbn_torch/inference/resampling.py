@@ -14,13 +14,21 @@ Randomness enters only through the explicit ``torch.Generator``.
 """
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from torch import Tensor
 
-__all__ = ["RESAMPLERS", "register_resampler", "get_resampler", "resample", "effective_sample_size",
-           "systematic", "stratified", "multinomial"]
+__all__ = [
+    "RESAMPLERS",
+    "effective_sample_size",
+    "get_resampler",
+    "multinomial",
+    "register_resampler",
+    "resample",
+    "stratified",
+    "systematic",
+]
 
 Resampler = Callable[[Tensor, torch.Generator | None], Tensor]
 RESAMPLERS: dict[str, Resampler] = {}

@@ -1,0 +1,73 @@
+"""Inverse-CDF sampling of categorical rows for the particle filters, driven by given uniforms.
+
+Notation: R = rows (distributions), C = categories, n = draws.
+
+:func:`cumulative` makes the cumulative rows safe to invert whatever the rounding;
+:class:`GuideTable` compiles R fixed rows once (a CPT) so that a draw costs O(1) gathers on
+average (the guide-table method of Chen & Asau 1974), never an O(C) scan per particle.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+__all__ = ["GuideTable", "cumulative", "invert", "take"]
+
+
+def take(t: Tensor, idx: Tensor) -> Tensor:
+    """``t.reshape(-1)[idx]`` by ``index_select`` (much faster than advanced indexing on CPU)."""
+    return torch.index_select(t.reshape(-1), 0, idx.reshape(-1)).view(idx.shape)
+
+
+def cumulative(p: Tensor) -> Tensor:
+    """Normalised cumulative rows of p (..., C), +inf from the last non-zero entry on.
+
+    Inverting with :func:`invert` for u ∈ [0, 1) then never returns a zero-probability index, and
+    the last possible index takes whatever rounding leaves above the second-last cumulative.
+    """
+    c = torch.cumsum(p, -1)
+    tot = c[..., -1:]
+    c = c / torch.where(tot > 0, tot, torch.ones_like(tot))
+    nz = (p > 0).to(torch.int32)
+    later = torch.flip(torch.cumsum(torch.flip(nz, [-1]), -1), [-1]) - nz  # non-zeros after each entry
+    return torch.where(later == 0, torch.full_like(c, math.inf), c)
+
+
+def invert(cdf: Tensor, u: Tensor) -> Tensor:
+    """k = #{j : cdf_j ≤ u}, a draw from the row with cumulative ``cdf`` (..., C), for u (...) ∈ [0, 1)."""
+    return (cdf <= u[..., None]).sum(-1)
+
+
+class GuideTable:
+    """R categorical rows (R, C) compiled for fast inverse-CDF draws.
+
+    With M guide cells per row, ``guide[r, j] = #{k : F_r(k) ≤ j / M}`` is where the search for
+    u ∈ [j/M, (j+1)/M) starts; it then moves right while F_r(k) ≤ u, one vectorised gather per step
+    (on average under 1 + C / M steps).
+
+    Args:
+        probs: (R, C) rows of non-negative weights (normalised here).
+    """
+
+    def __init__(self, probs: Tensor):
+        R, C = probs.shape
+        self.C = C
+        self.M = 1 << max(4, math.ceil(math.log2(4 * C)))
+        cdf = cumulative(probs).contiguous()
+        grid = torch.arange(self.M, dtype=cdf.dtype, device=cdf.device) / self.M
+        self.guide = torch.searchsorted(cdf, grid.expand(R, self.M).contiguous(), right=True).reshape(-1)
+        self.cdf = cdf.reshape(-1)
+
+    def sample(self, rows: Tensor, u: Tensor) -> Tensor:
+        """Category k (long, shape of ``rows``) of row ``rows`` for uniforms ``u`` ∈ [0, 1)."""
+        cell = (u * self.M).to(torch.long).clamp_(max=self.M - 1)
+        k = take(self.guide, rows * self.M + cell)
+        base = rows * self.C
+        for _ in range(self.C):
+            more = take(self.cdf, base + k) <= u
+            if not bool(more.any()):
+                break
+            k = k + more
+        return k
