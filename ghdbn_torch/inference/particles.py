@@ -274,7 +274,7 @@ class ParticleFilterStream:
     def _shift(logb: Tensor) -> Tensor:
         """m = max_l logb (B, 1), 0 where a frame is impossible under every node."""
         m = logb.max(-1, keepdim=True).values
-        return torch.where(torch.isfinite(m), m, torch.zeros_like(m))
+        return torch.where(m > -math.inf, m, torch.zeros_like(m))
 
     # ------------------------------------------------------------------ SMC
     def _smc_step(self, logb: Tensor):
@@ -298,7 +298,7 @@ class ParticleFilterStream:
         m = self._shift(inc)
         logw = self.log_weights + (inc - m)  # shifted by the best particle: exact at any |log N|
         lse = torch.logsumexp(logw, -1)
-        bad = ~torch.isfinite(lse)
+        bad = ~(lse > -math.inf)
         logw = logw - torch.where(bad, torch.zeros_like(lse), lse)[:, None]
         lse = lse + m[:, 0]
         if bool(bad.any()):
@@ -376,7 +376,7 @@ class ParticleFilterStream:
         Z = w_stay + w_switch.sum(-1)
         new_logw = logw + torch.log(Z)
         lse = torch.logsumexp(new_logw, -1)
-        bad = ~torch.isfinite(lse)
+        bad = ~(lse > -math.inf)
         new_logw = new_logw - torch.where(bad, torch.zeros_like(lse), lse)[:, None]
         logc = lse + m
         if bool(bad.any()):  # recovery: α ∝ b over every node, h kept

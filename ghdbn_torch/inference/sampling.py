@@ -44,8 +44,8 @@ class GuideTable:
     """R categorical rows (R, C) compiled for fast inverse-CDF draws.
 
     With M guide cells per row, ``guide[r, j] = #{k : F_r(k) ≤ j / M}`` is where the search for
-    u ∈ [j/M, (j+1)/M) starts; it then moves right while F_r(k) ≤ u, one vectorised gather per step
-    (on average under 1 + C / M steps).
+    u ∈ [j/M, (j+1)/M) starts; the answer lies at most S = max_{r, j} (guide[r, j+1] − guide[r, j])
+    places further, so a draw is one gather of S cumulatives and a count, without a data-dependent loop.
 
     Args:
         probs: (R, C) rows of non-negative weights (normalised here).
@@ -54,20 +54,21 @@ class GuideTable:
     def __init__(self, probs: Tensor):
         R, C = probs.shape
         self.C = C
-        self.M = 1 << max(4, math.ceil(math.log2(4 * C)))
+        self.M = 1 << max(4, math.ceil(math.log2(8 * C)))
         cdf = cumulative(probs).contiguous()
-        grid = torch.arange(self.M, dtype=cdf.dtype, device=cdf.device) / self.M
-        self.guide = torch.searchsorted(cdf, grid.expand(R, self.M).contiguous(), right=True).reshape(-1)
+        grid = torch.arange(self.M + 1, dtype=cdf.dtype, device=cdf.device) / self.M
+        guide = torch.searchsorted(cdf, grid.expand(R, self.M + 1).contiguous(), right=True)
+        guide = guide.clamp_(max=C - 1)
+        self.span = int((guide[:, 1:] - guide[:, :-1]).max()) if C > 1 else 0
+        self.guide = guide[:, :-1].reshape(-1).contiguous()
+        self.offsets = torch.arange(self.span, device=cdf.device)
         self.cdf = cdf.reshape(-1)
 
     def sample(self, rows: Tensor, u: Tensor) -> Tensor:
         """Category k (long, shape of ``rows``) of row ``rows`` for uniforms ``u`` ∈ [0, 1)."""
         cell = (u * self.M).to(torch.long).clamp_(max=self.M - 1)
         k = take(self.guide, rows * self.M + cell)
-        base = rows * self.C
-        for _ in range(self.C):
-            more = take(self.cdf, base + k) <= u
-            if not bool(more.any()):
-                break
-            k = k + more
-        return k
+        if self.span == 0:
+            return k
+        pos = (k[..., None] + self.offsets).clamp_(max=self.C - 1) + (rows * self.C)[..., None]
+        return k + (take(self.cdf, pos) <= u[..., None]).sum(-1)

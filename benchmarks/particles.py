@@ -1,0 +1,130 @@
+"""Frames per second of the batched SMC and RBPF, beside ``pyro.infer.SMCFilter`` on the same model.
+
+    python benchmarks/particles.py [--frames 40] [--pyro-frames 8] [--threads N] [--quick]
+
+The model is learned from generated demonstrations (three noisy 3-D trajectories, standardised).
+For N ∈ {256, 1024, 4096} and B ∈ {1, 64, 256} streams it times ``particle_filter`` (SMC and RBPF)
+over ``--frames`` frames and prints the frames/s of all streams together (B · T / seconds). In the
+same run and for each N it times a bootstrap ``pyro.infer.SMCFilter`` over the same flat chain and
+Gaussians (one stream — SMCFilter filters one sequence, so B streams take B filters and its
+frames/s does not grow with B) on a few frames, and prints the ratio. The goal: ≥ 10× SMCFilter at
+equal N, and ≥ 6,400 frames/s for 1,000 particles on 256 streams (25 fps each).
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import pyro
+import pyro.distributions as dist
+import torch
+from pyro.infer import SMCFilter
+
+from ghdbn_torch import GHDBN
+from ghdbn_torch.inference.particles import particle_filter
+
+
+def _demos(seed: int, reps: int, T: int, noise: float) -> list[torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    s = torch.linspace(0, 1, T)[:, None]
+    protos = [torch.cat([s, 1 - s, 0 * s], 1), torch.cat([torch.sin(3 * s), s ** 2, s], 1),
+              torch.cat([1 - s, torch.cos(4 * s), 1 - s ** 2], 1)]
+    return [2 * p + noise * torch.randn(T, 3, generator=g) for _ in range(reps) for p in protos]
+
+
+def learned_model() -> tuple[GHDBN, torch.Tensor]:
+    """A model learned from generated demonstrations and a long test stream (T, 3) of fresh draws."""
+    train = _demos(0, 3, 60, 0.05)
+    allx = torch.cat(train)
+    mu, sd = allx.mean(0), allx.std(0)
+    model = GHDBN(obs_dim=3)
+    for d in train:
+        model.learn((d - mu) / sd)
+    test = torch.cat([(d - mu) / sd for d in _demos(7, 4, 45, 0.15)])
+    return model, test
+
+
+class _FlatChain:
+    """Bootstrap SMCFilter model *and* guide over the flat state z = (XH, XL): z ~ P(z_t | z_{t-1})."""
+
+    def __init__(self, model: GHDBN, observe: bool):
+        flat = model.flatten()
+        self.init_probs, self.trans = flat.log_init.exp(), flat.log_trans.exp()
+        self.means, self.tril = flat.means, torch.linalg.cholesky(flat.covariances)
+        self.observe = observe
+
+    def _emit(self, z, y):
+        if self.observe:
+            pyro.sample(f"y_{self.t}", dist.MultivariateNormal(self.means[z], scale_tril=self.tril[z]), obs=y)
+
+    def init(self, state, y):
+        self.t = 0
+        z = pyro.sample("z_0", dist.Categorical(self.init_probs))
+        if self.observe:
+            state["z"] = z
+        self._emit(z, y)
+
+    def step(self, state, y):
+        self.t += 1
+        z = pyro.sample(f"z_{self.t}", dist.Categorical(self.trans[state["z"]]))
+        if self.observe:
+            state["z"] = z
+        self._emit(z, y)
+
+
+def smcfilter_fps(model: GHDBN, y: torch.Tensor, N: int) -> float:
+    """Frames/s of pyro.infer.SMCFilter (one stream, N particles) over the frames of ``y`` (T, D)."""
+    for warm in (True, False):
+        smc = SMCFilter(_FlatChain(model, True), _FlatChain(model, False), num_particles=N, max_plate_nesting=0)
+        pyro.set_rng_seed(0)
+        if warm:
+            smc.init(y[0])
+            smc.step(y[1])
+    t0 = time.perf_counter()
+    smc.init(y[0])
+    for t in range(1, y.shape[0]):
+        smc.step(y[t])
+    return y.shape[0] / (time.perf_counter() - t0)
+
+
+def ours_fps(model: GHDBN, x: torch.Tensor, N: int, rb: bool) -> float:
+    """Frames/s (all B streams together) of particle_filter on x (B, T, D), after a short warm-up."""
+    particle_filter(model, x[:, :2], rao_blackwellised=rb, num_particles=N, generator=torch.Generator().manual_seed(1))
+    t0 = time.perf_counter()
+    particle_filter(model, x, rao_blackwellised=rb, num_particles=N, generator=torch.Generator().manual_seed(0))
+    return x.shape[0] * x.shape[1] / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=40, help="frames per stream for our filters")
+    ap.add_argument("--pyro-frames", type=int, default=8, help="frames for SMCFilter")
+    ap.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    ap.add_argument("--quick", action="store_true", help="N ∈ {256, 1024}, B ∈ {1, 64} only")
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    model, test = learned_model()
+    Ns = (256, 1024) if args.quick else (256, 1024, 4096)
+    Bs = (1, 64) if args.quick else (1, 64, 256)
+    print(f"model: H={model.num_high_states} XH, L={model.num_low_states} XL; torch threads "
+          f"{torch.get_num_threads()}; {args.frames} frames per stream, SMCFilter {args.pyro_frames} frames")
+    print(f"{'N':>5} {'B':>4} {'method':>6} {'frames/s':>11} {'SMCFilter':>10} {'ratio':>8}")
+    for N in Ns:
+        pyro_fps = smcfilter_fps(model, test[:args.pyro_frames], N)
+        for B in Bs:
+            starts = torch.arange(B) % max(test.shape[0] - args.frames, 1)
+            x = torch.stack([test[s:s + args.frames] for s in starts.tolist()])
+            for rb, name in ((False, "smc"), (True, "rbpf")):
+                fps = ours_fps(model, x, N, rb)
+                print(f"{N:>5} {B:>4} {name:>6} {fps:>11,.0f} {pyro_fps:>10,.1f} {fps / pyro_fps:>7,.0f}x",
+                      flush=True)
+    x = torch.stack([test[s:s + args.frames] for s in (torch.arange(256) % (test.shape[0] - args.frames)).tolist()])
+    for rb, name in ((False, "smc"), (True, "rbpf")):
+        fps = ours_fps(model, x, 1000, rb)
+        verdict = "meets" if fps >= 6400 else "misses"
+        print(f"goal N=1000, B=256, {name}: {fps:,.0f} frames/s ({fps / 256:.1f} fps per stream) {verdict} 6,400")
+
+
+if __name__ == "__main__":
+    main()
