@@ -16,6 +16,8 @@ log-normalisers add up to log p(y_1:t).
 """
 from __future__ import annotations
 
+import warnings
+
 import torch
 from torch import Tensor
 
@@ -64,7 +66,9 @@ class FlatKernel:
             counts = torch.bincount(rows, minlength=H * L)
             crow = torch.zeros(H * L + 1, dtype=torch.long, device=stay.device)
             crow[1:] = torch.cumsum(counts, 0)
-            self.stay_csr = torch.sparse_csr_tensor(crow, cols, vals, size=(H * L, H * L))
+            with warnings.catch_warnings():  # CSR support is marked beta; the indices are built valid above
+                warnings.simplefilter("ignore", UserWarning)
+                self.stay_csr = torch.sparse_csr_tensor(crow, cols, vals, size=(H * L, H * L), check_invariants=False)
 
     def _emit(self, pred: Tensor, logb: Tensor) -> tuple[Tensor, Tensor]:
         """Multiply by the emission (B, L) and rescale; returns α (H, L, B) and log c (B,)."""

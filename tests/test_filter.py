@@ -1,0 +1,185 @@
+"""Exact filtering against independent references: brute-force enumeration and hmmlearn."""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from ghdbn_torch import GHDBN
+from ghdbn_torch.models import cpt
+from ghdbn_torch.synthetic import synthetic_action, synthetic_activity
+
+
+def randomise(model: GHDBN, seed: int) -> GHDBN:
+    """Random valid CPTs on the model's current structure (entries only where allowed)."""
+    g = torch.Generator().manual_seed(seed)
+    H, L = model.num_high_states, model.num_low_states
+    dt = model.low_init.dtype
+    r = lambda *s: torch.rand(*s, generator=g, dtype=dt) + 0.05  # noqa: E731
+    model.high_init = cpt.normalise(r(H))
+    model.high_trans = cpt.normalise(r(H, H))
+    model.end_high = r(H).clamp(max=0.95)
+    model.low_init = cpt.normalise(r(H, L))
+    model.low_trans = cpt.normalise(r(H, L, L) * model.allowed.to(dt))
+    model.end_low = r(H, L).clamp(max=0.9)
+    return model
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    """H = 2, L = 3, D = 2, float64, random CPTs."""
+    g = torch.Generator().manual_seed(5)
+    model = GHDBN(2, max_nodes=3, dtype=torch.float64, growth_threshold=-1e9)  # every demo a new XH
+    for k in (0, 1):
+        model.learn(synthetic_action(k, g, dim=2, length=30, dtype=torch.float64))
+    assert model.num_high_states == 2 and model.num_low_states == 3
+    return randomise(model, 0)
+
+
+def brute_force_filter(model: GHDBN, y: torch.Tensor):
+    """P(XH_t | y_1:t) and log p(y) by summing the DBN's factorisation over every (XH, XL, EL) path."""
+    H, L = model.num_high_states, model.num_low_states
+    T = y.shape[0]
+    mvn = torch.distributions.MultivariateNormal(model.means, covariance_matrix=model.covariances)
+    like = torch.exp(mvn.log_prob(y[:, None, :]))  # (T, L)
+    B = model.high_step
+    post = torch.zeros(T, H, dtype=y.dtype)
+    total = None
+    for t in range(1, T + 1):
+        acc = torch.zeros(H, dtype=y.dtype)
+        for path in itertools.product(range(H), range(L), range(2), repeat=t):
+            steps = [path[3 * i:3 * i + 3] for i in range(t)]
+            h, l, el = steps[0]
+            p = model.high_init[h] * model.low_init[h, l] * like[0, l]
+            for i in range(1, t):
+                h2, l2, el2 = steps[i]
+                e = model.end_low[h, l]
+                if el == 0:
+                    p = p * (1 - e) * (h2 == h) * model.low_trans[h, l, l2]
+                else:
+                    p = p * e * B[h, h2] * model.low_init[h2, l2]
+                p = p * like[i, l2]
+                h, l, el = h2, l2, el2
+            if el == 1:  # the prefix's last EL is summed out (its factors add to one): count one copy
+                continue
+            acc[h] += p
+        post[t - 1] = acc / acc.sum()
+        total = acc.sum()
+    return post, torch.log(total)
+
+
+def test_filter_equals_brute_force(tiny):
+    g = torch.Generator().manual_seed(1)
+    y = synthetic_action(0, g, dim=2, length=4, dtype=torch.float64)
+    post, ll = brute_force_filter(tiny, y)
+    assert torch.allclose(tiny.filter(y), post, atol=1e-10)
+    assert torch.allclose(tiny.log_likelihood(y), ll, rtol=1e-10)
+
+
+@pytest.mark.parametrize("mode", ["sparse", "dense"])
+def test_kernel_modes_agree(tiny, mode):
+    from ghdbn_torch.inference.exact import forward_filter
+
+    g = torch.Generator().manual_seed(2)
+    y = synthetic_activity([0, 1, 0], g, dim=2, length=20, dtype=torch.float64)[0][None]
+    post, ll = forward_filter(tiny.kernel(mode), tiny.emission(), y, None)
+    assert torch.allclose(post[0], tiny.filter(y[0]), atol=1e-10)
+    assert torch.allclose(ll[0], tiny.log_likelihood(y[0]), rtol=1e-10)
+
+
+def hmmlearn_score(flat, x: np.ndarray) -> float:
+    from hmmlearn.hmm import GaussianHMM
+
+    K = flat.log_init.shape[0]
+    hmm = GaussianHMM(n_components=K, covariance_type="full", init_params="", params="")
+    hmm.startprob_ = flat.log_init.exp().numpy()
+    hmm.transmat_ = flat.log_trans.exp().numpy()
+    hmm.means_ = flat.means.numpy()
+    hmm.covars_ = flat.covariances.numpy()
+    return float(hmm.score(x))
+
+
+def test_flatten_matches_hmmlearn_on_grown_model(learned3):
+    model, _, _, (mu, sd) = learned3
+    flat = model.flatten()
+    H, L = model.num_high_states, model.num_low_states
+    K = H * L
+    assert flat.log_trans.shape == (K, K)
+    assert torch.allclose(flat.log_trans.exp().sum(-1), torch.ones(K, dtype=torch.float64), atol=1e-12)
+    assert torch.equal(flat.high_of, torch.arange(K) // L)
+    g = torch.Generator().manual_seed(3)
+    for kinds in ([0, 1], [2, 0, 1]):
+        x = (synthetic_activity(kinds, g, dim=3, dtype=torch.float64)[0] - mu) / sd
+        ours = float(model.log_likelihood(x))
+        ref = hmmlearn_score(flat, x.numpy())
+        assert ours == pytest.approx(ref, rel=1e-6)
+
+
+def test_flatten_matches_hmmlearn_after_more_growth(learned3):
+    """A model grown further (new nodes, edges, a removal) still flattens exactly."""
+    model, demos, _, (mu, sd) = learned3
+    grown = GHDBN(3, dtype=torch.float64, itm_epsilon=0.2)
+    g = torch.Generator().manual_seed(9)
+    for k in (0, 1, 2, 0, 2):
+        grown.learn((synthetic_action(k, g, dim=3, noise=0.3, dtype=torch.float64) - mu) / sd)
+    x = (synthetic_activity([1, 2], g, dim=3, dtype=torch.float64)[0] - mu) / sd
+    assert float(grown.log_likelihood(x)) == pytest.approx(hmmlearn_score(grown.flatten(), x.numpy()), rel=1e-6)
+
+
+@pytest.mark.parametrize("batch_shape", [(1,), (5,)])
+def test_batch_lengths_and_streaming(learned3, batch_shape):
+    model, _, _, (mu, sd) = learned3
+    g = torch.Generator().manual_seed(4)
+    B = batch_shape[0]
+    seqs = [(synthetic_activity([i % 3, (i + 1) % 3], g, dim=3, dtype=torch.float64)[0] - mu) / sd for i in range(B)]
+    T = max(len(s) for s in seqs)
+    x = torch.zeros(B, T, 3, dtype=torch.float64)
+    for i, s in enumerate(seqs):
+        x[i, : len(s)] = s
+    lengths = torch.tensor([len(s) for s in seqs])
+    post = model.filter(x, lengths=lengths)
+    ll = model.log_likelihood(x, lengths=lengths)
+    for i, s in enumerate(seqs):
+        assert torch.allclose(post[i, : len(s)], model.filter(s), atol=1e-10)
+        assert bool((post[i, len(s):] == 0).all())
+        assert torch.allclose(ll[i], model.log_likelihood(s), rtol=1e-10)
+    # the streaming form gives the same posteriors frame by frame
+    f = model.stream()
+    s = seqs[0]
+    rows = torch.stack([f.step(s[t]) for t in range(len(s))])
+    assert torch.allclose(rows, model.filter(s), atol=1e-10)
+    assert torch.allclose(f.log_likelihood, model.log_likelihood(s), rtol=1e-10)
+
+
+def test_far_outlier_does_not_give_nan(learned3):
+    model = learned3[0]
+    x = torch.zeros(10, 3, dtype=torch.float64)
+    x[5] = 60.0  # every node's Gaussian underflows here
+    post = model.filter(x)
+    assert bool(torch.isfinite(post).all())
+    assert torch.allclose(post.sum(-1), torch.ones(10, dtype=torch.float64))
+    assert bool(torch.isfinite(model.log_likelihood(x)))
+
+
+def test_to_float32_and_state_dict(learned3):
+    model = learned3[0]
+    m32 = GHDBN(3)
+    m32.load_state_dict(model.state_dict())
+    assert m32.num_high_states == model.num_high_states
+    x = torch.randn(30, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    assert torch.allclose(m32.filter(x.float()).double(), model.filter(x), atol=1e-4)
+    assert m32.filter(x).dtype == torch.float32  # inputs follow the model's dtype
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_matches_cpu(learned3):
+    model = learned3[0]
+    gpu = GHDBN(3, dtype=torch.float64)
+    gpu.load_state_dict(model.state_dict())
+    gpu = gpu.to("cuda")
+    x = torch.randn(4, 40, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    p = gpu.filter(x.cuda())
+    assert p.device.type == "cuda"
+    assert torch.allclose(p.cpu(), model.filter(x), atol=1e-8)
