@@ -320,8 +320,16 @@ class GHDBN(nn.Module):
             says whether that state is new.
         """
         y = check_sequence(demo, self.obs_dim, self._like(), name="demo", allow_batch=False)
-        with torch.no_grad(), single_thread():
-            return self._learn(y)
+        if self.num_low_states == 0 and not bool((y != y[:1]).any()):
+            raise ValueError("the first demonstration must hold at least two distinct frames to seed the ITM, "
+                             f"got {y.shape[0]} identical frame(s)")
+        backup = {k: v.clone() for k, v in self.state_dict().items()}
+        try:
+            with torch.no_grad(), single_thread():
+                return self._learn(y)
+        except BaseException:  # leave the model exactly as it was
+            self.load_state_dict(backup)
+            raise
 
     def _learn(self, y: Tensor) -> LearnReport:
         T = y.shape[0]
@@ -413,10 +421,13 @@ class GHDBN(nn.Module):
                     keep, drop = (i, j) if float(per_frame[i]) >= float(per_frame[j]) else (j, i)
                     report.merged.append((keep, drop))
                     removed.append(drop)
-        for keep, drop in sorted(report.merged, key=lambda kd: -kd[1]):
-            self.merge_high(keep, drop)
-            assigned = keep if assigned == drop else assigned
-            assigned -= int(drop < assigned)
+        alive = list(range(per_frame.shape[0]))  # original index of each current state
+        for keep, drop in report.merged:
+            self.merge_high(alive.index(keep), alive.index(drop))
+            alive.remove(drop)
+            if assigned == drop:
+                assigned = keep
+        assigned = alive.index(assigned)
         return assigned
 
     @torch.no_grad()

@@ -1,0 +1,237 @@
+"""Online learning: EM(η) against a known generating chain, CPT growth events, XH growth and merging."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from conftest import standardised_demos
+from ghdbn_torch import GHDBN
+from ghdbn_torch.inference.online_em import EMSettings, LowParams, covariance_pass, em_pass
+from ghdbn_torch.models import cpt
+from ghdbn_torch.models.growth import chi2_quantile
+from ghdbn_torch.models.itm import ADD_EDGE, ADD_NODE, REMOVE_NODE, ItmEvent
+
+# ----------------------------------------------------------------------------- EM(η) on a known chain
+L_TRUE = 4
+PI = torch.tensor([0.7, 0.1, 0.1, 0.1], dtype=torch.float64)
+A = torch.tensor([[0.8, 0.2, 0.0, 0.0],
+                  [0.0, 0.7, 0.3, 0.0],
+                  [0.0, 0.0, 0.75, 0.25],
+                  [0.1, 0.0, 0.0, 0.9]], dtype=torch.float64)
+END = torch.tensor([0.01, 0.01, 0.02, 0.08], dtype=torch.float64)
+MEANS = torch.tensor([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0], [0.0, 3.0]], dtype=torch.float64)
+
+
+def sample_demo(g: torch.Generator):
+    """A complete sequence of the known chain: (T, 2) observations with unit-variance noise."""
+    states = [int(torch.multinomial(PI, 1, generator=g))]
+    while float(torch.rand((), generator=g, dtype=torch.float64)) >= END[states[-1]] or len(states) < 2:
+        states.append(int(torch.multinomial(A[states[-1]], 1, generator=g)))
+    s = torch.tensor(states)
+    return MEANS[s] + 0.7 * torch.randn(len(s), 2, generator=g, dtype=torch.float64)
+
+
+def log_emission(y):
+    mvn = torch.distributions.MultivariateNormal(MEANS, covariance_matrix=0.49 * torch.eye(2, dtype=torch.float64))
+    return mvn.log_prob(y[:, None, :])
+
+
+def fresh(m=1):
+    allowed = (A > 0) | torch.eye(4, dtype=torch.bool)
+    z = torch.zeros
+    return LowParams(torch.full((m, 4), 0.25, dtype=torch.float64),
+                     cpt.normalise(allowed.to(torch.float64)).expand(m, 4, 4).clone(),
+                     torch.full((m, 4), 0.05, dtype=torch.float64), z(m, dtype=torch.float64),
+                     z(m, 4, dtype=torch.float64), z(m, 4, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("schedule,voting", [("adaptive", False), ("fixed", False), ("adaptive", True)])
+def test_em_rows_stay_normalised(schedule, voting):
+    g = torch.Generator().manual_seed(0)
+    p = fresh()
+    s = EMSettings(eta=0.05, schedule=schedule, voting=voting)
+    for _ in range(20):
+        em_pass(p, log_emission(sample_demo(g)), s)
+        assert torch.allclose(p.trans.sum(-1), torch.ones(1, 4, dtype=torch.float64), atol=1e-10)
+        assert torch.allclose(p.init.sum(-1), torch.ones(1, dtype=torch.float64), atol=1e-10)
+        assert bool((p.trans >= 0).all()) and bool((p.end >= 0).all()) and bool((p.end <= 1).all())
+        assert bool((p.trans[0][A == 0] == 0).all()), "transitions off the allowed set stay impossible"
+
+
+def test_em_error_to_the_generating_chain_shrinks_with_data():
+    g = torch.Generator().manual_seed(1)
+    p = fresh()
+    s = EMSettings(eta=0.005, schedule="adaptive")
+    errors = {}
+    for n in range(1, 201):
+        em_pass(p, log_emission(sample_demo(g)), s)
+        if n in (5, 40, 200):
+            errors[n] = (float((p.trans[0] - A).abs().max()), float((p.init[0] - PI).abs().max()))
+    assert errors[40][0] < errors[5][0] and errors[200][0] < errors[40][0]
+    assert errors[200][0] < 0.05 and errors[200][1] < 0.1
+    assert errors[200][1] < errors[5][1]
+
+
+def test_prequential_score_is_the_online_predictive_likelihood():
+    """em_pass's score equals Σ_t log p(y_t | y_<t) computed by hand with the evolving parameters."""
+    g = torch.Generator().manual_seed(2)
+    y = sample_demo(g)[:12]
+    logb = log_emission(y)
+    p = fresh()
+    _, ll = em_pass(p, logb, EMSettings(schedule="fixed", eta=0.0))  # η = 0: parameters never move
+    q = fresh()
+    alpha = q.init[0] * logb[0].exp()
+    ref = torch.log(alpha.sum())
+    alpha = alpha / alpha.sum()
+    for t in range(1, len(y)):
+        pred = (alpha * (1 - q.end[0])) @ q.trans[0]
+        joint = pred * logb[t].exp()
+        ref = ref + torch.log(joint.sum())
+        alpha = joint / joint.sum()
+    ref = ref + torch.log((alpha * q.end[0]).sum())
+    assert float(ll[0]) == pytest.approx(float(ref), rel=1e-10)
+
+
+def test_covariance_pass_closed_form_equals_the_sequential_rule():
+    g = torch.Generator().manual_seed(3)
+    T, L, D = 25, 3, 2
+    y = torch.randn(T, D, generator=g, dtype=torch.float64)
+    w = torch.softmax(torch.randn(T, L, generator=g, dtype=torch.float64), -1)
+    means = torch.randn(L, D, generator=g, dtype=torch.float64)
+    for schedule in ("adaptive", "fixed"):
+        s = EMSettings(eta=0.1, schedule=schedule, min_variance=0.01)
+        cov = torch.eye(D, dtype=torch.float64).expand(L, D, D).clone()
+        cnt = torch.tensor([0.0, 2.0, 5.0], dtype=torch.float64)
+        ref_cov, ref_cnt = cov.clone(), cnt.clone()
+        for t in range(T):  # the rule as written, one frame at a time
+            ref_cnt += w[t]
+            r = torch.clamp(1 / (ref_cnt + 1), min=0.1) if schedule == "adaptive" else torch.full((L,), 0.1)
+            d = y[t] - means
+            target = d[:, :, None] * d[:, None, :] + 0.01 * torch.eye(D, dtype=torch.float64)
+            ref_cov += (r * w[t])[:, None, None] * (target - ref_cov)
+        covariance_pass(y, w, means, cov, cnt, s)
+        assert torch.allclose(cov, ref_cov, atol=1e-12) and torch.allclose(cnt, ref_cnt)
+        assert bool((torch.linalg.eigvalsh(cov) >= 0.01 - 1e-12).all())
+
+
+# ----------------------------------------------------------------------------- growth events
+def test_growth_events_keep_untouched_values():
+    g = torch.Generator().manual_seed(4)
+    H, L, D = 2, 5, 3
+    allowed = torch.rand(L, L, generator=g) > 0.4
+    allowed = allowed | allowed.T | torch.eye(L, dtype=torch.bool)
+    tables = {
+        "low_init": cpt.normalise(torch.rand(H, L, generator=g)),
+        "low_trans": cpt.normalise(torch.rand(H, L, L, generator=g) * allowed),
+        "end_low": torch.rand(H, L, generator=g) * 0.5,
+        "low_init_count": torch.ones(H),
+        "low_trans_count": torch.ones(H, L),
+        "end_low_count": torch.ones(H, L),
+        "covariances": torch.eye(D).expand(L, D, D).clone(),
+        "cov_count": torch.ones(L),
+    }
+    out = cpt.apply_event(tables, ItmEvent(ADD_NODE, L, -1), new_edge_prob=0.1, end_init=0.05, cov_init=torch.eye(D))
+    assert out["low_trans"].shape == (H, L + 1, L + 1)
+    assert torch.equal(out["low_trans"][:, :L, :L], tables["low_trans"]), "old rows untouched"
+    assert torch.equal(out["end_low"][:, :L], tables["end_low"])
+    out2 = cpt.apply_event(out, ItmEvent(ADD_EDGE, 1, L), new_edge_prob=0.1, end_init=0.05, cov_init=torch.eye(D))
+    rows = [i for i in range(L) if i != 1]
+    assert torch.equal(out2["low_trans"][:, rows, :L], tables["low_trans"][:, rows]), "rows not on the edge untouched"
+    assert torch.allclose(out2["low_trans"].sum(-1), torch.ones(H, L + 1))
+    out3 = cpt.apply_event(out2, ItmEvent(REMOVE_NODE, 3), new_edge_prob=0.1, end_init=0.05, cov_init=torch.eye(D))
+    assert out3["low_trans"].shape == (H, L, L) and out3["covariances"].shape == (L, D, D)
+    assert torch.allclose(out3["low_trans"].sum(-1), torch.ones(H, L))
+
+
+# ----------------------------------------------------------------------------- XH growth and merging
+@pytest.mark.parametrize("dim", [3, 6])
+def test_three_actions_give_three_states_and_repeats_none(dim):
+    demos, _ = standardised_demos(dim, reps=4, seed=1)
+    model = GHDBN(dim)
+    assigned = {}
+    for k, d in demos:
+        r = model.learn(d)
+        assigned.setdefault(k, set()).add(r.high_state)
+        assert torch.allclose(model.low_trans.sum(-1), torch.ones_like(model.low_trans.sum(-1)), atol=1e-5)
+    assert model.num_high_states == 3
+    assert all(len(v) == 1 for v in assigned.values()), f"each action keeps one state: {assigned}"
+    assert len(set.union(*assigned.values())) == 3, "the three actions got three different states"
+
+
+def test_report_says_what_grew(learned3):
+    _, _, reports, _ = learned3
+    assert reports[0].created and reports[0].nodes_added >= 2 and reports[0].edges_added >= 1
+    assert [r.created for r in reports].count(True) == 3
+    for r in reports[1:]:
+        assert len(r.scores) == r.num_high_states - int(r.created) or r.merged
+        assert r.frames > 0 and r.num_low_states >= 2
+    repeat = reports[3]  # the second demonstration of action 0
+    assert not repeat.created and repeat.log_likelihood_after >= repeat.log_likelihood_before
+
+
+def test_duplicate_states_merge():
+    demos, _ = standardised_demos(3, reps=3, seed=2)
+    model = GHDBN(3, growth_threshold=-1e9, merge_threshold=None)  # force a new XH for every demo
+    for _, d in demos[:6]:
+        model.learn(d)
+    assert model.num_high_states == 6
+    action_of = [k for k, _ in demos[:6]]  # which action each current state was made from
+    model.config["growth_threshold"] = 0.3  # the defaults again, merging on
+    model.config["merge_threshold"] = 0.1
+    merges = 0
+    for k, d in demos[6:]:
+        r = model.learn(d)
+        assert not r.created
+        for keep, drop in r.merged:  # indices as they were before this demonstration's merges
+            assert action_of[keep] == action_of[drop] == k, "only states of the demonstrated action merge"
+        drops = {drop for _, drop in r.merged}
+        action_of = [a for i, a in enumerate(action_of) if i not in drops]
+        merges += len(drops)
+    assert merges >= 1 and model.num_high_states == 6 - merges
+    assert torch.allclose(model.high_init.sum(), torch.tensor(1.0))
+
+
+def test_merge_high_keeps_a_valid_model(learned3):
+    model = GHDBN(3, dtype=torch.float64)
+    model.load_state_dict(learned3[0].state_dict())
+    model.merge_high(0, 2)
+    assert model.num_high_states == 2
+    for t in (model.high_init, model.low_init, model.low_trans, model.high_trans):
+        assert torch.allclose(t.sum(-1), torch.ones_like(t.sum(-1)))
+    with pytest.raises(ValueError, match="two different states"):
+        model.merge_high(1, 1)
+
+
+@pytest.mark.parametrize("criterion", ["lrt", "bic", "chi2"])
+def test_other_growth_criteria_run(criterion):
+    demos, _ = standardised_demos(3, reps=2, seed=3)
+    model = GHDBN(3, growth=criterion)
+    reports = [model.learn(d) for _, d in demos]
+    assert reports[0].created and 1 <= model.num_high_states <= len(demos)
+    assert all(r.statistic == r.statistic for r in reports)  # no NaN statistic
+
+
+def test_chi2_quantile_matches_scipy():
+    stats = pytest.importorskip("scipy.stats")
+    for q in (0.5, 0.95, 0.99):
+        for df in (1, 3, 10, 57.5, 400):
+            assert chi2_quantile(q, df) == pytest.approx(float(stats.chi2.ppf(q, df)), rel=1e-7)
+
+
+def test_learning_is_deterministic():
+    demos, _ = standardised_demos(3, reps=1, seed=4)
+    a, b = GHDBN(3), GHDBN(3)
+    for _, d in demos:
+        a.learn(d)
+        b.learn(d)
+    for (k, va), (_, vb) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(va, vb), k
+
+
+def test_fixed_covariance_and_voting_options():
+    demos, _ = standardised_demos(3, reps=1, seed=5)
+    m = GHDBN(3, covariance="fixed", voting=True, eta_schedule="fixed", eta=0.1)
+    for _, d in demos:
+        m.learn(d)
+    assert torch.allclose(m.covariances, m.config["init_variance"] * torch.eye(3).expand_as(m.covariances))
+    assert m.num_high_states >= 1
