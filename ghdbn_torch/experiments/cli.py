@@ -1,0 +1,84 @@
+"""``ghdbn experiment recognition`` and ``ghdbn demo``."""
+from __future__ import annotations
+
+import argparse
+import json
+
+from .recognition import DEFAULT_MODEL, PAPER_ORDER, RecognitionConfig
+
+__all__ = ["demo", "recognition", "register"]
+
+
+def _config(args) -> RecognitionConfig:
+    order = tuple(a.strip() for a in args.order.split(",") if a.strip())
+    model = dict(DEFAULT_MODEL)
+    if args.model:
+        try:
+            extra = json.loads(args.model)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"--model must be a JSON object of GHDBN settings, got {args.model!r}: {e}") from e
+        if not isinstance(extra, dict):
+            raise ValueError(f"--model must be a JSON object, got {args.model!r}")
+        model.update(extra)
+    if args.videos < 8:
+        raise ValueError(f"--videos must be at least 8, got {args.videos}")
+    return RecognitionConfig(seed=args.seed, order=order, num_videos=args.videos, smooth=args.smooth,
+                             epochs=args.epochs, model=model)
+
+
+def recognition(args: argparse.Namespace) -> int:
+    """Learn dislocate, approach and hit from tracked videos without labels, recognise every frame of
+    the composite videos online, and compare with the paper's Table I and a supervised baseline."""
+    from .runner import run_experiment
+
+    run_experiment(_config(args), args.out, baseline=not args.no_baseline, studies=not args.no_studies,
+                   figures=not args.no_figures, progress=not args.quiet)
+    return 0
+
+
+def demo(args: argparse.Namespace) -> int:
+    """Quick recognition demo: 24 generated videos, tracked, learned without labels, recognised
+    online; prints the confusion matrix beside the paper's and writes the figures."""
+    from .runner import run_experiment
+
+    cfg = RecognitionConfig(seed=args.seed)
+    run_experiment(cfg, args.out, baseline=True, studies=False, figures=True, progress=not args.quiet)
+    print(f"figures and results.json in {args.out}/")
+    return 0
+
+
+def _common(p) -> None:
+    p.add_argument("--seed", type=int, default=0, help="data set seed (default 0)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def register(subparsers) -> None:
+    """Add ``experiment recognition`` and ``demo`` to the ``ghdbn`` command line."""
+    p = subparsers.add_parser("demo", help="quick recognition demo: confusion matrix and figures",
+                              description=demo.__doc__)
+    _common(p)
+    p.add_argument("--out", default="ghdbn-demo", help="output folder (default ghdbn-demo/)")
+    p.set_defaults(func=demo)
+
+    e = subparsers.add_parser("experiment", help="the paper's experiments", description="The paper's experiments.")
+    sub = e.add_subparsers(dest="experiment", metavar="EXPERIMENT")
+    r = sub.add_parser("recognition", help="paper IV-A: unsupervised learning and online recognition (Table I)",
+                       description=recognition.__doc__)
+    _common(r)
+    r.add_argument("--out", required=True, help="output folder for results.json, figures, videos")
+    r.add_argument("--order", default=",".join(PAPER_ORDER),
+                   help="learned actions in learning order (default dislocate,approach,hit)")
+    r.add_argument("--videos", type=int, default=24, help="videos generated (default 24, the paper's 1655 frames)")
+    r.add_argument("--smooth", type=int, default=3, help="causal smoothing of tracked positions, frames (default 3)")
+    r.add_argument("--epochs", type=int, default=1, help="passes over the demonstrations (default 1)")
+    r.add_argument("--model", default=None, help=f"JSON GHDBN settings over the defaults {DEFAULT_MODEL}")
+    r.add_argument("--no-baseline", action="store_true", help="skip the supervised hmmlearn baseline")
+    r.add_argument("--no-studies", action="store_true", help="skip the eta, order and idle studies")
+    r.add_argument("--no-figures", action="store_true", help="skip the figures")
+    r.set_defaults(func=recognition)
+
+    def _need(args):
+        e.print_help()
+        return 2
+
+    e.set_defaults(func=_need)

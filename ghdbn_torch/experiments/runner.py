@@ -1,0 +1,162 @@
+"""One full recognition experiment: videos → tracker → features → GHDBN → scores, baseline,
+studies, figures and ``results.json``. Used by ``ghdbn experiment recognition`` and ``ghdbn demo``.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..scenes import ACTIONS
+from .baseline import HMMBaseline, hmmlearn_available
+from .data import prepare_videos
+from .recognition import PAPER_TABLE, RecognitionConfig, paper_table_text, recognise
+
+__all__ = ["FIGURES", "run_baseline", "run_experiment"]
+
+FIGURES = ("fig5_posterior.png", "itm_graph.png", "confusion.png", "roc.png")
+
+
+def run_baseline(data, config: RecognitionConfig, classes=None) -> dict:
+    """The supervised hmmlearn baseline on the same demos and test frames, scored the same way."""
+    from .data import standardiser
+    from .metrics import score
+
+    classes = tuple(classes or config.order)
+    demos, tests = data.demos(config.order), data.tests()
+    mean, std = standardiser(demos)
+
+    def f(v):
+        return ((v.features - mean) / std).numpy()
+
+    t0 = time.perf_counter()
+    cls = [ACTIONS.index(a) for a in config.order]
+    b = HMMBaseline(seed=config.seed).fit({c: [f(v) for v in demos if v.action == ACTIONS[c]] for c in cls})
+    t1 = time.perf_counter()
+    post = np.concatenate([b.filter(f(v)) for v in tests])
+    t2 = time.perf_counter()
+    labels = np.concatenate([v.labels for v in tests])
+    res = score(post, labels, [ACTIONS.index(a) for a in classes], list(ACTIONS), mapping=b.classes)
+    res["timings"] = {"fit_s": t1 - t0, "filter_s": t2 - t1}
+    res["settings"] = {"states_per_class": b.num_states, "switch": b.switch, "min_covar": b.min_covar,
+                       "covariance_type": "diag", "labels": "used (supervised)"}
+    return res
+
+
+def run_experiment(config: RecognitionConfig, out, *, baseline: bool = True, studies: bool = True,
+                   figures: bool = True, progress: bool = True, echo=print) -> dict:
+    """Run the experiment and write ``out/results.json`` (and figures).
+
+    Args:
+        config: the run settings.
+        out: output folder (videos go to ``out/videos``).
+        baseline: also run the supervised hmmlearn baseline (skipped, with a note, if hmmlearn is
+            not installed).
+        studies: the η sweep, order permutations and idle study.
+        figures: write the PNG figures.
+        progress: tqdm progress bar over the stages.
+        echo: where the table goes (``print``; None for silence).
+
+    Returns:
+        The results dict written to ``results.json``.
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    stages = ["track"] * config.num_videos + ["learn+filter"] + ["baseline"] * baseline + \
+        ["studies"] * studies + ["figures"] * figures
+    bar = tqdm(total=len(stages), desc="recognition", unit="step", disable=not progress)
+
+    def step(name):
+        bar.set_postfix_str(name)
+        bar.update(1)
+
+    data = prepare_videos(config.seed, out / "videos", config.num_videos, config.smooth,
+                          progress=lambda name: step(f"tracked {name}"))
+    res = recognise(data, config, keep_posteriors=True)
+    step("learned and filtered")
+    state = res.pop("_state")
+    classes = list(config.order)
+    results = {
+        "experiment": "recognition (paper IV-A, Table I)",
+        "config": config.to_dict(),
+        "split": {"train": [v.name for v in data.demos(config.order)], "test": [v.name for v in data.tests()],
+                  "train_actions": [v.action for v in data.demos(config.order)],
+                  "note": "train = single-action videos learned in order without labels; test = composite "
+                          "videos filtered online; idle test frames are not in the confusion matrix"},
+        "classes": classes,
+        **{k: res[k] for k in ("confusion", "mean_diagonal", "mapping", "notes", "auc", "frames", "train_mapping",
+                               "mean_diagonal_train_mapping", "num_high_states", "num_low_states", "idle",
+                               "learning", "standardise")},
+        "num_xh": res["num_high_states"], "num_xl": res["num_low_states"],
+        "paper": PAPER_TABLE,
+        "tracker_hand_error_px": float(np.mean([v.hand_error for v in data.videos])),
+        "timings": {**{f"{k}_s": v for k, v in data.timings.items()}, **res["timings"]},
+    }
+    state["model"].save(out / "model.safetensors")
+    if baseline:
+        if hmmlearn_available():
+            results["baseline"] = run_baseline(data, config)
+            results["timings"]["baseline_s"] = sum(results["baseline"]["timings"].values())
+        else:
+            results["baseline"] = {"skipped": "hmmlearn is not installed (pip install hmmlearn)"}
+        step("baseline")
+    if studies:
+        from .studies import eta_sweep, idle_study, order_study
+
+        t0 = time.perf_counter()
+        results["studies"] = {"eta": eta_sweep(data, config), "order": order_study(data, config),
+                              "idle": idle_study(data, config)}
+        results["timings"]["studies_s"] = time.perf_counter() - t0
+        step("studies")
+    if figures:
+        from . import figures as fg
+
+        t0 = time.perf_counter()
+        tests = state["tests"]
+        k = int(np.argmax([len(v.segments) * 1000 + len(v.labels) for v in tests]))
+        fg.plot_fig5(tests[k], state["posteriors"][k], res["mapping"], out / FIGURES[0], ACTIONS)
+        fg.plot_itm(state["model"], state["mean"], state["std"], data.demos(config.order), out / FIGURES[1], ACTIONS)
+        fg.plot_confusion(res["confusion"], classes, PAPER_TABLE["confusion"] if classes == list(
+            PAPER_TABLE["classes"]) else None, out / FIGURES[2])
+        base = results.get("baseline")
+        fg.plot_roc(res["roc"], res["auc"], out / FIGURES[3], base if base and "roc" in base else None)
+        results["figures"] = list(FIGURES)
+        results["fig5_video"] = tests[k].name
+        results["timings"]["figures_s"] = time.perf_counter() - t0
+        step("figures")
+    bar.close()
+    results["roc"] = res["roc"]
+    results["timings"]["total_s"] = time.perf_counter() - t_start
+    with open(out / "results.json", "w") as f:
+        json.dump(results, f, indent=1)
+    if echo is not None:
+        echo(summary_text(results))
+    return results
+
+
+def summary_text(results: dict) -> str:
+    """The printed report: the side-by-side table, baseline, mapping, idle, timings."""
+    lines = [paper_table_text(results["confusion"], results["classes"], title="GHDBN, no labels")]
+    lines.append(f"XH states: {results['num_xh']} (mapping {results['mapping']}), XL states: {results['num_xl']}")
+    for n in results["notes"]:
+        lines.append(f"note: {n}")
+    lines.append("ROC AUC: " + ", ".join(f"{k} {v:.3f}" for k, v in results["auc"].items()))
+    b = results.get("baseline")
+    if b and "mean_diagonal" in b:
+        lines.append(f"supervised hmmlearn baseline: mean diagonal {100 * b['mean_diagonal']:.2f}% "
+                     f"(ours {100 * results['mean_diagonal']:.2f}%)")
+    elif b:
+        lines.append(f"baseline: {b['skipped']}")
+    idle = results["idle"]
+    if idle.get("frames"):
+        lines.append("idle test frames (" + str(idle["frames"]) + ") read as: " + ", ".join(
+            f"{k} {100 * v:.0f}%" for k, v in idle.items() if k != "frames"))
+    t = results["timings"]
+    lines.append(f"time: total {t['total_s']:.1f} s (track {t['track_s']:.1f}, learn {t['learn_s']:.2f}, filter "
+                 f"{t['filter_ms_per_frame']:.2f} ms/frame)")
+    return "\n".join(lines)
