@@ -13,7 +13,7 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["NUM_SYNTHETIC_ACTIONS", "synthetic_action", "synthetic_activity"]
+__all__ = ["NUM_SYNTHETIC_ACTIONS", "synthetic_action", "synthetic_activity", "random_ghdbn"]
 
 NUM_SYNTHETIC_ACTIONS = 3
 
@@ -76,3 +76,43 @@ def synthetic_activity(kinds: list[int], generator: torch.Generator, dim: int = 
     parts = [synthetic_action(k, generator, dim, **kwargs) for k in kinds]
     labels = torch.cat([torch.full((len(p),), k, dtype=torch.long) for k, p in zip(kinds, parts)])
     return torch.cat(parts, 0), labels
+
+
+def random_ghdbn(num_high: int, num_low: int, dim: int = 3, degree: int = 3, seed: int = 0,
+                 dtype: torch.dtype = torch.float32):
+    """A GHDBN of a chosen size with random CPTs, for benchmarks and tests of inference alone.
+
+    The XL graph joins each of ``num_low`` random nodes to its ``degree`` nearest others (made
+    symmetric), the kind of mesh an ITM grows; the CPTs are random on that structure.
+    """
+    from .models import cpt
+    from .models.ghdbn import GHDBN
+
+    g = torch.Generator().manual_seed(seed)
+    H, L = num_high, num_low
+    model = GHDBN(dim, max_nodes=max(L, 2), dtype=dtype)
+    nodes = torch.randn(L, dim, generator=g, dtype=torch.float64) * 2.0
+    d = torch.cdist(nodes, nodes) + torch.eye(L, dtype=torch.float64) * 1e9
+    nearest = d.topk(min(degree, L - 1), largest=False).indices
+    adj = torch.zeros(L, L, dtype=torch.bool)
+    adj[torch.arange(L)[:, None], nearest] = True
+    adj = adj | adj.T
+    model.itm.nodes = nodes.to(dtype)
+    model.itm.adjacency = adj
+    allowed = (adj | torch.eye(L, dtype=torch.bool)).to(torch.float64)
+
+    def r(*shape):
+        return torch.rand(*shape, generator=g, dtype=torch.float64) + 0.05
+
+    tensors = dict(
+        high_init=cpt.normalise(r(H)), high_trans=cpt.normalise(r(H, H)), end_high=r(H).clamp(max=1.0),
+        high_count=torch.ones(H, dtype=torch.float64), low_init=cpt.normalise(r(H, L)),
+        low_trans=cpt.normalise(r(H, L, L) * allowed), end_low=0.05 * r(H, L),
+        low_init_count=torch.ones(H, dtype=torch.float64), low_trans_count=torch.ones(H, L, dtype=torch.float64),
+        end_low_count=torch.ones(H, L, dtype=torch.float64),
+        covariances=0.5 * torch.eye(dim, dtype=torch.float64).expand(L, dim, dim).clone(),
+        cov_count=torch.ones(L, dtype=torch.float64),
+    )
+    for name, t in tensors.items():
+        setattr(model, name, t.to(dtype))
+    return model

@@ -51,17 +51,17 @@ def brute_force_filter(model: GHDBN, y: torch.Tensor):
         acc = torch.zeros(H, dtype=y.dtype)
         for path in itertools.product(range(H), range(L), range(2), repeat=t):
             steps = [path[3 * i:3 * i + 3] for i in range(t)]
-            h, l, el = steps[0]
-            p = model.high_init[h] * model.low_init[h, l] * like[0, l]
+            h, x_l, el = steps[0]
+            p = model.high_init[h] * model.low_init[h, x_l] * like[0, x_l]
             for i in range(1, t):
                 h2, l2, el2 = steps[i]
-                e = model.end_low[h, l]
+                e = model.end_low[h, x_l]
                 if el == 0:
-                    p = p * (1 - e) * (h2 == h) * model.low_trans[h, l, l2]
+                    p = p * (1 - e) * (h2 == h) * model.low_trans[h, x_l, l2]
                 else:
                     p = p * e * B[h, h2] * model.low_init[h2, l2]
                 p = p * like[i, l2]
-                h, l, el = h2, l2, el2
+                h, x_l, el = h2, l2, el2
             if el == 1:  # the prefix's last EL is summed out (its factors add to one): count one copy
                 continue
             acc[h] += p

@@ -140,3 +140,16 @@ def test_random_streams_keep_invariants(seed, dim, e_max, eps, cap, n):
     for row in x:
         itm.update(row)
         check_invariants(itm)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), dim=st.integers(1, 4), e_max=st.floats(0.1, 1.5),
+       eps=st.sampled_from([0.0, 0.0, 0.1]), n=st.integers(1, 300))
+def test_update_many_equals_the_frame_by_frame_loop(seed, dim, e_max, eps, n):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.cumsum(0.3 * torch.randn(n, dim, generator=g), 0)  # a trajectory, as demonstrations are
+    a, b = ITM(dim, e_max=e_max, epsilon=eps, max_nodes=50), ITM(dim, e_max=e_max, epsilon=eps, max_nodes=50)
+    ev_a = feed(a, x)
+    ev_b = b.update_many(x)
+    assert ev_a == ev_b
+    assert torch.equal(a.nodes, b.nodes) and torch.equal(a.adjacency, b.adjacency)

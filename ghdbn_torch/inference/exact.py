@@ -109,33 +109,42 @@ def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, 
                    time_chunk: int = 256, progress=None) -> tuple[Tensor, Tensor]:
     """Filter a batch: obs (B, T, D), lengths (B,) or None -> P(XH_t | y_1:t) (B, T, H), log p (B,).
 
-    Positions at or past a stream's length hold zeros and do not change its log-likelihood.
+    Positions at or past a stream's length hold zeros and do not change its log-likelihood. The
+    emissions of a chunk of frames are computed and rescaled at once; the loop over frames does
+    only the transition, the product and the normalisation.
     """
     B, T, _ = obs.shape
-    post = obs.new_zeros(B, T, kernel.H)
-    loglik = obs.new_zeros(B)
+    H = kernel.H
+    post = obs.new_zeros(T, H, B)
+    logc = obs.new_zeros(T, B)
     alpha = None
+    live_all = None if lengths is None else torch.arange(T, device=obs.device)[:, None] < lengths[None, :]  # (T, B)
     for t0 in range(0, T, time_chunk):
-        logb_chunk = emission.log_prob(obs[:, t0:t0 + time_chunk])  # (B, t, L)
-        for k in range(logb_chunk.shape[1]):
+        logb = emission.log_prob(obs[:, t0:t0 + time_chunk]).transpose(0, 1)  # (t, B, L)
+        m = logb.max(-1, keepdim=True).values
+        b = torch.exp(logb - m).transpose(1, 2).contiguous()  # (t, L, B)
+        logc[t0:t0 + b.shape[0]] = m[..., 0]
+        for k in range(b.shape[0]):
             t = t0 + k
-            if alpha is None:
-                new_alpha, logc = kernel.init(logb_chunk[:, k])
-            else:
-                new_alpha, logc = kernel.step(alpha, logb_chunk[:, k])
-            if lengths is not None:
-                live = t < lengths  # (B,)
-                if alpha is not None:
-                    new_alpha = torch.where(live[None, None], new_alpha, alpha)
-                logc = torch.where(live, logc, torch.zeros_like(logc))
-                post[:, t] = new_alpha.sum(1).transpose(0, 1) * live[:, None]
-            else:
-                post[:, t] = new_alpha.sum(1).transpose(0, 1)
-            alpha = new_alpha
-            loglik = loglik + logc
+            pred = kernel.start[:, :, None] if alpha is None else kernel.predict(alpha)
+            new = pred * b[k][None]
+            c = new.sum((0, 1))
+            if not bool((c > 0).all()):  # every likely node underflowed somewhere: redo in log space
+                new, lc = kernel._emit(pred.expand(-1, -1, B), logb[k])
+                c = torch.ones_like(c)
+                logc[t] = lc
+            new = new / c
+            if live_all is not None and alpha is not None:
+                new = torch.where(live_all[t][None, None], new, alpha)
+            alpha = new
+            post[t] = alpha.sum(1)
+            logc[t] += torch.log(c)
         if progress is not None:
-            progress.update(logb_chunk.shape[1])
-    return post, loglik
+            progress.update(b.shape[0])
+    if live_all is not None:
+        logc = logc * live_all
+        post = post * live_all[:, None, :]
+    return post.permute(2, 0, 1), logc.sum(0)
 
 
 class StreamingFilter:

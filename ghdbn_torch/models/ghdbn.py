@@ -7,13 +7,14 @@ behaviours, one per ITM node), D = features. The CPT buffers and their shapes ar
 Learning (:meth:`GHDBN.learn`) takes one complete demonstration at a time, without labels:
 
 1. every frame goes through the ITM; each node/edge event resizes or masks the CPTs once;
-2. one batched EM(η) pass streams the demonstration through every existing XH and a fresh one,
-   each scoring it prequentially (log p(y_t | y_1:t-1) with the parameters learned up to t − 1):
-   a fair score for the fresh XH too, which learns the demonstration while it is scored;
-3. the growth criterion (:mod:`.growth`) either adds the fresh XH or assigns the demonstration to
-   the best existing one, keeping the CPTs that XH reached in the pass (paper eq. 2);
-4. the node covariances take an EM(η) pass with the XL posterior of the chosen XH;
-5. two existing XH whose per-frame scores on the demonstration differ by less than
+2. one batched EM(η) pass (paper eq. 2) streams the demonstration through every existing XH and
+   a fresh one, each learning it from the filtered two-slice posteriors;
+3. one scoring pass gives its complete-sequence likelihood under every XH as it stood, under
+   every XH as adapted, and under the fresh XH as fitted;
+4. the growth criterion (:mod:`.growth`) either adds the fresh XH or assigns the demonstration to
+   the best existing one (by its score as it stood), which keeps the CPTs it reached in the pass;
+5. the node covariances take an EM(η) pass with the XL posterior of the chosen XH;
+6. two existing XH whose per-frame scores on the demonstration differ by less than
    ``merge_threshold`` (both within the growth threshold of the best) merge.
 """
 from __future__ import annotations
@@ -66,7 +67,8 @@ class LearnReport:
         statistic: the growth statistic compared (see :mod:`.growth`).
         log_likelihood_before: per-frame log-likelihood under the assigned XH before its update
             (None when created).
-        log_likelihood_after: per-frame log-likelihood under the assigned XH after learning.
+        log_likelihood_after: per-frame log-likelihood under the assigned XH's CPTs after learning
+            (at the node Gaussians it was learned with, before any merge).
         nodes_added, nodes_removed, edges_added, edges_removed: ITM events of this demonstration.
         num_high_states, num_low_states: sizes after learning.
     """
@@ -143,7 +145,7 @@ class GHDBN(nn.Module):
         dtype, device: of the buffers.
     """
 
-    def __init__(self, obs_dim: int, *, e_max: float | None = None, itm_epsilon: float = 0.05,
+    def __init__(self, obs_dim: int, *, e_max: float | None = None, itm_epsilon: float = 0.0,
                  max_nodes: int = 150, eta: float = 0.05, eta_schedule: str = "adaptive", voting: bool = False,
                  covariance: str = "learned", init_variance: float | None = None, min_variance: float = 1e-2,
                  growth: str = "adapt", growth_threshold: float = 0.3, chi2_alpha: float = 0.01,
@@ -335,75 +337,73 @@ class GHDBN(nn.Module):
         T = y.shape[0]
         counts = {ADD_NODE: 0, REMOVE_NODE: 0, ADD_EDGE: 0, REMOVE_EDGE: 0}
         # 1. the ITM over every frame, each event resizing the CPTs once
-        for t in range(T):
-            self._apply_itm_events(self.itm.update(y[t]), counts)
+        self._apply_itm_events(self.itm.update_many(y), counts)
         if self.num_low_states < 2:
             raise ValueError("the first demonstration must hold at least two distinct frames to seed the ITM")
         s = self.em_settings
         logb = self.emission().log_prob(y)  # (T, L)
-        # 2. the demonstration scored by every existing XH as it stands ...
         H = self.num_high_states
-        act = active_states(logb)
-        static = (sequence_log_likelihood(self.low_init[:, act], self.low_trans[:, act][:, :, act],
-                                          self.end_low[:, act], logb[:, act]) if H else logb.new_zeros(0))
-        best = int(static.argmax()) if H else -1
-        # ... and, in one batched EM(η) pass, learned by the best of them and by a fresh XH,
-        # the fresh one scored prequentially (each frame predicted before it is learned from)
+        act = active_states(logb)  # the XL states this demonstration can occupy
+        # 2. one batched EM(η) pass: every existing XH and a fresh one learn the demonstration
         fresh = self._fresh_params()
-        pick = [best] if H else []
-        stacked = LowParams(*(torch.cat([getattr(self, name)[pick], getattr(fresh, attr)[None]], 0)
+        before = LowParams(*(getattr(self, name) for _, name in _PARAM_BUFFERS))
+        stacked = LowParams(*(torch.cat([getattr(self, name), getattr(fresh, attr)[None]], 0)
                               for attr, name in _PARAM_BUFFERS))
         filtered, preq = em_pass_active(stacked, logb, s, act)
-        scores, fresh_score = (static / T).tolist(), float(preq[-1]) / T
-        report = LearnReport(high_state=-1, created=False, frames=T, scores=scores, fresh_score=fresh_score)
-        # 3. grow, or assign to the best existing XH
+        # 3. one scoring pass: each XH as it stood, each XH adapted, the fresh XH fitted
+        after = [self._floored(LowParams(*(getattr(stacked, attr)[w] for attr, _ in _PARAM_BUFFERS)))
+                 for w in range(H + 1)]
+        inits = torch.cat([before.init, torch.stack([p.init for p in after])], 0)
+        trans = torch.cat([before.trans, torch.stack([p.trans for p in after])], 0)
+        ends = torch.cat([before.end, torch.stack([p.end for p in after])], 0)
+        ll = sequence_log_likelihood(inits[:, act], trans[:, act][:, :, act], ends[:, act], logb[:, act])
+        static, adapted, fitted = ll[:H], ll[H:2 * H], float(ll[2 * H])
+        report = LearnReport(high_state=-1, created=False, frames=T, scores=(static / T).tolist(),
+                             fresh_score=float(preq[H]) / T, fitted_score=fitted / T)
+        # 4. grow, or assign to the best existing XH
         if H == 0:
             grow, stat = True, float("inf")
         else:
-            k = free_parameters(filtered[-1].sum(0) > 0.5, self.allowed)
-            # after the pass: the best XH adapted to the demonstration, and the fresh XH fitted to it
-            fits = [self._floored(LowParams(*(getattr(stacked, attr)[w].clone() for attr, _ in _PARAM_BUFFERS)))
-                    for w in (0, 1)]
-            adapted, fitted = sequence_log_likelihood(torch.stack([f.init[act] for f in fits]),
-                                                      torch.stack([f.trans[act][:, act] for f in fits]),
-                                                      torch.stack([f.end[act] for f in fits]), logb[:, act]).tolist()
-            ll_new = adapted if self.config["growth"] == "adapt" else fitted
+            best = int(static.argmax())
+            k = free_parameters(filtered[H].sum(0) > 0.5, self.allowed)
+            ll_new = float(adapted[best]) if self.config["growth"] == "adapt" else fitted
             grow, stat = should_grow(self.config["growth"], ll_new, float(static[best]), T, k,
                                      self.config["growth_threshold"], self.config["chi2_alpha"])
-            report.adapted_score, report.fitted_score = adapted / T, fitted / T
+            report.adapted_score = float(adapted[best]) / T
         report.statistic = stat
-        m = -1 if grow else 0
-        chosen = LowParams(*(getattr(stacked, attr)[m] for attr, _ in _PARAM_BUFFERS))
-        filtered = filtered[m]
         if grow:
+            chosen, filtered = after[H], filtered[H]
+            report.log_likelihood_after = fitted / T
             for _ in range(self.config["fit_passes"] - 1):  # refine the fresh state on its demonstration
-                refit = LowParams(*(getattr(chosen, attr)[None].clone() for attr, _ in _PARAM_BUFFERS))
+                refit = LowParams(*(getattr(stacked, attr)[H:].clone() for attr, _ in _PARAM_BUFFERS))
                 for attr in ("init_count", "trans_count", "end_count"):
                     getattr(refit, attr).zero_()
                 f, _ = em_pass_active(refit, logb, s, act)
-                chosen, filtered = LowParams(*(getattr(refit, attr)[0] for attr, _ in _PARAM_BUFFERS)), f[0]
-            h = self._append_high(self._floored(chosen))
+                stacked = refit
+                chosen = self._floored(LowParams(*(getattr(refit, attr)[0] for attr, _ in _PARAM_BUFFERS)))
+                filtered = f[0]
+                report.log_likelihood_after = float(sequence_log_likelihood(
+                    chosen.init[None, act], chosen.trans[None][:, act][:, :, act], chosen.end[None, act],
+                    logb[:, act])[0]) / T
+            h = self._append_high(chosen)
             report.created = True
         else:
             h = best
-            report.log_likelihood_before = scores[h]
-            self._write_params(h, self._floored(chosen))
+            report.log_likelihood_before = report.scores[h]
+            report.log_likelihood_after = float(adapted[h]) / T
+            self._write_params(h, after[h])
+            filtered = filtered[h]
         self.high_count[h] += 1.0
         self._refresh_high_init()
-        # 4. the shared node covariances
+        # 5. the shared node covariances
         if s.learn_covariance:
             covs, cc = self.covariances.clone(), self.cov_count.clone()
             covariance_pass(y, filtered, self.means, covs, cc, s)
             self.covariances, self.cov_count = covs, cc
-        # 5. merge existing XH that explain this demonstration equally well
+        # 6. merge existing XH that explain this demonstration equally well
         if not grow and self.config["merge_threshold"] is not None and H > 1:
             h = self._merge_similar(static / T, h, report)
         report.high_state = h
-        logb = self.emission().log_prob(y)
-        act = active_states(logb)
-        ll_after = sequence_log_likelihood(self.low_init[h:h + 1, act], self.low_trans[h:h + 1][:, act][:, :, act],
-                                           self.end_low[h:h + 1, act], logb[:, act])
-        report.log_likelihood_after = float(ll_after[0]) / T
         report.nodes_added, report.nodes_removed = counts[ADD_NODE], counts[REMOVE_NODE]
         report.edges_added, report.edges_removed = counts[ADD_EDGE], counts[REMOVE_EDGE]
         report.num_high_states, report.num_low_states = self.num_high_states, self.num_low_states

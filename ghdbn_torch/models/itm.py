@@ -4,7 +4,8 @@ Notation: L = number of nodes, D = feature dimension. Node ``i`` has a reference
 ``w_i = nodes[i]`` and the graph is the symmetric boolean ``adjacency`` (L, L) without self loops.
 
 For one input ξ, with n the nearest and s the second-nearest node (plain Euclidean distances
-throughout, never squared against plain):
+throughout; the thresholds compare squared distances with squared thresholds, never one kind
+with the other):
 
 1. add the edge n–s if it is absent;
 2. move the winner, ``w_n += ε (ξ − w_n)``;
@@ -27,6 +28,12 @@ import torch
 from torch import Tensor, nn
 
 __all__ = ["ITM", "ItmEvent", "ADD_NODE", "REMOVE_NODE", "ADD_EDGE", "REMOVE_EDGE"]
+
+
+def _sqdist(x: Tensor, w: Tensor) -> Tensor:
+    """Squared distances (N, L) between rows of x (N, D) and w (L, D), elementwise (no matmul
+    shortcut), so that one row gives the same numbers alone or in a batch."""
+    return ((x[:, None, :] - w[None, :, :]) ** 2).sum(-1)
 
 ADD_NODE = "add_node"
 REMOVE_NODE = "remove_node"
@@ -145,8 +152,7 @@ class ITM(nn.Module):
             if float(torch.linalg.vector_norm(x - self.nodes[0])) > 0:
                 self._add_node(x, events, 0)
             return events
-        d = torch.linalg.vector_norm(self.nodes - x, dim=-1)
-        _, idx = torch.topk(d, 2, largest=False)
+        _, idx = torch.topk(_sqdist(x[None], self.nodes)[0], 2, largest=False)
         n, s = idx.tolist()
         adj = self.adjacency
         # (1) connect winner and second.
@@ -175,10 +181,10 @@ class ITM(nn.Module):
             wn, ws = w[n], w[s]
         # (4) node insertion.
         outside = float(((wn - x) * (ws - x)).sum()) > 0
-        if outside and float(torch.linalg.vector_norm(x - wn)) > self.e_max and self.num_nodes < self.max_nodes:
+        if outside and float(((x - wn) ** 2).sum()) > self.e_max ** 2 and self.num_nodes < self.max_nodes:
             self._add_node(x.clone(), events, n)
         # (5) remove a second node that crowds the winner; merge it into n.
-        if float(torch.linalg.vector_norm(wn - ws)) < 0.5 * self.e_max and self.num_nodes > 2:
+        if float(((wn - ws) ** 2).sum()) < (0.5 * self.e_max) ** 2 and self.num_nodes > 2:
             s_nbrs = torch.nonzero(self.adjacency[s]).flatten().tolist()
             for m in s_nbrs:
                 if m != n and int(self.adjacency[m].sum()) == 1:  # s is m's only edge
@@ -190,6 +196,51 @@ class ITM(nn.Module):
                 d[n] = float("inf")
                 self._set_edge(n, int(d.argmin()), True, events)
         return events
+
+    def update_many(self, x: Tensor) -> list[ItmEvent]:
+        """:meth:`update` for every row of ``x`` (T, D), in order; returns all events.
+
+        With ε = 0 an input that triggers none of the rules changes nothing, so the rules are
+        tested for all remaining inputs at once and only the first input that triggers one is
+        handled by :meth:`update`; the result is exactly that of the frame-by-frame loop. With
+        ε > 0 every input moves a node and the loop runs frame by frame.
+        """
+        x = x.to(self.nodes)
+        events: list[ItmEvent] = []
+        t, T = 0, x.shape[0]
+        while t < T:
+            if self.epsilon > 0 or self.num_nodes < 2:
+                events += self.update(x[t])
+                t += 1
+                continue
+            first = self._first_active(x[t:])
+            if first is None:
+                break
+            events += self.update(x[t + first])
+            t += first + 1
+        return events
+
+    def _first_active(self, x: Tensor) -> int | None:
+        """Index of the first row of ``x`` for which some ITM rule fires on the current map (ε = 0)."""
+        W, adj = self.nodes, self.adjacency
+        L = self.num_nodes
+        d2, idx = torch.topk(_sqdist(x, W), 2, largest=False)
+        n, s = idx[:, 0], idx[:, 1]
+        missing = ~adj[n, s]  # rule 1
+        # rule 3: (w_n − w_s)·(w_m − w_s) < 0 for a neighbour m ≠ s of n (same arithmetic as update)
+        ws_ = W[s][:, None, :]
+        g = ((W[n] - W[s])[:, None, :] * (W[None] - ws_)).sum(-1)
+        m_ok = adj[n] & (torch.arange(L, device=W.device)[None] != s[:, None])
+        clean = ((g < 0) & m_ok).any(-1)
+        # rule 4: outside the Thales sphere over n–s and farther than e_max from w_n
+        wn, ws = W[n], W[s]
+        outside = ((wn - x) * (ws - x)).sum(-1) > 0
+        insert = outside & (d2[:, 0] > self.e_max ** 2) & (L < self.max_nodes)
+        # rule 5: s crowds n
+        crowd = ((wn - ws) ** 2).sum(-1) < (0.5 * self.e_max) ** 2
+        crowd = crowd & (L > 2)
+        active = torch.nonzero(missing | clean | insert | crowd).flatten()
+        return int(active[0]) if active.numel() else None
 
     # ------------------------------------------------------------------ (de)serialisation
     def extra_repr(self) -> str:

@@ -1,0 +1,113 @@
+"""Exact-filter and learning throughput, beside hmmlearn and pomegranate on the same flat model.
+
+Run: python benchmarks/filter.py [--quick] [--threads N]
+
+For each (H, L) a GHDBN with random CPTs on an ITM-like mesh (each node joined to its 3 nearest)
+is filtered by ours (sparse, the default ``auto`` mode), by hmmlearn's forward pass (GaussianHMM.score,
+one sequence at a time, in C) and by pomegranate's DenseHMM.forward (PyTorch, batched, dense
+K x K) on the flattened model, K = H·L. Figures are frames per second (B·T / seconds, emissions
+included). Learning is timed on synthetic demonstrations with L capped at 100.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from ghdbn_torch import GHDBN
+from ghdbn_torch.inference.exact import forward_filter
+from ghdbn_torch.synthetic import random_ghdbn, synthetic_action
+
+
+def best_of(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def ours(model, x, mode="auto"):
+    kernel, emission = model.kernel(mode), model.emission()
+    return lambda: forward_filter(kernel, emission, x, None)
+
+
+def hmmlearn_fps(flat, x: np.ndarray, repeats: int) -> float:
+    from hmmlearn.hmm import GaussianHMM
+
+    K = flat.log_init.shape[0]
+    hmm = GaussianHMM(n_components=K, covariance_type="full", init_params="", params="")
+    hmm.startprob_ = flat.log_init.exp().double().numpy()
+    hmm.transmat_ = flat.log_trans.exp().double().numpy()
+    hmm.means_ = flat.means.double().numpy()
+    hmm.covars_ = flat.covariances.double().numpy()
+    B, T, D = x.shape
+    lengths = np.full(B, T)
+    sec = best_of(lambda: hmm.score(x.reshape(-1, D), lengths), repeats)
+    return B * T / sec
+
+
+def pomegranate_fps(flat, x: torch.Tensor, repeats: int) -> float:
+    from pomegranate.distributions import Normal
+    from pomegranate.hmm import DenseHMM
+
+    K = flat.log_init.shape[0]
+    dists = [Normal(means=flat.means[k].tolist(), covs=flat.covariances[k].tolist(), covariance_type="full")
+             for k in range(K)]
+    trans = flat.log_trans.exp().clamp_min(1e-30)
+    hmm = DenseHMM(dists, edges=(trans / trans.sum(-1, keepdim=True)).tolist(),
+                   starts=flat.log_init.exp().clamp_min(1e-30).tolist())
+    B, T, _ = x.shape
+    with torch.no_grad():
+        sec = best_of(lambda: hmm.forward(x), repeats)
+    return B * T / sec
+
+
+def learning_fps(num_low: int, demos: int, seed: int = 0) -> tuple[float, int, int]:
+    g = torch.Generator().manual_seed(seed)
+    data = [synthetic_action(k % 3, g, dim=3, noise=0.15) for k in range(demos)]
+    model = GHDBN(3, e_max=0.25, max_nodes=num_low)
+    for d in data[:6]:  # grow the map to its cap first
+        model.learn(d)
+    rest = data[6:]
+    t0 = time.perf_counter()
+    for d in rest:
+        model.learn(d)
+    sec = time.perf_counter() - t0
+    return sum(len(d) for d in rest) / sec, model.num_low_states, model.num_high_states
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats")
+    ap.add_argument("--threads", type=int, default=torch.get_num_threads())
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    T = 50 if args.quick else 100
+    repeats = 1 if args.quick else 3
+    sizes = [(5, 60)] if args.quick else [(3, 30), (5, 60), (10, 100)]
+    batches = [1, 64, 1024]
+    print(f"torch {torch.__version__}, {args.threads} threads, T = {T}, float32; frames/s (B*T / s)")
+    print(f"{'H':>3} {'L':>4} {'K':>5} {'B':>5} {'ours':>12} {'hmmlearn':>12} {'pomegranate':>12} "
+          f"{'ours/hml':>9} {'ours/pom':>9}")
+    for H, L in sizes:
+        model = random_ghdbn(H, L, dim=3, seed=H * 1000 + L)
+        flat = model.flatten()
+        g = torch.Generator().manual_seed(0)
+        for B in batches:
+            x = torch.randn(B, T, 3, generator=g)
+            f_ours = B * T / best_of(ours(model, x), repeats)
+            nb = min(B, 16)  # hmmlearn runs one sequence after another: its rate does not depend on B
+            f_hml = hmmlearn_fps(flat, x[:nb].double().numpy(), repeats)
+            f_pom = pomegranate_fps(flat, x, repeats) if B * H * L <= 1024 * 600 else float("nan")
+            print(f"{H:>3} {L:>4} {H * L:>5} {B:>5} {f_ours:>12,.0f} {f_hml:>12,.0f} {f_pom:>12,.0f} "
+                  f"{f_ours / f_hml:>9.1f} {f_ours / f_pom:>9.1f}")
+    fps, L, H = learning_fps(100, 12 if args.quick else 30)
+    print(f"learning: {fps:,.0f} frames/s with L = {L} XL states, H = {H} (one demonstration at a time)")
+
+
+if __name__ == "__main__":
+    main()
