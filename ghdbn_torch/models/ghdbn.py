@@ -374,12 +374,12 @@ class GHDBN(nn.Module):
         if grow:
             chosen, filtered = after[H], filtered[H]
             report.log_likelihood_after = fitted / T
+            refit = LowParams(*(getattr(stacked, attr)[H:] for attr, _ in _PARAM_BUFFERS))
             for _ in range(self.config["fit_passes"] - 1):  # refine the fresh state on its demonstration
-                refit = LowParams(*(getattr(stacked, attr)[H:].clone() for attr, _ in _PARAM_BUFFERS))
+                refit = LowParams(*(getattr(refit, attr).clone() for attr, _ in _PARAM_BUFFERS))
                 for attr in ("init_count", "trans_count", "end_count"):
                     getattr(refit, attr).zero_()
                 f, _ = em_pass_active(refit, logb, s, act)
-                stacked = refit
                 chosen = self._floored(LowParams(*(getattr(refit, attr)[0] for attr, _ in _PARAM_BUFFERS)))
                 filtered = f[0]
                 report.log_likelihood_after = float(sequence_log_likelihood(
