@@ -1,0 +1,211 @@
+"""Control generation (paper III, Fig. 3): XL posterior -> desired feature motion -> hand motion.
+
+Notation: B = streams (the real hand, or imagined futures), L = XL states, D = 3 features,
+2 = the table plane. Positions are in pixels (the NAO's metres are mapped to pixels by its
+environment); hand motion is solved in *scale units*, pixels divided by the action's normalising
+distance, so the damping means the same on any table.
+
+* :class:`ActionFilter`: the exact filter of XL given one XH per stream,
+  P(XL_t | y_1:t, XH = h), with the one-step prediction P(XL_t+1 | y_1:t, XH = h) that the
+  control uses, the log predictive likelihood, and the probability that the action has ended.
+* :func:`desired_feature_motion`: Δy = Σ_l P(XL = l) (μ_l − y), the linear combination of one
+  control per XL state toward its ITM node, with intensity P(XL = l); optionally each control
+  measured in its node's precision (the loop's default, see the function).
+* :class:`PlaneFeatureMap`: the standardised imitation features of the next frame as a
+  differentiable function of the next hand position; :meth:`PlaneFeatureMap.jacobian` by autograd.
+* :func:`damped_least_squares`: Δu = (Jᵀ W J + λ² I)⁻¹ (Jᵀ W e − λ² c), with W the P(XL)-weighted node
+  precision (:func:`feature_precision`), so features a node leaves free do not steer the hand.
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ..models.ghdbn import GHDBN
+from ..vision.features import imitation_features
+from .demos import STILL_SPEED, Standardiser
+
+__all__ = ["ActionFilter", "PlaneFeatureMap", "damped_least_squares", "desired_feature_motion", "feature_precision",
+           "node_precisions"]
+
+
+class ActionFilter:
+    """Exact filter of XL inside one complex action per stream, XH = ``high[b]`` held fixed.
+
+    The low-level chain of action h starts from π_h and moves by A_h (it has not ended while it is
+    being performed), so α_t(l) ∝ N(y_t | μ_l) Σ_l' α_t-1(l') A_h[l', l]. The end of the action is
+    the event EL = 1 of the model: with hazard e[h, l] at each frame, P(ended by t) =
+    1 − Π_s (1 − Σ_l α_s(l) e[h, l]).
+
+    Args:
+        model: a trained GHDBN.
+        high: ``(B,)`` long, the XH of each stream.
+
+    Attributes:
+        alpha: ``(B, L)`` P(XL_t | y_1:t, XH = h), None before the first frame.
+        log_likelihood: ``(B,)`` log p(y_1:t | XH = h, not ended).
+        ended: ``(B,)`` P(the action has ended by t).
+        hazard: ``(B,)`` P(EL_t = 1 | y_1:t, XH = h) of the last frame.
+    """
+
+    def __init__(self, model: GHDBN, high: Tensor):
+        high = torch.as_tensor(high, dtype=torch.long, device=model.low_init.device).reshape(-1)
+        self.high = high
+        self.init = model.low_init[high]  # (B, L) π_h
+        self.trans = model.low_trans[high]  # (B, L, L) A_h
+        self.end = model.end_low[high]  # (B, L) e[h, ·]
+        self.means = model.means  # (L, D)
+        self.emission = model.emission()
+        B = high.shape[0]
+        self.alpha: Tensor | None = None
+        self.log_likelihood = self.init.new_zeros(B)
+        self.ended = self.init.new_zeros(B)
+        self.hazard = self.init.new_zeros(B)
+        self.t = 0
+
+    def predict(self, steps: int = 1) -> Tensor:
+        """``(B, L)`` P(XL_t+k | y_1:t, XH = h), k = ``steps``: π_h A_h^(k−1) before the first
+        frame, else α A_h^k."""
+        p = self.init[:, None, :] if self.alpha is None else torch.bmm(self.alpha[:, None, :], self.trans)
+        for _ in range(steps - 1):
+            p = torch.bmm(p, self.trans)
+        return p[:, 0]
+
+    def update(self, y: Tensor) -> Tensor:
+        """Take standardised features ``(B, D)``; returns α_t ``(B, L)``."""
+        logb = self.emission.log_prob(y)  # (B, L)
+        logp = torch.log(self.predict().clamp_min(1e-30)) + logb
+        lse = torch.logsumexp(logp, -1)
+        self.alpha = torch.exp(logp - lse[:, None])
+        self.log_likelihood = self.log_likelihood + lse
+        self.hazard = (self.alpha * self.end).sum(-1)
+        self.ended = 1 - (1 - self.ended) * (1 - self.hazard)
+        self.t += 1
+        return self.alpha
+
+
+def desired_feature_motion(low_probs: Tensor, means: Tensor, y: Tensor, gain: float = 1.0,
+                           precisions: Tensor | None = None) -> Tensor:
+    """The desired feature motion: one control per XL state toward its ITM node, weighted by P(XL).
+
+    Plain (paper III, Fig. 3): Δy = gain · Σ_l P(XL = l) (μ_l − y).
+    With node precisions P_l = Σ_l⁻¹: Δy = gain · W⁻¹ Σ_l P(XL = l) P_l (μ_l − y), W = Σ_l P(XL = l) P_l,
+    i.e. each node pulls hardest on the features it pins down (a node of a hand at rest, whose
+    motion angle is noise, does not pull on the angle). Both equal the plain law when all
+    covariances are equal.
+
+    Args:
+        low_probs: ``(B, L)`` P(XL = l) (normalised here).
+        means: ``(L, D)`` the ITM nodes μ_l.
+        y: ``(B, D)`` the current observation.
+        gain: overall intensity.
+        precisions: ``(L, D, D)`` or None.
+
+    Returns:
+        ``(B, D)``.
+    """
+    w = low_probs / low_probs.sum(-1, keepdim=True).clamp_min(1e-30)
+    diff = means[None] - y[:, None, :]  # (B, L, D)
+    if precisions is None:
+        return gain * (w[:, :, None] * diff).sum(1)
+    W = torch.einsum("bl,lij->bij", w, precisions)
+    pull = torch.einsum("bl,lij,blj->bi", w, precisions, diff)
+    return gain * torch.linalg.solve(W, pull[..., None])[..., 0]
+
+
+def node_precisions(emission) -> Tensor:
+    """``(L, D, D)`` Σ_l⁻¹ from a compiled :class:`~ghdbn_torch.inference.emission.GaussianEmission`."""
+    return emission.prec_chol.transpose(-1, -2) @ emission.prec_chol  # Σ⁻¹ = C⁻ᵀ C⁻¹
+
+
+def damped_least_squares(J: Tensor, e: Tensor, damping: float, weight: Tensor | None = None,
+                         offset: Tensor | None = None) -> Tensor:
+    """Δu = argmin ‖J Δu − e‖²_W + λ² ‖Δu + c‖² = (Jᵀ W J + λ² I)⁻¹ (Jᵀ W e − λ² c).
+
+    With ``W = I`` and ``c = 0`` this is the familiar Jᵀ (J Jᵀ + λ² I)⁻¹ e. The loop linearises at
+    the point the hand would coast to, ``c`` away from where it is, and damps the whole motion
+    ``c + Δu``, so speed the features do not ask for dies out.
+
+    Args:
+        J: ``(B, D, 2)`` Jacobian.
+        e: ``(B, D)`` wanted feature change.
+        damping: λ.
+        weight: ``(B, D, D)`` symmetric positive semi-definite W; identity if None.
+        offset: ``(B, 2)`` c; zero if None.
+
+    Returns:
+        ``(B, 2)``.
+    """
+    Jt = J.transpose(-1, -2)
+    JtW = Jt if weight is None else Jt @ weight
+    eye = torch.eye(J.shape[-1], dtype=J.dtype, device=J.device)
+    rhs = (JtW @ e[..., None])[..., 0]
+    if offset is not None:
+        rhs = rhs - damping**2 * offset
+    return torch.linalg.solve(JtW @ J + damping**2 * eye, rhs[..., None])[..., 0]
+
+
+def feature_precision(low_probs: Tensor, precisions: Tensor) -> Tensor:
+    """W = Σ_l P(XL = l) Σ_l⁻¹: ``(B, L)``, ``(L, D, D)`` -> ``(B, D, D)``, the metric in which the
+    distance to the nodes is measured."""
+    w = low_probs / low_probs.sum(-1, keepdim=True).clamp_min(1e-30)
+    return torch.einsum("bl,lij->bij", w, precisions)
+
+
+class PlaneFeatureMap:
+    """Standardised imitation features of the next frame as a function of the next hand position.
+
+    The state of each stream at frame t: hand ``h_t`` and ``h_t-1``, object ``o``, target ``g``,
+    whether the object is held (then it moves with the hand, at a fixed offset, and contact is 1),
+    which element is the goal of the action (``aim_object``), and the normalising distance
+    ``scale`` (the hand-goal distance when the action began). For a next hand position ``x``::
+
+        F(x) = standardise(imitation_features([h_t, x], [o_t, o_t+1], goal_t+1, scale)[-1])
+
+    Args:
+        standardiser: the stored feature statistics.
+        fps: frames per second (velocities are differences times fps).
+        contact_radius: hand-object distance of contact, px.
+        softness: width of the contact sigmoid, px.
+    """
+
+    def __init__(self, standardiser: Standardiser, fps: float, contact_radius: float, softness: float = 0.5):
+        self.standardiser = standardiser
+        self.fps, self.contact_radius, self.softness = float(fps), float(contact_radius), float(softness)
+
+    def __call__(self, hand: Tensor, nxt: Tensor, obj: Tensor, target: Tensor, held: Tensor, offset: Tensor,
+                 aim_object: Tensor, scale: Tensor, contact: Tensor | None = None) -> Tensor:
+        """``(B, 3)`` standardised features at t+1.
+
+        Args:
+            hand: ``(B, 2)`` h_t.
+            nxt: ``(B, 2)`` h_t+1 (may require grad).
+            obj: ``(B, 2)`` the object at t (where it rests if not held).
+            target: ``(B, 2)``.
+            held: ``(B,)`` bool.
+            offset: ``(B, 2)`` object minus hand while held.
+            aim_object: ``(B,)`` bool, the goal is the object (else the target).
+            scale: ``(B,)`` px.
+            contact: ``(B,)`` an observed contact signal to use instead of the geometric one.
+        """
+        obj_next = torch.where(held[:, None], nxt + offset, obj)
+        goal = torch.where(aim_object[:, None], obj_next, target)
+        if contact is None:
+            contact = torch.where(held, torch.ones_like(scale),
+                                  torch.sigmoid((self.contact_radius - (obj_next - nxt).norm(dim=-1)) / self.softness))
+        track = torch.stack([hand, nxt], -2)  # (B, 2, 2)
+        objs = torch.stack([obj, obj_next], -2)
+        raw = imitation_features(track, objs, goal[:, None, :].expand(-1, 2, -1), contact[:, None].expand(-1, 2),
+                                 fps=self.fps, scale=1.0, still_speed=STILL_SPEED)[:, -1]
+        raw = torch.cat([raw[:, :1] / scale[:, None], raw[:, 1:]], -1)
+        return self.standardiser(raw)
+
+    def jacobian(self, hand: Tensor, nxt: Tensor, *args, **kwargs) -> tuple[Tensor, Tensor]:
+        """F and dF/dx at ``nxt`` by autograd: ``(B, 3)`` and ``(B, 3, 2)`` (per pixel); the other
+        arguments as for :meth:`__call__`."""
+        with torch.enable_grad():
+            x = nxt.detach().clone().requires_grad_(True)
+            y = self(hand, x, *args, **kwargs)
+            rows = [torch.autograd.grad(y[:, k].sum(), x, retain_graph=k < y.shape[1] - 1)[0]
+                    for k in range(y.shape[1])]
+        return y.detach(), torch.stack(rows, 1)

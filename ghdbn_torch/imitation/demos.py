@@ -1,0 +1,218 @@
+"""Demonstrations for imitation: generated approach-then-dislocate episodes, their imitation
+features, the stored standardisation, and a GHDBN learned from them without labels.
+
+Notation: T = frames, D = 3 imitation features (:data:`~ghdbn_torch.vision.features.IMITATION_NAMES`),
+H = XH states learned.
+
+A demonstration episode of the 2-D scene (:func:`~ghdbn_torch.scenes.generate_episode`) shows one
+complex activity, ``approach`` then ``dislocate``. The learner sees it as clips, one per movement
+(the boundaries are where one movement stops and the next starts), never the action names. The
+*aim* of a clip is read from its behaviour: the scene element (the object as it was when the clip
+began, or the target) nearest to where the hand comes to rest. Features are computed relative to
+that aim (paper IV-B: the "target position" of the action), standardised with statistics pooled
+over every clip (stored in :class:`Standardiser`), and each clip goes to :meth:`GHDBN.learn`,
+which grows the XH states by itself.
+
+After learning, XH states are named by what they do, for reporting only
+(:func:`name_high_states`): a state whose prior starts at contact is ``dislocate`` (it carries the
+object), one starting without contact is ``approach``.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ..models.ghdbn import GHDBN, single_thread
+from ..scenes import SceneConfig, generate_episode
+from ..vision.features import imitation_features
+
+__all__ = ["DemoClip", "Standardiser", "LearnedSkill", "aim_of", "demo_clips", "learn_skill",
+           "name_high_states"]
+
+#: the learned XH states are named by behaviour; these are the names used
+ACTION_NAMES = ("approach", "dislocate")
+
+
+@dataclass
+class DemoClip:
+    """One observed movement of a demonstration.
+
+    Attributes:
+        hand: ``(T, 2)`` hand centre, px.
+        obj: ``(T, 2)`` object centre, px.
+        target: ``(2,)`` target centre, px.
+        aim: ``"object"`` or ``"target"``, read from where the hand comes to rest.
+        features: ``(T, 3)`` raw imitation features relative to the aim.
+    """
+
+    hand: np.ndarray
+    obj: np.ndarray
+    target: np.ndarray
+    aim: str
+    features: Tensor
+
+
+@dataclass
+class Standardiser:
+    """Per-feature standardisation ``z = (y - mean) / std``, stats stored with the skill.
+
+    Attributes:
+        mean: ``(D,)``.
+        std: ``(D,)``, positive.
+    """
+
+    mean: Tensor
+    std: Tensor
+
+    @classmethod
+    def fit(cls, features: list[Tensor]) -> Standardiser:
+        """Pool ``(T, D)`` feature arrays and take their mean and standard deviation."""
+        pooled = torch.cat(features, 0)
+        return cls(pooled.mean(0), pooled.std(0).clamp_min(1e-6))
+
+    def __call__(self, y: Tensor) -> Tensor:
+        """``(..., D)`` raw -> standardised."""
+        return (y - self.mean.to(y)) / self.std.to(y)
+
+    def inverse(self, z: Tensor) -> Tensor:
+        """``(..., D)`` standardised -> raw."""
+        return z * self.std.to(z) + self.mean.to(z)
+
+    def to_dict(self) -> dict:
+        return {"mean": self.mean.tolist(), "std": self.std.tolist()}
+
+
+@dataclass
+class LearnedSkill:
+    """A GHDBN learned from demonstrations, with what the imitation loop needs around it.
+
+    Attributes:
+        model: the learned GHDBN over standardised features.
+        standardiser: the stored feature statistics.
+        names: ``(H,)`` action name of each XH, by behaviour (reporting only).
+        actions_per_activity: how many movements one demonstrated activity holds (the number of
+            high-level actions the imitation reproduces).
+        max_clip_frames: the longest demonstrated clip, frames.
+        fps: frames per second of the demonstrations.
+        contact_radius: hand-object centre distance of contact in the demonstrations, px.
+        reports: what each :meth:`GHDBN.learn` call did (XH assigned, created).
+    """
+
+    model: GHDBN
+    standardiser: Standardiser
+    names: list[str]
+    actions_per_activity: int
+    max_clip_frames: int
+    fps: float
+    contact_radius: float
+    reports: list[dict] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        """A JSON-ready description."""
+        return {"num_high_states": self.model.num_high_states, "num_low_states": self.model.num_low_states,
+                "high_state_names": self.names, "standardiser": self.standardiser.to_dict(),
+                "actions_per_activity": self.actions_per_activity, "max_clip_frames": self.max_clip_frames,
+                "demonstrations": self.reports}
+
+
+def aim_of(hand: np.ndarray, obj_start: np.ndarray, target: np.ndarray) -> str:
+    """The scene element a movement aims at: the one nearest the hand's final position.
+
+    Args:
+        hand: ``(T, 2)`` hand positions of the movement.
+        obj_start: ``(2,)`` the object where it was when the movement began.
+        target: ``(2,)`` the target.
+    """
+    end = hand[-1]
+    return "object" if np.linalg.norm(end - obj_start) <= np.linalg.norm(end - target) else "target"
+
+
+#: hand speed (px/s) under which the motion angle fades to pi/2: a hand at rest (tremor only)
+#: reads as "not moving", the same in the demonstrations and in the imitation
+STILL_SPEED = 15.0
+
+
+def clip_features(hand, obj, goal, contact_radius: float, fps: float) -> Tensor:
+    """Raw imitation features ``(T, 3)`` of one movement relative to its goal point ``(2,)``."""
+    return imitation_features(torch.as_tensor(hand, dtype=torch.float64), torch.as_tensor(obj, dtype=torch.float64),
+                              torch.as_tensor(goal, dtype=torch.float64), fps=fps, contact_radius=contact_radius,
+                              still_speed=STILL_SPEED).to(torch.float32)
+
+
+def demo_clips(num_episodes: int, seed: int, config: SceneConfig | None = None) -> list[DemoClip]:
+    """Generate ``num_episodes`` approach-then-dislocate episodes and cut them into movements.
+
+    Args:
+        num_episodes: how many demonstrated activities.
+        seed: the random source of the demonstrations.
+        config: the 2-D scene; :class:`SceneConfig` defaults.
+
+    Returns:
+        The clips in the order they were shown.
+    """
+    cfg = config or SceneConfig()
+    rng = np.random.default_rng(seed)
+    radius = cfg.hand_radius + cfg.object_radius + 1.0
+    clips = []
+    for _ in range(num_episodes):
+        ep = generate_episode(["approach", "dislocate"], cfg, seed=rng)
+        for _, start, stop in ep.segments:  # the boundaries only, never the names
+            start = max(start - 1, 0) if start > 0 else 0  # each clip opens at rest, where the last stopped
+            if stop - start < 4:
+                continue
+            hand, obj, target = ep.hand[start:stop], ep.object[start:stop], ep.target[start]
+            aim = aim_of(hand, obj[0], target)
+            goal = obj[0] if aim == "object" else target
+            clips.append(DemoClip(hand, obj, target, aim, clip_features(hand, obj, goal, radius, cfg.fps)))
+    return clips
+
+
+def name_high_states(model: GHDBN, standardiser: Standardiser) -> list[str]:
+    """Name each XH by behaviour: ``dislocate`` if its low-level prior starts in contact, else ``approach``."""
+    contact0 = standardiser.inverse(model.means)[:, 2]  # (L,) raw contact of each node
+    start_contact = (model.low_init * contact0[None]).sum(-1)  # (H,)
+    return [ACTION_NAMES[int(c > 0.5)] for c in start_contact.tolist()]
+
+
+def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | None = None,
+                e_max: float | None = 0.6, progress: bool = False, **model_kwargs) -> LearnedSkill:
+    """Learn the approach-and-dislocate skill from generated demonstrations, unsupervised.
+
+    Args:
+        num_episodes: demonstrated activities (two movements each).
+        seed: the random source of the demonstrations.
+        config: the 2-D scene.
+        e_max: ITM insertion distance in standardised units (finer than the default so the
+            end of a movement is pinned down well).
+        progress: show a tqdm bar.
+        **model_kwargs: passed to :class:`GHDBN`.
+
+    Returns:
+        The :class:`LearnedSkill`.
+    """
+    from tqdm.auto import tqdm
+
+    cfg = config or SceneConfig()
+    clips = demo_clips(num_episodes, seed, cfg)
+    stdz = Standardiser.fit([c.features for c in clips])
+    model = GHDBN(obs_dim=3, e_max=e_max, **model_kwargs)
+    reports = []
+    with single_thread():
+        for c in tqdm(clips, desc="learning", disable=not progress):
+            r = model.learn(stdz(c.features))
+            reports.append({"aim": c.aim, "frames": r.frames, "high_state": r.high_state, "created": r.created,
+                            "merged": r.merged})
+    names = name_high_states(model, stdz)
+    return LearnedSkill(model=model, standardiser=stdz, names=names,
+                        actions_per_activity=round(len(clips) / max(num_episodes, 1)),
+                        max_clip_frames=max(len(c.features) for c in clips), fps=cfg.fps,
+                        contact_radius=cfg.hand_radius + cfg.object_radius + 1.0, reports=reports)
+
+
+def dumps(skill: LearnedSkill) -> str:
+    """The skill's summary as JSON text."""
+    return json.dumps(skill.summary(), indent=1)

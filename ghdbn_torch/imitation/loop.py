@@ -1,0 +1,346 @@
+"""The imitation loop (paper III, Fig. 4) and target inference (paper IV-B).
+
+Notation: B = streams (candidate futures), H = XH states, L = XL states, D = 3 features.
+
+**Target inference** (:meth:`Imitator.infer`). In a scene with an object, a target and a hand,
+which complex action comes next, and which scene element is it aimed at? Nobody says. For every
+pairing (XH = h, aim ∈ {object, target}) the imitator *predicts the future*: it computes the
+features the hand would see if that element were its goal and runs the control loop of action h
+forward in imagination (the hand moves by the learned controls, the object stays where it is or
+moves with the hand that holds it), filtering the imagined features with XH = h. The score of a
+pairing is the log-likelihood of the scene as it is now under h's prior (an action that starts in
+contact does not explain an empty hand), plus the mean log predictive likelihood per frame of its
+imagined future, plus the log-probability that action h ends within it (an approach aimed at the
+target never touches the object, so it never reaches the contact state where approach ends). The
+best pairing wins.
+
+**Execution** (:meth:`Imitator.perform`), Fig. 4: the scene's features relative to the chosen aim
+(scale: the hand-aim distance now) are projected onto the ITM by the XL filter of the chosen XH,
+started from its prior; then, each frame: the predicted XL distribution (the transition of the
+chosen XH) gives one control per XL state toward its node, weighted by its probability; their sum
+is the desired feature motion; the Jacobian of the differentiable feature map (autograd) turns it
+into hand motion by damped least squares; the hand moves, the new features are observed and
+filtered. The action ends when it has more likely than not ended under the model (P(EL fired) ≥
+``end_probability``). At its end the hand closes if it touches the object, or opens if it holds it.
+:meth:`Imitator.run` repeats inference and execution for as many actions as a demonstration held.
+
+The filter is the exact one (the same posterior a particle filter samples, without its noise);
+the full-model posterior P(XH_t | y_1:t) (``model.stream()``) is recorded for the figures.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .control import (ActionFilter, PlaneFeatureMap, damped_least_squares, desired_feature_motion,
+                      feature_precision, node_precisions)
+from .demos import LearnedSkill
+
+__all__ = ["ImitationConfig", "Imitator", "ActionRecord", "Pairing", "Run"]
+
+AIMS = ("object", "target")
+
+
+@dataclass(frozen=True)
+class ImitationConfig:
+    """Settings of the imitation loop.
+
+    Attributes:
+        gain: multiplies the desired feature motion.
+        refine: damped-least-squares iterations after the best candidate step.
+        lookahead: the controls use P(XL_t+k | y_1:t) for k = ``lookahead`` (1: the next frame).
+        metric: ``"precision"`` (each node's control measured in its precision, and the least
+            squares weighted by W = Σ P(XL) Σ⁻¹) or ``"euclidean"`` (the plain weighted sum).
+        damping: λ of the damped least squares, in standardised features per scale unit.
+        end_probability: the action ends once P(EL has fired) reaches this.
+        max_steps_factor: an action is cut off after this many times the longest demonstration.
+        horizon_factor: imagined futures run this many times the longest demonstration.
+    """
+
+    gain: float = 1.0
+    lookahead: int = 4
+    refine: int = 2
+    metric: str = "precision"
+    damping: float = 0.3
+    end_probability: float = 0.5
+    max_steps_factor: float = 2.0
+    horizon_factor: float = 1.2
+
+
+@dataclass
+class Pairing:
+    """The outcome of target inference.
+
+    Attributes:
+        high: the chosen XH.
+        aim: ``"object"`` or ``"target"``.
+        name: the XH's behavioural name (reporting only).
+        scores: ``(H, 2)`` score of every pairing (columns: object, target).
+    """
+
+    high: int
+    aim: str
+    name: str
+    scores: np.ndarray
+
+
+@dataclass
+class ActionRecord:
+    """One performed action: the pairing, frames, and how it ended."""
+
+    pairing: Pairing
+    start: int
+    stop: int
+    ended: bool
+    grasped: bool = False
+    released: bool = False
+
+
+@dataclass
+class Run:
+    """What one imitation did, one row per frame.
+
+    Attributes:
+        hand, obj: ``(T, 2)`` px.
+        target: ``(2,)`` px.
+        held: ``(T,)`` bool.
+        features: ``(T, 3)`` standardised features observed.
+        high_probs: ``(T, H)`` P(XH_t | y_1:t) under the full model.
+        actions: the performed actions in order.
+        frames: environment snapshots (2-D dicts or camera images), if recorded.
+    """
+
+    hand: np.ndarray
+    obj: np.ndarray
+    target: np.ndarray
+    held: np.ndarray
+    features: np.ndarray
+    high_probs: np.ndarray
+    actions: list[ActionRecord]
+    frames: list = field(default_factory=list)
+
+    @property
+    def action_names(self) -> list[str]:
+        return [a.pairing.name for a in self.actions]
+
+    @property
+    def aims(self) -> list[str]:
+        return [a.pairing.aim for a in self.actions]
+
+
+def _t(x, like: Tensor) -> Tensor:
+    return torch.as_tensor(np.asarray(x), dtype=like.dtype, device=like.device)
+
+
+class Imitator:
+    """Reproduces a :class:`LearnedSkill` in an environment (:mod:`.envs`).
+
+    Args:
+        skill: the learned skill.
+        config: loop settings.
+    """
+
+    def __init__(self, skill: LearnedSkill, config: ImitationConfig | None = None):
+        self.skill, self.model = skill, skill.model
+        self.config = config or ImitationConfig()
+        self.means = self.model.means
+        self.precisions = node_precisions(self.model.emission())
+        self._like = self.model.low_init
+        self.max_steps = int(self.config.max_steps_factor * skill.max_clip_frames)
+        self.horizon = int(self.config.horizon_factor * skill.max_clip_frames)
+        angles = torch.arange(16, dtype=self._like.dtype) * (2 * torch.pi / 16)
+        speeds = torch.tensor([0.03, 0.1, 0.2, 0.35, 0.5, 0.7, 1.0], dtype=self._like.dtype)
+        dirs = torch.stack([torch.cos(angles), torch.sin(angles)], -1)
+        # candidate steps as fractions of the largest step, in (along, across) the hand-goal line
+        self._steps = torch.cat([torch.zeros(1, 2, dtype=self._like.dtype),
+                                 (speeds[:, None, None] * dirs[None]).reshape(-1, 2)], 0)
+
+    def feature_map(self, env) -> PlaneFeatureMap:
+        """The differentiable feature map at the environment's rate and contact distance."""
+        return PlaneFeatureMap(self.skill.standardiser, env.fps, env.contact_radius)
+
+    # ------------------------------------------------------------------ one control step
+    def _cost(self, F: Tensor, y_star: Tensor, W: Tensor | None, u: Tensor) -> Tensor:
+        """‖F − y*‖²_W + λ² ‖u‖² for ``F (..., D)``, ``u (..., 2)`` in scale units."""
+        e = F - y_star
+        quad = (e * e).sum(-1) if W is None else torch.einsum("...i,...ij,...j->...", e, W, e)
+        return quad + self.config.damping**2 * (u * u).sum(-1)
+
+    def control(self, fmap: PlaneFeatureMap, filt: ActionFilter, y: Tensor, hand: Tensor, prev: Tensor,
+                state: tuple, scale: Tensor, max_step: float) -> tuple[Tensor, Tensor]:
+        """The next hand position ``(B, 2)`` and the desired feature motion ``(B, D)``.
+
+        The desired features y* = y + Δy are met by the hand step u minimising
+        ‖F(h + u) − y*‖²_W + λ² ‖u / scale‖²: the best of a few candidate steps (directions
+        around the hand-goal line, speeds up to ``max_step``, and the step that keeps the
+        current velocity) starts ``refine`` Gauss-Newton / damped-least-squares iterations on the
+        autograd Jacobian (the motion angle makes F far from linear in u, and its Jacobian
+        vanishes at u = 0, so one linearisation alone does not do).
+
+        ``state`` = (obj, target, held, offset, aim_object), each ``(B, ...)``.
+        """
+        cfg = self.config
+        pred = filt.predict(cfg.lookahead)
+        prec = self.precisions if cfg.metric == "precision" else None
+        dy = desired_feature_motion(pred, self.means, y, cfg.gain, prec)
+        W = None if prec is None else feature_precision(pred, prec)
+        y_star = y + dy
+        B, C = hand.shape[0], self._steps.shape[0]
+        obj, target, held, offset, aim_object = state
+        goal = torch.where(aim_object[:, None], obj, target)
+        e1 = goal - hand
+        e1 = e1 / e1.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        e2 = torch.stack([-e1[:, 1], e1[:, 0]], -1)
+        local = self._steps * max_step  # (C, 2) in (along, across) the hand-goal line
+        steps = local[None, :, :1] * e1[:, None] + local[None, :, 1:] * e2[:, None]  # (B, C, 2)
+        steps = torch.cat([steps, (hand - prev)[:, None]], 1)
+        C = C + 1
+        rep = lambda a: a.repeat_interleave(C, 0)  # noqa: E731
+        cand = (hand[:, None] + steps).reshape(B * C, 2)
+        Fc = fmap(rep(hand), cand, *(rep(a) for a in state), rep(scale))
+        u = steps / scale[:, None, None]
+        cost = self._cost(Fc.reshape(B, C, -1), y_star[:, None], None if W is None else W[:, None], u)
+        best = cost.argmin(1)
+        u = u[torch.arange(B), best]  # (B, 2) scale units
+        best_cost = cost[torch.arange(B), best]
+        for _ in range(cfg.refine):
+            F0, J = fmap.jacobian(hand, hand + u * scale[:, None], *state, scale)
+            du = damped_least_squares(J * scale[:, None, None], y_star - F0, cfg.damping, W, u)
+            u_new = u + du
+            F1 = fmap(hand, hand + u_new * scale[:, None], *state, scale)
+            c_new = self._cost(F1, y_star, W, u_new)
+            better = c_new < best_cost
+            u = torch.where(better[:, None], u_new, u)
+            best_cost = torch.where(better, c_new, best_cost)
+        step = u * scale[:, None]
+        norm = step.norm(dim=-1, keepdim=True)
+        step = step * torch.clamp(max_step / norm.clamp_min(1e-12), max=1.0)
+        return hand + step, dy
+
+    # ------------------------------------------------------------------ target inference
+    @torch.no_grad()
+    def infer(self, env) -> Pairing:
+        """Choose the next (XH, aim) by imagining each pairing's future; see the module docstring."""
+        fmap = self.feature_map(env)
+        H = self.model.num_high_states
+        B = 2 * H
+        like = self._like
+        high = torch.arange(H, device=like.device).repeat_interleave(2)
+        aim_object = torch.tensor([True, False], device=like.device).repeat(H)
+        rep = lambda a: _t(a, like)[None].expand(B, -1).clone()  # noqa: E731
+        hand, obj, target = rep(env.hand), rep(env.obj), rep(env.target)
+        held = torch.full((B,), bool(env.held), device=like.device)
+        offset = rep(env.offset)
+        goal = torch.where(aim_object[:, None], obj, target)
+        scale = (goal - hand).norm(dim=-1).clamp_min(1.0)
+        state = (obj, target, held, offset, aim_object)
+        contact = self._contact0(env, B)
+        y = fmap(hand, hand, *state, scale, contact=contact)
+        filt = ActionFilter(self.model, high)
+        filt.update(y)
+        prev = hand
+        frames = torch.zeros(B, dtype=like.dtype, device=like.device)
+        done = filt.ended >= self.config.end_probability
+        present = filt.log_likelihood.clone()  # log p(y_1 | XH = h): the scene now, under h's prior
+        for _ in range(self.horizon):
+            if bool(done.all()):
+                break
+            nxt, _ = self.control(fmap, filt, y, hand, prev, state, scale, env.max_step)
+            y = fmap(hand, nxt, *state, scale)
+            old_alpha, old_ended, old_ll = filt.alpha, filt.ended, filt.log_likelihood
+            filt.update(y)
+            live = ~done
+            filt.alpha = torch.where(live[:, None], filt.alpha, old_alpha)
+            filt.ended = torch.where(live, filt.ended, old_ended)
+            filt.log_likelihood = torch.where(live, filt.log_likelihood, old_ll)
+            frames = frames + live.to(frames.dtype)
+            prev, hand = hand, torch.where(live[:, None], nxt, hand)
+            done = done | (filt.ended >= self.config.end_probability)
+        future = (filt.log_likelihood - present) / frames.clamp_min(1.0)
+        score = present + future + torch.log(filt.ended.clamp_min(1e-6))
+        scores = score.reshape(H, 2)
+        best = int(torch.argmax(score))
+        h, a = divmod(best, 2)
+        return Pairing(high=h, aim=AIMS[a], name=self.skill.names[h], scores=scores.cpu().numpy())
+
+    def _contact0(self, env, B: int) -> Tensor | None:
+        c = 1.0 if env.held else env.observed_contact()
+        return None if c is None else torch.full((B,), float(c), dtype=self._like.dtype, device=self._like.device)
+
+    # ------------------------------------------------------------------ execution
+    def _observe(self, fmap: PlaneFeatureMap, env, aim_object: bool, scale: Tensor) -> Tensor:
+        """Standardised features ``(1, D)`` of the environment's last frame."""
+        like = self._like
+        hand, prev = _t(env.hand, like)[None], _t(env.prev_hand, like)[None]
+        obj, target = _t(env.obj, like)[None], _t(env.target, like)[None]
+        no = torch.zeros(1, dtype=torch.bool, device=like.device)
+        state = (obj, target, no, torch.zeros_like(obj), torch.full_like(no, aim_object))
+        return fmap(prev, hand, *state, scale, contact=self._contact0(env, 1))
+
+    @torch.no_grad()
+    def perform(self, env, pairing: Pairing, log: dict) -> ActionRecord:
+        """Execute one action in ``env`` until its end fires (or the step cap); appends to ``log``."""
+        fmap = self.feature_map(env)
+        like = self._like
+        aim_object = pairing.aim == "object"
+        goal = env.obj if aim_object else env.target
+        scale = _t([max(float(np.linalg.norm(goal - env.hand)), 1.0)], like)
+        env.prev_hand = env.hand.copy()  # a new action starts from rest
+        filt = ActionFilter(self.model, torch.tensor([pairing.high]))
+        y = self._observe(fmap, env, aim_object, scale)
+        filt.update(y)
+        start = len(log["hand"])
+        self._log(log, env, y)
+        ended = bool(filt.ended[0] >= self.config.end_probability)
+        for _ in range(self.max_steps):
+            if ended:
+                break
+            hand, prev = _t(env.hand, like)[None], _t(env.prev_hand, like)[None]
+            state = (_t(env.obj, like)[None], _t(env.target, like)[None],
+                     torch.tensor([bool(env.held)]), _t(env.offset, like)[None], torch.tensor([aim_object]))
+            nxt, _ = self.control(fmap, filt, y, hand, prev, state, scale, env.max_step)
+            env.move(nxt[0].double().cpu().numpy())
+            y = self._observe(fmap, env, aim_object, scale)
+            filt.update(y)
+            self._log(log, env, y)
+            ended = bool(filt.ended[0] >= self.config.end_probability)
+        record = ActionRecord(pairing, start, len(log["hand"]), ended)
+        if env.held:
+            env.release()
+            record.released = True
+        elif env.contact():
+            record.grasped = env.grasp()
+        if record.grasped or record.released:  # the frame after the hand closed or opened
+            self._log(log, env, y)
+        return record
+
+    def _log(self, log: dict, env, y: Tensor) -> None:
+        log["hand"].append(env.hand.copy())
+        log["obj"].append(env.obj.copy())
+        log["held"].append(bool(env.held))
+        log["features"].append(y[0].cpu().numpy())
+        log["high"].append(log["stream"].step(y[0]).cpu().numpy())
+        if log["record"]:
+            log["frames"].append(env.frame())
+
+    def run(self, env, num_actions: int | None = None, record: bool = False) -> Run:
+        """Infer and perform ``num_actions`` actions (default: as many as a demonstration held).
+
+        Args:
+            env: an environment after ``reset``.
+            num_actions: high-level actions to reproduce.
+            record: keep a frame (2-D snapshot or camera image) per step.
+        """
+        n = self.skill.actions_per_activity if num_actions is None else int(num_actions)
+        log = {"hand": [], "obj": [], "held": [], "features": [], "high": [], "frames": [], "record": record,
+               "stream": self.model.stream()}
+        actions = []
+        for _ in range(n):
+            pairing = self.infer(env)
+            actions.append(self.perform(env, pairing, log))
+        return Run(hand=np.array(log["hand"]), obj=np.array(log["obj"]), target=np.asarray(env.target).copy(),
+                   held=np.array(log["held"]), features=np.array(log["features"]), high_probs=np.array(log["high"]),
+                   actions=actions, frames=log["frames"])
