@@ -1,6 +1,6 @@
 """Frames per second of the batched SMC and RBPF, beside ``pyro.infer.SMCFilter`` on the same model.
 
-    python benchmarks/particles.py [--frames 40] [--pyro-frames 8] [--threads N] [--quick]
+    python benchmarks/particles.py [--frames 40] [--pyro-frames 8] [--threads N] [--repeats K] [--quick]
 
 The model is learned from generated demonstrations (three noisy 3-D trajectories, standardised).
 For N ∈ {256, 1024, 4096} and B ∈ {1, 64, 256} streams it times ``particle_filter`` (SMC and RBPF)
@@ -72,27 +72,32 @@ class _FlatChain:
         self._emit(z, y)
 
 
-def smcfilter_fps(model: GHDBN, y: torch.Tensor, N: int) -> float:
-    """Frames/s of pyro.infer.SMCFilter (one stream, N particles) over the frames of ``y`` (T, D)."""
-    for warm in (True, False):
+def smcfilter_fps(model: GHDBN, y: torch.Tensor, N: int, repeats: int = 1) -> float:
+    """Frames/s of pyro.infer.SMCFilter (one stream, N particles) over the frames of ``y`` (T, D), best run."""
+    best = 0.0
+    for warm in (True,) + (False,) * repeats:
         smc = SMCFilter(_FlatChain(model, True), _FlatChain(model, False), num_particles=N, max_plate_nesting=0)
         pyro.set_rng_seed(0)
         if warm:
             smc.init(y[0])
             smc.step(y[1])
-    t0 = time.perf_counter()
-    smc.init(y[0])
-    for t in range(1, y.shape[0]):
-        smc.step(y[t])
-    return y.shape[0] / (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        smc.init(y[0])
+        for t in range(1, y.shape[0]):
+            smc.step(y[t])
+        best = best if warm else max(best, y.shape[0] / (time.perf_counter() - t0))
+    return best
 
 
-def ours_fps(model: GHDBN, x: torch.Tensor, N: int, rb: bool) -> float:
-    """Frames/s (all B streams together) of particle_filter on x (B, T, D), after a short warm-up."""
+def ours_fps(model: GHDBN, x: torch.Tensor, N: int, rb: bool, repeats: int = 1) -> float:
+    """Frames/s (all B streams together) of particle_filter on x (B, T, D): best run after a warm-up."""
     particle_filter(model, x[:, :2], rao_blackwellised=rb, num_particles=N, generator=torch.Generator().manual_seed(1))
-    t0 = time.perf_counter()
-    particle_filter(model, x, rao_blackwellised=rb, num_particles=N, generator=torch.Generator().manual_seed(0))
-    return x.shape[0] * x.shape[1] / (time.perf_counter() - t0)
+    best = 0.0
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        particle_filter(model, x, rao_blackwellised=rb, num_particles=N, generator=torch.Generator().manual_seed(r))
+        best = max(best, x.shape[0] * x.shape[1] / (time.perf_counter() - t0))
+    return best
 
 
 def main() -> None:
@@ -101,6 +106,8 @@ def main() -> None:
     ap.add_argument("--pyro-frames", type=int, default=8, help="frames for SMCFilter")
     ap.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     ap.add_argument("--quick", action="store_true", help="N ∈ {256, 1024}, B ∈ {1, 64} only")
+    ap.add_argument("--repeats", type=int, default=1, help="timed runs per figure; the best is printed "
+                    "(a shared machine's contention only ever slows a run down)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -111,17 +118,17 @@ def main() -> None:
           f"{torch.get_num_threads()}; {args.frames} frames per stream, SMCFilter {args.pyro_frames} frames")
     print(f"{'N':>5} {'B':>4} {'method':>6} {'frames/s':>11} {'SMCFilter':>10} {'ratio':>8}")
     for N in Ns:
-        pyro_fps = smcfilter_fps(model, test[:args.pyro_frames], N)
+        pyro_fps = smcfilter_fps(model, test[:args.pyro_frames], N, args.repeats)
         for B in Bs:
             starts = torch.arange(B) % max(test.shape[0] - args.frames, 1)
             x = torch.stack([test[s:s + args.frames] for s in starts.tolist()])
             for rb, name in ((False, "smc"), (True, "rbpf")):
-                fps = ours_fps(model, x, N, rb)
+                fps = ours_fps(model, x, N, rb, args.repeats)
                 print(f"{N:>5} {B:>4} {name:>6} {fps:>11,.0f} {pyro_fps:>10,.1f} {fps / pyro_fps:>7,.0f}x",
                       flush=True)
     x = torch.stack([test[s:s + args.frames] for s in (torch.arange(256) % (test.shape[0] - args.frames)).tolist()])
     for rb, name in ((False, "smc"), (True, "rbpf")):
-        fps = ours_fps(model, x, 1000, rb)
+        fps = ours_fps(model, x, 1000, rb, args.repeats)
         verdict = "meets" if fps >= 6400 else "misses"
         print(f"goal N=1000, B=256, {name}: {fps:,.0f} frames/s ({fps / 256:.1f} fps per stream) {verdict} 6,400")
 
