@@ -20,6 +20,12 @@ def _config(args) -> RecognitionConfig:
         if not isinstance(extra, dict):
             raise ValueError(f"--model must be a JSON object, got {args.model!r}")
         model.update(extra)
+    from ..models.ghdbn import GHDBN
+
+    try:
+        GHDBN(obs_dim=3, **model)  # fail before any video is made
+    except TypeError as e:
+        raise ValueError(f"--model: {e}") from e
     if args.videos < 8:
         raise ValueError(f"--videos must be at least 8, got {args.videos}")
     return RecognitionConfig(seed=args.seed, order=order, num_videos=args.videos, smooth=args.smooth,

@@ -1,0 +1,47 @@
+"""Recognition over several seeds: mean diagonal of the GHDBN (no labels) vs the supervised hmmlearn
+baseline, and timings.
+
+    python benchmarks/recognition.py --seeds 0 1 2 3 4 5
+"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+import warnings
+
+import numpy as np
+
+from ghdbn_torch.experiments.baseline import hmmlearn_available
+from ghdbn_torch.experiments.data import prepare_videos
+from ghdbn_torch.experiments.recognition import RecognitionConfig, recognise
+from ghdbn_torch.experiments.runner import run_baseline
+
+
+def main() -> None:
+    """Print one row per seed and the mean."""
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4, 5])
+    args = ap.parse_args()
+    base_ok = hmmlearn_available()
+    print(f"{'seed':>4} {'ours':>7} {'hmmlearn':>9} {'XH':>3} {'XL':>3} {'track s':>8} {'learn s':>8} {'ms/frame':>9}")
+    ours, base = [], []
+    for s in args.seeds:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            data = prepare_videos(s, tempfile.mkdtemp(prefix=f"ghdbn-bench-{s}-"))
+        cfg = RecognitionConfig(seed=s)
+        t0 = time.perf_counter()
+        r = recognise(data, cfg)
+        b = run_baseline(data, cfg)["mean_diagonal"] if base_ok else float("nan")
+        ours.append(r["mean_diagonal"]), base.append(b)
+        t = r["timings"]
+        print(f"{s:>4} {100 * r['mean_diagonal']:6.2f}% {100 * b:8.2f}% {r['num_high_states']:>3} "
+              f"{r['num_low_states']:>3} {data.timings['track']:8.2f} {t['learn_s']:8.2f} "
+              f"{t['filter_ms_per_frame']:9.3f}", flush=True)
+    print(f"mean {100 * np.mean(ours):6.2f}% {100 * np.nanmean(base):8.2f}%  (std {100 * np.std(ours):.2f} / "
+          f"{100 * np.nanstd(base):.2f}; paper 74.96%)")
+
+
+if __name__ == "__main__":
+    main()
