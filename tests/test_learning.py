@@ -144,7 +144,7 @@ def test_growth_events_keep_untouched_values():
 
 
 # ----------------------------------------------------------------------------- XH growth and merging
-@pytest.mark.parametrize("dim", [3, 6])
+@pytest.mark.parametrize("dim", [2, 3, 6, 12])
 def test_three_actions_give_three_states_and_repeats_none(dim):
     demos, _ = standardised_demos(dim, reps=4, seed=1)
     model = GHDBN(dim)
