@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
+
 import warnings
 
 import numpy as np
@@ -31,7 +31,6 @@ def main() -> None:
             warnings.simplefilter("ignore")
             data = prepare_videos(s, tempfile.mkdtemp(prefix=f"ghdbn-bench-{s}-"))
         cfg = RecognitionConfig(seed=s)
-        t0 = time.perf_counter()
         r = recognise(data, cfg)
         b = run_baseline(data, cfg)["mean_diagonal"] if base_ok else float("nan")
         ours.append(r["mean_diagonal"]), base.append(b)
