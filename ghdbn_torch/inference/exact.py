@@ -207,13 +207,15 @@ def sequence_log_likelihood(low_init: Tensor, low_trans: Tensor, end_low: Tensor
     m = logb.max(-1, keepdim=True).values
     b = torch.exp(logb - m)  # (T, L)
     tiny = torch.finfo(logb.dtype).tiny
-    alpha = low_init * b[0]
-    c = alpha.sum(-1, keepdim=True).clamp_min(tiny)
-    alpha = alpha / c
-    ll = torch.log(c[:, 0]) + m[0]
-    for t in range(1, logb.shape[0]):
-        alpha = torch.bmm(stay_t, alpha[:, :, None])[:, :, 0] * b[t]
-        c = alpha.sum(-1, keepdim=True).clamp_min(tiny)
-        alpha = alpha / c
-        ll = ll + torch.log(c[:, 0]) + m[t]
-    return ll + torch.log((alpha * end_low).sum(-1).clamp_min(tiny))
+    T = logb.shape[0]
+    cs = logb.new_empty(T + 1, low_init.shape[0], 1)  # the normalisers, logged once at the end
+    alpha = (low_init * b[0])[:, :, None]  # (M, L, 1)
+    for t in range(T):
+        if t:
+            alpha = torch.bmm(stay_t, alpha) * b[t][:, None]
+        c = cs[t]
+        torch.sum(alpha, 1, out=c)
+        c.clamp_(min=tiny)
+        alpha = alpha / c[:, None]
+    torch.sum(alpha[:, :, 0] * end_low, -1, keepdim=True, out=cs[T])
+    return torch.log(cs.clamp_min(tiny))[:, :, 0].sum(0) + m.sum()

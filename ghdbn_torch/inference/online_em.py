@@ -73,7 +73,7 @@ class LowParams:
 def _rate(count: Tensor, s: EMSettings) -> Tensor:
     if s.schedule == "fixed":
         return torch.full_like(count, s.eta)
-    return torch.clamp(1.0 / (count + s.prior_count), min=s.eta)
+    return torch.clamp(torch.reciprocal(count + s.prior_count), min=s.eta)
 
 
 def _vote(w: Tensor, event_dims: int) -> Tensor:
@@ -119,10 +119,12 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
     p.init_count += 1.0
     p.init += _rate(p.init_count, s)[:, None] * (w - p.init)
     filtered[:, 0] = alpha
+    cs = logb.new_ones(T, M)  # the normalisers, logged once at the end
     for t in range(1, T):
-        xi = (alpha * (1 - p.end))[:, :, None] * p.trans * b[t]
-        c = xi.sum((1, 2)).clamp_min(tiny)
-        ll = ll + torch.log(c) + m[t]
+        xi = (alpha * torch.rsub(p.end, 1))[:, :, None] * p.trans * b[t]
+        c = cs[t]
+        torch.sum(xi, (1, 2), out=c)
+        c.clamp_(min=tiny)
         xi = xi / c[:, None, None]
         gamma = xi.sum(2)  # P(XL_{t-1} | y_1:t), (M, L)
         alpha = xi.sum(1)  # P(XL_t | y_1:t)
@@ -134,13 +136,13 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
         r = _rate(p.trans_count, s)
         p.trans += r[:, :, None] * (xi - gamma[:, :, None] * p.trans)
         if decay is not None:
-            decay *= 1 - r * gamma
+            decay.mul_(torch.rsub(r * gamma, 1))
         p.end_count += gamma  # EL_{t-1} = 0 was observed
         p.end -= _rate(p.end_count, s) * gamma * p.end
     # the demonstration is complete: EL_T = 1
     g = alpha * p.end
     z = g.sum(-1, keepdim=True).clamp_min(tiny)
-    ll = ll + torch.log(z[:, 0])
+    ll = ll + torch.log(z[:, 0]) + torch.log(cs[1:]).sum(0) + m[1:].sum()
     g = g / z
     if s.voting:
         g = _vote(g, 1)
