@@ -108,8 +108,10 @@ def desired_feature_motion(low_probs: Tensor, means: Tensor, y: Tensor, gain: fl
     diff = means[None] - y[:, None, :]  # (B, L, D)
     if precisions is None:
         return gain * (w[:, :, None] * diff).sum(1)
-    W = torch.einsum("bl,lij->bij", w, precisions)
-    pull = torch.einsum("bl,lij,blj->bi", w, precisions, diff)
+    L, D = precisions.shape[0], precisions.shape[-1]
+    W = (w @ precisions.reshape(L, D * D)).reshape(-1, D, D)
+    pulls = (precisions[None] @ diff[..., None])[..., 0]  # (B, L, D) P_l (μ_l − y)
+    pull = (w[:, :, None] * pulls).sum(1)
     return gain * torch.linalg.solve(W, pull[..., None])[..., 0]
 
 
@@ -149,7 +151,8 @@ def feature_precision(low_probs: Tensor, precisions: Tensor) -> Tensor:
     """W = Σ_l P(XL = l) Σ_l⁻¹: ``(B, L)``, ``(L, D, D)`` -> ``(B, D, D)``, the metric in which the
     distance to the nodes is measured."""
     w = low_probs / low_probs.sum(-1, keepdim=True).clamp_min(1e-30)
-    return torch.einsum("bl,lij->bij", w, precisions)
+    L, D = precisions.shape[0], precisions.shape[-1]
+    return (w @ precisions.reshape(L, D * D)).reshape(-1, D, D)
 
 
 class PlaneFeatureMap:
@@ -202,10 +205,13 @@ class PlaneFeatureMap:
 
     def jacobian(self, hand: Tensor, nxt: Tensor, *args, **kwargs) -> tuple[Tensor, Tensor]:
         """F and dF/dx at ``nxt`` by autograd: ``(B, 3)`` and ``(B, 3, 2)`` (per pixel); the other
-        arguments as for :meth:`__call__`."""
+        arguments as for :meth:`__call__`. One backward pass: each stream is repeated once per
+        feature and row k of copy k is differentiated (streams do not interact)."""
+        B = nxt.shape[0]
+        rep = lambda a: a if a is None else a.repeat_interleave(3, 0)  # noqa: E731
         with torch.enable_grad():
-            x = nxt.detach().clone().requires_grad_(True)
-            y = self(hand, x, *args, **kwargs)
-            rows = [torch.autograd.grad(y[:, k].sum(), x, retain_graph=k < y.shape[1] - 1)[0]
-                    for k in range(y.shape[1])]
-        return y.detach(), torch.stack(rows, 1)
+            x = nxt.detach().repeat_interleave(3, 0).requires_grad_(True)
+            y = self(rep(hand), x, *(rep(a) for a in args), **{k: rep(v) for k, v in kwargs.items()})
+            k = torch.arange(3, device=x.device).repeat(B)
+            (grad,) = torch.autograd.grad(y[torch.arange(3 * B, device=x.device), k].sum(), x)
+        return y.detach()[::3], grad.reshape(B, 3, 2)

@@ -58,16 +58,19 @@ class ImitationConfig:
         end_probability: the action ends once P(EL has fired) reaches this.
         max_steps_factor: an action is cut off after this many times the longest demonstration.
         horizon_factor: imagined futures run this many times the longest demonstration.
+        prune: pairings whose present log-likelihood is this many nats below the best one's are
+            not imagined.
     """
 
     gain: float = 1.0
     lookahead: int = 4
-    refine: int = 2
+    refine: int = 1
     metric: str = "precision"
     damping: float = 0.3
     end_probability: float = 0.5
     max_steps_factor: float = 2.0
-    horizon_factor: float = 1.2
+    horizon_factor: float = 1.0
+    prune: float = 20.0
 
 
 @dataclass
@@ -166,7 +169,7 @@ class Imitator:
     def _cost(self, F: Tensor, y_star: Tensor, W: Tensor | None, u: Tensor) -> Tensor:
         """‖F − y*‖²_W + λ² ‖u‖² for ``F (..., D)``, ``u (..., 2)`` in scale units."""
         e = F - y_star
-        quad = (e * e).sum(-1) if W is None else torch.einsum("...i,...ij,...j->...", e, W, e)
+        quad = (e * e).sum(-1) if W is None else (e[..., None, :] @ W @ e[..., :, None])[..., 0, 0]
         return quad + self.config.damping**2 * (u * u).sum(-1)
 
     def control(self, fmap: PlaneFeatureMap, filt: ActionFilter, y: Tensor, hand: Tensor, prev: Tensor,
@@ -223,28 +226,38 @@ class Imitator:
     # ------------------------------------------------------------------ target inference
     @torch.no_grad()
     def infer(self, env) -> Pairing:
-        """Choose the next (XH, aim) by imagining each pairing's future; see the module docstring."""
+        """Choose the next (XH, aim) by imagining each pairing's future; see the module docstring.
+
+        Pairings whose present scores ``prune`` nats below the best are not imagined (score −inf).
+        """
         fmap = self.feature_map(env)
         H = self.model.num_high_states
-        B = 2 * H
         like = self._like
         high = torch.arange(H, device=like.device).repeat_interleave(2)
         aim_object = torch.tensor([True, False], device=like.device).repeat(H)
-        rep = lambda a: _t(a, like)[None].expand(B, -1).clone()  # noqa: E731
-        hand, obj, target = rep(env.hand), rep(env.obj), rep(env.target)
-        held = torch.full((B,), bool(env.held), device=like.device)
-        offset = rep(env.offset)
-        goal = torch.where(aim_object[:, None], obj, target)
-        scale = (goal - hand).norm(dim=-1).clamp_min(1.0)
-        state = (obj, target, held, offset, aim_object)
-        contact = self._contact0(env, B)
-        y = fmap(hand, hand, *state, scale, contact=contact)
-        filt = ActionFilter(self.model, high)
-        filt.update(y)
-        prev = hand
-        frames = torch.zeros(B, dtype=like.dtype, device=like.device)
+        B = 2 * H
+
+        def scene(idx):
+            n = idx.shape[0]
+            rep = lambda a: _t(a, like)[None].expand(n, -1).clone()  # noqa: E731
+            hand, obj, target = rep(env.hand), rep(env.obj), rep(env.target)
+            held = torch.full((n,), bool(env.held), device=like.device)
+            goal = torch.where(aim_object[idx, None], obj, target)
+            scale = (goal - hand).norm(dim=-1).clamp_min(1.0)
+            state = (obj, target, held, rep(env.offset), aim_object[idx])
+            y = fmap(hand, hand, *state, scale, contact=self._contact0(env, n))
+            filt = ActionFilter(self.model, high[idx])
+            filt.update(y)
+            return hand, state, scale, y, filt
+
+        everyone = torch.arange(B, device=like.device)
+        present = scene(everyone)[-1].log_likelihood  # log p(y_1 | XH = h): the scene now, under h's prior
+        keep = everyone[present >= present.max() - self.config.prune]
+        hand, state, scale, y, filt = scene(keep)
+        n = keep.shape[0]
+        frames = torch.zeros(n, dtype=like.dtype, device=like.device)
         done = filt.ended >= self.config.end_probability
-        present = filt.log_likelihood.clone()  # log p(y_1 | XH = h): the scene now, under h's prior
+        prev = hand
         for _ in range(self.horizon):
             if bool(done.all()):
                 break
@@ -259,12 +272,12 @@ class Imitator:
             frames = frames + live.to(frames.dtype)
             prev, hand = hand, torch.where(live[:, None], nxt, hand)
             done = done | (filt.ended >= self.config.end_probability)
-        future = (filt.log_likelihood - present) / frames.clamp_min(1.0)
-        score = present + future + torch.log(filt.ended.clamp_min(1e-6))
-        scores = score.reshape(H, 2)
+        future = (filt.log_likelihood - present[keep]) / frames.clamp_min(1.0)
+        score = torch.full((B,), -float("inf"), dtype=like.dtype, device=like.device)
+        score[keep] = present[keep] + future + torch.log(filt.ended.clamp_min(1e-6))
         best = int(torch.argmax(score))
         h, a = divmod(best, 2)
-        return Pairing(high=h, aim=AIMS[a], name=self.skill.names[h], scores=scores.cpu().numpy())
+        return Pairing(high=h, aim=AIMS[a], name=self.skill.names[h], scores=score.reshape(H, 2).cpu().numpy())
 
     def _contact0(self, env, B: int) -> Tensor | None:
         c = 1.0 if env.held else env.observed_contact()

@@ -1,0 +1,49 @@
+"""``ghdbn imitate``: learn approach-and-dislocate from demonstrations and reproduce it.
+
+    ghdbn imitate --scene 2d --trials 100 --seed 0 --out runs/imitate2d
+    ghdbn imitate --robot nao --trials 50 --seed 0 --out runs/imitate_nao
+"""
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["register"]
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return value
+
+
+def register(subparsers) -> None:
+    """Add the ``imitate`` sub-command."""
+    p = subparsers.add_parser(
+        "imitate", help="learn approach-and-dislocate from demonstrations, then imitate it (2-D or NAO)",
+        description="Learn the approach-and-dislocate skill unsupervised from generated 2-D demonstrations "
+                    "(imitation features), then reproduce it in random scenes, inferring the action and its "
+                    "target each time. Writes OUT/results.json and OUT/strip.png (and OUT/nao.mp4 on the NAO).")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--scene", choices=["2d"], default=None, help="imitate in the 2-D tabletop (default)")
+    where.add_argument("--robot", choices=["nao"], default=None, help="imitate with the simulated NAO (PyBullet)")
+    p.add_argument("--trials", type=_positive, default=100, help="random scenes to imitate in (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the scenes and demonstrations (default 0)")
+    p.add_argument("--demos", type=_positive, default=10, help="demonstrated activities to learn from (default 10)")
+    p.add_argument("--record", type=int, default=1, help="trials whose frames go into the strip/video (default 1)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    from .experiment import run_experiment
+
+    robot = "nao" if args.robot == "nao" else "2d"
+    if args.record < 0:
+        raise ValueError(f"--record must be >= 0, got {args.record}")
+    res = run_experiment(robot=robot, trials=args.trials, seed=args.seed, out=args.out, demos=args.demos,
+                         record=args.record, progress=not args.quiet)
+    print(f"{robot}: success rate {res['success_rate']:.3f} over {res['trials']} trials "
+          f"({res['seconds']['total']:.1f} s); results in {args.out}/results.json")
+    return 0

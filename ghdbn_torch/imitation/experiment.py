@@ -1,0 +1,229 @@
+"""Imitation experiments: learn from demonstrations, reproduce in random scenes, report (paper IV-B).
+
+:func:`run_experiment` learns the approach-and-dislocate skill from generated 2-D demonstrations
+(:func:`.demos.learn_skill`), then imitates it in ``trials`` random configurations of the 2-D
+scene (``robot="2d"``) or of the NAO's table (``robot="nao"``), inferring action and target every
+time. It writes ``results.json`` (``success_rate``, ``trials``, one outcome per trial), a
+Fig. 6-left strip (``strip.png``: frames, then P(approach) and P(dislocate) over time), and for the
+NAO a video of the first trials from PyBullet's camera (``nao.mp4``).
+
+Success: the learned actions were performed in the demonstrated order (approach, then dislocate,
+by the behavioural names of the XH states chosen), nothing is held at the end, and the object lies
+within ``tolerance_px`` (10 px; on the NAO, 10 px of the feature map = 10 / ``px_per_m`` m) of
+the target.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..models.ghdbn import single_thread
+from .demos import ACTION_NAMES, LearnedSkill, learn_skill
+from .envs import NAO_PX_PER_M, NaoPlane, Plane2D
+from .loop import ImitationConfig, Imitator, Run
+
+__all__ = ["run_experiment", "run_trials", "plot_strip", "trial_outcome"]
+
+
+def trial_outcome(run: Run, env, tolerance_px: float) -> dict:
+    """Whether a run succeeded, and what it did (JSON-ready)."""
+    dist = float(np.linalg.norm(np.asarray(env.obj) - np.asarray(env.target)))
+    order = run.action_names == list(ACTION_NAMES)
+    ok = bool(order and not env.held and dist <= tolerance_px)
+    return {"success": ok, "actions": run.action_names, "aims": run.aims, "right_order": bool(order),
+            "final_distance_px": dist, "final_distance_m": dist / env.px_per_unit if env.px_per_unit != 1 else None,
+            "frames": int(len(run.hand)), "ended": [a.ended for a in run.actions],
+            "start": {"hand": run.hand[0].tolist(), "object": run.obj[0].tolist(), "target": run.target.tolist()}}
+
+
+def run_trials(imitator: Imitator, env, trials: int, seed: int, tolerance_px: float = 10.0, record: int = 1,
+               progress: bool = True) -> tuple[list[dict], list[Run]]:
+    """Imitate in ``trials`` random configurations; trial i is drawn from ``seed`` and i.
+
+    Args:
+        imitator: the imitator.
+        env: an environment (:class:`Plane2D` or :class:`NaoPlane`).
+        trials: how many.
+        seed: the random source of the configurations.
+        tolerance_px: success radius, feature-map pixels.
+        record: keep frames of the first ``record`` runs.
+        progress: tqdm bar.
+
+    Returns:
+        Per-trial outcomes and the recorded runs.
+    """
+    from tqdm.auto import tqdm
+
+    outcomes, runs = [], []
+    bar = tqdm(range(trials), desc="imitating", disable=not progress)
+    for i in bar:
+        env.reset(np.random.default_rng([seed, i]) if isinstance(env, Plane2D)
+                  else torch.Generator().manual_seed(seed * 100003 + i))
+        if isinstance(env, NaoPlane):
+            env.record = i < record
+            env.frames = []
+        run = imitator.run(env, record=i < record and isinstance(env, Plane2D))
+        if isinstance(env, NaoPlane) and i < record:
+            run.frames = list(env.frames)
+        out = {"trial": i, **trial_outcome(run, env, tolerance_px)}
+        outcomes.append(out)
+        if i < record:
+            runs.append(run)
+        bar.set_postfix(success=f"{np.mean([o['success'] for o in outcomes]):.2f}")
+    return outcomes, runs
+
+
+def _draw_2d(ax, snap: dict, config) -> None:
+    from matplotlib.patches import Circle, Rectangle
+
+    ax.set_xlim(0, config.width)
+    ax.set_ylim(config.height, 0)
+    ax.set_aspect("equal")
+    ax.set_facecolor((0.89, 0.87, 0.84))
+    half = config.target_size / 2
+    g = snap["target"]
+    ax.add_patch(Rectangle((g[0] - half, g[1] - half), 2 * half, 2 * half, color=(0.22, 0.65, 0.24)))
+    ax.add_patch(Circle(snap["obj"], config.object_radius, color=(0.12, 0.37, 0.78)))
+    ax.add_patch(Circle(snap["hand"], config.hand_radius, color=(0.8, 0.16, 0.16), alpha=0.8))
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def plot_strip(run: Run, names: list[str], path, config=None, num_frames: int = 6, title: str | None = None) -> Path:
+    """Fig. 6 (left): frames of one imitation, then P(approach), P(dislocate) over time (PNG).
+
+    Args:
+        run: a recorded :class:`Run` (frames are 2-D snapshots or camera images).
+        names: the action name of each XH.
+        path: the PNG to write.
+        config: the 2-D scene config (for drawing snapshots).
+        num_frames: frames in the top row.
+        title: figure title.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..scenes import SceneConfig
+
+    config = config or SceneConfig()
+    T = len(run.high_probs)
+    picks = np.linspace(0, max(len(run.frames), 1) - 1, num_frames).round().astype(int) if run.frames else []
+    fig = plt.figure(figsize=(2.0 * num_frames, 4.4))
+    grid = fig.add_gridspec(2, num_frames, height_ratios=[1.3, 1.0])
+    for k, t in enumerate(picks):
+        ax = fig.add_subplot(grid[0, k])
+        frame = run.frames[t]
+        if isinstance(frame, dict):
+            _draw_2d(ax, frame, config)
+        else:
+            ax.imshow(frame)
+            ax.set_xticks([])
+            ax.set_yticks([])
+        ax.set_title(f"t = {t}", fontsize=9)
+    ax = fig.add_subplot(grid[1, :])
+    probs = np.asarray(run.high_probs)
+    for name, colour in zip(ACTION_NAMES, ("tab:red", "tab:blue")):
+        cols = [h for h, n in enumerate(names) if n == name]
+        p = probs[:, cols].sum(1) if cols else np.zeros(T)
+        ax.plot(np.arange(T), p, color=colour, label=f"P({name})")
+    for a in run.actions[1:]:
+        ax.axvline(a.start, color="grey", ls=":", lw=1)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlim(0, max(T - 1, 1))
+    ax.set_xlabel("time step")
+    ax.set_ylabel("P(XH)")
+    ax.legend(loc="center right", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def run_experiment(robot: str = "2d", trials: int = 100, seed: int = 0, out=None, demos: int = 10,
+                   demo_seed: int | None = None, config: ImitationConfig | None = None, record: int = 1,
+                   skill: LearnedSkill | None = None, progress: bool = True, fps: float = 25.0) -> dict:
+    """Learn the skill, imitate it ``trials`` times, write the results.
+
+    Args:
+        robot: ``"2d"`` or ``"nao"``.
+        trials: random scenes.
+        seed: the random source of the scenes (and, unless ``demo_seed`` is given, of the demos).
+        out: output folder (``results.json``, ``strip.png``, ``nao.mp4``); nothing written if None.
+        demos: demonstrated activities to learn from.
+        demo_seed: the random source of the demonstrations; ``seed`` if None.
+        config: loop settings.
+        record: runs whose frames are kept (strip figure, video).
+        skill: a learned skill to reuse instead of learning one.
+        progress: tqdm bars.
+        fps: the NAO's control rate.
+
+    Returns:
+        The results dictionary (also written to ``out/results.json``).
+    """
+    if robot not in ("2d", "nao"):
+        raise ValueError(f"robot must be '2d' or 'nao', got {robot!r}")
+    if not isinstance(trials, int) or trials < 1:
+        raise ValueError(f"trials must be a positive int, got {trials!r}")
+    t0 = time.perf_counter()
+    with single_thread():
+        if skill is None:
+            skill = learn_skill(demos, seed if demo_seed is None else demo_seed, progress=progress,
+                                merge_threshold=None)
+        t_learn = time.perf_counter() - t0
+        imitator = Imitator(skill, config)
+        scene = None
+        if robot == "2d":
+            env = Plane2D()
+            tolerance = 10.0
+        else:
+            from ..robot import NaoScene
+
+            scene = NaoScene(camera="top", auto_grasp=False, auto_release=False)
+            env = NaoPlane(scene, fps=fps)
+            tolerance = 10.0
+        try:
+            outcomes, runs = run_trials(imitator, env, trials, seed, tolerance, record, progress)
+        finally:
+            if scene is not None:
+                scene.close()
+    elapsed = time.perf_counter() - t0
+    results = {
+        "robot": robot, "trials": trials, "seed": seed,
+        "success_rate": float(np.mean([o["success"] for o in outcomes])),
+        "right_order_rate": float(np.mean([o["right_order"] for o in outcomes])),
+        "tolerance_px": tolerance,
+        "tolerance_m": tolerance / NAO_PX_PER_M if robot == "nao" else None,
+        "filter": "exact (XL given the chosen XH; full-model P(XH) by model.stream())",
+        "skill": skill.summary(), "config": vars(imitator.config) if hasattr(imitator.config, "__dict__") else None,
+        "seconds": {"learning": t_learn, "total": elapsed},
+        "outcomes": outcomes,
+    }
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        if runs:
+            title = f"{robot}: {', '.join(runs[0].action_names)} (aims: {', '.join(runs[0].aims)})"
+            results["strip"] = str(plot_strip(runs[0], skill.names, out / "strip.png", title=title))
+            if robot == "nao":
+                results["video"] = str(_write_video([f for r in runs for f in r.frames], out / "nao.mp4", fps))
+        (out / "results.json").write_text(json.dumps(results, indent=1))
+    return results
+
+
+def _write_video(frames: list[np.ndarray], path: Path, fps: float) -> Path:
+    from ..robot import VideoRecorder
+
+    with VideoRecorder(path, fps=fps) as rec:
+        for f in frames:
+            rec.write(f)
+    return path
