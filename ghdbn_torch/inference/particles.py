@@ -12,8 +12,17 @@ The flat step of the model (see :mod:`.exact`) is
 i.e. EL ~ Bernoulli(e[h, l]); EL = 0: h' = h, l' ~ A_h[l, :]; EL = 1: h' ~ B[h, :], l' ~ π_{h'};
 first frame h ~ P(XH_1), l ~ π_h. Observations y_t ~ N(μ_l, Σ_l).
 
-**SMC** (``rao_blackwellised=False``): particles (h, l) drawn from (1) (the bootstrap proposal),
-log-weights updated by log N(y_t | μ_l). P(XH_t | y_1:t) ≈ Σ_n w_n δ(h_n).
+**SMC** (``rao_blackwellised=False``): particles (h, l). With ``proposal="bootstrap"`` they are
+drawn from (1) and the log-weights grow by log N(y_t | μ_l). With ``proposal="optimal"``
+(default) they are drawn from the transition CPTs times the frame's likelihood,
+
+    q(h', l' | h, l, y_t) ∝ P(h', l' | h, l) N(y_t | μ_{l'}),
+    Z_n = Σ_{h', l'} P(h', l' | h_n, l_n) N(y_t | μ_{l'}),                                       (3)
+
+(K stay successors and H switch targets per particle, a switch's l' ∝ π_{h'} b) and the weights
+grow by log Z_n: a rare but well-explained transition (an ITM edge at the probability floor, an
+XH switch) is proposed in proportion to its posterior, where the bootstrap can lose it for good.
+P(XH_t | y_1:t) ≈ Σ_n w_n δ(h_n).
 
 **RBPF** (``rao_blackwellised=True``): a particle carries h and the exact low-level filter
 α_n(l) = P(XL_t = l | h-path_n, y_1:t). EL is integrated analytically: with
@@ -55,6 +64,7 @@ from .sampling import GuideTable, cumulative, invert, take
 __all__ = ["ParticleFilterResult", "ParticleFilterStream", "ParticleTables", "particle_filter"]
 
 DEGENERATE_ACTIONS = ("recover", "raise")
+PROPOSALS = ("optimal", "bootstrap")
 # The RBPF computes the stay prediction of every XH in one GEMM (then picks each particle's) up to
 # this many XH states; above it, it groups the particles by XH.
 _GEMM_MAX_HIGH = 6
@@ -91,7 +101,8 @@ class ParticleTables:
         probs, succ = torch.sort(low_trans, -1, descending=True)
         self.K = K
         self.succ = succ[..., :K].reshape(-1).contiguous()
-        self.succ_table = GuideTable(probs[..., :K].reshape(H * L, K))
+        self.succ_probs = probs[..., :K].reshape(H * L, K).contiguous()
+        self.succ_table = GuideTable(self.succ_probs)
         self.high_step_table = GuideTable(high_step)
         self.low_init_table = GuideTable(low_init)
         self.high_init_table = GuideTable(high_init[None])
@@ -133,6 +144,8 @@ class ParticleFilterStream:
         ess_threshold: resample a stream when its ESS < ``ess_threshold · N`` (1 → whenever the
             weights are not all equal, 0 → never).
         on_degenerate: ``"recover"`` or ``"raise"``; see the module docstring.
+        proposal: plain SMC only: ``"optimal"`` (default; the transition CPTs times the frame's
+            likelihood, eq. (3)) or ``"bootstrap"`` (the transition CPTs alone, eq. (1)).
 
     Attributes:
         t: frames seen.
@@ -144,7 +157,11 @@ class ParticleFilterStream:
 
     def __init__(self, model, batch_size: int | None = None, num_particles: int = 1000,
                  generator: torch.Generator | None = None, rao_blackwellised: bool = False,
-                 resampling: str = "systematic", ess_threshold: float = 0.5, on_degenerate: str = "recover"):
+                 resampling: str = "systematic", ess_threshold: float = 0.5, on_degenerate: str = "recover",
+                 proposal: str = "optimal"):
+        if proposal not in PROPOSALS:
+            raise ValueError(f"proposal must be one of {PROPOSALS}, got {proposal!r}")
+        self.proposal = proposal
         if isinstance(num_particles, bool) or not isinstance(num_particles, int) or num_particles < 1:
             raise ValueError(f"num_particles must be a positive int, got {num_particles!r}")
         if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int)
@@ -215,6 +232,8 @@ class ParticleFilterStream:
         """
         if self.rao_blackwellised:
             state, post, logc = self._rb_first(logb) if self.t == 0 else self._rb_next(logb)
+        elif self.proposal == "optimal":
+            state, post, logc = self._smc_optimal_step(logb)
         else:
             state, post, logc = self._smc_step(logb)
         if live is not None and not bool(live.all()):
@@ -318,6 +337,51 @@ class ParticleFilterStream:
         b = torch.exp(logb - m)
         return b, m[:, 0], b @ self.tables.low_init.transpose(0, 1)
 
+    def _smc_optimal_step(self, logb: Tensor):
+        """Draw (h', l') ∝ P(h', l' | h, l) N(y_t | μ_l') (eq. 3), weight by its normaliser Z_n."""
+        tb, L, K, H = self.tables, self.tables.L, self.tables.K, self.tables.H
+        B, N = self.B, self.num_particles
+        b, m, c = self._scaled(logb)
+        start = tb.low_init[None] * b[:, None, :]  # (B, H, L): π_h b, its sums are c
+        u = self._uniforms(2)
+        if self.t == 0:
+            opt = (tb.high_init[None, :, None] * start).reshape(B, 1, H * L)
+            z = invert(cumulative(opt), u[0])
+            Z = opt.sum(-1).expand(B, N)
+        else:
+            z = self._z
+            h = z // L
+            e = take(tb.end_flat, z)
+            succ = torch.index_select(tb.succ.view(-1, K), 0, z.reshape(-1)).view(B, N, K)
+            pk = torch.index_select(tb.succ_probs, 0, z.reshape(-1)).view(B, N, K)
+            w_stay = (1 - e)[..., None] * pk * take(b, self._rows[..., None] * L + succ)
+            w_sw = e[..., None] * torch.index_select(tb.high_step, 0, h.reshape(-1)).view(B, N, H) * c[:, None, :]
+            opts = torch.cat([w_stay, w_sw], -1)  # (B, N, K + H)
+            Z = opts.sum(-1)
+            k = invert(cumulative(opts), u[0]).clamp_(max=K + H - 1)
+            switched = k >= K
+            l_stay = torch.gather(succ, -1, k.clamp(max=K - 1)[..., None])[..., 0]
+            h_new = torch.where(switched, k - K, h)
+            z = h_new * L + l_stay
+            if bool(switched.any()):
+                rows = (self._rows * H + h_new).reshape(-1)
+                cdf = torch.index_select(cumulative(start).reshape(B * H, L), 0, rows).view(B, N, L)
+                z = torch.where(switched, h_new * L + invert(cdf, u[1]), z)
+        logw = self.log_weights + torch.log(Z)
+        lse = torch.logsumexp(logw, -1)
+        bad = ~(lse > -math.inf)
+        logw = logw - torch.where(bad, torch.zeros_like(lse), lse)[:, None]
+        lse = lse + m
+        if bool(bad.any()):
+            lse = torch.where(bad, torch.zeros_like(lse), lse)
+            lse[bad] = self._degenerate(bad, logb)
+            redraw = invert(cumulative(torch.softmax(logb, -1))[:, None, :], u[1])
+            z = torch.where(bad[:, None], (z // L) * L + redraw, z)
+            logw = torch.where(bad[:, None], torch.full_like(logw, -math.log(N)), logw)
+        post = self._high_post(z // L, torch.exp(logw))
+        logw, (z,) = self._maybe_resample(logw, [z])
+        return (z, None, logw), post, lse
+
     def _restart(self, b: Tensor, c: Tensor, h: Tensor) -> Tensor:
         """α = π_h b / c[h] for each particle: b (B, L), c (B, H), h (B, N) -> (B, N, L)."""
         tb = self.tables
@@ -408,14 +472,14 @@ class ParticleFilterStream:
 def particle_filter(model, obs: Tensor, lengths: Tensor | None = None, *, rao_blackwellised: bool = False,
                     num_particles: int = 1000, generator: torch.Generator | None = None,
                     resampling: str = "systematic", ess_threshold: float = 0.5, on_degenerate: str = "recover",
-                    time_chunk: int = 256) -> ParticleFilterResult:
+                    proposal: str = "optimal", time_chunk: int = 256) -> ParticleFilterResult:
     """Filter a batch with SMC or the RBPF: obs (B, T, D), lengths (B,) or None.
 
     Args:
         model: a trained GHDBN (or :class:`ParticleTables`).
         obs: (B, T, D) observations, on the model's device and dtype.
         lengths: (B,) long valid lengths of a padded batch, or None.
-        rao_blackwellised, num_particles, generator, resampling, ess_threshold, on_degenerate: as in
+        rao_blackwellised, num_particles, generator, resampling, ess_threshold, on_degenerate, proposal: as in
             :class:`ParticleFilterStream`, whose step this runs once per frame.
         time_chunk: frames whose emission log-probs are computed at once.
 
@@ -424,7 +488,7 @@ def particle_filter(model, obs: Tensor, lengths: Tensor | None = None, *, rao_bl
     """
     B, T, _ = obs.shape
     f = ParticleFilterStream(model, B, num_particles, generator, rao_blackwellised, resampling, ess_threshold,
-                             on_degenerate)
+                             on_degenerate, proposal)
     post = obs.new_zeros(B, T, f.tables.H)
     for t0 in range(0, T, time_chunk):
         logb = f.tables.emission.log_prob(obs[:, t0:t0 + time_chunk])  # (B, t, L)
