@@ -40,7 +40,7 @@ PAPER_TABLE = {
 }
 
 # Experiment-level GHDBN settings (see the README/report for the sweep that chose them).
-DEFAULT_MODEL: dict = {"e_max": 0.6, "new_edge_prob": 0.01}
+DEFAULT_MODEL: dict = {}
 
 
 class one_thread:

@@ -124,7 +124,7 @@ class GHDBN(nn.Module):
 
     Args:
         obs_dim: feature dimension D.
-        e_max: ITM insertion distance; default ``0.75 * sqrt(D)``, suited to features
+        e_max: ITM insertion distance; default ``0.6 * sqrt(D)``, suited to features
             standardised to unit variance.
         itm_epsilon: ITM winner learning rate ε.
         max_nodes: cap on XL states.
@@ -148,15 +148,15 @@ class GHDBN(nn.Module):
     def __init__(self, obs_dim: int, *, e_max: float | None = None, itm_epsilon: float = 0.0,
                  max_nodes: int = 150, eta: float = 0.05, eta_schedule: str = "adaptive", voting: bool = False,
                  covariance: str = "learned", init_variance: float | None = None, min_variance: float = 1e-2,
-                 growth: str = "adapt", growth_threshold: float = 0.3, chi2_alpha: float = 0.01,
-                 merge_threshold: float | None = 0.05, new_edge_prob: float = 0.1, prob_floor: float = 1e-4,
+                 growth: str = "adapt", growth_threshold: float = 0.25, chi2_alpha: float = 0.01,
+                 merge_threshold: float | None = 0.05, new_edge_prob: float = 0.01, prob_floor: float = 1e-4,
                  end_floor: float = 1e-3, fit_passes: int = 2, dtype: torch.dtype = torch.float32,
                  device: torch.device | str | None = None):
         super().__init__()
         if not isinstance(obs_dim, int) or isinstance(obs_dim, bool) or obs_dim < 1:
             raise ValueError(f"obs_dim must be a positive int, got {obs_dim!r}")
         if e_max is None:
-            e_max = 0.75 * math.sqrt(obs_dim)
+            e_max = 0.6 * math.sqrt(obs_dim)
         if init_variance is None:
             init_variance = (e_max / 2.0) ** 2
         if eta_schedule not in ("adaptive", "fixed"):
