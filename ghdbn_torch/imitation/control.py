@@ -138,13 +138,18 @@ def damped_least_squares(J: Tensor, e: Tensor, damping: float, weight: Tensor | 
     Returns:
         ``(B, 2)``.
     """
+    dtype = J.dtype
+    J, e = J.double(), e.double()  # the motion angle's Jacobian can be huge: solve in float64
     Jt = J.transpose(-1, -2)
-    JtW = Jt if weight is None else Jt @ weight
+    JtW = Jt if weight is None else Jt @ weight.double()
     eye = torch.eye(J.shape[-1], dtype=J.dtype, device=J.device)
     rhs = (JtW @ e[..., None])[..., 0]
     if offset is not None:
-        rhs = rhs - damping**2 * offset
-    return torch.linalg.solve(JtW @ J + damping**2 * eye, rhs[..., None])[..., 0]
+        rhs = rhs - damping**2 * offset.double()
+    A = JtW @ J
+    A = A + (damping**2 + 1e-12 * A.diagonal(dim1=-2, dim2=-1).sum(-1))[..., None, None] * eye
+    du, info = torch.linalg.solve_ex(A, rhs[..., None])
+    return torch.where((info == 0)[..., None], du[..., 0], torch.zeros_like(du[..., 0])).to(dtype)
 
 
 def feature_precision(low_probs: Tensor, precisions: Tensor) -> Tensor:
