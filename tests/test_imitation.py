@@ -47,7 +47,7 @@ def test_desired_feature_motion_is_the_probability_weighted_sum(batch):
     y = torch.randn(batch, D, generator=g, dtype=torch.float64)
     got = desired_feature_motion(p, means, y, gain=1.5)
     for b in range(batch):
-        want = sum(float(p[b, l] / p[b].sum()) * (means[l] - y[b]) for l in range(L)) * 1.5
+        want = sum(float(p[b, k] / p[b].sum()) * (means[k] - y[b]) for k in range(L)) * 1.5
         torch.testing.assert_close(got[b], want)
     # with node precisions: W^-1 sum_l p_l P_l (mu_l - y), W = sum_l p_l P_l, checked by hand
     A = torch.randn(L, D, D, generator=g, dtype=torch.float64)
@@ -55,8 +55,8 @@ def test_desired_feature_motion_is_the_probability_weighted_sum(batch):
     got = desired_feature_motion(p, means, y, precisions=prec)
     for b in range(batch):
         w = p[b] / p[b].sum()
-        W = sum(w[l] * prec[l] for l in range(L))
-        pull = sum(w[l] * prec[l] @ (means[l] - y[b]) for l in range(L))
+        W = sum(w[k] * prec[k] for k in range(L))
+        pull = sum(w[k] * prec[k] @ (means[k] - y[b]) for k in range(L))
         torch.testing.assert_close(got[b], torch.linalg.solve(W, pull))
         torch.testing.assert_close(feature_precision(p, prec)[b], W)
     # equal covariances: the precision-weighted law is the plain one
@@ -95,7 +95,8 @@ def _state(B, g, held=False):
 @pytest.mark.parametrize("held", [False, True])
 def test_feature_jacobian_from_autograd_equals_finite_differences(held):
     g = torch.Generator().manual_seed(1)
-    stdz = Standardiser(torch.tensor([0.5, 0.6, 0.6], dtype=torch.float64), torch.tensor([0.4, 0.6, 0.5], dtype=torch.float64))
+    f64 = dict(dtype=torch.float64)
+    stdz = Standardiser(torch.tensor([0.5, 0.6, 0.6], **f64), torch.tensor([0.4, 0.6, 0.5], **f64))
     fmap = PlaneFeatureMap(stdz, fps=25.0, contact_radius=21.0, softness=3.0)
     hand, nxt, state, scale = _state(6, g, held)
     state[0][:2] = nxt[:2] + torch.tensor([[15.0, 9.0], [-12.0, 14.0]], dtype=torch.float64)  # near contact
@@ -131,7 +132,7 @@ def test_control_step_moves_the_features_toward_the_weighted_nodes(skill):
         W = feature_precision(pred, prec)
         y_star = y + dy
 
-        def cost(f):
+        def cost(f, y_star=y_star, W=W):
             e = f - y_star
             return float(e @ W[0] @ e[0])
 

@@ -131,7 +131,9 @@ class NaoPlane:
         """A random reachable layout (:func:`~ghdbn_torch.robot.sample_tabletop`), or the given one (m)."""
         import torch
 
-        gen = rng if isinstance(rng, (np.random.Generator, torch.Generator)) else torch.Generator().manual_seed(int(rng))
+        if not isinstance(rng, (np.random.Generator, torch.Generator)):
+            rng = torch.Generator().manual_seed(int(rng))
+        gen = rng
         self.frames = []
         self.scene.reset(gen, hand_xy=hand, object_xy=obj, target_xy=target)
         self._sync()
