@@ -235,3 +235,27 @@ def test_fixed_covariance_and_voting_options():
         m.learn(d)
     assert torch.allclose(m.covariances, m.config["init_variance"] * torch.eye(3).expand_as(m.covariances))
     assert m.num_high_states >= 1
+
+
+def test_particle_inference_in_learn_tracks_exact_learning():
+    """learn(inference="particle") grows the same structure and nearly the same tables as exact EM."""
+    demos, _ = standardised_demos(3, reps=2, seed=6)
+    exact = GHDBN(3, dtype=torch.float64)
+    smc = GHDBN(3, dtype=torch.float64, inference="particle", num_particles=2000)
+    rb = GHDBN(3, dtype=torch.float64, inference="rbpf")
+    g = torch.Generator().manual_seed(0)
+    for _, d in demos:
+        a, b, c = exact.learn(d), smc.learn(d, generator=g), rb.learn(d)
+        assert a.high_state == b.high_state == c.high_state and a.created == b.created
+    assert exact.num_high_states == smc.num_high_states
+    # rows the data reached agree (rows with almost no posterior mass are left to chance)
+    diff = (exact.low_trans - smc.low_trans).abs().max(-1).values
+    seen = exact.low_trans_count > 5
+    assert float(diff[seen].max()) < 0.1
+    assert float((diff * exact.low_trans_count).sum() / exact.low_trans_count.sum()) < 0.02
+    assert torch.equal(exact.low_trans, rb.low_trans), "with XH fixed the RBPF is the exact pass"
+    again = GHDBN(3, dtype=torch.float64, inference="particle", num_particles=2000)
+    g = torch.Generator().manual_seed(0)
+    for _, d in demos:
+        again.learn(d, generator=g)
+    assert torch.equal(again.low_trans, smc.low_trans), "same seed, same result"

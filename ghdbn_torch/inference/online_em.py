@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-__all__ = ["EMSettings", "LowParams", "em_pass", "em_pass_active", "active_states", "covariance_pass"]
+__all__ = ["EMSettings", "LowParams", "ParticleTwoSlice", "em_pass", "em_pass_active", "active_states",
+           "covariance_pass"]
 
 
 @dataclass(frozen=True)
@@ -85,7 +86,8 @@ def _vote(w: Tensor, event_dims: int) -> Tensor:
     return out.reshape(w.shape)
 
 
-def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = None) -> tuple[Tensor, Tensor]:
+def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = None,
+            engine: "ParticleTwoSlice | None" = None) -> tuple[Tensor, Tensor]:
     """Stream one complete demonstration through EM(η) for M candidate XH at once, updating ``p`` in place.
 
     The tensors of ``p`` carry a leading candidate dimension M: init (M, L), trans (M, L, L),
@@ -97,6 +99,9 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
         s: settings.
         decay: optional (M, L), multiplied in place by each row's factor Π_t (1 − r_t γ_t): how
             much the row's entries outside these L columns shrink (see :func:`em_pass_active`).
+        engine: optional :class:`ParticleTwoSlice`: the posteriors are then particle estimates,
+            drawn frame by frame from the parameters as they are at that frame, instead of the
+            exact recursion; the returned score is the particle estimate of the same quantity.
 
     Returns:
         filtered: (M, T, L) P(XL_t | y_1:t) within each candidate.
@@ -111,21 +116,28 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
     M = p.init.shape[0]
     filtered = logb.new_empty(M, T, L)
     # frame 1: the prior π, no parent
-    alpha = p.init * b[0]
-    c = alpha.sum(-1, keepdim=True).clamp_min(tiny)
-    ll = torch.log(c[:, 0]) + m[0]
-    alpha = alpha / c
+    if engine is None:
+        alpha = p.init * b[0]
+        c = alpha.sum(-1, keepdim=True).clamp_min(tiny)
+        ll = torch.log(c[:, 0]) + m[0]
+        alpha = alpha / c
+    else:
+        alpha, ll = engine.first(p.init, logb[0])
     w = _vote(alpha, 1) if s.voting else alpha
     p.init_count += 1.0
     p.init += _rate(p.init_count, s)[:, None] * (w - p.init)
     filtered[:, 0] = alpha
     cs = logb.new_ones(T, M)  # the normalisers, logged once at the end
     for t in range(1, T):
-        xi = (alpha * torch.rsub(p.end, 1))[:, :, None] * p.trans * b[t]
-        c = cs[t]
-        torch.sum(xi, (1, 2), out=c)
-        c.clamp_(min=tiny)
-        xi = xi / c[:, None, None]
+        if engine is None:
+            xi = (alpha * torch.rsub(p.end, 1))[:, :, None] * p.trans * b[t]
+            c = cs[t]
+            torch.sum(xi, (1, 2), out=c)
+            c.clamp_(min=tiny)
+            xi = xi / c[:, None, None]
+        else:
+            xi, lc = engine.step(p.trans, p.end, logb[t])
+            ll = ll + lc
         gamma = xi.sum(2)  # P(XL_{t-1} | y_1:t), (M, L)
         alpha = xi.sum(1)  # P(XL_t | y_1:t)
         filtered[:, t] = alpha
@@ -140,9 +152,13 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
         p.end_count += gamma  # EL_{t-1} = 0 was observed
         p.end -= _rate(p.end_count, s) * gamma * p.end
     # the demonstration is complete: EL_T = 1
+    if engine is not None:
+        alpha_end, lc = engine.final(p.end)
+        ll = ll + lc
     g = alpha * p.end
     z = g.sum(-1, keepdim=True).clamp_min(tiny)
-    ll = ll + torch.log(z[:, 0]) + torch.log(cs[1:]).sum(0) + m[1:].sum()
+    if engine is None:
+        ll = ll + torch.log(z[:, 0]) + torch.log(cs[1:]).sum(0) + m[1:].sum()
     g = g / z
     if s.voting:
         g = _vote(g, 1)
@@ -160,18 +176,19 @@ def active_states(logb: Tensor, cutoff: float = 40.0) -> Tensor:
     return torch.nonzero(((logb - logb.max(-1, keepdim=True).values) > -cutoff).any(0)).flatten()
 
 
-def em_pass_active(p: LowParams, logb: Tensor, s: EMSettings, active: Tensor) -> tuple[Tensor, Tensor]:
+def em_pass_active(p: LowParams, logb: Tensor, s: EMSettings, active: Tensor,
+                   engine: "ParticleTwoSlice | None" = None) -> tuple[Tensor, Tensor]:
     """:func:`em_pass` run on the active XL states only, its result written back into the full tensors.
 
     Rows of A on active states also lose, to each step's (1 − r γ) factor, the mass of their
     entries towards inactive states, exactly as the full update would do (those entries' own
-    posterior is zero).
+    posterior is zero). ``engine``: see :func:`em_pass`.
     """
     M, L = p.init.shape
     sub = LowParams(p.init[:, active], p.trans[:, active][:, :, active], p.end[:, active], p.init_count.clone(),
                     p.trans_count[:, active], p.end_count[:, active])
     decay = torch.ones_like(sub.end)
-    f, ll = em_pass(sub, logb[:, active], s, decay=decay)
+    f, ll = em_pass(sub, logb[:, active], s, decay=decay, engine=engine)
     # π: the inactive entries shrink by the rate the first frame pulled the active ones with
     p.init.mul_(1 - _rate(sub.init_count, s)[:, None])
     p.init[:, active] = sub.init
@@ -221,3 +238,73 @@ def covariance_pass(y: Tensor, weights: Tensor, means: Tensor, covariances: Tens
     scatter = torch.einsum("ts,tsd,tse->sde", coef, diff, diff) + coef.sum(0)[:, None, None] * jitter
     covariances[active] = suffix[0][:, None, None] * covariances[active] + scatter
     cov_count[active] = counts[-1]
+
+
+class ParticleTwoSlice:
+    """Particle estimates of the posteriors EM(η) reads, one frame at a time (``inference="particle"``).
+
+    For M candidate submodels at once, N particles each: XL_1 ~ π, then XL_t ~ A[XL_{t-1}, ·]
+    (the transition CPT as it is at frame t, so the estimates follow the online updates), weighted
+    by the observed EL_{t-1} = 0, (1 − e[XL_{t-1}]), and by N(y_t | μ_{XL_t}); resampled (a scheme
+    of :mod:`.resampling`) when the effective sample size falls under ``ess_threshold`` · N.
+    ξ̂_t(l, l') is the weight on particles that moved l → l'; α̂_t its sum over l.
+
+    Args:
+        num_particles: N.
+        generator: the only source of randomness.
+        resampling: the scheme's registered name.
+        ess_threshold: fraction of N.
+    """
+
+    def __init__(self, num_particles: int, generator: torch.Generator | None, resampling: str = "systematic",
+                 ess_threshold: float = 0.5):
+        from .resampling import get_resampler
+
+        self.N, self.generator = num_particles, generator
+        self.resample = get_resampler(resampling)
+        self.ess_threshold = ess_threshold
+
+    def _draw(self, probs: Tensor) -> Tensor:
+        """One categorical draw per row of probs (..., L), by inverting the CDF."""
+        cdf = torch.cumsum(probs, -1)
+        u = torch.rand(probs.shape[:-1] + (1,), generator=self.generator, dtype=probs.dtype, device=probs.device)
+        idx = torch.searchsorted(cdf, u * cdf[..., -1:], right=True)[..., 0]
+        return idx.clamp_(max=probs.shape[-1] - 1)
+
+    def first(self, init: Tensor, logb0: Tensor) -> tuple[Tensor, Tensor]:
+        """Frame 1: α̂_1 (M, L) and log p̂(y_1) (M,)."""
+        M, L = init.shape
+        self.rows = torch.arange(M, device=init.device)[:, None]
+        self.low = self._draw(init[:, None, :].expand(M, self.N, L).contiguous())  # (M, N)
+        self.logw = logb0[self.low]
+        lse = torch.logsumexp(self.logw, -1)
+        w = torch.exp(self.logw - lse[:, None])
+        alpha = init.new_zeros(M, L).scatter_add_(1, self.low, w)
+        return alpha, lse - torch.log(torch.tensor(float(self.N), dtype=init.dtype))
+
+    def step(self, trans: Tensor, end: Tensor, logb: Tensor) -> tuple[Tensor, Tensor]:
+        """Frame t: ξ̂_t (M, L, L) and log p̂(y_t, EL_{t-1} = 0 | y_1:t-1) (M,)."""
+        M, L = end.shape
+        lse = torch.logsumexp(self.logw, -1, keepdim=True)
+        w = torch.exp(self.logw - lse)
+        ess = 1.0 / (w * w).sum(-1)
+        again = ess < self.ess_threshold * self.N
+        if bool(again.any()):
+            anc = self.resample(w, self.generator)
+            self.low = torch.where(again[:, None], torch.gather(self.low, 1, anc), self.low)
+            flat = torch.log(torch.tensor(1.0 / self.N, dtype=w.dtype)) + lse
+            self.logw = torch.where(again[:, None], flat.expand_as(self.logw), self.logw)
+        prev = self.low
+        new = self._draw(trans[self.rows, prev])  # (M, N) ~ A[prev, ·]
+        logw = self.logw + torch.log1p(-end[self.rows, prev]) + logb[new]
+        lse_new = torch.logsumexp(logw, -1)
+        w = torch.exp(logw - lse_new[:, None])
+        xi = end.new_zeros(M, L * L).scatter_add_(1, prev * L + new, w).reshape(M, L, L)
+        self.low, self.logw = new, logw
+        return xi, lse_new - lse[:, 0]  # resampling keeps the total weight, so this is the increment
+
+    def final(self, end: Tensor) -> tuple[Tensor, Tensor]:
+        """The observed EL_T = 1: (unused α̂, log p̂(EL_T = 1 | y_1:T)) (M,)."""
+        lse = torch.logsumexp(self.logw, -1, keepdim=True)
+        w = torch.exp(self.logw - lse)
+        return w, torch.log((w * end[self.rows, self.low]).sum(-1))

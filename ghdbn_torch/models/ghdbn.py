@@ -28,7 +28,8 @@ from torch import Tensor, nn
 
 from ..inference.emission import GaussianEmission
 from ..inference.exact import FlatKernel, StreamingFilter, forward_filter, sequence_log_likelihood
-from ..inference.online_em import EMSettings, LowParams, active_states, covariance_pass, em_pass_active
+from ..inference.online_em import (EMSettings, LowParams, ParticleTwoSlice, active_states, covariance_pass,
+                                   em_pass_active)
 from . import cpt
 from .growth import GROWTH_CRITERIA, free_parameters, should_grow
 from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ITM
@@ -142,6 +143,12 @@ class GHDBN(nn.Module):
         prob_floor: smallest probability of an allowed transition or prior entry after learning.
         end_floor: the end probabilities e stay in [end_floor, 1 − end_floor].
         fit_passes: EM(η) passes that fit the fresh XH to a demonstration.
+        inference: how learning infers the XL posteriors EM(η) reads: ``"exact"`` (default),
+            ``"particle"`` (SMC estimates drawn frame by frame from the parameters as EM(η)
+            leaves them, :class:`~ghdbn_torch.inference.online_em.ParticleTwoSlice`) or ``"rbpf"``
+            (with XH fixed during a demonstration the Rao-Blackwellised filter integrates the whole low level exactly,
+            so this is the exact pass).
+        num_particles: particles per candidate XH for ``inference="particle"``.
         dtype, device: of the buffers.
     """
 
@@ -150,7 +157,8 @@ class GHDBN(nn.Module):
                  covariance: str = "learned", init_variance: float | None = None, min_variance: float = 1e-2,
                  growth: str = "adapt", growth_threshold: float = 0.25, chi2_alpha: float = 0.01,
                  merge_threshold: float | None = 0.05, new_edge_prob: float = 0.01, prob_floor: float = 1e-4,
-                 end_floor: float = 1e-3, fit_passes: int = 2, dtype: torch.dtype = torch.float32,
+                 end_floor: float = 1e-3, fit_passes: int = 2, inference: str = "exact",
+                 num_particles: int = 1000, dtype: torch.dtype = torch.float32,
                  device: torch.device | str | None = None):
         super().__init__()
         if not isinstance(obs_dim, int) or isinstance(obs_dim, bool) or obs_dim < 1:
@@ -171,6 +179,10 @@ class GHDBN(nn.Module):
             raise ValueError(f"need 0 < min_variance <= init_variance, got {min_variance!r}, {init_variance!r}")
         if not (0 < end_floor < 0.5) or not (0 < prob_floor < 1) or not (0 < new_edge_prob <= 1):
             raise ValueError("end_floor must lie in (0, 0.5), prob_floor in (0, 1), new_edge_prob in (0, 1]")
+        if inference not in FILTER_METHODS:
+            raise ValueError(f"inference must be one of {FILTER_METHODS}, got {inference!r}")
+        if isinstance(num_particles, bool) or not isinstance(num_particles, int) or num_particles < 1:
+            raise ValueError(f"num_particles must be a positive int, got {num_particles!r}")
         if not isinstance(fit_passes, int) or fit_passes < 1:
             raise ValueError(f"fit_passes must be an int >= 1, got {fit_passes!r}")
         self.config = dict(
@@ -180,7 +192,7 @@ class GHDBN(nn.Module):
             growth_threshold=float(growth_threshold), chi2_alpha=float(chi2_alpha),
             merge_threshold=None if merge_threshold is None else float(merge_threshold),
             new_edge_prob=float(new_edge_prob), prob_floor=float(prob_floor), end_floor=float(end_floor),
-            fit_passes=int(fit_passes),
+            fit_passes=int(fit_passes), inference=inference, num_particles=int(num_particles),
         )
         self.obs_dim = obs_dim
         self.itm = ITM(obs_dim, e_max=e_max, epsilon=itm_epsilon, max_nodes=max_nodes)
@@ -314,8 +326,12 @@ class GHDBN(nn.Module):
         self.high_init = cpt.normalise(self.high_count + 1.0)
 
     # ------------------------------------------------------------------ learning
-    def learn(self, demo) -> LearnReport:
+    def learn(self, demo, generator: torch.Generator | None = None) -> LearnReport:
         """Learn from one complete demonstration (T, D), unlabelled; see the module docstring.
+
+        Args:
+            demo: (T, D) float frames, one complete demonstration.
+            generator: the random source of ``inference="particle"`` (unused by exact inference).
 
         Returns:
             A :class:`LearnReport`; ``high_state`` is the XH it was assigned to and ``created``
@@ -328,13 +344,16 @@ class GHDBN(nn.Module):
         backup = {k: v.clone() for k, v in self.state_dict().items()}
         try:
             with torch.no_grad(), single_thread():
-                return self._learn(y)
+                return self._learn(y, generator)
         except BaseException:  # leave the model exactly as it was
             self.load_state_dict(backup)
             raise
 
-    def _learn(self, y: Tensor) -> LearnReport:
+    def _learn(self, y: Tensor, generator: torch.Generator | None) -> LearnReport:
         T = y.shape[0]
+        engine = None
+        if self.config["inference"] == "particle":
+            engine = ParticleTwoSlice(self.config["num_particles"], generator)
         counts = {ADD_NODE: 0, REMOVE_NODE: 0, ADD_EDGE: 0, REMOVE_EDGE: 0}
         # 1. the ITM over every frame, each event resizing the CPTs once
         self._apply_itm_events(self.itm.update_many(y), counts)
@@ -349,7 +368,7 @@ class GHDBN(nn.Module):
         before = LowParams(*(getattr(self, name) for _, name in _PARAM_BUFFERS))
         stacked = LowParams(*(torch.cat([getattr(self, name), getattr(fresh, attr)[None]], 0)
                               for attr, name in _PARAM_BUFFERS))
-        filtered, preq = em_pass_active(stacked, logb, s, act)
+        filtered, preq = em_pass_active(stacked, logb, s, act, engine)
         # 3. one scoring pass: each XH as it stood, each XH adapted, the fresh XH fitted
         after = [self._floored(LowParams(*(getattr(stacked, attr)[w] for attr, _ in _PARAM_BUFFERS)))
                  for w in range(H + 1)]
@@ -379,7 +398,7 @@ class GHDBN(nn.Module):
                 refit = LowParams(*(getattr(refit, attr).clone() for attr, _ in _PARAM_BUFFERS))
                 for attr in ("init_count", "trans_count", "end_count"):
                     getattr(refit, attr).zero_()
-                f, _ = em_pass_active(refit, logb, s, act)
+                f, _ = em_pass_active(refit, logb, s, act, engine)
                 chosen = self._floored(LowParams(*(getattr(refit, attr)[0] for attr, _ in _PARAM_BUFFERS)))
                 filtered = f[0]
                 report.log_likelihood_after = float(sequence_log_likelihood(
@@ -505,11 +524,23 @@ class GHDBN(nn.Module):
         _, ll = forward_filter(self.kernel(), self.emission(), x, lengths)
         return ll[0] if single else ll
 
-    def stream(self, batch_size: int | None = None) -> StreamingFilter:
-        """A streaming exact filter: ``f = model.stream(); p = f.step(y_t)`` once per frame."""
+    def stream(self, batch_size: int | None = None, *, method: str = "exact", num_particles: int = 1000,
+               generator: torch.Generator | None = None, **kwargs):
+        """A streaming filter for a live feed: ``f = model.stream(); p = f.step(y_t)`` once per frame.
+
+        ``method`` is ``"exact"`` (a :class:`StreamingFilter`) or ``"particle"`` / ``"rbpf"`` (a
+        ``ParticleFilterStream``, taking ``num_particles``, ``generator`` and ``**kwargs``).
+        """
         if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
             raise ValueError(f"batch_size must be None or a positive int, got {batch_size!r}")
-        return StreamingFilter(self.kernel(), self.emission(), batch_size, self.obs_dim)
+        if method not in FILTER_METHODS:
+            raise ValueError(f"method must be one of {FILTER_METHODS}, got {method!r}")
+        if method == "exact":
+            return StreamingFilter(self.kernel(), self.emission(), batch_size, self.obs_dim)
+        from ..inference.particles import ParticleFilterStream
+
+        return ParticleFilterStream(self, batch_size, num_particles, generator,
+                                    rao_blackwellised=method == "rbpf", **kwargs)
 
     @torch.no_grad()
     def flatten(self) -> FlatHMM:
