@@ -1,11 +1,30 @@
-"""Particle estimates of the EM(η) statistics against the exact forward recursion."""
+"""Particle estimates of the EM(η) statistics (learn(inference="particle")) against the exact recursion."""
 from __future__ import annotations
 
 import pytest
 import torch
 
 from ghdbn_torch.inference.exact import sequence_log_likelihood
-from ghdbn_torch.inference.particle_em import particle_two_slice
+from ghdbn_torch.inference.online_em import ParticleTwoSlice
+
+
+class _Estimates:
+    def __init__(self, filtered, two_slice, log_likelihood):
+        self.filtered, self.two_slice, self.log_likelihood = filtered, two_slice, log_likelihood
+
+
+def particle_two_slice(init, trans, end, logb, num_particles, generator=None):
+    """Run the engine over a demonstration with fixed parameters (as EM(η) with η = 0 would)."""
+    eng = ParticleTwoSlice(num_particles, generator)
+    alpha, ll = eng.first(init, logb[0])
+    alphas, xis = [alpha], []
+    for t in range(1, logb.shape[0]):
+        xi, lc = eng.step(trans, end, logb[t])
+        ll = ll + lc
+        alphas.append(xi.sum(1))
+        xis.append(xi)
+    _, lc = eng.final(end)
+    return _Estimates(torch.stack(alphas, 1), torch.stack(xis, 1), ll + lc)
 
 
 def _submodels(M: int = 2, L: int = 5, seed: int = 0):

@@ -260,6 +260,8 @@ class ParticleTwoSlice:
                  ess_threshold: float = 0.5):
         from .resampling import get_resampler
 
+        if isinstance(num_particles, bool) or not isinstance(num_particles, int) or num_particles < 1:
+            raise ValueError(f"num_particles must be a positive int, got {num_particles!r}")
         self.N, self.generator = num_particles, generator
         self.resample = get_resampler(resampling)
         self.ess_threshold = ess_threshold
@@ -298,6 +300,9 @@ class ParticleTwoSlice:
         new = self._draw(trans[self.rows, prev])  # (M, N) ~ A[prev, ·]
         logw = self.logw + torch.log1p(-end[self.rows, prev]) + logb[new]
         lse_new = torch.logsumexp(logw, -1)
+        if not bool(torch.isfinite(lse_new).all()):
+            raise ValueError("every particle has zero weight at this frame: the demonstration is impossible "
+                             "under a candidate's transitions (exact inference handles such frames)")
         w = torch.exp(logw - lse_new[:, None])
         xi = end.new_zeros(M, L * L).scatter_add_(1, prev * L + new, w).reshape(M, L, L)
         self.low, self.logw = new, logw
