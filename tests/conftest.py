@@ -10,7 +10,8 @@ from ghdbn_torch.synthetic import synthetic_action
 
 @pytest.fixture(autouse=True, scope="session")
 def _one_thread():
-    # two-thread OpenMP on tiny tensors is far slower than one thread on this class of machine
+    # every test on one intra-op thread: small tensors gain nothing from more, and on a loaded
+    # 2-core machine OpenMP spinning makes them many times slower
     n = torch.get_num_threads()
     torch.set_num_threads(1)
     yield

@@ -11,16 +11,6 @@ from ghdbn_torch.robot import NaoArm, TableWorkspace, primitive_urdf_path, sampl
 BATCH_SHAPES = [(), (5,), (2, 4)]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Kinematics on a handful of 4x4 matrices gains nothing from intra-op threads, and on a
-    loaded 2-core machine OpenMP spinning makes it ~20x slower; restored afterwards."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 @pytest.fixture(scope="module")
 def arm():
     return NaoArm()
@@ -145,7 +135,8 @@ def test_hover_workspace_is_reachable_from_rest(arm):
     assert bool(result.converged.all()), result.error.max()
 
 
-@pytest.mark.parametrize("make", [lambda: torch.Generator().manual_seed(7), lambda: np.random.default_rng(7), lambda: 7])
+@pytest.mark.parametrize("make", [lambda: torch.Generator().manual_seed(7), lambda: np.random.default_rng(7),
+                                  lambda: 7])
 def test_tabletop_sampling_is_deterministic_and_reachable(make):
     ws = TableWorkspace()
     a, b = sample_tabletop(make(), ws), sample_tabletop(make(), ws)

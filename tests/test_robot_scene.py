@@ -9,15 +9,6 @@ from ghdbn_torch.robot import NaoScene, TableWorkspace, VideoRecorder, pick_and_
 DT = 1.0 / 30.0
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny tensors: intra-op threads only add OpenMP contention on a loaded 2-core machine."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     with NaoScene(cache_dir=tmp_path_factory.mktemp("cache")) as s:

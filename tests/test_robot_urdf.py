@@ -4,20 +4,9 @@ import socket
 import xml.etree.ElementTree as ET
 
 import pytest
-import torch
 
 from ghdbn_torch.robot import NaoArm, mesh_free_urdf_text, nao_urdf_text, primitive_urdf_path
 from ghdbn_torch.robot.arm import ARM_JOINTS
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Kinematics on a handful of 4x4 matrices gains nothing from intra-op threads, and on a
-    loaded 2-core machine OpenMP spinning makes it ~20x slower; restored afterwards."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
 
 
 def _joints(text):
@@ -60,7 +49,8 @@ def test_copy_keeps_every_joint_exactly():
 
 
 def test_boxes_replace_meshes_with_sensible_sizes():
-    meshed = {link.get("name") for link in ET.fromstring(nao_urdf_text()).iter("link") if link.find(".//mesh") is not None}
+    meshed = {link.get("name") for link in ET.fromstring(nao_urdf_text()).iter("link")
+              if link.find(".//mesh") is not None}
     sizes = {}
     for link in ET.fromstring(mesh_free_urdf_text()).iter("link"):
         for box in link.iter("box"):
