@@ -22,13 +22,13 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
-from ..models.ghdbn import GHDBN
+from ..models.ghdbn import GHDBN, single_thread
 from ..scenes import ACTIONS
 from .data import Video, VideoSet, action_index, standardiser
 from .metrics import score
 
 __all__ = ["DEFAULT_MODEL", "PAPER_ORDER", "PAPER_TABLE", "RecognitionConfig", "evaluate", "learn_model",
-           "one_thread", "recognise", "paper_table_text"]
+           "recognise", "paper_table_text"]
 
 PAPER_ORDER: tuple[str, ...] = ("dislocate", "approach", "hit")
 
@@ -41,17 +41,6 @@ PAPER_TABLE = {
 
 # Experiment-level GHDBN settings (see the README/report for the sweep that chose them).
 DEFAULT_MODEL: dict = {}
-
-
-class one_thread:
-    """Context manager: torch on one intra-op thread (small sequential ops), restored afterwards."""
-
-    def __enter__(self):
-        self.n = torch.get_num_threads()
-        torch.set_num_threads(1)
-
-    def __exit__(self, *exc):
-        torch.set_num_threads(self.n)
 
 
 @dataclass
@@ -148,7 +137,7 @@ def recognise(data: VideoSet, config: RecognitionConfig, classes: tuple[str, ...
     if not tests:
         raise ValueError("the data set has no composite (test) video")
     mean, std = standardiser(demos)
-    with one_thread():
+    with single_thread():
         t0 = time.perf_counter()
         model, log = learn_model(demos, mean, std, config.model, config.epochs)
         t1 = time.perf_counter()
