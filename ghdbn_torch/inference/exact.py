@@ -48,6 +48,7 @@ class FlatKernel:
         self.high_step_t = high_step.transpose(0, 1).contiguous()  # (H', H)
         self.low_init = low_init[:, :, None]  # (H, L, 1)
         self.end_low = end_low[:, :, None]  # (H, L, 1)
+        self.end_row = end_low[:, None, :].contiguous()  # (H, 1, L), for P(EL = 1) as a product
         nnz = int((low_trans[0] > 0).sum()) if H else 0
         if mode == "auto":
             mode = "sparse" if nnz < 0.25 * L * L else "dense"
@@ -96,9 +97,9 @@ class FlatKernel:
             stay = torch.bmm(self.stay_t, alpha)
         else:
             stay = (self.stay_csr @ alpha.reshape(self.H * self.L, -1)).reshape(alpha.shape)
-        ends = (alpha * self.end_low).sum(1)  # (H, B): P(h, EL_t = 1 | y_1:t)
+        ends = torch.bmm(self.end_row, alpha)[:, 0]  # (H, B): P(h, EL_t = 1 | y_1:t)
         switch = self.high_step_t @ ends  # (H', B)
-        return stay + self.low_init * switch[:, None, :]
+        return stay.addcmul_(self.low_init, switch[:, None, :])
 
     def step(self, alpha: Tensor, logb: Tensor) -> tuple[Tensor, Tensor]:
         """α_{t-1} (H, L, B), emission log-probs (B, L) -> α_t (H, L, B), log p(y_t | y_1:t-1) (B,)."""
@@ -126,18 +127,21 @@ def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, 
         logc[t0:t0 + b.shape[0]] = m[..., 0]
         for k in range(b.shape[0]):
             t = t0 + k
-            pred = kernel.start[:, :, None] if alpha is None else kernel.predict(alpha)
-            new = pred * b[k][None]
-            c = new.sum((0, 1))
+            pred = kernel.start[:, :, None] * b[k][None] if alpha is None else kernel.predict(alpha).mul_(b[k])
+            mass = pred.sum(1)  # (H, B)
+            c = mass.sum(0)
             if not bool((c > 0).all()):  # every likely node underflowed somewhere: redo in log space
-                new, lc = kernel._emit(pred.expand(-1, -1, B), logb[k])
-                c = torch.ones_like(c)
+                raw = kernel.start[:, :, None] if alpha is None else kernel.predict(alpha)
+                pred, lc = kernel._emit(raw.expand(-1, -1, B), logb[k])
+                mass, c = pred.sum(1), torch.ones_like(c)
                 logc[t] = lc
-            new = new / c
+            new = pred.div_(c)
             if live_all is not None and alpha is not None:
                 new = torch.where(live_all[t][None, None], new, alpha)
+                post[t] = new.sum(1)
+            else:
+                post[t] = mass / c
             alpha = new
-            post[t] = alpha.sum(1)
             logc[t] += torch.log(c)
         if progress is not None:
             progress.update(b.shape[0])
