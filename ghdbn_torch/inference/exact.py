@@ -207,19 +207,19 @@ def sequence_log_likelihood(low_init: Tensor, low_trans: Tensor, end_low: Tensor
     Returns:
         (M,) log-likelihoods.
     """
-    stay_t = ((1 - end_low)[:, :, None] * low_trans).transpose(1, 2)  # (M, L', L)
+    stay = (1 - end_low)[:, :, None] * low_trans  # (M, L, L')
     m = logb.max(-1, keepdim=True).values
     b = torch.exp(logb - m)  # (T, L)
     tiny = torch.finfo(logb.dtype).tiny
     T = logb.shape[0]
     cs = logb.new_empty(T + 1, low_init.shape[0], 1)  # the normalisers, logged once at the end
-    alpha = (low_init * b[0])[:, :, None]  # (M, L, 1)
+    alpha = (low_init * b[0])[:, None, :]  # (M, 1, L): row vectors (far faster in bmm than columns)
     for t in range(T):
         if t:
-            alpha = torch.bmm(stay_t, alpha) * b[t][:, None]
+            alpha = torch.bmm(alpha, stay).mul_(b[t])
         c = cs[t]
-        torch.sum(alpha, 1, out=c)
+        torch.sum(alpha, 2, out=c)
         c.clamp_(min=tiny)
-        alpha = alpha / c[:, None]
-    torch.sum(alpha[:, :, 0] * end_low, -1, keepdim=True, out=cs[T])
+        alpha = alpha / c[:, :, None]
+    torch.sum(alpha[:, 0] * end_low, -1, keepdim=True, out=cs[T])
     return torch.log(cs.clamp_min(tiny))[:, :, 0].sum(0) + m.sum()
