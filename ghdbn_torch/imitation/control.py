@@ -117,7 +117,7 @@ def desired_feature_motion(low_probs: Tensor, means: Tensor, y: Tensor, gain: fl
 
 def node_precisions(emission) -> Tensor:
     """``(L, D, D)`` Σ_l⁻¹ from a compiled :class:`~ghdbn_torch.inference.emission.GaussianEmission`."""
-    return emission.prec_chol.transpose(-1, -2) @ emission.prec_chol  # Σ⁻¹ = C⁻ᵀ C⁻¹
+    return emission.precision  # Σ⁻¹
 
 
 def damped_least_squares(J: Tensor, e: Tensor, damping: float, weight: Tensor | None = None,

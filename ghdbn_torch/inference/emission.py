@@ -28,6 +28,7 @@ class GaussianEmission:
         cinv = torch.linalg.solve_triangular(chol, eye, upper=False)  # C⁻¹, (L, D, D)
         prec = cinv.transpose(-1, -2) @ cinv  # Σ⁻¹ = C⁻ᵀ C⁻¹
         self.means = means
+        self.precision = prec  # (L, D, D)
         self.quad = prec.reshape(L, D * D).T.contiguous()  # (D², L)
         pm = (prec @ means[:, :, None])[:, :, 0]  # (L, D): P_l μ_l
         self.lin = (2.0 * pm).T.contiguous()  # (D, L)
