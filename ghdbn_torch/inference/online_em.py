@@ -128,6 +128,9 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
     p.init += _rate(p.init_count, s)[:, None] * (w - p.init)
     filtered[:, 0] = alpha
     cs = logb.new_ones(T, M)  # the normalisers, logged once at the end
+    # the rows of A and the entries of e see the same posterior mass within the pass: one count
+    # tensor and one rate computation serve both (written back after the loop)
+    counts = torch.stack([p.trans_count, p.end_count])  # (2, M, L)
     for t in range(1, T):
         if engine is None:
             xi = (alpha * torch.rsub(p.end, 1))[:, :, None] * p.trans * b[t]
@@ -144,13 +147,15 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
         if s.voting:
             xi = _vote(xi, 2)
             gamma = xi.sum(2)
-        p.trans_count += gamma
-        r = _rate(p.trans_count, s)
-        p.trans += r[:, :, None] * (xi - gamma[:, :, None] * p.trans)
+        counts += gamma  # rows of A: XL_{t-1} was a parent; e: EL_{t-1} = 0 was observed
+        r = _rate(counts, s)  # (2, M, L): the rates of A's rows and of e
+        keep = torch.rsub(r * gamma, 1)  # 1 − r γ
+        p.trans.mul_(keep[0][:, :, None]).add_(xi * r[0][:, :, None])  # A ← A (1 − r γ) + r ξ
         if decay is not None:
-            decay.mul_(torch.rsub(r * gamma, 1))
-        p.end_count += gamma  # EL_{t-1} = 0 was observed
-        p.end -= _rate(p.end_count, s) * gamma * p.end
+            decay.mul_(keep[0])
+        p.end.mul_(keep[1])
+    p.trans_count.copy_(counts[0])
+    p.end_count.copy_(counts[1])
     # the demonstration is complete: EL_T = 1
     if engine is not None:
         alpha_end, lc = engine.final(p.end)
