@@ -20,6 +20,7 @@ demonstration of one XH: EL_t = 0 for t < T and EL_T = 1 are known.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -172,12 +173,15 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
     return filtered, ll
 
 
-def active_states(logb: Tensor, cutoff: float = 40.0) -> Tensor:
+def active_states(logb: Tensor, cutoff: float | None = None) -> Tensor:
     """XL states whose emission comes within e^-cutoff of a frame's best at least once: (S,) long.
 
-    Outside them every posterior of the demonstration is below e^-cutoff relative, far under
-    float64's resolution, so learning can run on these S states alone.
+    Outside them every posterior of the demonstration is below e^-cutoff relative to the best
+    state's, under the resolution of ``logb``'s dtype for the default cutoff (−log eps + 4: about
+    20 in float32, 40 in float64), so learning can run on these S states alone.
     """
+    if cutoff is None:
+        cutoff = -math.log(torch.finfo(logb.dtype).eps) + 4.0
     return torch.nonzero(((logb - logb.max(-1, keepdim=True).values) > -cutoff).any(0)).flatten()
 
 
