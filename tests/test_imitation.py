@@ -8,20 +8,12 @@ import pytest
 import torch
 
 from ghdbn_torch.cli import main
-from ghdbn_torch.imitation.control import (ActionFilter, PlaneFeatureMap, damped_least_squares,
+from ghdbn_torch.imitation.control import (ActionFilter, ParticleActionFilter, PlaneFeatureMap, damped_least_squares,
                                            desired_feature_motion, feature_precision, node_precisions)
 from ghdbn_torch.imitation.demos import Standardiser, learn_skill
 from ghdbn_torch.imitation.envs import Plane2D
 from ghdbn_torch.imitation.experiment import run_experiment
 from ghdbn_torch.imitation.loop import Imitator
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")
@@ -204,3 +196,24 @@ def test_cli_rejects_bad_input(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["imitate", "--scene", "2d", "--robot", "nao", "--out", str(tmp_path)])
     assert main(["imitate", "--scene", "2d", "--trials", "1", "--record", "-1", "--out", str(tmp_path)]) == 2
+
+
+def test_particle_state_filter_converges_to_the_exact_one(skill):
+    """The loop's particle filter (paper III) estimates the same P(XL | y, XH) as the exact filter."""
+    model = skill.model
+    g = torch.Generator().manual_seed(0)
+    high = torch.tensor([0, 1])
+    ys = [torch.randn(2, model.obs_dim, generator=g, dtype=model.low_init.dtype) * 0.3 + model.means[i % 3]
+          for i in range(12)]
+    errors = []
+    for N in (64, 8192):
+        exact, smc = ActionFilter(model, high), ParticleActionFilter(model, high, N, torch.Generator().manual_seed(1))
+        tv = []
+        for y in ys:
+            tv.append(0.5 * (exact.update(y) - smc.update(y)).abs().sum(-1).mean())
+        errors.append(float(torch.stack(tv).mean()))
+        assert torch.allclose(smc.alpha.sum(-1), torch.ones(2, dtype=smc.alpha.dtype), atol=1e-5)
+    assert errors[1] < errors[0] and errors[1] < 0.03, errors
+    a = ParticleActionFilter(model, high, 128, torch.Generator().manual_seed(3))
+    b = ParticleActionFilter(model, high, 128, torch.Generator().manual_seed(3))
+    assert all(torch.equal(a.update(y), b.update(y)) for y in ys), "same seed, same result"

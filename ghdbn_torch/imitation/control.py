@@ -84,6 +84,76 @@ class ActionFilter:
         return self.alpha
 
 
+class ParticleActionFilter(ActionFilter):
+    """:class:`ActionFilter` by sequential Monte Carlo, as the paper's imitation loop samples its state.
+
+    N particles per stream over XL: drawn from π_h at the first frame, then from A_h[XL_{t-1}, ·]
+    (the transition CPTs of the chosen XH are the proposal, paper III), weighted by N(y_t | μ_XL),
+    resampled (systematic by default) when the effective sample size falls under
+    ``ess_threshold`` · N. ``alpha`` is the weighted histogram of the particles; prediction,
+    hazard and end follow :class:`ActionFilter` from it.
+
+    Args:
+        model: a trained GHDBN.
+        high: ``(B,)`` long, the XH of each stream.
+        num_particles: N.
+        generator: the only source of randomness.
+        resampling: a scheme of :mod:`ghdbn_torch.inference.resampling`.
+        ess_threshold: fraction of N.
+    """
+
+    def __init__(self, model: GHDBN, high: Tensor, num_particles: int = 1000,
+                 generator: torch.Generator | None = None, resampling: str = "systematic",
+                 ess_threshold: float = 0.5):
+        from ..inference.resampling import get_resampler
+
+        super().__init__(model, high)
+        if isinstance(num_particles, bool) or not isinstance(num_particles, int) or num_particles < 1:
+            raise ValueError(f"num_particles must be a positive int, got {num_particles!r}")
+        self.N, self.generator = num_particles, generator
+        self.resample = get_resampler(resampling)
+        self.ess_threshold = ess_threshold
+        self.low: Tensor | None = None  # (B, N) particles
+        self.logw: Tensor | None = None  # (B, N) log-weights
+
+    def _draw(self, probs: Tensor) -> Tensor:
+        """One draw per row of ``probs`` (..., L), by inverting the cumulative sums."""
+        cdf = torch.cumsum(probs, -1)
+        u = torch.rand(probs.shape[:-1] + (1,), generator=self.generator, dtype=probs.dtype, device=probs.device)
+        return torch.searchsorted(cdf, u * cdf[..., -1:], right=True)[..., 0].clamp_(max=probs.shape[-1] - 1)
+
+    def update(self, y: Tensor) -> Tensor:
+        """Take standardised features ``(B, D)``; returns the particle estimate of α_t ``(B, L)``."""
+        logb = self.emission.log_prob(y)  # (B, L)
+        B, L = logb.shape
+        rows = torch.arange(B, device=logb.device)[:, None]
+        if self.low is None:
+            self.low = self._draw(self.init[:, None, :].expand(B, self.N, L).contiguous())
+            prev_lse = torch.full((B,), float(torch.log(torch.tensor(float(self.N)))), dtype=logb.dtype)
+            logw = logb[rows, self.low]
+        else:
+            prev_lse = torch.logsumexp(self.logw, -1)
+            w = torch.exp(self.logw - prev_lse[:, None])
+            again = 1.0 / (w * w).sum(-1) < self.ess_threshold * self.N
+            if bool(again.any()):
+                anc = self.resample(w, self.generator)
+                self.low = torch.where(again[:, None], torch.gather(self.low, 1, anc), self.low)
+                flat = (prev_lse - float(torch.log(torch.tensor(float(self.N)))))[:, None].expand_as(self.logw)
+                self.logw = torch.where(again[:, None], flat, self.logw)
+            self.low = self._draw(self.trans[rows, self.low])  # XL_t ~ A_h[XL_{t-1}, ·]
+            logw = self.logw + logb[rows, self.low]
+        lse = torch.logsumexp(logw, -1)
+        self.logw = logw
+        w = torch.exp(logw - lse[:, None])
+        alpha = logb.new_zeros(B, L).scatter_add_(1, self.low, w)
+        self.alpha = alpha / alpha.sum(-1, keepdim=True)  # float32 sums of N weights drift by ~1e-5
+        self.log_likelihood = self.log_likelihood + (lse - prev_lse)
+        self.hazard = (self.alpha * self.end).sum(-1)
+        self.ended = 1 - (1 - self.ended) * (1 - self.hazard)
+        self.t += 1
+        return self.alpha
+
+
 def desired_feature_motion(low_probs: Tensor, means: Tensor, y: Tensor, gain: float = 1.0,
                            precisions: Tensor | None = None) -> Tensor:
     """The desired feature motion: one control per XL state toward its ITM node, weighted by P(XL).

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .control import (ActionFilter, PlaneFeatureMap, damped_least_squares, desired_feature_motion,
+from .control import (ActionFilter, ParticleActionFilter, PlaneFeatureMap, damped_least_squares, desired_feature_motion,
                       feature_precision, node_precisions)
 from .demos import LearnedSkill
 
@@ -60,6 +60,11 @@ class ImitationConfig:
         horizon_factor: imagined futures run this many times the longest demonstration.
         prune: pairings whose present log-likelihood is this many nats below the best one's are
             not imagined.
+        state_filter: how the loop estimates XL while it acts: ``"particle"`` (the paper: a
+            particle filter whose proposal is the chosen XH's transition CPT) or ``"exact"``.
+            Imagined futures in target inference are predicted exactly either way.
+        num_particles: particles of the ``"particle"`` state filter.
+        seed: seed of the particle filter's generator.
     """
 
     gain: float = 1.0
@@ -71,6 +76,9 @@ class ImitationConfig:
     max_steps_factor: float = 2.0
     horizon_factor: float = 1.0
     prune: float = 20.0
+    state_filter: str = "particle"
+    num_particles: int = 1000
+    seed: int = 0
 
 
 @dataclass
@@ -149,6 +157,9 @@ class Imitator:
     def __init__(self, skill: LearnedSkill, config: ImitationConfig | None = None):
         self.skill, self.model = skill, skill.model
         self.config = config or ImitationConfig()
+        if self.config.state_filter not in ("particle", "exact"):
+            raise ValueError(f"state_filter must be 'particle' or 'exact', got {self.config.state_filter!r}")
+        self._generator = torch.Generator().manual_seed(self.config.seed)
         self.means = self.model.means
         self.precisions = node_precisions(self.model.emission())
         self._like = self.model.low_init
@@ -302,7 +313,11 @@ class Imitator:
         goal = env.obj if aim_object else env.target
         scale = _t([max(float(np.linalg.norm(goal - env.hand)), 1.0)], like)
         env.prev_hand = env.hand.copy()  # a new action starts from rest
-        filt = ActionFilter(self.model, torch.tensor([pairing.high]))
+        if self.config.state_filter == "particle":
+            filt = ParticleActionFilter(self.model, torch.tensor([pairing.high]), self.config.num_particles,
+                                        self._generator)
+        else:
+            filt = ActionFilter(self.model, torch.tensor([pairing.high]))
         y = self._observe(fmap, env, aim_object, scale)
         filt.update(y)
         start = len(log["hand"])
