@@ -115,7 +115,6 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
     b = torch.exp(logb - m)
     tiny = torch.finfo(b.dtype).tiny
     M = p.init.shape[0]
-    filtered = logb.new_empty(M, T, L)
     # frame 1: the prior π, no parent
     if engine is None:
         alpha = p.init * b[0]
@@ -127,34 +126,39 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
     w = _vote(alpha, 1) if s.voting else alpha
     p.init_count += 1.0
     p.init += _rate(p.init_count, s)[:, None] * (w - p.init)
-    filtered[:, 0] = alpha
-    cs = logb.new_ones(T, M)  # the normalisers, logged once at the end
+    cs = [logb.new_ones(M)]  # the normalisers, logged once at the end
+    alphas = [alpha]
+    rows = b.unbind(0)
     # the rows of A and the entries of e see the same posterior mass within the pass: one count
     # tensor and one rate computation serve both (written back after the loop)
-    counts = torch.stack([p.trans_count, p.end_count])  # (2, M, L)
+    adaptive = s.schedule == "adaptive"
+    counts = torch.stack([p.trans_count, p.end_count]) + s.prior_count  # (2, M, L), c + c_0
     for t in range(1, T):
         if engine is None:
-            xi = (alpha * torch.rsub(p.end, 1))[:, :, None] * p.trans * b[t]
-            c = cs[t]
-            torch.sum(xi, (1, 2), out=c)
-            c.clamp_(min=tiny)
+            xi = (alpha * torch.rsub(p.end, 1))[:, :, None] * p.trans * rows[t]
+            c = xi.sum((1, 2)).clamp_(min=tiny)
+            cs.append(c)
             xi = xi / c[:, None, None]
         else:
             xi, lc = engine.step(p.trans, p.end, logb[t])
             ll = ll + lc
         gamma = xi.sum(2)  # P(XL_{t-1} | y_1:t), (M, L)
         alpha = xi.sum(1)  # P(XL_t | y_1:t)
-        filtered[:, t] = alpha
+        alphas.append(alpha)
         if s.voting:
             xi = _vote(xi, 2)
             gamma = xi.sum(2)
         counts += gamma  # rows of A: XL_{t-1} was a parent; e: EL_{t-1} = 0 was observed
-        r = _rate(counts, s)  # (2, M, L): the rates of A's rows and of e
-        keep = torch.rsub(r * gamma, 1)  # 1 − r γ
-        p.trans.mul_(keep[0][:, :, None]).add_(xi * r[0][:, :, None])  # A ← A (1 − r γ) + r ξ
+        # (2, M, L): the rates of A's rows and of e, as _rate gives them
+        r = torch.reciprocal(counts).clamp_(min=s.eta) if adaptive else torch.full_like(counts, s.eta)
+        keep_a, keep_e = torch.rsub(r * gamma, 1).unbind(0)  # 1 − r γ
+        p.trans.mul_(keep_a[:, :, None]).add_(xi * r[0][:, :, None])  # A ← A (1 − r γ) + r ξ
         if decay is not None:
-            decay.mul_(keep[0])
-        p.end.mul_(keep[1])
+            decay.mul_(keep_a)
+        p.end.mul_(keep_e)
+    filtered = torch.stack(alphas, 1)
+    cs = torch.stack(cs) if engine is None else None
+    counts -= s.prior_count
     p.trans_count.copy_(counts[0])
     p.end_count.copy_(counts[1])
     # the demonstration is complete: EL_T = 1

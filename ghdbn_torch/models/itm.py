@@ -208,16 +208,20 @@ class ITM(nn.Module):
         x = x.to(self.nodes)
         events: list[ItmEvent] = []
         t, T = 0, x.shape[0]
+        window = 16  # inputs tested at once; doubles while none fires, so both dense and rare events are cheap
         while t < T:
             if self.epsilon > 0 or self.num_nodes < 2:
                 events += self.update(x[t])
                 t += 1
                 continue
-            first = self._first_active(x[t:])
+            first = self._first_active(x[t:t + window])
             if first is None:
-                break
+                t += window
+                window *= 2
+                continue
             events += self.update(x[t + first])
             t += first + 1
+            window = 16
         return events
 
     def _first_active(self, x: Tensor) -> int | None:
