@@ -211,15 +211,14 @@ def sequence_log_likelihood(low_init: Tensor, low_trans: Tensor, end_low: Tensor
     m = logb.max(-1, keepdim=True).values
     b = torch.exp(logb - m)  # (T, L)
     tiny = torch.finfo(logb.dtype).tiny
-    T = logb.shape[0]
-    cs = logb.new_empty(T + 1, low_init.shape[0], 1)  # the normalisers, logged once at the end
-    alpha = (low_init * b[0])[:, None, :]  # (M, 1, L): row vectors (far faster in bmm than columns)
-    for t in range(T):
+    rows = b.unbind(0)
+    cs = []  # the normalisers, logged once at the end
+    alpha = (low_init * rows[0])[:, None, :]  # (M, 1, L): row vectors (far faster in bmm than columns)
+    for t, bt in enumerate(rows):
         if t:
-            alpha = torch.bmm(alpha, stay).mul_(b[t])
-        c = cs[t]
-        torch.sum(alpha, 2, out=c)
-        c.clamp_(min=tiny)
-        alpha = alpha / c[:, :, None]
-    torch.sum(alpha[:, 0] * end_low, -1, keepdim=True, out=cs[T])
-    return torch.log(cs.clamp_min(tiny))[:, :, 0].sum(0) + m.sum()
+            alpha = torch.bmm(alpha, stay).mul_(bt)
+        c = alpha.sum(2, keepdim=True).clamp_(min=tiny)
+        cs.append(c)
+        alpha = alpha / c
+    cs.append((alpha[:, 0] * end_low).sum(-1)[:, None, None])
+    return torch.log(torch.cat(cs, 1).clamp_min(tiny)).sum((1, 2)) + m.sum()
