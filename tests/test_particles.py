@@ -237,3 +237,19 @@ def test_argument_validation(learned):
     with pytest.raises(ValueError, match="frame must have shape"):
         ParticleFilterStream(model, 2, 8, torch.Generator()).step(x[0, 0])
     assert particles.DEGENERATE_ACTIONS == ("recover", "raise")
+
+
+def test_draw_matches_its_weights_and_never_picks_a_zero():
+    from ghdbn_torch.inference.sampling import draw
+
+    g = torch.Generator().manual_seed(0)
+    p = torch.tensor([[0.0, 2.0, 0.0, 1.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    n = 200_000
+    u = torch.rand(2, n, generator=g, dtype=torch.float64)
+    k = draw(p[:, None, :].expand(2, n, 6), u)
+    freq = torch.bincount(k[0], minlength=6).double() / n
+    assert torch.allclose(freq, p[0] / p[0].sum(), atol=0.005)
+    assert int(freq[[0, 2, 5]].sum() * n) == 0, "zero-weight entries are never drawn"
+    assert bool((k[1] == 0).all()), "an all-zero row gives 0"
+    edge = draw(p[:1], torch.tensor([1.0 - 1e-17], dtype=torch.float64))  # u · total rounds onto the total
+    assert int(edge) == 4

@@ -59,7 +59,7 @@ from torch import Tensor
 
 from .emission import GaussianEmission
 from .resampling import get_resampler
-from .sampling import GuideTable, cumulative, invert, take
+from .sampling import GuideTable, cumulative, draw, invert, take
 
 __all__ = ["ParticleFilterResult", "ParticleFilterStream", "ParticleTables", "particle_filter"]
 
@@ -358,7 +358,7 @@ class ParticleFilterStream:
             w_sw = e[..., None] * torch.index_select(tb.high_step, 0, h.reshape(-1)).view(B, N, H) * c[:, None, :]
             opts = torch.cat([w_stay, w_sw], -1)  # (B, N, K + H)
             Z = opts.sum(-1)
-            k = invert(cumulative(opts), u[0]).clamp_(max=K + H - 1)
+            k = draw(opts, u[0])
             switched = k >= K
             l_stay = torch.gather(succ, -1, k.clamp(max=K - 1)[..., None])[..., 0]
             h_new = torch.where(switched, k - K, h)
@@ -458,7 +458,7 @@ class ParticleFilterStream:
         post = self._high_post(h, r * w_stay) + (r[..., None] * w_switch).sum(1)
         post = post / post.sum(-1, keepdim=True)
         # the option ∝ (w^0, w^{h'}) (locally optimal proposal), then α
-        k = invert(cumulative(torch.cat([w_stay[..., None], w_switch], -1)), self._uniforms(1)[0])
+        k = draw(torch.cat([w_stay[..., None], w_switch], -1), self._uniforms(1)[0])
         switched = k > 0
         new_h = torch.where(switched, k - 1, h)
         alpha = stay / w_stay.clamp_min(torch.finfo(stay.dtype).tiny)[..., None]
