@@ -58,7 +58,7 @@ import torch
 from torch import Tensor
 
 from .emission import GaussianEmission
-from .resampling import get_resampler
+from .resampling import UNIFORM_SHAPES, get_resampler
 from .sampling import GuideTable, cumulative, draw, invert, take
 
 __all__ = ["ParticleFilterResult", "ParticleFilterStream", "ParticleTables", "particle_filter"]
@@ -173,6 +173,7 @@ class ParticleFilterStream:
         if on_degenerate not in DEGENERATE_ACTIONS:
             raise ValueError(f"on_degenerate must be one of {DEGENERATE_ACTIONS}, got {on_degenerate!r}")
         self._resample = get_resampler(resampling)
+        self._resample_name = resampling
         self.tables = model if isinstance(model, ParticleTables) else ParticleTables.from_model(model)
         like = self.tables.low_init
         if generator is None:
@@ -274,10 +275,16 @@ class ParticleFilterStream:
         B, N = self.B, self.num_particles
         w = torch.exp(logw)
         need = (w * w).sum(-1) * (self.ess_threshold * N) > 1.0  # ESS = 1 / Σ w² < threshold · N
-        # drawn every frame for every stream, so that no stream's randomness depends on the others
-        anc = self._resample(w, self.generator)
+        # the scheme's uniforms are drawn every frame for every stream, so that no stream's
+        # randomness depends on the others; the inversion only runs when some stream resamples
         if not bool(need.any()):
+            shape = UNIFORM_SHAPES.get(self._resample_name)
+            if shape is None:  # a scheme registered elsewhere: let it draw what it draws
+                self._resample(w, self.generator)
+            else:
+                torch.rand(shape(w.shape), generator=self.generator, dtype=w.dtype, device=w.device)
             return logw, tensors
+        anc = self._resample(w, self.generator)
         anc = torch.where(need[:, None], anc, torch.arange(N, device=anc.device))
         flat = (self._rows * N + anc).reshape(-1)
         out = [torch.index_select(x.reshape((B * N,) + x.shape[2:]), 0, flat).view(x.shape) for x in tensors]
@@ -357,8 +364,7 @@ class ParticleFilterStream:
             w_stay = (1 - e)[..., None] * pk * take(b, self._rows[..., None] * L + succ)
             w_sw = e[..., None] * torch.index_select(tb.high_step, 0, h.reshape(-1)).view(B, N, H) * c[:, None, :]
             opts = torch.cat([w_stay, w_sw], -1)  # (B, N, K + H)
-            Z = opts.sum(-1)
-            k = draw(opts, u[0])
+            k, Z = draw(opts, u[0], with_total=True)
             switched = k >= K
             l_stay = torch.gather(succ, -1, k.clamp(max=K - 1)[..., None])[..., 0]
             h_new = torch.where(switched, k - K, h)

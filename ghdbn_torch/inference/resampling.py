@@ -52,6 +52,16 @@ def get_resampler(name: str) -> Resampler:
         raise ValueError(f"resampling must be one of {sorted(RESAMPLERS)}, got {name!r}") from None
 
 
+# The uniforms each built-in scheme draws, as a function of the weights' shape: a filter that does
+# not need to resample a frame still draws them, so that the random stream (and every stream's
+# result) is the same whether or not any stream resampled, without paying for the inversion.
+UNIFORM_SHAPES: dict[str, Callable[[tuple], tuple]] = {
+    "systematic": lambda shape: tuple(shape[:-1]) + (1,),
+    "stratified": tuple,
+    "multinomial": tuple,
+}
+
+
 def _invert(weights: Tensor, u: Tensor) -> Tensor:
     """Ancestors a_i = min{n : C_n > u_i} for cumulative weights C (..., N) and points u (..., N)."""
     cdf = torch.cumsum(weights, -1)
