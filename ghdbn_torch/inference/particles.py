@@ -58,7 +58,7 @@ import torch
 from torch import Tensor
 
 from .emission import GaussianEmission
-from .resampling import UNIFORM_SHAPES, get_resampler
+from .resampling import RESAMPLE_POINTS, ancestors, get_resampler
 from .sampling import GuideTable, cumulative, draw, invert, take
 
 __all__ = ["ParticleFilterResult", "ParticleFilterStream", "ParticleTables", "particle_filter"]
@@ -275,16 +275,20 @@ class ParticleFilterStream:
         B, N = self.B, self.num_particles
         w = torch.exp(logw)
         need = (w * w).sum(-1) * (self.ess_threshold * N) > 1.0  # ESS = 1 / Σ w² < threshold · N
-        # the scheme's uniforms are drawn every frame for every stream, so that no stream's
-        # randomness depends on the others; the inversion only runs when some stream resamples
-        if not bool(need.any()):
-            shape = UNIFORM_SHAPES.get(self._resample_name)
-            if shape is None:  # a scheme registered elsewhere: let it draw what it draws
-                self._resample(w, self.generator)
-            else:
-                torch.rand(shape(w.shape), generator=self.generator, dtype=w.dtype, device=w.device)
-            return logw, tensors
-        anc = self._resample(w, self.generator)
+        # the scheme's points are drawn every frame for every stream, so that no stream's
+        # randomness depends on the others; only the streams that resample are inverted
+        points = RESAMPLE_POINTS.get(self._resample_name)
+        if points is None:  # a scheme registered elsewhere: it draws and inverts in one call
+            anc = self._resample(w, self.generator)
+            if not bool(need.any()):
+                return logw, tensors
+        else:
+            u = points(w.shape, w, self.generator)
+            idx = need.nonzero().flatten()
+            if idx.numel() == 0:
+                return logw, tensors
+            anc = torch.arange(N, device=w.device).expand(B, N).clone()
+            anc[idx] = ancestors(w[idx], u[idx])
         anc = torch.where(need[:, None], anc, torch.arange(N, device=anc.device))
         flat = (self._rows * N + anc).reshape(-1)
         out = [torch.index_select(x.reshape((B * N,) + x.shape[2:]), 0, flat).view(x.shape) for x in tensors]

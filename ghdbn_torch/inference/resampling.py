@@ -21,6 +21,8 @@ from torch import Tensor
 
 __all__ = [
     "RESAMPLERS",
+    "RESAMPLE_POINTS",
+    "ancestors",
     "effective_sample_size",
     "get_resampler",
     "multinomial",
@@ -52,18 +54,8 @@ def get_resampler(name: str) -> Resampler:
         raise ValueError(f"resampling must be one of {sorted(RESAMPLERS)}, got {name!r}") from None
 
 
-# The uniforms each built-in scheme draws, as a function of the weights' shape: a filter that does
-# not need to resample a frame still draws them, so that the random stream (and every stream's
-# result) is the same whether or not any stream resampled, without paying for the inversion.
-UNIFORM_SHAPES: dict[str, Callable[[tuple], tuple]] = {
-    "systematic": lambda shape: tuple(shape[:-1]) + (1,),
-    "stratified": tuple,
-    "multinomial": tuple,
-}
-
-
-def _invert(weights: Tensor, u: Tensor) -> Tensor:
-    """Ancestors a_i = min{n : C_n > u_i} for cumulative weights C (..., N) and points u (..., N)."""
+def ancestors(weights: Tensor, u: Tensor) -> Tensor:
+    """Ancestors a_i = min{n : C_n > u_i} for cumulative weights C (..., N) and sorted points u (..., N)."""
     cdf = torch.cumsum(weights, -1)
     cdf = cdf / cdf[..., -1:]  # the last entry is exactly one, whatever the rounding
     idx = torch.searchsorted(cdf.contiguous(), u.contiguous(), right=True)
@@ -74,29 +66,51 @@ def _uniform(shape, like: Tensor, generator: torch.Generator | None) -> Tensor:
     return torch.rand(shape, generator=generator, dtype=like.dtype, device=like.device)
 
 
+def systematic_points(shape, like: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    """u_i = (i + U) / N, one U per stream: (..., N)."""
+    N = shape[-1]
+    i = torch.arange(N, dtype=like.dtype, device=like.device)
+    return (i + _uniform(tuple(shape[:-1]) + (1,), like, generator)) / N
+
+
+def stratified_points(shape, like: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    """u_i = (i + U_i) / N, independent U_i: (..., N)."""
+    N = shape[-1]
+    i = torch.arange(N, dtype=like.dtype, device=like.device)
+    return (i + _uniform(tuple(shape), like, generator)) / N
+
+
+def multinomial_points(shape, like: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    """N sorted i.i.d. uniforms: (..., N)."""
+    return torch.sort(_uniform(tuple(shape), like, generator), -1)[0]
+
+
+# The sorted points of each built-in scheme, apart from their inversion: a filter draws them for
+# every stream at every frame (so that no stream's randomness depends on the others) and inverts
+# only the streams that resample.
+RESAMPLE_POINTS: dict[str, Callable] = {
+    "systematic": systematic_points,
+    "stratified": stratified_points,
+    "multinomial": multinomial_points,
+}
+
+
 @register_resampler("systematic")
 def systematic(weights: Tensor, generator: torch.Generator | None = None) -> Tensor:
     """Systematic resampling: u_i = (i + U) / N, one U per stream."""
-    N = weights.shape[-1]
-    i = torch.arange(N, dtype=weights.dtype, device=weights.device)
-    u = (i + _uniform(weights.shape[:-1] + (1,), weights, generator)) / N
-    return _invert(weights, u)
+    return ancestors(weights, systematic_points(weights.shape, weights, generator))
 
 
 @register_resampler("stratified")
 def stratified(weights: Tensor, generator: torch.Generator | None = None) -> Tensor:
     """Stratified resampling: u_i = (i + U_i) / N, independent U_i."""
-    N = weights.shape[-1]
-    i = torch.arange(N, dtype=weights.dtype, device=weights.device)
-    u = (i + _uniform(weights.shape, weights, generator)) / N
-    return _invert(weights, u)
+    return ancestors(weights, stratified_points(weights.shape, weights, generator))
 
 
 @register_resampler("multinomial")
 def multinomial(weights: Tensor, generator: torch.Generator | None = None) -> Tensor:
     """Multinomial resampling: N i.i.d. draws from the categorical w."""
-    u, _ = torch.sort(_uniform(weights.shape, weights, generator), -1)
-    return _invert(weights, u)
+    return ancestors(weights, multinomial_points(weights.shape, weights, generator))
 
 
 def resample(weights: Tensor, scheme: str = "systematic", generator: torch.Generator | None = None) -> Tensor:
