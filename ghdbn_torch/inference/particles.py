@@ -472,8 +472,10 @@ class ParticleFilterStream:
         switched = k > 0
         new_h = torch.where(switched, k - 1, h)
         alpha = stay / w_stay.clamp_min(torch.finfo(stay.dtype).tiny)[..., None]
-        if bool(switched.any()):
-            alpha = torch.where(switched[..., None], self._restart(b, c, new_h), alpha)
+        if bool(switched.any()):  # restart the low level of the particles that switched, only those
+            sb, sn = switched.nonzero(as_tuple=True)
+            start = tb.low_init[None] * b[:, None, :] / c.clamp_min(torch.finfo(c.dtype).tiny)[..., None]
+            alpha[sb, sn] = start.reshape(-1, tb.L)[sb * tb.H + new_h[sb, sn]]
         new_logw, (new_h, alpha) = self._maybe_resample(new_logw, [new_h, alpha])
         return (new_h, alpha, new_logw), post, logc
 
