@@ -253,3 +253,19 @@ def test_draw_matches_its_weights_and_never_picks_a_zero():
     assert bool((k[1] == 0).all()), "an all-zero row gives 0"
     edge = draw(p[:1], torch.tensor([1.0 - 1e-17], dtype=torch.float64))  # u · total rounds onto the total
     assert int(edge) == 4
+
+
+def test_rbpf_stay_prediction_grouped_by_xh_equals_the_single_gemm(monkeypatch):
+    import ghdbn_torch.inference.particles as P
+
+    from ghdbn_torch.synthetic import random_ghdbn
+
+    model = random_ghdbn(4, 9, seed=3, dtype=torch.float64)
+    f = P.ParticleFilterStream(model, 3, 50, torch.Generator().manual_seed(0), rao_blackwellised=True)
+    g = torch.Generator().manual_seed(1)
+    h = torch.randint(0, 4, (3, 50), generator=g)
+    alpha = torch.softmax(torch.randn(3, 50, 9, generator=g, dtype=torch.float64), -1)
+    one = f._stay_and_end(h, alpha)
+    monkeypatch.setattr(P, "_GEMM_MAX_ROWS", 0)
+    grouped = f._stay_and_end(h, alpha)
+    assert torch.allclose(one, grouped, atol=1e-12)

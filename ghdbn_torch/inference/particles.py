@@ -65,9 +65,11 @@ __all__ = ["ParticleFilterResult", "ParticleFilterStream", "ParticleTables", "pa
 
 DEGENERATE_ACTIONS = ("recover", "raise")
 PROPOSALS = ("optimal", "bootstrap")
-# The RBPF computes the stay prediction of every XH in one GEMM (then picks each particle's) up to
-# this many XH states; above it, it groups the particles by XH.
-_GEMM_MAX_HIGH = 6
+# The RBPF computes the stay prediction of every XH in one GEMM (then picks each particle's) while
+# particles × XH stay under this many rows; above it, it groups the particles by XH (H smaller
+# GEMMs, 1/H of the work: 8.2k against 6.0k frames/s at N=1000, B=256, H=3 on 2 cores; the single
+# GEMM wins at B·N of a few thousand, where the grouping's indexing dominates).
+_GEMM_MAX_ROWS = 65536
 
 
 class ParticleTables:
@@ -424,7 +426,7 @@ class ParticleFilterStream:
         tb = self.tables
         H, L = tb.H, tb.L
         flat_a = alpha.reshape(-1, L)
-        if H <= _GEMM_MAX_HIGH:
+        if H == 1 or flat_a.shape[0] * H <= _GEMM_MAX_ROWS:
             out = (flat_a @ tb.stay_end).view(-1, H, L + 1)
             pick = (torch.arange(out.shape[0], device=h.device) * H + h.reshape(-1))
             return torch.index_select(out.view(-1, L + 1), 0, pick).view(self.B, self.num_particles, L + 1)
