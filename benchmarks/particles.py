@@ -21,26 +21,19 @@ import torch
 from pyro.infer import SMCFilter
 
 from ghdbn_torch import GHDBN
+from ghdbn_torch.synthetic import smooth_demos
 from ghdbn_torch.inference.particles import particle_filter
-
-
-def _demos(seed: int, reps: int, T: int, noise: float) -> list[torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    s = torch.linspace(0, 1, T)[:, None]
-    protos = [torch.cat([s, 1 - s, 0 * s], 1), torch.cat([torch.sin(3 * s), s ** 2, s], 1),
-              torch.cat([1 - s, torch.cos(4 * s), 1 - s ** 2], 1)]
-    return [2 * p + noise * torch.randn(T, 3, generator=g) for _ in range(reps) for p in protos]
 
 
 def learned_model() -> tuple[GHDBN, torch.Tensor]:
     """A model learned from generated demonstrations and a long test stream (T, 3) of fresh draws."""
-    train = _demos(0, 3, 60, 0.05)
+    train = smooth_demos(0, 3, 60, 0.05)
     allx = torch.cat(train)
     mu, sd = allx.mean(0), allx.std(0)
     model = GHDBN(obs_dim=3)
     for d in train:
         model.learn((d - mu) / sd)
-    test = torch.cat([(d - mu) / sd for d in _demos(7, 4, 45, 0.15)])
+    test = torch.cat([(d - mu) / sd for d in smooth_demos(7, 4, 45, 0.15)])
     return model, test
 
 

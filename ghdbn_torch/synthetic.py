@@ -13,7 +13,7 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["NUM_SYNTHETIC_ACTIONS", "synthetic_action", "synthetic_activity", "random_ghdbn"]
+__all__ = ["NUM_SYNTHETIC_ACTIONS", "synthetic_action", "synthetic_activity", "smooth_demos", "random_ghdbn"]
 
 NUM_SYNTHETIC_ACTIONS = 3
 
@@ -76,6 +76,18 @@ def synthetic_activity(kinds: list[int], generator: torch.Generator, dim: int = 
     parts = [synthetic_action(k, generator, dim, **kwargs) for k in kinds]
     labels = torch.cat([torch.full((len(p),), k, dtype=torch.long) for k, p in zip(kinds, parts)])
     return torch.cat(parts, 0), labels
+
+
+def smooth_demos(seed: int, reps: int, length: int, noise: float) -> list[Tensor]:
+    """``reps`` draws of three smooth 3-D prototype trajectories (length, 3), scaled by 2, plus noise.
+
+    The particle-filter tests and benchmark learn their model from these.
+    """
+    g = torch.Generator().manual_seed(seed)
+    s = torch.linspace(0, 1, length)[:, None]
+    protos = [torch.cat([s, 1 - s, 0 * s], 1), torch.cat([torch.sin(3 * s), s ** 2, s], 1),
+              torch.cat([1 - s, torch.cos(4 * s), 1 - s ** 2], 1)]
+    return [2 * p + noise * torch.randn(length, 3, generator=g) for _ in range(reps) for p in protos]
 
 
 def random_ghdbn(num_high: int, num_low: int, dim: int = 3, degree: int = 3, seed: int = 0,

@@ -12,33 +12,23 @@ import pytest
 import torch
 
 from ghdbn_torch import GHDBN
+from ghdbn_torch.synthetic import smooth_demos
 from ghdbn_torch.inference import particles
 from ghdbn_torch.inference.particles import ParticleFilterStream, particle_filter
 from ghdbn_torch.inference.resampling import RESAMPLERS, effective_sample_size, resample
 
 
-def _prototypes(T: int) -> list[torch.Tensor]:
-    s = torch.linspace(0, 1, T)[:, None]
-    return [torch.cat([s, 1 - s, 0 * s], 1), torch.cat([torch.sin(3 * s), s ** 2, s], 1),
-            torch.cat([1 - s, torch.cos(4 * s), 1 - s ** 2], 1)]
-
-
-def _demos(seed: int, reps: int, T: int, noise: float) -> list[torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    return [2 * p + noise * torch.randn(T, 3, generator=g) for _ in range(reps) for p in _prototypes(T)]
-
-
 @pytest.fixture(scope="module")
 def learned():
     """(model, test streams (4, 90, 3), exact XH filter (4, 90, H), exact log-likelihoods (4,))."""
-    train = _demos(0, 3, 60, 0.05)
+    train = smooth_demos(0, 3, 60, 0.05)
     allx = torch.cat(train)
     mu, sd = allx.mean(0), allx.std(0)
     model = GHDBN(obs_dim=3)
     for d in train:
         model.learn((d - mu) / sd)
     assert model.num_high_states >= 2
-    te = [(d - mu) / sd for d in _demos(7, 1, 45, 0.15)]
+    te = [(d - mu) / sd for d in smooth_demos(7, 1, 45, 0.15)]
     x = torch.stack([torch.cat([te[0], te[1]]), torch.cat([te[1], te[2]]), torch.cat([te[2], te[0]]),
                      torch.cat([te[0], te[2]])])
     return model, x, model.filter(x), model.log_likelihood(x)

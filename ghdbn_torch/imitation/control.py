@@ -117,10 +117,11 @@ class ParticleActionFilter(ActionFilter):
         self.logw: Tensor | None = None  # (B, N) log-weights
 
     def _draw(self, probs: Tensor) -> Tensor:
-        """One draw per row of ``probs`` (..., L), by inverting the cumulative sums."""
-        cdf = torch.cumsum(probs, -1)
-        u = torch.rand(probs.shape[:-1] + (1,), generator=self.generator, dtype=probs.dtype, device=probs.device)
-        return torch.searchsorted(cdf, u * cdf[..., -1:], right=True)[..., 0].clamp_(max=probs.shape[-1] - 1)
+        """One categorical draw per row of ``probs`` (..., L) (:func:`ghdbn_torch.inference.sampling.draw`)."""
+        from ..inference.sampling import draw
+
+        return draw(probs, torch.rand(probs.shape[:-1], generator=self.generator, dtype=probs.dtype,
+                                      device=probs.device))
 
     def update(self, y: Tensor) -> Tensor:
         """Take standardised features ``(B, D)``; returns the particle estimate of α_t ``(B, L)``."""

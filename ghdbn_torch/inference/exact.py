@@ -47,7 +47,6 @@ class FlatKernel:
         self.start = high_init[:, None] * low_init  # (H, L)
         self.high_step_t = high_step.transpose(0, 1).contiguous()  # (H', H)
         self.low_init = low_init[:, :, None]  # (H, L, 1)
-        self.end_low = end_low[:, :, None]  # (H, L, 1)
         self.end_row = end_low[:, None, :].contiguous()  # (H, 1, L), for P(EL = 1) as a product
         nnz = int((low_trans[0] > 0).sum()) if H else 0
         if mode == "auto":

@@ -280,11 +280,11 @@ class ParticleTwoSlice:
         self.ess_threshold = ess_threshold
 
     def _draw(self, probs: Tensor) -> Tensor:
-        """One categorical draw per row of probs (..., L), by inverting the CDF."""
-        cdf = torch.cumsum(probs, -1)
-        u = torch.rand(probs.shape[:-1] + (1,), generator=self.generator, dtype=probs.dtype, device=probs.device)
-        idx = torch.searchsorted(cdf, u * cdf[..., -1:], right=True)[..., 0]
-        return idx.clamp_(max=probs.shape[-1] - 1)
+        """One categorical draw per row of probs (..., L) (:func:`.sampling.draw`)."""
+        from .sampling import draw
+
+        return draw(probs, torch.rand(probs.shape[:-1], generator=self.generator, dtype=probs.dtype,
+                                      device=probs.device))
 
     def first(self, init: Tensor, logb0: Tensor) -> tuple[Tensor, Tensor]:
         """Frame 1: α̂_1 (M, L) and log p̂(y_1) (M,)."""
