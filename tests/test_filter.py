@@ -1,4 +1,4 @@
-"""Exact filtering against independent references: brute-force enumeration and hmmlearn."""
+"""Exact filtering and smoothing against independent references: brute-force enumeration and hmmlearn."""
 from __future__ import annotations
 
 import itertools
@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from ghdbn_torch import GHDBN
+from ghdbn_torch.inference.exact import smooth
 from ghdbn_torch.models import cpt
 from ghdbn_torch.synthetic import synthetic_action, synthetic_activity
 
@@ -183,3 +184,109 @@ def test_cuda_matches_cpu(learned3):
     p = gpu.filter(x.cuda())
     assert p.device.type == "cuda"
     assert torch.allclose(p.cpu(), model.filter(x), atol=1e-8)
+    for lag in (None, 3):
+        assert torch.allclose(gpu.smooth(x.cuda(), lag=lag).cpu(), model.smooth(x, lag=lag), atol=1e-8)
+
+
+# -- smoothing: forward-backward and fixed lag ----------------------------------------------
+
+
+def brute_force_smooth(model, y: torch.Tensor) -> torch.Tensor:
+    """P(XH_t | y_1:T) by summing the DBN's factorisation over every (XH, XL) path and the EL of
+    frames 1..T-1 (the last frame's EL sums out)."""
+    H, L = model.num_high_states, model.num_low_states
+    T = y.shape[0]
+    mvn = torch.distributions.MultivariateNormal(model.means, covariance_matrix=model.covariances)
+    like = torch.exp(mvn.log_prob(y[:, None, :]))
+    acc = torch.zeros(T, H, dtype=y.dtype)
+    for hl in itertools.product(range(H * L), repeat=T):
+        for ends in itertools.product(range(2), repeat=T - 1):
+            h, l_ = divmod(hl[0], L)
+            p = model.high_init[h] * model.low_init[h, l_] * like[0, l_]
+            for i in range(1, T):
+                h2, l2 = divmod(hl[i], L)
+                e = model.end_low[h, l_]
+                if ends[i - 1] == 0:
+                    p = p * (1 - e) * (h2 == h) * model.low_trans[h, l_, l2]
+                else:
+                    p = p * e * model.high_step[h, h2] * model.low_init[h2, l2]
+                p = p * like[i, l2]
+                h, l_ = h2, l2
+            if p == 0:
+                continue
+            for i in range(T):
+                acc[i, hl[i] // L] += p
+    return acc / acc.sum(1, keepdim=True)
+
+
+def test_smoothing_equals_brute_force(tiny):
+    g = torch.Generator().manual_seed(1)
+    y = synthetic_action(0, g, dim=2, length=4, dtype=torch.float64)
+    ref = brute_force_smooth(tiny, y)
+    assert torch.allclose(tiny.smooth(y), ref, atol=1e-10)
+    # the fixed lag at time t is the full smoothing of the prefix y_1:t+lag
+    for lag in (1, 2):
+        fl = tiny.smooth(y, lag=lag)
+        for t in range(4):
+            prefix = y[: min(t + lag, 3) + 1]
+            assert torch.allclose(fl[t], brute_force_smooth(tiny, prefix)[t], atol=1e-10)
+
+
+def test_lag_zero_is_the_filter_and_long_lag_is_the_smoother(learned3):
+    model, _, _, (mu, sd) = learned3
+    g = torch.Generator().manual_seed(5)
+    x = (synthetic_activity([0, 2, 1], g, dim=3, dtype=torch.float64)[0] - mu) / sd
+    assert torch.allclose(model.smooth(x, lag=0), model.filter(x), atol=1e-10)
+    full = model.smooth(x)
+    assert torch.allclose(model.smooth(x, lag=len(x) - 1), full, atol=1e-10)
+    assert torch.allclose(model.smooth(x, lag=10 * len(x)), full, atol=1e-10)
+    assert torch.allclose(full.sum(-1), torch.ones(len(x), dtype=torch.float64), atol=1e-10)
+
+
+def test_smoothing_matches_hmmlearn_posteriors(learned3):
+    """hmmlearn's forward-backward on the flattened model, summed over XL per XH."""
+    from hmmlearn.hmm import GaussianHMM
+
+    model, _, _, (mu, sd) = learned3
+    flat = model.flatten()
+    K = flat.log_init.shape[0]
+    hmm = GaussianHMM(n_components=K, covariance_type="full", init_params="", params="")
+    hmm.startprob_ = flat.log_init.exp().numpy()
+    hmm.transmat_ = flat.log_trans.exp().numpy()
+    hmm.means_ = flat.means.numpy()
+    hmm.covars_ = flat.covariances.numpy()
+    g = torch.Generator().manual_seed(6)
+    x = (synthetic_activity([1, 0, 2], g, dim=3, dtype=torch.float64)[0] - mu) / sd
+    ref = hmm.predict_proba(x.numpy())  # (T, K)
+    per_high = np.zeros((len(x), model.num_high_states))
+    np.add.at(per_high.T, flat.high_of.numpy(), ref.T)
+    assert np.allclose(model.smooth(x).numpy(), per_high, atol=1e-6)
+
+
+@pytest.mark.parametrize("lag", [None, 3])
+@pytest.mark.parametrize("mode", ["sparse", "dense"])
+def test_batch_lengths_and_modes(learned3, lag, mode):
+    model, _, _, (mu, sd) = learned3
+    g = torch.Generator().manual_seed(7)
+    seqs = [(synthetic_activity([i % 3, (i + 2) % 3], g, dim=3, dtype=torch.float64)[0] - mu) / sd for i in range(3)]
+    T = max(len(s) for s in seqs)
+    x = torch.zeros(3, T, 3, dtype=torch.float64)
+    for i, s in enumerate(seqs):
+        x[i, : len(s)] = s
+    lengths = torch.tensor([len(s) for s in seqs])
+    post = smooth(model.kernel(mode), model.emission(), x, lengths, lag=lag)
+    for i, s in enumerate(seqs):
+        assert torch.allclose(post[i, : len(s)], model.smooth(s, lag=lag), atol=1e-10)
+        assert bool((post[i, len(s):] == 0).all())
+
+
+def test_bad_lag_is_refused(learned3):
+    model = learned3[0]
+    x = torch.zeros(5, 3, dtype=torch.float64)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    for bad in (-1, 1.5, True, "3"):
+        with pytest.raises(ValueError, match="lag must be None or an int >= 0"):
+            model.smooth(x, lag=bad)
+    with pytest.raises(ValueError):
+        model.smooth(torch.zeros(5, 2, dtype=torch.float64))
+    assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())

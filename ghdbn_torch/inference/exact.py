@@ -23,7 +23,7 @@ from torch import Tensor
 
 from .emission import GaussianEmission
 
-__all__ = ["FlatKernel", "forward_filter", "StreamingFilter", "sequence_log_likelihood"]
+__all__ = ["FlatKernel", "forward_filter", "smooth", "StreamingFilter", "sequence_log_likelihood"]
 
 
 class FlatKernel:
@@ -44,7 +44,9 @@ class FlatKernel:
         H, L = low_init.shape
         self.H, self.L = H, L
         stay = (1 - end_low)[:, :, None] * low_trans  # (H, L, L): l -> l' without ending
+        self._stay, self._stay_csr = stay, None  # for the backward pass, compiled when first used
         self.start = high_init[:, None] * low_init  # (H, L)
+        self.high_step = high_step
         self.high_step_t = high_step.transpose(0, 1).contiguous()  # (H', H)
         self.low_init = low_init[:, :, None]  # (H, L, 1)
         self.end_row = end_low[:, None, :].contiguous()  # (H, 1, L), for P(EL = 1) as a product
@@ -58,17 +60,22 @@ class FlatKernel:
             self.stay_t = stay.transpose(1, 2).contiguous()  # (H, L', L)
         else:
             # rows (h, l'), cols (h, l): the transpose of the block-diagonal stay matrix, as CSR.
-            st = stay.transpose(1, 2)
-            h, lp, l_ = torch.nonzero(st > 0, as_tuple=True)
-            rows = h * L + lp
-            cols = h * L + l_
-            vals = st[h, lp, l_]
-            counts = torch.bincount(rows, minlength=H * L)
-            crow = torch.zeros(H * L + 1, dtype=torch.long, device=stay.device)
-            crow[1:] = torch.cumsum(counts, 0)
-            with warnings.catch_warnings():  # CSR support is marked beta; the indices are built valid above
-                warnings.simplefilter("ignore", UserWarning)
-                self.stay_csr = torch.sparse_csr_tensor(crow, cols, vals, size=(H * L, H * L), check_invariants=False)
+            self.stay_csr = _block_csr(stay.transpose(1, 2))
+
+    def backward(self, v: Tensor) -> Tensor:
+        """The transposed step: v (H, L, N) = b_{t+1} ⊙ β_{t+1} -> β_t (H, L, N), unnormalised.
+
+        β_t(h, l) = (1 − e[h, l]) Σ_l' A_h[l, l'] v(h, l') + e[h, l] Σ_h' B[h, h'] Σ_l' π_h'[l'] v(h', l').
+        """
+        if self.mode == "dense":
+            stay = torch.bmm(self._stay, v)
+        else:
+            if self._stay_csr is None:
+                self._stay_csr = _block_csr(self._stay)
+            stay = (self._stay_csr @ v.reshape(self.H * self.L, -1)).reshape(v.shape)
+        enter = (self.low_init * v).sum(1)  # (H', N): Σ_l' π_h'[l'] v(h', l')
+        switch = self.high_step @ enter  # (H, N)
+        return stay.addcmul_(self.end_row.transpose(1, 2), switch[:, None, :])
 
     def _emit(self, pred: Tensor, logb: Tensor) -> tuple[Tensor, Tensor]:
         """Multiply by the emission (B, L) and rescale; returns α (H, L, B) and log c (B,)."""
@@ -105,13 +112,26 @@ class FlatKernel:
         return self._emit(self.predict(alpha), logb)
 
 
+def _block_csr(blocks: Tensor) -> Tensor:
+    """The block-diagonal matrix of ``blocks`` (H, L, L) as one (H·L, H·L) CSR tensor (its non-zeros)."""
+    H, L, _ = blocks.shape
+    h, r, c = torch.nonzero(blocks > 0, as_tuple=True)
+    rows, cols, vals = h * L + r, h * L + c, blocks[h, r, c]
+    crow = torch.zeros(H * L + 1, dtype=torch.long, device=blocks.device)
+    crow[1:] = torch.cumsum(torch.bincount(rows, minlength=H * L), 0)
+    with warnings.catch_warnings():  # CSR support is marked beta; the indices are built valid above
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.sparse_csr_tensor(crow, cols, vals, size=(H * L, H * L), check_invariants=False)
+
+
 def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths: Tensor | None,
-                   time_chunk: int = 256, progress=None) -> tuple[Tensor, Tensor]:
+                   time_chunk: int = 256, progress=None, alphas: list | None = None) -> tuple[Tensor, Tensor]:
     """Filter a batch: obs (B, T, D), lengths (B,) or None -> P(XH_t | y_1:t) (B, T, H), log p (B,).
 
     Positions at or past a stream's length hold zeros and do not change its log-likelihood. The
     emissions of a chunk of frames are computed and rescaled at once; the loop over frames does
-    only the transition, the product and the normalisation.
+    only the transition, the product and the normalisation. If ``alphas`` is a list, the scaled
+    messages P(XH_t, XL_t | y_1:t) (H, L, B) of every frame are appended to it (for :func:`smooth`).
     """
     B, T, _ = obs.shape
     H = kernel.H
@@ -141,6 +161,8 @@ def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, 
             else:
                 post[t] = mass / c
             alpha = new
+            if alphas is not None:
+                alphas.append(new)
             logc[t] += torch.log(c)
         if progress is not None:
             progress.update(b.shape[0])
@@ -148,6 +170,52 @@ def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, 
         logc = logc * live_all
         post = post * live_all[:, None, :]
     return post.permute(2, 0, 1), logc.sum(0)
+
+
+def _normalised(beta: Tensor) -> Tensor:
+    """β (H, L, N) scaled to sum one per column (smoothing needs it only up to a factor)."""
+    return beta / beta.sum((0, 1), keepdim=True).clamp_min(torch.finfo(beta.dtype).tiny)
+
+
+def smooth(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths: Tensor | None,
+           lag: int | None = None) -> Tensor:
+    """Smoothed XH posteriors of a batch: obs (B, T, D), lengths (B,) or None -> (B, T, H).
+
+    ``lag=None`` gives P(XH_t | y_1:T) by forward-backward. An integer ``lag`` gives the fixed-lag
+    posterior P(XH_t | y_1:min(t+lag, T)), which an online recogniser can report ``lag`` frames
+    late (``lag=0`` is the filter): every frame's window gets its own backward message, all T
+    windows at once as columns, so the cost is ``lag`` backward steps over B·T columns. Positions
+    past a stream's length hold zeros.
+    """
+    B, T, _ = obs.shape
+    H, L = kernel.H, kernel.L
+    alphas: list[Tensor] = []
+    forward_filter(kernel, emission, obs, lengths, alphas=alphas)
+    alpha = torch.stack(alphas, 1)  # (H, T, L, B) after the permute below
+    alpha = alpha.permute(0, 2, 1, 3)  # (H, L, T, B)
+    n = torch.full((B,), T, device=obs.device) if lengths is None else lengths
+    logb = emission.log_prob(obs)  # (B, T, L)
+    b = torch.exp(logb - logb.max(-1, keepdim=True).values).permute(2, 1, 0)  # (L, T, B)
+    ts = torch.arange(T, device=obs.device)
+    if lag is None or lag >= T - 1:
+        beta = torch.ones_like(alpha)
+        for t in range(T - 2, -1, -1):
+            live = (t + 1 < n)[None, None, :]  # (1, 1, B): frame t + 1 is observed
+            new = _normalised(kernel.backward(b[None, :, t + 1] * beta[:, :, t + 1]))
+            beta[:, :, t] = torch.where(live, new, beta[:, :, t])
+    else:
+        beta = torch.ones(H, L, T * B, dtype=alpha.dtype, device=alpha.device)  # window w = column w·B + b
+        for k in range(1, lag + 1):
+            u = ts + lag - k + 1  # (T,): the frame whose evidence window w takes in at this step
+            live = (u[:, None] < n[None, :]).reshape(1, 1, -1)
+            bu = b[:, u.clamp(max=T - 1)].reshape(1, L, -1)
+            beta = torch.where(live, _normalised(kernel.backward(bu * beta)), beta)
+        beta = beta.reshape(H, L, T, B)
+    gamma = alpha * beta
+    mass = gamma.sum(1)  # (H, T, B)
+    post = mass / mass.sum(0, keepdim=True).clamp_min(torch.finfo(mass.dtype).tiny)
+    post = post * (ts[:, None] < n[None, :])[None]
+    return post.permute(2, 1, 0)
 
 
 class StreamingFilter:

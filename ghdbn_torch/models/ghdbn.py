@@ -28,6 +28,7 @@ from torch import Tensor, nn
 
 from ..inference.emission import GaussianEmission
 from ..inference.exact import FlatKernel, StreamingFilter, forward_filter, sequence_log_likelihood
+from ..inference.exact import smooth as smooth_posteriors
 from ..inference.online_em import (EMSettings, LowParams, ParticleTwoSlice, active_states, covariance_pass,
                                    em_pass_active)
 from . import cpt
@@ -515,6 +516,25 @@ class GHDBN(nn.Module):
 
             post, _ = particles.particle_filter(self, x, lengths, rao_blackwellised=method == "rbpf",
                                                 num_particles=num_particles, generator=generator, **kwargs)
+        return post[0] if single else post
+
+    @torch.no_grad()
+    def smooth(self, obs, lengths=None, *, lag: int | None = None) -> Tensor:
+        """Smoothed XH posteriors, exact: (T, D) -> (T, H), (B, T, D) -> (B, T, H).
+
+        ``lag=None`` gives P(XH_t | y_1:T) (forward-backward, offline). An integer ``lag >= 0``
+        gives the fixed-lag posterior P(XH_t | y_1:min(t+lag, T)): what a live recogniser knows
+        about frame t once it has seen ``lag`` more frames (``lag=0`` equals :meth:`filter`).
+
+        Args:
+            obs: observations.
+            lengths: (B,) valid lengths of a padded batch; rows past a length are zero.
+            lag: frames of look-ahead, or None for the whole sequence.
+        """
+        if lag is not None and (isinstance(lag, bool) or not isinstance(lag, int) or lag < 0):
+            raise ValueError(f"lag must be None or an int >= 0, got {lag!r}")
+        x, lengths, single = self._prepare(obs, lengths)
+        post = smooth_posteriors(self.kernel(), self.emission(), x, lengths, lag=lag)
         return post[0] if single else post
 
     @torch.no_grad()
