@@ -38,6 +38,10 @@ def test_results_json_keys_and_sanity(small_run):
     for v in data["auc"].values():
         assert 0.0 <= v <= 1.0
     assert data["timings"]["total_s"] > 0
+    lags = data["mean_diagonal_by_lag"]  # lag 0 is the online filter itself
+    assert set(lags) == {"0", "5", "12", "offline"}
+    assert lags["0"] == pytest.approx(data["mean_diagonal"], abs=1e-9)
+    assert all(0.0 <= v <= 1.0 for v in lags.values())
     b = data["baseline"]
     if "mean_diagonal" in b:
         np.testing.assert_allclose(np.asarray(b["confusion"]).sum(0), 1.0, atol=1e-5)

@@ -27,8 +27,8 @@ from ..scenes import ACTIONS
 from .data import Video, VideoSet, action_index, standardiser
 from .metrics import score
 
-__all__ = ["DEFAULT_MODEL", "PAPER_ORDER", "PAPER_TABLE", "RecognitionConfig", "evaluate", "learn_model",
-           "recognise", "paper_table_text"]
+__all__ = ["DEFAULT_MODEL", "LAGS", "PAPER_ORDER", "PAPER_TABLE", "RecognitionConfig", "evaluate",
+           "latency_study", "learn_model", "recognise", "paper_table_text"]
 
 PAPER_ORDER: tuple[str, ...] = ("dislocate", "approach", "hit")
 
@@ -104,6 +104,25 @@ def evaluate(model, tests: list[Video], mean: torch.Tensor, std: torch.Tensor) -
     return [model.filter(((v.features - mean) / std).float()).double().numpy() for v in tests]
 
 
+# look-ahead (frames) of the latency study: 0 = the online filter, 200 ms, 480 ms at 25 fps, None = offline
+LAGS: tuple[int | None, ...] = (0, 5, 12, None)
+
+
+def latency_study(model, tests: list[Video], mean: torch.Tensor, std: torch.Tensor, labels: np.ndarray,
+                  classes: list[int], mapping: list[int | None], lags=LAGS) -> dict[str, float]:
+    """Mean diagonal when each frame is classified ``lag`` frames late, from the fixed-lag posterior
+    P(XH_t | y_1:t+lag) (:meth:`GHDBN.smooth`), with the XH naming of the online run kept; key
+    ``"offline"`` for the whole video (forward-backward). How much of the online error is the
+    start-of-action ambiguity that a short look-ahead resolves, and how much the model's."""
+    out = {}
+    for lag in lags:
+        post = np.concatenate([model.smooth(((v.features - mean) / std).float(), lag=lag).double().numpy()
+                               for v in tests])
+        key = "offline" if lag is None else str(lag)
+        out[key] = score(post, labels, classes, list(ACTIONS), mapping=mapping)["mean_diagonal"]
+    return out
+
+
 def _idle_report(post: np.ndarray, labels: np.ndarray, mapping: list[str | None]) -> dict:
     """Where the idle test frames go: the fraction the argmax gives to each mapped action."""
     idle = labels == ACTIONS.index("idle")
@@ -130,7 +149,8 @@ def recognise(data: VideoSet, config: RecognitionConfig, classes: tuple[str, ...
     Returns:
         A dict: the :func:`.metrics.score` fields, ``num_high_states``, ``num_low_states``,
         ``train_mapping`` (each XH named after the training demos assigned to it), ``learning``
-        (per-demo reports), ``idle`` and ``timings``.
+        (per-demo reports), ``idle``, ``mean_diagonal_by_lag`` (:func:`latency_study`) and
+        ``timings``.
     """
     classes = tuple(classes or config.order)
     demos, tests = data.demos(config.order), data.tests()
@@ -159,8 +179,14 @@ def recognise(data: VideoSet, config: RecognitionConfig, classes: tuple[str, ...
     res["num_low_states"] = model.num_low_states
     res["learning"] = log
     res["idle"] = _idle_report(post, labels, res["mapping"])
+    named = [None if m is None or m not in classes else ACTIONS.index(m) for m in res["mapping"]]
+    with single_thread():
+        t3 = time.perf_counter()
+        res["mean_diagonal_by_lag"] = latency_study(model, tests, mean, std, labels, cls, named)
+        t4 = time.perf_counter()
     n_test = int(sum(len(v.labels) for v in tests))
     res["timings"] = {"learn_s": t1 - t0, "filter_s": t2 - t1, "filter_ms_per_frame": 1e3 * (t2 - t1) / n_test,
+                      "latency_study_s": t4 - t3,
                       "train_frames": int(sum(len(v.labels) for v in demos)), "test_frames": n_test}
     res["standardise"] = {"mean": mean.tolist(), "std": std.tolist()}
     if keep_posteriors:

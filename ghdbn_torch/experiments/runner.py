@@ -90,8 +90,8 @@ def run_experiment(config: RecognitionConfig, out, *, baseline: bool = True, stu
                           "videos filtered online; idle test frames are not in the confusion matrix"},
         "classes": classes,
         **{k: res[k] for k in ("confusion", "mean_diagonal", "mapping", "notes", "auc", "frames", "train_mapping",
-                               "mean_diagonal_train_mapping", "num_high_states", "num_low_states", "idle",
-                               "learning", "standardise")},
+                               "mean_diagonal_train_mapping", "mean_diagonal_by_lag", "num_high_states",
+                               "num_low_states", "idle", "learning", "standardise")},
         "num_xh": res["num_high_states"], "num_xl": res["num_low_states"],
         "paper": PAPER_TABLE,
         "tracker_hand_error_px": float(np.mean([v.hand_error for v in data.videos])),
@@ -152,6 +152,10 @@ def summary_text(results: dict) -> str:
                      f"(ours {100 * results['mean_diagonal']:.2f}%)")
     elif b:
         lines.append(f"baseline: {b['skipped']}")
+    lags = results.get("mean_diagonal_by_lag")
+    if lags:
+        lines.append("classified late (fixed-lag smoothing, same XH naming): " + ", ".join(
+            f"{'offline' if k == 'offline' else k + ' frames'} {100 * v:.2f}%" for k, v in lags.items()))
     idle = results["idle"]
     if idle.get("frames"):
         lines.append("idle test frames (" + str(idle["frames"]) + ") read as: " + ", ".join(
