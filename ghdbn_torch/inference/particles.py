@@ -47,11 +47,19 @@ densities underflow): ``on_degenerate="raise"`` raises ValueError; ``"recover"``
 redraws that stream's XL from the observation alone, l ∝ N(y_t | μ_l) (the RBPF sets α ∝ b), keeps
 the XH of the particles, adds log((1/L) Σ_l b(l)) to the log-likelihood and counts the event in
 ``recoveries``. A frame impossible under every node raises ValueError in both modes. Never NaN.
+
+**Implementation.** Everything a frame needs that depends only on its observation is computed
+for a block of frames at once (:meth:`ParticleFilterStream._prepare`): the scaled densities b and
+c, the optimal-proposal options of every flat state (their cumulative rows and log Z), the RBPF's
+per-frame prediction matrices and restart rows. The uniforms of a block of frames are drawn in one
+call (:class:`ParticleFilterStream` draws ``_uniform_frames`` frames ahead), so a frame costs few
+small tensor operations; the stream and the batch form draw identically, so they agree.
 """
 from __future__ import annotations
 
 import math
 import warnings
+from functools import cached_property
 from typing import NamedTuple
 
 import torch
@@ -59,7 +67,7 @@ from torch import Tensor
 
 from .emission import GaussianEmission
 from .resampling import RESAMPLE_POINTS, ancestors, get_resampler
-from .sampling import GuideTable, cumulative, draw, invert, take
+from .sampling import GuideTable, cumulative, invert, take
 
 __all__ = ["ParticleFilterResult", "ParticleFilterStream", "ParticleTables", "particle_filter"]
 
@@ -70,6 +78,11 @@ PROPOSALS = ("optimal", "bootstrap")
 # GEMMs, 1/H of the work: 8.2k against 6.0k frames/s at N=1000, B=256, H=3 on 2 cores; the single
 # GEMM wins at B·N of a few thousand, where the grouping's indexing dominates).
 _GEMM_MAX_ROWS = 65536
+# Frame-dependent tables are prepared for blocks of at most this many elements, uniforms drawn
+# ahead for blocks of at most this many (and at most _MAX_AHEAD frames).
+_PREPARE_ELEMENTS = 1 << 22
+_UNIFORM_ELEMENTS = 1 << 17
+_MAX_AHEAD = 32
 
 
 class ParticleTables:
@@ -87,9 +100,13 @@ class ParticleTables:
         end_flat: (H·L,) e at flat index z = h·L + l.
         succ: (H·L·K,) long, the allowed successors l' of each z, padded, K per z.
         succ_table, high_step_table, low_init_table, high_init_table: :class:`GuideTable` of
-            A_h[l, succ], B[h, ·], π_h and P(XH_1).
+            A_h[l, succ], B[h, ·], π_h and P(XH_1) (the bootstrap's; compiled on first use).
         stay_end: (L, H·(L + 1)): for each h the block [(1 − e[h, l]) A_h[l, l'] | e[h, l]], the
             RBPF's stay prediction and end probability in one product.
+        opt_stay, opt_switch: (H·L, K), (H·L, H): the optimal proposal's option weights of each z
+            before the frame's likelihood, (1 − e[z]) A_h[l, succ] and e[z] B[h, ·] (eq. 3).
+        opt_next, opt_next_high: (H·L·(K + H),) long, the flat state each option leads to, h·L + succ
+            for the K stays and h'·L for the H switches (whose l' is drawn apart, ∝ π_{h'} b), and its XH.
     """
 
     def __init__(self, high_init: Tensor, high_step: Tensor, low_init: Tensor, low_trans: Tensor,
@@ -104,13 +121,33 @@ class ParticleTables:
         self.K = K
         self.succ = succ[..., :K].reshape(-1).contiguous()
         self.succ_probs = probs[..., :K].reshape(H * L, K).contiguous()
-        self.succ_table = GuideTable(self.succ_probs)
-        self.high_step_table = GuideTable(high_step)
-        self.low_init_table = GuideTable(low_init)
-        self.high_init_table = GuideTable(high_init[None])
         self.stay = (1 - end_low)[:, :, None] * low_trans  # (H, L, L)
         blocks = torch.cat([self.stay, end_low[:, :, None]], -1)  # (H, L, L + 1)
         self.stay_end = blocks.permute(1, 0, 2).reshape(L, H * (L + 1)).contiguous()
+        high_of = torch.arange(H * L, device=low_init.device) // L
+        self.opt_stay = (1 - self.end_flat)[:, None] * self.succ_probs
+        self.opt_switch = self.end_flat[:, None] * high_step[high_of]
+        nxt = torch.cat([(high_of * L)[:, None] + self.succ.view(H * L, K),
+                         (torch.arange(H, device=low_init.device) * L).expand(H * L, H)], -1)
+        self.opt_next = nxt.reshape(-1).contiguous()
+        self.opt_next_high = self.opt_next // L
+
+    # the guide tables only the bootstrap proposal draws from, compiled on first use
+    @cached_property
+    def succ_table(self) -> GuideTable:
+        return GuideTable(self.succ_probs)
+
+    @cached_property
+    def high_step_table(self) -> GuideTable:
+        return GuideTable(self.high_step)
+
+    @cached_property
+    def low_init_table(self) -> GuideTable:
+        return GuideTable(self.low_init)
+
+    @cached_property
+    def high_init_table(self) -> GuideTable:
+        return GuideTable(self.high_init[None])
 
     @classmethod
     def from_model(cls, model) -> ParticleTables:
@@ -132,6 +169,21 @@ class ParticleFilterResult(NamedTuple):
     log_likelihood: Tensor
 
 
+def _count_below(rows: Tensor, u: Tensor) -> Tensor:
+    """#{j : rows[i, j] ≤ u[i]} for non-decreasing rows (R, C) and u (R, 1): (R,) long."""
+    return torch.searchsorted(rows, u, right=True).view(-1)
+
+
+class _Weights(NamedTuple):
+    """Normalised weights of a frame: log (B, N), linear (B, N), log-normaliser (B,), Σ w² (B,) and its max."""
+
+    log: Tensor
+    linear: Tensor
+    lse: Tensor
+    sq: Tensor
+    sq_max: float
+
+
 class ParticleFilterStream:
     """SMC or RBPF over B live streams, one :meth:`step` per frame.
 
@@ -139,7 +191,8 @@ class ParticleFilterStream:
         model: a trained GHDBN, or :class:`ParticleTables` compiled from one.
         batch_size: None for one stream (``step`` takes (D,) and returns (H,)), else B streams.
         num_particles: N per stream.
-        generator: the only source of randomness; a fresh, OS-seeded one when None.
+        generator: the only source of randomness; a fresh, OS-seeded one when None. The uniforms
+            of up to ``_MAX_AHEAD`` frames are drawn from it at once, ahead of the frames.
         rao_blackwellised: RBPF (sample XH, integrate XL and EL exactly) instead of plain SMC.
         resampling: a scheme of :data:`.resampling.RESAMPLERS` (``"systematic"``, ``"stratified"``,
             ``"multinomial"``).
@@ -176,8 +229,10 @@ class ParticleFilterStream:
             raise ValueError(f"on_degenerate must be one of {DEGENERATE_ACTIONS}, got {on_degenerate!r}")
         self._resample = get_resampler(resampling)
         self._resample_name = resampling
+        self._points = RESAMPLE_POINTS.get(resampling)  # None: a scheme registered elsewhere
         self.tables = model if isinstance(model, ParticleTables) else ParticleTables.from_model(model)
-        like = self.tables.low_init
+        tb = self.tables
+        like = tb.low_init
         if generator is None:
             generator = torch.Generator(device=like.device)
             generator.seed()
@@ -190,12 +245,33 @@ class ParticleFilterStream:
         self.t = 0
         dev = like.device
         self._rows = torch.arange(B, device=dev)[:, None]  # (B, 1) stream index
+        stream_of = torch.arange(B * N, device=dev) // N  # (B·N,) the stream of each particle
+        self._flat_offsets = stream_of * (tb.H * tb.L)  # stream b's rows of the flat tables start at b·H·L
+        self._switch_offsets = stream_of * (tb.K + tb.H)  # ... of the switch tables at b·(K + H)
         self._z = torch.zeros(B, N, dtype=torch.long, device=dev)  # SMC: flat state; RBPF: XH
         self.low_probs: Tensor | None = None
         self.log_weights = like.new_full((B, N), -math.log(N))
         self._loglik = like.new_zeros(B)
         self.num_resamples = torch.zeros(B, dtype=torch.long, device=dev)
         self.recoveries = torch.zeros(B, dtype=torch.long, device=dev)
+        # the RBPF's single GEMM over all XH, with the frame's b folded in, below _GEMM_MAX_ROWS
+        self._rb_single = self.rao_blackwellised and (tb.H == 1 or B * N * tb.H <= _GEMM_MAX_ROWS)
+        self._pick_base = torch.arange(B * N, device=dev) * tb.H if self._rb_single else None
+        # uniforms per particle and frame: RBPF 1 (the option), optimal 2 (the option and a switch's
+        # l', or the recovery's), bootstrap 3 (EL, the stay or switch target, the switch's l')
+        self._num_uniforms = 1 if self.rao_blackwellised else (2 if proposal == "optimal" else 3)
+        per_frame = B * N * (self._num_uniforms + (self._points is not None))
+        self._uniform_frames = max(1, min(_MAX_AHEAD, _UNIFORM_ELEMENTS // per_frame))
+        self._ahead: list[tuple[Tensor, Tensor | None]] = []
+        self._ahead_pos = 0
+        H, L, K = tb.H, tb.L, tb.K
+        if self.rao_blackwellised:
+            per_frame = B * (L * H * (L + 1 + H) if self._rb_single else 0) + B * H * L
+        elif proposal == "optimal":
+            per_frame = B * H * L * (K + H + 1) + B * H * L
+        else:
+            per_frame = B * L
+        self._prepare_frames = max(1, _PREPARE_ELEMENTS // max(per_frame, 1))
 
     @property
     def log_likelihood(self) -> Tensor:
@@ -233,12 +309,68 @@ class ParticleFilterStream:
                 log-likelihood and get a zero row (their random draws are still consumed, so a
                 stream's result never depends on the others).
         """
+        return self._advance(self._prepare(logb[:, None])[0], live)
+
+    # ------------------------------------------------------------------ frames
+    @torch.no_grad()
+    def _prepare(self, logb: Tensor) -> list[tuple]:
+        """The frame-dependent tables of T frames at once: logb (B, T, L) -> T per-frame tuples.
+
+        Each tuple starts (logb (B, L), m (B,), b (B, L), c (B, H)) with b = exp(logb − m) and
+        c[h] = Σ_l π_h[l] b(l); then, for the optimal SMC, the cumulative option rows (B·H·L, K + H)
+        of every flat state (:func:`.sampling.cumulative`), their log Z (B·H·L,) and, per option, the
+        cumulative rows of the l' it draws (B·(K + H), L): +inf for the K stays (no draw), π_{h'} b
+        for the H switches; for the RBPF, the restart rows π_h b / c[h] (B·H, L) and, on the
+        single-GEMM path, the prediction matrix (B, L, H·(L + 1 + H)) whose block h maps α to
+        [(Σ_l α(l)(1 − e[h, l]) A_h[l, ·]) b | w^0 | w^{·}] (eq. 2).
+        """
+        tb = self.tables
+        B, T, L = logb.shape
+        H, K = tb.H, tb.K
+        m = logb.amax(-1, keepdim=True)
+        m = torch.where(m > -math.inf, m, torch.zeros_like(m))
+        b = torch.exp(logb - m)  # (B, T, L)
+        c = b @ tb.low_init.transpose(0, 1)  # (B, T, H)
+        parts = [(logb, (B, L)), (m[..., 0], (B,)), (b, (B, L)), (c, (B, H))]
+        start = tb.low_init * b[:, :, None, :]  # (B, T, H, L), its sums are c
         if self.rao_blackwellised:
-            state, post, logc = self._rb_first(logb) if self.t == 0 else self._rb_next(logb)
+            restart = start / c.clamp_min(torch.finfo(c.dtype).tiny)[..., None]
+            parts.append((restart, (B * H, L)))
+            if self._rb_single:
+                pred = tb.stay * b[:, :, None, None, :]  # (B, T, H, L, L)
+                w_switch = tb.end_low[:, :, None] * (tb.high_step * c[:, :, None, :])[:, :, :, None, :]
+                blocks = torch.cat([pred, pred.sum(-1, keepdim=True), w_switch], -1)  # (B, T, H, L, L + 1 + H)
+                parts.append((blocks.permute(0, 1, 3, 2, 4), (B, L, H * (L + 1 + H))))
         elif self.proposal == "optimal":
-            state, post, logc = self._smc_optimal_step(logb)
+            w_stay = tb.opt_stay * b[:, :, tb.succ].view(B, T, H * L, K)
+            opts = torch.cat([w_stay, tb.opt_switch * c[:, :, None, :]], -1)  # (B, T, H·L, K + H)
+            switch_cdf = torch.cat([start.new_full((B, T, K, L), math.inf), cumulative(start)], 2)
+            parts += [(cumulative(opts), (B * H * L, K + H)), (torch.log(opts.sum(-1)), (B * H * L,)),
+                      (switch_cdf, (B * (K + H), L))]
+        frames = [x.transpose(0, 1).reshape((T,) + shape).unbind(0) for x, shape in parts]
+        return list(zip(*frames))
+
+    def _frame_uniforms(self) -> tuple[tuple[Tensor, ...], Tensor | None]:
+        """This frame's uniforms, k columns (B·N, 1), and sorted resampling points (B, N) (None for a
+        scheme registered elsewhere), drawn ``_uniform_frames`` frames at a time."""
+        if self._ahead_pos == len(self._ahead):
+            like, F, B, N = self.tables.low_init, self._uniform_frames, self.B, self.num_particles
+            u = torch.rand((F, self._num_uniforms, B * N, 1), generator=self.generator, dtype=like.dtype,
+                           device=like.device)
+            pts = [None] * F if self._points is None else self._points((F, B, N), like, self.generator).unbind(0)
+            self._ahead, self._ahead_pos = [(fu.unbind(0), p) for fu, p in zip(u.unbind(0), pts)], 0
+        self._ahead_pos += 1
+        return self._ahead[self._ahead_pos - 1]
+
+    def _advance(self, fr: tuple, live: Tensor | None) -> Tensor:
+        """One frame from its prepared tuple (:meth:`_prepare`); returns (B, H)."""
+        u, pts = self._frame_uniforms()
+        if self.rao_blackwellised:
+            state, post, logc = self._rb_first(fr, u) if self.t == 0 else self._rb_next(fr, u, pts)
+        elif self.proposal == "optimal":
+            state, post, logc = self._smc_optimal_step(fr, u, pts)
         else:
-            state, post, logc = self._smc_step(logb)
+            state, post, logc = self._smc_step(fr, u, pts)
         if live is not None and not bool(live.all()):
             old = (self._z, self.low_probs, self.log_weights)
             state = tuple(None if s is None else torch.where(live.view((-1,) + (1,) * (s.dim() - 1)), s, o)
@@ -251,11 +383,6 @@ class ParticleFilterStream:
         return post
 
     # ------------------------------------------------------------------ shared pieces
-    def _uniforms(self, k: int) -> Tensor:
-        like = self.tables.low_init
-        return torch.rand((k, self.B, self.num_particles), generator=self.generator, dtype=like.dtype,
-                          device=like.device)
-
     def _degenerate(self, bad: Tensor, logb: Tensor) -> Tensor:
         """Apply the degenerate-weights policy to streams ``bad`` (B,); returns their log-increment."""
         rows = bad.nonzero().flatten().tolist()
@@ -268,57 +395,83 @@ class ParticleFilterStream:
             raise ValueError(f"frame {self.t} of stream(s) {rows} has zero density under every XL node; "
                              f"nothing to recover from")
         warnings.warn(f"particle weights of stream(s) {rows} degenerate at frame {self.t}: XL redrawn from "
-                      f"the observation alone (see ghdbn_torch.inference.particles)", RuntimeWarning, stacklevel=4)
+                      f"the observation alone (see ghdbn_torch.inference.particles)", RuntimeWarning, stacklevel=5)
         self.recoveries = self.recoveries + bad.to(torch.long)
         return node_lse - math.log(self.tables.L)
 
-    def _maybe_resample(self, logw: Tensor, tensors: list[Tensor]) -> tuple[Tensor, list[Tensor]]:
+    def _normalise(self, logw: Tensor) -> _Weights:
+        """Normalise unnormalised log-weights (B, N); a stream whose weights are all zero gets NaN
+        (``sq_max`` is then NaN: the caller applies the degenerate policy and :meth:`_reset`)."""
+        norm = torch.log_softmax(logw, -1)
+        lse = logw.amax(-1) - norm.amax(-1)  # max(logw) − max(logw − lse), NaN where all are −inf
+        w = torch.exp(norm)
+        if self.B == 1:
+            sq = torch.dot(w[0], w[0])
+            return _Weights(norm, w, lse, sq[None], float(sq))
+        sq = torch.linalg.vecdot(w, w)
+        return _Weights(norm, w, lse, sq, float(sq.max()))
+
+    def _reset(self, bad: Tensor, wt: _Weights, lse: Tensor) -> _Weights:
+        """Equal weights for streams ``bad`` (B,), whose log-increments become ``lse[bad]``."""
+        N = self.num_particles
+        col = bad[:, None]
+        sq = torch.where(bad, torch.full_like(wt.sq, 1.0 / N), wt.sq)
+        return _Weights(torch.where(col, torch.full_like(wt.log, -math.log(N)), wt.log),
+                        torch.where(col, torch.full_like(wt.linear, 1.0 / N), wt.linear), lse, sq, float(sq.max()))
+
+    def _maybe_resample(self, wt: _Weights, pts: Tensor | None, tensors: list[Tensor]) -> tuple[Tensor, list[Tensor]]:
         """Resample streams whose ESS < threshold · N; gathers every (B, N, ...) tensor of ``tensors``."""
         B, N = self.B, self.num_particles
-        w = torch.exp(logw)
-        need = (w * w).sum(-1) * (self.ess_threshold * N) > 1.0  # ESS = 1 / Σ w² < threshold · N
         # the scheme's points are drawn every frame for every stream, so that no stream's
         # randomness depends on the others; only the streams that resample are inverted
-        points = RESAMPLE_POINTS.get(self._resample_name)
-        if points is None:  # a scheme registered elsewhere: it draws and inverts in one call
-            anc = self._resample(w, self.generator)
-            if not bool(need.any()):
-                return logw, tensors
+        anc = self._resample(wt.linear, self.generator) if pts is None else None
+        limit = self.ess_threshold * N  # ESS = 1 / Σ w² < threshold · N
+        if not wt.sq_max * limit > 1.0:
+            return wt.log, tensors
+        if B == 1:
+            need = None
+            flat = (ancestors(wt.linear, pts) if anc is None else anc).view(-1)
         else:
-            u = points(w.shape, w, self.generator)
-            idx = need.nonzero().flatten()
-            if idx.numel() == 0:
-                return logw, tensors
-            anc = torch.arange(N, device=w.device).expand(B, N).clone()
-            anc[idx] = ancestors(w[idx], u[idx])
-        anc = torch.where(need[:, None], anc, torch.arange(N, device=anc.device))
-        flat = (self._rows * N + anc).reshape(-1)
+            need = wt.sq * limit > 1.0
+            if anc is None:
+                idx = need.nonzero().flatten()
+                anc = torch.arange(N, device=wt.log.device).expand(B, N).clone()
+                anc[idx] = ancestors(wt.linear[idx], pts[idx])
+            else:
+                anc = torch.where(need[:, None], anc, torch.arange(N, device=anc.device))
+            flat = (self._rows * N + anc).reshape(-1)
         out = [torch.index_select(x.reshape((B * N,) + x.shape[2:]), 0, flat).view(x.shape) for x in tensors]
-        logw = torch.where(need[:, None], torch.full_like(logw, -math.log(N)), logw)
+        if need is None:
+            self.num_resamples = self.num_resamples + 1
+            return torch.full_like(wt.log, -math.log(N)), out
         self.num_resamples = self.num_resamples + need.to(torch.long)
-        return logw, out
+        return torch.where(need[:, None], torch.full_like(wt.log, -math.log(N)), wt.log), out
 
     def _high_post(self, h: Tensor, w: Tensor) -> Tensor:
         """Σ_n w_n δ(h_n): (B, N) long, (B, N) -> (B, H)."""
         return w.new_zeros(self.B, self.tables.H).scatter_add_(1, h, w)
 
-    @staticmethod
-    def _shift(logb: Tensor) -> Tensor:
-        """m = max_l logb (B, 1), 0 where a frame is impossible under every node."""
-        m = logb.max(-1, keepdim=True).values
-        return torch.where(m > -math.inf, m, torch.zeros_like(m))
+    def _smc_recover(self, wt: _Weights, logb: Tensor, z: Tensor, u: Tensor) -> tuple[_Weights, Tensor]:
+        """Degenerate streams: the policy, then XL ∝ N(y_t | μ_l) from the uniforms u (B, N), XH kept."""
+        L = self.tables.L
+        bad = ~(wt.lse > -math.inf)
+        lse = wt.lse.clone()
+        lse[bad] = self._degenerate(bad, logb)
+        redraw = invert(cumulative(torch.softmax(logb, -1))[:, None, :], u)
+        z = torch.where(bad[:, None], (z // L) * L + redraw, z)
+        return self._reset(bad, wt, lse), z
 
     # ------------------------------------------------------------------ SMC
-    def _smc_step(self, logb: Tensor):
+    def _smc_step(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
         """Propagate by (1) (bootstrap proposal), weight by N(y_t | μ_l), estimate, maybe resample."""
         tb, L = self.tables, self.tables.L
+        logb = fr[0]
+        u = [x.view(self.B, self.num_particles) for x in u]
         if self.t == 0:
-            u = self._uniforms(2)
             h = tb.high_init_table.sample(torch.zeros_like(self._z), u[0])
             z = h * L + tb.low_init_table.sample(h, u[1])
         else:
             z = self._z
-            u = self._uniforms(3)
             end = u[0] < take(tb.end_flat, z)
             h = z // L
             l_stay = take(tb.succ, z * tb.K + tb.succ_table.sample(z, u[1]))
@@ -327,83 +480,46 @@ class ParticleFilterStream:
             h = torch.where(end, h_sw, h)
             z = h * L + torch.where(end, l_sw, l_stay)
         inc = take(logb, self._rows * L + z % L)  # log N(y_t | μ_{l_n}), (B, N)
-        m = self._shift(inc)
-        logw = self.log_weights + (inc - m)  # shifted by the best particle: exact at any |log N|
-        lse = torch.logsumexp(logw, -1)
-        bad = ~(lse > -math.inf)
-        logw = logw - torch.where(bad, torch.zeros_like(lse), lse)[:, None]
-        lse = lse + m[:, 0]
-        if bool(bad.any()):
-            lse = torch.where(bad, torch.zeros_like(lse), lse)
-            lse[bad] = self._degenerate(bad, logb)
-            redraw = invert(cumulative(torch.softmax(logb, -1))[:, None, :], self._uniforms(1)[0])
-            z = torch.where(bad[:, None], h * L + redraw, z)
-            logw = torch.where(bad[:, None], torch.full_like(logw, -math.log(self.num_particles)), logw)
-        post = self._high_post(z // L, torch.exp(logw))
-        logw, (z,) = self._maybe_resample(logw, [z])
-        return (z, None, logw), post, lse
+        wt = self._normalise(self.log_weights + inc)
+        if wt.sq_max != wt.sq_max:  # NaN: a stream's particles are all impossible
+            fresh = torch.rand(z.shape, generator=self.generator, dtype=inc.dtype, device=inc.device)
+            wt, z = self._smc_recover(wt, logb, z, fresh)
+        post = self._high_post(z // L, wt.linear)
+        logw, (z,) = self._maybe_resample(wt, pts, [z])
+        return (z, None, logw), post, wt.lse
 
-    # ------------------------------------------------------------------ RBPF
-    def _scaled(self, logb: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """b = exp(logb − m) (B, L), m (B,), and c[h] = Σ_l π_h[l] b(l) (B, H)."""
-        m = self._shift(logb)
-        b = torch.exp(logb - m)
-        return b, m[:, 0], b @ self.tables.low_init.transpose(0, 1)
-
-    def _smc_optimal_step(self, logb: Tensor):
+    def _smc_optimal_step(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
         """Draw (h', l') ∝ P(h', l' | h, l) N(y_t | μ_l') (eq. 3), weight by its normaliser Z_n."""
         tb, L, K, H = self.tables, self.tables.L, self.tables.K, self.tables.H
         B, N = self.B, self.num_particles
-        b, m, c = self._scaled(logb)
-        start = tb.low_init[None] * b[:, None, :]  # (B, H, L): π_h b, its sums are c
-        u = self._uniforms(2)
+        logb, m = fr[0], fr[1]
         if self.t == 0:
-            opt = (tb.high_init[None, :, None] * start).reshape(B, 1, H * L)
-            z = invert(cumulative(opt), u[0])
-            Z = opt.sum(-1).expand(B, N)
-        else:
-            z = self._z
+            opt = (tb.high_init[None, :, None] * tb.low_init[None] * fr[2][:, None, :]).reshape(B, 1, H * L)
+            z = invert(cumulative(opt), u[0].view(B, N))
             h = z // L
-            e = take(tb.end_flat, z)
-            succ = torch.index_select(tb.succ.view(-1, K), 0, z.reshape(-1)).view(B, N, K)
-            pk = torch.index_select(tb.succ_probs, 0, z.reshape(-1)).view(B, N, K)
-            w_stay = (1 - e)[..., None] * pk * take(b, self._rows[..., None] * L + succ)
-            w_sw = e[..., None] * torch.index_select(tb.high_step, 0, h.reshape(-1)).view(B, N, H) * c[:, None, :]
-            opts = torch.cat([w_stay, w_sw], -1)  # (B, N, K + H)
-            k, Z = draw(opts, u[0], with_total=True)
-            switched = k >= K
-            l_stay = torch.gather(succ, -1, k.clamp(max=K - 1)[..., None])[..., 0]
-            h_new = torch.where(switched, k - K, h)
-            z = h_new * L + l_stay
-            if bool(switched.any()):
-                rows = (self._rows * H + h_new).reshape(-1)
-                cdf = torch.index_select(cumulative(start).reshape(B * H, L), 0, rows).view(B, N, L)
-                z = torch.where(switched, h_new * L + invert(cdf, u[1]), z)
-        logw = self.log_weights + torch.log(Z)
-        lse = torch.logsumexp(logw, -1)
-        bad = ~(lse > -math.inf)
-        logw = logw - torch.where(bad, torch.zeros_like(lse), lse)[:, None]
-        lse = lse + m
-        if bool(bad.any()):
-            lse = torch.where(bad, torch.zeros_like(lse), lse)
-            lse[bad] = self._degenerate(bad, logb)
-            redraw = invert(cumulative(torch.softmax(logb, -1))[:, None, :], u[1])
-            z = torch.where(bad[:, None], (z // L) * L + redraw, z)
-            logw = torch.where(bad[:, None], torch.full_like(logw, -math.log(N)), logw)
-        post = self._high_post(z // L, torch.exp(logw))
-        logw, (z,) = self._maybe_resample(logw, [z])
-        return (z, None, logw), post, lse
+            logz = torch.log(opt.sum(-1)).expand(B, N)
+        else:
+            z0 = self._z.view(-1)
+            g = z0 if B == 1 else z0 + self._flat_offsets  # each particle's row of the frame's tables
+            k = _count_below(torch.index_select(fr[4], 0, g), u[0])  # the option, (B·N,)
+            opt = z0 * (K + H) + k
+            # the l' of a switch ∝ π_{h'} b, drawn by every particle (a stay's rows are +inf: none)
+            l_sw = _count_below(torch.index_select(fr[6], 0, k if B == 1 else k + self._switch_offsets), u[1])
+            z = (torch.index_select(tb.opt_next, 0, opt) + l_sw).view(B, N)
+            h = torch.index_select(tb.opt_next_high, 0, opt).view(B, N)
+            logz = torch.index_select(fr[5], 0, g).view(B, N)
+        wt = self._normalise(self.log_weights + logz)
+        wt = wt._replace(lse=wt.lse + m)
+        if wt.sq_max != wt.sq_max:  # NaN: a stream's particles are all impossible
+            wt, z = self._smc_recover(wt, logb, z, u[1].view(B, N))
+        post = self._high_post(h, wt.linear)
+        logw, (z,) = self._maybe_resample(wt, pts, [z])
+        return (z, None, logw), post, wt.lse
 
-    def _restart(self, b: Tensor, c: Tensor, h: Tensor) -> Tensor:
-        """α = π_h b / c[h] for each particle: b (B, L), c (B, H), h (B, N) -> (B, N, L)."""
+    # ------------------------------------------------------------------ RBPF
+    def _rb_first(self, fr: tuple, u: tuple[Tensor, ...]):
         tb = self.tables
-        start = tb.low_init[None] * b[:, None, :] / c.clamp_min(torch.finfo(c.dtype).tiny)[..., None]
-        rows = (self._rows * tb.H + h).reshape(-1)
-        return torch.index_select(start.reshape(-1, tb.L), 0, rows).view(self.B, self.num_particles, tb.L)
-
-    def _rb_first(self, logb: Tensor):
-        tb = self.tables
-        b, m, c = self._scaled(logb)
+        logb, m, b, c, start = fr[0], fr[1], fr[2], fr[3], fr[4]
         opt = tb.high_init[None] * c  # (B, H): P(XH_1 = h) p(y_1 | h), scaled
         Z = opt.sum(-1)
         logc = torch.log(Z) + m
@@ -414,8 +530,8 @@ class ParticleFilterStream:
             b = torch.where(bad[:, None], torch.softmax(logb, -1), b)
             opt = torch.where(bad[:, None], tb.high_init[None].expand_as(opt), opt)
         post = opt / opt.sum(-1, keepdim=True)
-        h = invert(cumulative(opt)[:, None, :], self._uniforms(1)[0])  # (B, N)
-        alpha = self._restart(b, c, h)
+        h = invert(cumulative(opt)[:, None, :], u[0].view(self.B, self.num_particles))  # (B, N)
+        alpha = torch.index_select(start, 0, (self._rows * tb.H + h).reshape(-1)).view(self.B, self.num_particles, tb.L)
         if bool(bad.any()):
             alpha = torch.where(bad[:, None, None], b[:, None, :].expand_as(alpha), alpha)
         logw = torch.full_like(self.log_weights, -math.log(self.num_particles))
@@ -439,47 +555,65 @@ class ParticleFilterStream:
                 res.index_copy_(0, rows, torch.index_select(flat_a, 0, rows) @ blocks[:, hh])
         return res.view(self.B, self.num_particles, L + 1)
 
-    def _rb_next(self, logb: Tensor):
+    def _rb_options(self, fr: tuple) -> Tensor:
+        """Each particle's [stay prediction times b (L) | w^0 | w^{h'} (H)] of eq. (2): (B·N, L + 1 + H)."""
         tb = self.tables
-        h, alpha, logw = self._z, self.low_probs, self.log_weights
-        b, m, c = self._scaled(logb)
+        H, L = tb.H, tb.L
+        h, alpha = self._z, self.low_probs
+        if self._rb_single:  # one GEMM over every XH, b folded in, then each particle's block
+            mat = fr[5]  # (B, L, H·(L + 1 + H))
+            out = torch.mm(alpha.view(-1, L), mat[0]) if self.B == 1 else torch.bmm(alpha, mat)
+            return torch.index_select(out.view(-1, L + 1 + H), 0, self._pick_base + h.view(-1))
+        b, c = fr[2], fr[3]
         se = self._stay_and_end(h, alpha)
-        stay = se[..., :tb.L] * b[:, None, :]  # (B, N, L), unnormalised
-        p_end = se[..., tb.L]
-        w_stay = stay.sum(-1)  # (B, N)
-        w_switch = p_end[..., None] * torch.index_select(tb.high_step, 0, h.reshape(-1)).view(
-            self.B, self.num_particles, tb.H) * c[:, None, :]  # (B, N, H)
-        Z = w_stay + w_switch.sum(-1)
-        new_logw = logw + torch.log(Z)
-        lse = torch.logsumexp(new_logw, -1)
-        bad = ~(lse > -math.inf)
-        new_logw = new_logw - torch.where(bad, torch.zeros_like(lse), lse)[:, None]
-        logc = lse + m
-        if bool(bad.any()):  # recovery: α ∝ b over every node, h kept
+        stay = se[..., :L] * b[:, None, :]  # (B, N, L), unnormalised
+        w_switch = se[..., L:] * torch.index_select(tb.high_step, 0, h.reshape(-1)).view(
+            self.B, self.num_particles, H) * c[:, None, :]  # (B, N, H)
+        return torch.cat([stay, stay.sum(-1, keepdim=True), w_switch], -1).view(-1, L + 1 + H)
+
+    def _rb_next(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
+        tb = self.tables
+        H, L = tb.H, tb.L
+        B, N = self.B, self.num_particles
+        logb, m, start = fr[0], fr[1], fr[4]
+        opts = self._rb_options(fr)  # (B·N, L + 1 + H)
+        logw0 = self.log_weights
+        cum = torch.cumsum(opts[:, L:], -1)  # running sums of (w^0, w^{h'}); the last is Z
+        wt = self._normalise(logw0 + torch.log(cum[:, H]).view(B, N))
+        logc = wt.lse + m
+        if wt.sq_max != wt.sq_max:  # NaN; recovery: α ∝ b over every node, h kept
+            bad = ~(wt.lse > -math.inf)
             logc = torch.where(bad, torch.zeros_like(logc), logc)
             logc[bad] = self._degenerate(bad, logb)
-            sm = torch.softmax(logb, -1)[:, None, :].expand_as(stay)
-            stay = torch.where(bad[:, None, None], sm, stay)
-            w_stay = torch.where(bad[:, None], torch.ones_like(w_stay), w_stay)
-            w_switch = torch.where(bad[:, None, None], torch.zeros_like(w_switch), w_switch)
-            Z = torch.where(bad[:, None], torch.ones_like(Z), Z)
-            new_logw = torch.where(bad[:, None], torch.full_like(new_logw, -math.log(self.num_particles)),
-                                   new_logw)
-        # P(XH_t | y_1:t), the option integrated out: Σ_n w'_n (w^0_n δ(h_n) + w^{·}_n) / Z_n, w' ∝ w Z
-        r = torch.exp(new_logw) / torch.where(Z > 0, Z, torch.ones_like(Z))
-        post = self._high_post(h, r * w_stay) + (r[..., None] * w_switch).sum(1)
+            rows = bad[:, None].expand(B, N).reshape(-1, 1)
+            fix = torch.cat([torch.softmax(logb, -1), torch.ones_like(m)[:, None], torch.zeros_like(logb[:, :H])], -1)
+            opts = torch.where(rows, fix[:, None, :].expand(B, N, L + 1 + H).reshape(-1, L + 1 + H), opts)
+            logw0 = torch.where(bad[:, None], torch.full_like(logw0, -math.log(N)), logw0)
+            cum = torch.cumsum(opts[:, L:], -1)
+            wt = self._normalise(logw0 + torch.log(cum[:, H]).view(B, N))
+        # P(XH_t | y_1:t), the option integrated out: Σ_n w'_n (w^0_n δ(h_n) + w^{·}_n) / Z_n with
+        # w' ∝ w Z, i.e. Σ_n (w_n / Σ_m w_m Z_m) (w^0_n δ(h_n) + w^{·}_n)
+        r = torch.exp(logw0 - wt.lse[:, None])  # (B, N)
+        h = self._z
+        hg = h if B == 1 else h + self._rows * H
+        post = torch.bincount(hg.view(-1), (r.view(-1) * opts[:, L]), minlength=B * H).view(B, H)
+        post = post + (torch.matmul(r, opts[:, L + 1:]) if B == 1
+                       else torch.bmm(r[:, None, :], opts[:, L + 1:].reshape(B, N, H))[:, 0])
         post = post / post.sum(-1, keepdim=True)
         # the option ∝ (w^0, w^{h'}) (locally optimal proposal), then α
-        k = draw(torch.cat([w_stay[..., None], w_switch], -1), self._uniforms(1)[0])
+        k = _count_below(cum, u[0] * cum[:, H:])
+        if int(k.max()) > H:  # rounding: u · Z reached Z; take the last option of non-zero weight
+            nz = (opts[:, L:] > 0).to(torch.long) * torch.arange(1, H + 2, device=k.device)
+            k = torch.where(k > H, (nz.max(-1).values - 1).clamp_min(0), k)
         switched = k > 0
-        new_h = torch.where(switched, k - 1, h)
-        alpha = stay / w_stay.clamp_min(torch.finfo(stay.dtype).tiny)[..., None]
-        if bool(switched.any()):  # restart the low level of the particles that switched, only those
-            sb, sn = switched.nonzero(as_tuple=True)
-            start = tb.low_init[None] * b[:, None, :] / c.clamp_min(torch.finfo(c.dtype).tiny)[..., None]
-            alpha[sb, sn] = start.reshape(-1, tb.L)[sb * tb.H + new_h[sb, sn]]
-        new_logw, (new_h, alpha) = self._maybe_resample(new_logw, [new_h, alpha])
-        return (new_h, alpha, new_logw), post, logc
+        new_h = torch.where(switched, k - 1, h.view(-1))
+        alpha = opts[:, :L] / opts[:, L:L + 1].clamp_min(torch.finfo(opts.dtype).tiny)
+        sw = switched.nonzero().flatten()
+        if sw.numel():  # restart the low level of the particles that switched, only those
+            rows = torch.index_select(new_h, 0, sw)
+            alpha.index_copy_(0, sw, torch.index_select(start, 0, rows if B == 1 else rows + (sw // N) * H))
+        logw, (new_h, alpha) = self._maybe_resample(wt, pts, [new_h.view(B, N), alpha.view(B, N, L)])
+        return (new_h, alpha, logw), post, logc
 
 
 @torch.no_grad()
@@ -494,8 +628,9 @@ def particle_filter(model, obs: Tensor, lengths: Tensor | None = None, *, rao_bl
         obs: (B, T, D) observations, on the model's device and dtype.
         lengths: (B,) long valid lengths of a padded batch, or None.
         rao_blackwellised, num_particles, generator, resampling, ess_threshold, on_degenerate, proposal: as in
-            :class:`ParticleFilterStream`, whose step this runs once per frame.
-        time_chunk: frames whose emission log-probs are computed at once.
+            :class:`ParticleFilterStream`, whose step this runs once per frame (the same draws: a
+            stream fed the same frames gives the same result).
+        time_chunk: frames whose emission log-probs (and frame tables) are computed at once.
 
     Returns:
         :class:`ParticleFilterResult` (P(XH_t | y_1:t) estimates (B, T, H), log p(y) estimates (B,)).
@@ -503,11 +638,11 @@ def particle_filter(model, obs: Tensor, lengths: Tensor | None = None, *, rao_bl
     B, T, _ = obs.shape
     f = ParticleFilterStream(model, B, num_particles, generator, rao_blackwellised, resampling, ess_threshold,
                              on_degenerate, proposal)
-    post = obs.new_zeros(B, T, f.tables.H)
-    for t0 in range(0, T, time_chunk):
-        logb = f.tables.emission.log_prob(obs[:, t0:t0 + time_chunk])  # (B, t, L)
-        for k in range(logb.shape[1]):
-            t = t0 + k
-            live = None if lengths is None else t < lengths
-            post[:, t] = f.step_log_prob(logb[:, k], live)
+    post = []
+    step = max(1, min(time_chunk, f._prepare_frames))
+    for t0 in range(0, T, step):
+        frames = f._prepare(f.tables.emission.log_prob(obs[:, t0:t0 + step]))  # (B, t, L) -> t frames
+        for k, fr in enumerate(frames):
+            post.append(f._advance(fr, None if lengths is None else t0 + k < lengths))
+    post = torch.stack(post, 1) if post else obs.new_zeros(B, 0, f.tables.H)
     return ParticleFilterResult(post, f._loglik)
