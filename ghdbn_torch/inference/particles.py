@@ -169,19 +169,31 @@ class ParticleFilterResult(NamedTuple):
     log_likelihood: Tensor
 
 
+class _Frame:
+    """Frame ``t`` of the tables :meth:`ParticleFilterStream._prepare` made: ``fr[j]`` is part j at t."""
+
+    __slots__ = ("parts", "t")
+
+    def __init__(self, parts: list[Tensor], t: int):
+        self.parts, self.t = parts, t
+
+    def __getitem__(self, j: int) -> Tensor:
+        return self.parts[j][self.t]
+
+
 def _count_below(rows: Tensor, u: Tensor) -> Tensor:
     """#{j : rows[i, j] ≤ u[i]} for non-decreasing rows (R, C) and u (R, 1): (R,) long."""
     return torch.searchsorted(rows, u, right=True).view(-1)
 
 
 class _Weights(NamedTuple):
-    """Normalised weights of a frame: log (B, N), linear (B, N), log-normaliser (B,), Σ w² (B,) and its max."""
+    """Normalised weights of a frame: log (B, N), linear (B, N), log-normaliser (B,), ‖w‖ (B,) and its max."""
 
     log: Tensor
     linear: Tensor
     lse: Tensor
-    sq: Tensor
-    sq_max: float
+    norm: Tensor
+    norm_max: float
 
 
 class ParticleFilterStream:
@@ -205,7 +217,6 @@ class ParticleFilterStream:
     Attributes:
         t: frames seen.
         log_weights: (B, N) normalised log-weights (logsumexp 0 per stream).
-        low_probs: (B, N, L) α, the exact XL filter of each particle (RBPF), else None.
         num_resamples: (B,) long, how often each stream resampled.
         recoveries: (B,) long, frames at which a stream's weights were degenerate and recovered.
     """
@@ -248,8 +259,8 @@ class ParticleFilterStream:
         stream_of = torch.arange(B * N, device=dev) // N  # (B·N,) the stream of each particle
         self._flat_offsets = stream_of * (tb.H * tb.L)  # stream b's rows of the flat tables start at b·H·L
         self._switch_offsets = stream_of * (tb.K + tb.H)  # ... of the switch tables at b·(K + H)
-        self._z = torch.zeros(B, N, dtype=torch.long, device=dev)  # SMC: flat state; RBPF: XH
-        self.low_probs: Tensor | None = None
+        self._z = torch.zeros(B * N, dtype=torch.long, device=dev)  # SMC: flat state; RBPF: XH
+        self._alpha: Tensor | None = None  # RBPF: (B·N, L)
         self.log_weights = like.new_full((B, N), -math.log(N))
         self._loglik = like.new_zeros(B)
         self.num_resamples = torch.zeros(B, dtype=torch.long, device=dev)
@@ -266,7 +277,7 @@ class ParticleFilterStream:
         self._ahead_pos = 0
         H, L, K = tb.H, tb.L, tb.K
         if self.rao_blackwellised:
-            per_frame = B * (L * H * (L + 1 + H) if self._rb_single else 0) + B * H * L
+            per_frame = B * (L * H * (L + 1 + 2 * H) if self._rb_single else 0) + B * H * L
         elif proposal == "optimal":
             per_frame = B * H * L * (K + H + 1) + B * H * L
         else:
@@ -281,12 +292,18 @@ class ParticleFilterStream:
     @property
     def high(self) -> Tensor:
         """(B, N) long: the XH of each particle."""
-        return self._z if self.rao_blackwellised else self._z // self.tables.L
+        z = self._z.view(self.B, self.num_particles)
+        return z if self.rao_blackwellised else z // self.tables.L
 
     @property
     def low(self) -> Tensor | None:
         """(B, N) long: the XL of each particle (SMC), None for the RBPF (see ``low_probs``)."""
-        return None if self.rao_blackwellised else self._z % self.tables.L
+        return None if self.rao_blackwellised else self._z.view(self.B, self.num_particles) % self.tables.L
+
+    @property
+    def low_probs(self) -> Tensor | None:
+        """(B, N, L) α, the exact XL filter of each particle (RBPF), else None."""
+        return None if self._alpha is None else self._alpha.view(self.B, self.num_particles, self.tables.L)
 
     # ------------------------------------------------------------------ public steps
     @torch.no_grad()
@@ -313,16 +330,17 @@ class ParticleFilterStream:
 
     # ------------------------------------------------------------------ frames
     @torch.no_grad()
-    def _prepare(self, logb: Tensor) -> list[tuple]:
-        """The frame-dependent tables of T frames at once: logb (B, T, L) -> T per-frame tuples.
+    def _prepare(self, logb: Tensor) -> list[_Frame]:
+        """The frame-dependent tables of T frames at once: logb (B, T, L) -> T frames.
 
-        Each tuple starts (logb (B, L), m (B,), b (B, L), c (B, H)) with b = exp(logb − m) and
-        c[h] = Σ_l π_h[l] b(l); then, for the optimal SMC, the cumulative option rows (B·H·L, K + H)
-        of every flat state (:func:`.sampling.cumulative`), their log Z (B·H·L,) and, per option, the
-        cumulative rows of the l' it draws (B·(K + H), L): +inf for the K stays (no draw), π_{h'} b
-        for the H switches; for the RBPF, the restart rows π_h b / c[h] (B·H, L) and, on the
-        single-GEMM path, the prediction matrix (B, L, H·(L + 1 + H)) whose block h maps α to
-        [(Σ_l α(l)(1 − e[h, l]) A_h[l, ·]) b | w^0 | w^{·}] (eq. 2).
+        Frame parts: 0 logb (B, L), 1 m (B,), 2 b = exp(logb − m) (B, L), 3 c (B, H) with
+        c[h] = Σ_l π_h[l] b(l); then, for the optimal SMC, 4 the cumulative option rows
+        (B·H·L, K + H) of every flat state (:func:`.sampling.cumulative`), 5 their log Z (B·H·L,),
+        6 per option the cumulative rows of the l' it draws (B·(K + H), L): +inf for the K stays
+        (no draw), π_{h'} b for the H switches; for the RBPF, 4 the restart rows π_h b / c[h]
+        (B·H, L) and, on the single-GEMM path, 5 the prediction matrix (B, L, H·(1 + 2H + L)) whose
+        block h maps α to [w^0 | w^{h'} | w^{h'} + δ(h', h) w^0 | (Σ_l α(l)(1 − e[h, l]) A_h[l, ·]) b]
+        (eq. 2; the middle H are the mass each option puts on XH_t = h').
         """
         tb = self.tables
         B, T, L = logb.shape
@@ -338,17 +356,19 @@ class ParticleFilterStream:
             parts.append((restart, (B * H, L)))
             if self._rb_single:
                 pred = tb.stay * b[:, :, None, None, :]  # (B, T, H, L, L)
+                w_stay = pred.sum(-1, keepdim=True)
                 w_switch = tb.end_low[:, :, None] * (tb.high_step * c[:, :, None, :])[:, :, :, None, :]
-                blocks = torch.cat([pred, pred.sum(-1, keepdim=True), w_switch], -1)  # (B, T, H, L, L + 1 + H)
-                parts.append((blocks.permute(0, 1, 3, 2, 4), (B, L, H * (L + 1 + H))))
+                mass = w_switch + w_stay * torch.eye(H, dtype=b.dtype, device=b.device)[:, None, :]
+                blocks = torch.cat([w_stay, w_switch, mass, pred], -1)  # (B, T, H, L, 1 + 2H + L)
+                parts.append((blocks.permute(0, 1, 3, 2, 4), (B, L, H * (1 + 2 * H + L))))
         elif self.proposal == "optimal":
-            w_stay = tb.opt_stay * b[:, :, tb.succ].view(B, T, H * L, K)
+            w_stay = tb.opt_stay * torch.index_select(b, -1, tb.succ).view(B, T, H * L, K)
             opts = torch.cat([w_stay, tb.opt_switch * c[:, :, None, :]], -1)  # (B, T, H·L, K + H)
             switch_cdf = torch.cat([start.new_full((B, T, K, L), math.inf), cumulative(start)], 2)
             parts += [(cumulative(opts), (B * H * L, K + H)), (torch.log(opts.sum(-1)), (B * H * L,)),
                       (switch_cdf, (B * (K + H), L))]
-        frames = [x.transpose(0, 1).reshape((T,) + shape).unbind(0) for x, shape in parts]
-        return list(zip(*frames))
+        parts = [x.transpose(0, 1).reshape((T,) + shape) for x, shape in parts]
+        return [_Frame(parts, t) for t in range(T)]
 
     def _frame_uniforms(self) -> tuple[tuple[Tensor, ...], Tensor | None]:
         """This frame's uniforms, k columns (B·N, 1), and sorted resampling points (B, N) (None for a
@@ -362,8 +382,8 @@ class ParticleFilterStream:
         self._ahead_pos += 1
         return self._ahead[self._ahead_pos - 1]
 
-    def _advance(self, fr: tuple, live: Tensor | None) -> Tensor:
-        """One frame from its prepared tuple (:meth:`_prepare`); returns (B, H)."""
+    def _advance(self, fr: _Frame, live: Tensor | None) -> Tensor:
+        """One frame from its prepared tables (:meth:`_prepare`); returns (B, H)."""
         u, pts = self._frame_uniforms()
         if self.rao_blackwellised:
             state, post, logc = self._rb_first(fr, u) if self.t == 0 else self._rb_next(fr, u, pts)
@@ -372,12 +392,13 @@ class ParticleFilterStream:
         else:
             state, post, logc = self._smc_step(fr, u, pts)
         if live is not None and not bool(live.all()):
-            old = (self._z, self.low_probs, self.log_weights)
-            state = tuple(None if s is None else torch.where(live.view((-1,) + (1,) * (s.dim() - 1)), s, o)
-                          for s, o in zip(state, old))
+            each = live[:, None].expand(self.B, self.num_particles).reshape(-1)
+            state = (torch.where(each, state[0], self._z),
+                     None if state[1] is None else torch.where(each[:, None], state[1], self._alpha),
+                     torch.where(live[:, None], state[2], self.log_weights))
             logc = torch.where(live, logc, torch.zeros_like(logc))
             post = post * live[:, None]
-        self._z, self.low_probs, self.log_weights = state
+        self._z, self._alpha, self.log_weights = state
         self._loglik = self._loglik + logc
         self.t += 1
         return post
@@ -401,38 +422,35 @@ class ParticleFilterStream:
 
     def _normalise(self, logw: Tensor) -> _Weights:
         """Normalise unnormalised log-weights (B, N); a stream whose weights are all zero gets NaN
-        (``sq_max`` is then NaN: the caller applies the degenerate policy and :meth:`_reset`)."""
+        (``norm_max`` is then NaN: the caller applies the degenerate policy and :meth:`_reset`)."""
         norm = torch.log_softmax(logw, -1)
         lse = logw.amax(-1) - norm.amax(-1)  # max(logw) − max(logw − lse), NaN where all are −inf
         w = torch.exp(norm)
-        if self.B == 1:
-            sq = torch.dot(w[0], w[0])
-            return _Weights(norm, w, lse, sq[None], float(sq))
-        sq = torch.linalg.vecdot(w, w)
-        return _Weights(norm, w, lse, sq, float(sq.max()))
+        n2 = torch.linalg.vector_norm(w, dim=-1)  # ‖w‖² = Σ w² = 1 / ESS
+        return _Weights(norm, w, lse, n2, float(n2) if self.B == 1 else float(n2.max()))
 
     def _reset(self, bad: Tensor, wt: _Weights, lse: Tensor) -> _Weights:
         """Equal weights for streams ``bad`` (B,), whose log-increments become ``lse[bad]``."""
         N = self.num_particles
         col = bad[:, None]
-        sq = torch.where(bad, torch.full_like(wt.sq, 1.0 / N), wt.sq)
+        n2 = torch.where(bad, torch.full_like(wt.norm, N ** -0.5), wt.norm)
         return _Weights(torch.where(col, torch.full_like(wt.log, -math.log(N)), wt.log),
-                        torch.where(col, torch.full_like(wt.linear, 1.0 / N), wt.linear), lse, sq, float(sq.max()))
+                        torch.where(col, torch.full_like(wt.linear, 1.0 / N), wt.linear), lse, n2, float(n2.max()))
 
     def _maybe_resample(self, wt: _Weights, pts: Tensor | None, tensors: list[Tensor]) -> tuple[Tensor, list[Tensor]]:
-        """Resample streams whose ESS < threshold · N; gathers every (B, N, ...) tensor of ``tensors``."""
+        """Resample streams whose ESS < threshold · N; gathers every (B·N, ...) tensor of ``tensors``."""
         B, N = self.B, self.num_particles
         # the scheme's points are drawn every frame for every stream, so that no stream's
         # randomness depends on the others; only the streams that resample are inverted
         anc = self._resample(wt.linear, self.generator) if pts is None else None
-        limit = self.ess_threshold * N  # ESS = 1 / Σ w² < threshold · N
-        if not wt.sq_max * limit > 1.0:
+        limit = self.ess_threshold * N  # ESS = 1 / ‖w‖² < threshold · N
+        if not wt.norm_max * wt.norm_max * limit > 1.0:
             return wt.log, tensors
         if B == 1:
             need = None
             flat = (ancestors(wt.linear, pts) if anc is None else anc).view(-1)
         else:
-            need = wt.sq * limit > 1.0
+            need = wt.norm * wt.norm * limit > 1.0
             if anc is None:
                 idx = need.nonzero().flatten()
                 anc = torch.arange(N, device=wt.log.device).expand(B, N).clone()
@@ -440,7 +458,7 @@ class ParticleFilterStream:
             else:
                 anc = torch.where(need[:, None], anc, torch.arange(N, device=anc.device))
             flat = (self._rows * N + anc).reshape(-1)
-        out = [torch.index_select(x.reshape((B * N,) + x.shape[2:]), 0, flat).view(x.shape) for x in tensors]
+        out = [torch.index_select(x, 0, flat) for x in tensors]
         if need is None:
             self.num_resamples = self.num_resamples + 1
             return torch.full_like(wt.log, -math.log(N)), out
@@ -448,8 +466,8 @@ class ParticleFilterStream:
         return torch.where(need[:, None], torch.full_like(wt.log, -math.log(N)), wt.log), out
 
     def _high_post(self, h: Tensor, w: Tensor) -> Tensor:
-        """Σ_n w_n δ(h_n): (B, N) long, (B, N) -> (B, H)."""
-        return w.new_zeros(self.B, self.tables.H).scatter_add_(1, h, w)
+        """Σ_n w_n δ(h_n): (B·N,) long, (B, N) -> (B, H)."""
+        return w.new_zeros(self.B, self.tables.H).scatter_add_(1, h.view(self.B, self.num_particles), w)
 
     def _smc_recover(self, wt: _Weights, logb: Tensor, z: Tensor, u: Tensor) -> tuple[_Weights, Tensor]:
         """Degenerate streams: the policy, then XL ∝ N(y_t | μ_l) from the uniforms u (B, N), XH kept."""
@@ -457,21 +475,22 @@ class ParticleFilterStream:
         bad = ~(wt.lse > -math.inf)
         lse = wt.lse.clone()
         lse[bad] = self._degenerate(bad, logb)
-        redraw = invert(cumulative(torch.softmax(logb, -1))[:, None, :], u)
-        z = torch.where(bad[:, None], (z // L) * L + redraw, z)
-        return self._reset(bad, wt, lse), z
+        redraw = invert(cumulative(torch.softmax(logb, -1))[:, None, :], u.view(self.B, self.num_particles))
+        z = torch.where(bad[:, None], (z.view(redraw.shape) // L) * L + redraw, z.view(redraw.shape))
+        return self._reset(bad, wt, lse), z.view(-1)
 
     # ------------------------------------------------------------------ SMC
-    def _smc_step(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
+    def _smc_step(self, fr: _Frame, u: tuple[Tensor, ...], pts: Tensor | None):
         """Propagate by (1) (bootstrap proposal), weight by N(y_t | μ_l), estimate, maybe resample."""
         tb, L = self.tables, self.tables.L
+        B, N = self.B, self.num_particles
         logb = fr[0]
-        u = [x.view(self.B, self.num_particles) for x in u]
+        u = [x.view(B, N) for x in u]
         if self.t == 0:
-            h = tb.high_init_table.sample(torch.zeros_like(self._z), u[0])
+            h = tb.high_init_table.sample(torch.zeros_like(u[0], dtype=torch.long), u[0])
             z = h * L + tb.low_init_table.sample(h, u[1])
         else:
-            z = self._z
+            z = self._z.view(B, N)
             end = u[0] < take(tb.end_flat, z)
             h = z // L
             l_stay = take(tb.succ, z * tb.K + tb.succ_table.sample(z, u[1]))
@@ -480,45 +499,46 @@ class ParticleFilterStream:
             h = torch.where(end, h_sw, h)
             z = h * L + torch.where(end, l_sw, l_stay)
         inc = take(logb, self._rows * L + z % L)  # log N(y_t | μ_{l_n}), (B, N)
+        z = z.view(-1)
         wt = self._normalise(self.log_weights + inc)
-        if wt.sq_max != wt.sq_max:  # NaN: a stream's particles are all impossible
+        if wt.norm_max != wt.norm_max:  # NaN: a stream's particles are all impossible
             fresh = torch.rand(z.shape, generator=self.generator, dtype=inc.dtype, device=inc.device)
             wt, z = self._smc_recover(wt, logb, z, fresh)
         post = self._high_post(z // L, wt.linear)
         logw, (z,) = self._maybe_resample(wt, pts, [z])
         return (z, None, logw), post, wt.lse
 
-    def _smc_optimal_step(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
+    def _smc_optimal_step(self, fr: _Frame, u: tuple[Tensor, ...], pts: Tensor | None):
         """Draw (h', l') ∝ P(h', l' | h, l) N(y_t | μ_l') (eq. 3), weight by its normaliser Z_n."""
         tb, L, K, H = self.tables, self.tables.L, self.tables.K, self.tables.H
         B, N = self.B, self.num_particles
-        logb, m = fr[0], fr[1]
         if self.t == 0:
             opt = (tb.high_init[None, :, None] * tb.low_init[None] * fr[2][:, None, :]).reshape(B, 1, H * L)
-            z = invert(cumulative(opt), u[0].view(B, N))
+            z = invert(cumulative(opt), u[0].view(B, N)).view(-1)
             h = z // L
             logz = torch.log(opt.sum(-1)).expand(B, N)
         else:
-            z0 = self._z.view(-1)
+            z0 = self._z
             g = z0 if B == 1 else z0 + self._flat_offsets  # each particle's row of the frame's tables
             k = _count_below(torch.index_select(fr[4], 0, g), u[0])  # the option, (B·N,)
             opt = z0 * (K + H) + k
             # the l' of a switch ∝ π_{h'} b, drawn by every particle (a stay's rows are +inf: none)
             l_sw = _count_below(torch.index_select(fr[6], 0, k if B == 1 else k + self._switch_offsets), u[1])
-            z = (torch.index_select(tb.opt_next, 0, opt) + l_sw).view(B, N)
-            h = torch.index_select(tb.opt_next_high, 0, opt).view(B, N)
+            z = torch.index_select(tb.opt_next, 0, opt) + l_sw
+            h = torch.index_select(tb.opt_next_high, 0, opt)
             logz = torch.index_select(fr[5], 0, g).view(B, N)
         wt = self._normalise(self.log_weights + logz)
-        wt = wt._replace(lse=wt.lse + m)
-        if wt.sq_max != wt.sq_max:  # NaN: a stream's particles are all impossible
-            wt, z = self._smc_recover(wt, logb, z, u[1].view(B, N))
+        wt = wt._replace(lse=wt.lse + fr[1])
+        if wt.norm_max != wt.norm_max:  # NaN: a stream's particles are all impossible
+            wt, z = self._smc_recover(wt, fr[0], z, u[1])
         post = self._high_post(h, wt.linear)
         logw, (z,) = self._maybe_resample(wt, pts, [z])
         return (z, None, logw), post, wt.lse
 
     # ------------------------------------------------------------------ RBPF
-    def _rb_first(self, fr: tuple, u: tuple[Tensor, ...]):
+    def _rb_first(self, fr: _Frame, u: tuple[Tensor, ...]):
         tb = self.tables
+        B, N = self.B, self.num_particles
         logb, m, b, c, start = fr[0], fr[1], fr[2], fr[3], fr[4]
         opt = tb.high_init[None] * c  # (B, H): P(XH_1 = h) p(y_1 | h), scaled
         Z = opt.sum(-1)
@@ -530,12 +550,13 @@ class ParticleFilterStream:
             b = torch.where(bad[:, None], torch.softmax(logb, -1), b)
             opt = torch.where(bad[:, None], tb.high_init[None].expand_as(opt), opt)
         post = opt / opt.sum(-1, keepdim=True)
-        h = invert(cumulative(opt)[:, None, :], u[0].view(self.B, self.num_particles))  # (B, N)
-        alpha = torch.index_select(start, 0, (self._rows * tb.H + h).reshape(-1)).view(self.B, self.num_particles, tb.L)
+        h = invert(cumulative(opt)[:, None, :], u[0].view(B, N))  # (B, N)
+        alpha = torch.index_select(start, 0, (self._rows * tb.H + h).view(-1))  # (B·N, L)
         if bool(bad.any()):
-            alpha = torch.where(bad[:, None, None], b[:, None, :].expand_as(alpha), alpha)
-        logw = torch.full_like(self.log_weights, -math.log(self.num_particles))
-        return (h, alpha, logw), post, logc
+            each = bad[:, None].expand(B, N).reshape(-1, 1)
+            alpha = torch.where(each, b[:, None, :].expand(B, N, tb.L).reshape(-1, tb.L), alpha)
+        logw = torch.full_like(self.log_weights, -math.log(N))
+        return (h.view(-1), alpha, logw), post, logc
 
     def _stay_and_end(self, h: Tensor, alpha: Tensor) -> Tensor:
         """[Σ_l α_n(l)(1 − e[h_n, l]) A_{h_n}[l, ·] | p_n] for every particle: -> (B, N, L + 1)."""
@@ -555,64 +576,68 @@ class ParticleFilterStream:
                 res.index_copy_(0, rows, torch.index_select(flat_a, 0, rows) @ blocks[:, hh])
         return res.view(self.B, self.num_particles, L + 1)
 
-    def _rb_options(self, fr: tuple) -> Tensor:
-        """Each particle's [stay prediction times b (L) | w^0 | w^{h'} (H)] of eq. (2): (B·N, L + 1 + H)."""
+    def _rb_options(self, fr: _Frame) -> Tensor:
+        """Each particle's [w^0 | w^{h'} (H) | w^{h'} + δ(h', h_n) w^0 (H) | stay prediction times b (L)]
+        of eq. (2), the middle H the mass each option puts on XH_t = h': (B·N, 1 + 2H + L)."""
         tb = self.tables
-        H, L = tb.H, tb.L
-        h, alpha = self._z, self.low_probs
+        B, N, H, L = self.B, self.num_particles, tb.H, tb.L
+        h, alpha = self._z, self._alpha
         if self._rb_single:  # one GEMM over every XH, b folded in, then each particle's block
-            mat = fr[5]  # (B, L, H·(L + 1 + H))
-            out = torch.mm(alpha.view(-1, L), mat[0]) if self.B == 1 else torch.bmm(alpha, mat)
-            return torch.index_select(out.view(-1, L + 1 + H), 0, self._pick_base + h.view(-1))
+            mat = fr[5]  # (B, L, H·(1 + 2H + L))
+            out = torch.mm(alpha, mat[0]) if B == 1 else torch.bmm(alpha.view(B, N, L), mat)
+            return torch.index_select(out.view(-1, 1 + 2 * H + L), 0, self._pick_base + h)
         b, c = fr[2], fr[3]
-        se = self._stay_and_end(h, alpha)
-        stay = se[..., :L] * b[:, None, :]  # (B, N, L), unnormalised
-        w_switch = se[..., L:] * torch.index_select(tb.high_step, 0, h.reshape(-1)).view(
-            self.B, self.num_particles, H) * c[:, None, :]  # (B, N, H)
-        return torch.cat([stay, stay.sum(-1, keepdim=True), w_switch], -1).view(-1, L + 1 + H)
+        se = self._stay_and_end(h, alpha).view(B * N, L + 1)
+        stay = se[:, :L] * b.repeat_interleave(N, 0)  # (B·N, L), unnormalised
+        w_stay = stay.sum(-1, keepdim=True)
+        w_switch = se[:, L:] * torch.index_select(tb.high_step, 0, h) * c.repeat_interleave(N, 0)  # (B·N, H)
+        mass = w_switch.scatter_add(-1, h[:, None], w_stay)
+        return torch.cat([w_stay, w_switch, mass, stay], -1)
 
-    def _rb_next(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
+    def _rb_next(self, fr: _Frame, u: tuple[Tensor, ...], pts: Tensor | None):
         tb = self.tables
         H, L = tb.H, tb.L
         B, N = self.B, self.num_particles
-        logb, m, start = fr[0], fr[1], fr[4]
-        opts = self._rb_options(fr)  # (B·N, L + 1 + H)
+        opts = self._rb_options(fr)  # (B·N, 1 + 2H + L)
         logw0 = self.log_weights
-        cum = torch.cumsum(opts[:, L:], -1)  # running sums of (w^0, w^{h'}); the last is Z
-        wt = self._normalise(logw0 + torch.log(cum[:, H]).view(B, N))
-        logc = wt.lse + m
-        if wt.sq_max != wt.sq_max:  # NaN; recovery: α ∝ b over every node, h kept
+        w_opts, mass, pred = torch.split(opts, (1 + H, H, L), 1)
+        cum = torch.cumsum(w_opts, 1)  # running sums of (w^0, w^{h'}); the last is Z
+        Z = cum[:, H:]
+        wt = self._normalise(logw0 + torch.log(Z).view(B, N))
+        logc = wt.lse + fr[1]
+        if wt.norm_max != wt.norm_max:  # NaN; recovery: α ∝ b over every node, h kept
+            logb = fr[0]
             bad = ~(wt.lse > -math.inf)
             logc = torch.where(bad, torch.zeros_like(logc), logc)
             logc[bad] = self._degenerate(bad, logb)
-            rows = bad[:, None].expand(B, N).reshape(-1, 1)
-            fix = torch.cat([torch.softmax(logb, -1), torch.ones_like(m)[:, None], torch.zeros_like(logb[:, :H])], -1)
-            opts = torch.where(rows, fix[:, None, :].expand(B, N, L + 1 + H).reshape(-1, L + 1 + H), opts)
+            each = bad[:, None].expand(B, N).reshape(-1, 1)
+            fix = torch.cat([logb.new_ones(B * N, 1), logb.new_zeros(B * N, H),
+                             torch.nn.functional.one_hot(self._z, H).to(logb.dtype),
+                             torch.softmax(logb, -1).repeat_interleave(N, 0)], -1)
+            opts = torch.where(each, fix, opts)
             logw0 = torch.where(bad[:, None], torch.full_like(logw0, -math.log(N)), logw0)
-            cum = torch.cumsum(opts[:, L:], -1)
-            wt = self._normalise(logw0 + torch.log(cum[:, H]).view(B, N))
+            w_opts, mass, pred = torch.split(opts, (1 + H, H, L), 1)
+            cum = torch.cumsum(w_opts, 1)
+            Z = cum[:, H:]
+            wt = self._normalise(logw0 + torch.log(Z).view(B, N))
         # P(XH_t | y_1:t), the option integrated out: Σ_n w'_n (w^0_n δ(h_n) + w^{·}_n) / Z_n with
-        # w' ∝ w Z, i.e. Σ_n (w_n / Σ_m w_m Z_m) (w^0_n δ(h_n) + w^{·}_n)
-        r = torch.exp(logw0 - wt.lse[:, None])  # (B, N)
-        h = self._z
-        hg = h if B == 1 else h + self._rows * H
-        post = torch.bincount(hg.view(-1), (r.view(-1) * opts[:, L]), minlength=B * H).view(B, H)
-        post = post + (torch.matmul(r, opts[:, L + 1:]) if B == 1
-                       else torch.bmm(r[:, None, :], opts[:, L + 1:].reshape(B, N, H))[:, 0])
+        # w' ∝ w Z, i.e. Σ_n (w_n / Σ_m w_m Z_m) (w^0_n δ(h_n) + w^{·}_n), the mass columns
+        r = torch.exp(logw0 - (wt.lse if B == 1 else wt.lse[:, None]))  # (B, N)
+        post = torch.mm(r, mass) if B == 1 else torch.bmm(r[:, None, :], mass.reshape(B, N, H))[:, 0]
         post = post / post.sum(-1, keepdim=True)
         # the option ∝ (w^0, w^{h'}) (locally optimal proposal), then α
-        k = _count_below(cum, u[0] * cum[:, H:])
+        k = _count_below(cum, u[0] * Z)
         if int(k.max()) > H:  # rounding: u · Z reached Z; take the last option of non-zero weight
-            nz = (opts[:, L:] > 0).to(torch.long) * torch.arange(1, H + 2, device=k.device)
+            nz = (w_opts > 0).to(torch.long) * torch.arange(1, H + 2, device=k.device)
             k = torch.where(k > H, (nz.max(-1).values - 1).clamp_min(0), k)
         switched = k > 0
-        new_h = torch.where(switched, k - 1, h.view(-1))
-        alpha = opts[:, :L] / opts[:, L:L + 1].clamp_min(torch.finfo(opts.dtype).tiny)
+        new_h = torch.where(switched, k - 1, self._z)
+        alpha = pred / cum[:, :1].clamp_min(torch.finfo(opts.dtype).tiny)
         sw = switched.nonzero().flatten()
         if sw.numel():  # restart the low level of the particles that switched, only those
             rows = torch.index_select(new_h, 0, sw)
-            alpha.index_copy_(0, sw, torch.index_select(start, 0, rows if B == 1 else rows + (sw // N) * H))
-        logw, (new_h, alpha) = self._maybe_resample(wt, pts, [new_h.view(B, N), alpha.view(B, N, L)])
+            alpha.index_copy_(0, sw, torch.index_select(fr[4], 0, rows if B == 1 else rows + (sw // N) * H))
+        logw, (new_h, alpha) = self._maybe_resample(wt, pts, [new_h, alpha])
         return (new_h, alpha, logw), post, logc
 
 

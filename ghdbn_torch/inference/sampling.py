@@ -25,14 +25,14 @@ def cumulative(p: Tensor) -> Tensor:
     """Normalised cumulative rows of p (..., C), +inf from the last non-zero entry on.
 
     Inverting with :func:`invert` for u ∈ [0, 1) then never returns a zero-probability index, and
-    the last possible index takes whatever rounding leaves above the second-last cumulative.
+    the last possible index takes whatever rounding leaves above the second-last cumulative. The
+    +inf entries are those whose running sum equals the row's total: the last non-zero entry and
+    those after it (and any entry so small against the total that the sum does not change, which
+    could never be drawn anyway). An all-zero row is all +inf (and gives 0).
     """
     c = torch.cumsum(p, -1)
     tot = c[..., -1:]
-    c = c / torch.where(tot > 0, tot, torch.ones_like(tot))
-    nz = (p > 0).to(torch.int32)
-    later = torch.flip(torch.cumsum(torch.flip(nz, [-1]), -1), [-1]) - nz  # non-zeros after each entry
-    return torch.where(later == 0, torch.full_like(c, math.inf), c)
+    return torch.where(c >= tot, math.inf, c / tot)
 
 
 def invert(cdf: Tensor, u: Tensor) -> Tensor:
