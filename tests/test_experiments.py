@@ -105,3 +105,32 @@ def test_cli_bad_arguments_exit_2(argv, tmp_path, monkeypatch):
     except SystemExit as e:
         code = e.code
     assert code == 2
+
+
+def test_baseline_survives_a_failed_baum_welch():
+    """A fit that ends in NaN is retried and, failing that, replaced by one closed-form Gaussian."""
+    pytest.importorskip("hmmlearn")
+    from hmmlearn.hmm import GaussianHMM
+
+    from ghdbn_torch.experiments.baseline import HMMBaseline
+
+    class Broken(GaussianHMM):
+        def fit(self, x, lengths=None):
+            super().fit(x, lengths)
+            self.means_ = np.full_like(self.means_, np.nan)
+            return self
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(60, 3)) * [1.0, 2.0, 0.5] + [1.0, -1.0, 0.0]
+    m = HMMBaseline()._fit_one(Broken, x, [30, 30], 3)
+    assert m.n_components == 1
+    np.testing.assert_allclose(m.means_[0], x.mean(0))
+    np.testing.assert_allclose(np.diag(m.covars_[0]), np.maximum(x.var(0), 0.05))
+    good = HMMBaseline()._fit_one(GaussianHMM, x, [30, 30], 3)
+    assert good.n_components == 3 and np.isfinite(good.means_).all()
+    # the combined filter is finite and normalised with the fallback class in it
+    b = HMMBaseline()
+    b.classes, b.models = [0, 1], [m, good]
+    b._compile()
+    post = b.filter(x)
+    assert np.isfinite(post).all() and np.allclose(post.sum(1), 1.0)

@@ -27,6 +27,11 @@ def hmmlearn_available() -> bool:
     return True
 
 
+def _finite(m) -> bool:
+    """Every fitted parameter of an hmmlearn model is finite."""
+    return all(np.isfinite(a).all() for a in (m.startprob_, m.transmat_, m.means_, m.covars_))
+
+
 class HMMBaseline:
     """Per-class Gaussian HMMs combined into one online switching classifier.
 
@@ -60,12 +65,29 @@ class HMMBaseline:
         for c in self.classes:
             x = np.concatenate(demos[c])
             n = min(self.num_states, max(1, len(x) // 10))
-            m = GaussianHMM(n_components=n, covariance_type="diag", n_iter=self.n_iter,
-                            random_state=self.seed, min_covar=self.min_covar)
-            m.fit(x, [len(d) for d in demos[c]])
-            self.models.append(m)
+            self.models.append(self._fit_one(GaussianHMM, x, [len(d) for d in demos[c]], n))
         self._compile()
         return self
+
+    def _fit_one(self, GaussianHMM, x: np.ndarray, lengths: list[int], n: int):
+        """Baum-Welch from a few initialisations, then with fewer states, until the fit is finite.
+
+        hmmlearn's EM can end in NaN (a state that loses all its mass); the baseline must not
+        score a class that way, so a failed fit is retried (seeds ``seed``, ``seed + 1``, ...),
+        and a single Gaussian state, fitted in closed form, is the last resort."""
+        for k in range(n, 0, -1):
+            for attempt in range(3):
+                m = GaussianHMM(n_components=k, covariance_type="diag", n_iter=self.n_iter,
+                                random_state=self.seed + attempt, min_covar=self.min_covar)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    m.fit(x, lengths)
+                if _finite(m):
+                    return m
+        m = GaussianHMM(n_components=1, covariance_type="diag", init_params="", params="")
+        m.n_features = x.shape[1]
+        m.startprob_, m.transmat_ = np.ones(1), np.ones((1, 1))
+        m.means_, m.covars_ = x.mean(0, keepdims=True), np.maximum(x.var(0), self.min_covar)[None]
+        return m
 
     def _compile(self) -> None:
         sizes = [m.n_components for m in self.models]
