@@ -82,7 +82,7 @@ _GEMM_MAX_ROWS = 65536
 # ahead for blocks of at most this many (and at most _MAX_AHEAD frames).
 _PREPARE_ELEMENTS = 1 << 22
 _UNIFORM_ELEMENTS = 1 << 17
-_MAX_AHEAD = 32
+_MAX_AHEAD = 64
 
 
 class ParticleTables:
@@ -167,18 +167,6 @@ class ParticleFilterResult(NamedTuple):
 
     filtered_high_probs: Tensor
     log_likelihood: Tensor
-
-
-class _Frame:
-    """Frame ``t`` of the tables :meth:`ParticleFilterStream._prepare` made: ``fr[j]`` is part j at t."""
-
-    __slots__ = ("parts", "t")
-
-    def __init__(self, parts: list[Tensor], t: int):
-        self.parts, self.t = parts, t
-
-    def __getitem__(self, j: int) -> Tensor:
-        return self.parts[j][self.t]
 
 
 def _count_below(rows: Tensor, u: Tensor) -> Tensor:
@@ -268,6 +256,7 @@ class ParticleFilterStream:
         # the RBPF's single GEMM over all XH, with the frame's b folded in, below _GEMM_MAX_ROWS
         self._rb_single = self.rao_blackwellised and (tb.H == 1 or B * N * tb.H <= _GEMM_MAX_ROWS)
         self._pick_base = torch.arange(B * N, device=dev) * tb.H if self._rb_single else None
+        self._tiny = torch.finfo(like.dtype).tiny
         # uniforms per particle and frame: RBPF 1 (the option), optimal 2 (the option and a switch's
         # l', or the recovery's), bootstrap 3 (EL, the stay or switch target, the switch's l')
         self._num_uniforms = 1 if self.rao_blackwellised else (2 if proposal == "optimal" else 3)
@@ -330,17 +319,18 @@ class ParticleFilterStream:
 
     # ------------------------------------------------------------------ frames
     @torch.no_grad()
-    def _prepare(self, logb: Tensor) -> list[_Frame]:
-        """The frame-dependent tables of T frames at once: logb (B, T, L) -> T frames.
+    def _prepare(self, logb: Tensor) -> list[tuple]:
+        """The frame-dependent tables of T frames at once: logb (B, T, L) -> T frames (tuples).
 
         Frame parts: 0 logb (B, L), 1 m (B,), 2 b = exp(logb − m) (B, L), 3 c (B, H) with
         c[h] = Σ_l π_h[l] b(l); then, for the optimal SMC, 4 the cumulative option rows
         (B·H·L, K + H) of every flat state (:func:`.sampling.cumulative`), 5 their log Z (B·H·L,),
         6 per option the cumulative rows of the l' it draws (B·(K + H), L): +inf for the K stays
         (no draw), π_{h'} b for the H switches; for the RBPF, 4 the restart rows π_h b / c[h]
-        (B·H, L) and, on the single-GEMM path, 5 the prediction matrix (B, L, H·(1 + 2H + L)) whose
-        block h maps α to [w^0 | w^{h'} | w^{h'} + δ(h', h) w^0 | (Σ_l α(l)(1 − e[h, l]) A_h[l, ·]) b]
-        (eq. 2; the middle H are the mass each option puts on XH_t = h').
+        (B·H, L) and, on the single-GEMM path, 5 the prediction matrix (B, L, H·(L + 1 + 2H)), (L, ·)
+        for one stream, whose block h maps α to
+        [(Σ_l α(l)(1 − e[h, l]) A_h[l, ·]) b | w^0 | w^{h'} | w^{h'} + δ(h', h) w^0] (eq. 2; the last H are
+        the mass each option puts on XH_t = h').
         """
         tb = self.tables
         B, T, L = logb.shape
@@ -359,30 +349,30 @@ class ParticleFilterStream:
                 w_stay = pred.sum(-1, keepdim=True)
                 w_switch = tb.end_low[:, :, None] * (tb.high_step * c[:, :, None, :])[:, :, :, None, :]
                 mass = w_switch + w_stay * torch.eye(H, dtype=b.dtype, device=b.device)[:, None, :]
-                blocks = torch.cat([w_stay, w_switch, mass, pred], -1)  # (B, T, H, L, 1 + 2H + L)
-                parts.append((blocks.permute(0, 1, 3, 2, 4), (B, L, H * (1 + 2 * H + L))))
+                blocks = torch.cat([pred, w_stay, w_switch, mass], -1)  # (B, T, H, L, L + 1 + 2H)
+                parts.append((blocks.permute(0, 1, 3, 2, 4), (L, H * (L + 1 + 2 * H)) if B == 1
+                              else (B, L, H * (L + 1 + 2 * H))))
         elif self.proposal == "optimal":
             w_stay = tb.opt_stay * torch.index_select(b, -1, tb.succ).view(B, T, H * L, K)
             opts = torch.cat([w_stay, tb.opt_switch * c[:, :, None, :]], -1)  # (B, T, H·L, K + H)
             switch_cdf = torch.cat([start.new_full((B, T, K, L), math.inf), cumulative(start)], 2)
             parts += [(cumulative(opts), (B * H * L, K + H)), (torch.log(opts.sum(-1)), (B * H * L,)),
                       (switch_cdf, (B * (K + H), L))]
-        parts = [x.transpose(0, 1).reshape((T,) + shape) for x, shape in parts]
-        return [_Frame(parts, t) for t in range(T)]
+        return list(zip(*[x.transpose(0, 1).reshape((T,) + shape).unbind(0) for x, shape in parts]))
 
     def _frame_uniforms(self) -> tuple[tuple[Tensor, ...], Tensor | None]:
         """This frame's uniforms, k columns (B·N, 1), and sorted resampling points (B, N) (None for a
         scheme registered elsewhere), drawn ``_uniform_frames`` frames at a time."""
         if self._ahead_pos == len(self._ahead):
-            like, F, B, N = self.tables.low_init, self._uniform_frames, self.B, self.num_particles
-            u = torch.rand((F, self._num_uniforms, B * N, 1), generator=self.generator, dtype=like.dtype,
-                           device=like.device)
+            like, F, k = self.tables.low_init, self._uniform_frames, self._num_uniforms
+            B, N = self.B, self.num_particles
+            u = torch.rand((F * k, B * N, 1), generator=self.generator, dtype=like.dtype, device=like.device).unbind(0)
             pts = [None] * F if self._points is None else self._points((F, B, N), like, self.generator).unbind(0)
-            self._ahead, self._ahead_pos = [(fu.unbind(0), p) for fu, p in zip(u.unbind(0), pts)], 0
+            self._ahead, self._ahead_pos = [(u[i * k:(i + 1) * k], p) for i, p in enumerate(pts)], 0
         self._ahead_pos += 1
         return self._ahead[self._ahead_pos - 1]
 
-    def _advance(self, fr: _Frame, live: Tensor | None) -> Tensor:
+    def _advance(self, fr: tuple, live: Tensor | None) -> Tensor:
         """One frame from its prepared tables (:meth:`_prepare`); returns (B, H)."""
         u, pts = self._frame_uniforms()
         if self.rao_blackwellised:
@@ -420,11 +410,14 @@ class ParticleFilterStream:
         self.recoveries = self.recoveries + bad.to(torch.long)
         return node_lse - math.log(self.tables.L)
 
-    def _normalise(self, logw: Tensor) -> _Weights:
-        """Normalise unnormalised log-weights (B, N); a stream whose weights are all zero gets NaN
-        (``norm_max`` is then NaN: the caller applies the degenerate policy and :meth:`_reset`)."""
+    def _normalise(self, logw: Tensor, shift: Tensor | float | None) -> _Weights:
+        """Normalise unnormalised log-weights (B, N), their log-normaliser plus ``shift`` (B,) as ``lse``;
+        a stream whose weights are all zero gets NaN (``norm_max`` is then NaN: the caller applies
+        the degenerate policy and :meth:`_reset`)."""
         norm = torch.log_softmax(logw, -1)
         lse = logw.amax(-1) - norm.amax(-1)  # max(logw) − max(logw − lse), NaN where all are −inf
+        if shift is not None:
+            lse = lse + shift
         w = torch.exp(norm)
         n2 = torch.linalg.vector_norm(w, dim=-1)  # ‖w‖² = Σ w² = 1 / ESS
         return _Weights(norm, w, lse, n2, float(n2) if self.B == 1 else float(n2.max()))
@@ -480,7 +473,7 @@ class ParticleFilterStream:
         return self._reset(bad, wt, lse), z.view(-1)
 
     # ------------------------------------------------------------------ SMC
-    def _smc_step(self, fr: _Frame, u: tuple[Tensor, ...], pts: Tensor | None):
+    def _smc_step(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
         """Propagate by (1) (bootstrap proposal), weight by N(y_t | μ_l), estimate, maybe resample."""
         tb, L = self.tables, self.tables.L
         B, N = self.B, self.num_particles
@@ -500,7 +493,7 @@ class ParticleFilterStream:
             z = h * L + torch.where(end, l_sw, l_stay)
         inc = take(logb, self._rows * L + z % L)  # log N(y_t | μ_{l_n}), (B, N)
         z = z.view(-1)
-        wt = self._normalise(self.log_weights + inc)
+        wt = self._normalise(self.log_weights + inc, 0.0)
         if wt.norm_max != wt.norm_max:  # NaN: a stream's particles are all impossible
             fresh = torch.rand(z.shape, generator=self.generator, dtype=inc.dtype, device=inc.device)
             wt, z = self._smc_recover(wt, logb, z, fresh)
@@ -508,7 +501,7 @@ class ParticleFilterStream:
         logw, (z,) = self._maybe_resample(wt, pts, [z])
         return (z, None, logw), post, wt.lse
 
-    def _smc_optimal_step(self, fr: _Frame, u: tuple[Tensor, ...], pts: Tensor | None):
+    def _smc_optimal_step(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
         """Draw (h', l') ∝ P(h', l' | h, l) N(y_t | μ_l') (eq. 3), weight by its normaliser Z_n."""
         tb, L, K, H = self.tables, self.tables.L, self.tables.K, self.tables.H
         B, N = self.B, self.num_particles
@@ -527,8 +520,7 @@ class ParticleFilterStream:
             z = torch.index_select(tb.opt_next, 0, opt) + l_sw
             h = torch.index_select(tb.opt_next_high, 0, opt)
             logz = torch.index_select(fr[5], 0, g).view(B, N)
-        wt = self._normalise(self.log_weights + logz)
-        wt = wt._replace(lse=wt.lse + fr[1])
+        wt = self._normalise(self.log_weights + logz, fr[1])
         if wt.norm_max != wt.norm_max:  # NaN: a stream's particles are all impossible
             wt, z = self._smc_recover(wt, fr[0], z, u[1])
         post = self._high_post(h, wt.linear)
@@ -536,7 +528,7 @@ class ParticleFilterStream:
         return (z, None, logw), post, wt.lse
 
     # ------------------------------------------------------------------ RBPF
-    def _rb_first(self, fr: _Frame, u: tuple[Tensor, ...]):
+    def _rb_first(self, fr: tuple, u: tuple[Tensor, ...]):
         tb = self.tables
         B, N = self.B, self.num_particles
         logb, m, b, c, start = fr[0], fr[1], fr[2], fr[3], fr[4]
@@ -576,34 +568,33 @@ class ParticleFilterStream:
                 res.index_copy_(0, rows, torch.index_select(flat_a, 0, rows) @ blocks[:, hh])
         return res.view(self.B, self.num_particles, L + 1)
 
-    def _rb_options(self, fr: _Frame) -> Tensor:
-        """Each particle's [w^0 | w^{h'} (H) | w^{h'} + δ(h', h_n) w^0 (H) | stay prediction times b (L)]
-        of eq. (2), the middle H the mass each option puts on XH_t = h': (B·N, 1 + 2H + L)."""
+    def _rb_options(self, fr: tuple) -> Tensor:
+        """Each particle's [stay prediction times b (L) | w^0 | w^{h'} (H) | w^{h'} + δ(h', h_n) w^0 (H)]
+        of eq. (2), the last H the mass each option puts on XH_t = h': (B·N, L + 1 + 2H)."""
         tb = self.tables
         B, N, H, L = self.B, self.num_particles, tb.H, tb.L
         h, alpha = self._z, self._alpha
         if self._rb_single:  # one GEMM over every XH, b folded in, then each particle's block
-            mat = fr[5]  # (B, L, H·(1 + 2H + L))
-            out = torch.mm(alpha, mat[0]) if B == 1 else torch.bmm(alpha.view(B, N, L), mat)
-            return torch.index_select(out.view(-1, 1 + 2 * H + L), 0, self._pick_base + h)
+            out = torch.mm(alpha, fr[5]) if B == 1 else torch.bmm(alpha.view(B, N, L), fr[5])
+            return torch.index_select(out.view(-1, L + 1 + 2 * H), 0, self._pick_base + h)
         b, c = fr[2], fr[3]
         se = self._stay_and_end(h, alpha).view(B * N, L + 1)
         stay = se[:, :L] * b.repeat_interleave(N, 0)  # (B·N, L), unnormalised
         w_stay = stay.sum(-1, keepdim=True)
         w_switch = se[:, L:] * torch.index_select(tb.high_step, 0, h) * c.repeat_interleave(N, 0)  # (B·N, H)
         mass = w_switch.scatter_add(-1, h[:, None], w_stay)
-        return torch.cat([w_stay, w_switch, mass, stay], -1)
+        return torch.cat([stay, w_stay, w_switch, mass], -1)
 
-    def _rb_next(self, fr: _Frame, u: tuple[Tensor, ...], pts: Tensor | None):
+    def _rb_next(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
         tb = self.tables
         H, L = tb.H, tb.L
         B, N = self.B, self.num_particles
-        opts = self._rb_options(fr)  # (B·N, 1 + 2H + L)
+        opts = self._rb_options(fr)  # (B·N, L + 1 + 2H)
         logw0 = self.log_weights
-        w_opts, mass, pred = torch.split(opts, (1 + H, H, L), 1)
-        cum = torch.cumsum(w_opts, 1)  # running sums of (w^0, w^{h'}); the last is Z
-        Z = cum[:, H:]
-        wt = self._normalise(logw0 + torch.log(Z).view(B, N))
+        # running sums of (w^0, w^{h'}, mass): the first 1 + H those of the options, the (H+1)-th Z
+        cum = torch.cumsum(opts[:, L:], 1)
+        Z = cum[:, H:H + 1]
+        wt = self._normalise(logw0 + torch.log(Z).view(B, N), None)
         logc = wt.lse + fr[1]
         if wt.norm_max != wt.norm_max:  # NaN; recovery: α ∝ b over every node, h kept
             logb = fr[0]
@@ -611,28 +602,28 @@ class ParticleFilterStream:
             logc = torch.where(bad, torch.zeros_like(logc), logc)
             logc[bad] = self._degenerate(bad, logb)
             each = bad[:, None].expand(B, N).reshape(-1, 1)
-            fix = torch.cat([logb.new_ones(B * N, 1), logb.new_zeros(B * N, H),
-                             torch.nn.functional.one_hot(self._z, H).to(logb.dtype),
-                             torch.softmax(logb, -1).repeat_interleave(N, 0)], -1)
+            fix = torch.cat([torch.softmax(logb, -1).repeat_interleave(N, 0), logb.new_ones(B * N, 1),
+                             logb.new_zeros(B * N, H), torch.nn.functional.one_hot(self._z, H).to(logb.dtype)], -1)
             opts = torch.where(each, fix, opts)
             logw0 = torch.where(bad[:, None], torch.full_like(logw0, -math.log(N)), logw0)
-            w_opts, mass, pred = torch.split(opts, (1 + H, H, L), 1)
-            cum = torch.cumsum(w_opts, 1)
-            Z = cum[:, H:]
-            wt = self._normalise(logw0 + torch.log(Z).view(B, N))
+            cum = torch.cumsum(opts[:, L:], 1)
+            Z = cum[:, H:H + 1]
+            wt = self._normalise(logw0 + torch.log(Z).view(B, N), None)
         # P(XH_t | y_1:t), the option integrated out: Σ_n w'_n (w^0_n δ(h_n) + w^{·}_n) / Z_n with
         # w' ∝ w Z, i.e. Σ_n (w_n / Σ_m w_m Z_m) (w^0_n δ(h_n) + w^{·}_n), the mass columns
         r = torch.exp(logw0 - (wt.lse if B == 1 else wt.lse[:, None]))  # (B, N)
+        mass = opts[:, L + 1 + H:]
         post = torch.mm(r, mass) if B == 1 else torch.bmm(r[:, None, :], mass.reshape(B, N, H))[:, 0]
         post = post / post.sum(-1, keepdim=True)
-        # the option ∝ (w^0, w^{h'}) (locally optimal proposal), then α
+        # the option ∝ (w^0, w^{h'}) (locally optimal proposal): u · Z < Z, so k ≤ H, but for rounding
         k = _count_below(cum, u[0] * Z)
-        if int(k.max()) > H:  # rounding: u · Z reached Z; take the last option of non-zero weight
-            nz = (w_opts > 0).to(torch.long) * torch.arange(1, H + 2, device=k.device)
+        if int(k.max()) > H:  # u · Z reached Z; take the last option of non-zero weight
+            nz = (opts[:, L:L + 1 + H] > 0).to(torch.long) * torch.arange(1, H + 2, device=k.device)
             k = torch.where(k > H, (nz.max(-1).values - 1).clamp_min(0), k)
         switched = k > 0
         new_h = torch.where(switched, k - 1, self._z)
-        alpha = pred / cum[:, :1].clamp_min(torch.finfo(opts.dtype).tiny)
+        # α: the stay prediction normalised (a strided view of the divided rows), or the restart
+        alpha = (opts / cum[:, :1].clamp_min(self._tiny))[:, :L]
         sw = switched.nonzero().flatten()
         if sw.numel():  # restart the low level of the particles that switched, only those
             rows = torch.index_select(new_h, 0, sw)
