@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import math
 import warnings
+import weakref
 from functools import cached_property
 from typing import NamedTuple
 
@@ -66,7 +67,7 @@ import torch
 from torch import Tensor
 
 from .emission import GaussianEmission
-from .resampling import RESAMPLE_POINTS, ancestors, get_resampler
+from .resampling import RESAMPLE_POINTS_FROM, ancestors, get_resampler
 from .sampling import GuideTable, cumulative, invert, take
 
 __all__ = ["ParticleFilterResult", "ParticleFilterStream", "ParticleTables", "particle_filter"]
@@ -151,10 +152,33 @@ class ParticleTables:
 
     @classmethod
     def from_model(cls, model) -> ParticleTables:
-        """Compile a trained :class:`~ghdbn_torch.models.ghdbn.GHDBN`."""
+        """Compile a trained :class:`~ghdbn_torch.models.ghdbn.GHDBN`, once per state of its CPTs.
+
+        The tables are kept with the model (weakly) and reused while every tensor they come from is
+        the same object at the same version (no assignment, no in-place change, ``load_state_dict``
+        included); anything else compiles them afresh.
+        """
         model._require_trained()
-        return cls(model.high_init, model.high_step, model.low_init, model.low_trans, model.end_low,
-                   model.emission())
+        try:
+            src = tuple(getattr(model, name) for name in _SOURCES) + (model.itm.nodes,)
+        except AttributeError:  # not a GHDBN: compile every time
+            src = None
+        if src is not None:
+            hit = _COMPILED.get(model)
+            if (hit is not None and all(a is b for a, b in zip(hit[0], src))
+                    and hit[1] == tuple(t._version for t in src)):
+                return hit[2]
+        tables = cls(model.high_init, model.high_step, model.low_init, model.low_trans, model.end_low,
+                     model.emission())
+        if src is not None:
+            _COMPILED[model] = (src, tuple(t._version for t in src), tables)
+        return tables
+
+
+# the GHDBN tensors ParticleTables.from_model compiles (with model.itm.nodes, the means), and the
+# tables compiled from each model's current ones
+_SOURCES = ("high_init", "high_trans", "end_high", "low_init", "low_trans", "end_low", "covariances")
+_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 class ParticleFilterResult(NamedTuple):
@@ -228,7 +252,7 @@ class ParticleFilterStream:
             raise ValueError(f"on_degenerate must be one of {DEGENERATE_ACTIONS}, got {on_degenerate!r}")
         self._resample = get_resampler(resampling)
         self._resample_name = resampling
-        self._points = RESAMPLE_POINTS.get(resampling)  # None: a scheme registered elsewhere
+        self._points = RESAMPLE_POINTS_FROM.get(resampling)  # None: a scheme registered elsewhere
         self.tables = model if isinstance(model, ParticleTables) else ParticleTables.from_model(model)
         tb = self.tables
         like = tb.low_init
@@ -258,10 +282,16 @@ class ParticleFilterStream:
         self._pick_base = torch.arange(B * N, device=dev) * tb.H if self._rb_single else None
         self._tiny = torch.finfo(like.dtype).tiny
         # uniforms per particle and frame: RBPF 1 (the option), optimal 2 (the option and a switch's
-        # l', or the recovery's), bootstrap 3 (EL, the stay or switch target, the switch's l')
-        self._num_uniforms = 1 if self.rao_blackwellised else (2 if proposal == "optimal" else 3)
-        per_frame = B * N * (self._num_uniforms + (self._points is not None))
-        self._uniform_frames = max(1, min(_MAX_AHEAD, _UNIFORM_ELEMENTS // per_frame))
+        # l', or the recovery's), bootstrap 4 (EL, the stay or switch target, the switch's l', the
+        # recovery's); then the resampling points' 1 or N per stream. A frame's uniforms follow the
+        # previous frame's in the generator's sequence whether they are drawn one frame or many at a
+        # time (so a stream and a batch agree); a scheme registered elsewhere draws its own after each
+        # frame, so its frames are drawn one at a time.
+        self._num_uniforms = 1 if self.rao_blackwellised else (2 if proposal == "optimal" else 4)
+        self._point_uniforms = 0 if self._points is None else (1 if self._points[0] else N)
+        self._frame_width = (self._num_uniforms * N + self._point_uniforms) * B
+        self._uniform_frames = 1 if self._points is None else max(1, min(_MAX_AHEAD, _UNIFORM_ELEMENTS
+                                                                         // self._frame_width))
         self._ahead: list[tuple[Tensor, Tensor | None]] = []
         self._ahead_pos = 0
         H, L, K = tb.H, tb.L, tb.K
@@ -360,21 +390,28 @@ class ParticleFilterStream:
                       (switch_cdf, (B * (K + H), L))]
         return list(zip(*[x.transpose(0, 1).reshape((T,) + shape).unbind(0) for x, shape in parts]))
 
-    def _frame_uniforms(self) -> tuple[tuple[Tensor, ...], Tensor | None]:
+    def _frame_uniforms(self, ahead: int | None) -> tuple[tuple[Tensor, ...], Tensor | None]:
         """This frame's uniforms, k columns (B·N, 1), and sorted resampling points (B, N) (None for a
-        scheme registered elsewhere), drawn ``_uniform_frames`` frames at a time."""
+        scheme registered elsewhere), drawn ``_uniform_frames`` frames at a time (at most ``ahead``)."""
         if self._ahead_pos == len(self._ahead):
-            like, F, k = self.tables.low_init, self._uniform_frames, self._num_uniforms
+            like, k = self.tables.low_init, self._num_uniforms
             B, N = self.B, self.num_particles
-            u = torch.rand((F * k, B * N, 1), generator=self.generator, dtype=like.dtype, device=like.device).unbind(0)
-            pts = [None] * F if self._points is None else self._points((F, B, N), like, self.generator).unbind(0)
-            self._ahead, self._ahead_pos = [(u[i * k:(i + 1) * k], p) for i, p in enumerate(pts)], 0
+            F = self._uniform_frames if ahead is None else max(1, min(self._uniform_frames, ahead))
+            block = torch.rand((F, self._frame_width), generator=self.generator, dtype=like.dtype, device=like.device)
+            u = block[:, :k * B * N].view(F, k, B * N, 1).transpose(0, 1).unbind(0)  # k × (F, B·N, 1)
+            u = zip(*[x.unbind(0) for x in u])
+            if self._points is None:
+                pts = [None] * F
+            else:
+                pts = self._points[1](block[:, k * B * N:].view(F, B, self._point_uniforms), N).unbind(0)
+            self._ahead, self._ahead_pos = list(zip(u, pts)), 0
         self._ahead_pos += 1
         return self._ahead[self._ahead_pos - 1]
 
-    def _advance(self, fr: tuple, live: Tensor | None) -> Tensor:
-        """One frame from its prepared tables (:meth:`_prepare`); returns (B, H)."""
-        u, pts = self._frame_uniforms()
+    def _advance(self, fr: tuple, live: Tensor | None, ahead: int | None = None) -> Tensor:
+        """One frame from its prepared tables (:meth:`_prepare`); returns (B, H). ``ahead``: frames
+        still to come, if known (no uniforms are drawn for frames past them)."""
+        u, pts = self._frame_uniforms(ahead)
         if self.rao_blackwellised:
             state, post, logc = self._rb_first(fr, u) if self.t == 0 else self._rb_next(fr, u, pts)
         elif self.proposal == "optimal":
@@ -495,8 +532,7 @@ class ParticleFilterStream:
         z = z.view(-1)
         wt = self._normalise(self.log_weights + inc, 0.0)
         if wt.norm_max != wt.norm_max:  # NaN: a stream's particles are all impossible
-            fresh = torch.rand(z.shape, generator=self.generator, dtype=inc.dtype, device=inc.device)
-            wt, z = self._smc_recover(wt, logb, z, fresh)
+            wt, z = self._smc_recover(wt, logb, z, u[3])
         post = self._high_post(z // L, wt.linear)
         logw, (z,) = self._maybe_resample(wt, pts, [z])
         return (z, None, logw), post, wt.lse
@@ -659,6 +695,6 @@ def particle_filter(model, obs: Tensor, lengths: Tensor | None = None, *, rao_bl
     for t0 in range(0, T, step):
         frames = f._prepare(f.tables.emission.log_prob(obs[:, t0:t0 + step]))  # (B, t, L) -> t frames
         for k, fr in enumerate(frames):
-            post.append(f._advance(fr, None if lengths is None else t0 + k < lengths))
+            post.append(f._advance(fr, None if lengths is None else t0 + k < lengths, T - t0 - k))
     post = torch.stack(post, 1) if post else obs.new_zeros(B, 0, f.tables.H)
     return ParticleFilterResult(post, f._loglik)

@@ -22,6 +22,7 @@ from torch import Tensor
 __all__ = [
     "RESAMPLERS",
     "RESAMPLE_POINTS",
+    "RESAMPLE_POINTS_FROM",
     "ancestors",
     "effective_sample_size",
     "get_resampler",
@@ -66,23 +67,29 @@ def _uniform(shape, like: Tensor, generator: torch.Generator | None) -> Tensor:
     return torch.rand(shape, generator=generator, dtype=like.dtype, device=like.device)
 
 
+def _systematic_from(u: Tensor, N: int) -> Tensor:
+    """u_i = (i + U) / N from U (..., 1)."""
+    return (torch.arange(N, dtype=u.dtype, device=u.device) + u) / N
+
+
+def _multinomial_from(u: Tensor, N: int) -> Tensor:
+    """The uniforms u (..., N), sorted."""
+    return torch.sort(u, -1)[0]
+
+
 def systematic_points(shape, like: Tensor, generator: torch.Generator | None = None) -> Tensor:
     """u_i = (i + U) / N, one U per stream: (..., N)."""
-    N = shape[-1]
-    i = torch.arange(N, dtype=like.dtype, device=like.device)
-    return (i + _uniform(tuple(shape[:-1]) + (1,), like, generator)) / N
+    return _systematic_from(_uniform(tuple(shape[:-1]) + (1,), like, generator), shape[-1])
 
 
 def stratified_points(shape, like: Tensor, generator: torch.Generator | None = None) -> Tensor:
     """u_i = (i + U_i) / N, independent U_i: (..., N)."""
-    N = shape[-1]
-    i = torch.arange(N, dtype=like.dtype, device=like.device)
-    return (i + _uniform(tuple(shape), like, generator)) / N
+    return _systematic_from(_uniform(tuple(shape), like, generator), shape[-1])
 
 
 def multinomial_points(shape, like: Tensor, generator: torch.Generator | None = None) -> Tensor:
     """N sorted i.i.d. uniforms: (..., N)."""
-    return torch.sort(_uniform(tuple(shape), like, generator), -1)[0]
+    return _multinomial_from(_uniform(tuple(shape), like, generator), shape[-1])
 
 
 # The sorted points of each built-in scheme, apart from their inversion: a filter draws them for
@@ -92,6 +99,13 @@ RESAMPLE_POINTS: dict[str, Callable] = {
     "systematic": systematic_points,
     "stratified": stratified_points,
     "multinomial": multinomial_points,
+}
+# The same points from uniforms drawn by the caller: (one uniform per stream (else N), the map
+# from those uniforms (..., 1 or N) and N to the points (..., N)).
+RESAMPLE_POINTS_FROM: dict[str, tuple[bool, Callable[[Tensor, int], Tensor]]] = {
+    "systematic": (True, _systematic_from),
+    "stratified": (False, _systematic_from),
+    "multinomial": (False, _multinomial_from),
 }
 
 
