@@ -651,18 +651,21 @@ class ParticleFilterStream:
         mass = opts[:, L + 1 + H:]
         post = torch.mm(r, mass) if B == 1 else torch.bmm(r[:, None, :], mass.reshape(B, N, H))[:, 0]
         post = post / post.sum(-1, keepdim=True)
-        # the option ∝ (w^0, w^{h'}) (locally optimal proposal): u · Z < Z, so k ≤ H, but for rounding
+        # the option ∝ (w^0, w^{h'}) (locally optimal proposal), k > 0 a switch to h' = k − 1
         k = _count_below(cum, u[0] * Z)
-        if int(k.max()) > H:  # u · Z reached Z; take the last option of non-zero weight
-            nz = (opts[:, L:L + 1 + H] > 0).to(torch.long) * torch.arange(1, H + 2, device=k.device)
-            k = torch.where(k > H, (nz.max(-1).values - 1).clamp_min(0), k)
-        switched = k > 0
-        new_h = torch.where(switched, k - 1, self._z)
         # α: the stay prediction normalised (a strided view of the divided rows), or the restart
         alpha = (opts / cum[:, :1].clamp_min(self._tiny))[:, :L]
-        sw = switched.nonzero().flatten()
-        if sw.numel():  # restart the low level of the particles that switched, only those
-            rows = torch.index_select(new_h, 0, sw)
+        new_h = self._z
+        sw = (k > 0).nonzero().flatten()
+        if sw.numel():  # the particles that switched, only those
+            ks = torch.index_select(k, 0, sw)
+            if int(ks.max()) > H:  # rounding: u · Z reached Z; take the last option of non-zero weight
+                nz = (torch.index_select(opts[:, L:L + 1 + H], 0, sw) > 0) * torch.arange(1, H + 2, device=k.device)
+                ks = torch.where(ks > H, (nz.max(-1).values - 1).clamp_min(0), ks)
+                keep = ks > 0  # those that end up staying (an all-zero row)
+                sw, ks = sw[keep], ks[keep]
+            rows = ks - 1
+            new_h = self._z.index_copy(0, sw, rows)
             alpha.index_copy_(0, sw, torch.index_select(fr[4], 0, rows if B == 1 else rows + (sw // N) * H))
         logw, (new_h, alpha) = self._maybe_resample(wt, pts, [new_h, alpha])
         return (new_h, alpha, logw), post, logc
