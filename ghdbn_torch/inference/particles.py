@@ -302,6 +302,8 @@ class ParticleFilterStream:
         else:
             per_frame = B * L
         self._prepare_frames = max(1, _PREPARE_ELEMENTS // max(per_frame, 1))
+        # frames whose estimates particle_filter computes at once (what they need is kept till then)
+        self._flush_frames = max(1, _PREPARE_ELEMENTS // (B * N * ((L + 1 + 2 * H) if self.rao_blackwellised else 2)))
 
     @property
     def log_likelihood(self) -> Tensor:
@@ -408,9 +410,12 @@ class ParticleFilterStream:
         self._ahead_pos += 1
         return self._ahead[self._ahead_pos - 1]
 
-    def _advance(self, fr: tuple, live: Tensor | None, ahead: int | None = None) -> Tensor:
+    def _advance(self, fr: tuple, live: Tensor | None, ahead: int | None = None,
+                 pending: list | None = None) -> Tensor | None:
         """One frame from its prepared tables (:meth:`_prepare`); returns (B, H). ``ahead``: frames
-        still to come, if known (no uniforms are drawn for frames past them)."""
+        still to come, if known (no uniforms are drawn for frames past them). With a list
+        ``pending``, the estimate and the log-likelihood increment are appended to it for
+        :meth:`_flush` (which computes a block of frames' in a few batched operations) instead."""
         u, pts = self._frame_uniforms(ahead)
         if self.rao_blackwellised:
             state, post, logc = self._rb_first(fr, u) if self.t == 0 else self._rb_next(fr, u, pts)
@@ -424,10 +429,46 @@ class ParticleFilterStream:
                      None if state[1] is None else torch.where(each[:, None], state[1], self._alpha),
                      torch.where(live[:, None], state[2], self.log_weights))
             logc = torch.where(live, logc, torch.zeros_like(logc))
-            post = post * live[:, None]
+        else:
+            live = None
         self._z, self._alpha, self.log_weights = state
-        self._loglik = self._loglik + logc
         self.t += 1
+        if pending is not None:
+            pending.append((post, logc, live))
+            return None
+        return self._flush([(post, logc, live)])[0]
+
+    def _flush(self, pending: list) -> Tensor:
+        """The estimates (F, B, H) of F frames left by :meth:`_advance` in ``pending`` (emptied),
+        their log-likelihood increments added.
+
+        An estimate is a (B, H) tensor, or what it is computed from: (0, h (B·N,), w (B, N)) for
+        Σ_n w_n δ(h_n), (1, log w (B, N), lse (B,), mass (B·N, H)) for the RBPF's
+        Σ_n exp(log w_n − lse) mass_n, normalised.
+        """
+        B, N, H = self.B, self.num_particles, self.tables.H
+        posts: list[Tensor | None] = [p if isinstance(p, Tensor) else None for p, _, _ in pending]
+        for kind in (0, 1):
+            idx = [i for i, (p, _, _) in enumerate(pending) if not isinstance(p, Tensor) and p[0] == kind]
+            if not idx:
+                continue
+            F = len(idx)
+            parts = [torch.stack([pending[i][0][j] for i in idx]) for j in (1, 2, 3)[:2 + kind]]
+            if kind == 0:  # Σ_n w_n δ(h_n)
+                out = parts[1].new_zeros(F * B, H).scatter_add_(1, parts[0].view(F * B, N), parts[1].view(F * B, N))
+            else:  # Σ_n exp(log w_n − lse) mass_n, normalised
+                r = torch.exp(parts[0] - parts[1][..., None]).view(F * B, 1, N)
+                out = torch.bmm(r, parts[2].view(F * B, N, H))
+                out = out / out.sum(-1, keepdim=True)
+            for j, i in enumerate(out.view(F, B, H).unbind(0)):
+                posts[idx[j]] = i
+        post = torch.stack(posts)
+        if any(live is not None for _, _, live in pending):
+            post = post * torch.stack([post.new_ones(B) if live is None else live.to(post.dtype)
+                                       for _, _, live in pending])[..., None]
+        logc = pending[0][1] if len(pending) == 1 else torch.stack([c for _, c, _ in pending]).sum(0)
+        self._loglik = self._loglik + logc
+        pending.clear()
         return post
 
     # ------------------------------------------------------------------ shared pieces
@@ -495,10 +536,6 @@ class ParticleFilterStream:
         self.num_resamples = self.num_resamples + need.to(torch.long)
         return torch.where(need[:, None], torch.full_like(wt.log, -math.log(N)), wt.log), out
 
-    def _high_post(self, h: Tensor, w: Tensor) -> Tensor:
-        """Σ_n w_n δ(h_n): (B·N,) long, (B, N) -> (B, H)."""
-        return w.new_zeros(self.B, self.tables.H).scatter_add_(1, h.view(self.B, self.num_particles), w)
-
     def _smc_recover(self, wt: _Weights, logb: Tensor, z: Tensor, u: Tensor) -> tuple[_Weights, Tensor]:
         """Degenerate streams: the policy, then XL ∝ N(y_t | μ_l) from the uniforms u (B, N), XH kept."""
         L = self.tables.L
@@ -533,7 +570,7 @@ class ParticleFilterStream:
         wt = self._normalise(self.log_weights + inc, 0.0)
         if wt.norm_max != wt.norm_max:  # NaN: a stream's particles are all impossible
             wt, z = self._smc_recover(wt, logb, z, u[3])
-        post = self._high_post(z // L, wt.linear)
+        post = (0, z // L, wt.linear)
         logw, (z,) = self._maybe_resample(wt, pts, [z])
         return (z, None, logw), post, wt.lse
 
@@ -559,7 +596,7 @@ class ParticleFilterStream:
         wt = self._normalise(self.log_weights + logz, fr[1])
         if wt.norm_max != wt.norm_max:  # NaN: a stream's particles are all impossible
             wt, z = self._smc_recover(wt, fr[0], z, u[1])
-        post = self._high_post(h, wt.linear)
+        post = (0, h, wt.linear)
         logw, (z,) = self._maybe_resample(wt, pts, [z])
         return (z, None, logw), post, wt.lse
 
@@ -646,11 +683,8 @@ class ParticleFilterStream:
             Z = cum[:, H:H + 1]
             wt = self._normalise(logw0 + torch.log(Z).view(B, N), None)
         # P(XH_t | y_1:t), the option integrated out: Σ_n w'_n (w^0_n δ(h_n) + w^{·}_n) / Z_n with
-        # w' ∝ w Z, i.e. Σ_n (w_n / Σ_m w_m Z_m) (w^0_n δ(h_n) + w^{·}_n), the mass columns
-        r = torch.exp(logw0 - (wt.lse if B == 1 else wt.lse[:, None]))  # (B, N)
-        mass = opts[:, L + 1 + H:]
-        post = torch.mm(r, mass) if B == 1 else torch.bmm(r[:, None, :], mass.reshape(B, N, H))[:, 0]
-        post = post / post.sum(-1, keepdim=True)
+        # w' ∝ w Z, i.e. Σ_n (w_n / Σ_m w_m Z_m) (w^0_n δ(h_n) + w^{·}_n), the mass columns (see _flush)
+        post = (1, logw0, wt.lse, opts[:, L + 1 + H:])
         # the option ∝ (w^0, w^{h'}) (locally optimal proposal), k > 0 a switch to h' = k − 1
         k = _count_below(cum, u[0] * Z)
         # α: the stay prediction normalised (a strided view of the divided rows), or the restart
@@ -693,11 +727,15 @@ def particle_filter(model, obs: Tensor, lengths: Tensor | None = None, *, rao_bl
     B, T, _ = obs.shape
     f = ParticleFilterStream(model, B, num_particles, generator, rao_blackwellised, resampling, ess_threshold,
                              on_degenerate, proposal)
-    post = []
+    post, pending = [], []
     step = max(1, min(time_chunk, f._prepare_frames))
     for t0 in range(0, T, step):
         frames = f._prepare(f.tables.emission.log_prob(obs[:, t0:t0 + step]))  # (B, t, L) -> t frames
         for k, fr in enumerate(frames):
-            post.append(f._advance(fr, None if lengths is None else t0 + k < lengths, T - t0 - k))
-    post = torch.stack(post, 1) if post else obs.new_zeros(B, 0, f.tables.H)
+            f._advance(fr, None if lengths is None else t0 + k < lengths, T - t0 - k, pending)
+            if len(pending) >= f._flush_frames:
+                post.append(f._flush(pending))
+    if pending:
+        post.append(f._flush(pending))
+    post = torch.cat(post).transpose(0, 1) if post else obs.new_zeros(B, 0, f.tables.H)
     return ParticleFilterResult(post, f._loglik)
