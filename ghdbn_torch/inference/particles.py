@@ -193,6 +193,11 @@ class ParticleFilterResult(NamedTuple):
     log_likelihood: Tensor
 
 
+def _at(fr: tuple, j: int) -> Tensor:
+    """Part j (one kept whole for all frames) of frame ``fr`` from :meth:`ParticleFilterStream._prepare`."""
+    return fr[j][fr[-1]]
+
+
 def _count_below(rows: Tensor, u: Tensor) -> Tensor:
     """#{j : rows[i, j] ≤ u[i]} for non-decreasing rows (R, C) and u (R, 1): (R,) long."""
     return torch.searchsorted(rows, u, right=True).view(-1)
@@ -268,9 +273,10 @@ class ParticleFilterStream:
         self.t = 0
         dev = like.device
         self._rows = torch.arange(B, device=dev)[:, None]  # (B, 1) stream index
-        stream_of = torch.arange(B * N, device=dev) // N  # (B·N,) the stream of each particle
-        self._flat_offsets = stream_of * (tb.H * tb.L)  # stream b's rows of the flat tables start at b·H·L
-        self._switch_offsets = stream_of * (tb.K + tb.H)  # ... of the switch tables at b·(K + H)
+        if B > 1:
+            stream_of = torch.arange(B * N, device=dev) // N  # (B·N,) the stream of each particle
+            self._flat_offsets = stream_of * (tb.H * tb.L)  # stream b's rows of the flat tables start at b·H·L
+            self._switch_offsets = stream_of * (tb.K + tb.H)  # ... of the switch tables at b·(K + H)
         self._z = torch.zeros(B * N, dtype=torch.long, device=dev)  # SMC: flat state; RBPF: XH
         self._alpha: Tensor | None = None  # RBPF: (B·N, L)
         self.log_weights = like.new_full((B, N), -math.log(N))
@@ -352,7 +358,8 @@ class ParticleFilterStream:
     # ------------------------------------------------------------------ frames
     @torch.no_grad()
     def _prepare(self, logb: Tensor) -> list[tuple]:
-        """The frame-dependent tables of T frames at once: logb (B, T, L) -> T frames (tuples).
+        """The frame-dependent tables of T frames at once: logb (B, T, L) -> T frames (tuples of the
+        parts below, then t; parts 0, 2, 3 are the whole (T, ...) tensors, :func:`_at` takes frame t).
 
         Frame parts: 0 logb (B, L), 1 m (B,), 2 b = exp(logb − m) (B, L), 3 c (B, H) with
         c[h] = Σ_l π_h[l] b(l); then, for the optimal SMC, 4 the cumulative option rows
@@ -390,7 +397,10 @@ class ParticleFilterStream:
             switch_cdf = torch.cat([start.new_full((B, T, K, L), math.inf), cumulative(start)], 2)
             parts += [(cumulative(opts), (B * H * L, K + H)), (torch.log(opts.sum(-1)), (B * H * L,)),
                       (switch_cdf, (B * (K + H), L))]
-        return list(zip(*[x.transpose(0, 1).reshape((T,) + shape).unbind(0) for x, shape in parts]))
+        # parts 0, 2, 3 (logb, b, c), needed at the first frame or a recovery only, stay whole: see _at
+        parts = [x.transpose(0, 1).reshape((T,) + shape) for x, shape in parts]
+        per_frame = [(x,) * T if j in (0, 2, 3) else x.unbind(0) for j, x in enumerate(parts)]
+        return list(zip(*per_frame, range(T)))
 
     def _frame_uniforms(self, ahead: int | None) -> tuple[tuple[Tensor, ...], Tensor | None]:
         """This frame's uniforms, k columns (B·N, 1), and sorted resampling points (B, N) (None for a
@@ -424,6 +434,8 @@ class ParticleFilterStream:
         else:
             state, post, logc = self._smc_step(fr, u, pts)
         if live is not None and not bool(live.all()):
+            if not isinstance(logc, Tensor):
+                logc = logc[0] + logc[1]
             each = live[:, None].expand(self.B, self.num_particles).reshape(-1)
             state = (torch.where(each, state[0], self._z),
                      None if state[1] is None else torch.where(each[:, None], state[1], self._alpha),
@@ -444,7 +456,7 @@ class ParticleFilterStream:
 
         An estimate is a (B, H) tensor, or what it is computed from: (0, h (B·N,), w (B, N)) for
         Σ_n w_n δ(h_n), (1, log w (B, N), lse (B,), mass (B·N, H)) for the RBPF's
-        Σ_n exp(log w_n − lse) mass_n, normalised.
+        Σ_n exp(log w_n − lse) mass_n, normalised; an increment a (B,) tensor or a pair to add.
         """
         B, N, H = self.B, self.num_particles, self.tables.H
         posts: list[Tensor | None] = [p if isinstance(p, Tensor) else None for p, _, _ in pending]
@@ -466,8 +478,10 @@ class ParticleFilterStream:
         if any(live is not None for _, _, live in pending):
             post = post * torch.stack([post.new_ones(B) if live is None else live.to(post.dtype)
                                        for _, _, live in pending])[..., None]
-        logc = pending[0][1] if len(pending) == 1 else torch.stack([c for _, c, _ in pending]).sum(0)
-        self._loglik = self._loglik + logc
+        parts = [c for _, c, _ in pending if isinstance(c, Tensor)]  # and lse + m of the others
+        for j in (0, 1):
+            parts += [c[j] for _, c, _ in pending if not isinstance(c, Tensor)]
+        self._loglik = self._loglik + (parts[0] if len(parts) == 1 else torch.stack(parts).sum(0))
         pending.clear()
         return post
 
@@ -551,7 +565,7 @@ class ParticleFilterStream:
         """Propagate by (1) (bootstrap proposal), weight by N(y_t | μ_l), estimate, maybe resample."""
         tb, L = self.tables, self.tables.L
         B, N = self.B, self.num_particles
-        logb = fr[0]
+        logb = _at(fr, 0)
         u = [x.view(B, N) for x in u]
         if self.t == 0:
             h = tb.high_init_table.sample(torch.zeros_like(u[0], dtype=torch.long), u[0])
@@ -579,7 +593,7 @@ class ParticleFilterStream:
         tb, L, K, H = self.tables, self.tables.L, self.tables.K, self.tables.H
         B, N = self.B, self.num_particles
         if self.t == 0:
-            opt = (tb.high_init[None, :, None] * tb.low_init[None] * fr[2][:, None, :]).reshape(B, 1, H * L)
+            opt = (tb.high_init[None, :, None] * tb.low_init[None] * _at(fr, 2)[:, None, :]).reshape(B, 1, H * L)
             z = invert(cumulative(opt), u[0].view(B, N)).view(-1)
             h = z // L
             logz = torch.log(opt.sum(-1)).expand(B, N)
@@ -595,7 +609,7 @@ class ParticleFilterStream:
             logz = torch.index_select(fr[5], 0, g).view(B, N)
         wt = self._normalise(self.log_weights + logz, fr[1])
         if wt.norm_max != wt.norm_max:  # NaN: a stream's particles are all impossible
-            wt, z = self._smc_recover(wt, fr[0], z, u[1])
+            wt, z = self._smc_recover(wt, _at(fr, 0), z, u[1])
         post = (0, h, wt.linear)
         logw, (z,) = self._maybe_resample(wt, pts, [z])
         return (z, None, logw), post, wt.lse
@@ -604,20 +618,21 @@ class ParticleFilterStream:
     def _rb_first(self, fr: tuple, u: tuple[Tensor, ...]):
         tb = self.tables
         B, N = self.B, self.num_particles
-        logb, m, b, c, start = fr[0], fr[1], fr[2], fr[3], fr[4]
+        logb, m, b, c, start = _at(fr, 0), fr[1], _at(fr, 2), _at(fr, 3), fr[4]
         opt = tb.high_init[None] * c  # (B, H): P(XH_1 = h) p(y_1 | h), scaled
         Z = opt.sum(-1)
         logc = torch.log(Z) + m
         bad = ~(Z > 0)
-        if bool(bad.any()):  # recovery: α ∝ b over every node, h from the prior
+        any_bad = bool(bad.any())
+        if any_bad:  # recovery: α ∝ b over every node, h from the prior
             logc = torch.where(bad, torch.zeros_like(logc), logc)
             logc[bad] = self._degenerate(bad, logb)
             b = torch.where(bad[:, None], torch.softmax(logb, -1), b)
             opt = torch.where(bad[:, None], tb.high_init[None].expand_as(opt), opt)
         post = opt / opt.sum(-1, keepdim=True)
         h = invert(cumulative(opt)[:, None, :], u[0].view(B, N))  # (B, N)
-        alpha = torch.index_select(start, 0, (self._rows * tb.H + h).view(-1))  # (B·N, L)
-        if bool(bad.any()):
+        alpha = torch.index_select(start, 0, (h if B == 1 else self._rows * tb.H + h).view(-1))  # (B·N, L)
+        if any_bad:
             each = bad[:, None].expand(B, N).reshape(-1, 1)
             alpha = torch.where(each, b[:, None, :].expand(B, N, tb.L).reshape(-1, tb.L), alpha)
         logw = torch.full_like(self.log_weights, -math.log(N))
@@ -650,7 +665,7 @@ class ParticleFilterStream:
         if self._rb_single:  # one GEMM over every XH, b folded in, then each particle's block
             out = torch.mm(alpha, fr[5]) if B == 1 else torch.bmm(alpha.view(B, N, L), fr[5])
             return torch.index_select(out.view(-1, L + 1 + 2 * H), 0, self._pick_base + h)
-        b, c = fr[2], fr[3]
+        b, c = _at(fr, 2), _at(fr, 3)
         se = self._stay_and_end(h, alpha).view(B * N, L + 1)
         stay = se[:, :L] * b.repeat_interleave(N, 0)  # (B·N, L), unnormalised
         w_stay = stay.sum(-1, keepdim=True)
@@ -668,11 +683,11 @@ class ParticleFilterStream:
         cum = torch.cumsum(opts[:, L:], 1)
         Z = cum[:, H:H + 1]
         wt = self._normalise(logw0 + torch.log(Z).view(B, N), None)
-        logc = wt.lse + fr[1]
+        logc = (wt.lse, fr[1])  # lse + m, summed in _flush
         if wt.norm_max != wt.norm_max:  # NaN; recovery: α ∝ b over every node, h kept
-            logb = fr[0]
+            logb = _at(fr, 0)
             bad = ~(wt.lse > -math.inf)
-            logc = torch.where(bad, torch.zeros_like(logc), logc)
+            logc = torch.where(bad, torch.zeros_like(wt.lse), wt.lse + fr[1])
             logc[bad] = self._degenerate(bad, logb)
             each = bad[:, None].expand(B, N).reshape(-1, 1)
             fix = torch.cat([torch.softmax(logb, -1).repeat_interleave(N, 0), logb.new_ones(B * N, 1),
@@ -690,7 +705,7 @@ class ParticleFilterStream:
         # α: the stay prediction normalised (a strided view of the divided rows), or the restart
         alpha = (opts / cum[:, :1].clamp_min(self._tiny))[:, :L]
         new_h = self._z
-        sw = (k > 0).nonzero().flatten()
+        sw = k.nonzero().view(-1)
         if sw.numel():  # the particles that switched, only those
             ks = torch.index_select(k, 0, sw)
             if int(ks.max()) > H:  # rounding: u · Z reached Z; take the last option of non-zero weight
