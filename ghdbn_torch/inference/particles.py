@@ -456,21 +456,26 @@ class ParticleFilterStream:
 
         An estimate is a (B, H) tensor, or what it is computed from: (0, h (B·N,), w (B, N)) for
         Σ_n w_n δ(h_n), (1, log w (B, N), lse (B,), mass (B·N, H)) for the RBPF's
-        Σ_n exp(log w_n − lse) mass_n, normalised; an increment a (B,) tensor or a pair to add.
+        Σ_n exp(log w_n − lse) mass_n, normalised, (2, log w, lse, w^{·} (B·N, H), w^0 (B·N,), h (B·N,))
+        for the same with mass = w^{·} + δ(h_n) w^0; an increment a (B,) tensor or a pair to add.
         """
         B, N, H = self.B, self.num_particles, self.tables.H
         posts: list[Tensor | None] = [p if isinstance(p, Tensor) else None for p, _, _ in pending]
-        for kind in (0, 1):
+        for kind in (0, 1, 2):
             idx = [i for i, (p, _, _) in enumerate(pending) if not isinstance(p, Tensor) and p[0] == kind]
             if not idx:
                 continue
             F = len(idx)
-            parts = [torch.stack([pending[i][0][j] for i in idx]) for j in (1, 2, 3)[:2 + kind]]
+            parts = [torch.stack([pending[i][0][j] for i in idx]) if F > 1 else pending[idx[0]][0][j][None]
+                     for j in range(1, len(pending[idx[0]][0]))]
             if kind == 0:  # Σ_n w_n δ(h_n)
                 out = parts[1].new_zeros(F * B, H).scatter_add_(1, parts[0].view(F * B, N), parts[1].view(F * B, N))
-            else:  # Σ_n exp(log w_n − lse) mass_n, normalised
+            else:  # Σ_n exp(log w_n − lse) mass_n, normalised; kind 2 mass = w^{·} + δ(h_n) w^0
                 r = torch.exp(parts[0] - parts[1][..., None]).view(F * B, 1, N)
                 out = torch.bmm(r, parts[2].view(F * B, N, H))
+                if kind == 2:
+                    out = out.view(F * B, H).scatter_add_(1, parts[4].view(F * B, N), r.view(F * B, N)
+                                                          * parts[3].view(F * B, N))
                 out = out / out.sum(-1, keepdim=True)
             for j, i in enumerate(out.view(F, B, H).unbind(0)):
                 posts[idx[j]] = i
@@ -658,7 +663,8 @@ class ParticleFilterStream:
 
     def _rb_options(self, fr: tuple) -> Tensor:
         """Each particle's [stay prediction times b (L) | w^0 | w^{h'} (H) | w^{h'} + δ(h', h_n) w^0 (H)]
-        of eq. (2), the last H the mass each option puts on XH_t = h': (B·N, L + 1 + 2H)."""
+        of eq. (2), the last H the mass each option puts on XH_t = h': (B·N, L + 1 + 2H); on the
+        grouped path without the mass columns, (B·N, L + 1 + H)."""
         tb = self.tables
         B, N, H, L = self.B, self.num_particles, tb.H, tb.L
         h, alpha = self._z, self._alpha
@@ -666,12 +672,14 @@ class ParticleFilterStream:
             out = torch.mm(alpha, fr[5]) if B == 1 else torch.bmm(alpha.view(B, N, L), fr[5])
             return torch.index_select(out.view(-1, L + 1 + 2 * H), 0, self._pick_base + h)
         b, c = _at(fr, 2), _at(fr, 3)
-        se = self._stay_and_end(h, alpha).view(B * N, L + 1)
-        stay = se[:, :L] * b.repeat_interleave(N, 0)  # (B·N, L), unnormalised
-        w_stay = stay.sum(-1, keepdim=True)
-        w_switch = se[:, L:] * torch.index_select(tb.high_step, 0, h) * c.repeat_interleave(N, 0)  # (B·N, H)
-        mass = w_switch.scatter_add(-1, h[:, None], w_stay)
-        return torch.cat([stay, w_stay, w_switch, mass], -1)
+        se = self._stay_and_end(h, alpha)  # (B, N, L + 1)
+        opts = se.new_empty(B, N, L + 1 + H)  # written in place, column block by block; no mass columns
+        stay, w_stay = opts[..., :L], opts[..., L:L + 1]
+        torch.mul(se[..., :L], b[:, None, :], out=stay)  # unnormalised
+        torch.sum(stay, -1, keepdim=True, out=w_stay)
+        torch.mul(se[..., L:] * torch.index_select(tb.high_step, 0, h).view(B, N, H), c[:, None, :],
+                  out=opts[..., L + 1:])
+        return opts.view(B * N, -1)
 
     def _rb_next(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
         tb = self.tables
@@ -690,8 +698,10 @@ class ParticleFilterStream:
             logc = torch.where(bad, torch.zeros_like(wt.lse), wt.lse + fr[1])
             logc[bad] = self._degenerate(bad, logb)
             each = bad[:, None].expand(B, N).reshape(-1, 1)
-            fix = torch.cat([torch.softmax(logb, -1).repeat_interleave(N, 0), logb.new_ones(B * N, 1),
-                             logb.new_zeros(B * N, H), torch.nn.functional.one_hot(self._z, H).to(logb.dtype)], -1)
+            fix = [torch.softmax(logb, -1).repeat_interleave(N, 0), logb.new_ones(B * N, 1), logb.new_zeros(B * N, H)]
+            if self._rb_single:
+                fix.append(torch.nn.functional.one_hot(self._z, H).to(logb.dtype))
+            fix = torch.cat(fix, -1)
             opts = torch.where(each, fix, opts)
             logw0 = torch.where(bad[:, None], torch.full_like(logw0, -math.log(N)), logw0)
             cum = torch.cumsum(opts[:, L:], 1)
@@ -699,11 +709,14 @@ class ParticleFilterStream:
             wt = self._normalise(logw0 + torch.log(Z).view(B, N), None)
         # P(XH_t | y_1:t), the option integrated out: Σ_n w'_n (w^0_n δ(h_n) + w^{·}_n) / Z_n with
         # w' ∝ w Z, i.e. Σ_n (w_n / Σ_m w_m Z_m) (w^0_n δ(h_n) + w^{·}_n), the mass columns (see _flush)
-        post = (1, logw0, wt.lse, opts[:, L + 1 + H:])
+        post = ((1, logw0, wt.lse, opts[:, L + 1 + H:]) if self._rb_single
+                else (2, logw0, wt.lse, opts[:, L + 1:], opts[:, L], self._z))
         # the option ∝ (w^0, w^{h'}) (locally optimal proposal), k > 0 a switch to h' = k − 1
         k = _count_below(cum, u[0] * Z)
-        # α: the stay prediction normalised (a strided view of the divided rows), or the restart
-        alpha = (opts / cum[:, :1].clamp_min(self._tiny))[:, :L]
+        # α: the stay prediction normalised (on the single-GEMM path a strided view of the divided
+        # rows: one operation less), or the restart
+        w0 = cum[:, :1].clamp_min(self._tiny)
+        alpha = (opts / w0)[:, :L] if self._rb_single else opts[:, :L] / w0
         new_h = self._z
         sw = k.nonzero().view(-1)
         if sw.numel():  # the particles that switched, only those
