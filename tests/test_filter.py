@@ -290,3 +290,32 @@ def test_bad_lag_is_refused(learned3):
     with pytest.raises(ValueError):
         model.smooth(torch.zeros(5, 2, dtype=torch.float64))
     assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
+
+
+@pytest.mark.parametrize("lag", [0, 1, 4])
+@pytest.mark.parametrize("batch", [None, 3])
+def test_fixed_lag_stream_equals_batch_smoothing(learned3, lag, batch):
+    model, _, _, (mu, sd) = learned3
+    g = torch.Generator().manual_seed(8)
+    x = (synthetic_activity([2, 0, 1], g, dim=3, dtype=torch.float64)[0] - mu) / sd
+    x = x if batch is None else torch.stack([x, x.flip(0), x.roll(7, 0)])
+    ref = model.smooth(x, lag=lag)  # (T, H) or (B, T, H)
+    ref = ref if batch is None else ref.transpose(0, 1)  # frames first, like the stream
+    f = model.stream(batch, lag=lag)
+    out = [f.step(x[t] if batch is None else x[:, t]) for t in range(x.shape[-2])]
+    assert all(o is None for o in out[:lag]) and all(o is not None for o in out[lag:])
+    rows = torch.cat([torch.stack(out[lag:]), f.flush()])
+    assert torch.allclose(rows, ref, atol=1e-10)
+    assert torch.allclose(f.log_likelihood, model.log_likelihood(x), rtol=1e-10)
+    assert f.flush().shape[0] == 0
+
+
+def test_fixed_lag_stream_refuses_bad_settings(learned3):
+    model = learned3[0]
+    for bad in (-1, 2.0, True):
+        with pytest.raises(ValueError, match="lag must be None or an int >= 0"):
+            model.stream(lag=bad)
+    with pytest.raises(ValueError, match="needs method='exact'"):
+        model.stream(lag=2, method="particle")
+    with pytest.raises(ValueError, match="frame must have shape"):
+        model.stream(lag=2).step(torch.zeros(2, dtype=torch.float64))

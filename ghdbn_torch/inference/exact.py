@@ -23,7 +23,7 @@ from torch import Tensor
 
 from .emission import GaussianEmission
 
-__all__ = ["FlatKernel", "forward_filter", "smooth", "StreamingFilter", "sequence_log_likelihood"]
+__all__ = ["FixedLagStream", "FlatKernel", "forward_filter", "smooth", "StreamingFilter", "sequence_log_likelihood"]
 
 
 class FlatKernel:
@@ -248,7 +248,7 @@ class StreamingFilter:
         from ..models.validation import check_frame
 
         y = check_frame(y, self.dim, self.batch_size, self.emission.means)
-        logb = self.emission.log_prob(y)
+        self._logb = logb = self.emission.log_prob(y)
         if self.alpha is None:
             self.alpha, logc = self.kernel.init(logb)
         else:
@@ -257,6 +257,57 @@ class StreamingFilter:
         self.t += 1
         post = self.alpha.sum(1).transpose(0, 1)
         return post[0] if self.batch_size is None else post
+
+
+class FixedLagStream(StreamingFilter):
+    """Fixed-lag smoother for a live feed: each frame in, the posterior of the frame ``lag`` back out.
+
+    ``step(y_t)`` returns P(XH_{t-lag} | y_1:t), (H,) or (B, H), or None for the first ``lag``
+    frames; :meth:`flush` returns the last ``lag`` frames' posteriors once the feed ends (each
+    given everything seen). Together they equal :func:`smooth` with the same ``lag``. A step costs
+    the filter's step plus ``lag`` backward steps over the frames kept.
+
+    Args:
+        kernel, emission, batch_size, dim: as :class:`StreamingFilter`.
+        lag: frames of look-ahead, >= 0 (0 returns the filter's own posterior).
+    """
+
+    def __init__(self, kernel: FlatKernel, emission: GaussianEmission, batch_size: int | None, dim: int, lag: int):
+        super().__init__(kernel, emission, batch_size, dim)
+        self.lag = lag
+        self._alphas: list[Tensor] = []  # α of the frames not yet reported, oldest first
+        self._b: list[Tensor] = []  # their rescaled emissions (L, B)
+
+    def _posterior(self, k: int) -> Tensor:
+        """P(XH | everything seen) of the k-th kept frame, from the kept frames after it."""
+        beta = torch.ones_like(self._alphas[k])
+        for u in range(len(self._alphas) - 1, k, -1):
+            beta = _normalised(self.kernel.backward(self._b[u][None] * beta))
+        mass = (self._alphas[k] * beta).sum(1)  # (H, B)
+        post = (mass / mass.sum(0, keepdim=True).clamp_min(torch.finfo(mass.dtype).tiny)).transpose(0, 1)
+        return post[0] if self.batch_size is None else post
+
+    def step(self, y: Tensor) -> Tensor | None:
+        """Take one frame, (D,) or (B, D); return P(XH_{t-lag} | y_1:t), or None while t <= lag."""
+        super().step(y)
+        logb = self._logb
+        self._alphas.append(self.alpha)
+        self._b.append(torch.exp(logb - logb.max(-1, keepdim=True).values).transpose(0, 1))
+        if len(self._alphas) <= self.lag:
+            return None
+        post = self._posterior(0)
+        del self._alphas[0], self._b[0]
+        return post
+
+    def flush(self) -> Tensor:
+        """The posteriors of the frames not yet reported, oldest first: (k, H) or (k, B, H), k <= lag;
+        the stream can go on after it (those frames are then forgotten)."""
+        rows = [self._posterior(k) for k in range(len(self._alphas))]
+        self._alphas, self._b = [], []
+        if not rows:
+            shape = (0, self.kernel.H) if self.batch_size is None else (0, self.batch_size, self.kernel.H)
+            return self.emission.means.new_zeros(shape)
+        return torch.stack(rows)
 
 
 def sequence_log_likelihood(low_init: Tensor, low_trans: Tensor, end_low: Tensor, logb: Tensor) -> Tensor:

@@ -27,7 +27,7 @@ import torch
 from torch import Tensor, nn
 
 from ..inference.emission import GaussianEmission
-from ..inference.exact import FlatKernel, StreamingFilter, forward_filter, sequence_log_likelihood
+from ..inference.exact import FixedLagStream, FlatKernel, StreamingFilter, forward_filter, sequence_log_likelihood
 from ..inference.exact import smooth as smooth_posteriors
 from ..inference.online_em import (EMSettings, LowParams, ParticleTwoSlice, active_states, covariance_pass,
                                    em_pass_active)
@@ -545,16 +545,24 @@ class GHDBN(nn.Module):
         return ll[0] if single else ll
 
     def stream(self, batch_size: int | None = None, *, method: str = "exact", num_particles: int = 1000,
-               generator: torch.Generator | None = None, **kwargs):
+               generator: torch.Generator | None = None, lag: int | None = None, **kwargs):
         """A streaming filter for a live feed: ``f = model.stream(); p = f.step(y_t)`` once per frame.
 
         ``method`` is ``"exact"`` (a :class:`StreamingFilter`) or ``"particle"`` / ``"rbpf"`` (a
         ``ParticleFilterStream``, taking ``num_particles``, ``generator`` and ``**kwargs``).
+        ``lag=k`` (exact only) gives a :class:`FixedLagStream`: ``step(y_t)`` returns
+        P(XH_{t-k} | y_1:t) (None for the first k frames) and ``flush()`` the last k at the end.
         """
         if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
             raise ValueError(f"batch_size must be None or a positive int, got {batch_size!r}")
         if method not in FILTER_METHODS:
             raise ValueError(f"method must be one of {FILTER_METHODS}, got {method!r}")
+        if lag is not None:
+            if isinstance(lag, bool) or not isinstance(lag, int) or lag < 0:
+                raise ValueError(f"lag must be None or an int >= 0, got {lag!r}")
+            if method != "exact":
+                raise ValueError(f"lag= (fixed-lag smoothing) needs method='exact', got {method!r}")
+            return FixedLagStream(self.kernel(), self.emission(), batch_size, self.obs_dim, lag)
         if method == "exact":
             return StreamingFilter(self.kernel(), self.emission(), batch_size, self.obs_dim)
         from ..inference.particles import ParticleFilterStream
