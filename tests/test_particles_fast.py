@@ -1,0 +1,121 @@
+"""The particle filters' fast paths: compiled tables reused, paths that must agree, draws per frame.
+
+The filters prepare a block of frames' tables at once, draw a block of frames' uniforms in one
+call and compute a block's estimates together; the RBPF takes one GEMM over every XH for small
+batches and groups the particles by XH for large ones. These tests check that none of it changes
+what is computed.
+"""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+import ghdbn_torch.inference.particles as P
+from ghdbn_torch.synthetic import random_ghdbn, smooth_demos
+
+
+@pytest.fixture(scope="module")
+def model64():
+    """A random float64 GHDBN (4 XH, 9 XL) and two streams of 30 frames from its node means."""
+    model = random_ghdbn(4, 9, seed=3, dtype=torch.float64)
+    g = torch.Generator().manual_seed(0)
+    idx = torch.randint(0, 9, (2, 30), generator=g)
+    x = model.means[idx] + 0.3 * torch.randn(2, 30, model.obs_dim, generator=g, dtype=torch.float64)
+    return model, x
+
+
+def test_tables_are_compiled_once_per_model_state():
+    model = random_ghdbn(3, 7, seed=1)
+    a = P.ParticleTables.from_model(model)
+    assert P.ParticleTables.from_model(model) is a
+    with torch.no_grad():
+        model.end_low.mul_(1.0)  # an in-place change, even one that keeps the values
+    b = P.ParticleTables.from_model(model)
+    assert b is not a and P.ParticleTables.from_model(model) is b
+    model.low_trans = model.low_trans.clone()  # a new tensor
+    assert P.ParticleTables.from_model(model) is not b
+    demo = smooth_demos(0, 1, 30, 0.05)[0]
+    trained = P.ParticleTables.from_model(model)
+    model.learn(demo)  # learning changes the CPTs (and may add states): the tables follow
+    after = P.ParticleTables.from_model(model)
+    assert after is not trained and after.H == model.num_high_states and after.L == model.num_low_states
+    r = P.particle_filter(model, demo[None], num_particles=32, generator=torch.Generator().manual_seed(0))
+    assert bool(torch.isfinite(r.log_likelihood).all())
+
+
+def test_rbpf_grouped_path_equals_the_single_gemm(model64, monkeypatch):
+    model, x = model64
+    kw = dict(rao_blackwellised=True, num_particles=200)
+    one = P.particle_filter(model, x, generator=torch.Generator().manual_seed(4), **kw)
+    monkeypatch.setattr(P, "_GEMM_MAX_ROWS", 0)
+    f = P.ParticleFilterStream(model, 2, 200, torch.Generator(), rao_blackwellised=True)
+    assert not f._rb_single
+    grouped = P.particle_filter(model, x, generator=torch.Generator().manual_seed(4), **kw)
+    assert torch.allclose(one.filtered_high_probs, grouped.filtered_high_probs, atol=1e-9)
+    assert torch.allclose(one.log_likelihood, grouped.log_likelihood, atol=1e-9)
+
+
+@pytest.mark.parametrize("grouped", [False, True], ids=["single", "grouped"])
+@pytest.mark.parametrize("rb, proposal, resampling", [(False, "bootstrap", "stratified"),
+                                                      (False, "optimal", "multinomial"),
+                                                      (True, "optimal", "stratified")],
+                         ids=["bootstrap", "optimal", "rbpf"])
+def test_stream_equals_batch_for_every_scheme(model64, monkeypatch, grouped, rb, proposal, resampling):
+    model, x = model64
+    if grouped:
+        monkeypatch.setattr(P, "_GEMM_MAX_ROWS", 0)
+    kw = dict(rao_blackwellised=rb, proposal=proposal, resampling=resampling, ess_threshold=0.8)
+    batch = P.particle_filter(model, x, num_particles=50, generator=torch.Generator().manual_seed(7), **kw)
+    stream = P.ParticleFilterStream(model, 2, 50, torch.Generator().manual_seed(7), **kw)
+    rows = torch.stack([stream.step(x[:, t]) for t in range(x.shape[1])], 1)
+    assert torch.allclose(rows, batch.filtered_high_probs, atol=1e-9)
+    assert torch.allclose(stream.log_likelihood, batch.log_likelihood, atol=1e-9)
+    assert int(stream.num_resamples.sum()) > 0
+
+
+@pytest.mark.parametrize("rb", [False, True], ids=["smc", "rbpf"])
+def test_a_prefix_of_the_frames_gives_the_prefix_of_the_result(model64, rb):
+    """Each frame's uniforms follow the previous frame's whatever the block they are drawn in."""
+    model, x = model64
+    full = P.particle_filter(model, x, rao_blackwellised=rb, num_particles=64,
+                             generator=torch.Generator().manual_seed(2))
+    for T in (1, 7):
+        part = P.particle_filter(model, x[:, :T], rao_blackwellised=rb, num_particles=64,
+                                 generator=torch.Generator().manual_seed(2))
+        assert torch.allclose(part.filtered_high_probs, full.filtered_high_probs[:, :T], atol=1e-9)
+
+
+def test_rbpf_grouped_path_recovers(monkeypatch):
+    """The degenerate-weights recovery on the grouped path, as tests/test_particles.py checks it on the other."""
+    from ghdbn_torch.inference.emission import GaussianEmission
+
+    monkeypatch.setattr(P, "_GEMM_MAX_ROWS", 0)
+    H, L = 2, 4
+    low_init = torch.zeros(H, L)
+    low_init[:, 0] = 1.0
+    em = GaussianEmission(torch.arange(L, dtype=torch.float32)[:, None], torch.ones(L, 1, 1))
+    tb = P.ParticleTables(torch.full((H,), 1.0 / H), torch.full((H, H), 1.0 / H), low_init,
+                          torch.eye(L).expand(H, L, L).clone(), torch.full((H, L), 0.01), em)
+    f = P.ParticleFilterStream(tb, 2, 32, torch.Generator().manual_seed(0), rao_blackwellised=True)
+    assert not f._rb_single
+    f.step_log_prob(torch.zeros(2, 4))
+    with pytest.warns(RuntimeWarning, match="degenerate"):
+        post = f.step_log_prob(torch.tensor([[-math.inf, -1.0, -2.0, -3.0], [0.0, -1.0, -2.0, -3.0]]))
+    assert bool(torch.isfinite(post).all()) and torch.allclose(post.sum(-1), torch.ones(2), atol=1e-6)
+    assert f.recoveries.tolist() == [1, 0]
+    assert bool(torch.isfinite(f.log_likelihood).all()) and bool(torch.isfinite(f.low_probs).all())
+
+
+def test_draws_never_pick_a_zero_weight_option(model64):
+    """Rows of the optimal proposal's tables: an option of zero weight is +inf from the last non-zero on."""
+    from ghdbn_torch.inference.sampling import cumulative, invert
+
+    p = torch.tensor([[0.0, 2.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0], [1e-30, 1.0, 1e-30, 0.0, 0.0]],
+                     dtype=torch.float64)
+    c = cumulative(p)
+    u = torch.tensor([0.0, 0.3, 0.66, 0.67, 1.0 - 2 ** -53], dtype=torch.float64)
+    k = invert(c[:, None, :].expand(3, 5, 5), u.expand(3, 5))
+    assert k[0].tolist() == [1, 1, 1, 3, 3] and k[1].tolist() == [0] * 5
+    assert set(k[2].tolist()) <= {0, 1, 2}
