@@ -302,14 +302,14 @@ class ParticleFilterStream:
         self._ahead_pos = 0
         H, L, K = tb.H, tb.L, tb.K
         if self.rao_blackwellised:
-            per_frame = B * (L * H * (L + 1 + 2 * H) if self._rb_single else 0) + B * H * L
+            per_frame = B * (L * H * (L + 1 + H) if self._rb_single else 0) + B * H * L
         elif proposal == "optimal":
             per_frame = B * H * L * (K + H + 1) + B * H * L
         else:
             per_frame = B * L
         self._prepare_frames = max(1, _PREPARE_ELEMENTS // max(per_frame, 1))
         # frames whose estimates particle_filter computes at once (what they need is kept till then)
-        self._flush_frames = max(1, _PREPARE_ELEMENTS // (B * N * ((L + 1 + 2 * H) if self.rao_blackwellised else 2)))
+        self._flush_frames = max(1, _PREPARE_ELEMENTS // (B * N * ((3 + H) if self.rao_blackwellised else 2)))
 
     @property
     def log_likelihood(self) -> Tensor:
@@ -366,10 +366,8 @@ class ParticleFilterStream:
         (B·H·L, K + H) of every flat state (:func:`.sampling.cumulative`), 5 their log Z (B·H·L,),
         6 per option the cumulative rows of the l' it draws (B·(K + H), L): +inf for the K stays
         (no draw), π_{h'} b for the H switches; for the RBPF, 4 the restart rows π_h b / c[h]
-        (B·H, L) and, on the single-GEMM path, 5 the prediction matrix (B, L, H·(L + 1 + 2H)), (L, ·)
-        for one stream, whose block h maps α to
-        [(Σ_l α(l)(1 − e[h, l]) A_h[l, ·]) b | w^0 | w^{h'} | w^{h'} + δ(h', h) w^0] (eq. 2; the last H are
-        the mass each option puts on XH_t = h').
+        (B·H, L) and, on the single-GEMM path, 5 the prediction matrix (B, L, H·(L + 1 + H)), (L, ·)
+        for one stream, whose block h maps α to [(Σ_l α(l)(1 − e[h, l]) A_h[l, ·]) b | w^0 | w^{h'}] (eq. 2).
         """
         tb = self.tables
         B, T, L = logb.shape
@@ -387,10 +385,9 @@ class ParticleFilterStream:
                 pred = tb.stay * b[:, :, None, None, :]  # (B, T, H, L, L)
                 w_stay = pred.sum(-1, keepdim=True)
                 w_switch = tb.end_low[:, :, None] * (tb.high_step * c[:, :, None, :])[:, :, :, None, :]
-                mass = w_switch + w_stay * torch.eye(H, dtype=b.dtype, device=b.device)[:, None, :]
-                blocks = torch.cat([pred, w_stay, w_switch, mass], -1)  # (B, T, H, L, L + 1 + 2H)
-                parts.append((blocks.permute(0, 1, 3, 2, 4), (L, H * (L + 1 + 2 * H)) if B == 1
-                              else (B, L, H * (L + 1 + 2 * H))))
+                blocks = torch.cat([pred, w_stay, w_switch], -1)  # (B, T, H, L, L + 1 + H)
+                parts.append((blocks.permute(0, 1, 3, 2, 4), (L, H * (L + 1 + H)) if B == 1
+                              else (B, L, H * (L + 1 + H))))
         elif self.proposal == "optimal":
             w_stay = tb.opt_stay * torch.index_select(b, -1, tb.succ).view(B, T, H * L, K)
             opts = torch.cat([w_stay, tb.opt_switch * c[:, :, None, :]], -1)  # (B, T, H·L, K + H)
@@ -455,13 +452,13 @@ class ParticleFilterStream:
         their log-likelihood increments added.
 
         An estimate is a (B, H) tensor, or what it is computed from: (0, h (B·N,), w (B, N)) for
-        Σ_n w_n δ(h_n), (1, log w (B, N), lse (B,), mass (B·N, H)) for the RBPF's
-        Σ_n exp(log w_n − lse) mass_n, normalised, (2, log w, lse, w^{·} (B·N, H), w^0 (B·N,), h (B·N,))
-        for the same with mass = w^{·} + δ(h_n) w^0; an increment a (B,) tensor or a pair to add.
+        Σ_n w_n δ(h_n), (1, log w (B, N), lse (B,), (w^0, w^{h'}) (B·N, 1 + H), h (B·N,)) for the RBPF's
+        Σ_n exp(log w_n − lse) (w^{·}_n + w^0_n δ(h_n)), normalised; an increment a (B,) tensor or a
+        pair to add.
         """
         B, N, H = self.B, self.num_particles, self.tables.H
         posts: list[Tensor | None] = [p if isinstance(p, Tensor) else None for p, _, _ in pending]
-        for kind in (0, 1, 2):
+        for kind in (0, 1):
             idx = [i for i, (p, _, _) in enumerate(pending) if not isinstance(p, Tensor) and p[0] == kind]
             if not idx:
                 continue
@@ -470,12 +467,11 @@ class ParticleFilterStream:
                      for j in range(1, len(pending[idx[0]][0]))]
             if kind == 0:  # Σ_n w_n δ(h_n)
                 out = parts[1].new_zeros(F * B, H).scatter_add_(1, parts[0].view(F * B, N), parts[1].view(F * B, N))
-            else:  # Σ_n exp(log w_n − lse) mass_n, normalised; kind 2 mass = w^{·} + δ(h_n) w^0
+            else:  # Σ_n exp(log w_n − lse) (w^{·}_n + w^0_n δ(h_n)), normalised
                 r = torch.exp(parts[0] - parts[1][..., None]).view(F * B, 1, N)
-                out = torch.bmm(r, parts[2].view(F * B, N, H))
-                if kind == 2:
-                    out = out.view(F * B, H).scatter_add_(1, parts[4].view(F * B, N), r.view(F * B, N)
-                                                          * parts[3].view(F * B, N))
+                opts = parts[2].view(F * B, N, 1 + H)
+                out = torch.bmm(r, opts[..., 1:]).view(F * B, H)
+                out = out.scatter_add_(1, parts[3].view(F * B, N), r.view(F * B, N) * opts[..., 0])
                 out = out / out.sum(-1, keepdim=True)
             for j, i in enumerate(out.view(F, B, H).unbind(0)):
                 posts[idx[j]] = i
@@ -662,18 +658,16 @@ class ParticleFilterStream:
         return res.view(self.B, self.num_particles, L + 1)
 
     def _rb_options(self, fr: tuple) -> Tensor:
-        """Each particle's [stay prediction times b (L) | w^0 | w^{h'} (H) | w^{h'} + δ(h', h_n) w^0 (H)]
-        of eq. (2), the last H the mass each option puts on XH_t = h': (B·N, L + 1 + 2H); on the
-        grouped path without the mass columns, (B·N, L + 1 + H)."""
+        """Each particle's [stay prediction times b (L) | w^0 | w^{h'} (H)] of eq. (2): (B·N, L + 1 + H)."""
         tb = self.tables
         B, N, H, L = self.B, self.num_particles, tb.H, tb.L
         h, alpha = self._z, self._alpha
         if self._rb_single:  # one GEMM over every XH, b folded in, then each particle's block
             out = torch.mm(alpha, fr[5]) if B == 1 else torch.bmm(alpha.view(B, N, L), fr[5])
-            return torch.index_select(out.view(-1, L + 1 + 2 * H), 0, self._pick_base + h)
+            return torch.index_select(out.view(-1, L + 1 + H), 0, self._pick_base + h)
         b, c = _at(fr, 2), _at(fr, 3)
         se = self._stay_and_end(h, alpha)  # (B, N, L + 1)
-        opts = se.new_empty(B, N, L + 1 + H)  # written in place, column block by block; no mass columns
+        opts = se.new_empty(B, N, L + 1 + H)  # written in place, column block by block
         stay, w_stay = opts[..., :L], opts[..., L:L + 1]
         torch.mul(se[..., :L], b[:, None, :], out=stay)  # unnormalised
         torch.sum(stay, -1, keepdim=True, out=w_stay)
@@ -685,9 +679,9 @@ class ParticleFilterStream:
         tb = self.tables
         H, L = tb.H, tb.L
         B, N = self.B, self.num_particles
-        opts = self._rb_options(fr)  # (B·N, L + 1 + 2H)
+        opts = self._rb_options(fr)  # (B·N, L + 1 + H)
         logw0 = self.log_weights
-        # running sums of (w^0, w^{h'}, mass): the first 1 + H those of the options, the (H+1)-th Z
+        # running sums of the options (w^0, w^{h'}), the last Z
         cum = torch.cumsum(opts[:, L:], 1)
         Z = cum[:, H:H + 1]
         wt = self._normalise(logw0 + torch.log(Z).view(B, N), None)
@@ -698,19 +692,16 @@ class ParticleFilterStream:
             logc = torch.where(bad, torch.zeros_like(wt.lse), wt.lse + fr[1])
             logc[bad] = self._degenerate(bad, logb)
             each = bad[:, None].expand(B, N).reshape(-1, 1)
-            fix = [torch.softmax(logb, -1).repeat_interleave(N, 0), logb.new_ones(B * N, 1), logb.new_zeros(B * N, H)]
-            if self._rb_single:
-                fix.append(torch.nn.functional.one_hot(self._z, H).to(logb.dtype))
-            fix = torch.cat(fix, -1)
+            fix = torch.cat([torch.softmax(logb, -1).repeat_interleave(N, 0), logb.new_ones(B * N, 1),
+                             logb.new_zeros(B * N, H)], -1)
             opts = torch.where(each, fix, opts)
             logw0 = torch.where(bad[:, None], torch.full_like(logw0, -math.log(N)), logw0)
             cum = torch.cumsum(opts[:, L:], 1)
             Z = cum[:, H:H + 1]
             wt = self._normalise(logw0 + torch.log(Z).view(B, N), None)
         # P(XH_t | y_1:t), the option integrated out: Σ_n w'_n (w^0_n δ(h_n) + w^{·}_n) / Z_n with
-        # w' ∝ w Z, i.e. Σ_n (w_n / Σ_m w_m Z_m) (w^0_n δ(h_n) + w^{·}_n), the mass columns (see _flush)
-        post = ((1, logw0, wt.lse, opts[:, L + 1 + H:]) if self._rb_single
-                else (2, logw0, wt.lse, opts[:, L + 1:], opts[:, L], self._z))
+        # w' ∝ w Z, i.e. Σ_n (w_n / Σ_m w_m Z_m) (w^0_n δ(h_n) + w^{·}_n) (see _flush)
+        post = (1, logw0, wt.lse, opts[:, L:], self._z)
         # the option ∝ (w^0, w^{h'}) (locally optimal proposal), k > 0 a switch to h' = k − 1
         k = _count_below(cum, u[0] * Z)
         # α: the stay prediction normalised (on the single-GEMM path a strided view of the divided
