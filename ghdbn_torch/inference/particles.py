@@ -104,6 +104,7 @@ class ParticleTables:
             A_h[l, succ], B[h, ·], π_h and P(XH_1) (the bootstrap's; compiled on first use).
         stay_end: (L, H·(L + 1)): for each h the block [(1 − e[h, l]) A_h[l, l'] | e[h, l]], the
             RBPF's stay prediction and end probability in one product.
+        stay_by_row, end_by_row: (L, H, L) (1 − e[h, l]) A_h[l, l'] and (L, H, 1) e[h, l], by row l.
         opt_stay, opt_switch: (H·L, K), (H·L, H): the optimal proposal's option weights of each z
             before the frame's likelihood, (1 − e[z]) A_h[l, succ] and e[z] B[h, ·] (eq. 3).
         opt_next, opt_next_high: (H·L·(K + H),) long, the flat state each option leads to, h·L + succ
@@ -125,6 +126,8 @@ class ParticleTables:
         self.stay = (1 - end_low)[:, :, None] * low_trans  # (H, L, L)
         blocks = torch.cat([self.stay, end_low[:, :, None]], -1)  # (H, L, L + 1)
         self.stay_end = blocks.permute(1, 0, 2).reshape(L, H * (L + 1)).contiguous()
+        self.stay_by_row = self.stay.permute(1, 0, 2).contiguous()  # (L, H, L): [l, h, l']
+        self.end_by_row = end_low.transpose(0, 1)[:, :, None].contiguous()  # (L, H, 1)
         high_of = torch.arange(H * L, device=low_init.device) // L
         self.opt_stay = (1 - self.end_flat)[:, None] * self.succ_probs
         self.opt_switch = self.end_flat[:, None] * high_step[high_of]
@@ -372,30 +375,27 @@ class ParticleFilterStream:
         tb = self.tables
         B, T, L = logb.shape
         H, K = tb.H, tb.K
-        m = logb.amax(-1, keepdim=True)
-        m = torch.where(m > -math.inf, m, torch.zeros_like(m))
-        b = torch.exp(logb - m)  # (B, T, L)
-        c = b @ tb.low_init.transpose(0, 1)  # (B, T, H)
-        parts = [(logb, (B, L)), (m[..., 0], (B,)), (b, (B, L)), (c, (B, H))]
-        start = tb.low_init * b[:, :, None, :]  # (B, T, H, L), its sums are c
+        logb = logb.transpose(0, 1).contiguous()  # (T, B, L): every part below is T-major
+        m = torch.nan_to_num(logb.amax(-1, keepdim=True), neginf=0.0)  # 0 where a frame is impossible
+        b = torch.exp(logb - m)  # (T, B, L)
+        c = b @ tb.low_init.transpose(0, 1)  # (T, B, H)
+        parts = [(logb, (B, L)), (m, (B,)), (b, (B, L)), (c, (B, H))]
+        start = tb.low_init * b[:, :, None, :]  # (T, B, H, L), its sums are c
         if self.rao_blackwellised:
-            restart = start / c.clamp_min(torch.finfo(c.dtype).tiny)[..., None]
-            parts.append((restart, (B * H, L)))
-            if self._rb_single:
-                pred = tb.stay * b[:, :, None, None, :]  # (B, T, H, L, L)
-                w_stay = pred.sum(-1, keepdim=True)
-                w_switch = tb.end_low[:, :, None] * (tb.high_step * c[:, :, None, :])[:, :, :, None, :]
-                blocks = torch.cat([pred, w_stay, w_switch], -1)  # (B, T, H, L, L + 1 + H)
-                parts.append((blocks.permute(0, 1, 3, 2, 4), (L, H * (L + 1 + H)) if B == 1
-                              else (B, L, H * (L + 1 + H))))
+            parts.append((start / c.clamp_min(self._tiny)[..., None], (B * H, L)))
+            if self._rb_single:  # blocks (T, B, L, H, L + 1 + H), l the row of α
+                pred = tb.stay_by_row * b[:, :, None, None, :]  # (T, B, L, H, L)
+                w_switch = tb.end_by_row * (tb.high_step * c[:, :, None, :])[:, :, None]  # (T, B, L, H, H)
+                blocks = torch.cat([pred, pred.sum(-1, keepdim=True), w_switch], -1)
+                parts.append((blocks, (L, H * (L + 1 + H)) if B == 1 else (B, L, H * (L + 1 + H))))
         elif self.proposal == "optimal":
-            w_stay = tb.opt_stay * torch.index_select(b, -1, tb.succ).view(B, T, H * L, K)
-            opts = torch.cat([w_stay, tb.opt_switch * c[:, :, None, :]], -1)  # (B, T, H·L, K + H)
-            switch_cdf = torch.cat([start.new_full((B, T, K, L), math.inf), cumulative(start)], 2)
+            w_stay = tb.opt_stay * torch.index_select(b, -1, tb.succ).view(T, B, H * L, K)
+            opts = torch.cat([w_stay, tb.opt_switch * c[:, :, None, :]], -1)  # (T, B, H·L, K + H)
+            switch_cdf = torch.cat([start.new_full((T, B, K, L), math.inf), cumulative(start)], 2)
             parts += [(cumulative(opts), (B * H * L, K + H)), (torch.log(opts.sum(-1)), (B * H * L,)),
                       (switch_cdf, (B * (K + H), L))]
         # parts 0, 2, 3 (logb, b, c), needed at the first frame or a recovery only, stay whole: see _at
-        parts = [x.transpose(0, 1).reshape((T,) + shape) for x, shape in parts]
+        parts = [x.reshape((T,) + shape) for x, shape in parts]
         per_frame = [(x,) * T if j in (0, 2, 3) else x.unbind(0) for j, x in enumerate(parts)]
         return list(zip(*per_frame, range(T)))
 
@@ -595,7 +595,7 @@ class ParticleFilterStream:
         B, N = self.B, self.num_particles
         if self.t == 0:
             opt = (tb.high_init[None, :, None] * tb.low_init[None] * _at(fr, 2)[:, None, :]).reshape(B, 1, H * L)
-            z = invert(cumulative(opt), u[0].view(B, N)).view(-1)
+            z = torch.searchsorted(cumulative(opt[:, 0]), u[0].view(B, N), right=True).view(-1)  # invert()
             h = z // L
             logz = torch.log(opt.sum(-1)).expand(B, N)
         else:
@@ -631,7 +631,7 @@ class ParticleFilterStream:
             b = torch.where(bad[:, None], torch.softmax(logb, -1), b)
             opt = torch.where(bad[:, None], tb.high_init[None].expand_as(opt), opt)
         post = opt / opt.sum(-1, keepdim=True)
-        h = invert(cumulative(opt)[:, None, :], u[0].view(B, N))  # (B, N)
+        h = torch.searchsorted(cumulative(opt), u[0].view(B, N), right=True)  # (B, N), invert()
         alpha = torch.index_select(start, 0, (h if B == 1 else self._rows * tb.H + h).view(-1))  # (B·N, L)
         if any_bad:
             each = bad[:, None].expand(B, N).reshape(-1, 1)
