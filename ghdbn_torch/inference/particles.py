@@ -423,7 +423,11 @@ class ParticleFilterStream:
         still to come, if known (no uniforms are drawn for frames past them). With a list
         ``pending``, the estimate and the log-likelihood increment are appended to it for
         :meth:`_flush` (which computes a block of frames' in a few batched operations) instead."""
-        u, pts = self._frame_uniforms(ahead)
+        if self._ahead_pos < len(self._ahead):
+            u, pts = self._ahead[self._ahead_pos]
+            self._ahead_pos += 1
+        else:
+            u, pts = self._frame_uniforms(ahead)
         if self.rao_blackwellised:
             state, post, logc = self._rb_first(fr, u) if self.t == 0 else self._rb_next(fr, u, pts)
         elif self.proposal == "optimal":
@@ -682,7 +686,8 @@ class ParticleFilterStream:
         opts = self._rb_options(fr)  # (B·N, L + 1 + H)
         logw0 = self.log_weights
         # running sums of the options (w^0, w^{h'}), the last Z
-        cum = torch.cumsum(opts[:, L:], 1)
+        tail = opts[:, L:]
+        cum = torch.cumsum(tail, 1)
         Z = cum[:, H:H + 1]
         wt = self._normalise(logw0 + torch.log(Z).view(B, N), None)
         logc = (wt.lse, fr[1])  # lse + m, summed in _flush
@@ -696,12 +701,13 @@ class ParticleFilterStream:
                              logb.new_zeros(B * N, H)], -1)
             opts = torch.where(each, fix, opts)
             logw0 = torch.where(bad[:, None], torch.full_like(logw0, -math.log(N)), logw0)
-            cum = torch.cumsum(opts[:, L:], 1)
+            tail = opts[:, L:]
+            cum = torch.cumsum(tail, 1)
             Z = cum[:, H:H + 1]
             wt = self._normalise(logw0 + torch.log(Z).view(B, N), None)
         # P(XH_t | y_1:t), the option integrated out: Σ_n w'_n (w^0_n δ(h_n) + w^{·}_n) / Z_n with
         # w' ∝ w Z, i.e. Σ_n (w_n / Σ_m w_m Z_m) (w^0_n δ(h_n) + w^{·}_n) (see _flush)
-        post = (1, logw0, wt.lse, opts[:, L:], self._z)
+        post = (1, logw0, wt.lse, tail, self._z)
         # the option ∝ (w^0, w^{h'}) (locally optimal proposal), k > 0 a switch to h' = k − 1
         k = _count_below(cum, u[0] * Z)
         # α: the stay prediction normalised (on the single-GEMM path a strided view of the divided
