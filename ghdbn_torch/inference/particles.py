@@ -362,7 +362,8 @@ class ParticleFilterStream:
     @torch.no_grad()
     def _prepare(self, logb: Tensor) -> list[tuple]:
         """The frame-dependent tables of T frames at once: logb (B, T, L) -> T frames (tuples of the
-        parts below, then t; parts 0, 2, 3 are the whole (T, ...) tensors, :func:`_at` takes frame t).
+        parts below, then t; parts 0, 2, 3 (and the RBPF's 4) are the whole (T, ...) tensors, :func:`_at`
+        takes frame t).
 
         Frame parts: 0 logb (B, L), 1 m (B,), 2 b = exp(logb − m) (B, L), 3 c (B, H) with
         c[h] = Σ_l π_h[l] b(l); then, for the optimal SMC, 4 the cumulative option rows
@@ -394,9 +395,11 @@ class ParticleFilterStream:
             switch_cdf = torch.cat([start.new_full((T, B, K, L), math.inf), cumulative(start)], 2)
             parts += [(cumulative(opts), (B * H * L, K + H)), (torch.log(opts.sum(-1)), (B * H * L,)),
                       (switch_cdf, (B * (K + H), L))]
-        # parts 0, 2, 3 (logb, b, c), needed at the first frame or a recovery only, stay whole: see _at
+        # parts 0, 2, 3 (logb, b, c) and the RBPF's 4 (restarts), needed at the first frame, a switch or
+        # a recovery only, stay whole: see _at
+        whole = (0, 2, 3, 4) if self.rao_blackwellised else (0, 2, 3)
         parts = [x.reshape((T,) + shape) for x, shape in parts]
-        per_frame = [(x,) * T if j in (0, 2, 3) else x.unbind(0) for j, x in enumerate(parts)]
+        per_frame = [(x,) * T if j in whole else x.unbind(0) for j, x in enumerate(parts)]
         return list(zip(*per_frame, range(T)))
 
     def _frame_uniforms(self, ahead: int | None) -> tuple[tuple[Tensor, ...], Tensor | None]:
@@ -623,7 +626,7 @@ class ParticleFilterStream:
     def _rb_first(self, fr: tuple, u: tuple[Tensor, ...]):
         tb = self.tables
         B, N = self.B, self.num_particles
-        logb, m, b, c, start = _at(fr, 0), fr[1], _at(fr, 2), _at(fr, 3), fr[4]
+        logb, m, b, c, start = _at(fr, 0), fr[1], _at(fr, 2), _at(fr, 3), _at(fr, 4)
         opt = tb.high_init[None] * c  # (B, H): P(XH_1 = h) p(y_1 | h), scaled
         Z = opt.sum(-1)
         logc = torch.log(Z) + m
@@ -725,7 +728,7 @@ class ParticleFilterStream:
                 sw, ks = sw[keep], ks[keep]
             rows = ks - 1
             new_h = self._z.index_copy(0, sw, rows)
-            alpha.index_copy_(0, sw, torch.index_select(fr[4], 0, rows if B == 1 else rows + (sw // N) * H))
+            alpha.index_copy_(0, sw, torch.index_select(_at(fr, 4), 0, rows if B == 1 else rows + (sw // N) * H))
         logw, (new_h, alpha) = self._maybe_resample(wt, pts, [new_h, alpha])
         return (new_h, alpha, logw), post, logc
 
