@@ -90,7 +90,8 @@ def test_kernel_modes_agree(tiny, mode):
     assert torch.allclose(ll[0], tiny.log_likelihood(y[0]), rtol=1e-10)
 
 
-def hmmlearn_score(flat, x: np.ndarray) -> float:
+def hmmlearn_hmm(flat):
+    """hmmlearn's GaussianHMM holding the flattened model's parameters (no fitting)."""
     from hmmlearn.hmm import GaussianHMM
 
     K = flat.log_init.shape[0]
@@ -99,7 +100,11 @@ def hmmlearn_score(flat, x: np.ndarray) -> float:
     hmm.transmat_ = flat.log_trans.exp().numpy()
     hmm.means_ = flat.means.numpy()
     hmm.covars_ = flat.covariances.numpy()
-    return float(hmm.score(x))
+    return hmm
+
+
+def hmmlearn_score(flat, x: np.ndarray) -> float:
+    return float(hmmlearn_hmm(flat).score(x))
 
 
 def test_flatten_matches_hmmlearn_on_grown_model(learned3):
@@ -245,19 +250,11 @@ def test_lag_zero_is_the_filter_and_long_lag_is_the_smoother(learned3):
 
 def test_smoothing_matches_hmmlearn_posteriors(learned3):
     """hmmlearn's forward-backward on the flattened model, summed over XL per XH."""
-    from hmmlearn.hmm import GaussianHMM
-
     model, _, _, (mu, sd) = learned3
     flat = model.flatten()
-    K = flat.log_init.shape[0]
-    hmm = GaussianHMM(n_components=K, covariance_type="full", init_params="", params="")
-    hmm.startprob_ = flat.log_init.exp().numpy()
-    hmm.transmat_ = flat.log_trans.exp().numpy()
-    hmm.means_ = flat.means.numpy()
-    hmm.covars_ = flat.covariances.numpy()
     g = torch.Generator().manual_seed(6)
     x = (synthetic_activity([1, 0, 2], g, dim=3, dtype=torch.float64)[0] - mu) / sd
-    ref = hmm.predict_proba(x.numpy())  # (T, K)
+    ref = hmmlearn_hmm(flat).predict_proba(x.numpy())  # (T, K)
     per_high = np.zeros((len(x), model.num_high_states))
     np.add.at(per_high.T, flat.high_of.numpy(), ref.T)
     assert np.allclose(model.smooth(x).numpy(), per_high, atol=1e-6)
