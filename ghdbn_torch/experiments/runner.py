@@ -154,8 +154,9 @@ def summary_text(results: dict) -> str:
         lines.append(f"baseline: {b['skipped']}")
     lags = results.get("mean_diagonal_by_lag")
     if lags:
+        names = {"0": "online", "offline": "offline"}
         lines.append("classified late (fixed-lag smoothing, same XH naming): " + ", ".join(
-            f"{'offline' if k == 'offline' else k + ' frames'} {100 * v:.2f}%" for k, v in lags.items()))
+            f"{names.get(k, k + ' frames late')} {100 * v:.2f}%" for k, v in lags.items()))
     idle = results["idle"]
     if idle.get("frames"):
         lines.append("idle test frames (" + str(idle["frames"]) + ") read as: " + ", ".join(
