@@ -664,33 +664,29 @@ class ParticleFilterStream:
                 res.index_copy_(0, rows, torch.index_select(flat_a, 0, rows) @ blocks[:, hh])
         return res.view(self.B, self.num_particles, L + 1)
 
-    def _rb_options(self, fr: tuple) -> Tensor:
-        """Each particle's [stay prediction times b (L) | w^0 | w^{h'} (H)] of eq. (2): (B·N, L + 1 + H)."""
+    def _rb_options(self, fr: tuple) -> tuple[Tensor | None, Tensor, Tensor]:
+        """Each particle's stay prediction times b (B·N, L) and options (w^0, w^{h'}) (B·N, 1 + H) of
+        eq. (2); on the single-GEMM path views of the rows (B·N, L + 1 + H) returned first (else None)."""
         tb = self.tables
         B, N, H, L = self.B, self.num_particles, tb.H, tb.L
         h, alpha = self._z, self._alpha
         if self._rb_single:  # one GEMM over every XH, b folded in, then each particle's block
             out = torch.mm(alpha, fr[5]) if B == 1 else torch.bmm(alpha.view(B, N, L), fr[5])
-            return torch.index_select(out.view(-1, L + 1 + H), 0, self._pick_base + h)
+            opts = torch.index_select(out.view(-1, L + 1 + H), 0, self._pick_base + h)
+            return opts, opts[:, :L], opts[:, L:]
         b, c = _at(fr, 2), _at(fr, 3)
         se = self._stay_and_end(h, alpha)  # (B, N, L + 1)
-        opts = se.new_empty(B, N, L + 1 + H)  # written in place, column block by block
-        stay, w_stay = opts[..., :L], opts[..., L:L + 1]
-        torch.mul(se[..., :L], b[:, None, :], out=stay)  # unnormalised
-        torch.sum(stay, -1, keepdim=True, out=w_stay)
-        torch.mul(se[..., L:] * torch.index_select(tb.high_step, 0, h).view(B, N, H), c[:, None, :],
-                  out=opts[..., L + 1:])
-        return opts.view(B * N, -1)
+        stay = se[..., :L] * b[:, None, :]  # unnormalised
+        w_switch = se[..., L:] * torch.index_select(tb.high_step, 0, h).view(B, N, H) * c[:, None, :]
+        return None, stay.view(B * N, L), torch.cat([stay.sum(-1, keepdim=True), w_switch], -1).view(B * N, 1 + H)
 
     def _rb_next(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
         tb = self.tables
         H, L = tb.H, tb.L
         B, N = self.B, self.num_particles
-        opts = self._rb_options(fr)  # (B·N, L + 1 + H)
+        row, stay, tail = self._rb_options(fr)  # (B·N, L), (B·N, 1 + H)
         logw0 = self.log_weights
-        # running sums of the options (w^0, w^{h'}), the last Z
-        tail = opts[:, L:]
-        cum = torch.cumsum(tail, 1)
+        cum = torch.cumsum(tail, 1)  # running sums of the options (w^0, w^{h'}), the last Z
         Z = cum[:, H:H + 1]
         wt = self._normalise(logw0 + torch.log(Z).view(B, N), None)
         logc = (wt.lse, fr[1])  # lse + m, summed in _flush
@@ -700,11 +696,10 @@ class ParticleFilterStream:
             logc = torch.where(bad, torch.zeros_like(wt.lse), wt.lse + fr[1])
             logc[bad] = self._degenerate(bad, logb)
             each = bad[:, None].expand(B, N).reshape(-1, 1)
-            fix = torch.cat([torch.softmax(logb, -1).repeat_interleave(N, 0), logb.new_ones(B * N, 1),
-                             logb.new_zeros(B * N, H)], -1)
-            opts = torch.where(each, fix, opts)
+            row, stay = None, torch.where(each, torch.softmax(logb, -1).repeat_interleave(N, 0), stay)
+            tail = torch.where(each, torch.cat([logb.new_ones(B, 1), logb.new_zeros(B, H)], -1).repeat_interleave(N, 0),
+                               tail)
             logw0 = torch.where(bad[:, None], torch.full_like(logw0, -math.log(N)), logw0)
-            tail = opts[:, L:]
             cum = torch.cumsum(tail, 1)
             Z = cum[:, H:H + 1]
             wt = self._normalise(logw0 + torch.log(Z).view(B, N), None)
@@ -714,15 +709,15 @@ class ParticleFilterStream:
         # the option ∝ (w^0, w^{h'}) (locally optimal proposal), k > 0 a switch to h' = k − 1
         k = _count_below(cum, u[0] * Z)
         # α: the stay prediction normalised (on the single-GEMM path a strided view of the divided
-        # rows: one operation less), or the restart
+        # rows, one operation less), or the restart
         w0 = cum[:, :1].clamp_min(self._tiny)
-        alpha = (opts / w0)[:, :L] if self._rb_single else opts[:, :L] / w0
+        alpha = stay / w0 if row is None else (row / w0)[:, :L]
         new_h = self._z
         sw = k.nonzero().view(-1)
         if sw.numel():  # the particles that switched, only those
             ks = torch.index_select(k, 0, sw)
             if int(ks.max()) > H:  # rounding: u · Z reached Z; take the last option of non-zero weight
-                nz = (torch.index_select(opts[:, L:L + 1 + H], 0, sw) > 0) * torch.arange(1, H + 2, device=k.device)
+                nz = (torch.index_select(tail, 0, sw) > 0) * torch.arange(1, H + 2, device=k.device)
                 ks = torch.where(ks > H, (nz.max(-1).values - 1).clamp_min(0), ks)
                 keep = ks > 0  # those that end up staying (an all-zero row)
                 sw, ks = sw[keep], ks[keep]
