@@ -289,6 +289,9 @@ class ParticleFilterStream:
         # the RBPF's single GEMM over all XH, with the frame's b folded in, below _GEMM_MAX_ROWS
         self._rb_single = self.rao_blackwellised and (tb.H == 1 or B * N * tb.H <= _GEMM_MAX_ROWS)
         self._pick_base = torch.arange(B * N, device=dev) * tb.H if self._rb_single else None
+        if self._rb_single:
+            out = like.new_empty(B * N * tb.H, tb.L + 1 + tb.H)
+            self._gemm_out = (out, out.view(B * N, -1))
         self._tiny = torch.finfo(like.dtype).tiny
         # uniforms per particle and frame: RBPF 1 (the option), optimal 2 (the option and a switch's
         # l', or the recovery's), bootstrap 4 (EL, the stay or switch target, the switch's l', the
@@ -464,7 +467,7 @@ class ParticleFilterStream:
         pair to add.
         """
         B, N, H = self.B, self.num_particles, self.tables.H
-        posts: list[Tensor | None] = [p if isinstance(p, Tensor) else None for p, _, _ in pending]
+        posts: list[Tensor | None] = [p[None] if isinstance(p, Tensor) else None for p, _, _ in pending]
         for kind in (0, 1):
             idx = [i for i, (p, _, _) in enumerate(pending) if not isinstance(p, Tensor) and p[0] == kind]
             if not idx:
@@ -480,9 +483,12 @@ class ParticleFilterStream:
                 out = torch.bmm(r, opts[..., 1:]).view(F * B, H)
                 out = out.scatter_add_(1, parts[3].view(F * B, N), r.view(F * B, N) * opts[..., 0])
                 out = out / out.sum(-1, keepdim=True)
-            for j, i in enumerate(out.view(F, B, H).unbind(0)):
+            if F == len(pending):  # every frame of this kind: the estimates in order
+                posts = [out.view(F, B, H)]
+                break
+            for j, i in enumerate(out.view(F, B, H).split(1)):
                 posts[idx[j]] = i
-        post = torch.stack(posts)
+        post = posts[0] if len(posts) == 1 else torch.cat(posts)
         if any(live is not None for _, _, live in pending):
             post = post * torch.stack([post.new_ones(B) if live is None else live.to(post.dtype)
                                        for _, _, live in pending])[..., None]
@@ -671,8 +677,12 @@ class ParticleFilterStream:
         B, N, H, L = self.B, self.num_particles, tb.H, tb.L
         h, alpha = self._z, self._alpha
         if self._rb_single:  # one GEMM over every XH, b folded in, then each particle's block
-            out = torch.mm(alpha, fr[5]) if B == 1 else torch.bmm(alpha.view(B, N, L), fr[5])
-            opts = torch.index_select(out.view(-1, L + 1 + H), 0, self._pick_base + h)
+            out, rows = self._gemm_out  # (B·N·H, L + 1 + H) and its view (B·N, H·(L + 1 + H)), reused
+            if B == 1:
+                torch.mm(alpha, fr[5], out=rows)
+            else:
+                torch.bmm(alpha.view(B, N, L), fr[5], out=rows.view(B, N, -1))
+            opts = torch.index_select(out, 0, self._pick_base + h)
             return opts, opts[:, :L], opts[:, L:]
         b, c = _at(fr, 2), _at(fr, 3)
         se = self._stay_and_end(h, alpha)  # (B, N, L + 1)
