@@ -405,9 +405,10 @@ class ParticleFilterStream:
         per_frame = [(x,) * T if j in whole else x.unbind(0) for j, x in enumerate(parts)]
         return list(zip(*per_frame, range(T)))
 
-    def _frame_uniforms(self, ahead: int | None) -> tuple[tuple[Tensor, ...], Tensor | None]:
-        """This frame's uniforms, k columns (B·N, 1), and sorted resampling points (B, N) (None for a
-        scheme registered elsewhere), drawn ``_uniform_frames`` frames at a time (at most ``ahead``)."""
+    def _frame_uniforms(self, ahead: int | None) -> tuple[tuple[Tensor, ...], tuple[Tensor, int] | None]:
+        """This frame's uniforms, k columns (B·N, 1), and sorted resampling points (B, N) as
+        (points (F, B, N) of the block, index) (None for a scheme registered elsewhere), drawn
+        ``_uniform_frames`` frames at a time (at most ``ahead``)."""
         if self._ahead_pos == len(self._ahead):
             like, k = self.tables.low_init, self._num_uniforms
             B, N = self.B, self.num_particles
@@ -418,7 +419,8 @@ class ParticleFilterStream:
             if self._points is None:
                 pts = [None] * F
             else:
-                pts = self._points[1](block[:, k * B * N:].view(F, B, self._point_uniforms), N).unbind(0)
+                pts = self._points[1](block[:, k * B * N:].view(F, B, self._point_uniforms), N)
+                pts = [(pts, i) for i in range(F)]  # taken by _maybe_resample when it resamples
             self._ahead, self._ahead_pos = list(zip(u, pts)), 0
         self._ahead_pos += 1
         return self._ahead[self._ahead_pos - 1]
@@ -467,27 +469,30 @@ class ParticleFilterStream:
         pair to add.
         """
         B, N, H = self.B, self.num_particles, self.tables.H
-        posts: list[Tensor | None] = [p[None] if isinstance(p, Tensor) else None for p, _, _ in pending]
-        for kind in (0, 1):
-            idx = [i for i, (p, _, _) in enumerate(pending) if not isinstance(p, Tensor) and p[0] == kind]
-            if not idx:
-                continue
-            F = len(idx)
-            parts = [torch.stack([pending[i][0][j] for i in idx]) if F > 1 else pending[idx[0]][0][j][None]
-                     for j in range(1, len(pending[idx[0]][0]))]
-            if kind == 0:  # Σ_n w_n δ(h_n)
-                out = parts[1].new_zeros(F * B, H).scatter_add_(1, parts[0].view(F * B, N), parts[1].view(F * B, N))
-            else:  # Σ_n exp(log w_n − lse) (w^{·}_n + w^0_n δ(h_n)), normalised
-                r = torch.exp(parts[0] - parts[1][..., None]).view(F * B, 1, N)
-                opts = parts[2].view(F * B, N, 1 + H)
-                out = torch.bmm(r, opts[..., 1:]).view(F * B, H)
-                out = out.scatter_add_(1, parts[3].view(F * B, N), r.view(F * B, N) * opts[..., 0])
-                out = out / out.sum(-1, keepdim=True)
-            if F == len(pending):  # every frame of this kind: the estimates in order
-                posts = [out.view(F, B, H)]
-                break
-            for j, i in enumerate(out.view(F, B, H).split(1)):
-                posts[idx[j]] = i
+        posts, i = [], 0
+        while i < len(pending):  # runs of frames of one kind
+            p = pending[i][0]
+            kind = None if isinstance(p, Tensor) else p[0]
+            j = i + 1
+            while j < len(pending) and (None if isinstance(pending[j][0], Tensor) else pending[j][0][0]) == kind:
+                j += 1
+            F = j - i
+            if kind is None:
+                posts.append(torch.stack([q for q, _, _ in pending[i:j]]))
+            else:
+                parts = [torch.stack([q[k] for q, _, _ in pending[i:j]]) if F > 1 else p[k][None]
+                         for k in range(1, len(p))]
+                if kind == 0:  # Σ_n w_n δ(h_n)
+                    out = parts[1].new_zeros(F * B, H).scatter_add_(1, parts[0].view(F * B, N),
+                                                                     parts[1].view(F * B, N))
+                else:  # Σ_n exp(log w_n − lse) (w^{·}_n + w^0_n δ(h_n)), normalised
+                    r = torch.exp(parts[0] - parts[1][..., None]).view(F * B, 1, N)
+                    opts = parts[2].view(F * B, N, 1 + H)
+                    out = torch.bmm(r, opts[..., 1:]).view(F * B, H)
+                    out = out.scatter_add_(1, parts[3].view(F * B, N), r.view(F * B, N) * opts[..., 0])
+                    out = out / out.sum(-1, keepdim=True)
+                posts.append(out.view(F, B, H))
+            i = j
         post = posts[0] if len(posts) == 1 else torch.cat(posts)
         if any(live is not None for _, _, live in pending):
             post = post * torch.stack([post.new_ones(B) if live is None else live.to(post.dtype)
@@ -536,7 +541,8 @@ class ParticleFilterStream:
         return _Weights(torch.where(col, torch.full_like(wt.log, -math.log(N)), wt.log),
                         torch.where(col, torch.full_like(wt.linear, 1.0 / N), wt.linear), lse, n2, float(n2.max()))
 
-    def _maybe_resample(self, wt: _Weights, pts: Tensor | None, tensors: list[Tensor]) -> tuple[Tensor, list[Tensor]]:
+    def _maybe_resample(self, wt: _Weights, pts: tuple[Tensor, int] | None,
+                        tensors: list[Tensor]) -> tuple[Tensor, list[Tensor]]:
         """Resample streams whose ESS < threshold · N; gathers every (B·N, ...) tensor of ``tensors``."""
         B, N = self.B, self.num_particles
         # the scheme's points are drawn every frame for every stream, so that no stream's
@@ -545,6 +551,8 @@ class ParticleFilterStream:
         limit = self.ess_threshold * N  # ESS = 1 / ‖w‖² < threshold · N
         if not wt.norm_max * wt.norm_max * limit > 1.0:
             return wt.log, tensors
+        if pts is not None:
+            pts = pts[0][pts[1]]
         if B == 1:
             need = None
             flat = (ancestors(wt.linear, pts) if anc is None else anc).view(-1)
@@ -575,7 +583,7 @@ class ParticleFilterStream:
         return self._reset(bad, wt, lse), z.view(-1)
 
     # ------------------------------------------------------------------ SMC
-    def _smc_step(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
+    def _smc_step(self, fr: tuple, u: tuple[Tensor, ...], pts: tuple[Tensor, int] | None):
         """Propagate by (1) (bootstrap proposal), weight by N(y_t | μ_l), estimate, maybe resample."""
         tb, L = self.tables, self.tables.L
         B, N = self.B, self.num_particles
@@ -602,7 +610,7 @@ class ParticleFilterStream:
         logw, (z,) = self._maybe_resample(wt, pts, [z])
         return (z, None, logw), post, wt.lse
 
-    def _smc_optimal_step(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
+    def _smc_optimal_step(self, fr: tuple, u: tuple[Tensor, ...], pts: tuple[Tensor, int] | None):
         """Draw (h', l') ∝ P(h', l' | h, l) N(y_t | μ_l') (eq. 3), weight by its normaliser Z_n."""
         tb, L, K, H = self.tables, self.tables.L, self.tables.K, self.tables.H
         B, N = self.B, self.num_particles
@@ -690,7 +698,7 @@ class ParticleFilterStream:
         w_switch = se[..., L:] * torch.index_select(tb.high_step, 0, h).view(B, N, H) * c[:, None, :]
         return None, stay.view(B * N, L), torch.cat([stay.sum(-1, keepdim=True), w_switch], -1).view(B * N, 1 + H)
 
-    def _rb_next(self, fr: tuple, u: tuple[Tensor, ...], pts: Tensor | None):
+    def _rb_next(self, fr: tuple, u: tuple[Tensor, ...], pts: tuple[Tensor, int] | None):
         tb = self.tables
         H, L = tb.H, tb.L
         B, N = self.B, self.num_particles
