@@ -48,12 +48,20 @@ redraws that stream's XL from the observation alone, l ∝ N(y_t | μ_l) (the RB
 the XH of the particles, adds log((1/L) Σ_l b(l)) to the log-likelihood and counts the event in
 ``recoveries``. A frame impossible under every node raises ValueError in both modes. Never NaN.
 
-**Implementation.** Everything a frame needs that depends only on its observation is computed
-for a block of frames at once (:meth:`ParticleFilterStream._prepare`): the scaled densities b and
-c, the optimal-proposal options of every flat state (their cumulative rows and log Z), the RBPF's
-per-frame prediction matrices and restart rows. The uniforms of a block of frames are drawn in one
-call (:class:`ParticleFilterStream` draws ``_uniform_frames`` frames ahead), so a frame costs few
-small tensor operations; the stream and the batch form draw identically, so they agree.
+**Implementation.** A frame costs a few dozen small tensor operations whatever N (at one stream
+they, not the arithmetic, set the speed), so the work is arranged for few of them:
+
+* the CPTs are compiled once per state of the model (:meth:`ParticleTables.from_model`);
+* everything a frame needs that depends only on its observation is computed for a block of frames
+  at once (:meth:`ParticleFilterStream._prepare`): b and c, the optimal proposal's options of every
+  flat state (their cumulative rows and log Z, so a particle's draw is one gather and one search),
+  the RBPF's prediction matrix with b folded in and its restart rows;
+* each frame's uniforms (the resampling points' included) are one row of a block drawn in one call;
+  a frame's row follows the previous frame's in the generator's sequence whatever the block, so the
+  stream and the batch form agree, and a prefix of the frames gives the prefix of the result;
+* :func:`particle_filter` computes the estimates and log-likelihood increments of a block of frames
+  together, after the block; the weights are normalised by one ``log_softmax``, the particles that
+  switched XH (few) are found once and handled alone.
 """
 from __future__ import annotations
 
