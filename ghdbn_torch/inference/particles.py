@@ -739,14 +739,13 @@ class ParticleFilterStream:
         w0 = cum[:, :1].clamp_min(self._tiny)
         alpha = stay / w0 if row is None else (row / w0)[:, :L]
         new_h = self._z
-        sw = k.nonzero().view(-1)
-        if sw.numel():  # the particles that switched, only those
+        top = int(k.max())  # 0: no particle switched
+        if top > H:  # rounding: u · Z reached Z; take the last option of non-zero weight
+            nz = (tail > 0) * torch.arange(1, H + 2, device=k.device)
+            k = torch.where(k > H, (nz.max(-1).values - 1).clamp_min(0), k)  # an all-zero row: stay
+        if top:  # the particles that switched, only those
+            sw = k.nonzero().view(-1)
             ks = torch.index_select(k, 0, sw)
-            if int(ks.max()) > H:  # rounding: u · Z reached Z; take the last option of non-zero weight
-                nz = (torch.index_select(tail, 0, sw) > 0) * torch.arange(1, H + 2, device=k.device)
-                ks = torch.where(ks > H, (nz.max(-1).values - 1).clamp_min(0), ks)
-                keep = ks > 0  # those that end up staying (an all-zero row)
-                sw, ks = sw[keep], ks[keep]
             rows = ks - 1
             new_h = self._z.index_copy(0, sw, rows)
             alpha.index_copy_(0, sw, torch.index_select(_at(fr, 4), 0, rows if B == 1 else rows + (sw // N) * H))
