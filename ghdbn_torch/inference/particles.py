@@ -686,9 +686,9 @@ class ParticleFilterStream:
                 res.index_copy_(0, rows, torch.index_select(flat_a, 0, rows) @ blocks[:, hh])
         return res.view(self.B, self.num_particles, L + 1)
 
-    def _rb_options(self, fr: tuple) -> tuple[Tensor | None, Tensor, Tensor]:
+    def _rb_options(self, fr: tuple) -> tuple[Tensor, Tensor]:
         """Each particle's stay prediction times b (B·N, L) and options (w^0, w^{h'}) (B·N, 1 + H) of
-        eq. (2); on the single-GEMM path views of the rows (B·N, L + 1 + H) returned first (else None)."""
+        eq. (2); on the single-GEMM path two views of one (B·N, L + 1 + H) row."""
         tb = self.tables
         B, N, H, L = self.B, self.num_particles, tb.H, tb.L
         h, alpha = self._z, self._alpha
@@ -699,18 +699,17 @@ class ParticleFilterStream:
             else:
                 torch.bmm(alpha.view(B, N, L), fr[5], out=rows.view(B, N, -1))
             opts = torch.index_select(out, 0, self._pick_base + h)
-            return opts, opts[:, :L], opts[:, L:]
+            return opts[:, :L], opts[:, L:]
         b, c = _at(fr, 2), _at(fr, 3)
         se = self._stay_and_end(h, alpha)  # (B, N, L + 1)
         stay = se[..., :L] * b[:, None, :]  # unnormalised
         w_switch = se[..., L:] * torch.index_select(tb.high_step, 0, h).view(B, N, H) * c[:, None, :]
-        return None, stay.view(B * N, L), torch.cat([stay.sum(-1, keepdim=True), w_switch], -1).view(B * N, 1 + H)
+        return stay.view(B * N, L), torch.cat([stay.sum(-1, keepdim=True), w_switch], -1).view(B * N, 1 + H)
 
     def _rb_next(self, fr: tuple, u: tuple[Tensor, ...], pts: tuple[Tensor, int] | None):
-        tb = self.tables
-        H, L = tb.H, tb.L
+        H = self.tables.H
         B, N = self.B, self.num_particles
-        row, stay, tail = self._rb_options(fr)  # (B·N, L), (B·N, 1 + H)
+        stay, tail = self._rb_options(fr)  # (B·N, L), (B·N, 1 + H)
         logw0 = self.log_weights
         cum = torch.cumsum(tail, 1)  # running sums of the options (w^0, w^{h'}), the last Z
         Z = cum[:, H:H + 1]
@@ -722,7 +721,7 @@ class ParticleFilterStream:
             logc = torch.where(bad, torch.zeros_like(wt.lse), wt.lse + fr[1])
             logc[bad] = self._degenerate(bad, logb)
             each = bad[:, None].expand(B, N).reshape(-1, 1)
-            row, stay = None, torch.where(each, torch.softmax(logb, -1).repeat_interleave(N, 0), stay)
+            stay = torch.where(each, torch.softmax(logb, -1).repeat_interleave(N, 0), stay)
             tail = torch.where(each, torch.cat([logb.new_ones(B, 1), logb.new_zeros(B, H)], -1).repeat_interleave(N, 0),
                                tail)
             logw0 = torch.where(bad[:, None], torch.full_like(logw0, -math.log(N)), logw0)
@@ -734,10 +733,8 @@ class ParticleFilterStream:
         post = (1, logw0, wt.lse, tail, self._z)
         # the option ∝ (w^0, w^{h'}) (locally optimal proposal), k > 0 a switch to h' = k − 1
         k = _count_below(cum, u[0] * Z)
-        # α: the stay prediction normalised (on the single-GEMM path a strided view of the divided
-        # rows, one operation less), or the restart
-        w0 = cum[:, :1].clamp_min(self._tiny)
-        alpha = stay / w0 if row is None else (row / w0)[:, :L]
+        # α: the stay prediction normalised, or the restart
+        alpha = stay / cum[:, :1].clamp_min(self._tiny)
         new_h = self._z
         top = int(k.max())  # 0: no particle switched
         if top > H:  # rounding: u · Z reached Z; take the last option of non-zero weight
