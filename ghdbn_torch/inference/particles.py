@@ -732,15 +732,16 @@ class ParticleFilterStream:
         # w' ∝ w Z, i.e. Σ_n (w_n / Σ_m w_m Z_m) (w^0_n δ(h_n) + w^{·}_n) (see _flush)
         post = (1, logw0, wt.lse, tail, self._z)
         # the option ∝ (w^0, w^{h'}) (locally optimal proposal), k > 0 a switch to h' = k − 1
-        k = _count_below(cum, u[0] * Z)
+        k = torch.searchsorted(cum, u[0] * Z, right=True)  # (B·N, 1): #{j : cum_j ≤ u Z}
         # α: the stay prediction normalised, or the restart
         alpha = stay / cum[:, :1].clamp_min(self._tiny)
         new_h = self._z
         top = int(k.max())  # 0: no particle switched
         if top > H:  # rounding: u · Z reached Z; take the last option of non-zero weight
             nz = (tail > 0) * torch.arange(1, H + 2, device=k.device)
-            k = torch.where(k > H, (nz.max(-1).values - 1).clamp_min(0), k)  # an all-zero row: stay
+            k = torch.where(k > H, (nz.max(-1, keepdim=True).values - 1).clamp_min(0), k)  # all-zero row: stay
         if top:  # the particles that switched, only those
+            k = k.view(-1)
             sw = k.nonzero().view(-1)
             ks = torch.index_select(k, 0, sw)
             rows = ks - 1
