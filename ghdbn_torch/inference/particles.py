@@ -279,6 +279,7 @@ class ParticleFilterStream:
         self.batch_size, self.num_particles = batch_size, num_particles
         self.rao_blackwellised = bool(rao_blackwellised)
         self.ess_threshold, self.on_degenerate = float(ess_threshold), on_degenerate
+        self._ess_limit = self.ess_threshold * num_particles  # resample when ‖w‖² · this > 1
         B, N = (1 if batch_size is None else batch_size), num_particles
         self.B = B
         self.t = 0
@@ -556,7 +557,7 @@ class ParticleFilterStream:
         # the scheme's points are drawn every frame for every stream, so that no stream's
         # randomness depends on the others; only the streams that resample are inverted
         anc = self._resample(wt.linear, self.generator) if pts is None else None
-        limit = self.ess_threshold * N  # ESS = 1 / ‖w‖² < threshold · N
+        limit = self._ess_limit  # ESS = 1 / ‖w‖² < threshold · N
         if not wt.norm_max * wt.norm_max * limit > 1.0:
             return wt.log, tensors
         if pts is not None:
@@ -641,6 +642,8 @@ class ParticleFilterStream:
         if wt.norm_max != wt.norm_max:  # NaN: a stream's particles are all impossible
             wt, z = self._smc_recover(wt, _at(fr, 0), z, u[1])
         post = (0, h, wt.linear)
+        if pts is not None and not wt.norm_max * wt.norm_max * self._ess_limit > 1.0:  # no resampling
+            return (z, None, wt.log), post, wt.lse
         logw, (z,) = self._maybe_resample(wt, pts, [z])
         return (z, None, logw), post, wt.lse
 
@@ -648,20 +651,20 @@ class ParticleFilterStream:
     def _rb_first(self, fr: tuple, u: tuple[Tensor, ...]):
         tb = self.tables
         B, N = self.B, self.num_particles
-        logb, m, b, c, start = _at(fr, 0), fr[1], _at(fr, 2), _at(fr, 3), _at(fr, 4)
-        opt = tb.high_init[None] * c  # (B, H): P(XH_1 = h) p(y_1 | h), scaled
+        opt = tb.high_init[None] * _at(fr, 3)  # (B, H): P(XH_1 = h) p(y_1 | h), scaled
         Z = opt.sum(-1)
-        logc = torch.log(Z) + m
+        logc = torch.log(Z) + fr[1]
         bad = ~(Z > 0)
         any_bad = bool(bad.any())
         if any_bad:  # recovery: α ∝ b over every node, h from the prior
+            logb, b = _at(fr, 0), _at(fr, 2)
             logc = torch.where(bad, torch.zeros_like(logc), logc)
             logc[bad] = self._degenerate(bad, logb)
             b = torch.where(bad[:, None], torch.softmax(logb, -1), b)
             opt = torch.where(bad[:, None], tb.high_init[None].expand_as(opt), opt)
         post = opt / opt.sum(-1, keepdim=True)
         h = torch.searchsorted(cumulative(opt), u[0].view(B, N), right=True)  # (B, N), invert()
-        alpha = torch.index_select(start, 0, (h if B == 1 else self._rows * tb.H + h).view(-1))  # (B·N, L)
+        alpha = torch.index_select(_at(fr, 4), 0, (h if B == 1 else self._rows * tb.H + h).view(-1))  # (B·N, L)
         if any_bad:
             each = bad[:, None].expand(B, N).reshape(-1, 1)
             alpha = torch.where(each, b[:, None, :].expand(B, N, tb.L).reshape(-1, tb.L), alpha)
@@ -747,6 +750,8 @@ class ParticleFilterStream:
             rows = ks - 1
             new_h = self._z.index_copy(0, sw, rows)
             alpha.index_copy_(0, sw, torch.index_select(_at(fr, 4), 0, rows if B == 1 else rows + (sw // N) * H))
+        if pts is not None and not wt.norm_max * wt.norm_max * self._ess_limit > 1.0:  # no resampling
+            return (new_h, alpha, wt.log), post, logc
         logw, (new_h, alpha) = self._maybe_resample(wt, pts, [new_h, alpha])
         return (new_h, alpha, logw), post, logc
 
