@@ -215,13 +215,18 @@ def _count_below(rows: Tensor, u: Tensor) -> Tensor:
 
 
 class _Weights(NamedTuple):
-    """Normalised weights of a frame: log (B, N), linear (B, N), log-normaliser (B,), ‖w‖ (B,) and its max."""
+    """Normalised weights of a frame: log (B, N), linear (B, N), ‖w‖ (B,) and its max."""
 
     log: Tensor
     linear: Tensor
-    lse: Tensor
     norm: Tensor
     norm_max: float
+
+
+def _increment(logc) -> Tensor:
+    """A frame's log-likelihood increment (B,): a tensor, or (log-weights (B, N), shift) for their
+    logsumexp plus the shift (computed late, for a block of frames at once, by ``_flush``)."""
+    return logc if isinstance(logc, Tensor) else torch.logsumexp(logc[0], -1) + logc[1]
 
 
 class ParticleFilterStream:
@@ -452,8 +457,7 @@ class ParticleFilterStream:
         else:
             state, post, logc = self._smc_step(fr, u, pts)
         if live is not None and not bool(live.all()):
-            if not isinstance(logc, Tensor):
-                logc = logc[0] + logc[1]
+            logc = _increment(logc)
             each = live[:, None].expand(self.B, self.num_particles).reshape(-1)
             state = (torch.where(each, state[0], self._z),
                      None if state[1] is None else torch.where(each[:, None], state[1], self._alpha),
@@ -473,9 +477,9 @@ class ParticleFilterStream:
         their log-likelihood increments added.
 
         An estimate is a (B, H) tensor, or what it is computed from: (0, h (B·N,), w (B, N)) for
-        Σ_n w_n δ(h_n), (1, log w (B, N), lse (B,), (w^0, w^{h'}) (B·N, 1 + H), h (B·N,)) for the RBPF's
-        Σ_n exp(log w_n − lse) (w^{·}_n + w^0_n δ(h_n)), normalised; an increment a (B,) tensor or a
-        pair to add.
+        Σ_n w_n δ(h_n), (1, log w (B, N), the next log w unnormalised (B, N) whose logsumexp is lse,
+        (w^0, w^{h'}) (B·N, 1 + H), h (B·N,)) for the RBPF's Σ_n exp(log w_n − lse) (w^{·}_n + w^0_n δ(h_n)),
+        normalised; an increment as :func:`_increment` takes it.
         """
         B, N, H = self.B, self.num_particles, self.tables.H
         posts, i = [], 0
@@ -495,7 +499,7 @@ class ParticleFilterStream:
                     out = parts[1].new_zeros(F * B, H).scatter_add_(1, parts[0].view(F * B, N),
                                                                      parts[1].view(F * B, N))
                 else:  # Σ_n exp(log w_n − lse) (w^{·}_n + w^0_n δ(h_n)), normalised
-                    r = torch.exp(parts[0] - parts[1][..., None]).view(F * B, 1, N)
+                    r = torch.exp(parts[0] - torch.logsumexp(parts[1], -1, keepdim=True)).view(F * B, 1, N)
                     opts = parts[2].view(F * B, N, 1 + H)
                     out = torch.bmm(r, opts[..., 1:]).view(F * B, H)
                     out = out.scatter_add_(1, parts[3].view(F * B, N), r.view(F * B, N) * opts[..., 0])
@@ -506,9 +510,12 @@ class ParticleFilterStream:
         if any(live is not None for _, _, live in pending):
             post = post * torch.stack([post.new_ones(B) if live is None else live.to(post.dtype)
                                        for _, _, live in pending])[..., None]
-        parts = [c for _, c, _ in pending if isinstance(c, Tensor)]  # and lse + m of the others
-        for j in (0, 1):
-            parts += [c[j] for _, c, _ in pending if not isinstance(c, Tensor)]
+        parts = [c for _, c, _ in pending if isinstance(c, Tensor)]
+        late = [c for _, c, _ in pending if not isinstance(c, Tensor)]  # (log-weights, shift)
+        if late:
+            lse = torch.logsumexp(late[0][0] if len(late) == 1 else torch.stack([c[0] for c in late]), -1)
+            parts.append(lse if len(late) == 1 else lse.sum(0))
+            parts += [c[1] for c in late if isinstance(c[1], Tensor)]
         self._loglik = self._loglik + (parts[0] if len(parts) == 1 else torch.stack(parts).sum(0))
         pending.clear()
         return post
@@ -530,25 +537,22 @@ class ParticleFilterStream:
         self.recoveries = self.recoveries + bad.to(torch.long)
         return node_lse - math.log(self.tables.L)
 
-    def _normalise(self, logw: Tensor, shift: Tensor | float | None) -> _Weights:
-        """Normalise unnormalised log-weights (B, N), their log-normaliser plus ``shift`` (B,) as ``lse``;
-        a stream whose weights are all zero gets NaN (``norm_max`` is then NaN: the caller applies
-        the degenerate policy and :meth:`_reset`)."""
+    def _normalise(self, logw: Tensor) -> _Weights:
+        """Normalise unnormalised log-weights (B, N) (their logsumexp, the increment, is left to
+        :func:`_increment`); a stream whose weights are all zero gets NaN (``norm_max`` is then NaN:
+        the caller applies the degenerate policy and :meth:`_reset`)."""
         norm = torch.log_softmax(logw, -1)
-        lse = logw.amax(-1) - norm.amax(-1)  # max(logw) − max(logw − lse), NaN where all are −inf
-        if shift is not None:
-            lse = lse + shift
         w = torch.exp(norm)
         n2 = torch.linalg.vector_norm(w, dim=-1)  # ‖w‖² = Σ w² = 1 / ESS
-        return _Weights(norm, w, lse, n2, float(n2) if self.B == 1 else float(n2.max()))
+        return _Weights(norm, w, n2, float(n2) if self.B == 1 else float(n2.max()))
 
-    def _reset(self, bad: Tensor, wt: _Weights, lse: Tensor) -> _Weights:
-        """Equal weights for streams ``bad`` (B,), whose log-increments become ``lse[bad]``."""
+    def _reset(self, bad: Tensor, wt: _Weights) -> _Weights:
+        """Equal weights for streams ``bad`` (B,)."""
         N = self.num_particles
         col = bad[:, None]
         n2 = torch.where(bad, torch.full_like(wt.norm, N ** -0.5), wt.norm)
         return _Weights(torch.where(col, torch.full_like(wt.log, -math.log(N)), wt.log),
-                        torch.where(col, torch.full_like(wt.linear, 1.0 / N), wt.linear), lse, n2, float(n2.max()))
+                        torch.where(col, torch.full_like(wt.linear, 1.0 / N), wt.linear), n2, float(n2.max()))
 
     def _maybe_resample(self, wt: _Weights, pts: tuple[Tensor, int] | None,
                         tensors: list[Tensor]) -> tuple[Tensor, list[Tensor]]:
@@ -581,15 +585,17 @@ class ParticleFilterStream:
         self.num_resamples = self.num_resamples + need.to(torch.long)
         return torch.where(need[:, None], torch.full_like(wt.log, -math.log(N)), wt.log), out
 
-    def _smc_recover(self, wt: _Weights, logb: Tensor, z: Tensor, u: Tensor) -> tuple[_Weights, Tensor]:
-        """Degenerate streams: the policy, then XL ∝ N(y_t | μ_l) from the uniforms u (B, N), XH kept."""
+    def _smc_recover(self, wt: _Weights, logc: tuple, logb: Tensor, z: Tensor,
+                     u: Tensor) -> tuple[_Weights, Tensor, Tensor]:
+        """Degenerate streams: the policy, then XL ∝ N(y_t | μ_l) from the uniforms u (B, N), XH kept;
+        returns the weights, the particles and the frame's increments."""
         L = self.tables.L
-        bad = ~(wt.lse > -math.inf)
-        lse = wt.lse.clone()
+        lse = _increment(logc)
+        bad = ~(lse > -math.inf)  # NaN too
         lse[bad] = self._degenerate(bad, logb)
         redraw = invert(cumulative(torch.softmax(logb, -1))[:, None, :], u.view(self.B, self.num_particles))
         z = torch.where(bad[:, None], (z.view(redraw.shape) // L) * L + redraw, z.view(redraw.shape))
-        return self._reset(bad, wt, lse), z.view(-1)
+        return self._reset(bad, wt), z.view(-1), lse
 
     # ------------------------------------------------------------------ SMC
     def _smc_step(self, fr: tuple, u: tuple[Tensor, ...], pts: tuple[Tensor, int] | None):
@@ -612,12 +618,13 @@ class ParticleFilterStream:
             z = h * L + torch.where(end, l_sw, l_stay)
         inc = take(logb, self._rows * L + z % L)  # log N(y_t | μ_{l_n}), (B, N)
         z = z.view(-1)
-        wt = self._normalise(self.log_weights + inc, 0.0)
+        lw = self.log_weights + inc
+        wt, logc = self._normalise(lw), (lw, 0.0)
         if wt.norm_max != wt.norm_max:  # NaN: a stream's particles are all impossible
-            wt, z = self._smc_recover(wt, logb, z, u[3])
+            wt, z, logc = self._smc_recover(wt, logc, logb, z, u[3])
         post = (0, z // L, wt.linear)
         logw, (z,) = self._maybe_resample(wt, pts, [z])
-        return (z, None, logw), post, wt.lse
+        return (z, None, logw), post, logc
 
     def _smc_optimal_step(self, fr: tuple, u: tuple[Tensor, ...], pts: tuple[Tensor, int] | None):
         """Draw (h', l') ∝ P(h', l' | h, l) N(y_t | μ_l') (eq. 3), weight by its normaliser Z_n."""
@@ -638,14 +645,15 @@ class ParticleFilterStream:
             z = torch.index_select(tb.opt_next, 0, opt) + l_sw
             h = torch.index_select(tb.opt_next_high, 0, opt)
             logz = torch.index_select(fr[5], 0, g).view(B, N)
-        wt = self._normalise(self.log_weights + logz, fr[1])
+        lw = self.log_weights + logz
+        wt, logc = self._normalise(lw), (lw, fr[1])  # the increment logsumexp(lw) + m, computed late
         if wt.norm_max != wt.norm_max:  # NaN: a stream's particles are all impossible
-            wt, z = self._smc_recover(wt, _at(fr, 0), z, u[1])
+            wt, z, logc = self._smc_recover(wt, logc, _at(fr, 0), z, u[1])
         post = (0, h, wt.linear)
         if pts is not None and not wt.norm_max * wt.norm_max * self._ess_limit > 1.0:  # no resampling
-            return (z, None, wt.log), post, wt.lse
+            return (z, None, wt.log), post, logc
         logw, (z,) = self._maybe_resample(wt, pts, [z])
-        return (z, None, logw), post, wt.lse
+        return (z, None, logw), post, logc
 
     # ------------------------------------------------------------------ RBPF
     def _rb_first(self, fr: tuple, u: tuple[Tensor, ...]):
@@ -716,12 +724,12 @@ class ParticleFilterStream:
         logw0 = self.log_weights
         cum = torch.cumsum(tail, 1)  # running sums of the options (w^0, w^{h'}), the last Z
         Z = cum[:, H:H + 1]
-        wt = self._normalise(logw0 + torch.log(Z).view(B, N), None)
-        logc = (wt.lse, fr[1])  # lse + m, summed in _flush
+        lw = logw0 + torch.log(Z).view(B, N)
+        wt, logc = self._normalise(lw), (lw, fr[1])  # the increment logsumexp(lw) + m, computed late
         if wt.norm_max != wt.norm_max:  # NaN; recovery: α ∝ b over every node, h kept
             logb = _at(fr, 0)
-            bad = ~(wt.lse > -math.inf)
-            logc = torch.where(bad, torch.zeros_like(wt.lse), wt.lse + fr[1])
+            logc = _increment(logc)
+            bad = ~(logc > -math.inf)  # NaN too
             logc[bad] = self._degenerate(bad, logb)
             each = bad[:, None].expand(B, N).reshape(-1, 1)
             stay = torch.where(each, torch.softmax(logb, -1).repeat_interleave(N, 0), stay)
@@ -730,10 +738,11 @@ class ParticleFilterStream:
             logw0 = torch.where(bad[:, None], torch.full_like(logw0, -math.log(N)), logw0)
             cum = torch.cumsum(tail, 1)
             Z = cum[:, H:H + 1]
-            wt = self._normalise(logw0 + torch.log(Z).view(B, N), None)
+            lw = logw0 + torch.log(Z).view(B, N)
+            wt = self._normalise(lw)
         # P(XH_t | y_1:t), the option integrated out: Σ_n w'_n (w^0_n δ(h_n) + w^{·}_n) / Z_n with
         # w' ∝ w Z, i.e. Σ_n (w_n / Σ_m w_m Z_m) (w^0_n δ(h_n) + w^{·}_n) (see _flush)
-        post = (1, logw0, wt.lse, tail, self._z)
+        post = (1, logw0, lw, tail, self._z)
         # the option ∝ (w^0, w^{h'}) (locally optimal proposal), k > 0 a switch to h' = k − 1
         k = torch.searchsorted(cum, u[0] * Z, right=True)  # (B·N, 1): #{j : cum_j ≤ u Z}
         # α: the stay prediction normalised, or the restart
