@@ -470,7 +470,27 @@ class ParticleFilterStream:
         if pending is not None:
             pending.append((post, logc, live))
             return None
-        return self._flush([(post, logc, live)])[0]
+        return self._now(post, logc, live)
+
+    def _now(self, post, logc, live: Tensor | None) -> Tensor:
+        """One frame's estimate (B, H) and increment, as :meth:`_flush` computes a block's."""
+        B, N, H = self.B, self.num_particles, self.tables.H
+        lse = None
+        if isinstance(post, Tensor):
+            out = post
+        elif post[0] == 0:
+            out = post[2].new_zeros(B, H).scatter_add_(1, post[1].view(B, N), post[2])
+        else:
+            lse = torch.logsumexp(post[2], -1)
+            r = torch.exp(post[1] - lse[:, None])
+            tail = post[3]
+            out = torch.mm(r, tail[:, 1:]) if B == 1 else torch.bmm(r[:, None, :], tail[:, 1:].reshape(B, N, H))[:, 0]
+            out = out.scatter_add_(1, post[4].view(B, N), r * tail[:, 0].view(B, N))
+            out = out / out.sum(-1, keepdim=True)
+        if not isinstance(logc, Tensor):
+            logc = (lse if lse is not None and logc[0] is post[2] else torch.logsumexp(logc[0], -1)) + logc[1]
+        self._loglik = self._loglik + logc
+        return out if live is None else out * live[:, None]
 
     def _flush(self, pending: list) -> Tensor:
         """The estimates (F, B, H) of F frames left by :meth:`_advance` in ``pending`` (emptied),
@@ -482,6 +502,25 @@ class ParticleFilterStream:
         normalised; an increment as :func:`_increment` takes it.
         """
         B, N, H = self.B, self.num_particles, self.tables.H
+        # every logsumexp the block needs (an increment's, an RBPF estimate's: mostly the same
+        # tensors) in one operation
+        lws: dict[int, Tensor] = {}
+        for p, c, _ in pending:
+            if not isinstance(c, Tensor):
+                lws.setdefault(id(c[0]), c[0])
+            if not isinstance(p, Tensor) and p[0] == 1:
+                lws.setdefault(id(p[2]), p[2])
+        row = {key: r for r, key in enumerate(lws)}
+        if lws:
+            lses = torch.logsumexp(torch.stack(list(lws.values())) if len(lws) > 1 else next(iter(lws.values()))[None],
+                                   -1)  # (U, B)
+
+        def lse_of(tensors: list[Tensor]) -> Tensor:
+            rows = [row[id(t)] for t in tensors]
+            if rows == list(range(rows[0], rows[0] + len(rows))):
+                return lses[rows[0]:rows[0] + len(rows)]
+            return torch.index_select(lses, 0, torch.tensor(rows, device=lses.device))
+
         posts, i = [], 0
         while i < len(pending):  # runs of frames of one kind
             p = pending[i][0]
@@ -499,7 +538,8 @@ class ParticleFilterStream:
                     out = parts[1].new_zeros(F * B, H).scatter_add_(1, parts[0].view(F * B, N),
                                                                      parts[1].view(F * B, N))
                 else:  # Σ_n exp(log w_n − lse) (w^{·}_n + w^0_n δ(h_n)), normalised
-                    r = torch.exp(parts[0] - torch.logsumexp(parts[1], -1, keepdim=True)).view(F * B, 1, N)
+                    lse = lse_of([q[2] for q, _, _ in pending[i:j]])  # (F, B)
+                    r = torch.exp(parts[0] - lse[..., None]).view(F * B, 1, N)
                     opts = parts[2].view(F * B, N, 1 + H)
                     out = torch.bmm(r, opts[..., 1:]).view(F * B, H)
                     out = out.scatter_add_(1, parts[3].view(F * B, N), r.view(F * B, N) * opts[..., 0])
@@ -513,8 +553,7 @@ class ParticleFilterStream:
         parts = [c for _, c, _ in pending if isinstance(c, Tensor)]
         late = [c for _, c, _ in pending if not isinstance(c, Tensor)]  # (log-weights, shift)
         if late:
-            lse = torch.logsumexp(late[0][0] if len(late) == 1 else torch.stack([c[0] for c in late]), -1)
-            parts.append(lse if len(late) == 1 else lse.sum(0))
+            parts.append(lse_of([c[0] for c in late]).sum(0))
             parts += [c[1] for c in late if isinstance(c[1], Tensor)]
         self._loglik = self._loglik + (parts[0] if len(parts) == 1 else torch.stack(parts).sum(0))
         pending.clear()
