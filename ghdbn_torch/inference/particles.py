@@ -428,8 +428,11 @@ class ParticleFilterStream:
             B, N = self.B, self.num_particles
             F = self._uniform_frames if ahead is None else max(1, min(self._uniform_frames, ahead))
             block = torch.rand((F, self._frame_width), generator=self.generator, dtype=like.dtype, device=like.device)
-            u = block[:, :k * B * N].view(F, k, B * N, 1).transpose(0, 1).unbind(0)  # k × (F, B·N, 1)
-            u = zip(*[x.unbind(0) for x in u])
+            if k == 1:
+                u = [(x,) for x in block[:, :B * N].view(F, B * N, 1).unbind(0)]
+            else:
+                u = block[:, :k * B * N].view(F, k, B * N, 1).transpose(0, 1).unbind(0)  # k × (F, B·N, 1)
+                u = zip(*[x.unbind(0) for x in u])
             if self._points is None:
                 pts = [None] * F
             else:
@@ -701,15 +704,15 @@ class ParticleFilterStream:
         opt = tb.high_init[None] * _at(fr, 3)  # (B, H): P(XH_1 = h) p(y_1 | h), scaled
         Z = opt.sum(-1)
         logc = torch.log(Z) + fr[1]
-        bad = ~(Z > 0)
-        any_bad = bool(bad.any())
+        any_bad = not bool((Z > 0).all())
         if any_bad:  # recovery: α ∝ b over every node, h from the prior
+            bad = ~(Z > 0)
             logb, b = _at(fr, 0), _at(fr, 2)
             logc = torch.where(bad, torch.zeros_like(logc), logc)
             logc[bad] = self._degenerate(bad, logb)
             b = torch.where(bad[:, None], torch.softmax(logb, -1), b)
             opt = torch.where(bad[:, None], tb.high_init[None].expand_as(opt), opt)
-        post = opt / opt.sum(-1, keepdim=True)
+        post = opt / (opt.sum(-1, keepdim=True) if any_bad else Z[:, None])
         h = torch.searchsorted(cumulative(opt), u[0].view(B, N), right=True)  # (B, N), invert()
         alpha = torch.index_select(_at(fr, 4), 0, (h if B == 1 else self._rows * tb.H + h).view(-1))  # (B·N, L)
         if any_bad:
