@@ -87,8 +87,9 @@ PROPOSALS = ("optimal", "bootstrap")
 # GEMMs, 1/H of the work: 8.2k against 6.0k frames/s at N=1000, B=256, H=3 on 2 cores; the single
 # GEMM wins at B·N of a few thousand, where the grouping's indexing dominates).
 _GEMM_MAX_ROWS = 65536
-# Frame-dependent tables are prepared for blocks of at most this many elements, uniforms drawn
-# ahead for blocks of at most this many (and at most _MAX_AHEAD frames).
+# Frame-dependent tables are prepared (and particle_filter's estimates kept till they are computed)
+# for blocks of at most this many elements, uniforms drawn ahead for blocks of at most this many
+# (and at most _MAX_AHEAD frames).
 _PREPARE_ELEMENTS = 1 << 22
 _UNIFORM_ELEMENTS = 1 << 17
 _MAX_AHEAD = 64
