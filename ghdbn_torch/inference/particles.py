@@ -74,6 +74,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from .._threads import single_thread
 from .emission import GaussianEmission
 from .resampling import RESAMPLE_POINTS_FROM, ancestors, get_resampler
 from .sampling import GuideTable, cumulative, invert, take
@@ -93,6 +94,10 @@ _GEMM_MAX_ROWS = 65536
 _PREPARE_ELEMENTS = 1 << 22
 _UNIFORM_ELEMENTS = 1 << 17
 _MAX_AHEAD = 64
+# particle_filter runs on one CPU thread up to this many particles in all (B·N): on 2 cores one
+# stream of 256 or 1,024 particles ran 5-13% faster so, 4,096 some 15% slower
+# (benchmarks/particles.py --threads 1 against the default).
+_ONE_THREAD_MAX = 2048
 
 
 class ParticleTables:
@@ -832,13 +837,15 @@ def particle_filter(model, obs: Tensor, lengths: Tensor | None = None, *, rao_bl
                              on_degenerate, proposal)
     post, pending = [], []
     step = max(1, min(time_chunk, f._prepare_frames))
-    for t0 in range(0, T, step):
-        frames = f._prepare(f.tables.emission.log_prob(obs[:, t0:t0 + step]))  # (B, t, L) -> t frames
-        for k, fr in enumerate(frames):
-            f._advance(fr, None if lengths is None else t0 + k < lengths, T - t0 - k, pending)
-            if len(pending) >= f._flush_frames:
-                post.append(f._flush(pending))
-    if pending:
-        post.append(f._flush(pending))
+    # a few particles on a CPU: each op is too small to share between threads
+    with single_thread(obs.device.type == "cpu" and B * num_particles <= _ONE_THREAD_MAX):
+        for t0 in range(0, T, step):
+            frames = f._prepare(f.tables.emission.log_prob(obs[:, t0:t0 + step]))  # (B, t, L) -> t frames
+            for k, fr in enumerate(frames):
+                f._advance(fr, None if lengths is None else t0 + k < lengths, T - t0 - k, pending)
+                if len(pending) >= f._flush_frames:
+                    post.append(f._flush(pending))
+        if pending:
+            post.append(f._flush(pending))
     post = torch.cat(post).transpose(0, 1) if post else obs.new_zeros(B, 0, f.tables.H)
     return ParticleFilterResult(post, f._loglik)

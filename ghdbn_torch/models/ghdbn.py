@@ -20,12 +20,12 @@ Learning (:meth:`GHDBN.learn`) takes one complete demonstration at a time, witho
 from __future__ import annotations
 
 import math
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor, nn
 
+from .._threads import single_thread
 from ..inference.emission import GaussianEmission
 from ..inference.exact import FixedLagStream, FlatKernel, StreamingFilter, forward_filter, sequence_log_likelihood
 from ..inference.exact import smooth as smooth_posteriors
@@ -39,16 +39,6 @@ from .validation import check_lengths, check_sequence
 __all__ = ["GHDBN", "LearnReport", "FlatHMM"]
 
 
-@contextmanager
-def single_thread():
-    """Run torch on one intra-op thread: learning is a long chain of small sequential ops, for
-    which thread start-up costs more than it saves (and a busy second core stalls every op)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(n)
 
 FILTER_METHODS = ("exact", "particle", "rbpf")
 
