@@ -21,18 +21,13 @@ import torch
 from pyro.infer import SMCFilter
 
 from ghdbn_torch import GHDBN
-from ghdbn_torch.synthetic import smooth_demos
+from ghdbn_torch.synthetic import smooth_demos, smooth_model
 from ghdbn_torch.inference.particles import particle_filter
 
 
 def learned_model() -> tuple[GHDBN, torch.Tensor]:
     """A model learned from generated demonstrations and a long test stream (T, 3) of fresh draws."""
-    train = smooth_demos(0, 3, 60, 0.05)
-    allx = torch.cat(train)
-    mu, sd = allx.mean(0), allx.std(0)
-    model = GHDBN(obs_dim=3)
-    for d in train:
-        model.learn((d - mu) / sd)
+    model, mu, sd = smooth_model(0, 3, 60, 0.05)
     test = torch.cat([(d - mu) / sd for d in smooth_demos(7, 4, 45, 0.15)])
     return model, test
 

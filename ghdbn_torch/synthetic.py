@@ -13,7 +13,8 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["NUM_SYNTHETIC_ACTIONS", "synthetic_action", "synthetic_activity", "smooth_demos", "random_ghdbn"]
+__all__ = ["NUM_SYNTHETIC_ACTIONS", "synthetic_action", "synthetic_activity", "smooth_demos", "smooth_model",
+           "random_ghdbn"]
 
 NUM_SYNTHETIC_ACTIONS = 3
 
@@ -88,6 +89,20 @@ def smooth_demos(seed: int, reps: int, length: int, noise: float) -> list[Tensor
     protos = [torch.cat([s, 1 - s, 0 * s], 1), torch.cat([torch.sin(3 * s), s ** 2, s], 1),
               torch.cat([1 - s, torch.cos(4 * s), 1 - s ** 2], 1)]
     return [2 * p + noise * torch.randn(length, 3, generator=g) for _ in range(reps) for p in protos]
+
+
+def smooth_model(seed: int = 0, reps: int = 3, length: int = 60, noise: float = 0.05):
+    """A GHDBN learned from :func:`smooth_demos` standardised by their own mean and deviation;
+    returns ``(model, mean (3,), std (3,))`` (standardise test draws with the same two)."""
+    from .models.ghdbn import GHDBN
+
+    train = smooth_demos(seed, reps, length, noise)
+    allx = torch.cat(train)
+    mu, sd = allx.mean(0), allx.std(0)
+    model = GHDBN(obs_dim=3)
+    for d in train:
+        model.learn((d - mu) / sd)
+    return model, mu, sd
 
 
 def random_ghdbn(num_high: int, num_low: int, dim: int = 3, degree: int = 3, seed: int = 0,

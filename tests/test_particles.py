@@ -11,8 +11,7 @@ import math
 import pytest
 import torch
 
-from ghdbn_torch import GHDBN
-from ghdbn_torch.synthetic import smooth_demos
+from ghdbn_torch.synthetic import smooth_demos, smooth_model
 from ghdbn_torch.inference import particles
 from ghdbn_torch.inference.particles import ParticleFilterStream, particle_filter
 from ghdbn_torch.inference.resampling import RESAMPLERS, effective_sample_size, resample
@@ -21,12 +20,7 @@ from ghdbn_torch.inference.resampling import RESAMPLERS, effective_sample_size, 
 @pytest.fixture(scope="module")
 def learned():
     """(model, test streams (4, 90, 3), exact XH filter (4, 90, H), exact log-likelihoods (4,))."""
-    train = smooth_demos(0, 3, 60, 0.05)
-    allx = torch.cat(train)
-    mu, sd = allx.mean(0), allx.std(0)
-    model = GHDBN(obs_dim=3)
-    for d in train:
-        model.learn((d - mu) / sd)
+    model, mu, sd = smooth_model(0, 3, 60, 0.05)
     assert model.num_high_states >= 2
     te = [(d - mu) / sd for d in smooth_demos(7, 1, 45, 0.15)]
     x = torch.stack([torch.cat([te[0], te[1]]), torch.cat([te[1], te[2]]), torch.cat([te[2], te[0]]),
