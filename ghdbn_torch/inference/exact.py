@@ -177,6 +177,12 @@ def _normalised(beta: Tensor) -> Tensor:
     return beta / beta.sum((0, 1), keepdim=True).clamp_min(torch.finfo(beta.dtype).tiny)
 
 
+def _high_posterior(alpha: Tensor, beta: Tensor) -> Tensor:
+    """P(XH | ...) ∝ Σ_l α β: (H, L, ...) twice -> (H, ...), summing to one over H."""
+    mass = (alpha * beta).sum(1)
+    return mass / mass.sum(0, keepdim=True).clamp_min(torch.finfo(mass.dtype).tiny)
+
+
 def smooth(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths: Tensor | None,
            lag: int | None = None) -> Tensor:
     """Smoothed XH posteriors of a batch: obs (B, T, D), lengths (B,) or None -> (B, T, H).
@@ -191,8 +197,7 @@ def smooth(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths:
     H, L = kernel.H, kernel.L
     alphas: list[Tensor] = []
     forward_filter(kernel, emission, obs, lengths, alphas=alphas)
-    alpha = torch.stack(alphas, 1)  # (H, T, L, B) after the permute below
-    alpha = alpha.permute(0, 2, 1, 3)  # (H, L, T, B)
+    alpha = torch.stack(alphas, 2)  # (H, L, T, B)
     n = torch.full((B,), T, device=obs.device) if lengths is None else lengths
     logb = emission.log_prob(obs)  # (B, T, L)
     b = torch.exp(logb - logb.max(-1, keepdim=True).values).permute(2, 1, 0)  # (L, T, B)
@@ -211,10 +216,7 @@ def smooth(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths:
             bu = b[:, u.clamp(max=T - 1)].reshape(1, L, -1)
             beta = torch.where(live, _normalised(kernel.backward(bu * beta)), beta)
         beta = beta.reshape(H, L, T, B)
-    gamma = alpha * beta
-    mass = gamma.sum(1)  # (H, T, B)
-    post = mass / mass.sum(0, keepdim=True).clamp_min(torch.finfo(mass.dtype).tiny)
-    post = post * (ts[:, None] < n[None, :])[None]
+    post = _high_posterior(alpha, beta) * (ts[:, None] < n[None, :])[None]  # (H, T, B)
     return post.permute(2, 1, 0)
 
 
@@ -283,8 +285,7 @@ class FixedLagStream(StreamingFilter):
         beta = torch.ones_like(self._alphas[k])
         for u in range(len(self._alphas) - 1, k, -1):
             beta = _normalised(self.kernel.backward(self._b[u][None] * beta))
-        mass = (self._alphas[k] * beta).sum(1)  # (H, B)
-        post = (mass / mass.sum(0, keepdim=True).clamp_min(torch.finfo(mass.dtype).tiny)).transpose(0, 1)
+        post = _high_posterior(self._alphas[k], beta).transpose(0, 1)  # (B, H)
         return post[0] if self.batch_size is None else post
 
     def step(self, y: Tensor) -> Tensor | None:
