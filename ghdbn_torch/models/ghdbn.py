@@ -38,8 +38,6 @@ from .validation import check_lengths, check_sequence
 
 __all__ = ["GHDBN", "LearnReport", "FlatHMM"]
 
-
-
 FILTER_METHODS = ("exact", "particle", "rbpf")
 
 
