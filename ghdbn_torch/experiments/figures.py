@@ -28,6 +28,14 @@ def _plt():
     return plt
 
 
+def _save(fig, path) -> Path:
+    """Lay out, write as PNG (80 dpi) and close a figure; returns the path."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    _plt().close(fig)
+    return Path(path)
+
+
 def _frames(path, ts) -> list[np.ndarray]:
     import cv2
 
@@ -80,10 +88,7 @@ def plot_fig5(video, post: np.ndarray, mapping: list, path, actions: tuple[str, 
     ax.set_ylabel("P(XH | y_1:t)")
     ax.legend(fontsize=8, loc="center right")
     ax.set_title("online P(XH) (band at the bottom: true action)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def plot_itm(model, mean, std, demos, path, actions: tuple[str, ...]) -> Path:
@@ -110,10 +115,7 @@ def plot_itm(model, mean, std, demos, path, actions: tuple[str, ...]) -> Path:
     axes[0].legend(fontsize=8)
     fig.suptitle(f"learned ITM: {len(nodes)} XL nodes, {int(np.triu(adj).sum())} edges "
                  "(dots: training frames)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def plot_confusion(conf, classes: list[str], paper, path, title: str = "GHDBN, no labels") -> Path:
@@ -134,10 +136,7 @@ def plot_confusion(conf, classes: list[str], paper, path, title: str = "GHDBN, n
         ax.set_xlabel("actual")
         ax.set_ylabel("predicted")
         ax.set_title(f"{t}\nmean diagonal {100 * np.nanmean(np.diag(m)):.1f}%", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def plot_roc(curves: dict, aucs: dict, path, baseline: dict | None = None) -> Path:
@@ -155,7 +154,4 @@ def plot_roc(curves: dict, aucs: dict, path, baseline: dict | None = None) -> Pa
     ax.set_ylabel("true positive rate")
     ax.legend(fontsize=7, loc="lower right")
     ax.set_title("one-vs-rest ROC, test frames", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
