@@ -178,6 +178,7 @@ def test_duplicate_states_merge():
     action_of = [k for k, _ in demos[:6]]  # which action each current state was made from
     model.config["growth_threshold"] = 0.3  # the defaults again, merging on
     model.config["merge_threshold"] = 0.1
+    model.config["merge_max_gain"] = 0.15
     merges = 0
     for k, d in demos[6:]:
         r = model.learn(d)

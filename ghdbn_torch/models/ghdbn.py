@@ -15,7 +15,12 @@ Learning (:meth:`GHDBN.learn`) takes one complete demonstration at a time, witho
    the best existing one (by its score as it stood), which keeps the CPTs it reached in the pass;
 5. the node covariances take an EM(η) pass with the XL posterior of the chosen XH;
 6. two existing XH whose per-frame scores on the demonstration differ by less than
-   ``merge_threshold`` (both within the growth threshold of the best) merge.
+   ``merge_threshold`` (both within the growth threshold of the best) merge, if the
+   demonstration is a clear repeat of the XH it joined: its best XH gained less than
+   ``merge_max_gain`` nats per frame in adapting to it. A demonstration that its best XH explains
+   only just well enough not to grow (a variant, or a third action) says little about whether two
+   other states are alike: two states that both explain it badly score alike by chance, and
+   merging on such evidence lets, with many demonstrations, one action swallow another.
 """
 from __future__ import annotations
 
@@ -128,6 +133,8 @@ class GHDBN(nn.Module):
         growth_threshold: nats per frame for ``"adapt"`` and ``"lrt"``.
         chi2_alpha: significance level for ``"chi2"``.
         merge_threshold: nats per frame under which two XH merge; None disables merging.
+        merge_max_gain: merging is considered only after a demonstration its best XH gained less
+            than this (nats per frame) in adapting to; default half of ``growth_threshold``.
         new_edge_prob: mass a new ITM edge gets in each row before renormalisation.
         prob_floor: smallest probability of an allowed transition or prior entry after learning.
         end_floor: the end probabilities e stay in [end_floor, 1 − end_floor].
@@ -145,7 +152,8 @@ class GHDBN(nn.Module):
                  max_nodes: int = 150, eta: float = 0.05, eta_schedule: str = "adaptive", voting: bool = False,
                  covariance: str = "learned", init_variance: float | None = None, min_variance: float = 1e-2,
                  growth: str = "adapt", growth_threshold: float = 0.25, chi2_alpha: float = 0.01,
-                 merge_threshold: float | None = 0.05, new_edge_prob: float = 0.01, prob_floor: float = 1e-4,
+                 merge_threshold: float | None = 0.05, merge_max_gain: float | None = None,
+                 new_edge_prob: float = 0.01, prob_floor: float = 1e-4,
                  end_floor: float = 1e-3, fit_passes: int = 2, inference: str = "exact",
                  num_particles: int = 1000, dtype: torch.dtype = torch.float32,
                  device: torch.device | str | None = None):
@@ -180,6 +188,7 @@ class GHDBN(nn.Module):
             init_variance=float(init_variance), min_variance=float(min_variance), growth=growth,
             growth_threshold=float(growth_threshold), chi2_alpha=float(chi2_alpha),
             merge_threshold=None if merge_threshold is None else float(merge_threshold),
+            merge_max_gain=float(growth_threshold) / 2.0 if merge_max_gain is None else float(merge_max_gain),
             new_edge_prob=float(new_edge_prob), prob_floor=float(prob_floor), end_floor=float(end_floor),
             fit_passes=int(fit_passes), inference=inference, num_particles=int(num_particles),
         )
@@ -409,7 +418,8 @@ class GHDBN(nn.Module):
             covariance_pass(y, filtered, self.means, covs, cc, s)
             self.covariances, self.cov_count = covs, cc
         # 6. merge existing XH that explain this demonstration equally well
-        if not grow and self.config["merge_threshold"] is not None and H > 1:
+        gain = float(adapted[h] - static[h]) / T if not grow else float("inf")
+        if self.config["merge_threshold"] is not None and H > 1 and gain < self.config["merge_max_gain"]:
             h = self._merge_similar(static / T, h, report)
         report.high_state = h
         report.nodes_added, report.nodes_removed = counts[ADD_NODE], counts[REMOVE_NODE]
