@@ -1,0 +1,142 @@
+"""How far online recognition can go on these features: supervised references with far more data.
+
+    python benchmarks/recognition_ceiling.py [--seeds 0 1 ... 9] [--pool 40] [--states 3 5 8]
+                                             [--gru-epochs 150] [--no-gru]
+
+The test set is, for each seed, its 12 composite videos, scored as ``ghdbn experiment
+recognition`` scores them (online, frame by frame, idle frames left out, mean diagonal of the
+confusion matrix). Every video goes through rendering and the tracker and the same three
+features (paper IV-A). Rows:
+
+* ``GHDBN, 3 demos/action``: the experiment's own model (no labels), the seed's own 3 single-action
+  demonstrations per action;
+* ``hmmlearn S states, 3 demos/action``: the experiment's supervised baseline (S = 3 there);
+* ``hmmlearn S states, pool``: the same supervised switching HMM trained on the single-action
+  videos of ``--pool`` further data sets (seeds 5000 + j: 3 per action each, so 120 per action
+  at 40 sets): what an online HMM-type recogniser reaches with labels and 40 times the data;
+* ``GRU, pool composites``: a supervised causal 2-layer GRU (64 units) trained, with per-frame
+  labels, on the pool's *composite* videos, i.e. on the test distribution itself, with the order
+  in which actions follow each other in an activity; classified online by the argmax over the
+  three scored actions. It bounds what the features carry for an online classifier that has seen
+  activities, which a learner of single demonstrations cannot see.
+
+Each row prints the mean over seeds, its spread and the per-seed figures.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from ghdbn_torch.experiments.baseline import HMMBaseline, hmmlearn_available
+from ghdbn_torch.experiments.metrics import score
+from ghdbn_torch.experiments.recognition import PAPER_ORDER, RecognitionConfig, recognise
+from ghdbn_torch.scenes import ACTIONS
+from recognition_demos import _videos  # this folder is on sys.path when run as a script
+
+CLASSES = [ACTIONS.index(a) for a in PAPER_ORDER]
+POOL_SEED = 5000
+
+
+def _row(name: str, values: list[float]) -> None:
+    v = 100 * np.asarray(values)
+    print(f"{name:<40} {v.mean():6.2f}%  sd {v.std():5.2f}   " + " ".join(f"{x:.0f}" for x in v), flush=True)
+
+
+def _hmm(train: dict[int, list[np.ndarray]], tests, states: int, seed: int) -> float:
+    x = np.concatenate([f for c in CLASSES for f in train[c]])
+    mean, std = x.mean(0), x.std(0)
+    b = HMMBaseline(num_states=states, seed=seed).fit({c: [(f - mean) / std for f in train[c]] for c in CLASSES})
+    post = np.concatenate([b.filter((v.features.numpy() - mean) / std) for v in tests])
+    labels = np.concatenate([v.labels for v in tests])
+    return score(post, labels, CLASSES, list(ACTIONS), mapping=list(b.classes))["mean_diagonal"]
+
+
+class _GRU(torch.nn.Module):
+    def __init__(self, dim: int, classes: int):
+        super().__init__()
+        self.rnn = torch.nn.GRU(dim, 64, num_layers=2, batch_first=True)
+        self.out = torch.nn.Linear(64, classes)
+
+    def forward(self, x):
+        return self.out(self.rnn(x)[0])
+
+
+def _gru(train_videos, test_sets, epochs: int, seed: int) -> list[float]:
+    """Train on labelled composite videos; mean diagonal on each test set."""
+    feats = [v.features.float() for v in train_videos]
+    x = torch.cat(feats)
+    mean, std = x.mean(0), x.std(0)
+    pad = torch.nn.utils.rnn.pad_sequence
+    X = pad([(f - mean) / std for f in feats], batch_first=True)
+    Y = pad([torch.as_tensor(v.labels) for v in train_videos], batch_first=True, padding_value=-1)
+    gen = torch.Generator().manual_seed(seed)
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        net = _GRU(X.shape[-1], len(ACTIONS))
+    opt = torch.optim.Adam(net.parameters(), 3e-3)
+    for _ in range(epochs):
+        perm = torch.randperm(len(X), generator=gen)
+        for i in range(0, len(X), 64):
+            b = perm[i:i + 64]
+            loss = torch.nn.functional.cross_entropy(net(X[b]).reshape(-1, len(ACTIONS)), Y[b].reshape(-1),
+                                                     ignore_index=-1)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    out = []
+    with torch.no_grad():
+        for tests in test_sets:
+            post = []
+            for v in tests:
+                logits = net(((v.features.float() - mean) / std)[None])[0]
+                p = torch.full_like(logits, -float("inf"))
+                p[:, CLASSES] = logits[:, CLASSES]  # the scored actions only (no idle prediction)
+                post.append(torch.softmax(p, -1).double().numpy())
+            labels = np.concatenate([v.labels for v in tests])
+            out.append(score(np.concatenate(post), labels, CLASSES, list(ACTIONS),
+                             mapping=list(range(len(ACTIONS))))["mean_diagonal"])
+    return out
+
+
+def main() -> None:
+    """Print one row per recogniser."""
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
+    ap.add_argument("--pool", type=int, default=40, help="further data sets the supervised references learn from")
+    ap.add_argument("--states", type=int, nargs="+", default=[3, 5, 8], help="HMM states per action")
+    ap.add_argument("--gru-epochs", type=int, default=150)
+    ap.add_argument("--no-gru", action="store_true")
+    args = ap.parse_args()
+    if args.pool < 1 or min(args.states) < 1 or args.gru_epochs < 1:
+        ap.error("--pool, --states and --gru-epochs must be >= 1")
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    own = {s: _videos(s) for s in args.seeds}
+    pool = [_videos(POOL_SEED + j) for j in range(args.pool)]
+    print(f"tracked {len(own) + len(pool)} data sets in {time.perf_counter() - t0:.0f} s; "
+          f"test: composites of seeds {args.seeds}", flush=True)
+    _row("GHDBN, 3 demos/action (no labels)", [recognise(own[s], RecognitionConfig(seed=s))["mean_diagonal"]
+                                                for s in args.seeds])
+    if hmmlearn_available():
+        singles = [v for d in pool for v in d.videos if v.single]
+        big = {c: [v.features.numpy() for v in singles if v.action == ACTIONS[c]] for c in CLASSES}
+        for S in args.states:
+            _row(f"hmmlearn {S} states, 3 demos/action", [
+                _hmm({c: [v.features.numpy() for v in own[s].demos(PAPER_ORDER) if v.action == ACTIONS[c]]
+                      for c in CLASSES}, own[s].tests(), S, s) for s in args.seeds])
+            _row(f"hmmlearn {S} states, {len(big[CLASSES[0]])} demos/action",
+                 [_hmm(big, own[s].tests(), S, s) for s in args.seeds])
+    else:
+        print("hmmlearn is not installed: the HMM rows are skipped")
+    if not args.no_gru:
+        composites = [v for d in pool for v in d.tests()]
+        _row(f"GRU, {len(composites)} labelled composites",
+             _gru(composites, [own[s].tests() for s in args.seeds], args.gru_epochs, 0))
+    print(f"total {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
