@@ -10,6 +10,10 @@ features (paper IV-A). Rows:
 
 * ``GHDBN, 3 demos/action``: the experiment's own model (no labels), the seed's own 3 single-action
   demonstrations per action;
+* ``GHDBN, labelled assignment``: the same model and learning rule, each demonstration assigned by
+  hand to its action's XH (``learn(demo, high_state=k)``, no growth test, no merge), and each XH
+  named after its action: the model's capacity without the unsupervised growth decisions;
+* ``GHDBN, ... pool``: our model learning the pool's single-action videos, with and without labels;
 * ``hmmlearn S states, 3 demos/action``: the experiment's supervised baseline (S = 3 there);
 * ``hmmlearn S states, pool``: the same supervised switching HMM trained on the single-action
   videos of ``--pool`` further data sets (seeds 5000 + j: 3 per action each, so 120 per action
@@ -32,7 +36,8 @@ import torch
 
 from ghdbn_torch.experiments.baseline import HMMBaseline, hmmlearn_available
 from ghdbn_torch.experiments.metrics import score
-from ghdbn_torch.experiments.recognition import PAPER_ORDER, RecognitionConfig, recognise
+from ghdbn_torch import GHDBN
+from ghdbn_torch.experiments.recognition import DEFAULT_MODEL, PAPER_ORDER, RecognitionConfig, recognise
 from ghdbn_torch.scenes import ACTIONS
 from recognition_demos import _videos  # this folder is on sys.path when run as a script
 
@@ -42,7 +47,7 @@ POOL_SEED = 5000
 
 def _row(name: str, values: list[float]) -> None:
     v = 100 * np.asarray(values)
-    print(f"{name:<40} {v.mean():6.2f}%  sd {v.std():5.2f}   " + " ".join(f"{x:.0f}" for x in v), flush=True)
+    print(f"{name:<46} {v.mean():6.2f}%  sd {v.std():5.2f}   " + " ".join(f"{x:.0f}" for x in v), flush=True)
 
 
 def _hmm(train: dict[int, list[np.ndarray]], tests, states: int, seed: int) -> float:
@@ -52,6 +57,29 @@ def _hmm(train: dict[int, list[np.ndarray]], tests, states: int, seed: int) -> f
     post = np.concatenate([b.filter((v.features.numpy() - mean) / std) for v in tests])
     labels = np.concatenate([v.labels for v in tests])
     return score(post, labels, CLASSES, list(ACTIONS), mapping=list(b.classes))["mean_diagonal"]
+
+
+def _ghdbn(demos: list[tuple[str, torch.Tensor]], test_sets, labelled: bool) -> list[float]:
+    """Learn ``(action, features)`` demonstrations in order; mean diagonal on each test set."""
+    x = torch.cat([f for _, f in demos])
+    mean, std = x.mean(0), x.std(0)
+    model = GHDBN(obs_dim=x.shape[1], **DEFAULT_MODEL)
+    names: list[str] = []
+    for a, f in demos:
+        y = ((f - mean) / std).float()
+        if labelled:
+            if a not in names:
+                names.append(a)
+            model.learn(y, high_state=names.index(a))
+        else:
+            model.learn(y)
+    mapping = [ACTIONS.index(a) for a in names] if labelled else None
+    out = []
+    for tests in test_sets:
+        post = np.concatenate([model.filter(((v.features - mean) / std).float()).double().numpy() for v in tests])
+        labels = np.concatenate([v.labels for v in tests])
+        out.append(score(post, labels, CLASSES, list(ACTIONS), mapping=mapping)["mean_diagonal"])
+    return out
 
 
 class _GRU(torch.nn.Module):
@@ -120,8 +148,16 @@ def main() -> None:
           f"test: composites of seeds {args.seeds}", flush=True)
     _row("GHDBN, 3 demos/action (no labels)", [recognise(own[s], RecognitionConfig(seed=s))["mean_diagonal"]
                                                 for s in args.seeds])
+    tests = [own[s].tests() for s in args.seeds]
+    _row("GHDBN, labelled assignment, 3 demos/action",
+         [_ghdbn([(v.action, v.features) for v in own[s].demos(PAPER_ORDER)], [own[s].tests()], True)[0]
+          for s in args.seeds])
+    singles = [v for d in pool for v in d.videos if v.single]
+    ordered = [(a, v.features) for a in PAPER_ORDER for v in singles if v.action == a]
+    n_pool = len(ordered) // len(PAPER_ORDER)
+    _row(f"GHDBN, {n_pool} demos/action (no labels)", _ghdbn(ordered, tests, False))
+    _row(f"GHDBN, labelled assignment, {n_pool} demos/action", _ghdbn(ordered, tests, True))
     if hmmlearn_available():
-        singles = [v for d in pool for v in d.videos if v.single]
         big = {c: [v.features.numpy() for v in singles if v.action == ACTIONS[c]] for c in CLASSES}
         for S in args.states:
             _row(f"hmmlearn {S} states, 3 demos/action", [
@@ -133,8 +169,7 @@ def main() -> None:
         print("hmmlearn is not installed: the HMM rows are skipped")
     if not args.no_gru:
         composites = [v for d in pool for v in d.tests()]
-        _row(f"GRU, {len(composites)} labelled composites",
-             _gru(composites, [own[s].tests() for s in args.seeds], args.gru_epochs, 0))
+        _row(f"GRU, {len(composites)} labelled composites", _gru(composites, tests, args.gru_epochs, 0))
     print(f"total {time.perf_counter() - t0:.0f} s")
 
 

@@ -260,3 +260,47 @@ def test_particle_inference_in_learn_tracks_exact_learning():
     for _, d in demos:
         again.learn(d, generator=g)
     assert torch.equal(again.low_trans, smc.low_trans), "same seed, same result"
+
+
+# ----------------------------------------------------------------------------- assignment by hand
+def test_hand_assignment_equals_the_tests_own_decisions():
+    """Forcing each demonstration where the growth test sent it reproduces the model exactly."""
+    demos, _ = standardised_demos(3, reps=3, seed=2)
+    free = GHDBN(3, merge_threshold=None, dtype=torch.float64)
+    decisions = [free.learn(d).high_state for _, d in demos]
+    forced = GHDBN(3, merge_threshold=None, dtype=torch.float64)
+    for (_, d), h in zip(demos, decisions):
+        r = forced.learn(d, high_state=h)
+        assert r.high_state == h
+    a, b = free.state_dict(), forced.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_hand_assignment_overrides_the_test():
+    demos, _ = standardised_demos(3, reps=2, seed=2)  # actions 0, 1, 2, 0, 1, 2
+    model = GHDBN(3)
+    for k, d in demos:
+        if k < 2:
+            r = model.learn(d, high_state=k if k < model.num_high_states else model.num_high_states)
+            assert r.high_state == k and not r.merged
+    assert model.num_high_states == 2
+    # a new action forced into an existing state: the test would grow, the state learns it instead
+    r = model.learn(demos[2][1], high_state=0)
+    assert r.statistic > model.config["growth_threshold"], "the test would have grown"
+    assert not r.created and r.high_state == 0 and model.num_high_states == 2
+    r = model.learn(demos[0][1], high_state=2)  # a repeat given its own new state
+    assert r.created and r.high_state == 2 and model.num_high_states == 3
+
+
+@pytest.mark.parametrize("bad", [-1, 4, 1.0, True, "0"])
+def test_bad_hand_assignment_is_refused_and_leaves_the_model(bad):
+    demos, _ = standardised_demos(3, reps=1, seed=2)
+    model = GHDBN(3)
+    for _, d in demos:
+        model.learn(d)
+    assert model.num_high_states == 3
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    with pytest.raises(ValueError, match="high_state must be None or an int in"):
+        model.learn(demos[0][1], high_state=bad)
+    after = model.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)

@@ -324,30 +324,39 @@ class GHDBN(nn.Module):
         self.high_init = cpt.normalise(self.high_count + 1.0)
 
     # ------------------------------------------------------------------ learning
-    def learn(self, demo, generator: torch.Generator | None = None) -> LearnReport:
+    def learn(self, demo, generator: torch.Generator | None = None, *, high_state: int | None = None) -> LearnReport:
         """Learn from one complete demonstration (T, D), unlabelled; see the module docstring.
 
         Args:
             demo: (T, D) float frames, one complete demonstration.
             generator: the random source of ``inference="particle"`` (unused by exact inference).
+            high_state: None (the default, the paper's unsupervised learning) lets the growth
+                test decide. An int assigns the demonstration by hand instead, when its action is
+                known: an existing XH index (``0 <= high_state < num_high_states``) learns it,
+                ``num_high_states`` creates a new XH for it; no merge follows. The scores and the
+                statistic are still reported, so one can see what the test would have done.
 
         Returns:
             A :class:`LearnReport`; ``high_state`` is the XH it was assigned to and ``created``
             says whether that state is new.
         """
         y = check_sequence(demo, self.obs_dim, self._like(), name="demo", allow_batch=False)
+        if high_state is not None and (isinstance(high_state, bool) or not isinstance(high_state, int)
+                                       or not 0 <= high_state <= self.num_high_states):
+            raise ValueError(f"high_state must be None or an int in [0, {self.num_high_states}] (an existing "
+                             f"XH, or {self.num_high_states} for a new one), got {high_state!r}")
         if self.num_low_states == 0 and not bool((y != y[:1]).any()):
             raise ValueError("the first demonstration must hold at least two distinct frames to seed the ITM, "
                              f"got {y.shape[0]} identical frame(s)")
         backup = {k: v.clone() for k, v in self.state_dict().items()}
         try:
             with torch.no_grad(), single_thread():
-                return self._learn(y, generator)
+                return self._learn(y, generator, high_state)
         except BaseException:  # leave the model exactly as it was
             self.load_state_dict(backup)
             raise
 
-    def _learn(self, y: Tensor, generator: torch.Generator | None) -> LearnReport:
+    def _learn(self, y: Tensor, generator: torch.Generator | None, forced: int | None = None) -> LearnReport:
         T = y.shape[0]
         engine = None
         if self.config["inference"] == "particle":
@@ -388,6 +397,11 @@ class GHDBN(nn.Module):
                                      self.config["growth_threshold"], self.config["chi2_alpha"])
             report.adapted_score = float(adapted[best]) / T
         report.statistic = stat
+        if forced is not None:  # assigned by hand: the test's verdict is reported, not followed
+            grow = forced == H
+            if not grow:
+                best = forced
+                report.adapted_score = float(adapted[best]) / T
         if grow:
             chosen, filtered = after[H], filtered[H]
             report.log_likelihood_after = fitted / T
@@ -419,7 +433,8 @@ class GHDBN(nn.Module):
             self.covariances, self.cov_count = covs, cc
         # 6. merge existing XH that explain this demonstration equally well
         gain = float(adapted[h] - static[h]) / T if not grow else float("inf")
-        if self.config["merge_threshold"] is not None and H > 1 and gain < self.config["merge_max_gain"]:
+        if (forced is None and self.config["merge_threshold"] is not None and H > 1
+                and gain < self.config["merge_max_gain"]):
             h = self._merge_similar(static / T, h, report)
         report.high_state = h
         report.nodes_added, report.nodes_removed = counts[ADD_NODE], counts[REMOVE_NODE]
