@@ -117,8 +117,10 @@ def test_batch_shapes(batch_shape):
 
 def test_velocity_edges_and_bad_shapes():
     assert velocity(torch.zeros(1, 2)).abs().sum() == 0
-    with pytest.raises(ValueError, match=r"\(\.\.\., T, 2\)"):
-        recognition_features(torch.zeros(5, 3), torch.zeros(5, 3))
+    with pytest.raises(ValueError, match=r"\(\.\.\., T, 2\) or \(\.\.\., T, 3\)"):
+        recognition_features(torch.zeros(5, 4), torch.zeros(5, 4))
+    with pytest.raises(ValueError, match="must all be 2-D or all 3-D"):
+        recognition_features(torch.zeros(5, 2), torch.zeros(5, 3))
     with pytest.raises(ValueError, match="scale"):
         imitation_features(torch.zeros(3, 2), torch.zeros(3, 2), torch.ones(2), scale="median")
 
@@ -141,3 +143,19 @@ def test_track_features_on_generated_episode():
     assert f[e - 1, 3] < 0.1 and f[s:e, 5].min() > 0.99  # on the target, in contact
     contact_gt = torch.as_tensor(ep.contact, dtype=torch.float64)
     assert ((f[:, 5] > 0.5).double() == contact_gt).double().mean() > 0.95
+
+
+def test_3d_positions_give_the_planar_features_of_a_tilted_plane():
+    """Motion capture: 2-D motion embedded in a tilted plane of 3-D space (rotated, in metres)
+    has the same speeds (scaled), distance rates (scaled) and angles as in the plane."""
+    g = torch.Generator().manual_seed(4)
+    hand = torch.cumsum(torch.randn(40, 2, generator=g, dtype=torch.float64), 0) * 3
+    obj = torch.cumsum(torch.randn(40, 2, generator=g, dtype=torch.float64), 0) * 0.5 + 20
+    q, _ = torch.linalg.qr(torch.randn(3, 3, generator=g, dtype=torch.float64))
+    lift = lambda p: (torch.cat([p, torch.zeros(len(p), 1, dtype=p.dtype)], 1) @ q.T) / 1000 + 0.7  # noqa: E731
+    f2 = recognition_features(hand, obj, still_distance=0.5)
+    f3 = recognition_features(lift(hand), lift(obj), still_speed=1e-3, still_distance=5e-4)
+    assert torch.allclose(f3[:, :2] * 1000, f2[:, :2], atol=1e-8)
+    assert torch.allclose(f3[:, 2], f2[:, 2], atol=1e-8)
+    i = imitation_features(lift(hand), lift(obj), lift(obj[-1:])[0], still_speed=1e-3, still_distance=5e-4)
+    assert torch.isfinite(i).all() and i.shape == (40, 3)

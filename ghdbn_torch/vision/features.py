@@ -1,7 +1,9 @@
 """Per-frame feature vectors from tracked positions, as differentiable torch functions.
 
 Notation: T = frames, ``...`` = any batch shape on the left. Positions are ``(..., T, 2)``
-tensors in pixels; features come out ``(..., T, 3)``. Velocities are backward differences times
+tensors in pixels (video), or ``(..., T, 3)`` in any length unit (motion capture: every feature
+is a speed, a distance rate or an angle, so it is defined in 3-D the same way); features come out
+``(..., T, 3)``. Velocities are backward differences times
 ``fps`` (pixels per second): ``v_t = (p_t - p_{t-1}) * fps`` for t >= 1, and ``v_0 = v_1`` (a
 one-frame sequence has zero velocity). Causal, so a filter can compute them online.
 
@@ -59,11 +61,17 @@ def still_angle() -> float:
 def _check(name: str, p: torch.Tensor) -> torch.Tensor:
     if not isinstance(p, torch.Tensor):
         p = torch.as_tensor(p, dtype=torch.get_default_dtype())
-    if p.dim() < 2 or p.size(-1) != 2:
-        raise ValueError(f"{name} must have shape (..., T, 2), got {tuple(p.shape)}")
+    if p.dim() < 2 or p.size(-1) not in (2, 3):
+        raise ValueError(f"{name} must have shape (..., T, 2) or (..., T, 3), got {tuple(p.shape)}")
     if not p.is_floating_point():
         p = p.to(torch.get_default_dtype())
     return p
+
+
+def _same_space(*ps: torch.Tensor) -> None:
+    dims = [p.size(-1) for p in ps]
+    if len(set(dims)) > 1:
+        raise ValueError(f"positions must all be 2-D or all 3-D, got last dimensions {dims}")
 
 
 def _sq(v: torch.Tensor) -> torch.Tensor:
@@ -93,17 +101,20 @@ def _weight(sq: torch.Tensor, scale: float) -> torch.Tensor:
 
 
 def angle_between(a: torch.Tensor, b: torch.Tensor, still_a: float = 1.0, still_b: float = 0.5) -> torch.Tensor:
-    """Unsigned angle in [0, pi] between vectors ``a`` and ``b`` (``(..., 2)``), ``pi/2`` where
-    either vanishes, blended smoothly (see the module docstring)."""
+    """Unsigned angle in [0, pi] between vectors ``a`` and ``b`` (``(..., 2)`` or ``(..., 3)``),
+    ``pi/2`` where either vanishes, blended smoothly (see the module docstring)."""
     sa, sb = _sq(a), _sq(b)
     ok = (sa > 0) & (sb > 0)
     one = torch.zeros_like(a)
     one[..., 0] = 1.0
     a_ = torch.where(ok[..., None], a, one)  # placeholders keep atan2 away from (0, 0)
     b_ = torch.where(ok[..., None], b, one)
-    cross = a_[..., 0] * b_[..., 1] - a_[..., 1] * b_[..., 0]
+    if a.size(-1) == 2:
+        cross = (a_[..., 0] * b_[..., 1] - a_[..., 1] * b_[..., 0]).abs()
+    else:
+        cross = _norm(torch.linalg.cross(a_, b_, dim=-1))
     dot = (a_ * b_).sum(-1)
-    theta = torch.atan2(cross.abs(), dot)
+    theta = torch.atan2(cross, dot)
     theta = torch.where(ok, theta, torch.full_like(theta, still_angle()))
     w = _weight(sa, still_a) * _weight(sb, still_b)
     return still_angle() + w * (theta - still_angle())
@@ -114,8 +125,8 @@ def recognition_features(hand, obj, fps: float = 25.0, still_speed: float = 1.0,
     """Recognition features (paper IV-A): hand speed, hand-object distance variation, angle.
 
     Args:
-        hand: ``(..., T, 2)`` hand positions, pixels.
-        obj: ``(..., T, 2)`` object positions, pixels (broadcastable to ``hand``).
+        hand: ``(..., T, 2)`` hand positions, pixels (or ``(..., T, 3)``, any unit).
+        obj: ``(..., T, 2)`` object positions, the same unit (broadcastable to ``hand``).
         fps: frames per second.
         still_speed: speed (px/s) below which the angle fades to ``pi/2``.
         still_distance: hand-object distance (px) below which the angle fades to ``pi/2``.
@@ -124,6 +135,7 @@ def recognition_features(hand, obj, fps: float = 25.0, still_speed: float = 1.0,
         ``(..., T, 3)``: speed (px/s), distance variation (px/s), angle (rad).
     """
     hand, obj = _check("hand", hand), _check("obj", obj)
+    _same_space(hand, obj)
     hand, obj = torch.broadcast_tensors(hand, obj)
     v = velocity(hand, fps)
     rel = obj - hand
@@ -163,6 +175,7 @@ def imitation_features(hand, obj, target, contact=None, fps: float = 25.0, scale
     if target.dim() == hand.dim() - 1:
         target = target.unsqueeze(-2)
     target = _check("target", target)
+    _same_space(hand, obj, target)
     hand, obj, target = torch.broadcast_tensors(hand, obj, target)
     v = velocity(hand, fps)
     rel = target - hand
