@@ -37,8 +37,8 @@ def recognition(args: argparse.Namespace) -> int:
     the composite videos online, and compare with the paper's Table I and a supervised baseline."""
     from .runner import run_experiment
 
-    run_experiment(_config(args), args.out, baseline=not args.no_baseline, studies=not args.no_studies,
-                   figures=not args.no_figures, progress=not args.quiet)
+    run_experiment(_config(args), args.out, data_dir=args.data, baseline=not args.no_baseline,
+                   studies=not args.no_studies, figures=not args.no_figures, progress=not args.quiet)
     return 0
 
 
@@ -75,6 +75,10 @@ def register(subparsers) -> None:
     r.add_argument("--order", default=",".join(PAPER_ORDER),
                    help="learned actions in learning order (default dislocate,approach,hit)")
     r.add_argument("--videos", type=int, default=24, help="videos generated (default 24, the paper's 1655 frames)")
+    r.add_argument("--data", default=None, metavar="DIR",
+                   help="a recorded data set instead of a generated one: a folder with dataset.json listing "
+                        "videos or motion-capture tracks (.npz/.csv) and their labelled segments "
+                        "(see ghdbn_torch.experiments.recorded)")
     r.add_argument("--smooth", type=int, default=3, help="causal smoothing of tracked positions, frames (default 3)")
     r.add_argument("--epochs", type=int, default=1, help="passes over the demonstrations (default 1)")
     r.add_argument("--model", default=None, help=f"JSON GHDBN settings over the defaults {DEFAULT_MODEL}")

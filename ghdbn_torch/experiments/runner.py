@@ -45,13 +45,15 @@ def run_baseline(data, config: RecognitionConfig, classes=None) -> dict:
     return res
 
 
-def run_experiment(config: RecognitionConfig, out, *, baseline: bool = True, studies: bool = True,
+def run_experiment(config: RecognitionConfig, out, *, data_dir=None, baseline: bool = True, studies: bool = True,
                    figures: bool = True, progress: bool = True, echo=print) -> dict:
     """Run the experiment and write ``out/results.json`` (and figures).
 
     Args:
-        config: the run settings.
-        out: output folder (videos go to ``out/videos``).
+        config: the run settings (``seed`` and ``num_videos`` apply to the generated set only).
+        out: output folder (generated videos go to ``out/videos``).
+        data_dir: a recorded data set (:mod:`.recorded`: your videos or motion capture, labelled by
+            segments) to use instead of generating one.
         baseline: also run the supervised hmmlearn baseline (skipped, with a note, if hmmlearn is
             not installed).
         studies: the η sweep, order permutations and idle study.
@@ -67,7 +69,13 @@ def run_experiment(config: RecognitionConfig, out, *, baseline: bool = True, stu
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    stages = ["track"] * config.num_videos + ["learn+filter"] + ["baseline"] * baseline + \
+    if data_dir is not None:
+        from .recorded import count_recordings
+
+        n_track = count_recordings(data_dir)
+    else:
+        n_track = config.num_videos
+    stages = ["track"] * n_track + ["learn+filter"] + ["baseline"] * baseline + \
         ["studies"] * studies + ["figures"] * figures
     bar = tqdm(total=len(stages), desc="recognition", unit="step", disable=not progress)
 
@@ -75,8 +83,18 @@ def run_experiment(config: RecognitionConfig, out, *, baseline: bool = True, stu
         bar.set_postfix_str(name)
         bar.update(1)
 
-    data = prepare_videos(config.seed, out / "videos", config.num_videos, config.smooth,
-                          progress=lambda name: step(f"tracked {name}"))
+    if data_dir is not None:
+        from .recorded import load_recorded
+
+        data = load_recorded(data_dir, config.smooth, progress=lambda name: step(f"read {name}"))
+        missing = [a for a in config.order if not data.demos((a,))]
+        if missing:
+            bar.close()
+            raise ValueError(f"{data_dir}: no single-action recording of {missing} to learn from; the order is "
+                             f"{list(config.order)}")
+    else:
+        data = prepare_videos(config.seed, out / "videos", config.num_videos, config.smooth,
+                              progress=lambda name: step(f"tracked {name}"))
     res = recognise(data, config, keep_posteriors=True)
     step("learned and filtered")
     state = res.pop("_state")
@@ -84,6 +102,7 @@ def run_experiment(config: RecognitionConfig, out, *, baseline: bool = True, stu
     results = {
         "experiment": "recognition (paper IV-A, Table I)",
         "config": config.to_dict(),
+        "data": "generated" if data_dir is None else str(data_dir),
         "split": {"train": [v.name for v in data.demos(config.order)], "test": [v.name for v in data.tests()],
                   "train_actions": [v.action for v in data.demos(config.order)],
                   "note": "train = single-action videos learned in order without labels; test = composite "
@@ -94,7 +113,7 @@ def run_experiment(config: RecognitionConfig, out, *, baseline: bool = True, stu
                                "num_low_states", "idle", "learning", "standardise")},
         "num_xh": res["num_high_states"], "num_xl": res["num_low_states"],
         "paper": PAPER_TABLE,
-        "tracker_hand_error_px": float(np.mean([v.hand_error for v in data.videos])),
+        "tracker_hand_error_px": _nanmean([v.hand_error for v in data.videos]),
         "timings": {**{f"{k}_s": v for k, v in data.timings.items()}, **res["timings"]},
     }
     state["model"].save(out / "model.safetensors")
@@ -110,7 +129,8 @@ def run_experiment(config: RecognitionConfig, out, *, baseline: bool = True, stu
 
         t0 = time.perf_counter()
         results["studies"] = {"eta": eta_sweep(data, config), "order": order_study(data, config),
-                              "idle": idle_study(data, config)}
+                              "idle": idle_study(data, config) if data.demos(("idle",)) else
+                              {"skipped": "the data set has no single idle recording"}}
         results["timings"]["studies_s"] = time.perf_counter() - t0
         step("studies")
     if figures:
@@ -137,6 +157,13 @@ def run_experiment(config: RecognitionConfig, out, *, baseline: bool = True, stu
     if echo is not None:
         echo(summary_text(results))
     return results
+
+
+def _nanmean(values) -> float | None:
+    """Mean of the finite values (None if there is none: recorded data has no ground truth)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if len(v) else None
 
 
 def summary_text(results: dict) -> str:

@@ -1,0 +1,170 @@
+"""Recorded data sets (your videos or motion capture): read exactly as the generated set, or refused.
+
+Reference: a data set written from the scene generator, whose features, labels and segments are
+known independently (the tracker run directly on the same video files, the features of the
+generator's positions), and the recognition experiment run on it through the command line.
+"""
+import json
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from ghdbn_torch.experiments.data import causal_smooth, video_features
+from ghdbn_torch.experiments.recorded import count_recordings, load_recorded
+from ghdbn_torch.scenes import make_dataset, render_episode
+from ghdbn_torch.vision import recognition_features, track_video
+
+FPS = 25.0
+
+
+def _write(root, episodes, kinds):
+    """A data set folder: each episode as a video, or as 2-D/3-D .npz tracks, or .csv tracks."""
+    entries = []
+    for i, (ep, kind) in enumerate(zip(episodes, kinds)):
+        segs = [[a, int(s), int(e)] for a, s, e in ep.segments]
+        name = f"rec_{i:02d}"
+        if kind == "video":
+            render_episode(ep, root / f"{name}.mp4")
+            entries.append({"name": name, "video": f"{name}.mp4", "segments": segs})
+        elif kind == "npz3":  # metres, in 3-D, on a plane at 0.8 m: motion capture
+            lift = lambda p: np.c_[p / 1000.0, np.full(len(p), 0.8)]  # noqa: E731
+            np.savez(root / f"{name}.npz", hand=lift(ep.hand), object=lift(ep.object), fps=np.float64(FPS))
+            entries.append({"name": name, "tracks": f"{name}.npz", "segments": segs})
+        else:
+            header = "hand_x,hand_y,object_x,object_y"
+            np.savetxt(root / f"{name}.csv", np.c_[ep.hand, ep.object], delimiter=",", header=header, comments="")
+            entries.append({"name": name, "tracks": f"{name}.csv", "segments": segs, "still_distance": 12.0,
+                            "still_speed": 1.0})  # pixels: the per-entry settings win
+    manifest = {"fps": FPS, "still_distance": 0.012, "still_speed": 0.001, "videos": entries}  # metres
+    (root / "dataset.json").write_text(json.dumps(manifest))
+    return entries
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    root = tmp_path_factory.mktemp("recorded")
+    episodes = make_dataset(12, seed=3)  # 6 single actions (incl. idle), 6 composites
+    kinds = ["video", "npz3", "csv"] * 4
+    return root, episodes, kinds, _write(root, episodes, kinds)
+
+
+def test_recorded_set_reads_like_the_generated_one(recorded):
+    root, episodes, kinds, entries = recorded
+    data = load_recorded(root)
+    assert count_recordings(root) == len(episodes) == len(data.videos)
+    for v, ep, kind, e in zip(data.videos, episodes, kinds, entries):
+        assert v.name == e["name"] and v.segments == [tuple(s) for s in e["segments"]]
+        np.testing.assert_array_equal(v.labels, ep.label)
+        if kind == "video":
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                want = video_features(track_video(root / e["video"]), 3)
+            assert torch.equal(v.features, want)
+        else:
+            sm = lambda p: causal_smooth(torch.as_tensor(p, dtype=torch.float64), 3)  # noqa: E731
+            want = recognition_features(sm(ep.hand), sm(ep.object), fps=FPS, still_distance=12.0)
+            scale = 1000.0 if kind == "npz3" else 1.0  # the 3-D tracks are in metres
+            assert torch.allclose(v.features[:, :2] * scale, want[:, :2], atol=1e-6)
+            assert torch.allclose(v.features[:, 2], want[:, 2], atol=1e-6)
+    assert [v.single for v in data.videos] == [len(ep.segments) == 1 for ep in episodes]
+
+
+def test_command_line_runs_the_experiment_on_a_recorded_set(recorded, tmp_path):
+    root = recorded[0]
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "ghdbn_torch.cli", "experiment", "recognition", "--data", str(root),
+                        "--out", str(out), "--no-studies", "--no-figures", "--quiet"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = json.loads((out / "results.json").read_text())
+    assert res["data"] == str(root) and 0.0 <= res["mean_diagonal"] <= 1.0
+    assert res["tracker_hand_error_px"] is None
+    assert sum(res["frames"].values()) > 0 and res["num_xh"] >= 1
+
+
+def _manifest(root, videos, **extra):
+    (root / "dataset.json").write_text(json.dumps({"videos": videos, **extra}))
+    return root
+
+
+def _tracks(root, name="t.npz", T=20, **arrays):
+    g = np.random.default_rng(0)
+    arrays = {"hand": g.normal(size=(T, 2)).cumsum(0), "object": np.zeros((T, 2)), **arrays}
+    np.savez(root / name, **arrays)
+    return name
+
+
+@pytest.mark.parametrize("case, match", [
+    ("no manifest", "expected a data set folder holding dataset.json"),
+    ("not json", "not a JSON manifest"),
+    ("empty", "non-empty list 'videos'"),
+    ("gap", "segments must cover the frames in order without gaps"),
+    ("short", "the segments cover frames 0-15 but the recording has 20 frames"),
+    ("action", "unknown action 'wave'"),
+    ("nan", "hand holds 1 NaN or infinite value"),
+    ("shape", r"hand must have shape \(T, 2\) or \(T, 3\)"),
+    ("pickle", "not a readable .npz of plain arrays"),
+    ("missing array", r"lacks array\(s\) \['object'\]"),
+    ("both", "exactly one of 'video'"),
+    ("no file", "no such file"),
+    ("duplicate", "duplicate name 'a'"),
+    ("suffix", "tracks must be a .npz or .csv file"),
+    ("fps", "'fps' must be a positive number, got 0"),
+    ("still", "'still_speed' must be a non-negative number, got 'slow'"),
+])
+def test_bad_recorded_sets_are_refused_clearly(tmp_path, case, match):
+    seg = [["approach", 0, 20]]
+    if case == "no manifest":
+        root = tmp_path
+    elif case == "not json":
+        (tmp_path / "dataset.json").write_text("{videos: ")
+        root = tmp_path
+    elif case == "empty":
+        root = _manifest(tmp_path, [])
+    elif case == "gap":
+        root = _manifest(tmp_path, [{"tracks": _tracks(tmp_path), "segments": [["approach", 0, 8],
+                                                                              ["hit", 9, 20]]}])
+    elif case == "short":
+        root = _manifest(tmp_path, [{"tracks": _tracks(tmp_path), "segments": [["approach", 0, 15]]}])
+    elif case == "action":
+        root = _manifest(tmp_path, [{"tracks": _tracks(tmp_path), "segments": [["wave", 0, 20]]}])
+    elif case == "nan":
+        h = np.zeros((20, 2))
+        h[4, 1] = np.nan
+        root = _manifest(tmp_path, [{"tracks": _tracks(tmp_path, hand=h), "segments": seg}])
+    elif case == "shape":
+        root = _manifest(tmp_path, [{"tracks": _tracks(tmp_path, hand=np.zeros((20, 4))), "segments": seg}])
+    elif case == "pickle":
+        np.savez(tmp_path / "p.npz", hand=np.array([{"x": 1}], dtype=object), object=np.zeros((20, 2)))
+        root = _manifest(tmp_path, [{"tracks": "p.npz", "segments": seg}])
+    elif case == "missing array":
+        np.savez(tmp_path / "m.npz", hand=np.zeros((20, 2)))
+        root = _manifest(tmp_path, [{"tracks": "m.npz", "segments": seg}])
+    elif case == "both":
+        root = _manifest(tmp_path, [{"tracks": _tracks(tmp_path), "video": "v.mp4", "segments": seg}])
+    elif case == "no file":
+        root = _manifest(tmp_path, [{"tracks": "nothere.npz", "segments": seg}])
+    elif case == "duplicate":
+        t = _tracks(tmp_path)
+        root = _manifest(tmp_path, [{"name": "a", "tracks": t, "segments": seg},
+                                    {"name": "a", "tracks": t, "segments": seg}])
+    elif case == "fps":
+        root = _manifest(tmp_path, [{"tracks": _tracks(tmp_path), "segments": seg}], fps=0)
+    elif case == "still":
+        root = _manifest(tmp_path, [{"tracks": _tracks(tmp_path), "segments": seg, "still_speed": "slow"}])
+    else:
+        (tmp_path / "t.txt").write_text("1,2")
+        root = _manifest(tmp_path, [{"tracks": "t.txt", "segments": seg}])
+    with pytest.raises(ValueError, match=match):
+        load_recorded(root)
+
+
+def test_command_line_reports_a_bad_set_on_stderr(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "ghdbn_torch.cli", "experiment", "recognition", "--data",
+                        str(tmp_path), "--out", str(tmp_path / "o"), "--quiet"], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "dataset.json" in r.stderr and not (tmp_path / "o" / "results.json").exists()
