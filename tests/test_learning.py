@@ -166,7 +166,13 @@ def test_report_says_what_grew(learned3):
         assert len(r.scores) == r.num_high_states - int(r.created) or r.merged
         assert r.frames > 0 and r.num_low_states >= 2
     repeat = reports[3]  # the second demonstration of action 0
-    assert not repeat.created and repeat.log_likelihood_after >= repeat.log_likelihood_before
+    assert not repeat.created
+    # an EM(η) step does not lower the demonstration's likelihood, once the floor that smooths the
+    # rows (prob_floor, 0.1 by default, a regulariser that may cost likelihood) is out of the way
+    demos, _ = standardised_demos(3, 3, seed=0)
+    sharp = GHDBN(3, dtype=torch.float64, prob_floor=1e-6)
+    again = [sharp.learn(d) for _, d in demos][3]
+    assert not again.created and again.log_likelihood_after >= again.log_likelihood_before
 
 
 def test_duplicate_states_merge():

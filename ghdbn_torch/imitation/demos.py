@@ -178,6 +178,12 @@ def name_high_states(model: GHDBN, standardiser: Standardiser) -> list[str]:
     return [ACTION_NAMES[int(c > 0.5)] for c in start_contact.tolist()]
 
 
+# Reproduction follows the learned XL transitions generatively, so a skill keeps them as sharp as
+# its demonstrations (the recognition default, 0.1, smooths them toward every ITM edge, which helps
+# recognise unseen variants but lets the imitating hand wander along edges no demonstration took).
+SKILL_MODEL: dict = {"prob_floor": 1e-4}
+
+
 def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | None = None,
                 e_max: float | None = 0.6, progress: bool = False, **model_kwargs) -> LearnedSkill:
     """Learn the approach-and-dislocate skill from generated demonstrations, unsupervised.
@@ -189,7 +195,7 @@ def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | Non
         e_max: ITM insertion distance in standardised units (finer than the default so the
             end of a movement is pinned down well).
         progress: show a tqdm bar.
-        **model_kwargs: passed to :class:`GHDBN`.
+        **model_kwargs: passed to :class:`GHDBN`, over :data:`SKILL_MODEL`.
 
     Returns:
         The :class:`LearnedSkill`.
@@ -199,7 +205,7 @@ def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | Non
     cfg = config or SceneConfig()
     clips = demo_clips(num_episodes, seed, cfg)
     stdz = Standardiser.fit([c.features for c in clips])
-    model = GHDBN(obs_dim=3, e_max=e_max, **model_kwargs)
+    model = GHDBN(obs_dim=3, e_max=e_max, **{**SKILL_MODEL, **model_kwargs})
     reports = []
     with single_thread():
         for c in tqdm(clips, desc="learning", disable=not progress):

@@ -14,8 +14,9 @@ Learning (:meth:`GHDBN.learn`) takes one complete demonstration at a time, witho
 4. the growth criterion (:mod:`.growth`) either adds the fresh XH or assigns the demonstration to
    the best existing one (by its score as it stood), which keeps the CPTs it reached in the pass;
 5. the node covariances take an EM(η) pass with the XL posterior of the chosen XH;
-6. two existing XH whose per-frame scores on the demonstration differ by less than
-   ``merge_threshold`` (both within the growth threshold of the best) merge, if the
+6. if merging is on (``merge_threshold``; off by default), two existing XH whose per-frame scores
+   on the demonstration differ by less than ``merge_threshold`` (both within the growth
+   threshold of the best) merge, if the
    demonstration is a clear repeat of the XH it joined: its best XH gained less than
    ``merge_max_gain`` nats per frame in adapting to it. A demonstration that its best XH explains
    only just well enough not to grow (a variant, or a third action) says little about whether two
@@ -132,11 +133,17 @@ class GHDBN(nn.Module):
         growth: ``"adapt"``, ``"lrt"``, ``"bic"`` or ``"chi2"`` (see :mod:`.growth`).
         growth_threshold: nats per frame for ``"adapt"`` and ``"lrt"``.
         chi2_alpha: significance level for ``"chi2"``.
-        merge_threshold: nats per frame under which two XH merge; None disables merging.
+        merge_threshold: nats per frame under which two XH merge (the paper's merge, e.g. 0.05);
+            None (the default) disables merging: measured on the scene data, merging costs
+            recognition once there are more than a few demonstrations per action (see the README).
         merge_max_gain: merging is considered only after a demonstration its best XH gained less
             than this (nats per frame) in adapting to; default half of ``growth_threshold``.
         new_edge_prob: mass a new ITM edge gets in each row before renormalisation.
         prob_floor: smallest probability of an allowed transition or prior entry after learning.
+            The default 0.1 smooths every XH's rows toward the ITM's edges, so that a state does
+            not rule out a move its few demonstrations happened not to show (measured on the
+            scene data: better with 3 demonstrations per action and far better with 12 or more
+            than 1e-4, which leaves the rows as sharp as the demonstrations).
         end_floor: the end probabilities e stay in [end_floor, 1 − end_floor].
         fit_passes: EM(η) passes that fit the fresh XH to a demonstration.
         inference: how learning infers the XL posteriors EM(η) reads: ``"exact"`` (default),
@@ -152,8 +159,8 @@ class GHDBN(nn.Module):
                  max_nodes: int = 150, eta: float = 0.05, eta_schedule: str = "adaptive", voting: bool = False,
                  covariance: str = "learned", init_variance: float | None = None, min_variance: float = 1e-2,
                  growth: str = "adapt", growth_threshold: float = 0.25, chi2_alpha: float = 0.01,
-                 merge_threshold: float | None = 0.05, merge_max_gain: float | None = None,
-                 new_edge_prob: float = 0.01, prob_floor: float = 1e-4,
+                 merge_threshold: float | None = None, merge_max_gain: float | None = None,
+                 new_edge_prob: float = 0.01, prob_floor: float = 0.1,
                  end_floor: float = 1e-3, fit_passes: int = 2, inference: str = "exact",
                  num_particles: int = 1000, dtype: torch.dtype = torch.float32,
                  device: torch.device | str | None = None):
