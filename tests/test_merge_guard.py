@@ -40,8 +40,8 @@ def many_demos(tmp_path_factory):
 
 def _owners(demos, **kwargs):
     """The XH each action's demonstrations end up in, by majority, after learning them all."""
-    # merging on, as in the paper, with the sharp rows it was measured with (prob_floor 1e-4)
-    model = GHDBN(obs_dim=3, **{"merge_threshold": 0.05, "prob_floor": 1e-4, **kwargs})
+    # merging on, as in the paper, in the regime it was measured in (prob_floor 1e-4, eta 0.05)
+    model = GHDBN(obs_dim=3, **{"merge_threshold": 0.05, "prob_floor": 1e-4, "eta": 0.05, **kwargs})
     states = []
     for _, d in demos:
         before = model.num_high_states

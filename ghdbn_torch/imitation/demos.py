@@ -178,10 +178,11 @@ def name_high_states(model: GHDBN, standardiser: Standardiser) -> list[str]:
     return [ACTION_NAMES[int(c > 0.5)] for c in start_contact.tolist()]
 
 
+# The settings the skills were built and measured with (the recognition defaults changed since).
 # Reproduction follows the learned XL transitions generatively, so a skill keeps them as sharp as
 # its demonstrations (the recognition default, 0.1, smooths them toward every ITM edge, which helps
 # recognise unseen variants but lets the imitating hand wander along edges no demonstration took).
-SKILL_MODEL: dict = {"prob_floor": 1e-4}
+SKILL_MODEL: dict = {"prob_floor": 1e-4, "eta": 0.05}
 
 
 def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | None = None,

@@ -124,7 +124,10 @@ class GHDBN(nn.Module):
             standardised to unit variance.
         itm_epsilon: ITM winner learning rate ε.
         max_nodes: cap on XL states.
-        eta: EM(η) rate η (the forgetting rate).
+        eta: EM(η) rate η (the forgetting rate). Under the default ``"adaptive"`` schedule a row's
+            rate is 1/count until it reaches η: with the default 1e-3 a state averages up to a
+            thousand visits per row, so learning 120 demonstrations per action does not forget
+            the first ones (η = 0.05 costs 20 points there, with no gain at 3 per action).
         eta_schedule: ``"adaptive"`` (1/count, never below η) or ``"fixed"`` (η, as in the paper).
         voting: use Voting-EM.
         covariance: ``"learned"`` (EM(η)) or ``"fixed"`` (kept at ``init_variance``·I).
@@ -156,7 +159,7 @@ class GHDBN(nn.Module):
     """
 
     def __init__(self, obs_dim: int, *, e_max: float | None = None, itm_epsilon: float = 0.0,
-                 max_nodes: int = 150, eta: float = 0.05, eta_schedule: str = "adaptive", voting: bool = False,
+                 max_nodes: int = 150, eta: float = 1e-3, eta_schedule: str = "adaptive", voting: bool = False,
                  covariance: str = "learned", init_variance: float | None = None, min_variance: float = 1e-2,
                  growth: str = "adapt", growth_threshold: float = 0.25, chi2_alpha: float = 0.01,
                  merge_threshold: float | None = None, merge_max_gain: float | None = None,
