@@ -127,7 +127,8 @@ class GHDBN(nn.Module):
         eta: EM(η) rate η (the forgetting rate). Under the default ``"adaptive"`` schedule a row's
             rate is 1/count until it reaches η: with the default 1e-3 a state averages up to a
             thousand visits per row, so learning 120 demonstrations per action does not forget
-            the first ones (η = 0.05 costs 20 points there, with no gain at 3 per action).
+            the first ones (η = 0.05 cost about 30 points there on the scene data, and was within
+            the seed-to-seed spread of 1e-3 at 3 per action).
         eta_schedule: ``"adaptive"`` (1/count, never below η) or ``"fixed"`` (η, as in the paper).
         voting: use Voting-EM.
         covariance: ``"learned"`` (EM(η)) or ``"fixed"`` (kept at ``init_variance``·I).
