@@ -37,7 +37,8 @@ from ..scenes import ACTIONS, make_dataset, render_episode
 from ..scenes.dataset import PAPER_FRAMES, PAPER_VIDEOS
 from ..vision import recognition_features, track_video
 
-__all__ = ["Video", "VideoSet", "causal_smooth", "prepare_videos", "standardiser", "video_features"]
+__all__ = ["Video", "VideoSet", "causal_smooth", "position_features", "prepare_videos", "standardiser",
+           "video_features"]
 
 
 @dataclass
@@ -117,9 +118,16 @@ def video_features(track, smooth: int = 3, still_distance: float | None = None) 
     if still_distance is None:
         r = float(track.hand_radius)
         still_distance = r if math.isfinite(r) and r > 0 else 12.0
-    hand = causal_smooth(torch.as_tensor(track.hand, dtype=torch.float64), smooth)
-    obj = causal_smooth(torch.as_tensor(track.object, dtype=torch.float64), smooth)
-    return recognition_features(hand, obj, fps=track.fps, still_distance=still_distance)
+    return position_features(track.hand, track.object, track.fps, smooth, still_distance=still_distance)
+
+
+def position_features(hand, obj, fps: float, smooth: int = 3, **still) -> torch.Tensor:
+    """``(T, 3)`` float64 recognition features of ``(T, 2)`` or ``(T, 3)`` hand and object positions:
+    causal smoothing over ``smooth`` frames, then :func:`ghdbn_torch.vision.recognition_features`
+    (``still`` = its ``still_speed`` / ``still_distance``)."""
+    hand = causal_smooth(torch.as_tensor(hand, dtype=torch.float64), smooth)
+    obj = causal_smooth(torch.as_tensor(obj, dtype=torch.float64), smooth)
+    return recognition_features(hand, obj, fps=fps, **still)
 
 
 def prepare_videos(seed: int = 0, workdir=None, num_videos: int = PAPER_VIDEOS, smooth: int = 3,

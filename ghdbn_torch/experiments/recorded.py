@@ -30,7 +30,7 @@ are those of :data:`ghdbn_torch.scenes.ACTIONS`. As in the generated set, videos
 are the demonstrations the model learns from (without their labels), and videos of several are
 the test set; labels are used only to score.
 
-Features are computed exactly as for the generated set (:func:`.data.video_features`): causal
+Features are computed exactly as for the generated set (:func:`.data.position_features`): causal
 smoothing, then hand speed, hand-object distance variation and hand-object angle.
 """
 from __future__ import annotations
@@ -45,8 +45,8 @@ import numpy as np
 import torch
 
 from ..scenes import ACTIONS
-from ..vision import recognition_features, track_video
-from .data import Video, VideoSet, causal_smooth, video_features
+from ..vision import track_video
+from .data import Video, VideoSet, position_features, video_features
 
 __all__ = ["MANIFEST", "count_recordings", "load_recorded"]
 
@@ -206,8 +206,8 @@ def load_recorded(path, smooth: int = 3, progress=None) -> VideoSet:
             feats = video_features(track, smooth)
         else:
             kw = {**defaults, **_numbers(where, entry, {})}
-            hand, obj, kw["fps"] = _read_tracks(where, file, kw["fps"])
-            feats = recognition_features(causal_smooth(hand, smooth), causal_smooth(obj, smooth), **kw)
+            hand, obj, fps = _read_tracks(where, file, kw.pop("fps"))
+            feats = position_features(hand, obj, fps, smooth, **kw)
         timings["track"] += time.perf_counter() - t0
         segs, labels = _segments(where, entry.get("segments"), len(feats))
         videos.append(Video(name, file, feats, labels, segs, float("nan")))
