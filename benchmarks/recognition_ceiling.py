@@ -34,10 +34,12 @@ import time
 import numpy as np
 import torch
 
-from ghdbn_torch.experiments.baseline import HMMBaseline, hmmlearn_available
+from ghdbn_torch.experiments.baseline import hmmlearn_available
+from ghdbn_torch.experiments.data import VideoSet
 from ghdbn_torch.experiments.metrics import score
 from ghdbn_torch import GHDBN
 from ghdbn_torch.experiments.recognition import DEFAULT_MODEL, PAPER_ORDER, RecognitionConfig, recognise
+from ghdbn_torch.experiments.runner import run_baseline
 from ghdbn_torch.scenes import ACTIONS
 from recognition_demos import _videos  # this folder is on sys.path when run as a script
 
@@ -50,13 +52,11 @@ def _row(name: str, values: list[float]) -> None:
     print(f"{name:<46} {v.mean():6.2f}%  sd {v.std():5.2f}   " + " ".join(f"{x:.0f}" for x in v), flush=True)
 
 
-def _hmm(train: dict[int, list[np.ndarray]], tests, states: int, seed: int) -> float:
-    x = np.concatenate([f for c in CLASSES for f in train[c]])
-    mean, std = x.mean(0), x.std(0)
-    b = HMMBaseline(num_states=states, seed=seed).fit({c: [(f - mean) / std for f in train[c]] for c in CLASSES})
-    post = np.concatenate([b.filter((v.features.numpy() - mean) / std) for v in tests])
-    labels = np.concatenate([v.labels for v in tests])
-    return score(post, labels, CLASSES, list(ACTIONS), mapping=list(b.classes))["mean_diagonal"]
+def _hmm(train: list, own: VideoSet, states: int) -> float:
+    """The experiment's supervised baseline with ``states`` per action, learning ``train`` (single-action
+    videos), tested on ``own``'s composites."""
+    data = VideoSet(own.seed, list(train) + own.tests(), own.workdir)
+    return run_baseline(data, RecognitionConfig(seed=own.seed), num_states=states)["mean_diagonal"]
 
 
 def _ghdbn(demos: list[tuple[str, torch.Tensor]], test_sets, labelled: bool) -> list[float]:
@@ -158,13 +158,10 @@ def main() -> None:
     _row(f"GHDBN, {n_pool} demos/action (no labels)", _ghdbn(ordered, tests, False))
     _row(f"GHDBN, labelled assignment, {n_pool} demos/action", _ghdbn(ordered, tests, True))
     if hmmlearn_available():
-        big = {c: [v.features.numpy() for v in singles if v.action == ACTIONS[c]] for c in CLASSES}
         for S in args.states:
-            _row(f"hmmlearn {S} states, 3 demos/action", [
-                _hmm({c: [v.features.numpy() for v in own[s].demos(PAPER_ORDER) if v.action == ACTIONS[c]]
-                      for c in CLASSES}, own[s].tests(), S, s) for s in args.seeds])
-            _row(f"hmmlearn {S} states, {len(big[CLASSES[0]])} demos/action",
-                 [_hmm(big, own[s].tests(), S, s) for s in args.seeds])
+            _row(f"hmmlearn {S} states, 3 demos/action", [_hmm(own[s].demos(PAPER_ORDER), own[s], S)
+                                                          for s in args.seeds])
+            _row(f"hmmlearn {S} states, {n_pool} demos/action", [_hmm(singles, own[s], S) for s in args.seeds])
     else:
         print("hmmlearn is not installed: the HMM rows are skipped")
     if not args.no_gru:

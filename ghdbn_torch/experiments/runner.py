@@ -19,8 +19,9 @@ __all__ = ["FIGURES", "run_baseline", "run_experiment"]
 FIGURES = ("fig5_posterior.png", "itm_graph.png", "confusion.png", "roc.png")
 
 
-def run_baseline(data, config: RecognitionConfig, classes=None) -> dict:
-    """The supervised hmmlearn baseline on the same demos and test frames, scored the same way."""
+def run_baseline(data, config: RecognitionConfig, classes=None, num_states: int = 3) -> dict:
+    """The supervised hmmlearn baseline on the same demos and test frames, scored the same way
+    (``num_states`` hidden states per action)."""
     from .data import standardiser
     from .metrics import score
 
@@ -33,7 +34,8 @@ def run_baseline(data, config: RecognitionConfig, classes=None) -> dict:
 
     t0 = time.perf_counter()
     cls = [ACTIONS.index(a) for a in config.order]
-    b = HMMBaseline(seed=config.seed).fit({c: [f(v) for v in demos if v.action == ACTIONS[c]] for c in cls})
+    b = HMMBaseline(num_states=num_states, seed=config.seed)
+    b.fit({c: [f(v) for v in demos if v.action == ACTIONS[c]] for c in cls})
     t1 = time.perf_counter()
     post = np.concatenate([b.filter(f(v)) for v in tests])
     t2 = time.perf_counter()
