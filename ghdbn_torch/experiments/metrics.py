@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["auc", "confusion", "map_states", "roc_curve", "score"]
+__all__ = ["adjusted_rand", "auc", "confusion", "map_states", "roc_curve", "score", "structure_report"]
 
 
 def map_states(pred: np.ndarray, labels: np.ndarray, num_states: int, classes: list[int]) -> list[int | None]:
@@ -119,3 +119,58 @@ def score(post: np.ndarray, labels: np.ndarray, classes: list[int], names: list[
         "roc": rocs,
         "frames": {names[c]: int((labels == c).sum()) for c in classes},
     }
+
+
+def adjusted_rand(a, b) -> float:
+    """Adjusted Rand index (Hubert & Arabie, 1985) between two labelings of the same items.
+
+    1 for identical partitions (up to renaming), about 0 for independent ones; 1.0 when both put
+    every item in one cluster (or each in its own), where the index's chance correction is 0/0.
+    """
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"adjusted_rand needs two 1-D labelings of equal length, got {a.shape} and {b.shape}")
+    n = len(a)
+    if n < 2:
+        return 1.0
+    _, ia = np.unique(a, return_inverse=True)
+    _, ib = np.unique(b, return_inverse=True)
+    table = np.zeros((ia.max() + 1, ib.max() + 1))
+    np.add.at(table, (ia, ib), 1)
+
+    def pairs(x):
+        return float((x * (x - 1) / 2).sum())
+
+    both, rows, cols = pairs(table), pairs(table.sum(1)), pairs(table.sum(0))
+    expected = rows * cols / (n * (n - 1) / 2)
+    top = 0.5 * (rows + cols)
+    if top == expected:
+        return 1.0
+    return float((both - expected) / (top - expected))
+
+
+def structure_report(assignment, actions) -> dict:
+    """How the learned XH states line up with the true actions of the training demonstrations.
+
+    Args:
+        assignment: the XH each demonstration ended in (after growth and any merge).
+        actions: the true action of each demonstration (used here only to score).
+
+    Returns:
+        ``num_xh`` (distinct XH the demonstrations occupy), ``num_actions``, ``assignment``
+        (list of ``[action, xh]``), ``adjusted_rand`` and ``exact`` (each action's demonstrations
+        share one XH, and no XH holds two actions).
+    """
+    assignment, actions = [int(h) for h in assignment], [str(a) for a in actions]
+    if len(assignment) != len(actions):
+        raise ValueError(f"{len(assignment)} assignments for {len(actions)} demonstrations")
+    by_action: dict[str, set[int]] = {}
+    by_xh: dict[int, set[str]] = {}
+    for h, a in zip(assignment, actions):
+        by_action.setdefault(a, set()).add(h)
+        by_xh.setdefault(h, set()).add(a)
+    exact = all(len(s) == 1 for s in by_action.values()) and all(len(s) == 1 for s in by_xh.values())
+    return {"num_xh": len(by_xh), "num_actions": len(by_action),
+            "assignment": [[a, h] for a, h in zip(actions, assignment)],
+            "adjusted_rand": adjusted_rand(assignment, actions) if assignment else float("nan"),
+            "exact": bool(exact)}
