@@ -49,7 +49,8 @@ class Video:
         name: file stem, ``video_NNN``.
         path: the video file.
         features: ``(T, 3)`` float64 recognition features (unstandardised: px/s, px/s, rad).
-        labels: ``(T,)`` int, index into :data:`ghdbn_torch.scenes.ACTIONS` (scoring only).
+        labels: ``(T,)`` int, index into the set's ``actions`` (the generator's
+            :data:`ghdbn_torch.scenes.ACTIONS` by default; scoring only).
         segments: ``(action, start, stop)`` ground-truth ranges (scoring and figures only).
         hand_error: mean tracked-vs-true hand position error, pixels (a tracker health check).
     """
@@ -81,12 +82,15 @@ class VideoSet:
         videos: every video, in generation order.
         workdir: where the video files are.
         timings: seconds per stage (``generate``, ``render``, ``track``).
+        actions: the action names the videos' labels index into (the generator's :data:`ACTIONS`
+            by default; a recorded data set names its own).
     """
 
     seed: int
     videos: list[Video]
     workdir: Path
     timings: dict[str, float] = field(default_factory=dict)
+    actions: tuple[str, ...] = ACTIONS
 
     def demos(self, order: tuple[str, ...]) -> list[Video]:
         """The single-action videos of the actions in ``order``, grouped in that order."""
