@@ -1,12 +1,13 @@
 """Exact-filter and learning throughput, beside hmmlearn and pomegranate on the same flat model.
 
-Run: python benchmarks/filter.py [--quick] [--threads N]
+Run: python benchmarks/filter.py [--quick] [--threads N] [--out FILE]
 
 For each (H, L) a GHDBN with random CPTs on an ITM-like mesh (each node joined to its 3 nearest)
 is filtered by ours (sparse, the default ``auto`` mode), by hmmlearn's forward pass (GaussianHMM.score,
 one sequence at a time, in C) and by pomegranate's DenseHMM.forward (PyTorch, batched, dense
 K x K) on the flattened model, K = H·L. Figures are frames per second (B·T / seconds, emissions
-included). Learning is timed on synthetic demonstrations with L capped at 100.
+included). Learning is timed on synthetic demonstrations with L capped at 100. The figures also go to
+``benchmarks/results/filter.json`` (``--out``), which ``benchmarks/report.py`` renders into the README.
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import time
 
 import numpy as np
 import torch
+from _results import write_results  # benchmarks/ is on sys.path when run as a script
 
 from ghdbn_torch import GHDBN
 from ghdbn_torch.inference.exact import forward_filter
@@ -84,12 +86,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats")
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())
+    ap.add_argument("--out", help="results file (default benchmarks/results/filter.json)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     T = 50 if args.quick else 100
     repeats = 1 if args.quick else 3
     sizes = [(5, 60)] if args.quick else [(3, 30), (5, 60), (10, 100)]
     batches = [1, 64, 1024]
+    rows = []
     print(f"torch {torch.__version__}, {args.threads} threads, T = {T}, float32; frames/s (B*T / s)")
     print(f"{'H':>3} {'L':>4} {'K':>5} {'B':>5} {'ours':>12} {'hmmlearn':>12} {'pomegranate':>12} "
           f"{'ours/hml':>9} {'ours/pom':>9}")
@@ -104,9 +108,18 @@ def main() -> None:
             f_hml = hmmlearn_fps(flat, x[:nb].double().numpy(), repeats)
             f_pom = pomegranate_fps(flat, x, repeats) if B * H * L <= 1024 * 600 else float("nan")
             print(f"{H:>3} {L:>4} {H * L:>5} {B:>5} {f_ours:>12,.0f} {f_hml:>12,.0f} {f_pom:>12,.0f} "
-                  f"{f_ours / f_hml:>9.1f} {f_ours / f_pom:>9.1f}")
-    fps, L, H = learning_fps(100, 12 if args.quick else 30)
+                  f"{f_ours / f_hml:>9.1f} {f_ours / f_pom:>9.1f}", flush=True)
+            rows.append({"H": H, "L": L, "K": H * L, "B": B, "ours_fps": f_ours, "hmmlearn_fps": f_hml,
+                         "pomegranate_fps": f_pom})
+    demos = 12 if args.quick else 30
+    fps, L, H = learning_fps(100, demos)
     print(f"learning: {fps:,.0f} frames/s with L = {L} XL states, H = {H} (one demonstration at a time)")
+    write_results("filter", {
+        "threads": args.threads, "T": T, "repeats": repeats, "dtype": "float32", "rows": rows,
+        "hmmlearn_sequences": "min(B, 16): one sequence after another, so its rate does not depend on B",
+        "pomegranate_skipped": "B*H*L > 1024*600 (null)",
+        "learning": {"fps": fps, "num_low": L, "num_high": H, "demos": demos, "timed_demos": demos - 6},
+    }, out=args.out)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Frames per second of the batched SMC and RBPF, beside ``pyro.infer.SMCFilter`` on the same model.
 
-    python benchmarks/particles.py [--frames 40] [--pyro-frames 8] [--threads N] [--repeats K] [--quick]
+    python benchmarks/particles.py [--frames 40] [--pyro-frames 8] [--threads N] [--repeats K] [--quick] [--out FILE]
 
 The model is learned from generated demonstrations (three noisy 3-D trajectories, standardised).
 For N ∈ {256, 1024, 4096} and B ∈ {1, 64, 256} streams it times ``particle_filter`` (SMC and RBPF)
@@ -8,7 +8,8 @@ over ``--frames`` frames and prints the frames/s of all streams together (B · T
 same run and for each N it times a bootstrap ``pyro.infer.SMCFilter`` over the same flat chain and
 Gaussians (one stream — SMCFilter filters one sequence, so B streams take B filters and its
 frames/s does not grow with B) on a few frames, and prints the ratio. The goal: ≥ 10× SMCFilter at
-equal N, and ≥ 6,400 frames/s for 1,000 particles on 256 streams (25 fps each).
+equal N, and ≥ 6,400 frames/s for 1,000 particles on 256 streams (25 fps each). The figures also go to
+``benchmarks/results/particles.json`` (``--out``), which ``benchmarks/report.py`` renders into the README.
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import time
 import pyro
 import pyro.distributions as dist
 import torch
+from _results import write_results  # benchmarks/ is on sys.path when run as a script
 from pyro.infer import SMCFilter
 
 from ghdbn_torch import GHDBN
@@ -96,6 +98,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="N ∈ {256, 1024}, B ∈ {1, 64} only")
     ap.add_argument("--repeats", type=int, default=1, help="timed runs per figure; the best is printed "
                     "(a shared machine's contention only ever slows a run down)")
+    ap.add_argument("--out", help="results file (default benchmarks/results/particles.json)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -105,6 +108,7 @@ def main() -> None:
     print(f"model: H={model.num_high_states} XH, L={model.num_low_states} XL; torch threads "
           f"{torch.get_num_threads()}; {args.frames} frames per stream, SMCFilter {args.pyro_frames} frames")
     print(f"{'N':>5} {'B':>4} {'method':>6} {'frames/s':>11} {'SMCFilter':>10} {'ratio':>8}")
+    rows, goal = [], []
     for N in Ns:
         pyro_fps = smcfilter_fps(model, test[:args.pyro_frames], N, args.repeats)
         for B in Bs:
@@ -114,11 +118,18 @@ def main() -> None:
                 fps = ours_fps(model, x, N, rb, args.repeats)
                 print(f"{N:>5} {B:>4} {name:>6} {fps:>11,.0f} {pyro_fps:>10,.1f} {fps / pyro_fps:>7,.0f}x",
                       flush=True)
+                rows.append({"N": N, "B": B, "method": name, "fps": fps, "smcfilter_fps": pyro_fps})
     x = torch.stack([test[s:s + args.frames] for s in (torch.arange(256) % (test.shape[0] - args.frames)).tolist()])
     for rb, name in ((False, "smc"), (True, "rbpf")):
         fps = ours_fps(model, x, 1000, rb, args.repeats)
         verdict = "meets" if fps >= 6400 else "misses"
         print(f"goal N=1000, B=256, {name}: {fps:,.0f} frames/s ({fps / 256:.1f} fps per stream) {verdict} 6,400")
+        goal.append({"N": 1000, "B": 256, "method": name, "fps": fps, "goal_fps": 6400})
+    write_results("particles", {
+        "num_high": model.num_high_states, "num_low": model.num_low_states, "threads": torch.get_num_threads(),
+        "frames": args.frames, "pyro_frames": args.pyro_frames, "repeats": args.repeats,
+        "smcfilter_streams": 1, "rows": rows, "goal": goal,
+    }, out=args.out)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """How far online recognition can go on these features: supervised references with far more data.
 
     python benchmarks/recognition_ceiling.py [--seeds 0 1 ... 9] [--pool 40] [--states 3 5 8]
-                                             [--gru-epochs 150] [--no-gru]
+                                             [--gru-epochs 150] [--no-gru] [--out FILE]
 
 The test set is, for each seed, its 12 composite videos, scored as ``ghdbn experiment
 recognition`` scores them (online, frame by frame, idle frames left out, mean diagonal of the
@@ -24,7 +24,8 @@ features (paper IV-A). Rows:
   three scored actions. It bounds what the features carry for an online classifier that has seen
   activities, which a learner of single demonstrations cannot see.
 
-Each row prints the mean over seeds, its spread and the per-seed figures.
+Each row prints the mean over seeds, its spread and the per-seed figures. The rows also go to
+``benchmarks/results/recognition_ceiling.json`` (``--out``), which ``benchmarks/report.py`` renders.
 """
 from __future__ import annotations
 
@@ -33,6 +34,7 @@ import time
 
 import numpy as np
 import torch
+from _results import write_results  # benchmarks/ is on sys.path when run as a script
 
 from ghdbn_torch.experiments.baseline import hmmlearn_available
 from ghdbn_torch.experiments.data import VideoSet
@@ -47,9 +49,13 @@ CLASSES = [ACTIONS.index(a) for a in PAPER_ORDER]
 POOL_SEED = 5000
 
 
+ROWS: list[dict] = []  # what _row printed, for the results file
+
+
 def _row(name: str, values: list[float]) -> None:
     v = 100 * np.asarray(values)
     print(f"{name:<46} {v.mean():6.2f}%  sd {v.std():5.2f}   " + " ".join(f"{x:.0f}" for x in v), flush=True)
+    ROWS.append({"name": name, "values": [float(x) for x in values]})
 
 
 def _hmm(train: list, own: VideoSet, states: int) -> float:
@@ -137,6 +143,7 @@ def main() -> None:
     ap.add_argument("--states", type=int, nargs="+", default=[3, 5, 8], help="HMM states per action")
     ap.add_argument("--gru-epochs", type=int, default=150)
     ap.add_argument("--no-gru", action="store_true")
+    ap.add_argument("--out", help="results file (default benchmarks/results/recognition_ceiling.json)")
     args = ap.parse_args()
     if args.pool < 1 or min(args.states) < 1 or args.gru_epochs < 1:
         ap.error("--pool, --states and --gru-epochs must be >= 1")
@@ -168,6 +175,11 @@ def main() -> None:
         composites = [v for d in pool for v in d.tests()]
         _row(f"GRU, {len(composites)} labelled composites", _gru(composites, tests, args.gru_epochs, 0))
     print(f"total {time.perf_counter() - t0:.0f} s")
+    write_results("recognition_ceiling", {
+        "seeds": args.seeds, "pool": args.pool, "pool_seeds": f"{POOL_SEED} + j", "states": args.states,
+        "gru_epochs": None if args.no_gru else args.gru_epochs,
+        "metric": "mean diagonal (fraction), per seed, in the order of seeds", "rows": ROWS,
+    }, out=args.out)
 
 
 if __name__ == "__main__":

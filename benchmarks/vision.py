@@ -3,9 +3,10 @@
 Renders a degraded episode (noise, blur, lighting drift, JPEG) once, then times, best of
 ``--repeat``: (a) decoding alone with ``cv2.VideoCapture`` (the reference: no tracker can beat it)
 and (b) ``track_video`` (decode + segmentation + Kalman filtering). The paper ran at 25 fps; the
-goal is >= 500 fps, 20x real time. Usage::
+goal is >= 500 fps, 20x real time. The figures also go to ``benchmarks/results/vision.json``
+(``--out``), which ``benchmarks/report.py`` renders into the README. Usage::
 
-    python benchmarks/vision.py [--frames 1500] [--repeat 3] [--fourcc mp4v]
+    python benchmarks/vision.py [--frames 1500] [--repeat 3] [--fourcc mp4v] [--out FILE]
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from _results import write_results  # benchmarks/ is on sys.path when run as a script
 
 
 def main() -> int:
@@ -25,6 +27,7 @@ def main() -> int:
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--fourcc", default="mp4v", choices=["mp4v", "MJPG"])
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", help="results file (default benchmarks/results/vision.json)")
     args = p.parse_args()
     cv2.setNumThreads(1)
     if hasattr(os, "sched_setaffinity"):
@@ -81,6 +84,14 @@ def main() -> int:
           f"({n / t_trk / 25.0:.0f}x the paper's 25 fps; goal >= 500)")
     print(f"tracking cost alone:            {1e3 * (t_trk - t_dec) / n:8.3f} ms/frame; "
           f"hand error mean {err.mean():.2f} px, max {err.max():.2f} px")
+    write_results("vision", {
+        "frames": n, "width": cat.config.width, "height": cat.config.height, "fourcc": args.fourcc,
+        "repeat": args.repeat,
+        "episode_seed": seed, "degradation": "noise 4, blur 0.6, lighting drift 0.15, jpeg 60",
+        "cores": 1, "cv2_threads": 1, "decode_fps": n / t_dec, "track_fps": n / t_trk,
+        "tracking_ms_per_frame": 1e3 * (t_trk - t_dec) / n,
+        "hand_error_px": {"mean": float(err.mean()), "max": float(err.max())},
+    }, out=args.out)
     return 0
 
 
