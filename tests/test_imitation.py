@@ -10,10 +10,10 @@ import torch
 from ghdbn_torch.cli import main
 from ghdbn_torch.imitation.control import (ActionFilter, ParticleActionFilter, PlaneFeatureMap, damped_least_squares,
                                            desired_feature_motion, feature_precision, node_precisions)
-from ghdbn_torch.imitation.demos import Standardiser, learn_skill
+from ghdbn_torch.imitation.demos import Standardiser, learn_skill, renumber_after_merges
 from ghdbn_torch.imitation.envs import Plane2D
 from ghdbn_torch.imitation.experiment import run_experiment
-from ghdbn_torch.imitation.loop import Imitator
+from ghdbn_torch.imitation.loop import ImitationConfig, Imitator
 
 
 @pytest.fixture(scope="module")
@@ -165,9 +165,16 @@ def test_target_inference_picks_the_right_pairing(skill, kind):
     assert pairing.scores[pairing.high, ("object", "target").index(pairing.aim)] == pairing.scores[finite].max()
 
 
-def test_2d_imitation_succeeds_from_random_scenes(tmp_path):
+def test_2d_imitation_succeeds_from_random_scenes(tmp_path, capsys):
     assert main(["imitate", "--scene", "2d", "--trials", "10", "--seed", "7", "--out", str(tmp_path), "--quiet"]) == 0
     res = json.loads((tmp_path / "results.json").read_text())
+    default = ImitationConfig()  # what the CLI runs
+    assert res["filter"]["state_filter"] == default.state_filter == "particle"
+    assert res["filter"]["num_particles"] == default.num_particles
+    st = res["structure"]
+    assert st["num_actions"] == 2 and st["num_xh"] == res["skill"]["num_high_states"]
+    printed = capsys.readouterr().out
+    assert "state filter: particle" in printed and f"{st['num_xh']} XH for 2 actions" in printed
     assert res["trials"] == 10 and len(res["outcomes"]) == 10
     assert res["success_rate"] >= 0.9
     for o in res["outcomes"]:
@@ -217,3 +224,41 @@ def test_particle_state_filter_converges_to_the_exact_one(skill):
     a = ParticleActionFilter(model, high, 128, torch.Generator().manual_seed(3))
     b = ParticleActionFilter(model, high, 128, torch.Generator().manual_seed(3))
     assert all(torch.equal(a.update(y), b.update(y)) for y in ys), "same seed, same result"
+
+
+@pytest.mark.parametrize("state_filter,num_particles", [("exact", 1000), ("particle", 300)])
+def test_results_name_the_state_filter_that_ran(skill, state_filter, num_particles):
+    config = ImitationConfig(state_filter=state_filter, num_particles=num_particles)
+    res = run_experiment(robot="2d", trials=2, seed=5, skill=skill, config=config, progress=False)
+    f = res["filter"]
+    assert f["state_filter"] == state_filter
+    if state_filter == "exact":
+        assert f["class"] == "ActionFilter" and "num_particles" not in f
+    else:
+        assert f["class"] == "ParticleActionFilter" and f["num_particles"] == 300
+    for o in res["outcomes"]:
+        assert [x["state_filter"] for x in o["state_filters"]] == [state_filter] * len(o["actions"])
+
+
+def test_skill_reports_its_structure_against_the_demonstrated_actions(skill):
+    st = skill.structure()
+    # every demonstrated activity is approach then dislocate, each cut into its two movements
+    assert [a for a, _ in st["assignment"]] == ["approach", "dislocate"] * 10
+    assert [h for _, h in st["assignment"]] == [r["high_state"] for r in skill.reports]  # no merge: as learned
+    assert st["num_actions"] == 2 and st["num_xh"] == len({h for _, h in st["assignment"]})
+    assert st["num_xh"] == skill.model.num_high_states
+    by_action = {a: {h for b, h in st["assignment"] if b == a} for a in ("approach", "dislocate")}
+    assert st["exact"] == (all(len(v) == 1 for v in by_action.values())
+                           and not by_action["approach"] & by_action["dislocate"])
+    assert st["exact"] == (st["adjusted_rand"] == pytest.approx(1.0))
+    assert skill.summary()["structure"] == st
+
+
+def test_assignments_are_renumbered_through_merges():
+    # 5 states; 2 merged into 0 and 3 into 1: states 0, 1, 4 remain as 0, 1, 2
+    assert [renumber_after_merges(h, [(0, 2), (1, 3)], 5) for h in range(5)] == [0, 1, 0, 1, 2]
+    # a chain: 2 into 1, then 1 into 0; 3 is left, renumbered past the two removed below it
+    assert [renumber_after_merges(h, [(1, 2), (0, 1)], 4) for h in range(4)] == [0, 0, 0, 1]
+    assert renumber_after_merges(3, [], 4) == 3
+    with pytest.raises(ValueError, match="not one of the 4 states"):
+        renumber_after_merges(4, [], 4)

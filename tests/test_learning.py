@@ -8,8 +8,9 @@ from conftest import standardised_demos
 from ghdbn_torch import GHDBN
 from ghdbn_torch.inference.online_em import EMSettings, LowParams, covariance_pass, em_pass
 from ghdbn_torch.models import cpt
-from ghdbn_torch.models.growth import chi2_quantile
+from ghdbn_torch.models.growth import GROWTH_CRITERIA, chi2_quantile
 from ghdbn_torch.models.itm import ADD_EDGE, ADD_NODE, REMOVE_NODE, ItmEvent
+from ghdbn_torch.synthetic import synthetic_action
 
 # ----------------------------------------------------------------------------- EM(η) on a known chain
 L_TRUE = 4
@@ -209,13 +210,74 @@ def test_merge_high_keeps_a_valid_model(learned3):
         model.merge_high(1, 1)
 
 
-@pytest.mark.parametrize("criterion", ["lrt", "bic", "chi2"])
-def test_other_growth_criteria_run(criterion):
-    demos, _ = standardised_demos(3, reps=2, seed=3)
-    model = GHDBN(3, growth=criterion)
-    reports = [model.learn(d) for _, d in demos]
-    assert reports[0].created and 1 <= model.num_high_states <= len(demos)
-    assert all(r.statistic == r.statistic for r in reports)  # no NaN statistic
+# Each criterion (and Voting-EM) on a case where it must grow and on one where it must not. The model
+# first knows K synthetic actions (assigned by hand, so every setting starts from the same place); then
+# either a demonstration of an action it has never seen arrives (must grow), or a second draw of a known
+# action from the same generator (must not grow: a real repeat, new noise, warp and length).
+GROWTH_SETTINGS = [(c, False) for c in GROWTH_CRITERIA] + [("adapt", True)]
+GROWTH_SEEDS = range(5)
+# (criterion, voting, case, K) that fail with the default settings, measured (see each reason)
+GROWTH_FAILS = {
+    ("bic", False, "grow", 1): "BIC does not grow on a second action on any of seeds 0-4: gain 56-78 nats against "
+                               "k/2 log T with k = 33-47 free parameters, statistic -7.9 to -43.2",
+    ("bic", False, "grow", 2): "BIC does not grow on a third action on any of seeds 0-4: gain 34-56 nats, k = 47-57, "
+                               "statistic -58.0 to -78.8",
+    ("chi2", False, "grow", 2): "chi2 misses the third action on seeds 1 and 3: 2 x gain = 67.8 and 82.0 against the "
+                                "chi2_k 0.99-quantiles 72.4 (k = 47) and 84.7 (k = 57)",
+    ("prequential", False, "grow", 2): "prequential misses the third action on seeds 2 and 4: (l_new - l_best) / T = "
+                                       "-0.0036 and -0.0027 nats per frame (it grows on 0, 1, 3 by 0.005-0.025)",
+}
+
+
+def _growth_case(seed: int, known: int):
+    """K = ``known`` learned actions, a new one, and a repeat of each known one, standardised together."""
+    g = torch.Generator().manual_seed(seed)
+    train = [synthetic_action(k, g) for k in range(known)]
+    new = synthetic_action(known, g)
+    repeats = [synthetic_action(k, g) for k in range(known)]
+    pooled = torch.cat(train + [new] + repeats)
+    mu, sd = pooled.mean(0), pooled.std(0)
+    z = lambda d: (d - mu) / sd  # noqa: E731
+    return [z(d) for d in train], z(new), [z(d) for d in repeats]
+
+
+def _growth_params():
+    out = []
+    for criterion, voting in GROWTH_SETTINGS:
+        for case in ("grow", "repeat"):
+            for known in (1, 2):
+                reason = GROWTH_FAILS.get((criterion, voting, case, known))
+                marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+                name = f"{criterion}{'-voting' if voting else ''}-{case}-K{known}"
+                out.append(pytest.param(criterion, voting, case, known, marks=marks, id=name))
+    return out
+
+
+@pytest.mark.parametrize("criterion,voting,case,known", _growth_params())
+def test_growth_criterion_grows_on_a_new_action_and_not_on_a_repeat(criterion, voting, case, known):
+    stats = []
+    for seed in GROWTH_SEEDS:
+        train, new, repeats = _growth_case(seed, known)
+        model = GHDBN(3, growth=criterion, voting=voting)
+        for k, d in enumerate(train):
+            assert model.learn(d, high_state=k).high_state == k
+        state = model.state_dict()
+        if case == "grow":
+            r = model.learn(new)
+            stats.append(round(r.statistic, 3))
+            assert r.created and r.high_state == known and model.num_high_states == known + 1, \
+                f"seed {seed}: a new action did not grow an XH; statistics so far {stats}"
+        else:
+            for k, d in enumerate(repeats):
+                assert d.shape != train[k].shape or not torch.equal(d, train[k]), "a repeat is a new draw"
+                m = GHDBN(3, growth=criterion, voting=voting)
+                for j, t in enumerate(train):
+                    m.learn(t, high_state=j)
+                assert all(torch.equal(v, m.state_dict()[n]) for n, v in state.items())
+                r = m.learn(d)
+                stats.append(round(r.statistic, 3))
+                assert not r.created and r.high_state == k and m.num_high_states == known, \
+                    f"seed {seed}: a repeat of action {k} grew or went elsewhere; statistics so far {stats}"
 
 
 def test_chi2_quantile_matches_scipy():
@@ -235,13 +297,17 @@ def test_learning_is_deterministic():
         assert torch.equal(va, vb), k
 
 
-def test_fixed_covariance_and_voting_options():
+def test_fixed_covariance_stays_at_the_initial_variance():
     demos, _ = standardised_demos(3, reps=1, seed=5)
-    m = GHDBN(3, covariance="fixed", voting=True, eta_schedule="fixed", eta=0.1)
+    m = GHDBN(3, covariance="fixed", eta_schedule="fixed", eta=0.1)
     for _, d in demos:
         m.learn(d)
     assert torch.allclose(m.covariances, m.config["init_variance"] * torch.eye(3).expand_as(m.covariances))
-    assert m.num_high_states >= 1
+    learned = GHDBN(3, eta_schedule="fixed", eta=0.1)
+    for _, d in demos:
+        learned.learn(d)
+    assert not torch.allclose(learned.covariances, learned.config["init_variance"] * torch.eye(3)), \
+        "learned covariances move (so the check above is not vacuous)"
 
 
 def test_particle_inference_in_learn_tracks_exact_learning():
@@ -249,23 +315,103 @@ def test_particle_inference_in_learn_tracks_exact_learning():
     demos, _ = standardised_demos(3, reps=2, seed=6)
     exact = GHDBN(3, dtype=torch.float64)
     smc = GHDBN(3, dtype=torch.float64, inference="particle", num_particles=2000)
-    rb = GHDBN(3, dtype=torch.float64, inference="rbpf")
     g = torch.Generator().manual_seed(0)
     for _, d in demos:
-        a, b, c = exact.learn(d), smc.learn(d, generator=g), rb.learn(d)
-        assert a.high_state == b.high_state == c.high_state and a.created == b.created
+        a, b = exact.learn(d), smc.learn(d, generator=g)
+        assert a.high_state == b.high_state and a.created == b.created
     assert exact.num_high_states == smc.num_high_states
     # rows the data reached agree (rows with almost no posterior mass are left to chance)
     diff = (exact.low_trans - smc.low_trans).abs().max(-1).values
     seen = exact.low_trans_count > 5
     assert float(diff[seen].max()) < 0.1
     assert float((diff * exact.low_trans_count).sum() / exact.low_trans_count.sum()) < 0.02
-    assert torch.equal(exact.low_trans, rb.low_trans), "with XH fixed the RBPF is the exact pass"
     again = GHDBN(3, dtype=torch.float64, inference="particle", num_particles=2000)
     g = torch.Generator().manual_seed(0)
     for _, d in demos:
         again.learn(d, generator=g)
     assert torch.equal(again.low_trans, smc.low_trans), "same seed, same result"
+
+
+def brute_force_em(init, trans, end, counts, logb, eta, schedule, prior_count=1.0):
+    """EM(η) over one complete demonstration as the rule is written (:mod:`ghdbn_torch.inference.online_em`),
+    each filtered two-slice posterior P(XL_t-1, XL_t | y_1:t) summed over every XL path of the prefix,
+    each path weighted with the CPTs as they stood when each of its frames arrived."""
+    init, trans, end = init.clone(), trans.clone(), end.clone()
+    ic, tc, ec = (c.clone() for c in counts)
+    T, L = logb.shape
+    b = logb.exp()
+
+    def rate(c):
+        return torch.full_like(c, eta) if schedule == "fixed" else torch.clamp(1.0 / (c + prior_count), min=eta)
+
+    pi0 = init.clone()
+    w = pi0 * b[0]
+    w = w / w.sum()
+    ic = ic + 1.0
+    init = init + rate(ic) * (w - init)
+    last, stood = w, []  # stood[s - 1]: (A, e) when frame s arrived
+    for t in range(1, T):
+        stood.append((trans.clone(), end.clone()))
+        paths = torch.cartesian_prod(*[torch.arange(L)] * (t + 1)).reshape(-1, t + 1)
+        weight = pi0[paths[:, 0]] * b[0, paths[:, 0]]
+        for s in range(1, t + 1):
+            A, e = stood[s - 1]
+            prev, cur = paths[:, s - 1], paths[:, s]
+            weight = weight * (1 - e[prev]) * A[prev, cur] * b[s, cur]
+        xi = torch.zeros(L, L, dtype=logb.dtype).index_put_((paths[:, t - 1], paths[:, t]), weight, accumulate=True)
+        xi = xi / xi.sum()
+        gamma = xi.sum(1)
+        tc, ec = tc + gamma, ec + gamma
+        ra, re = rate(tc), rate(ec)
+        trans = trans * (1 - ra * gamma)[:, None] + ra[:, None] * xi
+        end = end * (1 - re * gamma)
+        last = xi.sum(0)
+    g = last * end  # EL_T = 1
+    g = g / g.sum()
+    ec = ec + g
+    end = end + rate(ec) * g * (1 - end)
+    return init, trans, end, (ic, tc, ec)
+
+
+@pytest.mark.parametrize("inference", ["rbpf", "exact"])
+@pytest.mark.parametrize("schedule", ["adaptive", "fixed"])
+def test_learning_with_xh_known_equals_brute_force_enumeration(inference, schedule):
+    """learn(inference="rbpf") (and the exact pass) against EM(η) computed from enumerated XL paths.
+
+    With the XH of a demonstration fixed, the Rao-Blackwellised filter integrates the low level exactly;
+    the reference here sums over every XL path of a 7-frame demonstration of a 5-state model instead
+    of running any forward recursion, and applies the EM(η) rule and the floors as written.
+    """
+    g = torch.Generator().manual_seed(0)
+    kw = dict(e_max=0.9, dtype=torch.float64, inference=inference, eta=0.2, eta_schedule=schedule,
+              prob_floor=1e-3, end_floor=1e-3)
+    model = GHDBN(2, **kw)
+    for _ in range(2):
+        model.learn(synthetic_action(2, g, dim=2, length=40, dtype=torch.float64), high_state=0)
+    L = model.num_low_states
+    assert 4 <= L <= 6, L
+    y = synthetic_action(2, g, dim=2, length=42, dtype=torch.float64)[::6]  # (7, 2)
+    mvn = torch.distributions.MultivariateNormal(model.means, covariance_matrix=model.covariances)
+    logb = mvn.log_prob(y[:, None, :])  # (T, L), from the node Gaussians directly
+    before = (model.low_init[0], model.low_trans[0], model.end_low[0],
+              (model.low_init_count[0], model.low_trans_count[0], model.end_low_count[0]))
+    allowed = model.allowed.to(torch.float64)
+    r = model.learn(y, high_state=0)
+    assert (r.nodes_added, r.nodes_removed, r.edges_added, r.edges_removed) == (0, 0, 0, 0), "the ITM stays put"
+    init, trans, end, (ic, tc, ec) = brute_force_em(*before, logb, 0.2, schedule)
+    fl, ef = 1e-3, 1e-3  # the floors: allowed entries >= prob_floor, renormalised; e in [end_floor, 1 - end_floor]
+    trans = torch.clamp(trans, min=fl) * allowed
+    trans = trans / trans.sum(-1, keepdim=True)
+    init = torch.clamp(init, min=fl)
+    init = init / init.sum()
+    end = torch.clamp(end, ef, 1 - ef)
+    torch.testing.assert_close(model.low_init[0], init, atol=1e-10, rtol=1e-8)
+    torch.testing.assert_close(model.low_trans[0], trans, atol=1e-10, rtol=1e-8)
+    torch.testing.assert_close(model.end_low[0], end, atol=1e-10, rtol=1e-8)
+    torch.testing.assert_close(model.low_trans_count[0], tc, atol=1e-10, rtol=1e-8)
+    torch.testing.assert_close(model.end_low_count[0], ec, atol=1e-10, rtol=1e-8)
+    assert float(model.low_init_count[0]) == pytest.approx(float(ic))
+    assert float((model.low_trans[0] - before[1]).abs().max()) > 1e-3, "the demonstration moved the rows"
 
 
 # ----------------------------------------------------------------------------- assignment by hand

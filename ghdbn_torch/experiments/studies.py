@@ -2,8 +2,10 @@
 
 * :func:`eta_sweep` — the forgetting bias of EM(η) (paper IV-A: "the hit action has a greater
   recognition rate since it has been the last observed sequence"): fixed η over a range, and the
-  adaptive schedule; reported per class, with the last-learned action's advantage = its diagonal
-  entry minus the mean of the others'.
+  experiment's own model (the GHDBN defaults unless ``config.model`` sets η or its schedule: the
+  adaptive schedule, η = :class:`GHDBN`'s default); reported per class, with the last-learned
+  action's advantage = its diagonal entry minus the mean of the others'. Each row's η and schedule
+  are the ones the model built with its settings holds, defaults filled in by :class:`GHDBN`.
 * :func:`order_study` — every permutation of the learning order, same measure.
 * :func:`idle_study` — Fig. 5's caption: idle frames read as dislocate; "it would suffice to
   train a dummy state corresponding to the no-motion condition". Learns the idle demos too (last)
@@ -11,15 +13,17 @@
 """
 from __future__ import annotations
 
+import inspect
 import itertools
 from dataclasses import replace
 
 import numpy as np
 
+from ..models.ghdbn import GHDBN
 from .data import VideoSet
 from .recognition import RecognitionConfig, recognise
 
-__all__ = ["eta_sweep", "idle_study", "order_study"]
+__all__ = ["eta_sweep", "idle_study", "model_defaults", "order_study"]
 
 ETAS = (0.01, 0.05, 0.1, 0.2, 0.5)
 
@@ -33,13 +37,35 @@ def _summary(res: dict, classes: tuple[str, ...]) -> dict:
             "num_high_states": res["num_high_states"], "num_low_states": res["num_low_states"]}
 
 
+def model_defaults(*names: str) -> dict:
+    """:class:`GHDBN`'s default value of each named keyword argument, read from its signature."""
+    params = inspect.signature(GHDBN.__init__).parameters
+    return {n: params[n].default for n in names}
+
+
 def eta_sweep(data: VideoSet, config: RecognitionConfig, etas=ETAS) -> list[dict]:
-    """Recognition for each fixed η and for the adaptive schedule (η = 1/count, never below η)."""
+    """Recognition for each fixed η, then for the experiment's own model.
+
+    The last row runs ``config.model`` as it is: with neither ``eta`` nor ``eta_schedule`` set
+    there, that is :class:`GHDBN`'s defaults (the adaptive schedule, rate 1/count never below the
+    default η). Every row's ``eta`` and ``schedule`` are those a :class:`GHDBN` built with the row's
+    settings holds (its ``config``, defaults filled in by the constructor), and ``label`` says what
+    ran and where it came from (``"GHDBN default"`` or ``"config.model"``).
+    """
+    defaults = model_defaults("eta", "eta_schedule")
+    settings = [{**config.model, "eta": e, "eta_schedule": "fixed"} for e in etas] + [dict(config.model)]
     out = []
-    settings = [("fixed", e) for e in etas] + [("adaptive", config.model.get("eta", 0.05))]
-    for schedule, eta in settings:
-        cfg = replace(config, model={**config.model, "eta": eta, "eta_schedule": schedule})
-        out.append({"eta": eta, "schedule": schedule, **_summary(recognise(data, cfg), cfg.order)})
+    for i, model_kwargs in enumerate(settings):
+        cfg = replace(config, model=model_kwargs)
+        ran = GHDBN(obs_dim=3, **model_kwargs).config  # the recognition model: 3 features, these settings
+        eta, schedule = ran["eta"], ran["eta_schedule"]
+        if i < len(etas):
+            label = f"{schedule}, eta = {eta:g}"
+        else:
+            source = ", ".join(f"{k}: {'config.model' if k in config.model else 'GHDBN default'}" for k in defaults)
+            label = f"the model's own: {schedule}, eta = {eta:g} ({source})"
+        out.append({"eta": eta, "schedule": schedule, "label": label,
+                    **_summary(recognise(data, cfg), cfg.order)})
     return out
 
 

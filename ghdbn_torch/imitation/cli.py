@@ -37,13 +37,12 @@ def register(subparsers) -> None:
 
 
 def _run(args) -> int:
-    from .experiment import run_experiment
+    from .experiment import run_experiment, summary_line
 
     robot = "nao" if args.robot == "nao" else "2d"
     if args.record < 0:
         raise ValueError(f"--record must be >= 0, got {args.record}")
     res = run_experiment(robot=robot, trials=args.trials, seed=args.seed, out=args.out, demos=args.demos,
                          record=args.record, progress=not args.quiet)
-    print(f"{robot}: success rate {res['success_rate']:.3f} over {res['trials']} trials "
-          f"({res['seconds']['total']:.1f} s); results in {args.out}/results.json")
+    print(f"{summary_line(res)}; results in {args.out}/results.json")
     return 0

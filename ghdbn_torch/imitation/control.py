@@ -83,6 +83,10 @@ class ActionFilter:
         self.t += 1
         return self.alpha
 
+    def describe(self) -> dict:
+        """What this filter is, JSON-ready (the imitation's ``results.json`` reports it)."""
+        return {"state_filter": "exact", "class": type(self).__name__}
+
 
 class ParticleActionFilter(ActionFilter):
     """:class:`ActionFilter` by sequential Monte Carlo, as the paper's imitation loop samples its state.
@@ -111,7 +115,7 @@ class ParticleActionFilter(ActionFilter):
         if isinstance(num_particles, bool) or not isinstance(num_particles, int) or num_particles < 1:
             raise ValueError(f"num_particles must be a positive int, got {num_particles!r}")
         self.N, self.generator = num_particles, generator
-        self.resample = get_resampler(resampling)
+        self.resampling, self.resample = resampling, get_resampler(resampling)
         self.ess_threshold = ess_threshold
         self.low: Tensor | None = None  # (B, N) particles
         self.logw: Tensor | None = None  # (B, N) log-weights
@@ -153,6 +157,11 @@ class ParticleActionFilter(ActionFilter):
         self.ended = 1 - (1 - self.ended) * (1 - self.hazard)
         self.t += 1
         return self.alpha
+
+    def describe(self) -> dict:
+        """What this filter is, JSON-ready: particles, resampling scheme and threshold."""
+        return {"state_filter": "particle", "class": type(self).__name__, "num_particles": self.N,
+                "resampling": self.resampling, "ess_threshold": self.ess_threshold}
 
 
 def desired_feature_motion(low_probs: Tensor, means: Tensor, y: Tensor, gain: float = 1.0,

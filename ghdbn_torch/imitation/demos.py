@@ -15,7 +15,10 @@ which grows the XH states by itself.
 
 After learning, XH states are named by what they do, for reporting only
 (:func:`name_high_states`): a state whose prior starts at contact is ``dislocate`` (it carries the
-object), one starting without contact is ``approach``.
+object), one starting without contact is ``approach``. The generator's name of each clip's action
+is kept beside it (:attr:`DemoClip.action`) for one thing only, the structure report
+(:meth:`LearnedSkill.structure`: how the XH the clips ended in line up with their true actions,
+the same report recognition gives); it never reaches the learner or the imitation.
 """
 from __future__ import annotations
 
@@ -31,7 +34,7 @@ from ..scenes import SceneConfig, generate_episode
 from ..vision.features import imitation_features
 
 __all__ = ["DemoClip", "Standardiser", "LearnedSkill", "aim_of", "demo_clips", "learn_skill",
-           "name_high_states"]
+           "name_high_states", "renumber_after_merges"]
 
 #: the learned XH states are named by behaviour; these are the names used
 ACTION_NAMES = ("approach", "dislocate")
@@ -47,6 +50,8 @@ class DemoClip:
         target: ``(2,)`` target centre, px.
         aim: ``"object"`` or ``"target"``, read from where the hand comes to rest.
         features: ``(T, 3)`` raw imitation features relative to the aim.
+        action: the generator's name of the movement (``"approach"`` or ``"dislocate"``), for the
+            structure report only; never given to the learner.
     """
 
     hand: np.ndarray
@@ -54,6 +59,7 @@ class DemoClip:
     target: np.ndarray
     aim: str
     features: Tensor
+    action: str | None = None
 
 
 @dataclass
@@ -99,7 +105,9 @@ class LearnedSkill:
         max_clip_frames: the longest demonstrated clip, frames.
         fps: frames per second of the demonstrations.
         contact_radius: hand-object centre distance of contact in the demonstrations, px.
-        reports: what each :meth:`GHDBN.learn` call did (XH assigned, created).
+        reports: what each :meth:`GHDBN.learn` call did (XH assigned, created, merged), with the
+            clip's aim and true action; ``final_high_state`` is the XH the clip is in at the end of
+            learning (its ``high_state`` renumbered through any later merge).
     """
 
     model: GHDBN
@@ -111,12 +119,20 @@ class LearnedSkill:
     contact_radius: float
     reports: list[dict] = field(default_factory=list)
 
+    def structure(self) -> dict:
+        """How the learned XH line up with the clips' true actions
+        (:func:`~ghdbn_torch.experiments.metrics.structure_report` of each clip's final XH against its
+        generator's action): ``num_xh``, ``num_actions``, ``assignment``, ``adjusted_rand``, ``exact``."""
+        from ..experiments.metrics import structure_report
+
+        return structure_report([r["final_high_state"] for r in self.reports], [r["action"] for r in self.reports])
+
     def summary(self) -> dict:
         """A JSON-ready description."""
         return {"num_high_states": self.model.num_high_states, "num_low_states": self.model.num_low_states,
                 "high_state_names": self.names, "standardiser": self.standardiser.to_dict(),
                 "actions_per_activity": self.actions_per_activity, "max_clip_frames": self.max_clip_frames,
-                "demonstrations": self.reports}
+                "structure": self.structure(), "demonstrations": self.reports}
 
 
 def aim_of(hand: np.ndarray, obj_start: np.ndarray, target: np.ndarray) -> str:
@@ -160,14 +176,15 @@ def demo_clips(num_episodes: int, seed: int, config: SceneConfig | None = None) 
     clips = []
     for _ in range(num_episodes):
         ep = generate_episode(["approach", "dislocate"], cfg, seed=rng)
-        for _, start, stop in ep.segments:  # the boundaries only, never the names
+        for action, start, stop in ep.segments:  # the learner gets the boundaries only, never the names
             start = max(start - 1, 0) if start > 0 else 0  # each clip opens at rest, where the last stopped
             if stop - start < 4:
                 continue
             hand, obj, target = ep.hand[start:stop], ep.object[start:stop], ep.target[start]
             aim = aim_of(hand, obj[0], target)
             goal = obj[0] if aim == "object" else target
-            clips.append(DemoClip(hand, obj, target, aim, clip_features(hand, obj, goal, radius, cfg.fps)))
+            clips.append(DemoClip(hand, obj, target, aim, clip_features(hand, obj, goal, radius, cfg.fps),
+                                  action=action))
     return clips
 
 
@@ -183,6 +200,22 @@ def name_high_states(model: GHDBN, standardiser: Standardiser) -> list[str]:
 # its demonstrations (the recognition default, 0.1, smooths them toward every ITM edge, which helps
 # recognise unseen variants but lets the imitating hand wander along edges no demonstration took).
 SKILL_MODEL: dict = {"prob_floor": 1e-4, "eta": 0.05}
+
+
+def renumber_after_merges(h: int, merged: list[tuple[int, int]], num_before: int) -> int:
+    """The index XH ``h`` has after one :meth:`GHDBN.learn` call's merges.
+
+    Args:
+        h: an XH index as it was before the merges.
+        merged: the call's ``(kept, removed)`` pairs (:attr:`LearnReport.merged`, indices as before).
+        num_before: how many XH there were before the merges.
+    """
+    kept_for = {drop: keep for keep, drop in merged}
+    while h in kept_for:  # a removed state lives on in the one it was merged into
+        h = kept_for[h]
+    if not 0 <= h < num_before:
+        raise ValueError(f"XH {h} is not one of the {num_before} states before the merges")
+    return h - sum(1 for d in kept_for if d < h)
 
 
 def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | None = None,
@@ -211,8 +244,12 @@ def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | Non
     with single_thread():
         for c in tqdm(clips, desc="learning", disable=not progress):
             r = model.learn(stdz(c.features))
-            reports.append({"aim": c.aim, "frames": r.frames, "high_state": r.high_state, "created": r.created,
-                            "merged": r.merged})
+            for earlier in reports:
+                earlier["final_high_state"] = renumber_after_merges(earlier["final_high_state"], r.merged,
+                                                                    r.num_high_states + len(r.merged))
+            reports.append({"aim": c.aim, "action": c.action, "frames": r.frames, "high_state": r.high_state,
+                            "final_high_state": r.high_state, "created": r.created,
+                            "merged": [list(m) for m in r.merged]})
     names = name_high_states(model, stdz)
     return LearnedSkill(model=model, standardiser=stdz, names=names,
                         actions_per_activity=round(len(clips) / max(num_episodes, 1)),

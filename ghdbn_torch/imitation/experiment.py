@@ -3,9 +3,12 @@
 :func:`run_experiment` learns the approach-and-dislocate skill from generated 2-D demonstrations
 (:func:`.demos.learn_skill`), then imitates it in ``trials`` random configurations of the 2-D
 scene (``robot="2d"``) or of the NAO's table (``robot="nao"``), inferring action and target every
-time. It writes ``results.json`` (``success_rate``, ``trials``, one outcome per trial), a
-Fig. 6-left strip (``strip.png``: frames, then P(approach) and P(dislocate) over time), and for the
-NAO a video of the first trials from PyBullet's camera (``nao.mp4``).
+time. It writes ``results.json`` (``success_rate``, ``trials``, one outcome per trial; ``filter``:
+the XL state filter the performed actions ran, as the filter objects describe themselves;
+``structure``: how the skill's XH line up with the demonstrated actions, the same report as
+recognition's, :meth:`.demos.LearnedSkill.structure`), a Fig. 6-left strip (``strip.png``:
+frames, then P(approach) and P(dislocate) over time), and for the NAO a video of the first trials
+from PyBullet's camera (``nao.mp4``).
 
 Success: the learned actions were performed in the demonstrated order (approach, then dislocate,
 by the behavioural names of the XH states chosen), nothing is held at the end, and the object lies
@@ -26,7 +29,7 @@ from .demos import ACTION_NAMES, LearnedSkill, learn_skill
 from .envs import NAO_PX_PER_M, NaoPlane, Plane2D
 from .loop import ImitationConfig, Imitator, Run
 
-__all__ = ["run_experiment", "run_trials", "plot_strip", "trial_outcome"]
+__all__ = ["run_experiment", "run_trials", "plot_strip", "trial_outcome", "filters_that_ran", "summary_line"]
 
 
 def trial_outcome(run: Run, env, tolerance_px: float) -> dict:
@@ -37,6 +40,7 @@ def trial_outcome(run: Run, env, tolerance_px: float) -> dict:
     return {"success": ok, "actions": run.action_names, "aims": run.aims, "right_order": bool(order),
             "final_distance_px": dist, "final_distance_m": dist / env.px_per_unit if env.px_per_unit != 1 else None,
             "frames": int(len(run.hand)), "ended": [a.ended for a in run.actions],
+            "state_filters": [a.state_filter for a in run.actions],
             "start": {"hand": run.hand[0].tolist(), "object": run.obj[0].tolist(), "target": run.target.tolist()}}
 
 
@@ -75,6 +79,35 @@ def run_trials(imitator: Imitator, env, trials: int, seed: int, tolerance_px: fl
             runs.append(run)
         bar.set_postfix(success=f"{np.mean([o['success'] for o in outcomes]):.2f}")
     return outcomes, runs
+
+
+def filters_that_ran(outcomes: list[dict]) -> dict:
+    """The ``filter`` block of ``results.json``, from what the performed actions' filters said of themselves.
+
+    ``state_filter`` and its settings are those of the one XL filter every action ran (a list
+    ``runs`` of the distinct descriptions, and ``state_filter = "mixed"``, if they differed; ``None``
+    if no action ran). Target inference and the recorded P(XH) are exact by construction.
+    """
+    distinct: list[dict] = []
+    for o in outcomes:
+        for f in o.get("state_filters", []):
+            if f not in distinct:
+                distinct.append(f)
+    block = dict(distinct[0]) if len(distinct) == 1 else {"state_filter": "mixed" if distinct else None,
+                                                          "runs": distinct}
+    block.update(target_inference="exact (imagined futures filtered by ActionFilter)",
+                 recorded_posterior="exact (P(XH_t | y_1:t) by model.stream())")
+    return block
+
+
+def summary_line(results: dict) -> str:
+    """One line saying what ran and how it went: success, the state filter, the skill's structure."""
+    f, st = results["filter"], results["structure"]
+    name = f["state_filter"] + (f" ({f['num_particles']} particles)" if "num_particles" in f else "")
+    return (f"{results['robot']}: success rate {results['success_rate']:.3f} over {results['trials']} trials "
+            f"(seed {results['seed']}, {results['seconds']['total']:.1f} s); state filter: {name}; skill structure: "
+            f"{st['num_xh']} XH for {st['num_actions']} actions (adjusted Rand {st['adjusted_rand']:.3f}, "
+            f"exact: {st['exact']})")
 
 
 def _draw_2d(ax, snap: dict, config) -> None:
@@ -203,7 +236,8 @@ def run_experiment(robot: str = "2d", trials: int = 100, seed: int = 0, out=None
         "right_order_rate": float(np.mean([o["right_order"] for o in outcomes])),
         "tolerance_px": tolerance,
         "tolerance_m": tolerance / NAO_PX_PER_M if robot == "nao" else None,
-        "filter": "exact (XL given the chosen XH; full-model P(XH) by model.stream())",
+        "filter": filters_that_ran(outcomes),
+        "structure": skill.structure(),
         "skill": skill.summary(), "config": vars(imitator.config) if hasattr(imitator.config, "__dict__") else None,
         "seconds": {"learning": t_learn, "total": elapsed},
         "outcomes": outcomes,

@@ -24,8 +24,12 @@ filtered. The action ends when it has more likely than not ended under the model
 ``end_probability``). At its end the hand closes if it touches the object, or opens if it holds it.
 :meth:`Imitator.run` repeats inference and execution for as many actions as a demonstration held.
 
-The filter is the exact one (the same posterior a particle filter samples, without its noise);
-the full-model posterior P(XH_t | y_1:t) (``model.stream()``) is recorded for the figures.
+While acting, XL is estimated by the state filter ``ImitationConfig.state_filter``: by default
+``"particle"`` (the paper's: particles drawn from the chosen XH's transition CPT), or ``"exact"``
+(the posterior those particles sample, without their noise); each :class:`ActionRecord` keeps the
+description of the filter that ran (``state_filter``). Imagined futures in target inference are
+filtered exactly either way; the full-model posterior P(XH_t | y_1:t) (``model.stream()``, exact) is
+recorded for the figures.
 """
 from __future__ import annotations
 
@@ -100,7 +104,8 @@ class Pairing:
 
 @dataclass
 class ActionRecord:
-    """One performed action: the pairing, frames, and how it ended."""
+    """One performed action: the pairing, frames, how it ended, and the XL filter that ran
+    (``state_filter``: the filter object's own :meth:`~.control.ActionFilter.describe`)."""
 
     pairing: Pairing
     start: int
@@ -108,6 +113,7 @@ class ActionRecord:
     ended: bool
     grasped: bool = False
     released: bool = False
+    state_filter: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -335,7 +341,7 @@ class Imitator:
             filt.update(y)
             self._log(log, env, y)
             ended = bool(filt.ended[0] >= self.config.end_probability)
-        record = ActionRecord(pairing, start, len(log["hand"]), ended)
+        record = ActionRecord(pairing, start, len(log["hand"]), ended, state_filter=filt.describe())
         if env.held:
             env.release()
             record.released = True
