@@ -45,6 +45,26 @@ def test_results_json_keys_and_sanity(small_run):
     b = data["baseline"]
     if "mean_diagonal" in b:
         np.testing.assert_allclose(np.asarray(b["confusion"]).sum(0), 1.0, atol=1e-5)
+        assert set(b["settings"]) >= {"states_per_class", "switch", "covariance_type"}
+        assert b["tuning"]["chosen"]["states_per_class"] == b["settings"]["states_per_class"]
+
+
+def test_naming_from_training_and_structure(small_run):
+    """Each XH is named after the demonstrations assigned to it; the structure block says how the
+    XH line up with the true actions of the training videos."""
+    out, _ = small_run
+    data = json.loads((out / "results.json").read_text())
+    assert data["naming"] == "train"
+    st = data["structure"]
+    assert st["num_actions"] == 3 and st["num_xh"] == data["num_xh"]
+    assert [a for a, _ in st["assignment"]] == data["split"]["train_actions"]
+    assert [h for _, h in st["assignment"]] == [r["high_state"] for r in data["learning"]]  # merging is off
+    for a, h in st["assignment"]:
+        mine = [b for b, k in st["assignment"] if k == h]
+        assert data["mapping"][h] == max(set(mine), key=mine.count)
+    assert -1.0 <= st["adjusted_rand"] <= 1.0
+    assert st["exact"] == (st["adjusted_rand"] == 1.0 and st["num_xh"] == 3)
+    assert data["mean_diagonal_oracle_naming"] >= data["mean_diagonal"] - 1e-9
 
 
 def test_figures_written(small_run):

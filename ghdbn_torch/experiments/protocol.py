@@ -11,12 +11,19 @@ time-series collections all become a :class:`Split`, so one protocol, with one s
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
-__all__ = ["Split"]
+from .._threads import single_thread
+from ..models.ghdbn import GHDBN
+from .baseline import HMMBaseline, hmmlearn_available, tune_baseline
+from .metrics import score, structure_report
+
+__all__ = ["ProtocolState", "Split", "learn_demos", "name_states", "remap_assignments", "run_baseline_split",
+           "run_protocol"]
 
 
 @dataclass
@@ -44,3 +51,269 @@ class Split:
     name: str = "split"
     train_names: list[str] = field(default_factory=list)
     test_names: list[str] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------------------------------- checks
+def _check_split(split: Split) -> tuple[int, tuple[int, ...]]:
+    """Validate a split; returns (D, scored action indices)."""
+    A = len(split.actions)
+    if A < 1 or len(set(split.actions)) != A:
+        raise ValueError(f"split.actions must be distinct names, got {split.actions}")
+    if not split.train or not split.tests:
+        raise ValueError(f"a split needs training demonstrations and test activities, got {len(split.train)} and "
+                         f"{len(split.tests)}")
+    if len(split.train_labels) != len(split.train) or len(split.test_labels) != len(split.tests):
+        raise ValueError(f"one label per demonstration and one label array per test activity, got "
+                         f"{len(split.train_labels)} for {len(split.train)} and {len(split.test_labels)} for "
+                         f"{len(split.tests)}")
+    dims = {tuple(x.shape[1:]) for x in list(split.train) + list(split.tests)}
+    if len(dims) != 1 or any(x.ndim != 2 for x in list(split.train) + list(split.tests)):
+        raise ValueError(f"every sequence must be (T, D) with one D, got shapes {sorted(dims)}")
+    for i, (x, lab) in enumerate(zip(split.tests, split.test_labels)):
+        if len(lab) != len(x):
+            raise ValueError(f"test activity {i}: {len(lab)} labels for {len(x)} frames")
+    labels = list(split.train_labels) + [int(v) for lab in split.test_labels for v in np.unique(lab)]
+    if any(not 0 <= int(v) < A for v in labels):
+        raise ValueError(f"labels must index split.actions (0..{A - 1}), got {sorted(set(labels))}")
+    if split.scored is None:
+        scored = tuple(dict.fromkeys(int(c) for c in split.train_labels))
+    else:
+        scored = tuple(int(c) for c in split.scored)
+        missing = [split.actions[c] for c in scored if c not in set(split.train_labels)]
+        if missing:
+            raise ValueError(f"scored actions {missing} have no training demonstration")
+    return int(next(iter(dims))[0]), scored
+
+
+# ---------------------------------------------------------------------------------------------- learning
+def remap_assignments(assignment: list[int], merged: list[tuple[int, int]]) -> list[int]:
+    """Earlier demonstrations' XH after the merges one :meth:`GHDBN.learn` made.
+
+    ``merged`` lists ``(keep, drop)`` pairs in the XH indices from before that learn's merges, as
+    :class:`~ghdbn_torch.models.ghdbn.LearnReport` gives them; each drop leaves the indices above it
+    one lower."""
+    if not merged:
+        return list(assignment)
+    alive = list(range(max(max(assignment, default=0), *(max(p) for p in merged)) + 1))
+    owner = {h: h for h in alive}
+    for keep, drop in merged:
+        for h, o in owner.items():
+            if o == drop:
+                owner[h] = keep
+        alive.remove(drop)
+    return [alive.index(owner[h]) for h in assignment]
+
+
+def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epochs: int = 1,
+                labels: list[str] | None = None) -> tuple[GHDBN, list[dict], list[int]]:
+    """Learn a GHDBN from demonstrations in the given order, without labels.
+
+    Args:
+        train: ``(T, D)`` demonstrations (already in the units the model is to see).
+        model_kwargs: keyword arguments of :class:`GHDBN`.
+        epochs: passes over the demonstrations.
+        labels: the true action of each demonstration, recorded in the log beside what the model
+            did (never passed to the model).
+
+    Returns:
+        The model, per learned demonstration what :meth:`GHDBN.learn` reported, and the XH each
+        demonstration of the last pass ends in once every later merge is applied.
+    """
+    model = GHDBN(obs_dim=int(train[0].shape[1]), **(model_kwargs or {}))
+    log, assignment = [], []
+    for epoch in range(epochs):
+        assignment = []
+        for i, x in enumerate(train):
+            r = model.learn(x)
+            assignment = remap_assignments(assignment, r.merged) + [r.high_state]
+            log.append({"demo": i, "action": None if labels is None else labels[i], "epoch": epoch,
+                        "high_state": r.high_state, "created": r.created, "merged": [list(m) for m in r.merged],
+                        "statistic": None if not np.isfinite(r.statistic) else round(r.statistic, 5),
+                        "num_high_states": r.num_high_states, "num_low_states": r.num_low_states})
+    return model, log, assignment
+
+
+def name_states(model: GHDBN, assignment: list[int], train_labels: list[int], train: list[torch.Tensor],
+                num_actions: int) -> list[int | None]:
+    """Name each XH from the training data only.
+
+    An XH is named after the majority action of the demonstrations assigned to it (ties: the action
+    whose demonstration came first). An XH no demonstration ended in is named after the action
+    whose training frames it claims most under the online filter; None if it claims none."""
+    H = model.num_high_states
+    names: list[int | None] = [None] * H
+    for h in range(H):
+        acts = [a for s, a in zip(assignment, train_labels) if s == h]
+        if acts:
+            counts = np.bincount(acts, minlength=num_actions)
+            best = counts.max()
+            names[h] = next(a for a in acts if counts[a] == best)
+    if any(n is None for n in names):
+        wins = np.zeros((H, num_actions))
+        for x, a in zip(train, train_labels):
+            pred = model.filter(x).argmax(-1).cpu().numpy()
+            np.add.at(wins, (pred, a), 1)
+        for h in range(H):
+            if names[h] is None and wins[h].max() > 0:
+                names[h] = int(wins[h].argmax())
+    return names
+
+
+def _unscored_report(post: np.ndarray, labels: np.ndarray, scored: tuple[int, ...], names: list[int | None],
+                     actions: tuple[str, ...]) -> dict:
+    """Where the test frames of unscored actions (idle, ...) go: per action, the fraction the argmax
+    gives to each named action."""
+    out = {}
+    for c in sorted(set(np.unique(labels).tolist()) - set(scored)):
+        sel = labels == c
+        pred = post[sel].argmax(1)
+        read = [actions[names[p]] if names[p] is not None else "unnamed" for p in pred]
+        out[actions[c]] = {"frames": int(sel.sum()), **{n: float(np.mean([r == n for r in read]))
+                                                         for n in sorted(set(read))}}
+    return out
+
+
+def _standardiser(train: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    x = torch.cat([t.double() for t in train])
+    return x.mean(0), x.std(0).clamp(min=1e-6 * float(x.abs().max().clamp(min=1.0)))
+
+
+# ---------------------------------------------------------------------------------------------- the protocol
+def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bool = True,
+                 standardise: bool = True, seed: int = 0, epochs: int = 1, lags=(),
+                 baseline_grid: dict | None = None, keep: bool = False) -> dict:
+    """Learn ``split.train`` without labels, filter ``split.tests`` online, and score.
+
+    Args:
+        split: the data.
+        model_kwargs: :class:`GHDBN` settings.
+        baseline: also run the supervised hmmlearn baseline, its settings chosen on the training
+            demonstrations only (:func:`~ghdbn_torch.experiments.baseline.tune_baseline`).
+        standardise: scale every feature by the training frames' mean and deviation before the
+            model sees it (False: the model gets the split's own units).
+        seed: the baseline's random state and tuning chains.
+        epochs: passes over the demonstrations.
+        lags: fixed lags (frames; None = offline) at which to score too, with the same naming.
+        baseline_grid: the baseline's search space (see ``tune_baseline``).
+        keep: also return the model and posteriors under ``"state"``, a :class:`ProtocolState`.
+
+    Returns:
+        A dict: ``naming`` (``"train"``), ``mean_diagonal`` and ``confusion`` (rows predicted,
+        columns actual) with each XH named from the training data, ``mean_diagonal_oracle_naming``
+        (each XH named after the test frames it claims: an upper bound, test labels used),
+        ``mapping`` (XH -> action name), ``structure`` (:func:`.metrics.structure_report`),
+        ``auc``, ``roc``, ``frames``, ``notes``, ``unscored``, ``learning``, ``num_high_states``,
+        ``num_low_states``, ``mean_diagonal_by_lag``, ``baseline`` and ``timings``.
+    """
+    D, scored = _check_split(split)
+    actions = tuple(split.actions)
+    if standardise:
+        mean, std = _standardiser(split.train)
+    else:
+        mean, std = torch.zeros(D, dtype=torch.float64), torch.ones(D, dtype=torch.float64)
+
+    def prep(x: torch.Tensor) -> torch.Tensor:
+        return ((x.double() - mean) / std).float() if standardise else x.float()
+
+    train, tests = [prep(x) for x in split.train], [prep(x) for x in split.tests]
+    train_labels = [int(c) for c in split.train_labels]
+    with single_thread():
+        t0 = time.perf_counter()
+        model, log, assignment = learn_demos(train, model_kwargs, epochs, [actions[c] for c in train_labels])
+        t1 = time.perf_counter()
+        posts = [model.filter(x).double().cpu().numpy() for x in tests]
+        t2 = time.perf_counter()
+        names = name_states(model, assignment, train_labels, train, len(actions))
+    post, labels = np.concatenate(posts), np.concatenate([np.asarray(v) for v in split.test_labels])
+    mapping = [n if n in scored else None for n in names]
+    res = score(post, labels, list(scored), list(actions), mapping=mapping)
+    res["mapping"] = [None if n is None else actions[n] for n in names]
+    res["naming"] = "train"
+    res["mean_diagonal_oracle_naming"] = score(post, labels, list(scored), list(actions))["mean_diagonal"]
+    res["structure"] = structure_report(assignment, [actions[c] for c in train_labels])
+    res["num_high_states"], res["num_low_states"] = model.num_high_states, model.num_low_states
+    res["learning"] = log
+    res["unscored"] = _unscored_report(post, labels, scored, names, actions)
+    res["classes"] = [actions[c] for c in scored]
+    t3 = time.perf_counter()
+    by_lag = {}
+    with single_thread():
+        for lag in lags:
+            lp = np.concatenate([model.smooth(x, lag=lag).double().cpu().numpy() for x in tests])
+            by_lag["offline" if lag is None else str(lag)] = score(lp, labels, list(scored), list(actions),
+                                                                    mapping=mapping)["mean_diagonal"]
+    res["mean_diagonal_by_lag"] = by_lag
+    t4 = time.perf_counter()
+    n_test = int(len(labels))
+    res["timings"] = {"learn_s": t1 - t0, "filter_s": t2 - t1, "filter_ms_per_frame": 1e3 * (t2 - t1) / n_test,
+                      "lags_s": t4 - t3, "train_frames": int(sum(len(x) for x in train)), "test_frames": n_test}
+    res["standardise"] = {"mean": mean.tolist(), "std": std.tolist()} if standardise else None
+    if baseline:
+        res["baseline"] = run_baseline_split(split, seed=seed, standardise=standardise, grid=baseline_grid)
+    if keep:
+        res["state"] = ProtocolState(model, posts, mean, std, names)
+    return res
+
+
+def run_baseline_split(split: Split, *, seed: int = 0, standardise: bool = True, grid: dict | None = None,
+                       num_states: int | None = None) -> dict:
+    """The supervised hmmlearn baseline on a split: trained with the labels of the training
+    demonstrations, filtered online over the test activities, scored like the GHDBN.
+
+    Args:
+        split: the data.
+        seed: hmmlearn's random state and the tuning chains' order.
+        standardise: scale by the training frames' mean and deviation first (the baseline's
+            variance floor is in those units).
+        grid: the search space of :func:`~ghdbn_torch.experiments.baseline.tune_baseline`.
+        num_states: None (the default) tunes every setting on the training data; an int fits that
+            many states per class with diagonal covariances and switch 0.05, untuned.
+
+    Returns:
+        The :func:`.metrics.score` fields, ``settings``, ``tuning`` (None when untuned) and
+        ``timings``; or ``{"skipped": reason}`` without hmmlearn.
+    """
+    if not hmmlearn_available():
+        return {"skipped": "hmmlearn is not installed (pip install hmmlearn)"}
+    D, scored = _check_split(split)
+    mean, std = _standardiser(split.train) if standardise else (torch.zeros(D, dtype=torch.float64),
+                                                                torch.ones(D, dtype=torch.float64))
+
+    def prep(x: torch.Tensor) -> np.ndarray:
+        return ((x.double() - mean) / std).numpy()
+
+    train, labels = [prep(x) for x in split.train], [int(c) for c in split.train_labels]
+    t0 = time.perf_counter()
+    if num_states is None:
+        b = tune_baseline(train, labels, seed=seed, **(grid or {}))
+    else:
+        by_class: dict[int, list[np.ndarray]] = {}
+        for x, c in zip(train, labels):
+            by_class.setdefault(c, []).append(x)
+        b = HMMBaseline(num_states=num_states, seed=seed).fit(by_class)
+    t1 = time.perf_counter()
+    post = np.concatenate([b.filter(prep(x)) for x in split.tests])
+    t2 = time.perf_counter()
+    truth = np.concatenate([np.asarray(v) for v in split.test_labels])
+    res = score(post, truth, list(scored), list(split.actions), mapping=list(b.classes))
+    res["settings"], res["tuning"] = b.settings(), b.tuning
+    res["timings"] = {"fit_s": t1 - t0, "filter_s": t2 - t1}
+    return res
+
+
+@dataclass
+class ProtocolState:
+    """What a protocol run leaves behind for figures and notebooks (not JSON).
+
+    Attributes:
+        model: the learned GHDBN.
+        posteriors: per test activity, its ``(T, H)`` online posterior.
+        mean, std: the standardisation the model saw (zeros and ones when none).
+        names: XH -> action index (training-only naming), or None.
+    """
+
+    model: GHDBN
+    posteriors: list[np.ndarray]
+    mean: torch.Tensor
+    std: torch.Tensor
+    names: list[int | None]

@@ -8,7 +8,9 @@ What is trained on, what is tested:
   label reaches the model, which grows its XH states by itself;
 * **test**: the composite videos (12, chaining approach, dislocate, hit and idle pauses), each
   filtered online (:meth:`GHDBN.filter`, exact P(XH_t | y_1:t)); each frame is classified by the
-  argmax XH, named after the action whose frames it claims most (:mod:`.metrics`).
+  argmax XH, each XH named after the action of the training demonstrations assigned to it
+  (:func:`~.protocol.name_states`): no test label enters a prediction. Naming each XH after the
+  test frames it claims is reported too, as an upper bound (``mean_diagonal_oracle_naming``).
 
 Features are standardised with the mean and deviation of the training frames only. Table I has
 no idle class, so idle test frames are left out of the confusion matrix; where they go is reported
@@ -16,19 +18,15 @@ under ``idle`` (the open point of Fig. 5's caption), and :mod:`.studies` learns 
 """
 from __future__ import annotations
 
-import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-import torch
 
-from ..models.ghdbn import GHDBN, single_thread
-from ..scenes import ACTIONS
-from .data import Video, VideoSet, action_index, standardiser
-from .metrics import score
+from .data import VideoSet, action_index
+from .protocol import Split, run_protocol
 
-__all__ = ["DEFAULT_MODEL", "LAGS", "PAPER_ORDER", "PAPER_TABLE", "RecognitionConfig", "evaluate",
-           "latency_study", "learn_model", "recognise", "paper_table_text"]
+__all__ = ["DEFAULT_MODEL", "LAGS", "PAPER_ORDER", "PAPER_TABLE", "RecognitionConfig", "paper_table_text",
+           "recognise", "video_split"]
 
 PAPER_ORDER: tuple[str, ...] = ("dislocate", "approach", "hit")
 
@@ -79,118 +77,52 @@ class RecognitionConfig:
         return d
 
 
-def learn_model(demos: list[Video], mean: torch.Tensor, std: torch.Tensor, model_kwargs: dict,
-                epochs: int = 1) -> tuple[GHDBN, list[dict]]:
-    """Learn a GHDBN from demonstrations in the given order, without labels.
-
-    Returns:
-        The model and, per learned demonstration, what :meth:`GHDBN.learn` reported (the true
-        action is recorded beside it for the report, never passed to the model).
-    """
-    model = GHDBN(obs_dim=3, **model_kwargs)
-    log = []
-    for epoch in range(epochs):
-        for v in demos:
-            r = model.learn(((v.features - mean) / std).float())
-            log.append({"video": v.name, "action": v.action, "epoch": epoch, "high_state": r.high_state,
-                        "created": r.created, "merged": [list(m) for m in r.merged],
-                        "statistic": None if not np.isfinite(r.statistic) else round(r.statistic, 5),
-                        "num_high_states": r.num_high_states, "num_low_states": r.num_low_states})
-    return model, log
-
-
-def evaluate(model, tests: list[Video], mean: torch.Tensor, std: torch.Tensor) -> list[np.ndarray]:
-    """Online P(XH_t | y_1:t), one ``(T, H)`` array per test video."""
-    return [model.filter(((v.features - mean) / std).float()).double().numpy() for v in tests]
+def video_split(data: VideoSet, order: tuple[str, ...], classes: tuple[str, ...] | None = None) -> Split:
+    """The :class:`~.protocol.Split` of a video set: the single-action videos of ``order`` (grouped
+    in that order) are learned, the composite videos are the test set, ``classes`` (default
+    ``order``) are scored."""
+    actions = tuple(data.actions)
+    for a in tuple(order) + tuple(classes or ()):
+        if a not in actions:
+            raise ValueError(f"unknown action {a!r}; this data set has {list(actions)}")
+    demos, tests = data.demos(order), data.tests()
+    if not tests:
+        raise ValueError("the data set has no composite (test) video")
+    return Split(actions=actions, train=[v.features for v in demos], train_labels=[actions.index(v.action)
+                                                                                  for v in demos],
+                 tests=[v.features for v in tests], test_labels=[np.asarray(v.labels) for v in tests],
+                 scored=tuple(actions.index(a) for a in (classes or order)), name=f"videos seed {data.seed}",
+                 train_names=[v.name for v in demos], test_names=[v.name for v in tests])
 
 
 # look-ahead (frames) of the latency study: 0 = the online filter, 200 ms, 480 ms at 25 fps, None = offline
 LAGS: tuple[int | None, ...] = (0, 5, 12, None)
 
 
-def latency_study(model, tests: list[Video], mean: torch.Tensor, std: torch.Tensor, labels: np.ndarray,
-                  classes: list[int], mapping: list[int | None], lags=LAGS) -> dict[str, float]:
-    """Mean diagonal when each frame is classified ``lag`` frames late, from the fixed-lag posterior
-    P(XH_t | y_1:t+lag) (:meth:`GHDBN.smooth`), with the XH naming of the online run kept; key
-    ``"offline"`` for the whole video (forward-backward). How much of the online error is the
-    start-of-action ambiguity that a short look-ahead resolves, and how much the model's."""
-    out = {}
-    for lag in lags:
-        post = np.concatenate([model.smooth(((v.features - mean) / std).float(), lag=lag).double().numpy()
-                               for v in tests])
-        key = "offline" if lag is None else str(lag)
-        out[key] = score(post, labels, classes, list(ACTIONS), mapping=mapping)["mean_diagonal"]
-    return out
-
-
-def _idle_report(post: np.ndarray, labels: np.ndarray, mapping: list[str | None]) -> dict:
-    """Where the idle test frames go: the fraction the argmax gives to each mapped action."""
-    idle = labels == ACTIONS.index("idle")
-    if not idle.any():
-        return {"frames": 0}
-    pred = post[idle].argmax(1)
-    names = [m or "unmapped" for m in mapping]
-    out = {"frames": int(idle.sum())}
-    for n in sorted(set(names)):
-        out[n] = float(np.mean([names[p] == n for p in pred]))
-    return out
-
-
 def recognise(data: VideoSet, config: RecognitionConfig, classes: tuple[str, ...] | None = None,
-              keep_posteriors: bool = False) -> dict:
-    """Learn from the demonstrations of ``config.order``, filter the test videos, score.
+              keep_posteriors: bool = False, baseline: bool = False, lags=LAGS) -> dict:
+    """Learn from the demonstrations of ``config.order``, filter the test videos, score
+    (:func:`~.protocol.run_protocol`: XH named from the training demonstrations only).
 
     Args:
         data: the tracked videos.
         config: the run settings.
         classes: actions scored (default ``config.order``); frames of other actions are left out.
-        keep_posteriors: return the model, the posteriors and the standardiser under ``"_state"``.
+        keep_posteriors: return the model, the posteriors and the standardiser under ``"state"``
+            (a :class:`~.protocol.ProtocolState`).
+        baseline: also run the tuned supervised hmmlearn baseline.
+        lags: the latency study's lags (``mean_diagonal_by_lag``; 0 = online, None = offline).
 
     Returns:
-        A dict: the :func:`.metrics.score` fields, ``num_high_states``, ``num_low_states``,
-        ``train_mapping`` (each XH named after the training demos assigned to it), ``learning``
-        (per-demo reports), ``idle``, ``mean_diagonal_by_lag`` (:func:`latency_study`) and
-        ``timings``.
+        The :func:`~.protocol.run_protocol` dict, with ``idle`` (where the idle test frames go) and
+        each learning record naming its video.
     """
-    classes = tuple(classes or config.order)
-    demos, tests = data.demos(config.order), data.tests()
-    if not tests:
-        raise ValueError("the data set has no composite (test) video")
-    mean, std = standardiser(demos)
-    with single_thread():
-        t0 = time.perf_counter()
-        model, log = learn_model(demos, mean, std, config.model, config.epochs)
-        t1 = time.perf_counter()
-        posts = evaluate(model, tests, mean, std)
-        t2 = time.perf_counter()
-    post, labels = np.concatenate(posts), np.concatenate([v.labels for v in tests])
-    cls = [ACTIONS.index(a) for a in classes]
-    res = score(post, labels, cls, list(ACTIONS))
-    # the alternative naming: each XH after the majority action of the training demos assigned to it
-    final = [r["high_state"] for r in log if r["epoch"] == config.epochs - 1]
-    train_map = []
-    for h in range(model.num_high_states):
-        acts = [log_r["action"] for log_r, s in zip(log[-len(final):], final) if s == h]
-        train_map.append(max(set(acts), key=acts.count) if acts else None)
-    tm = [None if m is None or m not in classes else ACTIONS.index(m) for m in train_map]
-    res["train_mapping"] = train_map
-    res["mean_diagonal_train_mapping"] = score(post, labels, cls, list(ACTIONS), mapping=tm)["mean_diagonal"]
-    res["num_high_states"] = model.num_high_states
-    res["num_low_states"] = model.num_low_states
-    res["learning"] = log
-    res["idle"] = _idle_report(post, labels, res["mapping"])
-    named = [None if m is None or m not in classes else ACTIONS.index(m) for m in res["mapping"]]
-    with single_thread():
-        t3 = time.perf_counter()
-        res["mean_diagonal_by_lag"] = latency_study(model, tests, mean, std, labels, cls, named)
-        t4 = time.perf_counter()
-    n_test = int(sum(len(v.labels) for v in tests))
-    res["timings"] = {"learn_s": t1 - t0, "filter_s": t2 - t1, "filter_ms_per_frame": 1e3 * (t2 - t1) / n_test,
-                      "latency_study_s": t4 - t3,
-                      "train_frames": int(sum(len(v.labels) for v in demos)), "test_frames": n_test}
-    res["standardise"] = {"mean": mean.tolist(), "std": std.tolist()}
-    if keep_posteriors:
-        res["_state"] = {"model": model, "posteriors": posts, "mean": mean, "std": std, "tests": tests}
+    split = video_split(data, config.order, classes)
+    res = run_protocol(split, config.model, baseline=baseline, seed=config.seed, epochs=config.epochs, lags=lags,
+                       keep=keep_posteriors)
+    for r in res["learning"]:
+        r["video"] = split.train_names[r["demo"]]
+    res["idle"] = res["unscored"].get("idle", {"frames": 0})
     return res
 
 

@@ -9,42 +9,20 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scenes import ACTIONS
-from .baseline import HMMBaseline, hmmlearn_available
 from .data import prepare_videos
-from .recognition import PAPER_TABLE, RecognitionConfig, paper_table_text, recognise
+from .protocol import run_baseline_split
+from .recognition import PAPER_TABLE, RecognitionConfig, paper_table_text, recognise, video_split
 
 __all__ = ["FIGURES", "run_baseline", "run_experiment"]
 
 FIGURES = ("fig5_posterior.png", "itm_graph.png", "confusion.png", "roc.png")
 
 
-def run_baseline(data, config: RecognitionConfig, classes=None, num_states: int = 3) -> dict:
-    """The supervised hmmlearn baseline on the same demos and test frames, scored the same way
-    (``num_states`` hidden states per action)."""
-    from .data import standardiser
-    from .metrics import score
-
-    classes = tuple(classes or config.order)
-    demos, tests = data.demos(config.order), data.tests()
-    mean, std = standardiser(demos)
-
-    def f(v):
-        return ((v.features - mean) / std).numpy()
-
-    t0 = time.perf_counter()
-    cls = [ACTIONS.index(a) for a in config.order]
-    b = HMMBaseline(num_states=num_states, seed=config.seed)
-    b.fit({c: [f(v) for v in demos if v.action == ACTIONS[c]] for c in cls})
-    t1 = time.perf_counter()
-    post = np.concatenate([b.filter(f(v)) for v in tests])
-    t2 = time.perf_counter()
-    labels = np.concatenate([v.labels for v in tests])
-    res = score(post, labels, [ACTIONS.index(a) for a in classes], list(ACTIONS), mapping=b.classes)
-    res["timings"] = {"fit_s": t1 - t0, "filter_s": t2 - t1}
-    res["settings"] = {"states_per_class": b.num_states, "switch": b.switch, "min_covar": b.min_covar,
-                       "covariance_type": "diag", "labels": "used (supervised)"}
-    return res
+def run_baseline(data, config: RecognitionConfig, classes=None, num_states: int | None = None) -> dict:
+    """The supervised hmmlearn baseline on the same demos and test frames, scored the same way:
+    its settings tuned on the training demonstrations (``num_states=None``), or ``num_states``
+    diagonal states per action, untuned (:func:`~.protocol.run_baseline_split`)."""
+    return run_baseline_split(video_split(data, config.order, classes), seed=config.seed, num_states=num_states)
 
 
 def run_experiment(config: RecognitionConfig, out, *, data_dir=None, baseline: bool = True, studies: bool = True,
@@ -97,9 +75,9 @@ def run_experiment(config: RecognitionConfig, out, *, data_dir=None, baseline: b
     else:
         data = prepare_videos(config.seed, out / "videos", config.num_videos, config.smooth,
                               progress=lambda name: step(f"tracked {name}"))
-    res = recognise(data, config, keep_posteriors=True)
+    res = recognise(data, config, keep_posteriors=True, baseline=baseline)
     step("learned and filtered")
-    state = res.pop("_state")
+    state = res.pop("state")
     classes = list(config.order)
     results = {
         "experiment": "recognition (paper IV-A, Table I)",
@@ -110,21 +88,19 @@ def run_experiment(config: RecognitionConfig, out, *, data_dir=None, baseline: b
                   "note": "train = single-action videos learned in order without labels; test = composite "
                           "videos filtered online; idle test frames are not in the confusion matrix"},
         "classes": classes,
-        **{k: res[k] for k in ("confusion", "mean_diagonal", "mapping", "notes", "auc", "frames", "train_mapping",
-                               "mean_diagonal_train_mapping", "mean_diagonal_by_lag", "num_high_states",
-                               "num_low_states", "idle", "learning", "standardise")},
+        **{k: res[k] for k in ("naming", "confusion", "mean_diagonal", "mean_diagonal_oracle_naming", "mapping",
+                               "structure", "notes", "auc", "frames", "mean_diagonal_by_lag", "num_high_states",
+                               "num_low_states", "idle", "unscored", "learning", "standardise")},
         "num_xh": res["num_high_states"], "num_xl": res["num_low_states"],
         "paper": PAPER_TABLE,
         "tracker_hand_error_px": _nanmean([v.hand_error for v in data.videos]),
         "timings": {**{f"{k}_s": v for k, v in data.timings.items()}, **res["timings"]},
     }
-    state["model"].save(out / "model.safetensors")
+    state.model.save(out / "model.safetensors")
     if baseline:
-        if hmmlearn_available():
-            results["baseline"] = run_baseline(data, config)
-            results["timings"]["baseline_s"] = sum(results["baseline"]["timings"].values())
-        else:
-            results["baseline"] = {"skipped": "hmmlearn is not installed (pip install hmmlearn)"}
+        results["baseline"] = res["baseline"]
+        if "timings" in res["baseline"]:
+            results["timings"]["baseline_s"] = sum(res["baseline"]["timings"].values())
         step("baseline")
     if studies:
         from .studies import eta_sweep, idle_study, order_study
@@ -139,10 +115,10 @@ def run_experiment(config: RecognitionConfig, out, *, data_dir=None, baseline: b
         from . import figures as fg
 
         t0 = time.perf_counter()
-        tests = state["tests"]
+        tests = data.tests()
         k = int(np.argmax([len(v.segments) * 1000 + len(v.labels) for v in tests]))
-        fg.plot_fig5(tests[k], state["posteriors"][k], res["mapping"], out / FIGURES[0], ACTIONS)
-        fg.plot_itm(state["model"], state["mean"], state["std"], data.demos(config.order), out / FIGURES[1], ACTIONS)
+        fg.plot_fig5(tests[k], state.posteriors[k], res["mapping"], out / FIGURES[0], data.actions)
+        fg.plot_itm(state.model, state.mean, state.std, data.demos(config.order), out / FIGURES[1], data.actions)
         fg.plot_confusion(res["confusion"], classes, PAPER_TABLE["confusion"] if classes == list(
             PAPER_TABLE["classes"]) else None, out / FIGURES[2])
         base = results.get("baseline")
@@ -171,13 +147,23 @@ def _nanmean(values) -> float | None:
 def summary_text(results: dict) -> str:
     """The printed report: the side-by-side table, baseline, mapping, idle, timings."""
     lines = [paper_table_text(results["confusion"], results["classes"], title="GHDBN, no labels")]
-    lines.append(f"XH states: {results['num_xh']} (mapping {results['mapping']}), XL states: {results['num_xl']}")
+    oracle = 100 * results["mean_diagonal_oracle_naming"]
+    lines.append(f"XH named from the training demonstrations only; naming each XH after the test frames it "
+                 f"claims (an upper bound, test labels used) would give {oracle:.2f}%")
+    st = results["structure"]
+    lines.append(f"structure: {st['num_xh']} XH for {st['num_actions']} actions "
+                 f"({'exact' if st['exact'] else 'not exact'}, adjusted Rand {st['adjusted_rand']:.3f}); "
+                 "demonstrations -> XH: " + ", ".join(f"{a} {h}" for a, h in st["assignment"]))
+    lines.append(f"XH states: {results['num_xh']} (named {results['mapping']}), XL states: {results['num_xl']}")
     for n in results["notes"]:
         lines.append(f"note: {n}")
     lines.append("ROC AUC: " + ", ".join(f"{k} {v:.3f}" for k, v in results["auc"].items()))
     b = results.get("baseline")
     if b and "mean_diagonal" in b:
-        lines.append(f"supervised hmmlearn baseline: mean diagonal {100 * b['mean_diagonal']:.2f}% "
+        st = b["settings"]
+        lines.append(f"supervised hmmlearn baseline (settings tuned on the training demonstrations: "
+                     f"{st['states_per_class']} states per action, {st['covariance_type']} covariances, switch "
+                     f"{st['switch']}): mean diagonal {100 * b['mean_diagonal']:.2f}% "
                      f"(ours {100 * results['mean_diagonal']:.2f}%)")
     elif b:
         lines.append(f"baseline: {b['skipped']}")
