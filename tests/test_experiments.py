@@ -59,7 +59,7 @@ def test_naming_from_training_and_structure(small_run):
     assert st["num_actions"] == 3 and st["num_xh"] == data["num_xh"]
     assert [a for a, _ in st["assignment"]] == data["split"]["train_actions"]
     assert [h for _, h in st["assignment"]] == [r["high_state"] for r in data["learning"]]  # merging is off
-    for a, h in st["assignment"]:
+    for _, h in st["assignment"]:
         mine = [b for b, k in st["assignment"] if k == h]
         assert data["mapping"][h] == max(set(mine), key=mine.count)
     assert -1.0 <= st["adjusted_rand"] <= 1.0

@@ -82,7 +82,7 @@ def test_names_follow_the_demonstrations_assigned():
     sp = _split(1)
     r = run_protocol(sp, baseline=False, keep=True)
     st = r["structure"]
-    for action, h in st["assignment"]:
+    for _, h in st["assignment"]:
         demos_of_h = [a for a, k in st["assignment"] if k == h]
         assert r["mapping"][h] == max(set(demos_of_h), key=demos_of_h.count)
     # an XH no demonstration ended in is named by the training frames it claims
