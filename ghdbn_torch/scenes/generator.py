@@ -36,6 +36,11 @@ class SceneConfig:
     """Geometry and human-like variability of generated scenes. Lengths in pixels, speeds px/s.
 
     Speed ranges are the mean speed of a reach; the minimum-jerk peak is 1.875 times the mean.
+
+    Hit style: ``hit_windup`` is ``"auto"`` (wind up only when holding the object or badly placed
+    for a strike) or ``"always"`` (a back-swing before every strike); the strike path bends by
+    ``strike_curvature`` times a draw from ``curvature`` and aims ``strike_overshoot`` times the
+    approach distance past the object.
     """
 
     width: int = 320
@@ -57,8 +62,13 @@ class SceneConfig:
     slide_distance: tuple[float, float] = (50.0, 120.0)
     restitution: tuple[float, float] = (1.3, 1.7)
     windup_distance: tuple[float, float] = (45.0, 80.0)
+    hit_windup: str = "auto"
+    strike_curvature: float = 0.2
+    strike_overshoot: float = 0.3
 
     def __post_init__(self):
+        if self.hit_windup not in ("auto", "always"):
+            raise ValueError(f"hit_windup must be 'auto' or 'always', got {self.hit_windup!r}")
         if self.num_objects < 1:
             raise ValueError(f"a scene needs at least one object, got num_objects={self.num_objects}")
         if min(self.width, self.height) < 4 * self.margin:
@@ -237,7 +247,7 @@ class _Builder:
         dist = float(np.hypot(*to_obj))
         want = self.uniform(c.slide_distance)
         u = to_obj / max(dist, 1e-9)
-        needs_windup = (self.held >= 0 or dist < touch + c.windup_distance[0]
+        needs_windup = (c.hit_windup == "always" or self.held >= 0 or dist < touch + c.windup_distance[0]
                         or self.free_length(o, u) < want)
         if needs_windup:
             self.held, self._grasped = -1, False
@@ -265,10 +275,10 @@ class _Builder:
         self.held, self._grasped = -1, False
         start = self.h.copy()
         # the hand aims past the object so that it is still fast when it strikes
-        overshoot = 0.3 * max(float(np.hypot(*(o - start))) - touch, 0.0) + 2.0
+        overshoot = c.strike_overshoot * max(float(np.hypot(*(o - start))) - touch, 0.0) + 2.0
         end = o + overshoot * u
         n = reach_duration(float(np.hypot(*(end - start))), self.uniform(c.hit_speed), c.fps)
-        path = reach(start, end, n, 0.2 * self.uniform(c.curvature))
+        path = reach(start, end, n, c.strike_curvature * self.uniform(c.curvature))
         d = np.hypot(*(path - o).T)
         inside = np.nonzero(d <= touch)[0]
         if len(inside) == 0 or inside[0] == 0:
