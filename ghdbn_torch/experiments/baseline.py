@@ -74,6 +74,7 @@ class HMMBaseline:
         import logging
 
         from hmmlearn.hmm import GaussianHMM
+        from threadpoolctl import threadpool_limits  # scikit-learn's, which hmmlearn requires
 
         self.classes = sorted(demos)
         self.models = []
@@ -81,10 +82,13 @@ class HMMBaseline:
         level = log.level
         log.setLevel(logging.ERROR)  # hmmlearn warns of every non-monotone step; restored below
         try:
-            for c in self.classes:
-                x = np.concatenate(demos[c])
-                n = min(self.num_states, max(1, len(x) // 10))
-                self.models.append(self._fit_one(GaussianHMM, x, [len(d) for d in demos[c]], n))
+            # one BLAS/OpenMP thread for these tiny fits: on a busy 2-core machine the threaded
+            # 3x3 solves and k-means stall, 15x slower (measured); the caller's limits are restored
+            with threadpool_limits(1):
+                for c in self.classes:
+                    x = np.concatenate(demos[c])
+                    n = min(self.num_states, max(1, len(x) // 10))
+                    self.models.append(self._fit_one(GaussianHMM, x, [len(d) for d in demos[c]], n))
         finally:
             log.setLevel(level)
         self._compile()
