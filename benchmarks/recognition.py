@@ -1,51 +1,85 @@
-"""Recognition over several seeds: mean diagonal of the GHDBN (no labels) vs the supervised hmmlearn
-baseline, and timings. The ``lag`` columns classify each frame 5 or 12 frames late (fixed-lag
-smoothing, :meth:`GHDBN.smooth`) or offline (whole video); the headline is the online filter.
+"""Recognition over held-out seeds: the GHDBN (no labels, XH named from the training demonstrations
+only) against the supervised hmmlearn baseline tuned on the training demonstrations, and the
+structure the GHDBN found.
 
-    python benchmarks/recognition.py --seeds 0 1 2 3 4 5
+    python benchmarks/recognition.py                      # the headline: seeds 100-119
+    python benchmarks/recognition.py --seeds 0 1 2        # tuning seeds (defaults were chosen on 0-9)
+
+Per seed: the paper's 24 videos are rendered and tracked, the 9 single-action videos learned in the
+paper's order, the 12 composites filtered online. The ``lag`` columns classify each frame 5 or 12
+frames late (fixed-lag smoothing) or offline, with the same naming; ``oracle`` names each XH after
+the test frames it claims (test labels used: an upper bound, never the headline). The figures go to
+``benchmarks/results/recognition.json`` (``--out``), which ``benchmarks/report.py`` renders.
 """
 from __future__ import annotations
 
 import argparse
 import tempfile
-
 import warnings
 
 import numpy as np
+from _results import write_results  # benchmarks/ is on sys.path when run as a script
+from tqdm import tqdm
 
-from ghdbn_torch.experiments.baseline import hmmlearn_available
 from ghdbn_torch.experiments.data import prepare_videos
 from ghdbn_torch.experiments.recognition import RecognitionConfig, recognise
-from ghdbn_torch.experiments.runner import run_baseline
+
+HELD_OUT = list(range(100, 120))
+
+
+def _stats(values) -> dict:
+    v = np.asarray(values, dtype=float)
+    return {"mean": float(np.nanmean(v)), "std": float(np.nanstd(v)), "min": float(np.nanmin(v)),
+            "min_seed": None, "n": int(np.isfinite(v).sum())}
 
 
 def main() -> None:
-    """Print one row per seed and the mean."""
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4, 5])
+    """Print one row per seed and the summary; write the results file."""
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=HELD_OUT)
+    ap.add_argument("--out", help="results file (default benchmarks/results/recognition.json)")
     args = ap.parse_args()
-    base_ok = hmmlearn_available()
-    print(f"{'seed':>4} {'ours':>7} {'hmmlearn':>9} {'lag 5':>7} {'lag 12':>7} {'offline':>7} {'XH':>3} {'XL':>3} "
-          f"{'track s':>8} {'learn s':>8} {'ms/frame':>9}")
-    ours, base, lagged = [], [], []
-    for s in args.seeds:
+    head = (f"{'seed':>4} {'ours':>7} {'oracle':>7} {'tuned HMM':>9} {'lag 5':>7} {'lag 12':>7} {'offline':>7} "
+            f"{'XH':>3} {'exact':>5} {'ARI':>5}  baseline setting")
+    tqdm.write(head)
+    rows = []
+    for s in tqdm(args.seeds, desc="seeds", unit="seed"):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             data = prepare_videos(s, tempfile.mkdtemp(prefix=f"ghdbn-bench-{s}-"))
-        cfg = RecognitionConfig(seed=s)
-        r = recognise(data, cfg)
-        b = run_baseline(data, cfg)["mean_diagonal"] if base_ok else float("nan")
-        ours.append(r["mean_diagonal"]), base.append(b)
-        lag = r["mean_diagonal_by_lag"]
-        lagged.append([lag["5"], lag["12"], lag["offline"]])
-        t = r["timings"]
-        print(f"{s:>4} {100 * r['mean_diagonal']:6.2f}% {100 * b:8.2f}% "
-              + "".join(f"{100 * v:7.2f}%" for v in lagged[-1]) + f" {r['num_high_states']:>3} "
-              f"{r['num_low_states']:>3} {data.timings['track']:8.2f} {t['learn_s']:8.2f} "
-              f"{t['filter_ms_per_frame']:9.3f}", flush=True)
-    print(f"mean {100 * np.mean(ours):6.2f}% {100 * np.nanmean(base):8.2f}% "
-          + "".join(f"{100 * v:7.2f}%" for v in np.mean(lagged, 0))
-          + f"  (std {100 * np.std(ours):.2f} / {100 * np.nanstd(base):.2f}; paper 74.96%)")
+        r = recognise(data, RecognitionConfig(seed=s), baseline=True)
+        b, st, lag = r["baseline"], r["structure"], r["mean_diagonal_by_lag"]
+        row = {"seed": s, "ours": r["mean_diagonal"], "oracle_naming": r["mean_diagonal_oracle_naming"],
+               "baseline": b.get("mean_diagonal"), "baseline_settings": (b.get("tuning") or {}).get("chosen"),
+               "lag5": lag["5"], "lag12": lag["12"], "offline": lag["offline"], "num_xh": st["num_xh"],
+               "exact": st["exact"], "adjusted_rand": st["adjusted_rand"], "num_xl": r["num_low_states"],
+               "learn_s": r["timings"]["learn_s"], "filter_ms_per_frame": r["timings"]["filter_ms_per_frame"]}
+        rows.append(row)
+        bs = row["baseline_settings"] or {}
+        tqdm.write(f"{s:>4} {100 * row['ours']:6.2f}% {100 * row['oracle_naming']:6.2f}% "
+                   f"{100 * (row['baseline'] or np.nan):8.2f}% {100 * row['lag5']:6.2f}% {100 * row['lag12']:6.2f}% "
+                   f"{100 * row['offline']:6.2f}% {row['num_xh']:>3} {str(row['exact']):>5} "
+                   f"{row['adjusted_rand']:5.2f}  {bs.get('states_per_class')} {bs.get('covariance_type')} "
+                   f"{bs.get('switch')}")
+    summary = {}
+    for key in ("ours", "oracle_naming", "baseline", "lag5", "lag12", "offline", "adjusted_rand"):
+        vals = [np.nan if r[key] is None else r[key] for r in rows]
+        summary[key] = _stats(vals)
+        summary[key]["min_seed"] = rows[int(np.nanargmin(vals))]["seed"]
+    summary["exact_fraction"] = float(np.mean([r["exact"] for r in rows]))
+    summary["num_xh_counts"] = {str(k): int(sum(r["num_xh"] == k for r in rows))
+                                for k in sorted({r["num_xh"] for r in rows})}
+    summary["ours_minus_baseline"] = _stats([r["ours"] - r["baseline"] for r in rows if r["baseline"] is not None])
+    o, bl = summary["ours"], summary["baseline"]
+    tqdm.write(f"mean {100 * o['mean']:.2f}% ± {100 * o['std']:.2f} (min {100 * o['min']:.2f}%, seed {o['min_seed']}); "
+               f"tuned baseline {100 * bl['mean']:.2f}% ± {100 * bl['std']:.2f}; exact structure in "
+               f"{100 * summary['exact_fraction']:.0f}% of runs; XH counts {summary['num_xh_counts']}")
+    write_results("recognition", {
+        "seeds": args.seeds, "held_out": args.seeds == HELD_OUT,
+        "protocol": "paper IV-A: 24 tracked videos per seed, 9 single-action demos learned in the paper's order "
+                    "without labels, 12 composites filtered online",
+        "naming": "train", "metric": "mean diagonal (fraction)", "rows": rows, "summary": summary,
+    }, out=args.out)
 
 
 if __name__ == "__main__":
