@@ -53,8 +53,10 @@ def main() -> None:
                "baseline": b.get("mean_diagonal"), "baseline_settings": (b.get("tuning") or {}).get("chosen"),
                "lag5": lag["5"], "lag12": lag["12"], "offline": lag["offline"], "num_xh": st["num_xh"],
                "exact": st["exact"], "adjusted_rand": st["adjusted_rand"], "num_xl": r["num_low_states"],
+               "confusion": r["confusion"], "baseline_confusion": b.get("confusion"),
                "learn_s": r["timings"]["learn_s"], "filter_ms_per_frame": r["timings"]["filter_ms_per_frame"]}
         rows.append(row)
+        classes = r["classes"]
         bs = row["baseline_settings"] or {}
         tqdm.write(f"{s:>4} {100 * row['ours']:6.2f}% {100 * row['oracle_naming']:6.2f}% "
                    f"{100 * (row['baseline'] or np.nan):8.2f}% {100 * row['lag5']:6.2f}% {100 * row['lag12']:6.2f}% "
@@ -69,6 +71,8 @@ def main() -> None:
     summary["exact_fraction"] = float(np.mean([r["exact"] for r in rows]))
     summary["num_xh_counts"] = {str(k): int(sum(r["num_xh"] == k for r in rows))
                                 for k in sorted({r["num_xh"] for r in rows})}
+    summary["confusion_mean"] = np.mean([r["confusion"] for r in rows], 0).tolist()
+    summary["classes"] = classes
     summary["ours_minus_baseline"] = _stats([r["ours"] - r["baseline"] for r in rows if r["baseline"] is not None])
     o, bl = summary["ours"], summary["baseline"]
     tqdm.write(f"mean {100 * o['mean']:.2f}% ± {100 * o['std']:.2f} (min {100 * o['min']:.2f}%, seed {o['min_seed']}); "
