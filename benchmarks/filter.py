@@ -1,6 +1,6 @@
 """Exact-filter and learning throughput, beside hmmlearn and pomegranate on the same flat model.
 
-Run: python benchmarks/filter.py [--quick] [--threads N] [--out FILE]
+Run: python benchmarks/filter.py [--quick] [--threads N] [--sizes H:L ...] [--batches B ...] [--out FILE]
 
 For each (H, L) a GHDBN with random CPTs on an ITM-like mesh (each node joined to its 3 nearest)
 is filtered by ours (sparse, the default ``auto`` mode), by hmmlearn's forward pass (GaussianHMM.score,
@@ -86,13 +86,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller sizes, fewer repeats")
     ap.add_argument("--threads", type=int, default=torch.get_num_threads())
+    ap.add_argument("--sizes", nargs="+", metavar="H:L", help="(H, L) pairs (default 3:30 5:60 10:100)")
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024], metavar="B")
     ap.add_argument("--out", help="results file (default benchmarks/results/filter.json)")
     args = ap.parse_args()
+    try:
+        given = [tuple(int(v) for v in s.split(":")) for s in args.sizes or []]
+    except ValueError:
+        ap.error(f"--sizes: expected H:L pairs of integers, got {args.sizes}")
+    if any(len(hl) != 2 or min(hl) < 1 for hl in given) or min(args.batches) < 1:
+        ap.error(f"--sizes: expected H:L pairs >= 1 and --batches >= 1, got {args.sizes} and {args.batches}")
     torch.set_num_threads(args.threads)
     T = 50 if args.quick else 100
     repeats = 1 if args.quick else 3
-    sizes = [(5, 60)] if args.quick else [(3, 30), (5, 60), (10, 100)]
-    batches = [1, 64, 1024]
+    sizes = given or ([(5, 60)] if args.quick else [(3, 30), (5, 60), (10, 100)])
+    batches = args.batches
     rows = []
     print(f"torch {torch.__version__}, {args.threads} threads, T = {T}, float32; frames/s (B*T / s)")
     print(f"{'H':>3} {'L':>4} {'K':>5} {'B':>5} {'ours':>12} {'hmmlearn':>12} {'pomegranate':>12} "
