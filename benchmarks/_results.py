@@ -7,15 +7,18 @@ One call at the end of a benchmark::
 
     write_results("filter", {"rows": rows, "learning": learning})
 
-Importing this module marks the start of the run (time and load average), so import it at the top of
-the script; :func:`start` marks it again for a script that wants the mark later. The file holds::
+Importing this module marks the start of the run (time, load average and the git commit the code was read
+from), so import it at the top of the script; :func:`start` marks it again for a script that wants the mark
+later. The file holds::
 
     {
       "schema": 1,
       "name": "filter",
       "command": "python benchmarks/filter.py --threads 1",   # as run from the repository root
       "argv": ["benchmarks/filter.py", "--threads", "1"],
-      "git": {"commit": "<40 hex>", "dirty": false},          # dirty: tracked files differ from HEAD
+      "git": {"commit": "<40 hex>", "dirty": true,            # HEAD at the start of the run; dirty: tracked
+              "dirty_files": ["ghdbn_torch/x.py"]},           # code (ghdbn_torch/, benchmarks/, pyproject.toml)
+                                                              # differed from it, these files
       "date": "2025-01-01T00:00:00+00:00",                    # UTC, when the file was written
       "duration_s": 12.3,                                     # from the start mark to the write
       "machine": {"cpu_count": 2, "platform": "...", "python": "3.11.7", "torch": "2.13.0+cpu",
@@ -48,6 +51,9 @@ RESULTS_DIR = ROOT / "benchmarks" / "results"
 SCHEMA = 1
 
 
+CODE = ("ghdbn_torch", "benchmarks", "pyproject.toml", ":(exclude)benchmarks/results")  # what figures depend on
+
+
 def _loadavg() -> list[float] | None:
     try:
         return [round(v, 2) for v in os.getloadavg()]
@@ -55,27 +61,31 @@ def _loadavg() -> list[float] | None:
         return None
 
 
-_start = {"time": time.perf_counter(), "load": _loadavg()}
-
-
-def start() -> None:
-    """Mark the start of the run now (time and load average); importing the module already did once."""
-    _start.update(time=time.perf_counter(), load=_loadavg())
-
-
 def _git() -> dict:
-    """HEAD's commit and whether tracked files differ from it (``None`` values outside a git checkout)."""
+    """HEAD's commit and the tracked code files that differ from it (``None`` values outside a git checkout)."""
     def run(*args):
         return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, timeout=30)
 
     try:
         head = run("rev-parse", "HEAD")
-        status = run("status", "--porcelain", "--untracked-files=no")
+        diff = run("diff", "--name-only", "HEAD", "--", *CODE)
     except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
-    if head.returncode != 0 or status.returncode != 0:
-        return {"commit": None, "dirty": None}
-    return {"commit": head.stdout.strip(), "dirty": bool(status.stdout.strip())}
+        return {"commit": None, "dirty": None, "dirty_files": None}
+    if head.returncode != 0 or diff.returncode != 0:
+        return {"commit": None, "dirty": None, "dirty_files": None}
+    files = sorted(diff.stdout.split())
+    return {"commit": head.stdout.strip(), "dirty": bool(files), "dirty_files": files}
+
+
+_start: dict = {}
+
+
+def start() -> None:
+    """Mark the start of the run now (time, load average, git commit); importing the module already did once."""
+    _start.update(time=time.perf_counter(), load=_loadavg(), git=_git())
+
+
+start()
 
 
 def _argv() -> list[str]:
@@ -158,7 +168,7 @@ def write_results(name: str, figures: dict, *, out: str | os.PathLike | None = N
         "name": name,
         "command": shlex.join(["python", *_argv()]),
         "argv": _argv(),
-        "git": _git(),
+        "git": _start["git"],
         "date": datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat(),
         "duration_s": round(time.perf_counter() - _start["time"], 1),
         "machine": _machine(_loadavg()),

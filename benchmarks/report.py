@@ -1,0 +1,391 @@
+"""Render the README's figure tables from the results files the benchmarks write (``benchmarks/results/*.json``).
+
+    python benchmarks/report.py                 # rewrite README.md in place
+    python benchmarks/report.py --check         # exit 1, with a diff, if README.md differs from what the files render
+    python benchmarks/report.py --readme PATH --results DIR [--check]
+
+A figure table lives in the README between two markers, ``NAME`` being a registered renderer::
+
+    <!-- report:NAME -->
+    (rendered: replaced as a whole on every run)
+    <!-- /report:NAME -->
+
+A renderer is a function from results documents (as :func:`_results.write_results` writes them: ``command``,
+``git``, ``date``, ``machine``, ``figures``) to Markdown, registered under its marker name with the results
+files it reads (default: ``NAME.json``)::
+
+    @renderer("imitation")                          # reads benchmarks/results/imitation.json
+    def _imitation(doc: dict) -> str:
+        f = doc["figures"]
+        return f"| ... |\\n| --- |\\n| {f['successes']} |"
+
+    @renderer("summary", "filter", "particles")     # reads filter.json and particles.json, in that order
+    def _summary(filt: dict, part: dict) -> str: ...
+
+Every block ends with where its figures came from, one line per results file: the command, the commit
+(short; "with uncommitted changes to N code files" where tracked code differed from it), the date, the machine (cores,
+torch version and threads) and the load average at the start and end of the run. A marker whose results
+file is missing or unreadable, an unknown marker name and unbalanced markers are errors (exit 1; nothing
+is written).
+"""
+from __future__ import annotations
+
+import argparse
+import difflib
+import os
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from _results import RESULTS_DIR, ROOT, load_results  # benchmarks/ is on sys.path when run as a script
+
+__all__ = ["RENDERERS", "Renderer", "ReportError", "render_readme", "renderer", "main"]
+
+README = ROOT / "README.md"
+_MARK = re.compile(r"<!-- (/?)report:([A-Za-z0-9_]+) -->")
+
+
+@dataclass(frozen=True)
+class Renderer:
+    """A marker's renderer: ``render(*docs) -> str`` over the results files ``sources`` (names without .json)."""
+
+    render: Callable[..., str]
+    sources: tuple[str, ...]
+
+
+RENDERERS: dict[str, Renderer] = {}
+
+
+def renderer(name: str, *sources: str):
+    """Register the decorated function as the renderer of ``<!-- report:name -->``, reading ``sources``
+    (results names; default ``name``)."""
+    if not re.fullmatch(r"[A-Za-z0-9_]+", name):
+        raise ValueError(f"renderer name: expected letters, digits and '_', got {name!r}")
+
+    def register(fn):
+        RENDERERS[name] = Renderer(fn, tuple(sources) or (name,))
+        return fn
+
+    return register
+
+
+class ReportError(ValueError):
+    """The README's markers or the results files cannot be rendered (the message says which and why)."""
+
+
+# --------------------------------------------------------------------------------------------- formatting
+
+def _sig(x, digits: int = 3) -> str:
+    """``x`` to ``digits`` significant figures, thousands separated (716,000; 12.3); None -> an em dash."""
+    if x is None:
+        return "—"
+    r = float(f"{x:.{digits}g}")
+    return f"{r:,.0f}" if abs(r) >= 10 ** (digits - 1) else f"{r:.{digits}g}"
+
+
+def _ratio(a, b) -> str:
+    """``a / b`` as a factor: 7.3×, 134×; an em dash where either is missing."""
+    if a is None or b is None or b == 0:
+        return "—"
+    r = a / b
+    return f"{r:,.0f}×" if r >= 10 else f"{r:.1f}×"
+
+
+def _pct(x, decimals: int = 1) -> str:
+    return "—" if x is None else f"{100 * x:.{decimals}f}%"
+
+
+def _mean_sd(values: list) -> tuple[float | None, float | None, float | None]:
+    """Mean, population standard deviation and minimum of the non-null ``values``."""
+    v = [x for x in values if x is not None]
+    if not v:
+        return None, None, None
+    mean = sum(v) / len(v)
+    return mean, (sum((x - mean) ** 2 for x in v) / len(v)) ** 0.5, min(v)
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def _seeds(seeds: list[int]) -> str:
+    """0–9 for a run of consecutive seeds, else the list."""
+    s = list(seeds)
+    if len(s) > 2 and s == list(range(s[0], s[0] + len(s))):
+        return f"{s[0]}–{s[-1]}"
+    return ", ".join(str(x) for x in s)
+
+
+def provenance(doc: dict, path: str) -> str:
+    """One line: the command, commit, date, machine and load a results document came from."""
+    g, m = doc.get("git") or {}, doc.get("machine") or {}
+    commit = f"`{g['commit'][:7]}`" if g.get("commit") else "unknown"
+    n = len(g.get("dirty_files") or [])
+    dirty = (f" with uncommitted changes to {n} code file{'s' * (n != 1)}" if n else
+             " with uncommitted changes" if g.get("dirty") else "")
+    ls, le = (m.get("load_start") or [None])[0], (m.get("load_end") or [None])[0]
+    load = (f"load average {ls:.2f} at start, {le:.2f} at end (1 min)" if ls is not None and le is not None
+            else "load average not recorded")
+    duration = f" ({doc['duration_s']:,.0f} s)" if doc.get("duration_s") is not None else ""
+    threads = m.get("torch_threads")
+    return (f"<sub>`{doc['command']}`{duration}, commit {commit}{dirty}, {str(doc['date'])[:10]}; "
+            f"{m.get('cpu_count')} cores, torch {m.get('torch')}, {threads} thread{'s' * (threads != 1)}; "
+            f"{load}; `{path}`</sub>")
+
+
+# --------------------------------------------------------------------------------------------- renderers
+
+@renderer("filter")
+def _filter(doc: dict) -> str:
+    f = doc["figures"]
+    rows = [[str(r["H"]), str(r["L"]), f"{r['K']:,}", f"{r['B']:,}", _sig(r["ours_fps"]),
+             _sig(r["pomegranate_fps"]), _ratio(r["ours_fps"], r["pomegranate_fps"]),
+             _sig(r["hmmlearn_fps"]), _ratio(r["ours_fps"], r["hmmlearn_fps"])] for r in f["rows"]]
+    lr = f["learning"]
+    return "\n".join([
+        f"Exact filter, frames/s (B·T / s, emissions included; T = {f['T']}, {f['dtype']}, {f['threads']} torch "
+        f"threads, best of {f['repeats']}), beside pomegranate's `DenseHMM.forward` and hmmlearn's forward pass "
+        "on the same flattened model (— : not run at that size):",
+        "",
+        _table(["H", "L", "K = H·L", "B", "ours", "pomegranate", "ours / pomegranate", "hmmlearn",
+                "ours / hmmlearn"], rows),
+        "",
+        f"Learning, one demonstration at a time ({lr['timed_demos']} timed, after the map reached its cap): "
+        f"{_sig(lr['fps'])} frames/s with L = {lr['num_low']} XL states, H = {lr['num_high']} XH "
+        f"({_ratio(lr['fps'], 25.0)} the paper's 25 fps).",
+    ])
+
+
+@renderer("particles")
+def _particles(doc: dict) -> str:
+    f = doc["figures"]
+    by = {(r["N"], r["B"], r["method"]): r for r in f["rows"]}
+    keys = sorted({(n, b) for n, b, _ in by})
+    rows = []
+    for n, b in keys:
+        smc, rb = by.get((n, b, "smc")), by.get((n, b, "rbpf"))
+        ref = (smc or rb)["smcfilter_fps"]
+        rows.append([f"{n:,}", f"{b:,}", _sig(smc and smc["fps"]), _sig(rb and rb["fps"]), _sig(ref),
+                     _ratio(smc and smc["fps"], ref), _ratio(rb and rb["fps"], ref)])
+    goal = "; ".join(f"{g['method'].upper()} {_sig(g['fps'])} frames/s "
+                     f"({'meets' if g['fps'] >= g['goal_fps'] else 'misses'} {g['goal_fps']:,})" for g in f["goal"])
+    return "\n".join([
+        f"SMC and RBPF (`particle_filter`), frames/s of all B streams together over {f['frames']} frames each "
+        f"(model H = {f['num_high']}, L = {f['num_low']}; {f['threads']} torch threads; best of {f['repeats']}), "
+        f"beside `pyro.infer.SMCFilter` with the same N on one stream over {f['pyro_frames']} frames "
+        "(it filters one sequence, so its rate does not grow with B):",
+        "",
+        _table(["N", "B", "SMC", "RBPF", "SMCFilter", "SMC / SMCFilter", "RBPF / SMCFilter"], rows),
+        "",
+        f"Goal, 1,000 particles on 256 streams at 25 fps each: {goal}.",
+    ])
+
+
+@renderer("vision")
+def _vision(doc: dict) -> str:
+    f = doc["figures"]
+    e = f["hand_error_px"]
+    return "\n".join([
+        f"Tracking {f['frames']:,} frames of {f['width']}×{f['height']} video ({f['fourcc']}; {f['degradation']}), "
+        f"{f['cores']} core, cv2 threads {f['cv2_threads']}, best of {f['repeat']}:",
+        "",
+        _table(["", "frames/s"], [
+            ["`track_video` (decode + segmentation + Kalman)",
+             f"{_sig(f['track_fps'])} ({_ratio(f['track_fps'], 25.0)} the paper's 25 fps)"],
+            ["decode only (`cv2.VideoCapture`)", _sig(f["decode_fps"])],
+        ]),
+        "",
+        f"Tracking alone: {f['tracking_ms_per_frame']:.2f} ms/frame; hand error mean {e['mean']:.2f} px, "
+        f"max {e['max']:.2f} px.",
+    ])
+
+
+@renderer("growth")
+def _growth(doc: dict) -> str:
+    f = doc["figures"]
+    k = f["true_num_high"]
+    rows = []
+    for d in f["by_dim"]:
+        exact = sum(h == k for h in d["num_high"])
+        rows.append([str(d["dim"]), f"{exact}/{len(d['num_high'])}", " ".join(str(h) for h in d["num_high"]),
+                     _pct(sum(d["accuracy"]) / len(d["accuracy"]))])
+    rows.append(["all", f"**{f['exact']}/{f['runs']}**", "", _pct(f["mean_accuracy"])])
+    seeds = f["by_dim"][0]["seeds"] if f["by_dim"] else []
+    return "\n".join([
+        f"The default `GHDBN(obs_dim=D)` learning {k} synthetic actions, {f['demos_per_action']} demonstrations "
+        f"each (seeds {_seeds(seeds)}, noise by seed), then filtering a composite of six: how often it grows "
+        f"exactly one XH per action, and the frame accuracy (XH named by majority vote over its frames):",
+        "",
+        _table(["D", f"runs with exactly {k} XH", "XH per run", "mean frame accuracy"], rows),
+    ])
+
+
+@renderer("recognition_demos")
+def _recognition_demos(doc: dict) -> str:
+    f = doc["figures"]
+    rows = []
+    for r in f["rows"]:
+        m, sd, lo = _mean_sd(r["ours"])
+        bm, bsd, _ = _mean_sd(r["baseline"])
+        xh = _mean_sd(r["num_high"])[0]
+        rows.append([str(r["demos_per_action"]), f"{_pct(m)} ± {100 * sd:.1f}", _pct(lo),
+                     "—" if bm is None else f"{_pct(bm)} ± {100 * bsd:.1f}", "—" if xh is None else f"{xh:.1f}"])
+    return "\n".join([
+        f"Mean diagonal against demonstrations per action (seeds {_seeds(f['seeds'])}; mean ± sd over seeds):",
+        "",
+        _table(["demos / action", "ours (no labels)", "ours, min", "supervised hmmlearn", "XH (mean)"], rows),
+    ])
+
+
+@renderer("recognition_ceiling")
+def _recognition_ceiling(doc: dict) -> str:
+    f = doc["figures"]
+    rows = []
+    for r in f["rows"]:
+        m, sd, lo = _mean_sd(r["values"])
+        rows.append([r["name"], f"{_pct(m)} ± {100 * sd:.1f}", _pct(lo)])
+    return "\n".join([
+        f"Mean diagonal on the same test frames (the composites of seeds {_seeds(f['seeds'])}; mean ± sd over "
+        "seeds, and the lowest seed):",
+        "",
+        _table(["recogniser", "mean diagonal", "min"], rows),
+    ])
+
+
+# --------------------------------------------------------------------------------------------- the README
+
+@dataclass
+class _Outcome:
+    text: str
+    changed: list[str]  # marker names whose block differs from its rendering
+    problems: list[str]  # errors: missing / unreadable files, unknown names, bad markers
+
+
+def _blocks(text: str) -> list[tuple[str, int, int]]:
+    """``(name, start, end)`` of each block's body (between the end of its opening marker and the start of
+    its closing one), checking that markers pair up and do not nest."""
+    out, open_ = [], None
+    for m in _MARK.finditer(text):
+        closing, name = m.group(1) == "/", m.group(2)
+        line = text.count("\n", 0, m.start()) + 1
+        if not closing:
+            if open_ is not None:
+                raise ReportError(f"line {line}: <!-- report:{name} --> opens inside report:{open_[0]} "
+                                  f"(expected <!-- /report:{open_[0]} --> first)")
+            open_ = (name, m.end(), line)
+        else:
+            if open_ is None or open_[0] != name:
+                expected = f"<!-- /report:{open_[0]} -->" if open_ else "an opening marker before it"
+                raise ReportError(f"line {line}: <!-- /report:{name} --> closes nothing (expected {expected})")
+            out.append((name, open_[1], m.start()))
+            open_ = None
+    if open_ is not None:
+        raise ReportError(f"line {open_[2]}: <!-- report:{open_[0]} --> is never closed")
+    return out
+
+
+def _relative(path: Path) -> str:
+    p = path.resolve()
+    return p.relative_to(ROOT).as_posix() if p.is_relative_to(ROOT) else str(path)
+
+
+def render_block(name: str, results_dir: Path) -> str:
+    """The body of ``<!-- report:name -->``: the renderer's Markdown and one provenance line per results file."""
+    if name not in RENDERERS:
+        raise ReportError(f"report:{name}: no renderer of that name (registered: {', '.join(sorted(RENDERERS))})")
+    spec = RENDERERS[name]
+    docs, lines = [], []
+    for src in spec.sources:
+        path = Path(results_dir) / f"{src}.json"
+        shown = _relative(path)
+        if not path.exists():
+            raise ReportError(f"report:{name}: results file {shown} is missing "
+                              f"(run the benchmark that writes it, e.g. `python benchmarks/{src}.py`)")
+        try:
+            docs.append(load_results(path))
+        except (OSError, ValueError) as e:
+            raise ReportError(f"report:{name}: results file {shown} cannot be read: {e}") from e
+        lines.append(provenance(docs[-1], shown))
+    try:
+        body = spec.render(*docs).strip("\n")
+    except (KeyError, TypeError, IndexError) as e:
+        files = ", ".join(f"{s}.json" for s in spec.sources)
+        raise ReportError(f"report:{name}: {files} lacks what the renderer reads ({type(e).__name__}: {e})") from e
+    return f"\n{body}\n\n" + "<br>\n".join(lines) + "\n"
+
+
+def render_readme(text: str, results_dir: str | os.PathLike = RESULTS_DIR) -> _Outcome:
+    """``text`` with every report block rendered from ``results_dir``; a block that cannot be rendered is left
+    as it was and named in ``problems``."""
+    try:
+        blocks = _blocks(text)
+    except ReportError as e:
+        return _Outcome(text, [], [str(e)])
+    pieces, changed, problems, pos = [], [], [], 0
+    for name, start, end in blocks:
+        pieces.append(text[pos:start])
+        try:
+            body = render_block(name, Path(results_dir))
+        except ReportError as e:
+            problems.append(str(e))
+            body = text[start:end]
+        if body != text[start:end]:
+            changed.append(name)
+        pieces.append(body)
+        pos = end
+    pieces.append(text[pos:])
+    return _Outcome("".join(pieces), changed, problems)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Rewrite (or with ``--check``, compare) the README; 0 when all is rendered and up to date, else 1."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--readme", type=Path, default=README, help="the Markdown file (default README.md)")
+    ap.add_argument("--results", type=Path, default=RESULTS_DIR, help="results folder (default benchmarks/results)")
+    ap.add_argument("--check", action="store_true", help="change nothing; exit 1 if the file differs from the "
+                    "rendering or a block cannot be rendered")
+    args = ap.parse_args(argv)
+    try:
+        text = args.readme.read_text(encoding="utf-8")
+    except OSError as e:
+        print(f"report: cannot read {args.readme}: {e}", file=sys.stderr)
+        return 1
+    out = render_readme(text, args.results)
+    if args.check:
+        if out.changed:
+            sys.stdout.writelines(difflib.unified_diff(text.splitlines(True), out.text.splitlines(True),
+                                                       f"{args.readme} (as it is)", f"{args.readme} (rendered)"))
+        for name in out.changed:
+            files = ", ".join(_relative(args.results / f"{s}.json") for s in RENDERERS[name].sources)
+            print(f"report: stale: report:{name} differs from what {files} renders", file=sys.stderr)
+    for p in out.problems:
+        print(f"report: error: {p}", file=sys.stderr)
+    if args.check:
+        if out.changed or out.problems:
+            print("report: run `python benchmarks/report.py` to render the README"
+                  + (" (after writing the missing results)" if out.problems else ""), file=sys.stderr)
+            return 1
+        print(f"report: {args.readme} is up to date with {_relative(args.results)}")
+        return 0
+    if out.problems:
+        print(f"report: {args.readme} left unchanged", file=sys.stderr)
+        return 1
+    if out.changed:
+        tmp = args.readme.with_name(f".{args.readme.name}.{os.getpid()}.tmp")
+        try:
+            tmp.write_text(out.text, encoding="utf-8")
+            os.replace(tmp, args.readme)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+        print(f"report: rendered {', '.join(out.changed)} into {args.readme}")
+    else:
+        print(f"report: {args.readme} already up to date")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,187 @@
+"""README figures rendered from results files (benchmarks/_results.py, benchmarks/report.py).
+
+Reference: the README as committed must be exactly what its results files render; on temporary
+README/results pairs, figures chosen by the test render to the values computed here by hand, a changed
+results file or a hand-edited figure fails ``--check``, rendering twice changes nothing, and a missing
+results file or bad markers fail with a message that names them.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+BENCH = ROOT / "benchmarks"
+
+
+@pytest.fixture()
+def bench(monkeypatch):
+    """The benchmarks' ``_results`` and ``report`` modules, imported as the scripts import them."""
+    monkeypatch.syspath_prepend(str(BENCH))
+    return importlib.import_module("_results"), importlib.import_module("report")
+
+
+def _report(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, str(BENCH / "report.py"), *map(str, args)], cwd=cwd,
+                          capture_output=True, text=True, timeout=120)
+
+
+def _filter_figures(ours: float, pom: float, hml: float) -> dict:
+    return {"threads": 2, "T": 100, "repeats": 3, "dtype": "float32",
+            "rows": [{"H": 5, "L": 60, "K": 300, "B": 64, "ours_fps": ours, "hmmlearn_fps": hml,
+                      "pomegranate_fps": pom}],
+            "learning": {"fps": 2000.0, "num_low": 100, "num_high": 3, "demos": 30, "timed_demos": 24}}
+
+
+def _readme(tmp_path, *names) -> Path:
+    text = "# Title\n\nSome text.\n\n" + "\n\n".join(f"<!-- report:{n} -->\nold\n<!-- /report:{n} -->" for n in names)
+    path = tmp_path / "README.md"
+    path.write_text(text + "\n\nThe end.\n", encoding="utf-8")
+    return path
+
+
+def test_readme_is_rendered_from_results():
+    r = _report("--check")
+    assert r.returncode == 0, r.stdout + r.stderr
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    for name in ("filter", "particles", "vision", "growth"):  # the benchmark figures the README shows
+        assert f"<!-- report:{name} -->" in text and (BENCH / "results" / f"{name}.json").exists()
+
+
+def test_write_results_records_run(bench, tmp_path, monkeypatch):
+    results, _ = bench
+    monkeypatch.setattr(sys, "argv", [str(BENCH / "filter.py"), "--threads", "1"])
+    results.start()  # the run's start mark (the module was imported earlier in the session)
+    path = results.write_results("filter", {"x": float("nan"), "y": (1, 2.5), "z": {"inf": math.inf}},
+                                 out=tmp_path / "r" / "filter.json")
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    assert doc["command"] == "python benchmarks/filter.py --threads 1"
+    assert doc["argv"] == ["benchmarks/filter.py", "--threads", "1"]
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
+    if head.returncode == 0:
+        git = doc["git"]
+        assert git["commit"] == head.stdout.strip() and git["dirty"] == bool(git["dirty_files"])
+        assert all(f == "pyproject.toml" or f.startswith(("ghdbn_torch/", "benchmarks/")) and
+                   not f.startswith("benchmarks/results/") for f in git["dirty_files"])
+    import torch
+
+    m = doc["machine"]
+    assert m["torch"] == torch.__version__ and m["torch_threads"] == torch.get_num_threads()
+    assert m["cpu_count"] >= 1 and len(m["load_start"]) == 3 and len(m["load_end"]) == 3
+    assert doc["figures"] == {"x": None, "y": [1, 2.5], "z": {"inf": None}}
+    assert doc["date"].endswith("+00:00")
+    assert [p.name for p in path.parent.iterdir()] == ["filter.json"]  # no temporary file left
+    assert results.load_results(path) == doc
+
+
+def test_write_results_refuses_bad_input(bench, tmp_path):
+    results, _ = bench
+    with pytest.raises(ValueError, match="name"):
+        results.write_results("../x", {}, out=tmp_path / "x.json")
+    with pytest.raises(TypeError, match="figures.rows"):
+        results.write_results("x", {"rows": object()}, out=tmp_path / "x.json")
+    with pytest.raises(TypeError, match="dict"):
+        results.write_results("x", [1, 2], out=tmp_path / "x.json")
+    assert not list(tmp_path.iterdir())
+
+
+def test_render_check_stale_and_idempotent(bench, tmp_path):
+    results, _ = bench
+    res = tmp_path / "results"
+    results.write_results("filter", _filter_figures(123456.7, 12345.67, 987.6), out=res / "filter.json")
+    readme = _readme(tmp_path, "filter")
+    r = _report("--readme", readme, "--results", res, "--check")
+    assert r.returncode == 1 and "stale: report:filter" in r.stderr and "filter.json" in r.stderr
+
+    assert _report("--readme", readme, "--results", res).returncode == 0
+    first = readme.read_text(encoding="utf-8")
+    # 3 significant figures, and the ratios by hand: 123456.7 / 12345.67 = 10.0, / 987.6 = 125
+    assert "| 5 | 60 | 300 | 64 | 123,000 | 12,300 | 10× | 988 | 125× |" in first
+    assert "2,000 frames/s" in first and "80× the paper's 25 fps" in first
+    assert "`python " in first and "cores" in first and "load average" in first
+    assert first.startswith("# Title\n\nSome text.\n\n") and first.endswith("\n\nThe end.\n")
+    assert _report("--readme", readme, "--results", res, "--check").returncode == 0
+    r = _report("--readme", readme, "--results", res)
+    assert r.returncode == 0 and readme.read_text(encoding="utf-8") == first  # twice: the same file
+
+    readme.write_text(first.replace("123,000", "130,000"), encoding="utf-8")  # a figure typed over by hand
+    r = _report("--readme", readme, "--results", res, "--check")
+    assert r.returncode == 1 and "-| 5 | 60 | 300 | 64 | 130,000" in r.stdout and "+| 5 | 60 | 300 | 64 | 123,000" \
+        in r.stdout
+    readme.write_text(first, encoding="utf-8")
+
+    results.write_results("filter", _filter_figures(200000.0, 12345.67, 987.6), out=res / "filter.json")
+    r = _report("--readme", readme, "--results", res, "--check")
+    assert r.returncode == 1 and "stale: report:filter" in r.stderr and "200,000" in r.stdout
+    assert readme.read_text(encoding="utf-8") == first  # --check changes nothing
+
+
+def test_missing_results_file_fails(bench, tmp_path):
+    results, _ = bench
+    res = tmp_path / "results"
+    results.write_results("filter", _filter_figures(1e5, 1e4, 1e3), out=res / "filter.json")
+    readme = _readme(tmp_path, "filter", "growth")
+    before = readme.read_text(encoding="utf-8")
+    for args in (("--check",), ()):
+        r = _report("--readme", readme, "--results", res, *args)
+        assert r.returncode == 1
+        assert "report:growth" in r.stderr and "growth.json is missing" in r.stderr
+        assert readme.read_text(encoding="utf-8") == before  # nothing written
+
+
+@pytest.mark.parametrize("text, message", [
+    ("<!-- report:filter -->\nx\n", "never closed"),
+    ("<!-- /report:filter -->\n", "closes nothing"),
+    ("<!-- report:filter -->\n<!-- report:growth -->\n<!-- /report:growth -->\n<!-- /report:filter -->\n",
+     "opens inside report:filter"),
+    ("<!-- report:no_such -->\n<!-- /report:no_such -->\n", "no renderer of that name"),
+])
+def test_bad_markers_fail(tmp_path, text, message):
+    readme = tmp_path / "README.md"
+    readme.write_text(text, encoding="utf-8")
+    r = _report("--readme", readme, "--results", tmp_path, "--check")
+    assert r.returncode == 1 and message in r.stderr
+
+
+def test_registered_renderer_reads_its_sources(bench, tmp_path):
+    results, report = bench
+    res = tmp_path / "results"
+    results.write_results("alpha", {"v": 1}, out=res / "alpha.json")
+    results.write_results("beta", {"v": 2}, out=res / "beta.json")
+    report.renderer("pair_for_test", "alpha", "beta")(lambda a, b: f"sum {a['figures']['v'] + b['figures']['v']}")
+    try:
+        out = report.render_readme("<!-- report:pair_for_test -->\n<!-- /report:pair_for_test -->\n", res)
+    finally:
+        del report.RENDERERS["pair_for_test"]
+    assert out.problems == [] and out.changed == ["pair_for_test"]
+    assert "\nsum 3\n" in out.text and out.text.count("<sub>`python ") == 2
+    assert "alpha.json" in out.text and "beta.json" in out.text
+
+
+def _doc(figures: dict) -> dict:
+    return {"schema": 1, "name": "x", "command": "python benchmarks/x.py", "git": {"commit": "0" * 40, "dirty": False},
+            "date": "2025-01-01T00:00:00+00:00", "duration_s": 1.0,
+            "machine": {"cpu_count": 2, "torch": "2.13.0", "torch_threads": 1, "load_start": [1.0, 1.0, 1.0],
+                        "load_end": [2.0, 1.0, 1.0]}, "figures": figures}
+
+
+def test_recognition_renderers_by_hand(bench):
+    _, report = bench
+    demos = _doc({"seeds": [0, 1], "rows": [{"sets": 1, "demos_per_action": 3, "ours": [0.8, 0.9],
+                                             "baseline": [0.7, 0.75], "num_high": [3, 4]}]})
+    text = report.RENDERERS["recognition_demos"].render(demos)
+    assert "| 3 | 85.0% ± 5.0 | 80.0% | 72.5% ± 2.5 | 3.5 |" in text and "seeds 0, 1" in text
+    ceiling = _doc({"seeds": list(range(10)), "rows": [{"name": "GRU", "values": [0.9, 0.96, 0.93]}]})
+    text = report.RENDERERS["recognition_ceiling"].render(ceiling)
+    assert "| GRU | 93.0% ± 2.4 | 90.0% |" in text and "seeds 0–9" in text
+    line = report.provenance(demos, "benchmarks/results/x.json")
+    assert "commit `0000000`" in line and "uncommitted" not in line
+    assert "load average 1.00 at start, 2.00 at end" in line and "2 cores, torch 2.13.0, 1 thread;" in line
+    demos["git"].update(dirty=True, dirty_files=["ghdbn_torch/a.py", "benchmarks/b.py"])
+    assert "with uncommitted changes to 2 code files" in report.provenance(demos, "x.json")
