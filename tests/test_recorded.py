@@ -168,3 +168,104 @@ def test_command_line_reports_a_bad_set_on_stderr(tmp_path):
                         str(tmp_path), "--out", str(tmp_path / "o"), "--quiet"], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 2 and "dataset.json" in r.stderr and not (tmp_path / "o" / "results.json").exists()
+
+
+# ---------------------------------------------------------------------------------------- own actions and features
+def _own_set(root, D=5, T=30):
+    """A data set naming its own actions, with direct features: .npz demos, a .csv test activity."""
+    g = np.random.default_rng(1)
+    feats = {n: g.normal(size=(T, D)) for n in ("wave", "clap", "mix")}
+    np.savez(root / "wave.npz", features=feats["wave"])
+    np.savez(root / "clap.npz", features=feats["clap"])
+    cols = [f"f{j}" for j in range(D)]
+    np.savetxt(root / "mix.csv", np.c_[feats["mix"], np.arange(T)], delimiter=",",
+               header=",".join(cols + ["frame"]), comments="")
+    videos = [{"name": "w", "features": "wave.npz", "segments": [["wave", 0, T]]},
+              {"name": "c", "features": "clap.npz", "segments": [["clap", 0, T]]},
+              {"name": "m", "features": "mix.csv", "columns": cols,
+               "segments": [["clap", 0, 10], ["rest", 10, 12], ["wave", 12, T]]}]
+    _manifest(root, videos, actions=["rest", "wave", "clap"])
+    return feats
+
+
+def test_own_action_names_and_direct_features(tmp_path):
+    from ghdbn_torch.experiments.recorded import default_order
+
+    feats = _own_set(tmp_path)
+    data = load_recorded(tmp_path)
+    assert data.actions == ("rest", "wave", "clap")
+    w, c, m = data.videos
+    assert torch.equal(w.features, torch.from_numpy(feats["wave"])) and w.action == "wave" and w.single
+    np.testing.assert_allclose(m.features.numpy(), feats["mix"], rtol=1e-12)  # the 'frame' column left out
+    np.testing.assert_array_equal(m.labels, [2] * 10 + [0] * 2 + [1] * 18)  # indices into the manifest's actions
+    assert [v.name for v in data.demos(("clap", "wave"))] == ["c", "w"] and data.tests() == [m]
+    assert default_order(tmp_path) == ("wave", "clap")  # rest has no single recording: nothing to learn it from
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    assert default_order(_manifest(legacy, [{"tracks": _tracks(legacy), "segments": [["hit", 0, 20]]}])) is None
+
+
+@pytest.mark.parametrize("case, match", [
+    ("undeclared", r"unknown action 'jump'; expected one of \('rest', 'wave', 'clap'\)$"),
+    ("actions", "'actions' must be a non-empty list of distinct action names"),
+    ("dims", "3 features per frame, but 'w' has 5: every recording needs the same features"),
+    ("no array", r"lacks the array 'features'; it has \['x'\]"),
+    ("columns", "needs a header row naming its feature columns; missing \\['g'\\]"),
+    ("npz columns", "'columns' selects columns of a .csv"),
+    ("shape", r"features must have shape \(T, D\)"),
+    ("inf", "features holds 1 NaN or infinite value"),
+    ("two kinds", "exactly one of 'video'"),
+])
+def test_bad_own_sets_are_refused_clearly(tmp_path, case, match):
+    _own_set(tmp_path)
+    spec = json.loads((tmp_path / "dataset.json").read_text())
+    v = spec["videos"]
+    if case == "undeclared":
+        v[0]["segments"] = [["jump", 0, 30]]
+    elif case == "actions":
+        spec["actions"] = ["wave", "wave"]
+    elif case == "dims":
+        np.savez(tmp_path / "clap.npz", features=np.zeros((30, 3)))
+    elif case == "no array":
+        np.savez(tmp_path / "clap.npz", x=np.zeros((30, 5)))
+    elif case == "columns":
+        v[2]["columns"] = ["f0", "g"]
+    elif case == "npz columns":
+        v[0]["columns"] = ["f0"]
+    elif case == "shape":
+        np.savez(tmp_path / "clap.npz", features=np.zeros(30))
+    elif case == "inf":
+        a = np.zeros((30, 5))
+        a[3, 1] = np.inf
+        np.savez(tmp_path / "clap.npz", features=a)
+    else:
+        v[0]["tracks"] = "wave.npz"
+    (tmp_path / "dataset.json").write_text(json.dumps(spec))
+    with pytest.raises(ValueError, match=match):
+        load_recorded(tmp_path)
+
+
+def test_unknown_action_without_declared_actions_says_how_to_name_them(tmp_path):
+    root = _manifest(tmp_path, [{"tracks": _tracks(tmp_path), "segments": [["wave", 0, 20]]}])
+    with pytest.raises(ValueError, match="lists them under 'actions' in the manifest"):
+        load_recorded(root)
+
+
+@pytest.mark.xfail(strict=True, reason="recognition.py/runner.py do not yet honour VideoSet.actions (the lead's)")
+def test_command_line_learns_a_set_with_its_own_actions(tmp_path):
+    g = np.random.default_rng(0)
+    videos = []
+    for i, (a, mu) in enumerate([("left", -2.0), ("right", 2.0)] * 2):
+        np.savez(tmp_path / f"d{i}.npz", features=g.normal(mu, 0.3, size=(40, 4)))
+        videos.append({"features": f"d{i}.npz", "segments": [[a, 0, 40]]})
+    for i in range(3):
+        np.savez(tmp_path / f"t{i}.npz", features=np.r_[g.normal(-2, 0.3, (30, 4)), g.normal(2, 0.3, (30, 4))])
+        videos.append({"features": f"t{i}.npz", "segments": [["left", 0, 30], ["right", 30, 60]]})
+    _manifest(tmp_path, videos, actions=["left", "right"])
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "ghdbn_torch.cli", "experiment", "recognition", "--data", str(tmp_path),
+                        "--out", str(out), "--no-studies", "--no-figures", "--no-baseline", "--quiet"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = json.loads((out / "results.json").read_text())
+    assert res["classes"] == ["left", "right"] and res["mean_diagonal"] > 0.9  # two well-separated actions

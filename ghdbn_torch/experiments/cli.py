@@ -10,7 +10,14 @@ __all__ = ["demo", "recognition", "register"]
 
 
 def _config(args) -> RecognitionConfig:
-    order = tuple(a.strip() for a in args.order.split(",") if a.strip())
+    if args.order is not None:
+        order = tuple(a.strip() for a in args.order.split(",") if a.strip())
+    elif args.data is not None:  # the data set's own actions, in its order (the paper's if it names none)
+        from .recorded import default_order
+
+        order = default_order(args.data) or PAPER_ORDER
+    else:
+        order = PAPER_ORDER
     model = dict(DEFAULT_MODEL)
     if args.model:
         try:
@@ -72,8 +79,9 @@ def register(subparsers) -> None:
                        description=recognition.__doc__)
     _common(r)
     r.add_argument("--out", required=True, help="output folder for results.json, figures, videos")
-    r.add_argument("--order", default=",".join(PAPER_ORDER),
-                   help="learned actions in learning order (default dislocate,approach,hit)")
+    r.add_argument("--order", default=None,
+                   help="learned actions in learning order, comma-separated (default dislocate,approach,hit; "
+                        "with --data, the data set's actions that have a single-action recording, in its order)")
     r.add_argument("--videos", type=int, default=24, help="videos generated (default 24, the paper's 1655 frames)")
     r.add_argument("--data", default=None, metavar="DIR",
                    help="a recorded data set instead of a generated one: a folder with dataset.json listing "

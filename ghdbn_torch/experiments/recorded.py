@@ -7,11 +7,14 @@ A recorded data set is a folder with a manifest, ``dataset.json``::
       "still_distance": 0.012,           # hand-object distance under which the angle fades to pi/2,
                                          # in the tracks' unit (optional; videos use the hand radius)
       "still_speed": 0.001,              # hand speed under which it fades too, unit/s (default 1)
+      "actions": ["approach", "dislocate", "hit", "idle"],   # the data set's own action names
+                                         # (optional; default the generator's four)
       "videos": [
         {"name": "demo_approach_1", "video": "approach1.mp4",
          "segments": [["approach", 0, 61]]},
         {"name": "mocap_07", "tracks": "mocap07.npz",
-         "segments": [["approach", 0, 40], ["idle", 40, 52], ["hit", 52, 118]]}
+         "segments": [["approach", 0, 40], ["idle", 40, 52], ["hit", 52, 118]]},
+        {"name": "imu_03", "features": "imu03.npz", "segments": [["approach", 0, 100]]}
       ]
     }
 
@@ -25,13 +28,22 @@ columns ``hand_x, hand_y[, hand_z], object_x, object_y[, object_z]``. Files are 
 
 An entry may carry its own ``fps``, ``still_distance`` and ``still_speed``, over the manifest's.
 
-``segments`` are ``[action, start, stop)`` frame ranges, in order, that cover every frame; actions
-are those of :data:`ghdbn_torch.scenes.ACTIONS`. As in the generated set, videos of one segment
-are the demonstrations the model learns from (without their labels), and videos of several are
-the test set; labels are used only to score.
+Or an entry gives its ``features`` directly, any number D of them per frame, used as they are
+(no smoothing): a ``.npz`` with an array ``features`` of shape ``(T, D)``, or a ``.csv`` with a
+header row and one column per feature (all of them, or those the entry lists under
+``"columns"``). Every recording of a data set must have the same D.
 
-Features are computed exactly as for the generated set (:func:`.data.position_features`): causal
-smoothing, then hand speed, hand-object distance variation and hand-object angle.
+``actions`` names the data set's actions, in its own order (any names, e.g. ``["standing",
+"walking", "running"]``); without it they are the generator's :data:`ghdbn_torch.scenes.ACTIONS`.
+``segments`` are ``[action, start, stop)`` frame ranges, in order, that cover every frame, each
+naming one of the actions. As in the generated set, recordings of one segment are the
+demonstrations the model learns from (without their labels), and recordings of several are the
+test set; labels (indices into the actions) are used only to score. :func:`default_order` gives
+the actions a data set can teach (those with a single-action recording), in its order.
+
+Features from positions (``video`` and ``tracks``) are computed exactly as for the generated set
+(:func:`.data.position_features`): causal smoothing, then hand speed, hand-object distance
+variation and hand-object angle.
 """
 from __future__ import annotations
 
@@ -48,7 +60,7 @@ from ..scenes import ACTIONS
 from ..vision import track_video
 from .data import Video, VideoSet, position_features, video_features
 
-__all__ = ["MANIFEST", "count_recordings", "load_recorded"]
+__all__ = ["MANIFEST", "count_recordings", "default_order", "load_recorded"]
 
 MANIFEST = "dataset.json"
 
@@ -57,7 +69,8 @@ def _fail(where: str, what: str):
     raise ValueError(f"{where}: {what}")
 
 
-def _segments(where: str, raw, T: int) -> tuple[list[tuple[str, int, int]], np.ndarray]:
+def _segments(where: str, raw, T: int, actions: tuple[str, ...] = ACTIONS,
+              declared: bool = False) -> tuple[list[tuple[str, int, int]], np.ndarray]:
     if not isinstance(raw, list) or not raw:
         _fail(where, f"'segments' must be a non-empty list of [action, start, stop], got {raw!r}")
     segs, labels, pos = [], np.empty(T, dtype=np.int64), 0
@@ -66,12 +79,13 @@ def _segments(where: str, raw, T: int) -> tuple[list[tuple[str, int, int]], np.n
                 or not all(isinstance(v, int) and not isinstance(v, bool) for v in s[1:])):
             _fail(where, f"each segment must be [action, start, stop] with integer frames, got {s!r}")
         a, start, stop = s
-        if a not in ACTIONS:
-            _fail(where, f"unknown action {a!r}; expected one of {ACTIONS}")
+        if a not in actions:
+            hint = "" if declared else " (a data set with other actions lists them under 'actions' in the manifest)"
+            _fail(where, f"unknown action {a!r}; expected one of {actions}{hint}")
         if start != pos or stop <= start:
             _fail(where, f"segments must cover the frames in order without gaps: expected one starting at "
                          f"frame {pos} and ending after it, got {s!r}")
-        labels[start:min(stop, T)] = ACTIONS.index(a)
+        labels[start:min(stop, T)] = actions.index(a)
         segs.append((a, start, stop))
         pos = stop
     if pos != T:
@@ -142,6 +156,63 @@ def _read_tracks(where: str, path: Path, fps: float) -> tuple[torch.Tensor, torc
     return hand, obj, fps
 
 
+def _matrix(where: str, a, name: str) -> np.ndarray:
+    a = np.asarray(a)
+    if a.ndim != 2 or a.shape[0] < 2 or a.shape[1] < 1:
+        _fail(where, f"{name} must have shape (T, D) with T >= 2 frames and D >= 1 features, got {a.shape}")
+    if not (np.issubdtype(a.dtype, np.number) or a.dtype == bool):
+        _fail(where, f"{name} must be numbers, got dtype {a.dtype}")
+    a = a.astype(np.float64)
+    if not np.isfinite(a).all():
+        _fail(where, f"{name} holds {int((~np.isfinite(a)).sum())} NaN or infinite value(s)")
+    return a
+
+
+def _read_features(where: str, path: Path, columns) -> torch.Tensor:
+    """A recording's own ``(T, D)`` features from a ``.npz`` (array ``features``) or a ``.csv``."""
+    if columns is not None and (not isinstance(columns, list) or not columns
+                                or not all(isinstance(c, str) for c in columns)):
+        _fail(where, f"'columns' must be a non-empty list of column names, got {columns!r}")
+    if path.suffix.lower() == ".npz":
+        if columns is not None:
+            _fail(where, "'columns' selects columns of a .csv; a .npz gives its 'features' array whole")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except (OSError, EOFError, ValueError) as e:  # ValueError: object arrays, which need pickle
+            raise ValueError(f"{where}: {path.name} is not a readable .npz of plain arrays ({e})") from e
+        if "features" not in arrays:
+            _fail(where, f"{path.name} lacks the array 'features'; it has {sorted(arrays)}")
+        a = arrays["features"]
+    elif path.suffix.lower() == ".csv":
+        try:
+            table = np.genfromtxt(path, delimiter=",", names=True, dtype=np.float64, encoding="utf-8",
+                                  deletechars="", ndmin=1)
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{where}: {path.name} is not a readable CSV file ({e})") from e
+        cols = list(table.dtype.names or ())
+        want = cols if columns is None else columns
+        missing = [c for c in want if c not in cols]
+        if not cols or missing:
+            _fail(where, f"{path.name} needs a header row naming its feature columns; missing {missing}, "
+                         f"has {cols}")
+        a = np.stack([table[c] for c in want], -1)
+    else:
+        _fail(where, f"features must be a .npz or .csv file, got {path.name!r}")
+    return torch.from_numpy(_matrix(where, a, "features"))
+
+
+def _actions(manifest: Path, spec: dict) -> tuple[tuple[str, ...], bool]:
+    """The manifest's ``actions`` (and True), or the generator's (and False)."""
+    if "actions" not in spec:
+        return ACTIONS, False
+    a = spec["actions"]
+    if (not isinstance(a, list) or not a or not all(isinstance(n, str) and n.strip() for n in a)
+            or len(set(a)) != len(a)):
+        raise ValueError(f"{manifest}: 'actions' must be a non-empty list of distinct action names, got {a!r}")
+    return tuple(a), True
+
+
 def _manifest(path) -> tuple[Path, dict]:
     path = Path(path)
     manifest = path / MANIFEST if path.is_dir() else path
@@ -161,6 +232,20 @@ def count_recordings(path) -> int:
     return len(_manifest(path)[1]["videos"])
 
 
+def default_order(path) -> tuple[str, ...] | None:
+    """The actions a data set can teach, read from its manifest alone: those of its ``actions``
+    with a single-action recording, in the data set's order; None when the manifest names no
+    actions (the generator's, learned in the paper's order)."""
+    manifest, spec = _manifest(path)
+    actions, declared = _actions(manifest, spec)
+    if not declared:
+        return None
+    single = {e["segments"][0][0] for e in spec["videos"] if isinstance(e, dict) and isinstance(
+        e.get("segments"), list) and len(e["segments"]) == 1 and isinstance(e["segments"][0], (list, tuple))
+        and e["segments"][0]}
+    return tuple(a for a in actions if a in single)
+
+
 def load_recorded(path, smooth: int = 3, progress=None) -> VideoSet:
     """Read a recorded data set (see the module docstring) into a :class:`.data.VideoSet`.
 
@@ -170,7 +255,8 @@ def load_recorded(path, smooth: int = 3, progress=None) -> VideoSet:
         progress: optional callable ``(name)`` called after each recording is read.
 
     Returns:
-        The :class:`VideoSet` (``seed`` -1; ``hand_error`` NaN, there being no ground truth).
+        The :class:`VideoSet` (``seed`` -1; ``hand_error`` NaN, there being no ground truth;
+        ``actions`` the manifest's, labels indexing them).
 
     Raises:
         ValueError: a missing or malformed manifest or file, with what was expected and what came.
@@ -179,15 +265,17 @@ def load_recorded(path, smooth: int = 3, progress=None) -> VideoSet:
         raise ValueError(f"smooth must be an int >= 1, got {smooth!r}")
     manifest, spec = _manifest(path)
     root = manifest.parent
+    actions, declared = _actions(manifest, spec)
     defaults = _numbers(str(manifest), spec, {"fps": 25.0})
     videos, timings, names = [], {"track": 0.0}, set()
     for i, entry in enumerate(spec["videos"]):
         where = f"{manifest.name}, videos[{i}]"
         if not isinstance(entry, dict):
             _fail(where, f"expected an object, got {entry!r}")
-        kinds = [k for k in ("video", "tracks") if k in entry]
+        kinds = [k for k in ("video", "tracks", "features") if k in entry]
         if len(kinds) != 1 or not isinstance(entry[kinds[0]], str):
-            _fail(where, "give exactly one of 'video' (a video file) or 'tracks' (.npz/.csv positions)")
+            _fail(where, "give exactly one of 'video' (a video file), 'tracks' (.npz/.csv positions) or "
+                         "'features' (.npz/.csv of per-frame features)")
         file = root / entry[kinds[0]]
         if not file.is_file():
             _fail(where, f"no such file {str(file)!r}")
@@ -204,13 +292,18 @@ def load_recorded(path, smooth: int = 3, progress=None) -> VideoSet:
                 except (OSError, RuntimeError, ValueError) as e:
                     raise ValueError(f"{where}: could not track {file.name}: {e}") from e
             feats = video_features(track, smooth)
+        elif kinds[0] == "features":
+            feats = _read_features(where, file, entry.get("columns"))
         else:
             kw = {**defaults, **_numbers(where, entry, {})}
             hand, obj, fps = _read_tracks(where, file, kw.pop("fps"))
             feats = position_features(hand, obj, fps, smooth, **kw)
         timings["track"] += time.perf_counter() - t0
-        segs, labels = _segments(where, entry.get("segments"), len(feats))
+        if videos and feats.shape[1] != videos[0].features.shape[1]:
+            _fail(where, f"{feats.shape[1]} features per frame, but {videos[0].name!r} has "
+                         f"{videos[0].features.shape[1]}: every recording needs the same features")
+        segs, labels = _segments(where, entry.get("segments"), len(feats), actions, declared)
         videos.append(Video(name, file, feats, labels, segs, float("nan")))
         if progress is not None:
             progress(name)
-    return VideoSet(-1, videos, root, timings)
+    return VideoSet(-1, videos, root, timings, actions=actions)
