@@ -21,6 +21,9 @@ later. The file holds::
                                                               # differed from it, these files
       "date": "2025-01-01T00:00:00+00:00",                    # UTC, when the file was written
       "duration_s": 12.3,                                     # from the start mark to the write
+      "cpu_s": 11.9,                                          # CPU time of the process (all its threads) in
+                                                              # that span: cpu_s / duration_s is how many
+                                                              # cores it had, on average
       "machine": {"cpu_count": 2, "platform": "...", "python": "3.11.7", "torch": "2.13.0+cpu",
                   "torch_threads": 2,                          # torch.get_num_threads() at the write
                   "load_start": [1.0, 0.8, 0.5],               # os.getloadavg(): 1, 5, 15 min averages
@@ -54,6 +57,12 @@ SCHEMA = 1
 CODE = ("ghdbn_torch", "benchmarks", "pyproject.toml", ":(exclude)benchmarks/results")  # what figures depend on
 
 
+def _cpu_s() -> float:
+    """CPU time (user + system, all threads) of this process so far."""
+    t = os.times()
+    return t.user + t.system
+
+
 def _loadavg() -> list[float] | None:
     try:
         return [round(v, 2) for v in os.getloadavg()]
@@ -82,7 +91,7 @@ _start: dict = {}
 
 def start() -> None:
     """Mark the start of the run now (time, load average, git commit); importing the module already did once."""
-    _start.update(time=time.perf_counter(), load=_loadavg(), git=_git())
+    _start.update(time=time.perf_counter(), cpu=_cpu_s(), load=_loadavg(), git=_git())
 
 
 start()
@@ -171,6 +180,7 @@ def write_results(name: str, figures: dict, *, out: str | os.PathLike | None = N
         "git": _start["git"],
         "date": datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat(),
         "duration_s": round(time.perf_counter() - _start["time"], 1),
+        "cpu_s": round(_cpu_s() - _start["cpu"], 1),
         "machine": _machine(_loadavg()),
         "figures": _plain(figures),
     }

@@ -22,11 +22,11 @@ files it reads (default: ``NAME.json``)::
     @renderer("summary", "filter", "particles")     # reads filter.json and particles.json, in that order
     def _summary(filt: dict, part: dict) -> str: ...
 
-Every block ends with where its figures came from, one line per results file: the command, the commit
-(short; "with uncommitted changes to N code files" where tracked code differed from it), the date, the machine (cores,
-torch version and threads) and the load average at the start and end of the run. A marker whose results
-file is missing or unreadable, an unknown marker name and unbalanced markers are errors (exit 1; nothing
-is written).
+Every block ends with where its figures came from, one line per results file: the command, its wall time
+and how many cores it had on average (CPU time / wall time), the commit (short; "with uncommitted changes
+to N code files" where tracked code differed from it), the date, the machine (cores, torch version and
+threads) and the load average at the start and end of the run. A marker whose results file is missing or
+unreadable, an unknown marker name and unbalanced markers are errors (exit 1; nothing is written).
 """
 from __future__ import annotations
 
@@ -129,7 +129,9 @@ def provenance(doc: dict, path: str) -> str:
     ls, le = (m.get("load_start") or [None])[0], (m.get("load_end") or [None])[0]
     load = (f"load average {ls:.2f} at start, {le:.2f} at end (1 min)" if ls is not None and le is not None
             else "load average not recorded")
-    duration = f" ({doc['duration_s']:,.0f} s)" if doc.get("duration_s") is not None else ""
+    wall, cpu = doc.get("duration_s"), doc.get("cpu_s")
+    duration = "" if wall is None else f" ({wall:,.0f} s" + (
+        f", {cpu / wall:.1f} cores busy on average)" if cpu is not None and wall > 0 else ")")
     threads = m.get("torch_threads")
     return (f"<sub>`{doc['command']}`{duration}, commit {commit}{dirty}, {str(doc['date'])[:10]}; "
             f"{m.get('cpu_count')} cores, torch {m.get('torch')}, {threads} thread{'s' * (threads != 1)}; "

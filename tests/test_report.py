@@ -12,6 +12,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -58,6 +59,9 @@ def test_write_results_records_run(bench, tmp_path, monkeypatch):
     results, _ = bench
     monkeypatch.setattr(sys, "argv", [str(BENCH / "filter.py"), "--threads", "1"])
     results.start()  # the run's start mark (the module was imported earlier in the session)
+    t0 = time.process_time()
+    while time.process_time() - t0 < 0.3:  # a run that spends 0.3 s of CPU on one thread
+        pass
     path = results.write_results("filter", {"x": float("nan"), "y": (1, 2.5), "z": {"inf": math.inf}},
                                  out=tmp_path / "r" / "filter.json")
     doc = json.loads(path.read_text(encoding="utf-8"))
@@ -76,6 +80,7 @@ def test_write_results_records_run(bench, tmp_path, monkeypatch):
     assert m["cpu_count"] >= 1 and len(m["load_start"]) == 3 and len(m["load_end"]) == 3
     assert doc["figures"] == {"x": None, "y": [1, 2.5], "z": {"inf": None}}
     assert doc["date"].endswith("+00:00")
+    assert 0.25 <= doc["cpu_s"] <= doc["duration_s"] + 0.15
     assert [p.name for p in path.parent.iterdir()] == ["filter.json"]  # no temporary file left
     assert results.load_results(path) == doc
 
@@ -181,7 +186,9 @@ def test_recognition_renderers_by_hand(bench):
     text = report.RENDERERS["recognition_ceiling"].render(ceiling)
     assert "| GRU | 93.0% ± 2.4 | 90.0% |" in text and "seeds 0–9" in text
     line = report.provenance(demos, "benchmarks/results/x.json")
-    assert "commit `0000000`" in line and "uncommitted" not in line
+    assert "commit `0000000`" in line and "uncommitted" not in line and "(1 s)" in line
+    demos.update(duration_s=10.0, cpu_s=15.0)
+    assert "(10 s, 1.5 cores busy on average)" in report.provenance(demos, "x.json")
     assert "load average 1.00 at start, 2.00 at end" in line and "2 cores, torch 2.13.0, 1 thread;" in line
     demos["git"].update(dirty=True, dirty_files=["ghdbn_torch/a.py", "benchmarks/b.py"])
     assert "with uncommitted changes to 2 code files" in report.provenance(demos, "x.json")
