@@ -13,7 +13,9 @@ the 10 demonstrated activities the skill is learned from and the random scenes i
 Figures, per scene (``2d``, ``nao``) and seed: successes out of trials, the success and
 right-order rates, the XL state filter that ran (as the filters describe themselves), the
 skill's structure (XH the clips ended in against their true actions: ``num_xh``,
-``num_actions``, ``adjusted_rand``, ``exact``) and the run's seconds; per scene, the totals.
+``num_actions``, ``adjusted_rand``, ``exact``), trials and successes per sequence of XH performed
+(``by_high_states``: which of several XH for one action the imitation chose), the failed trials
+(XH performed, final object-target distance) and the run's seconds; per scene, the totals.
 They go to ``benchmarks/results/imitation.json`` (``--out``), which ``benchmarks/report.py``
 renders into the README.
 """
@@ -48,8 +50,21 @@ def run(scene: str, seed: int, trials: int) -> dict:
             "tolerance_m": res["tolerance_m"], "filter": res["filter"],
             "structure": {k: st[k] for k in ("num_xh", "num_actions", "adjusted_rand", "exact")},
             "xh_names": res["skill"]["high_state_names"], "assignment": st["assignment"],
-            "failed_trials": [o["trial"] for o in res["outcomes"] if not o["success"]],
+            "by_high_states": by_high_states(res["outcomes"]),
+            "failed": [{"trial": o["trial"], "high_states": o["high_states"], "right_order": o["right_order"],
+                        "final_distance_px": round(o["final_distance_px"], 1)}
+                       for o in res["outcomes"] if not o["success"]],
             "seconds": round(res["seconds"]["total"], 1)}
+
+
+def by_high_states(outcomes: list[dict]) -> dict:
+    """Trials and successes per sequence of XH performed (e.g. ``"0,2"``: XH 0, then XH 2)."""
+    out: dict[str, dict] = {}
+    for o in outcomes:
+        row = out.setdefault(",".join(str(h) for h in o["high_states"]), {"trials": 0, "successes": 0})
+        row["trials"] += 1
+        row["successes"] += int(bool(o["success"]))
+    return dict(sorted(out.items()))
 
 
 def scene_figures(scene: str, seeds: list[int], trials: int) -> dict:

@@ -238,6 +238,7 @@ def test_results_name_the_state_filter_that_ran(skill, state_filter, num_particl
         assert f["class"] == "ParticleActionFilter" and f["num_particles"] == 300
     for o in res["outcomes"]:
         assert [x["state_filter"] for x in o["state_filters"]] == [state_filter] * len(o["actions"])
+        assert o["actions"] == [skill.names[h] for h in o["high_states"]]
 
 
 def test_skill_reports_its_structure_against_the_demonstrated_actions(skill):

@@ -37,7 +37,8 @@ def trial_outcome(run: Run, env, tolerance_px: float) -> dict:
     dist = float(np.linalg.norm(np.asarray(env.obj) - np.asarray(env.target)))
     order = run.action_names == list(ACTION_NAMES)
     ok = bool(order and not env.held and dist <= tolerance_px)
-    return {"success": ok, "actions": run.action_names, "aims": run.aims, "right_order": bool(order),
+    return {"success": ok, "actions": run.action_names, "high_states": [a.pairing.high for a in run.actions],
+            "aims": run.aims, "right_order": bool(order),
             "final_distance_px": dist, "final_distance_m": dist / env.px_per_unit if env.px_per_unit != 1 else None,
             "frames": int(len(run.hand)), "ended": [a.ended for a in run.actions],
             "state_filters": [a.state_filter for a in run.actions],
