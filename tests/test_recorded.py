@@ -251,7 +251,6 @@ def test_unknown_action_without_declared_actions_says_how_to_name_them(tmp_path)
         load_recorded(root)
 
 
-@pytest.mark.xfail(strict=True, reason="recognition.py/runner.py do not yet honour VideoSet.actions (the lead's)")
 def test_command_line_learns_a_set_with_its_own_actions(tmp_path):
     g = np.random.default_rng(0)
     videos = []
@@ -269,3 +268,4 @@ def test_command_line_learns_a_set_with_its_own_actions(tmp_path):
     assert r.returncode == 0, r.stderr
     res = json.loads((out / "results.json").read_text())
     assert res["classes"] == ["left", "right"] and res["mean_diagonal"] > 0.9  # two well-separated actions
+    assert res["naming"] == "train" and res["structure"]["num_actions"] == 2

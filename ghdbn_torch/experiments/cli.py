@@ -18,6 +18,11 @@ def _config(args) -> RecognitionConfig:
         order = default_order(args.data) or PAPER_ORDER
     else:
         order = PAPER_ORDER
+    if args.data is None:  # the generator's actions: checked before any video is made
+        from .data import action_index
+
+        for a in order:
+            action_index(a)
     model = dict(DEFAULT_MODEL)
     if args.model:
         try:

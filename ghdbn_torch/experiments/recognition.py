@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .data import VideoSet, action_index
+from .data import VideoSet
 from .protocol import Split, run_protocol
 
 __all__ = ["DEFAULT_MODEL", "LAGS", "PAPER_ORDER", "PAPER_TABLE", "RecognitionConfig", "paper_table_text",
@@ -63,8 +63,8 @@ class RecognitionConfig:
 
     def __post_init__(self):
         self.order = tuple(self.order)
-        for a in self.order:
-            action_index(a)
+        if not all(isinstance(a, str) and a for a in self.order):
+            raise ValueError(f"order must name actions (non-empty strings), got {self.order}")
         if len(set(self.order)) != len(self.order) or len(self.order) < 2:
             raise ValueError(f"order must name at least two different actions, got {self.order}")
         if self.epochs < 1 or self.smooth < 1:
