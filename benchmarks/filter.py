@@ -109,11 +109,14 @@ def main() -> None:
         model = random_ghdbn(H, L, dim=3, seed=H * 1000 + L)
         flat = model.flatten()
         g = torch.Generator().manual_seed(0)
-        for B in batches:
+        hml: dict[int, float] = {}  # hmmlearn runs one sequence after another: its rate does not depend on B,
+        for B in batches:           # so it is timed once on min(B, 16) of the sequences
             x = torch.randn(B, T, 3, generator=g)
             f_ours = B * T / best_of(ours(model, x), repeats)
-            nb = min(B, 16)  # hmmlearn runs one sequence after another: its rate does not depend on B
-            f_hml = hmmlearn_fps(flat, x[:nb].double().numpy(), repeats)
+            nb = min(B, 16)
+            if nb not in hml:
+                hml[nb] = hmmlearn_fps(flat, x[:nb].double().numpy(), repeats)
+            f_hml = hml[nb]
             f_pom = pomegranate_fps(flat, x, repeats) if B * H * L <= 1024 * 600 else float("nan")
             print(f"{H:>3} {L:>4} {H * L:>5} {B:>5} {f_ours:>12,.0f} {f_hml:>12,.0f} {f_pom:>12,.0f} "
                   f"{f_ours / f_hml:>9.1f} {f_ours / f_pom:>9.1f}", flush=True)
@@ -124,7 +127,8 @@ def main() -> None:
     print(f"learning: {fps:,.0f} frames/s with L = {L} XL states, H = {H} (one demonstration at a time)")
     write_results("filter", {
         "threads": args.threads, "T": T, "repeats": repeats, "dtype": "float32", "rows": rows,
-        "hmmlearn_sequences": "min(B, 16): one sequence after another, so its rate does not depend on B",
+        "hmmlearn_sequences": "min(B, 16), timed once per (H, L) and count: one sequence after another, so its "
+                              "rate does not depend on B",
         "pomegranate_skipped": "B*H*L > 1024*600 (null)",
         "learning": {"fps": fps, "num_low": L, "num_high": H, "demos": demos, "timed_demos": demos - 6},
     }, out=args.out)
