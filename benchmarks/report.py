@@ -86,11 +86,11 @@ def _sig(x, digits: int = 3) -> str:
 
 
 def _ratio(a, b) -> str:
-    """``a / b`` as a factor: 7.3×, 134×; an em dash where either is missing."""
+    """``a / b`` as a factor: 0.7×, 7.3×, 42×, 134×, 11,900×; an em dash where either is missing."""
     if a is None or b is None or b == 0:
         return "—"
     r = a / b
-    return f"{r:,.0f}×" if r >= 10 else f"{r:.1f}×"
+    return f"{_sig(r)}×" if r >= 100 else f"{r:.0f}×" if r >= 10 else f"{r:.1f}×"
 
 
 def _pct(x, decimals: int = 1) -> str:
