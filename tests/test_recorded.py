@@ -263,9 +263,11 @@ def test_command_line_learns_a_set_with_its_own_actions(tmp_path):
     _manifest(tmp_path, videos, actions=["left", "right"])
     out = tmp_path / "out"
     r = subprocess.run([sys.executable, "-m", "ghdbn_torch.cli", "experiment", "recognition", "--data", str(tmp_path),
-                        "--out", str(out), "--no-studies", "--no-figures", "--no-baseline", "--quiet"],
+                        "--out", str(out), "--no-studies", "--no-baseline", "--quiet"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     res = json.loads((out / "results.json").read_text())
     assert res["classes"] == ["left", "right"] and res["mean_diagonal"] > 0.9  # two well-separated actions
     assert res["naming"] == "train" and res["structure"]["num_actions"] == 2
+    for name in res["figures"]:  # 4 features and two actions of its own: the figures still draw
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -13,10 +13,21 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["COLOURS", "plot_confusion", "plot_fig5", "plot_itm", "plot_roc"]
+__all__ = ["COLOURS", "colour", "plot_confusion", "plot_fig5", "plot_itm", "plot_roc"]
 
 COLOURS = {"approach": "tab:blue", "dislocate": "tab:orange", "hit": "tab:red", "idle": "tab:gray",
            None: "black"}
+
+
+_CYCLE = ("tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
+
+
+def colour(name) -> str:
+    """An action's colour: the tabletop actions' fixed ones; other names (a user's own data set) get
+    one of a cycle of further colours, the same for a name in every figure of a process run."""
+    if name not in COLOURS:
+        COLOURS[name] = _CYCLE[(len(COLOURS) - 5) % len(_CYCLE)]
+    return COLOURS[name]
 
 
 def _plt():
@@ -78,10 +89,10 @@ def plot_fig5(video, post: np.ndarray, mapping: list, path, actions: tuple[str, 
     ax = fig.add_subplot(gs[1, :])
     for name in dict.fromkeys(m for m in mapping):
         cols = [h for h, m in enumerate(mapping) if m == name]
-        ax.plot(post[:, cols].sum(1), color=COLOURS.get(name, "black"), lw=1.6, label=f"P({name or 'unmapped'})")
+        ax.plot(post[:, cols].sum(1), color=colour(name), lw=1.6, label=f"P({name or 'unmapped'})")
     for a, s, e in video.segments:
-        ax.axvspan(s - 0.5, e - 0.5, ymin=0.0, ymax=0.06, color=COLOURS.get(a, "k"), alpha=0.9)
-        ax.text((s + e) / 2, 1.04, a, ha="center", fontsize=8, color=COLOURS.get(a, "k"))
+        ax.axvspan(s - 0.5, e - 0.5, ymin=0.0, ymax=0.06, color=colour(a), alpha=0.9)
+        ax.text((s + e) / 2, 1.04, a, ha="center", fontsize=8, color=colour(a))
     ax.set_xlim(-0.5, T - 0.5)
     ax.set_ylim(0, 1.1)
     ax.set_xlabel("frame")
@@ -92,7 +103,8 @@ def plot_fig5(video, post: np.ndarray, mapping: list, path, actions: tuple[str, 
 
 
 def plot_itm(model, mean, std, demos, path, actions: tuple[str, ...]) -> Path:
-    """The ITM graph in feature space (original units), speed against the two other features."""
+    """The ITM graph in feature space (original units): the first feature against the second and the
+    third (the tabletop's speed against distance variation and angle)."""
     plt = _plt()
     nodes = (model.means.double() * std + mean).numpy()
     adj = model.itm.adjacency.cpu().numpy()
@@ -101,17 +113,25 @@ def plot_itm(model, mean, std, demos, path, actions: tuple[str, ...]) -> Path:
     nearest = np.argmin(((x[:, None] - nodes[None]) ** 2).sum(-1), 1)
     owner = [max(set(lab[nearest == k]), key=list(lab[nearest == k]).count) if (nearest == k).any() else None
              for k in range(len(nodes))]
-    names = ("hand speed (px/s)", "distance variation (px/s)", "hand-object angle (rad)")
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for ax, j in zip(axes, (1, 2)):
-        ax.scatter(x[:, 0], x[:, j], s=4, c=[COLOURS[a] for a in lab], alpha=0.15)
+    D = x.shape[1]
+    if D == 3:
+        names = ("hand speed (px/s)", "distance variation (px/s)", "hand-object angle (rad)")
+    else:  # a data set of its own features
+        names = tuple(f"feature {j}" for j in range(D))
+    if D == 1:  # one feature: against itself, so the nodes lie on the diagonal
+        x, nodes, names = np.c_[x, x], np.c_[nodes, nodes], names * 2
+    pairs = (1, 2) if D >= 3 else (1,)
+    fig, axes = plt.subplots(1, len(pairs), figsize=(5 * len(pairs), 4), squeeze=False)
+    axes = axes[0]
+    for ax, j in zip(axes, pairs):
+        ax.scatter(x[:, 0], x[:, j], s=4, c=[colour(a) for a in lab], alpha=0.15)
         for a, b in zip(*np.nonzero(np.triu(adj))):
             ax.plot(nodes[[a, b], 0], nodes[[a, b], j], color="0.4", lw=0.7)
-        ax.scatter(nodes[:, 0], nodes[:, j], s=28, c=[COLOURS[o] for o in owner], edgecolors="k", zorder=3)
+        ax.scatter(nodes[:, 0], nodes[:, j], s=28, c=[colour(o) for o in owner], edgecolors="k", zorder=3)
         ax.set_xlabel(names[0])
         ax.set_ylabel(names[j])
     for a in sorted(set(lab)):
-        axes[0].scatter([], [], c=COLOURS[a], label=a)
+        axes[0].scatter([], [], c=colour(a), label=a)
     axes[0].legend(fontsize=8)
     fig.suptitle(f"learned ITM: {len(nodes)} XL nodes, {int(np.triu(adj).sum())} edges "
                  "(dots: training frames)", fontsize=10)
@@ -144,10 +164,10 @@ def plot_roc(curves: dict, aucs: dict, path, baseline: dict | None = None) -> Pa
     plt = _plt()
     fig, ax = plt.subplots(figsize=(4.6, 4.2))
     for name, c in curves.items():
-        ax.plot(c["fpr"], c["tpr"], color=COLOURS.get(name, "k"), label=f"{name} (AUC {aucs[name]:.3f})")
+        ax.plot(c["fpr"], c["tpr"], color=colour(name), label=f"{name} (AUC {aucs[name]:.3f})")
         if baseline and name in baseline["roc"]:
             b = baseline["roc"][name]
-            ax.plot(b["fpr"], b["tpr"], color=COLOURS.get(name, "k"), ls="--", lw=1,
+            ax.plot(b["fpr"], b["tpr"], color=colour(name), ls="--", lw=1,
                     label=f"{name}, hmmlearn (AUC {baseline['auc'][name]:.3f})")
     ax.plot([0, 1], [0, 1], color="0.7", lw=0.8)
     ax.set_xlabel("false positive rate")
