@@ -224,8 +224,6 @@ GROWTH_FAILS = {
                                "statistic -58.0 to -78.8",
     ("chi2", False, "grow", 2): "chi2 misses the third action on seeds 1 and 3: 2 x gain = 67.8 and 82.0 against the "
                                 "chi2_k 0.99-quantiles 72.4 (k = 47) and 84.7 (k = 57)",
-    ("prequential", False, "grow", 2): "prequential misses the third action on seeds 2 and 4: (l_new - l_best) / T = "
-                                       "-0.0036 and -0.0027 nats per frame (it grows on 0, 1, 3 by 0.005-0.025)",
 }
 
 
