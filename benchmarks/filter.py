@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -37,7 +38,23 @@ def ours(model, x, mode="auto"):
     return lambda: forward_filter(kernel, emission, x, None)
 
 
+@contextmanager
+def keep_threads():
+    """Restore torch's intra-op thread count afterwards: importing pomegranate once hmmlearn has run resets it
+    (measured: 1 -> 2 on this machine), which would time ours after it on the wrong number of threads."""
+    n = torch.get_num_threads()
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
 def hmmlearn_fps(flat, x: np.ndarray, repeats: int) -> float:
+    with keep_threads():
+        return _hmmlearn_fps(flat, x, repeats)
+
+
+def _hmmlearn_fps(flat, x: np.ndarray, repeats: int) -> float:
     from hmmlearn.hmm import GaussianHMM
 
     K = flat.log_init.shape[0]
@@ -53,6 +70,11 @@ def hmmlearn_fps(flat, x: np.ndarray, repeats: int) -> float:
 
 
 def pomegranate_fps(flat, x: torch.Tensor, repeats: int) -> float:
+    with keep_threads():
+        return _pomegranate_fps(flat, x, repeats)
+
+
+def _pomegranate_fps(flat, x: torch.Tensor, repeats: int) -> float:
     from pomegranate.distributions import Normal
     from pomegranate.hmm import DenseHMM
 
@@ -125,6 +147,8 @@ def main() -> None:
     demos = 12 if args.quick else 30
     fps, L, H = learning_fps(100, demos)
     print(f"learning: {fps:,.0f} frames/s with L = {L} XL states, H = {H} (one demonstration at a time)")
+    if torch.get_num_threads() != args.threads:
+        raise RuntimeError(f"torch threads changed during the run: {args.threads} -> {torch.get_num_threads()}")
     write_results("filter", {
         "threads": args.threads, "T": T, "repeats": repeats, "dtype": "float32", "rows": rows,
         "hmmlearn_sequences": "min(B, 16), timed once per (H, L) and count: one sequence after another, so its "
