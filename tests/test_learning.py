@@ -300,11 +300,12 @@ def test_fixed_covariance_stays_at_the_initial_variance():
     m = GHDBN(3, covariance="fixed", eta_schedule="fixed", eta=0.1)
     for _, d in demos:
         m.learn(d)
-    assert torch.allclose(m.covariances, m.config["init_variance"] * torch.eye(3).expand_as(m.covariances))
+    fixed = m.config["init_variance"] * torch.eye(3)  # in the model's standardised units
+    assert torch.allclose(m.scaled_covariances, fixed.expand_as(m.scaled_covariances))
     learned = GHDBN(3, eta_schedule="fixed", eta=0.1)
     for _, d in demos:
         learned.learn(d)
-    assert not torch.allclose(learned.covariances, learned.config["init_variance"] * torch.eye(3)), \
+    assert not torch.allclose(learned.scaled_covariances, fixed), \
         "learned covariances move (so the check above is not vacuous)"
 
 
@@ -381,7 +382,7 @@ def test_learning_with_xh_known_equals_brute_force_enumeration(inference, schedu
     of running any forward recursion, and applies the EM(η) rule and the floors as written.
     """
     g = torch.Generator().manual_seed(0)
-    kw = dict(e_max=0.9, dtype=torch.float64, inference=inference, eta=0.2, eta_schedule=schedule,
+    kw = dict(e_max=1.0, dtype=torch.float64, inference=inference, eta=0.2, eta_schedule=schedule,
               prob_floor=1e-3, end_floor=1e-3)
     model = GHDBN(2, **kw)
     for _ in range(2):

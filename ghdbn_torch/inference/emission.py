@@ -1,6 +1,32 @@
 """Gaussian observation model of Y given XL: one full-covariance Gaussian per ITM node.
 
-Notation: L = XL states, D = features, N = any number of observations (batch and time folded).
+Notation: L = XL states, D = features, N = any number of observations (batch and time folded),
+G = groups of nearby nodes.
+
+The node Gaussians live in the model's standardised units z = (y − loc) / scale (per feature);
+observations come in the user's units y. With S = diag(scale),
+
+    log N(y | loc + S μ_l, S Σ_l S) = log N(z | μ_l, Σ_l) − Σ_d log scale_d,
+
+so the density returned is the density of y, in the user's units, while every number that meets
+a Cholesky factor is in standardised units.
+
+**No cancellation far from the origin.** The quadratic form is expanded about a reference point
+c_g near the nodes, never about the origin. With P_l = Σ_l⁻¹ = C_l⁻ᵀ C_l⁻¹, d = z − c_g and
+m_l = μ_l − c_g,
+
+    (z − μ_l)ᵀ P_l (z − μ_l) = vec(d dᵀ)·vec(P_l) − 2 dᵀ P_l m_l + ‖C_l⁻¹ m_l‖²,
+
+two matrix products per group, (N, D²)(D², L_g) and (N, D)(D, L_g), as fast as the plain
+expansion. ``z − c_g`` is formed in float64 from the observations as they came (converted
+exactly), so where the data lie costs nothing (the expansion about the origin was 0.97 nats wrong
+at an offset of 1e3 in float32, 206 at 1e4). What remains is the rounding of the products, about
+ε (‖d‖_P + ‖m_l‖_P)², ε the dtype's epsilon, for the nodes near a frame: set by how far, in its
+own deviations, a node lies from its group's reference. One group, about a central node, keeps
+that under ``MAX_ERROR`` nats for a map over standardised features; a map that spans many more
+deviations (raw units without scaling) is split into groups of nearby nodes (farthest-point
+centres) until every node is within reach of its group's reference, at one pair of products per
+group. Nodes far from a frame carry an error small beside their own distance.
 """
 from __future__ import annotations
 
@@ -9,40 +35,112 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["GaussianEmission"]
+__all__ = ["GaussianEmission", "MAX_ERROR"]
+
+MAX_ERROR = 1e-3  # nats: bound on the rounding of a near node's log-density that sets the groups
+_NEAR = 6.0  # deviations between a frame and the nodes that matter to it, in that bound
+_MIN_GROUP = 8  # nodes per group at least, on average: G <= ceil(L / _MIN_GROUP)
+
+
+def _groups(mu: Tensor, cinv: Tensor, reach: float) -> list[tuple[Tensor, int]]:
+    """Groups of nearby nodes, each with its reference node: [(indices, reference index)].
+
+    Farthest-point centres (each new centre the node farthest from the chosen ones), every node
+    joined to its nearest centre, doubling the number of centres until every node is within
+    ``reach`` of its centre in its own deviations, ‖C_l⁻¹ (μ_l − c)‖ (or G reaches its cap).
+
+    Args:
+        mu: (L, D) float64 means.
+        cinv: (L, D, D) float64 C_l⁻¹.
+        reach: the largest ‖C_l⁻¹ (μ_l − c)‖ wanted.
+    """
+    L = mu.shape[0]
+    centres = [int(torch.linalg.vector_norm(mu - mu.mean(0), dim=-1).argmin())]  # the most central node
+    dist = torch.linalg.vector_norm(mu - mu[centres[0]], dim=-1)
+    cap = max(1, math.ceil(L / _MIN_GROUP))
+    while True:
+        owner = torch.cdist(mu, mu[centres]).argmin(-1)
+        r = torch.linalg.vector_norm((cinv @ (mu - mu[centres][owner])[:, :, None])[:, :, 0], dim=-1)
+        if float(r.max()) <= reach or len(centres) >= cap:
+            break
+        for _ in range(min(len(centres), cap - len(centres))):
+            nxt = int(dist.argmax())
+            centres.append(nxt)
+            dist = torch.minimum(dist, torch.linalg.vector_norm(mu - mu[nxt], dim=-1))
+    return [(torch.nonzero(owner == g).flatten(), c) for g, c in enumerate(centres) if bool((owner == g).any())]
 
 
 class GaussianEmission:
-    """log N(y | μ_l, Σ_l) for every node l, compiled once from (L, D) means and (L, D, D) covariances.
+    """log N(y | node l) for every node l, compiled once from the node Gaussians and the feature scaling.
 
-    The Cholesky factors and the quadratic forms are computed here, once, not per frame. With
-    P_l = Σ_l⁻¹, (y − μ_l)ᵀ P_l (y − μ_l) = vec(y yᵀ)·vec(P_l) − 2 yᵀ P_l μ_l + μ_lᵀ P_l μ_l, so a
-    batch of N observations costs two matrix products, (N, D²)(D², L) and (N, D)(D, L), and no
-    (N, L, D) intermediate.
+    Args:
+        means: (L, D) μ_l, in standardised units.
+        covariances: (L, D, D) Σ_l, in standardised units (positive definite).
+        loc, scale: (D,) the feature scaling z = (y − loc) / scale; None for none (0 and 1).
+
+    Attributes:
+        means: (L, D) the node means in the user's units, loc + scale ⊙ μ_l.
+        precision: (L, D, D) Σ⁻¹ in the user's units, S⁻¹ Σ_l⁻¹ S⁻¹.
+        log_norm: (L,) the normalising constants, in the user's units.
+        groups: G, the groups of the expansion.
     """
 
-    def __init__(self, means: Tensor, covariances: Tensor):
-        chol = torch.linalg.cholesky(covariances)
+    def __init__(self, means: Tensor, covariances: Tensor, loc: Tensor | None = None, scale: Tensor | None = None):
         L, D = means.shape
-        eye = torch.eye(D, dtype=means.dtype, device=means.device).expand_as(chol)
-        cinv = torch.linalg.solve_triangular(chol, eye, upper=False)  # C⁻¹, (L, D, D)
-        prec = cinv.transpose(-1, -2) @ cinv  # Σ⁻¹ = C⁻ᵀ C⁻¹
-        self.means = means
-        self.precision = prec  # (L, D, D)
-        self.quad = prec.reshape(L, D * D).T.contiguous()  # (D², L)
-        pm = (prec @ means[:, :, None])[:, :, 0]  # (L, D): P_l μ_l
-        self.lin = (2.0 * pm).T.contiguous()  # (D, L)
-        self.const = (means * pm).sum(-1)  # (L,): μ_lᵀ P_l μ_l
-        self.log_norm = -torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1) - 0.5 * D * math.log(2 * math.pi)
+        dtype, dev = means.dtype, means.device
+        f64 = dict(dtype=torch.float64, device=dev)
+        loc = torch.zeros(D, **f64) if loc is None else loc.to(**f64)
+        scale = torch.ones(D, **f64) if scale is None else scale.to(**f64)
+        chol = torch.linalg.cholesky(covariances.to(torch.float64))  # a non-PD Σ raises here
+        cinv = torch.linalg.solve_triangular(chol, torch.eye(D, **f64).expand_as(chol), upper=False)  # C⁻¹
+        prec = cinv.transpose(-1, -2) @ cinv  # Σ⁻¹ = C⁻ᵀ C⁻¹, standardised units
+        mu = means.to(torch.float64)
+        self._loc, self._inv_scale, self._scale, self._prec = loc, 1.0 / scale, scale, prec
+        self.means = (loc + scale * mu).to(dtype)
+        self.log_norm = (-torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1) - 0.5 * D * math.log(2 * math.pi)
+                         - torch.log(scale).sum()).to(dtype)
+        reach = max(0.5 * (math.sqrt(MAX_ERROR / torch.finfo(dtype).eps) - _NEAR), 1.0)
+        groups = _groups(mu, cinv, reach) if L else [(torch.arange(0, device=dev), 0)]
+        self.groups = len(groups)
+        self.parts = []
+        for idx, c in groups:
+            m = mu[idx] - mu[c] if L else mu  # (L_g, D)
+            p = prec[idx]
+            r = (cinv[idx] @ m[:, :, None])[:, :, 0]  # C⁻¹ m
+            self.parts.append((
+                loc + scale * (mu[c] if L else torch.zeros(D, **f64)),  # c_g in the user's units, float64
+                p.reshape(-1, D * D).T.to(dtype).contiguous(),  # (D², L_g) vec(P_l)
+                (-2.0 * (p @ m[:, :, None])[:, :, 0]).T.to(dtype).contiguous(),  # (D, L_g) −2 P_l m_l
+                (r * r).sum(-1).to(dtype),  # (L_g,) ‖C⁻¹ m_l‖²
+            ))
+        self.order = torch.argsort(torch.cat([idx for idx, _ in groups])) if len(groups) > 1 else None
+        self._big = torch.finfo(dtype).max / 4  # an overflowing distance stops here: results stay finite
+
+    @property
+    def precision(self) -> Tensor:
+        """(L, D, D) Σ_l⁻¹ in the user's units."""
+        inv = self._inv_scale
+        return (inv[:, None] * self._prec * inv[None, :]).to(self.means.dtype)
+
+    def _mahalanobis(self, y: Tensor) -> Tensor:
+        """(N, D) float64, user units -> (N, L): (z − μ_l)ᵀ P_l (z − μ_l), expanded about each group's reference."""
+        N, D = y.shape
+        cols = []
+        for ref, quad, lin, const in self.parts:
+            d = ((y - ref) * self._inv_scale).to(quad.dtype)  # z − c_g
+            dd = (d[:, :, None] * d[:, None, :]).reshape(N, D * D)
+            cols.append(torch.addmm(const, dd, quad).addmm_(d, lin))
+        if self.order is None:
+            return cols[0]
+        return torch.index_select(torch.cat(cols, 1), 1, self.order)
 
     def log_prob(self, y: Tensor, chunk: int = 1 << 16) -> Tensor:
-        """(..., D) -> (..., L): log-density of each observation under each node's Gaussian."""
+        """(..., D) observations in the user's units -> (..., L): log-density under each node's Gaussian."""
         shape, D = y.shape[:-1], y.shape[-1]
         flat = y.reshape(-1, D)
         out = []
         for start in range(0, max(flat.shape[0], 1), chunk):
-            part = flat[start:start + chunk]
-            yy = (part[:, :, None] * part[:, None, :]).reshape(-1, D * D)
-            maha = yy @ self.quad - part @ self.lin + self.const
-            out.append(self.log_norm - 0.5 * maha.clamp_min(0))
-        return torch.cat(out, 0).reshape(*shape, self.means.shape[0])
+            maha = self._mahalanobis(flat[start:start + chunk].to(torch.float64))
+            maha = torch.nan_to_num_(maha.clamp_(0.0, self._big), nan=self._big)
+            out.append(self.log_norm - 0.5 * maha)
+        return (out[0] if len(out) == 1 else torch.cat(out, 0)).reshape(*shape, self.means.shape[0])

@@ -192,9 +192,10 @@ class ParticleTables:
         return tables
 
 
-# the GHDBN tensors ParticleTables.from_model compiles (with model.itm.nodes, the means), and the
-# tables compiled from each model's current ones
-_SOURCES = ("high_init", "high_trans", "end_high", "low_init", "low_trans", "end_low", "covariances")
+# the GHDBN tensors ParticleTables.from_model compiles (with model.itm.nodes, the means, and the feature
+# scaling), and the tables compiled from each model's current ones
+_SOURCES = ("high_init", "high_trans", "end_high", "low_init", "low_trans", "end_low", "scaled_covariances",
+            "feature_loc", "feature_scale")
 _COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 

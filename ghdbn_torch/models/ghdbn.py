@@ -22,10 +22,24 @@ Learning (:meth:`GHDBN.learn`) takes one complete demonstration at a time, witho
    only just well enough not to grow (a variant, or a third action) says little about whether two
    other states are alike: two states that both explain it badly score alike by chance, and
    merging on such evidence lets, with many demonstrations, one action swallow another.
+
+**Units.** Features may come in any units and offset: the model owns a per-feature scaling
+z = (y − loc) / scale (:mod:`.scaling`; ``scaling="online"`` by default, learned from the frames
+passed to :meth:`GHDBN.learn`; or ``"fixed"``, given; or ``"none"``). Everything that carries the
+features' units is stored standardised: the ITM nodes (``itm.nodes``) and the node covariances
+(the buffer ``scaled_covariances``), so ``e_max``, ``init_variance`` and ``min_variance`` are
+unit-free. Online, each demonstration first updates the running moments (float64), the stored
+nodes and covariances are moved exactly to the new scaling (an affine change of coordinates; a
+covariance that this leaves under ``min_variance`` is floored there), and then the demonstration
+is learned in the new standardised units. Every public boundary takes and gives the user's
+units: :meth:`GHDBN.filter`, :meth:`GHDBN.smooth`, :meth:`GHDBN.log_likelihood` (the density of
+the observations as given), :meth:`GHDBN.stream`, :meth:`GHDBN.emission`, :meth:`GHDBN.flatten`,
+and the properties :attr:`GHDBN.means` and :attr:`GHDBN.covariances`.
 """
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import torch
@@ -38,8 +52,9 @@ from ..inference.exact import smooth as smooth_posteriors
 from ..inference.online_em import (EMSettings, LowParams, ParticleTwoSlice, active_states, covariance_pass,
                                    em_pass_active)
 from . import cpt
+from . import scaling as fscale
 from .growth import GROWTH_CRITERIA, free_parameters, should_grow
-from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ITM
+from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ITM, cap_warning
 from .validation import check_lengths, check_sequence
 
 __all__ = ["GHDBN", "LearnReport", "FlatHMM"]
@@ -66,7 +81,12 @@ class LearnReport:
         log_likelihood_after: per-frame log-likelihood under the assigned XH's CPTs after learning
             (at the node Gaussians it was learned with, before any merge).
         nodes_added, nodes_removed, edges_added, edges_removed: ITM events of this demonstration.
+        frames_without_node: frames that would have got an ITM node of their own but found the
+            map at ``max_nodes`` (see the warning :meth:`GHDBN.learn` gives once).
         num_high_states, num_low_states: sizes after learning.
+
+    The log-likelihoods are densities of the demonstration in the user's units, as
+    :meth:`GHDBN.log_likelihood` gives them (learning computes them in standardised units).
     """
 
     high_state: int
@@ -84,6 +104,7 @@ class LearnReport:
     nodes_removed: int = 0
     edges_added: int = 0
     edges_removed: int = 0
+    frames_without_node: int = 0
     num_high_states: int = 0
     num_low_states: int = 0
 
@@ -95,8 +116,8 @@ class FlatHMM:
     Attributes:
         log_init: (K,) log P(z_1 = k).
         log_trans: (K, K) log P(z_t = k' | z_{t-1} = k).
-        means: (K, D) Gaussian means.
-        covariances: (K, D, D) Gaussian covariances.
+        means: (K, D) Gaussian means, in the units of the observations the model is given.
+        covariances: (K, D, D) Gaussian covariances, in the same units.
         high_of: (K,) long, the XH of each flat state.
         low_of: (K,) long, the XL of each flat state.
     """
@@ -115,13 +136,28 @@ _PARAM_BUFFERS = (("init", "low_init"), ("trans", "low_trans"), ("end", "end_low
                   ("end_count", "end_low_count"))
 
 
+_FLOAT64_BUFFERS = ("feature_loc", "feature_scale", "feature_count", "feature_m2", "feature_diff_count",
+                    "feature_diff_sq")
+_TABLE_BUFFERS = {"covariances": "scaled_covariances"}  # cpt.LOW_TABLES name -> GHDBN buffer
+
+
 class GHDBN(nn.Module):
     """A two-level GHDBN over D-dimensional Gaussian observations, grown online without labels.
 
     Args:
         obs_dim: feature dimension D.
-        e_max: ITM insertion distance; default ``0.6 * sqrt(D)``, suited to features
-            standardised to unit variance.
+        scaling: how the features are standardised before anything else sees them (see
+            "Units" in the module docstring): ``"online"`` (default) learns each feature's mean
+            and standard deviation from every frame passed to :meth:`learn`; the first
+            demonstration sets them (its own mean and deviation, or three times its
+            frame-to-frame noise for a feature it hardly moves: :mod:`.scaling`) and each later
+            one updates them before it is learned. ``"fixed"`` uses ``feature_mean`` and
+            ``feature_std``; ``"none"`` takes the features as they come (loc 0, scale 1). The
+            scaling is saved with the model; ``feature_loc`` and ``feature_scale`` (float64
+            buffers) hold it, z = (y − feature_loc) / feature_scale.
+        feature_mean, feature_std: (D,) the scaling for ``scaling="fixed"`` (the deviations > 0),
+            in the features' units; also :meth:`set_scaling`.
+        e_max: ITM insertion distance, in standardised units; default ``0.6 * sqrt(D)``.
         itm_epsilon: ITM winner learning rate ε.
         max_nodes: cap on XL states.
         eta: EM(η) rate η (the forgetting rate). Under the default ``"adaptive"`` schedule a row's
@@ -132,8 +168,8 @@ class GHDBN(nn.Module):
         eta_schedule: ``"adaptive"`` (1/count, never below η) or ``"fixed"`` (η, as in the paper).
         voting: use Voting-EM.
         covariance: ``"learned"`` (EM(η)) or ``"fixed"`` (kept at ``init_variance``·I).
-        init_variance: variance of a new node's Gaussian; default ``(e_max / 2)²``.
-        min_variance: floor of the learned covariances (times I).
+        init_variance: variance of a new node's Gaussian, in standardised units; default ``(e_max / 2)²``.
+        min_variance: floor of the learned covariances (times I), in standardised units.
         growth: ``"adapt"``, ``"lrt"``, ``"bic"`` or ``"chi2"`` (see :mod:`.growth`).
         growth_threshold: nats per frame for ``"adapt"`` and ``"lrt"``.
         chi2_alpha: significance level for ``"chi2"``.
@@ -159,7 +195,8 @@ class GHDBN(nn.Module):
         dtype, device: of the buffers.
     """
 
-    def __init__(self, obs_dim: int, *, e_max: float | None = None, itm_epsilon: float = 0.0,
+    def __init__(self, obs_dim: int, *, scaling: str = "online", feature_mean=None, feature_std=None,
+                 e_max: float | None = None, itm_epsilon: float = 0.0,
                  max_nodes: int = 150, eta: float = 1e-3, eta_schedule: str = "adaptive", voting: bool = False,
                  covariance: str = "learned", init_variance: float | None = None, min_variance: float = 1e-2,
                  growth: str = "adapt", growth_threshold: float = 0.25, chi2_alpha: float = 0.01,
@@ -193,8 +230,19 @@ class GHDBN(nn.Module):
             raise ValueError(f"num_particles must be a positive int, got {num_particles!r}")
         if not isinstance(fit_passes, int) or fit_passes < 1:
             raise ValueError(f"fit_passes must be an int >= 1, got {fit_passes!r}")
+        if scaling not in fscale.SCALINGS:
+            raise ValueError(f"scaling must be one of {fscale.SCALINGS}, got {scaling!r}")
+        if scaling == "fixed":
+            loc, scale = fscale.check_scaling(feature_mean, feature_std, obs_dim)
+        elif feature_mean is not None or feature_std is not None:
+            raise ValueError(f"feature_mean and feature_std are for scaling='fixed', got scaling={scaling!r}")
+        else:
+            loc, scale = torch.zeros(obs_dim, dtype=torch.float64), torch.ones(obs_dim, dtype=torch.float64)
         self.config = dict(
-            obs_dim=obs_dim, e_max=float(e_max), itm_epsilon=float(itm_epsilon), max_nodes=int(max_nodes),
+            obs_dim=obs_dim, scaling=scaling,
+            feature_mean=loc.tolist() if scaling == "fixed" else None,
+            feature_std=scale.tolist() if scaling == "fixed" else None,
+            e_max=float(e_max), itm_epsilon=float(itm_epsilon), max_nodes=int(max_nodes),
             eta=float(eta), eta_schedule=eta_schedule, voting=bool(voting), covariance=covariance,
             init_variance=float(init_variance), min_variance=float(min_variance), growth=growth,
             growth_threshold=float(growth_threshold), chi2_alpha=float(chi2_alpha),
@@ -216,8 +264,17 @@ class GHDBN(nn.Module):
         self.register_buffer("low_init_count", torch.zeros(0, **f))
         self.register_buffer("low_trans_count", torch.zeros(0, 0, **f))
         self.register_buffer("end_low_count", torch.zeros(0, 0, **f))
-        self.register_buffer("covariances", torch.zeros(0, obs_dim, obs_dim, **f))
+        self.register_buffer("scaled_covariances", torch.zeros(0, obs_dim, obs_dim, **f))
         self.register_buffer("cov_count", torch.zeros(0, **f))
+        # the feature scaling z = (y − feature_loc) / feature_scale and the running moments, always float64
+        f64 = dict(dtype=torch.float64, device=device)
+        self.register_buffer("feature_loc", loc.to(**f64))
+        self.register_buffer("feature_scale", scale.to(**f64))
+        self.register_buffer("feature_count", torch.zeros((), **f64))
+        self.register_buffer("feature_m2", torch.zeros(obs_dim, **f64))
+        self.register_buffer("feature_diff_count", torch.zeros((), **f64))
+        self.register_buffer("feature_diff_sq", torch.zeros(obs_dim, **f64))
+        self._cap_warned = False
         self.itm.to(**f)
 
     # ------------------------------------------------------------------ sizes and derived tensors
@@ -233,8 +290,64 @@ class GHDBN(nn.Module):
 
     @property
     def means(self) -> Tensor:
-        """(L, D) emission means: the ITM nodes."""
-        return self.itm.nodes
+        """(L, D) emission means in the user's units: the ITM nodes, feature_loc + feature_scale ⊙ w_l."""
+        w = self.itm.nodes.to(torch.float64)
+        return (self.feature_loc + self.feature_scale * w).to(self.itm.nodes.dtype)
+
+    @property
+    def covariances(self) -> Tensor:
+        """(L, D, D) emission covariances in the user's units, S Σ_l S with S = diag(feature_scale).
+
+        Assigning it sets the stored ``scaled_covariances`` from covariances in the user's units.
+        """
+        s = self.feature_scale
+        c = self.scaled_covariances
+        return (c.to(torch.float64) * s[:, None] * s[None, :]).to(c.dtype)
+
+    @covariances.setter
+    def covariances(self, value: Tensor) -> None:
+        inv = 1.0 / self.feature_scale.to(value.device)
+        self.scaled_covariances = (value.to(torch.float64) * inv[:, None] * inv[None, :]).to(value.dtype)
+
+    def standardise(self, obs) -> Tensor:
+        """Observations (..., D) in the user's units -> the model's standardised units (its dtype and device)."""
+        x = obs if isinstance(obs, Tensor) else torch.as_tensor(obs)
+        z = (x.to(device=self.feature_loc.device, dtype=torch.float64) - self.feature_loc) / self.feature_scale
+        return z.to(self._like().dtype)
+
+    @torch.no_grad()
+    def set_scaling(self, feature_mean, feature_std) -> None:
+        """Fix the feature scaling at ``feature_mean``, ``feature_std`` (D,) (``scaling="fixed"`` from now on).
+
+        What the model has learned is kept: its nodes and covariances are moved exactly to the new
+        standardised units (the same Gaussians in the user's units).
+        """
+        loc, scale = fscale.check_scaling(feature_mean, feature_std, self.obs_dim)
+        self._rescale(loc.to(self.feature_loc.device), scale.to(self.feature_loc.device))
+        self.config.update(scaling="fixed", feature_mean=loc.tolist(), feature_std=scale.tolist())
+        for name in _FLOAT64_BUFFERS[2:]:
+            getattr(self, name).zero_()
+
+    def _rescale(self, loc: Tensor, scale: Tensor) -> None:
+        """Move the stored nodes and covariances to the scaling (loc, scale), then adopt it."""
+        r, b = fscale.affine_change(self.feature_loc, self.feature_scale, loc, scale)
+        if self.num_low_states:
+            nodes, covs = fscale.reexpress(self.itm.nodes, self.scaled_covariances, r, b)
+            if self.config["covariance"] == "fixed":  # fixed at init_variance·I in standardised units
+                covs = self.config["init_variance"] * torch.eye(self.obs_dim, dtype=covs.dtype,
+                                                                device=covs.device).expand_as(covs).clone()
+            else:
+                covs = fscale.floor_eigenvalues(covs, self.config["min_variance"])
+            self.itm.nodes, self.scaled_covariances = nodes, covs
+        self.feature_loc, self.feature_scale = loc.clone(), scale.clone()
+
+    def _apply(self, fn, recurse=True):
+        """``.to()``, ``.double()``, ...: the scaling buffers move with the model but stay float64."""
+        keep = {name: self._buffers[name] for name in _FLOAT64_BUFFERS}
+        super()._apply(fn, recurse)
+        for name, old in keep.items():
+            self._buffers[name] = old.to(device=self._buffers[name].device)
+        return self
 
     @property
     def allowed(self) -> Tensor:
@@ -254,15 +367,18 @@ class GHDBN(nn.Module):
                           learn_covariance=c["covariance"] == "learned", min_variance=c["min_variance"])
 
     def _like(self) -> Tensor:
-        return self.high_init if self.high_init.numel() else self.covariances.new_zeros(1)
+        return self.high_init if self.high_init.numel() else self.scaled_covariances.new_zeros(1)
 
     def _require_trained(self) -> None:
         if self.num_high_states == 0:
             raise RuntimeError("the model has learned nothing yet: call learn(demo) with a demonstration first")
 
-    def emission(self) -> GaussianEmission:
-        """The node Gaussians compiled for evaluation."""
-        return GaussianEmission(self.means, self.covariances)
+    def emission(self, standardised: bool = False) -> GaussianEmission:
+        """The node Gaussians compiled for evaluation: of observations in the user's units
+        (default), or, with ``standardised=True``, of standardised ones (what learning uses)."""
+        if standardised:
+            return GaussianEmission(self.itm.nodes, self.scaled_covariances)
+        return GaussianEmission(self.itm.nodes, self.scaled_covariances, self.feature_loc, self.feature_scale)
 
     def kernel(self, mode: str = "auto") -> FlatKernel:
         """The flat transition compiled for filtering (see :class:`FlatKernel`)."""
@@ -271,21 +387,22 @@ class GHDBN(nn.Module):
 
     # ------------------------------------------------------------------ structure events
     def _low_tables(self) -> dict[str, Tensor]:
-        return {name: getattr(self, name) for name in cpt.LOW_TABLES}
+        """The tables :func:`cpt.apply_event` resizes, by its names (its ``covariances`` are the standardised ones)."""
+        return {name: getattr(self, _TABLE_BUFFERS.get(name, name)) for name in cpt.LOW_TABLES}
 
     def _apply_itm_events(self, events, counts: dict[str, int]) -> None:
         if not events:
             return
         tables = self._low_tables()
-        cov_init = self.config["init_variance"] * torch.eye(self.obs_dim, dtype=self.covariances.dtype,
-                                                              device=self.covariances.device)
+        cov_init = self.config["init_variance"] * torch.eye(self.obs_dim, dtype=self.scaled_covariances.dtype,
+                                                              device=self.scaled_covariances.device)
         end_init = min(max(0.05, self.config["end_floor"]), 1 - self.config["end_floor"])
         for ev in events:
             tables = cpt.apply_event(tables, ev, new_edge_prob=self.config["new_edge_prob"], end_init=end_init,
                                      cov_init=cov_init)
             counts[ev.kind] += 1
         for name, t in tables.items():
-            setattr(self, name, t)
+            setattr(self, _TABLE_BUFFERS.get(name, name), t)
 
     def _params_of(self, h: int) -> LowParams:
         return LowParams(self.low_init[h].clone(), self.low_trans[h].clone(), self.end_low[h].clone(),
@@ -351,7 +468,7 @@ class GHDBN(nn.Module):
             A :class:`LearnReport`; ``high_state`` is the XH it was assigned to and ``created``
             says whether that state is new.
         """
-        y = check_sequence(demo, self.obs_dim, self._like(), name="demo", allow_batch=False)
+        y = check_sequence(demo, self.obs_dim, self.feature_loc, name="demo", allow_batch=False)  # float64
         if high_state is not None and (isinstance(high_state, bool) or not isinstance(high_state, int)
                                        or not 0 <= high_state <= self.num_high_states):
             raise ValueError(f"high_state must be None or an int in [0, {self.num_high_states}] (an existing "
@@ -360,12 +477,34 @@ class GHDBN(nn.Module):
             raise ValueError("the first demonstration must hold at least two distinct frames to seed the ITM, "
                              f"got {y.shape[0]} identical frame(s)")
         backup = {k: v.clone() for k, v in self.state_dict().items()}
+        refused = self.itm.frames_without_node
         try:
             with torch.no_grad(), single_thread():
-                return self._learn(y, generator, high_state)
+                if self.config["scaling"] == "online":  # the statistics take the demo in; the model moves to them
+                    n, mean, m2, dn, d2 = fscale.online_update(self.feature_loc, self.feature_count, self.feature_m2,
+                                                               self.feature_diff_count, self.feature_diff_sq, y)
+                    self._rescale(mean, fscale.online_scale(n, mean, m2, dn, d2))
+                    self.feature_count, self.feature_m2, self.feature_diff_count, self.feature_diff_sq = n, m2, dn, d2
+                z = ((y - self.feature_loc) / self.feature_scale).to(self._like().dtype)
+                if not bool(torch.isfinite(z).all()):
+                    raise ValueError(f"demo overflows the model's {z.dtype} once standardised (largest |value| "
+                                     f"{float(y.abs().max()):.3g}); use a float64 model or smaller numbers")
+                report = self._learn(z, generator, high_state)
         except BaseException:  # leave the model exactly as it was
             self.load_state_dict(backup)
+            self.itm.frames_without_node = refused
             raise
+        shift = -float(torch.log(self.feature_scale).sum())  # log-densities of z -> of y, per frame
+        report.scores = [v + shift for v in report.scores]
+        for name in ("fresh_score", "adapted_score", "fitted_score", "log_likelihood_before", "log_likelihood_after"):
+            if getattr(report, name) is not None:
+                setattr(report, name, getattr(report, name) + shift)
+        report.frames_without_node = self.itm.frames_without_node - refused
+        if report.frames_without_node and not self._cap_warned:  # once per model
+            self._cap_warned = True
+            warnings.warn(cap_warning(self.config["max_nodes"], self.config["e_max"], report.frames_without_node),
+                          UserWarning, stacklevel=2)
+        return report
 
     def _learn(self, y: Tensor, generator: torch.Generator | None, forced: int | None = None) -> LearnReport:
         T = y.shape[0]
@@ -378,7 +517,7 @@ class GHDBN(nn.Module):
         if self.num_low_states < 2:
             raise ValueError("the first demonstration must hold at least two distinct frames to seed the ITM")
         s = self.em_settings
-        logb = self.emission().log_prob(y)  # (T, L)
+        logb = self.emission(standardised=True).log_prob(y)  # (T, L), of the standardised frames
         H = self.num_high_states
         act = active_states(logb)  # the XL states this demonstration can occupy
         # 2. one batched EM(η) pass: every existing XH and a fresh one learn the demonstration
@@ -439,9 +578,9 @@ class GHDBN(nn.Module):
         self._refresh_high_init()
         # 5. the shared node covariances
         if s.learn_covariance:
-            covs, cc = self.covariances.clone(), self.cov_count.clone()
-            covariance_pass(y, filtered, self.means, covs, cc, s)
-            self.covariances, self.cov_count = covs, cc
+            covs, cc = self.scaled_covariances.clone(), self.cov_count.clone()
+            covariance_pass(y, filtered, self.itm.nodes, covs, cc, s)
+            self.scaled_covariances, self.cov_count = covs, cc
         # 6. merge existing XH that explain this demonstration equally well
         gain = float(adapted[h] - static[h]) / T if not grow else float("inf")
         if (forced is None and self.config["merge_threshold"] is not None and H > 1
@@ -596,7 +735,7 @@ class GHDBN(nn.Module):
 
     @torch.no_grad()
     def flatten(self) -> FlatHMM:
-        """The same model as one flat HMM over (XH, XL); see :class:`FlatHMM`."""
+        """The same model as one flat HMM over (XH, XL), in the user's units; see :class:`FlatHMM`."""
         self._require_trained()
         H, L = self.num_high_states, self.num_low_states
         e = self.end_low[:, :, None, None]  # (H, L, 1, 1)
@@ -641,4 +780,5 @@ class GHDBN(nn.Module):
         return load_model(cls, path, device=device)
 
     def extra_repr(self) -> str:
-        return f"obs_dim={self.obs_dim}, high_states={self.num_high_states}, low_states={self.num_low_states}"
+        return (f"obs_dim={self.obs_dim}, scaling={self.config['scaling']}, high_states={self.num_high_states}, "
+                f"low_states={self.num_low_states}")

@@ -3,6 +3,11 @@
 Nothing is unpickled: safetensors holds raw tensors, the header holds JSON, and a SHA-256 digest
 of every tensor's name, dtype, shape and bytes detects a tampered or damaged file. Writing goes to
 a temporary file in the same folder, then ``os.replace``, so a crash never leaves half a model.
+
+The feature scaling (``feature_loc``, ``feature_scale`` and the running moments, float64 buffers)
+is saved with the model, its kind (``scaling``, and for ``"fixed"`` the values) in the JSON
+configuration. Version 1 files (before the model owned its scaling) hold their covariances as
+``covariances`` and assumed standardised features: they load with ``scaling="none"``.
 """
 from __future__ import annotations
 
@@ -19,7 +24,8 @@ from safetensors.torch import save_file
 __all__ = ["save_model", "load_model", "FORMAT", "FORMAT_VERSION"]
 
 FORMAT = "ghdbn-torch"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+_READS = ("1", "2")
 
 
 def _digest(tensors: dict[str, torch.Tensor]) -> str:
@@ -39,7 +45,7 @@ def save_model(model, path) -> None:
         "format": FORMAT,
         "format_version": str(FORMAT_VERSION),
         "config": json.dumps(model.config, sort_keys=True),
-        "dtype": str(model.covariances.dtype).replace("torch.", ""),
+        "dtype": str(model.scaled_covariances.dtype).replace("torch.", ""),
         "sha256": _digest(tensors),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -68,15 +74,17 @@ def load_model(cls, path, device=None):
     if meta.get("format") != FORMAT:
         raise ValueError(f"{str(path)!r} is a safetensors file but not a ghdbn-torch model "
                          f"(format={meta.get('format')!r})")
-    if meta.get("format_version") != str(FORMAT_VERSION):
+    if meta.get("format_version") not in _READS:
         raise ValueError(f"{str(path)!r} has model format version {meta.get('format_version')!r}; "
-                         f"this ghdbn-torch reads version {FORMAT_VERSION}")
+                         f"this ghdbn-torch reads versions {', '.join(_READS)}")
     if meta.get("sha256") != _digest(tensors):
         raise ValueError(f"{str(path)!r} failed its integrity check: "
                          "the tensors do not match the digest it was saved with")
     try:
         config = json.loads(meta["config"])
         dtype = getattr(torch, meta.get("dtype", "float32"))
+        if meta["format_version"] == "1":
+            tensors, config = _from_version_1(tensors, config)
         model = cls(**config, dtype=dtype)
         model.load_state_dict(tensors, strict=True)
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
@@ -85,12 +93,27 @@ def load_model(cls, path, device=None):
     return model.to(device) if device is not None else model
 
 
+def _from_version_1(tensors: dict, config: dict) -> tuple[dict, dict]:
+    """A version 1 file's tensors and config as version 2 has them: the features were used as they came."""
+    tensors = dict(tensors)
+    tensors["scaled_covariances"] = tensors.pop("covariances")
+    D = int(config["obs_dim"])
+    f64 = dict(dtype=torch.float64)
+    tensors.update(feature_loc=torch.zeros(D, **f64), feature_scale=torch.ones(D, **f64),
+                   feature_count=torch.zeros((), **f64), feature_m2=torch.zeros(D, **f64),
+                   feature_diff_count=torch.zeros((), **f64), feature_diff_sq=torch.zeros(D, **f64))
+    return tensors, dict(config, scaling="none")
+
+
 def _check_consistent(model, path) -> None:
     H, L, D = model.num_high_states, model.num_low_states, model.obs_dim
     want = {
         "high_init": (H,), "high_trans": (H, H), "end_high": (H,), "high_count": (H,), "low_init": (H, L),
         "low_trans": (H, L, L), "end_low": (H, L), "low_init_count": (H,), "low_trans_count": (H, L),
-        "end_low_count": (H, L), "covariances": (L, D, D), "cov_count": (L,),
+        "end_low_count": (H, L), "scaled_covariances": (L, D, D), "cov_count": (L,),
+        "feature_loc": (D,), "feature_scale": (D,), "feature_count": (), "feature_m2": (D,),
+        "feature_diff_count": (), "feature_diff_sq": (D,),
+        "evidence_init": (H, L), "evidence_trans": (H, L, L), "evidence_end": (H, L),
     }
     for name, shape in want.items():
         got = tuple(getattr(model, name).shape)
@@ -98,3 +121,7 @@ def _check_consistent(model, path) -> None:
             raise ValueError(f"{str(path)!r} holds an inconsistent model: {name} has shape {got}, expected {shape}")
     if tuple(model.itm.adjacency.shape) != (L, L):
         raise ValueError(f"{str(path)!r} holds an inconsistent model: ITM adjacency is not ({L}, {L})")
+    scale, loc = model.feature_scale, model.feature_loc
+    if not (bool(torch.isfinite(loc).all()) and bool(torch.isfinite(scale).all()) and bool((scale > 0).all())):
+        raise ValueError(f"{str(path)!r} holds an inconsistent model: its feature scaling is not finite and "
+                         f"positive (loc {loc.tolist()}, scale {scale.tolist()})")

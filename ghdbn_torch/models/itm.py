@@ -12,7 +12,8 @@ with the other):
 3. for every other neighbour m of n: remove the edge n–m when w_s lies inside the Thales sphere
    over n–m, ``(w_n − w_s)·(w_m − w_s) < 0``; remove m when that leaves it without edges;
 4. when ξ lies outside the Thales sphere over n–s, ``(w_n − ξ)·(w_s − ξ) > 0``, and
-   ``‖ξ − w_n‖ > e_max``, insert a node at ξ joined to n (skipped at ``max_nodes``);
+   ``‖ξ − w_n‖ > e_max``, insert a node at ξ joined to n (skipped at ``max_nodes``, and counted
+   in ``frames_without_node``);
 5. when ``‖w_n − w_s‖ < e_max / 2``, remove s; a neighbour of s that this leaves without edges
    is joined to n instead (s is merged into n), so no edge dangles and no node is orphaned.
 
@@ -27,13 +28,23 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-__all__ = ["ITM", "ItmEvent", "ADD_NODE", "REMOVE_NODE", "ADD_EDGE", "REMOVE_EDGE"]
+__all__ = ["ITM", "ItmEvent", "ADD_NODE", "REMOVE_NODE", "ADD_EDGE", "REMOVE_EDGE", "cap_warning"]
 
 
 def _sqdist(x: Tensor, w: Tensor) -> Tensor:
     """Squared distances (N, L) between rows of x (N, D) and w (L, D), elementwise (no matmul
     shortcut), so that one row gives the same numbers alone or in a batch."""
     return ((x[:, None, :] - w[None, :, :]) ** 2).sum(-1)
+
+def cap_warning(max_nodes: int, e_max: float, frames: int) -> str:
+    """The message for a map that reached its cap: what happened, how much, and what to change."""
+    return (f"GHDBN: the ITM is at its cap of max_nodes={max_nodes} XL states; {frames} frame(s) of this "
+            f"demonstration were farther than e_max={e_max:g} (standardised units) from every node and got no "
+            "node of their own, so the model represents them only coarsely. If the features were given with "
+            "scaling='none', let the model scale them (scaling='online', the default, or 'fixed' with "
+            "feature_mean/feature_std); otherwise raise max_nodes, or e_max for a coarser map. (Warned once per "
+            "model; LearnReport.frames_without_node counts them for every demonstration.)")
+
 
 ADD_NODE = "add_node"
 REMOVE_NODE = "remove_node"
@@ -69,6 +80,10 @@ class ITM(nn.Module):
     Buffers:
         nodes: (L, D) reference vectors.
         adjacency: (L, L) bool, symmetric, False on the diagonal.
+
+    Attributes:
+        frames_without_node: inputs so far that rule 4 would have given a node of their own
+            had the map not been at ``max_nodes`` (a plain count, not saved).
     """
 
     def __init__(self, dim: int, e_max: float = 1.0, epsilon: float = 0.0, max_nodes: int = 200):
@@ -87,6 +102,7 @@ class ITM(nn.Module):
         self.max_nodes = max_nodes
         self.register_buffer("nodes", torch.zeros(0, dim))
         self.register_buffer("adjacency", torch.zeros(0, 0, dtype=torch.bool))
+        self.frames_without_node = 0
 
     # ------------------------------------------------------------------ queries
     @property
@@ -181,8 +197,11 @@ class ITM(nn.Module):
             wn, ws = w[n], w[s]
         # (4) node insertion.
         outside = float(((wn - x) * (ws - x)).sum()) > 0
-        if outside and float(((x - wn) ** 2).sum()) > self.e_max ** 2 and self.num_nodes < self.max_nodes:
-            self._add_node(x.clone(), events, n)
+        if outside and float(((x - wn) ** 2).sum()) > self.e_max ** 2:
+            if self.num_nodes < self.max_nodes:
+                self._add_node(x.clone(), events, n)
+            else:
+                self.frames_without_node += 1
         # (5) remove a second node that crowds the winner; merge it into n.
         if float(((wn - ws) ** 2).sum()) < (0.5 * self.e_max) ** 2 and self.num_nodes > 2:
             s_nbrs = torch.nonzero(self.adjacency[s]).flatten().tolist()
@@ -214,7 +233,8 @@ class ITM(nn.Module):
                 events += self.update(x[t])
                 t += 1
                 continue
-            first = self._first_active(x[t:t + window])
+            first, capped = self._first_active(x[t:t + window])
+            self.frames_without_node += capped
             if first is None:
                 t += window
                 window *= 2
@@ -224,8 +244,9 @@ class ITM(nn.Module):
             window = 16
         return events
 
-    def _first_active(self, x: Tensor) -> int | None:
-        """Index of the first row of ``x`` for which some ITM rule fires on the current map (ε = 0)."""
+    def _first_active(self, x: Tensor) -> tuple[int | None, int]:
+        """Index of the first row of ``x`` for which some ITM rule fires on the current map (ε = 0),
+        and how many rows before it rule 4 would have given a node but for ``max_nodes``."""
         W, adj = self.nodes, self.adjacency
         L = self.num_nodes
         d2, idx = torch.topk(_sqdist(x, W), 2, largest=False)
@@ -239,12 +260,15 @@ class ITM(nn.Module):
         # rule 4: outside the Thales sphere over n–s and farther than e_max from w_n
         wn, ws = W[n], W[s]
         outside = ((wn - x) * (ws - x)).sum(-1) > 0
-        insert = outside & (d2[:, 0] > self.e_max ** 2) & (L < self.max_nodes)
+        far = outside & (d2[:, 0] > self.e_max ** 2)
+        insert = far & (L < self.max_nodes)
         # rule 5: s crowds n
         crowd = ((wn - ws) ** 2).sum(-1) < (0.5 * self.e_max) ** 2
         crowd = crowd & (L > 2)
         active = torch.nonzero(missing | clean | insert | crowd).flatten()
-        return int(active[0]) if active.numel() else None
+        first = int(active[0]) if active.numel() else None
+        capped = 0 if L < self.max_nodes else int(far[:first].sum())
+        return first, capped
 
     # ------------------------------------------------------------------ (de)serialisation
     def extra_repr(self) -> str:
