@@ -106,6 +106,28 @@ def _mean_sd(values: list) -> tuple[float | None, float | None, float | None]:
     return mean, (sum((x - mean) ** 2 for x in v) / len(v)) ** 0.5, min(v)
 
 
+def _min_seed(values: list, seeds: list) -> str:
+    """The lowest of the non-null ``values`` and its seed: '80.0% (seed 3)'."""
+    pairs = [(v, s) for v, s in zip(values, seeds) if v is not None]
+    if not pairs:
+        return "—"
+    v, s = min(pairs, key=lambda p: p[0])
+    return f"{_pct(v)} (seed {s})"
+
+
+def _stat(st: dict | None) -> str:
+    """A ``{"mean", "std", "min", "min_seed"}`` summary: '83.6% ± 2.6, min 79.0% (seed 104)'."""
+    if not st or st.get("mean") is None:
+        return "—"
+    lo = f", min {_pct(st['min'])}" + (f" (seed {st['min_seed']})" if st.get("min_seed") is not None else "")
+    return f"{_pct(st['mean'])} ± {100 * st['std']:.1f}{lo}"
+
+
+def _counts(counts: dict) -> str:
+    """XH counts over runs: '3 XH ×5, 4 XH ×2'."""
+    return ", ".join(f"{k} ×{v}" for k, v in sorted(counts.items(), key=lambda kv: int(kv[0])))
+
+
 def _table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
     return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
@@ -233,8 +255,9 @@ def _recognition_demos(doc: dict) -> str:
         m, sd, lo = _mean_sd(r["ours"])
         bm, bsd, _ = _mean_sd(r["baseline"])
         xh = _mean_sd(r["num_high"])[0]
-        rows.append([str(r["demos_per_action"]), f"{_pct(m)} ± {100 * sd:.1f}", _pct(lo),
-                     "—" if bm is None else f"{_pct(bm)} ± {100 * bsd:.1f}", "—" if xh is None else f"{xh:.1f}"])
+        rows.append([str(r["demos_per_action"]), "—" if m is None else f"{_pct(m)} ± {100 * sd:.1f}",
+                     _min_seed(r["ours"], f["seeds"]), "—" if bm is None else f"{_pct(bm)} ± {100 * bsd:.1f}",
+                     "—" if xh is None else f"{xh:.1f}"])
     return "\n".join([
         f"Mean diagonal against demonstrations per action (seeds {_seeds(f['seeds'])}; mean ± sd over seeds):",
         "",
@@ -248,12 +271,89 @@ def _recognition_ceiling(doc: dict) -> str:
     rows = []
     for r in f["rows"]:
         m, sd, lo = _mean_sd(r["values"])
-        rows.append([r["name"], f"{_pct(m)} ± {100 * sd:.1f}", _pct(lo)])
+        rows.append([r["name"], "—" if m is None else f"{_pct(m)} ± {100 * sd:.1f}",
+                     _min_seed(r["values"], f["seeds"])])
     return "\n".join([
         f"Mean diagonal on the same test frames (the composites of seeds {_seeds(f['seeds'])}; mean ± sd over "
         "seeds, and the lowest seed):",
         "",
         _table(["recogniser", "mean diagonal", "min"], rows),
+    ])
+
+
+@renderer("recognition")
+def _recognition(doc: dict) -> str:
+    f = doc["figures"]
+    sm = f["summary"]
+    rows = [["ours, online (no labels; XH named from the training demonstrations)", _stat(sm["ours"])],
+            ["supervised hmmlearn baseline, tuned on the training demonstrations", _stat(sm["baseline"])],
+            ["ours − baseline, per seed", _stat(sm.get("ours_minus_baseline"))],
+            ["ours, 5 frames late (fixed-lag smoothing)", _stat(sm.get("lag5"))],
+            ["ours, 12 frames late", _stat(sm.get("lag12"))],
+            ["ours, offline (whole video)", _stat(sm.get("offline"))],
+            ["ours, XH named after the test frames they claim (upper bound: test labels used)",
+             _stat(sm.get("oracle_naming"))]]
+    n = len(f["rows"])
+    exact = sum(bool(r["exact"]) for r in f["rows"])
+    ari = sm.get("adjusted_rand") or {}
+    return "\n".join([
+        f"Mean diagonal over seeds {_seeds(f['seeds'])} (mean ± sd over seeds, and the lowest seed; "
+        f"naming: {f['naming']}):",
+        "",
+        _table(["recogniser", "mean diagonal"], rows),
+        "",
+        f"Structure the model found: one XH per action with no XH holding two (exact) in {exact} of {n} seeds; "
+        f"XH grown per seed: {_counts(sm['num_xh_counts'])}; adjusted Rand index of the demonstrations' XH "
+        f"against their actions {ari.get('mean', float('nan')):.2f} ± {ari.get('std', float('nan')):.2f}.",
+    ])
+
+
+@renderer("imitation")
+def _imitation(doc: dict) -> str:
+    f = doc["figures"]
+    rows = []
+    for key, scene in (("2d", "2-D scene"), ("nao", "NAO in PyBullet")):
+        if key not in f:
+            continue
+        sc = f[key]
+        per = sc["per_seed"]
+        tol = per[0].get("tolerance_m") if per else None
+        tol = f"{100 * tol:.2f} cm" if tol else f"{per[0]['tolerance_px']:g} px" if per else "—"
+        structure = "; ".join(sorted({f"{p['structure']['num_xh']} XH for {p['structure']['num_actions']} actions"
+                                      for p in per}))
+        filt = sc["filter"]
+        rows.append([scene, _seeds(sc["seeds"]), f"**{sc['successes']}/{sc['trials']}** ({_pct(sc['success_rate'])})",
+                     ", ".join(f"{p['successes']}/{p['trials']}" for p in per), tol, structure,
+                     f"{filt['state_filter']}, {filt.get('num_particles', '—'):,} particles"
+                     if filt.get("num_particles") else filt["state_filter"]])
+    return "\n".join([
+        f"Imitation success (the object within tolerance of its target, actions in order) on seeds other than "
+        f"those its settings were chosen on ({_seeds(f['tuning_seeds'])}):",
+        "",
+        _table(["scene", "seeds", "succeeded", "per seed", "tolerance", "structure learned", "state filter"], rows),
+    ])
+
+
+@renderer("robustness")
+def _robustness(doc: dict) -> str:
+    f = doc["figures"]
+    rows = []
+    for name, src in f["sources"].items():
+        ari = src.get("adjusted_rand")
+        rows.append([f"`{name}`", f"{src['runs']} ({_seeds(src['seeds'])})", _stat(src.get("mean_diagonal")),
+                     _stat(src.get("baseline")), _stat(src.get("mean_diagonal_oracle_naming")),
+                     f"{src['runs_at_or_above_baseline']}/{src['runs']}",
+                     _pct(src.get("exact_fraction"), 0), "—" if ari is None else f"{ari:.2f}",
+                     _counts(src["num_xh"]["counts"])])
+    p = f.get("protocol", {})
+    return "\n".join([
+        f"Each source, seeds as listed: mean diagonal ± sd over runs and the lowest (naming: {p.get('naming')}; "
+        "baseline: the supervised hmmlearn HMMs tuned on the training recordings; oracle naming uses the test "
+        "labels and is an upper bound), runs where ours ≥ the baseline, runs with the exact structure, the mean "
+        "adjusted Rand index and the XH counts over runs:",
+        "",
+        _table(["source", "runs (seeds)", "ours", "tuned baseline", "oracle naming (upper bound)", "ours ≥ baseline",
+                "exact structure", "ARI", "XH grown (×runs)"], rows),
     ])
 
 

@@ -181,10 +181,10 @@ def test_recognition_renderers_by_hand(bench):
     demos = _doc({"seeds": [0, 1], "rows": [{"sets": 1, "demos_per_action": 3, "ours": [0.8, 0.9],
                                              "baseline": [0.7, 0.75], "num_high": [3, 4]}]})
     text = report.RENDERERS["recognition_demos"].render(demos)
-    assert "| 3 | 85.0% ± 5.0 | 80.0% | 72.5% ± 2.5 | 3.5 |" in text and "seeds 0, 1" in text
+    assert "| 3 | 85.0% ± 5.0 | 80.0% (seed 0) | 72.5% ± 2.5 | 3.5 |" in text and "seeds 0, 1" in text
     ceiling = _doc({"seeds": list(range(10)), "rows": [{"name": "GRU", "values": [0.9, 0.96, 0.93]}]})
     text = report.RENDERERS["recognition_ceiling"].render(ceiling)
-    assert "| GRU | 93.0% ± 2.4 | 90.0% |" in text and "seeds 0–9" in text
+    assert "| GRU | 93.0% ± 2.4 | 90.0% (seed 0) |" in text and "seeds 0–9" in text
     line = report.provenance(demos, "benchmarks/results/x.json")
     assert "commit `0000000`" in line and "uncommitted" not in line and "(1 s)" in line
     demos.update(duration_s=10.0, cpu_s=15.0)
@@ -192,3 +192,35 @@ def test_recognition_renderers_by_hand(bench):
     assert "load average 1.00 at start, 2.00 at end" in line and "2 cores, torch 2.13.0, 1 thread;" in line
     demos["git"].update(dirty=True, dirty_files=["ghdbn_torch/a.py", "benchmarks/b.py"])
     assert "with uncommitted changes to 2 code files" in report.provenance(demos, "x.json")
+
+
+def _stats(mean, std, lo, seed):
+    return {"mean": mean, "std": std, "min": lo, "min_seed": seed, "n": 2}
+
+
+def test_evaluation_renderers_by_hand(bench):
+    _, report = bench
+    rec = _doc({"seeds": [100, 101], "naming": "train", "rows": [{"exact": True}, {"exact": False}],
+                "summary": {"ours": _stats(0.85, 0.05, 0.8, 101), "baseline": _stats(0.8, 0.01, 0.79, 100),
+                            "ours_minus_baseline": _stats(0.05, 0.04, 0.01, 101), "lag5": None,
+                            "oracle_naming": _stats(0.9, 0.0, 0.9, 100), "adjusted_rand": _stats(0.5, 0.5, 0.0, 101),
+                            "num_xh_counts": {"4": 1, "3": 1}}})
+    text = report.RENDERERS["recognition"].render(rec)
+    assert "| 85.0% ± 5.0, min 80.0% (seed 101) |" in text and "| 80.0% ± 1.0, min 79.0% (seed 100) |" in text
+    assert "upper bound" in text and "exact) in 1 of 2 seeds" in text and "3 ×1, 4 ×1" in text
+    assert "0.50 ± 0.50" in text and "seeds 100, 101" in text
+    scene = {"seeds": [100, 101], "successes": 150, "trials": 200, "success_rate": 0.75,
+             "filter": {"state_filter": "particle", "num_particles": 1000},
+             "per_seed": [{"successes": 100, "trials": 100, "tolerance_px": 10.0, "tolerance_m": None,
+                           "structure": {"num_xh": 3, "num_actions": 2}},
+                          {"successes": 50, "trials": 100, "tolerance_px": 10.0, "tolerance_m": None,
+                           "structure": {"num_xh": 2, "num_actions": 2}}]}
+    text = report.RENDERERS["imitation"].render(_doc({"tuning_seeds": [0], "2d": scene}))
+    assert ("| 2-D scene | 100, 101 | **150/200** (75.0%) | 100/100, 50/100 | 10 px | 2 XH for 2 actions; 3 XH for "
+            "2 actions | particle, 1,000 particles |") in text and "NAO" not in text
+    src = {"seeds": list(range(100, 110)), "runs": 10, "mean_diagonal": _stats(0.6, 0.1, 0.4, 104),
+           "baseline": _stats(0.8, 0.05, 0.7, 100), "mean_diagonal_oracle_naming": None, "runs_at_or_above_baseline": 2,
+           "exact_fraction": 0.1, "adjusted_rand": 0.456, "num_xh": {"counts": {"10": 1, "3": 9}}}
+    text = report.RENDERERS["robustness"].render(_doc({"protocol": {"naming": "train"}, "sources": {"s": src}}))
+    assert ("| `s` | 10 (100–109) | 60.0% ± 10.0, min 40.0% (seed 104) | 80.0% ± 5.0, min 70.0% (seed 100) | — | 2/10 "
+            "| 10% | 0.46 | 3 ×9, 10 ×1 |") in text
