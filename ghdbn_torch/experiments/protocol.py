@@ -180,7 +180,7 @@ def _standardiser(train: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor
 
 # ---------------------------------------------------------------------------------------------- the protocol
 def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bool = True,
-                 standardise: bool = True, seed: int = 0, epochs: int = 1, lags=(),
+                 standardise: bool = False, seed: int = 0, epochs: int = 1, lags=(),
                  baseline_grid: dict | None = None, keep: bool = False) -> dict:
     """Learn ``split.train`` without labels, filter ``split.tests`` online, and score.
 
@@ -190,7 +190,8 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
         baseline: also run the supervised hmmlearn baseline, its settings chosen on the training
             demonstrations only (:func:`~ghdbn_torch.experiments.baseline.tune_baseline`).
         standardise: scale every feature by the training frames' mean and deviation before the
-            model sees it (False: the model gets the split's own units).
+            model sees it. False (the default): the model gets the split's own units and scales
+            them itself (:class:`GHDBN`'s ``scaling``), as a user's model would.
         seed: the baseline's random state and tuning chains.
         epochs: passes over the demonstrations.
         lags: fixed lags (frames; None = offline) at which to score too, with the same naming.
@@ -248,8 +249,10 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
     res["timings"] = {"learn_s": t1 - t0, "filter_s": t2 - t1, "filter_ms_per_frame": 1e3 * (t2 - t1) / n_test,
                       "lags_s": t4 - t3, "train_frames": int(sum(len(x) for x in train)), "test_frames": n_test}
     res["standardise"] = {"mean": mean.tolist(), "std": std.tolist()} if standardise else None
+    res["scaling"] = {"mode": model.config.get("scaling"), "loc": model.feature_loc.tolist(),
+                      "scale": model.feature_scale.tolist()}
     if baseline:
-        res["baseline"] = run_baseline_split(split, seed=seed, standardise=standardise, grid=baseline_grid)
+        res["baseline"] = run_baseline_split(split, seed=seed, grid=baseline_grid)
     if keep:
         res["state"] = ProtocolState(model, posts, mean, std, names)
     return res

@@ -12,7 +12,8 @@ What is trained on, what is tested:
   (:func:`~.protocol.name_states`): no test label enters a prediction. Naming each XH after the
   test frames it claims is reported too, as an upper bound (``mean_diagonal_oracle_naming``).
 
-Features are standardised with the mean and deviation of the training frames only. Table I has
+The features reach the model in their own units (px/s, px/s, rad); the model scales them itself,
+from the training frames it has seen (:class:`GHDBN`'s online ``scaling``). Table I has
 no idle class, so idle test frames are left out of the confusion matrix; where they go is reported
 under ``idle`` (the open point of Fig. 5's caption), and :mod:`.studies` learns an idle state too.
 """
