@@ -14,19 +14,24 @@ A renderer is a function from results documents (as :func:`_results.write_result
 ``git``, ``date``, ``machine``, ``figures``) to Markdown, registered under its marker name with the results
 files it reads (default: ``NAME.json``)::
 
-    @renderer("imitation")                          # reads benchmarks/results/imitation.json
-    def _imitation(doc: dict) -> str:
+    @renderer("my_bench")                           # reads benchmarks/results/my_bench.json
+    def _my_bench(doc: dict) -> str:
         f = doc["figures"]
-        return f"| ... |\\n| --- |\\n| {f['successes']} |"
+        return _table(["figure", "value"], [["frames/s", _sig(f["fps"])]])
 
     @renderer("summary", "filter", "particles")     # reads filter.json and particles.json, in that order
     def _summary(filt: dict, part: dict) -> str: ...
+
+Renderers live in this file, in the renderers section (defining one here is what registers it); the helpers
+``_table``, ``_sig`` (3 significant figures), ``_ratio``, ``_pct``, ``_stat`` (mean ± sd, min and its seed) and
+``_seeds`` keep the tables alike. Then put the markers in README.md and run ``python benchmarks/report.py``.
 
 Every block ends with where its figures came from, one line per results file: the command, its wall time
 and how many cores it had on average (CPU time / wall time), the commit (short; "with uncommitted changes
 to N code files" where tracked code differed from it), the date, the machine (cores, torch version and
 threads) and the load average at the start and end of the run. A marker whose results file is missing or
-unreadable, an unknown marker name and unbalanced markers are errors (exit 1; nothing is written).
+unreadable and an unknown marker name are errors (exit 1; the other blocks are still rendered, that one is
+left as it was); unbalanced markers are errors and nothing is written.
 """
 from __future__ import annotations
 
@@ -128,6 +133,11 @@ def _counts(counts: dict) -> str:
     return ", ".join(f"{k} ×{v}" for k, v in sorted(counts.items(), key=lambda kv: int(kv[0])))
 
 
+def _n(count, noun: str) -> str:
+    """'1 thread', '2 threads'."""
+    return f"{count} {noun}{'s' * (count != 1)}"
+
+
 def _table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
     return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
@@ -154,9 +164,8 @@ def provenance(doc: dict, path: str) -> str:
     wall, cpu = doc.get("duration_s"), doc.get("cpu_s")
     duration = "" if wall is None else f" ({wall:,.0f} s" + (
         f", {cpu / wall:.1f} cores busy on average)" if cpu is not None and wall > 0 else ")")
-    threads = m.get("torch_threads")
     return (f"<sub>`{doc['command']}`{duration}, commit {commit}{dirty}, {str(doc['date'])[:10]}; "
-            f"{m.get('cpu_count')} cores, torch {m.get('torch')}, {threads} thread{'s' * (threads != 1)}; "
+            f"{_n(m.get('cpu_count'), 'core')}, torch {m.get('torch')}, {_n(m.get('torch_threads'), 'thread')}; "
             f"{load}; `{path}`</sub>")
 
 
@@ -170,9 +179,10 @@ def _filter(doc: dict) -> str:
              _sig(r["hmmlearn_fps"]), _ratio(r["ours_fps"], r["hmmlearn_fps"])] for r in f["rows"]]
     lr = f["learning"]
     return "\n".join([
-        f"Exact filter, frames/s (B·T / s, emissions included; T = {f['T']}, {f['dtype']}, {f['threads']} torch "
-        f"threads, best of {f['repeats']}), beside pomegranate's `DenseHMM.forward` and hmmlearn's forward pass "
-        "on the same flattened model (— : not run at that size):",
+        f"Exact filter, frames/s (B·T / s, emissions included; T = {f['T']}, {f['dtype']}, "
+        f"{_n(f['threads'], 'torch thread')}, best of {f['repeats']}), beside pomegranate's `DenseHMM.forward` "
+        "(on the same threads) and hmmlearn's forward pass (in C, one sequence after another) on the same flattened "
+        "model (— : not run at that size):",
         "",
         _table(["H", "L", "K = H·L", "B", "ours", "pomegranate", "ours / pomegranate", "hmmlearn",
                 "ours / hmmlearn"], rows),
@@ -198,7 +208,7 @@ def _particles(doc: dict) -> str:
                      f"({'meets' if g['fps'] >= g['goal_fps'] else 'misses'} {g['goal_fps']:,})" for g in f["goal"])
     return "\n".join([
         f"SMC and RBPF (`particle_filter`), frames/s of all B streams together over {f['frames']} frames each "
-        f"(model H = {f['num_high']}, L = {f['num_low']}; {f['threads']} torch threads; best of {f['repeats']}), "
+        f"(model H = {f['num_high']}, L = {f['num_low']}; {_n(f['threads'], 'torch thread')}; best of {f['repeats']}), "
         f"beside `pyro.infer.SMCFilter` with the same N on one stream over {f['pyro_frames']} frames "
         "(it filters one sequence, so its rate does not grow with B):",
         "",
@@ -472,9 +482,6 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         print(f"report: {args.readme} is up to date with {_relative(args.results)}")
         return 0
-    if out.problems:
-        print(f"report: {args.readme} left unchanged", file=sys.stderr)
-        return 1
     if out.changed:
         tmp = args.readme.with_name(f".{args.readme.name}.{os.getpid()}.tmp")
         try:
@@ -484,8 +491,11 @@ def main(argv: list[str] | None = None) -> int:
             if tmp.exists():
                 tmp.unlink()
         print(f"report: rendered {', '.join(out.changed)} into {args.readme}")
-    else:
+    elif not out.problems:
         print(f"report: {args.readme} already up to date")
+    if out.problems:
+        print(f"report: the blocks above were left as they were in {args.readme}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -133,11 +133,16 @@ def test_missing_results_file_fails(bench, tmp_path):
     results.write_results("filter", _filter_figures(1e5, 1e4, 1e3), out=res / "filter.json")
     readme = _readme(tmp_path, "filter", "growth")
     before = readme.read_text(encoding="utf-8")
-    for args in (("--check",), ()):
-        r = _report("--readme", readme, "--results", res, *args)
-        assert r.returncode == 1
-        assert "report:growth" in r.stderr and "growth.json is missing" in r.stderr
-        assert readme.read_text(encoding="utf-8") == before  # nothing written
+    r = _report("--readme", readme, "--results", res, "--check")
+    assert r.returncode == 1 and "report:growth" in r.stderr and "growth.json is missing" in r.stderr
+    assert readme.read_text(encoding="utf-8") == before  # --check writes nothing
+    r = _report("--readme", readme, "--results", res)
+    assert r.returncode == 1 and "growth.json is missing" in r.stderr
+    after = readme.read_text(encoding="utf-8")
+    assert "| 5 | 60 | 300 | 64 | 100,000 |" in after  # the block that can be rendered is
+    assert "<!-- report:growth -->\nold\n<!-- /report:growth -->" in after  # the other is left as it was
+    r = _report("--readme", readme, "--results", res, "--check")
+    assert r.returncode == 1 and "growth.json is missing" in r.stderr and "stale" not in r.stderr
 
 
 @pytest.mark.parametrize("text, message", [
@@ -150,8 +155,10 @@ def test_missing_results_file_fails(bench, tmp_path):
 def test_bad_markers_fail(tmp_path, text, message):
     readme = tmp_path / "README.md"
     readme.write_text(text, encoding="utf-8")
-    r = _report("--readme", readme, "--results", tmp_path, "--check")
-    assert r.returncode == 1 and message in r.stderr
+    for args in (("--check",), ()):
+        r = _report("--readme", readme, "--results", tmp_path, *args)
+        assert r.returncode == 1 and message in r.stderr
+        assert readme.read_text(encoding="utf-8") == text
 
 
 def test_registered_renderer_reads_its_sources(bench, tmp_path):
