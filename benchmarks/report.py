@@ -120,12 +120,17 @@ def _min_seed(values: list, seeds: list) -> str:
     return f"{_pct(v)} (seed {s})"
 
 
-def _stat(st: dict | None) -> str:
-    """A ``{"mean", "std", "min", "min_seed"}`` summary: '83.6% ± 2.6, min 79.0% (seed 104)'."""
+def _stat(st: dict | None, points: bool = False) -> str:
+    """A ``{"mean", "std", "min", "min_seed"}`` summary of fractions: '83.6% ± 2.6, min 79.0% (seed 104)'; of
+    differences (``points``): '−4.2 pt ± 2.0, min −6.3 pt'."""
     if not st or st.get("mean") is None:
         return "—"
-    lo = f", min {_pct(st['min'])}" + (f" (seed {st['min_seed']})" if st.get("min_seed") is not None else "")
-    return f"{_pct(st['mean'])} ± {100 * st['std']:.1f}{lo}"
+
+    def show(x):
+        return f"{100 * x:+.1f} pt".replace("-", "−") if points else _pct(x)
+
+    lo = f", min {show(st['min'])}" + (f" (seed {st['min_seed']})" if st.get("min_seed") is not None else "")
+    return f"{show(st['mean'])} ± {100 * st['std']:.1f}{lo}"
 
 
 def _counts(counts: dict) -> str:
@@ -297,7 +302,7 @@ def _recognition(doc: dict) -> str:
     sm = f["summary"]
     rows = [["ours, online (no labels; XH named from the training demonstrations)", _stat(sm["ours"])],
             ["supervised hmmlearn baseline, tuned on the training demonstrations", _stat(sm["baseline"])],
-            ["ours − baseline, per seed", _stat(sm.get("ours_minus_baseline"))],
+            ["ours − baseline, per seed", _stat(sm.get("ours_minus_baseline"), points=True)],
             ["ours, 5 frames late (fixed-lag smoothing)", _stat(sm.get("lag5"))],
             ["ours, 12 frames late", _stat(sm.get("lag12"))],
             ["ours, offline (whole video)", _stat(sm.get("offline"))],
@@ -306,6 +311,8 @@ def _recognition(doc: dict) -> str:
     n = len(f["rows"])
     exact = sum(bool(r["exact"]) for r in f["rows"])
     ari = sm.get("adjusted_rand") or {}
+    counts = sorted(sm["num_xh_counts"].items(), key=lambda kv: int(kv[0]))
+    grown = ", ".join(f"{k} in {_n(v, 'seed')}" for k, v in counts)
     return "\n".join([
         f"Mean diagonal over seeds {_seeds(f['seeds'])} (mean ± sd over seeds, and the lowest seed; "
         f"naming: {f['naming']}):",
@@ -313,7 +320,7 @@ def _recognition(doc: dict) -> str:
         _table(["recogniser", "mean diagonal"], rows),
         "",
         f"Structure the model found: one XH per action with no XH holding two (exact) in {exact} of {n} seeds; "
-        f"XH grown per seed: {_counts(sm['num_xh_counts'])}; adjusted Rand index of the demonstrations' XH "
+        f"XH grown: {grown}; adjusted Rand index of the demonstrations' XH "
         f"against their actions {ari.get('mean', float('nan')):.2f} ± {ari.get('std', float('nan')):.2f}.",
     ])
 

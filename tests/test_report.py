@@ -214,7 +214,8 @@ def test_evaluation_renderers_by_hand(bench):
                             "num_xh_counts": {"4": 1, "3": 1}}})
     text = report.RENDERERS["recognition"].render(rec)
     assert "| 85.0% ± 5.0, min 80.0% (seed 101) |" in text and "| 80.0% ± 1.0, min 79.0% (seed 100) |" in text
-    assert "upper bound" in text and "exact) in 1 of 2 seeds" in text and "3 ×1, 4 ×1" in text
+    assert "upper bound" in text and "exact) in 1 of 2 seeds" in text and "XH grown: 3 in 1 seed, 4 in 1 seed;" in text
+    assert "| ours − baseline, per seed | +5.0 pt ± 4.0, min +1.0 pt (seed 101) |" in text
     assert "0.50 ± 0.50" in text and "seeds 100, 101" in text
     scene = {"seeds": [100, 101], "successes": 150, "trials": 200, "success_rate": 0.75,
              "filter": {"state_filter": "particle", "num_particles": 1000},
