@@ -17,6 +17,14 @@ with weight one.
 
 The posteriors are the filtered two-slice ones, P(XL_{t-1}, XL_t | y_1:t), of a complete
 demonstration of one XH: EL_t = 0 for t < T and EL_T = 1 are known.
+
+The pass also scores the demonstration *prequentially*: frame t is predicted from the candidate's
+parameters as they stood when it arrived (having learned from frames < t only), through the
+filtered P(XL_{t-1} | y_1:t-1) the pass carries; EL_{t-1} = 0 is scored with e before it is
+learned from, EL_T = 1 last. Under ``"adaptive"`` a row's initial values act as c_0 pseudo-counts
+(its rate is 1/(c + c_0)), so a row that starts at its Dirichlet prior mean follows the posterior
+mean of its soft counts until its rate reaches η; for a fully observed chain the score would be
+that prior's marginal likelihood (:mod:`ghdbn_torch.models.growth` builds on this).
 """
 from __future__ import annotations
 

@@ -53,7 +53,8 @@ from ..inference.online_em import (EMSettings, LowParams, ParticleTwoSlice, acti
                                    em_pass_active)
 from . import cpt
 from . import scaling as fscale
-from .growth import GROWTH_CRITERIA, free_parameters, should_grow
+from .growth import (EVIDENCE_BUFFERS, GROWTH_CRITERIA, evidence_after_event, evidence_counts, evidence_params,
+                     free_parameters, should_grow)
 from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ITM, cap_warning
 from .validation import check_lengths, check_sequence
 
@@ -75,7 +76,8 @@ class LearnReport:
         fresh_score: per-frame prequential log-likelihood under a fresh XH learning it from scratch.
         adapted_score: per-frame log-likelihood under the best existing XH once adapted to it.
         fitted_score: per-frame log-likelihood under the fresh XH once fitted to it.
-        statistic: the growth statistic compared (see :mod:`.growth`).
+        statistic: the growth statistic compared (see :mod:`.growth`); for ``"prequential"``, the fresh
+            XH's prequential score minus the best existing XH's, per frame (grows when > 0).
         log_likelihood_before: per-frame log-likelihood under the assigned XH before its update
             (None when created).
         log_likelihood_after: per-frame log-likelihood under the assigned XH's CPTs after learning
@@ -170,7 +172,8 @@ class GHDBN(nn.Module):
         covariance: ``"learned"`` (EM(η)) or ``"fixed"`` (kept at ``init_variance``·I).
         init_variance: variance of a new node's Gaussian, in standardised units; default ``(e_max / 2)²``.
         min_variance: floor of the learned covariances (times I), in standardised units.
-        growth: ``"adapt"``, ``"lrt"``, ``"bic"`` or ``"chi2"`` (see :mod:`.growth`).
+        growth: ``"adapt"``, ``"lrt"``, ``"bic"``, ``"chi2"`` or ``"prequential"`` (no threshold; it keeps
+            each XH's evidence, soft counts of its demonstrations; see :mod:`.growth`).
         growth_threshold: nats per frame for ``"adapt"`` and ``"lrt"``.
         chi2_alpha: significance level for ``"chi2"``.
         merge_threshold: nats per frame under which two XH merge (the paper's merge, e.g. 0.05);
@@ -266,6 +269,8 @@ class GHDBN(nn.Module):
         self.register_buffer("end_low_count", torch.zeros(0, 0, **f))
         self.register_buffer("scaled_covariances", torch.zeros(0, obs_dim, obs_dim, **f))
         self.register_buffer("cov_count", torch.zeros(0, **f))
+        for name, dims in EVIDENCE_BUFFERS.items():  # the prequential criterion's soft counts (:mod:`.growth`)
+            self.register_buffer(name, torch.zeros((0,) * (len(dims) + 1), **f))
         # the feature scaling z = (y − feature_loc) / feature_scale and the running moments, always float64
         f64 = dict(dtype=torch.float64, device=device)
         self.register_buffer("feature_loc", loc.to(**f64))
@@ -403,6 +408,11 @@ class GHDBN(nn.Module):
             counts[ev.kind] += 1
         for name, t in tables.items():
             setattr(self, _TABLE_BUFFERS.get(name, name), t)
+        evidence = {name: getattr(self, name) for name in EVIDENCE_BUFFERS}
+        for ev in events:
+            evidence = evidence_after_event(evidence, ev)
+        for name, t in evidence.items():
+            setattr(self, name, t)
 
     def _params_of(self, h: int) -> LowParams:
         return LowParams(self.low_init[h].clone(), self.low_trans[h].clone(), self.end_low[h].clone(),
@@ -446,7 +456,34 @@ class GHDBN(nn.Module):
         self.end_high = cpt.append_index(self.end_high, (0,), 1.0)
         self.high_count = cpt.append_index(self.high_count, (0,), 0.0)
         self.high_init = cpt.append_index(self.high_init, (0,), 0.0)
+        for name in EVIDENCE_BUFFERS:  # no evidence yet (the prequential criterion writes it)
+            t = getattr(self, name)
+            setattr(self, name, torch.cat([t, t.new_zeros((1,) + tuple(self.low_trans.shape[1:t.ndim]))], 0))
         return H
+
+    def _evidence_pass(self, logb: Tensor, act: Tensor) -> tuple[LowParams, Tensor]:
+        """Every XH's evidence and a fresh XH's (no counts) take one EM(η) pass over the demonstration, the
+        rate 1/(count + c_0) with no η floor (a posterior mean); returns them moved, and their prequential scores."""
+        c0 = self.em_settings.prior_count
+        counts = [getattr(self, name) for name in EVIDENCE_BUFFERS]
+        counts = [torch.cat([t, t.new_zeros((1,) + t.shape[1:])], 0) for t in counts]
+        p = evidence_params(*counts, self.allowed, c0, self._end_prior())
+        s = EMSettings(eta=0.0, schedule="adaptive", prior_count=c0, learn_covariance=False)
+        _, score = em_pass_active(p, logb, s, act)
+        return p, score
+
+    def _write_evidence(self, h: int, p: LowParams, w: int) -> None:
+        """Store candidate ``w`` of :meth:`_evidence_pass` as XH ``h``'s evidence."""
+        one = LowParams(*(t[w:w + 1] for t in (p.init, p.trans, p.end, p.init_count, p.trans_count, p.end_count)))
+        for name, value in zip(EVIDENCE_BUFFERS, evidence_counts(one, self.allowed, self.em_settings.prior_count,
+                                                                 self._end_prior())):
+            t = getattr(self, name).clone()
+            t[h] = value[0]
+            setattr(self, name, t)
+
+    def _end_prior(self) -> float:
+        """e_0: the end probability of a new node and of a fresh XH."""
+        return min(max(0.05, self.config["end_floor"]), 1 - self.config["end_floor"])
 
     def _refresh_high_init(self) -> None:
         self.high_init = cpt.normalise(self.high_count + 1.0)
@@ -526,6 +563,9 @@ class GHDBN(nn.Module):
         stacked = LowParams(*(torch.cat([getattr(self, name), getattr(fresh, attr)[None]], 0)
                               for attr, name in _PARAM_BUFFERS))
         filtered, preq = em_pass_active(stacked, logb, s, act, engine)
+        prequential = self.config["growth"] == "prequential"
+        if prequential:  # each XH's evidence, and a fresh XH's, scored by its own pass (:mod:`.growth`)
+            evidence, preq_ev = self._evidence_pass(logb, act)
         # 3. one scoring pass: each XH as it stood, each XH adapted, the fresh XH fitted
         after = [self._floored(LowParams(*(getattr(stacked, attr)[w] for attr, _ in _PARAM_BUFFERS)))
                  for w in range(H + 1)]
@@ -540,10 +580,13 @@ class GHDBN(nn.Module):
         if H == 0:
             grow, stat = True, float("inf")
         else:
-            best = int(static.argmax())
+            best = int(preq_ev[:H].argmax()) if prequential else int(static.argmax())
             k = free_parameters(filtered[H].sum(0) > 0.5, self.allowed)
             ll_new = float(adapted[best]) if self.config["growth"] == "adapt" else fitted
-            grow, stat = should_grow(self.config["growth"], ll_new, float(static[best]), T, k,
+            ll_best = float(static[best])
+            if prequential:  # the fresh XH against every existing one
+                ll_new, ll_best = float(preq_ev[H]), float(preq_ev[:H].max())
+            grow, stat = should_grow(self.config["growth"], ll_new, ll_best, T, k,
                                      self.config["growth_threshold"], self.config["chi2_alpha"])
             report.adapted_score = float(adapted[best]) / T
         report.statistic = stat
@@ -574,6 +617,8 @@ class GHDBN(nn.Module):
             report.log_likelihood_after = float(adapted[h]) / T
             self._write_params(h, after[h])
             filtered = filtered[h]
+        if prequential:
+            self._write_evidence(h, evidence, H if grow else h)
         self.high_count[h] += 1.0
         self._refresh_high_init()
         # 5. the shared node covariances
@@ -639,8 +684,12 @@ class GHDBN(nn.Module):
         self.end_high[k] = mix(self.end_high[k], self.end_high[d], self.high_count[k], self.high_count[d])
         self.high_count[k] += self.high_count[d]
         self.high_trans = cpt.normalise(cpt.delete_index(ht, (0, 1), d))
+        for name in EVIDENCE_BUFFERS:  # the merged state has seen both states' demonstrations
+            t = getattr(self, name).clone()
+            t[k] += t[d]
+            setattr(self, name, t)
         for name in ("end_high", "high_count", "low_init", "low_trans", "end_low", "low_init_count",
-                     "low_trans_count", "end_low_count"):
+                     "low_trans_count", "end_low_count", *EVIDENCE_BUFFERS):
             setattr(self, name, cpt.delete_index(getattr(self, name), (0,), d))
         self._refresh_high_init()
 
@@ -752,6 +801,10 @@ class GHDBN(nn.Module):
     # ------------------------------------------------------------------ state dict with growing shapes
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
                               unexpected_keys, error_msgs):
+        trans = state_dict.get(prefix + "low_trans")
+        for name, dims in EVIDENCE_BUFFERS.items():  # files from before the evidence: none kept yet
+            if trans is not None and prefix + name not in state_dict:
+                state_dict[prefix + name] = trans.new_zeros(tuple(trans.shape[:len(dims) + 1]))
         for name in list(self._buffers):
             key = prefix + name
             if key in state_dict and state_dict[key].shape != self._buffers[name].shape:

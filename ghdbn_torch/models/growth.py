@@ -1,9 +1,17 @@
 """When a demonstration deserves a new XH state (paper II-B and its footnote 4), and when two merge.
 
 After a demonstration y_1:T, the best existing XH, b = argmax_h ℓ_h with ℓ_h = log p(y | XH = h),
-is compared with a model that represents y itself. Four criteria decide that y is a complex
+is compared with a model that represents y itself. Five criteria decide that y is a complex
 action not yet modelled; all compare per frame, so one threshold serves short and long demos:
 
+* ``"prequential"``: no threshold. ℓ_h and ℓ_new are prequential (predictive, MDL) scores,
+  log p(y_1 | ·) + Σ_t log p(y_t | y_<t, ·): every candidate takes the same EM(η) pass over y and
+  frame t is scored under its parameters as they stood before frame t
+  (:func:`~ghdbn_torch.inference.online_em.em_pass`). The candidates are each existing XH's
+  *evidence* (below) and a fresh XH at its prior; y grows a new XH iff ℓ_new > max_h ℓ_h, and
+  is otherwise assigned to that argmax. The fresh state pays for learning its rows frame by frame,
+  so fitting y alone does not help it, and an existing state pays where y contradicts what it has
+  seen. The sign is the decision: no constant in nats, per frame or in the features' units.
 * ``"adapt"`` (default): ℓ_new is y's log-likelihood under b once b has taken its EM(η) pass
   over y. The ratio measures how much b had to change to explain y: a repeat of b's action moves
   it little, an action b never saw (its rows for y's behaviours still at the prior) a lot. It
@@ -16,16 +24,44 @@ action not yet modelled; all compare per frame, so one threshold serves short an
 
 k counts the fresh state's free parameters on the XL states the demo visits: its prior over them,
 its transition rows along the ITM edges, and their end probabilities.
+
+**The evidence of an XH** (``"prequential"`` only) is the soft counts of what its demonstrations
+showed, each scored and counted by its own pass: starts n_π[l], moves n_A[l, l'] and ends n_e[l].
+Its predictive is the Dirichlet (Beta for e) posterior mean with c_0 = ``prior_count``
+pseudo-counts spread uniformly over the allowed moves (π: over the L states; e: at the new-node
+value e_0), π = (n_π + c_0/L) / (Σ n_π + c_0), A[l] = (n_A[l] + c_0 u_l) / (Σ n_A[l] + c_0),
+e[l] = (n_e[l] + c_0 e_0) / (Σ n_A[l] + n_e[l] + c_0): exactly what EM(η) with the adaptive rate
+1/(count + c_0) holds when it starts at the prior (no η floor, no ``prob_floor``), so a pass from
+these values continues the same posterior. A fresh XH is the same with no counts, and a row an XH
+never visited is the same prior for both, so it costs them alike. The model's own CPTs are
+floored (``prob_floor``) for recognition, which makes every allowed move cost at most a few nats
+and would let an existing XH absorb any new action almost for free; its evidence is not.
+
+For a fully observed chain the prequential score would be the exact marginal likelihood
+(Bayesian evidence) under these priors; with hidden XL it is its online approximation: the soft
+counts are the filtered two-slice posteriors of the pass, not the exact posterior over paths.
+What the candidates share (the ITM nodes and covariances, fitted once with y) is the same for all
+and cancels; what differs is π, A and e on the states y visits.
 """
 from __future__ import annotations
 
 import math
 
 import torch
+from torch import Tensor
 
-__all__ = ["GROWTH_CRITERIA", "chi2_quantile", "free_parameters", "should_grow"]
+from ..inference.online_em import LowParams
+from . import cpt
+from .itm import ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ItmEvent
 
-GROWTH_CRITERIA = ("adapt", "lrt", "bic", "chi2")
+__all__ = ["EVIDENCE_BUFFERS", "GROWTH_CRITERIA", "chi2_quantile", "evidence_after_event", "evidence_counts",
+           "evidence_params", "free_parameters", "should_grow"]
+
+# the evidence buffers of a GHDBN (H leading), with the dims that index XL
+EVIDENCE_BUFFERS: dict[str, tuple[int, ...]] = {"evidence_init": (1,), "evidence_trans": (1, 2),
+                                                "evidence_end": (1,)}
+
+GROWTH_CRITERIA = ("adapt", "lrt", "bic", "chi2", "prequential")
 
 
 def chi2_quantile(q: float, df: float) -> float:
@@ -61,8 +97,16 @@ def free_parameters(visited: torch.Tensor, allowed: torch.Tensor) -> int:
 
 def should_grow(criterion: str, ll_new: float, ll_best: float, T: int, k: int, threshold: float,
                 alpha: float) -> tuple[bool, float]:
-    """Decide growth; returns (grow, statistic) where the statistic is what was compared."""
+    """Decide growth; returns (grow, statistic) where the statistic is what was compared.
+
+    For ``"prequential"`` ``ll_new`` and ``ll_best`` are prequential scores (the fresh XH's and
+    the best existing XH's) and the statistic, (ll_new − ll_best) / T, is compared with 0;
+    ``threshold``, ``k`` and ``alpha`` are not used.
+    """
     gain = ll_new - ll_best
+    if criterion == "prequential":
+        stat = gain / T
+        return stat > 0, stat
     if criterion in ("adapt", "lrt"):
         stat = gain / T
         return stat > threshold, stat
@@ -73,3 +117,54 @@ def should_grow(criterion: str, ll_new: float, ll_best: float, T: int, k: int, t
         stat = 2.0 * gain
         return stat > chi2_quantile(1.0 - alpha, max(k, 1)), stat
     raise ValueError(f"growth criterion must be one of {GROWTH_CRITERIA}, got {criterion!r}")
+
+
+def evidence_params(init: Tensor, trans: Tensor, end: Tensor, allowed: Tensor, prior_count: float,
+                    end_prior: float) -> LowParams:
+    """The posterior-mean CPTs and counts of M candidates' evidence (see the module docstring).
+
+    Args:
+        init: (M, L) start counts n_π.
+        trans: (M, L, L) move counts n_A, zero off ``allowed``.
+        end: (M, L) end counts n_e.
+        allowed: (L, L) bool, the allowed moves (ITM edges and self loops).
+        prior_count: c_0.
+        end_prior: e_0.
+
+    Returns:
+        :class:`LowParams` (M leading) in the form :func:`~ghdbn_torch.inference.online_em.em_pass` learns.
+    """
+    c0, L = float(prior_count), init.shape[-1]
+    u = cpt.normalise(allowed.to(trans.dtype))
+    n_init, rows = init.sum(-1), trans.sum(-1)
+    visits = rows + end
+    return LowParams((init + c0 / L) / (n_init + c0)[..., None], (trans + c0 * u) / (rows + c0)[..., None],
+                     (end + c0 * end_prior) / (visits + c0), n_init, rows, visits)
+
+
+def evidence_counts(p: LowParams, allowed: Tensor, prior_count: float,
+                    end_prior: float) -> tuple[Tensor, Tensor, Tensor]:
+    """The counts (n_π, n_A, n_e) of :func:`evidence_params`'s form ``p`` once a pass has moved it (its inverse)."""
+    c0, L = float(prior_count), p.init.shape[-1]
+    mask = allowed.to(p.trans.dtype)
+    u = cpt.normalise(mask)
+    init = (p.init * (p.init_count + c0)[..., None] - c0 / L).clamp_min(0.0)
+    trans = ((p.trans * (p.trans_count + c0)[..., None] - c0 * u).clamp_min(0.0)) * mask
+    end = (p.end * (p.end_count + c0) - c0 * end_prior).clamp_min(0.0)
+    return init, trans, end
+
+
+def evidence_after_event(tables: dict[str, Tensor], event: ItmEvent) -> dict[str, Tensor]:
+    """The evidence buffers (:data:`EVIDENCE_BUFFERS`) after one ITM event: a new node has no counts,
+    a removed node takes its counts with it, a removed edge its moves; a new edge starts at zero."""
+    t = dict(tables)
+    if event.kind == ADD_NODE:
+        t = {k: cpt.append_index(v, EVIDENCE_BUFFERS[k], 0.0) for k, v in t.items()}
+    elif event.kind == REMOVE_NODE:
+        t = {k: cpt.delete_index(v, EVIDENCE_BUFFERS[k], event.a) for k, v in t.items()}
+    elif event.kind == REMOVE_EDGE:
+        trans = t["evidence_trans"].clone()
+        trans[:, event.a, event.b] = 0.0
+        trans[:, event.b, event.a] = 0.0
+        t["evidence_trans"] = trans
+    return t
