@@ -14,6 +14,7 @@ the test frames it claims (test labels used: an upper bound, never the headline)
 from __future__ import annotations
 
 import argparse
+import json
 import tempfile
 import warnings
 
@@ -37,8 +38,13 @@ def main() -> None:
     """Print one row per seed and the summary; write the results file."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=HELD_OUT)
+    ap.add_argument("--model", default="{}", help="JSON GHDBN settings over the defaults (default: none)")
+    ap.add_argument("--standardise", action="store_true",
+                    help="standardise with the training frames before the model sees them (default: its own scaling)")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the tuned baseline")
     ap.add_argument("--out", help="results file (default benchmarks/results/recognition.json)")
     args = ap.parse_args()
+    model = json.loads(args.model)
     head = (f"{'seed':>4} {'ours':>7} {'oracle':>7} {'tuned HMM':>9} {'lag 5':>7} {'lag 12':>7} {'offline':>7} "
             f"{'XH':>3} {'exact':>5} {'ARI':>5}  baseline setting")
     tqdm.write(head)
@@ -47,8 +53,9 @@ def main() -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             data = prepare_videos(s, tempfile.mkdtemp(prefix=f"ghdbn-bench-{s}-"))
-        r = recognise(data, RecognitionConfig(seed=s), baseline=True)
-        b, st, lag = r["baseline"], r["structure"], r["mean_diagonal_by_lag"]
+        r = recognise(data, RecognitionConfig(seed=s, model=model), baseline=not args.no_baseline,
+                      standardise=args.standardise)
+        b, st, lag = r.get("baseline") or {}, r["structure"], r["mean_diagonal_by_lag"]
         row = {"seed": s, "ours": r["mean_diagonal"], "oracle_naming": r["mean_diagonal_oracle_naming"],
                "baseline": b.get("mean_diagonal"), "baseline_settings": (b.get("tuning") or {}).get("chosen"),
                "lag5": lag["5"], "lag12": lag["12"], "offline": lag["offline"], "num_xh": st["num_xh"],
@@ -66,6 +73,9 @@ def main() -> None:
     summary = {}
     for key in ("ours", "oracle_naming", "baseline", "lag5", "lag12", "offline", "adjusted_rand"):
         vals = [np.nan if r[key] is None else r[key] for r in rows]
+        if not np.isfinite(vals).any():  # the baseline was skipped
+            summary[key] = None
+            continue
         summary[key] = _stats(vals)
         summary[key]["min_seed"] = rows[int(np.nanargmin(vals))]["seed"]
     summary["exact_fraction"] = float(np.mean([r["exact"] for r in rows]))
@@ -73,8 +83,9 @@ def main() -> None:
                                 for k in sorted({r["num_xh"] for r in rows})}
     summary["confusion_mean"] = np.mean([r["confusion"] for r in rows], 0).tolist()
     summary["classes"] = classes
-    summary["ours_minus_baseline"] = _stats([r["ours"] - r["baseline"] for r in rows if r["baseline"] is not None])
-    o, bl = summary["ours"], summary["baseline"]
+    diffs = [r["ours"] - r["baseline"] for r in rows if r["baseline"] is not None]
+    summary["ours_minus_baseline"] = _stats(diffs) if diffs else None
+    o, bl = summary["ours"], summary["baseline"] or {"mean": np.nan, "std": np.nan}
     tqdm.write(f"mean {100 * o['mean']:.2f}% ± {100 * o['std']:.2f} (min {100 * o['min']:.2f}%, seed {o['min_seed']}); "
                f"tuned baseline {100 * bl['mean']:.2f}% ± {100 * bl['std']:.2f}; exact structure in "
                f"{100 * summary['exact_fraction']:.0f}% of runs; XH counts {summary['num_xh_counts']}")
@@ -83,6 +94,7 @@ def main() -> None:
         "protocol": "paper IV-A: 24 tracked videos per seed, 9 single-action demos learned in the paper's order "
                     "without labels, 12 composites filtered online",
         "naming": "train", "metric": "mean diagonal (fraction)", "rows": rows, "summary": summary,
+        "model": model, "standardise": args.standardise,
     }, out=args.out)
 
 

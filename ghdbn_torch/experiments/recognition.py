@@ -101,7 +101,7 @@ LAGS: tuple[int | None, ...] = (0, 5, 12, None)
 
 
 def recognise(data: VideoSet, config: RecognitionConfig, classes: tuple[str, ...] | None = None,
-              keep_posteriors: bool = False, baseline: bool = False, lags=LAGS) -> dict:
+              keep_posteriors: bool = False, baseline: bool = False, lags=LAGS, standardise: bool = False) -> dict:
     """Learn from the demonstrations of ``config.order``, filter the test videos, score
     (:func:`~.protocol.run_protocol`: XH named from the training demonstrations only).
 
@@ -113,6 +113,8 @@ def recognise(data: VideoSet, config: RecognitionConfig, classes: tuple[str, ...
             (a :class:`~.protocol.ProtocolState`).
         baseline: also run the tuned supervised hmmlearn baseline.
         lags: the latency study's lags (``mean_diagonal_by_lag``; 0 = online, None = offline).
+        standardise: standardise with the training frames before the model sees them (default:
+            the model's own scaling; see :func:`~.protocol.run_protocol`).
 
     Returns:
         The :func:`~.protocol.run_protocol` dict, with ``idle`` (where the idle test frames go) and
@@ -120,7 +122,7 @@ def recognise(data: VideoSet, config: RecognitionConfig, classes: tuple[str, ...
     """
     split = video_split(data, config.order, classes)
     res = run_protocol(split, config.model, baseline=baseline, seed=config.seed, epochs=config.epochs, lags=lags,
-                       keep=keep_posteriors)
+                       keep=keep_posteriors, standardise=standardise)
     for r in res["learning"]:
         r["video"] = split.train_names[r["demo"]]
     res["idle"] = res["unscored"].get("idle", {"frames": 0})
