@@ -39,8 +39,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=HELD_OUT)
     ap.add_argument("--model", default="{}", help="JSON GHDBN settings over the defaults (default: none)")
-    ap.add_argument("--standardise", action="store_true",
-                    help="standardise with the training frames before the model sees them (default: its own scaling)")
+    ap.add_argument("--scaling", default="train", choices=("train", "model", "standardise"),
+                    help="the model's feature scaling (default train: the training frames' statistics, fixed; "
+                         "model: its own online scaling; see ghdbn_torch.experiments.protocol.run_protocol)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the tuned baseline")
     ap.add_argument("--out", help="results file (default benchmarks/results/recognition.json)")
     args = ap.parse_args()
@@ -54,7 +55,7 @@ def main() -> None:
             warnings.simplefilter("ignore")
             data = prepare_videos(s, tempfile.mkdtemp(prefix=f"ghdbn-bench-{s}-"))
         r = recognise(data, RecognitionConfig(seed=s, model=model), baseline=not args.no_baseline,
-                      standardise=args.standardise)
+                      scaling=args.scaling)
         b, st, lag = r.get("baseline") or {}, r["structure"], r["mean_diagonal_by_lag"]
         row = {"seed": s, "ours": r["mean_diagonal"], "oracle_naming": r["mean_diagonal_oracle_naming"],
                "baseline": b.get("mean_diagonal"), "baseline_settings": (b.get("tuning") or {}).get("chosen"),
@@ -94,7 +95,7 @@ def main() -> None:
         "protocol": "paper IV-A: 24 tracked videos per seed, 9 single-action demos learned in the paper's order "
                     "without labels, 12 composites filtered online",
         "naming": "train", "metric": "mean diagonal (fraction)", "rows": rows, "summary": summary,
-        "model": model, "standardise": args.standardise,
+        "model": model, "scaling": args.scaling,
     }, out=args.out)
 
 

@@ -37,6 +37,7 @@ for _k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # bef
     os.environ.setdefault(_k, "1")
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
@@ -103,7 +104,7 @@ def _chain_settings(split) -> dict:
             "chain_lengths": [n.count("+") + 1 for n in split.test_names]}
 
 
-def run_one(source: str, seed: int, quick: bool, baseline: bool, standardise: bool) -> dict:
+def run_one(source: str, seed: int, quick: bool, baseline: bool, scaling: str, model: dict) -> dict:
     """One run: make the split, run the protocol, keep the figures of a row."""
     import torch
 
@@ -118,7 +119,7 @@ def run_one(source: str, seed: int, quick: bool, baseline: bool, standardise: bo
         return {"source": source, "seed": seed, "skipped": str(e)}
     t1 = time.perf_counter()
     try:
-        r = run_protocol(split, baseline=baseline, standardise=standardise, seed=seed,
+        r = run_protocol(split, model, baseline=baseline, scaling=scaling, seed=seed,
                          baseline_grid=QUICK_GRID if quick and baseline else None)
     except Exception as e:  # a failed run is reported, not hidden, and the suite goes on
         return {"source": source, "seed": seed, "settings": settings,
@@ -213,9 +214,13 @@ def main() -> None:
                          "written to the temporary folder unless --out is given")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the tuned supervised baseline")
-    ap.add_argument("--raw", action="store_true", help="give the model the sources' own units (no standardising)")
+    ap.add_argument("--scaling", default="train", choices=("train", "model", "standardise"),
+                    help="the model's feature scaling (default train: the training frames' statistics, fixed; "
+                         "model: its own online scaling; see ghdbn_torch.experiments.protocol.run_protocol)")
+    ap.add_argument("--model", default="{}", help="JSON GHDBN settings over the defaults (default: none)")
     ap.add_argument("--out", help="results file (default benchmarks/results/robustness.json)")
     args = ap.parse_args()
+    model = json.loads(args.model)
     plan = {}
     for s in args.sources:
         seeds = _seeds(args.seeds) if args.seeds else SOURCES[s]["seeds"]
@@ -224,7 +229,7 @@ def main() -> None:
     rows: dict[str, list] = {s: [] for s in plan}
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(1, args.jobs), mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(run_one, s, seed, args.quick, not args.no_baseline, not args.raw): (s, seed)
+        futures = {pool.submit(run_one, s, seed, args.quick, not args.no_baseline, args.scaling, model): (s, seed)
                    for s, seed in tasks}
         bar = tqdm(as_completed(futures), total=len(futures), desc="robustness", unit="run")
         for f in bar:
@@ -241,7 +246,7 @@ def main() -> None:
     summary = {s: summarise(s, rows[s], plan[s]) for s in plan}
     print(table(summary))
     print(f"wall time {wall / 60:.1f} min with {args.jobs} worker(s)")
-    figures = {"protocol": {"naming": "train", "standardise": not args.raw, "model": "GHDBN defaults",
+    figures = {"protocol": {"naming": "train", "scaling": args.scaling, "model": model or "GHDBN defaults",
                             "baseline": None if args.no_baseline else ("QUICK_GRID" if args.quick else
                                                                        "the protocol's default grid"),
                             "quick": args.quick, "jobs": args.jobs, "wall_s": round(wall, 1)},

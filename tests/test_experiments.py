@@ -25,7 +25,7 @@ def test_results_json_keys_and_sanity(small_run):
     out, res = small_run
     data = json.loads((out / "results.json").read_text())
     for key in ("confusion", "mean_diagonal", "auc", "num_xh", "num_xl", "timings", "mapping", "split",
-                "standardise", "idle", "baseline"):
+                "scaling", "idle", "baseline"):
         assert key in data, key
     conf = np.asarray(data["confusion"])
     assert conf.shape == (3, 3)

@@ -158,3 +158,19 @@ def test_tuning_uses_the_training_demonstrations_and_picks_what_they_need():
     x = np.concatenate([_correlated(rng, 1.0, 200), _correlated(rng, -1.0, 200)])
     y = np.r_[np.zeros(200), np.ones(200)]
     assert (b.filter(x).argmax(1) == y).mean() > 0.8
+
+
+def test_scaling_given_from_training_equals_standardising_first():
+    """The model given the training frames' statistics as its fixed scaling learns what it learns
+    from frames the protocol standardised itself; the split's units do not matter."""
+    sp = _split(3)
+    a = run_protocol(sp, baseline=False, scaling="train")
+    b = run_protocol(sp, baseline=False, scaling="standardise")
+    assert a["structure"] == b["structure"] and a["num_low_states"] == b["num_low_states"]
+    assert a["mean_diagonal"] == pytest.approx(b["mean_diagonal"], abs=1e-6)
+    moved = Split(**{**sp.__dict__, "train": [x * 250.0 + 40.0 for x in sp.train],
+                     "tests": [x * 250.0 + 40.0 for x in sp.tests]})
+    c = run_protocol(moved, baseline=False, scaling="train")
+    assert c["structure"] == a["structure"] and c["mean_diagonal"] == pytest.approx(a["mean_diagonal"], abs=1e-6)
+    with pytest.raises(ValueError, match="scaling must be one of"):
+        run_protocol(sp, baseline=False, scaling="raw")

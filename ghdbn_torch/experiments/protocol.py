@@ -22,8 +22,8 @@ from ..models.ghdbn import GHDBN
 from .baseline import HMMBaseline, hmmlearn_available, tune_baseline
 from .metrics import score, structure_report
 
-__all__ = ["ProtocolState", "Split", "learn_demos", "name_states", "remap_assignments", "run_baseline_split",
-           "run_protocol"]
+__all__ = ["ProtocolState", "Split", "learn_demos", "name_states", "SCALINGS", "remap_assignments",
+           "run_baseline_split", "run_protocol"]
 
 
 @dataclass
@@ -179,19 +179,26 @@ def _standardiser(train: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor
 
 
 # ---------------------------------------------------------------------------------------------- the protocol
+SCALINGS = ("train", "model", "standardise")
+
+
 def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bool = True,
-                 standardise: bool = False, seed: int = 0, epochs: int = 1, lags=(),
+                 scaling: str = "train", seed: int = 0, epochs: int = 1, lags=(),
                  baseline_grid: dict | None = None, keep: bool = False) -> dict:
     """Learn ``split.train`` without labels, filter ``split.tests`` online, and score.
 
     Args:
-        split: the data.
+        split: the data, in its own units.
         model_kwargs: :class:`GHDBN` settings.
         baseline: also run the supervised hmmlearn baseline, its settings chosen on the training
             demonstrations only (:func:`~ghdbn_torch.experiments.baseline.tune_baseline`).
-        standardise: scale every feature by the training frames' mean and deviation before the
-            model sees it. False (the default): the model gets the split's own units and scales
-            them itself (:class:`GHDBN`'s ``scaling``), as a user's model would.
+        scaling: how the features are scaled for the model. ``"train"`` (the default): the model
+            gets the split's own units and, as its fixed scaling (``GHDBN(scaling="fixed")``),
+            the mean and deviation of all the training frames, which the protocol has before
+            learning starts. ``"model"``: the model's default online scaling, from the frames it
+            has seen so far (what a model learning a live feed does). ``"standardise"``: the
+            protocol standardises the frames itself and the model takes them as they come
+            (``scaling="none"``); equal to ``"train"`` up to rounding. ``model_kwargs`` may override.
         seed: the baseline's random state and tuning chains.
         epochs: passes over the demonstrations.
         lags: fixed lags (frames; None = offline) at which to score too, with the same naming.
@@ -204,14 +211,17 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
         (each XH named after the test frames it claims: an upper bound, test labels used),
         ``mapping`` (XH -> action name), ``structure`` (:func:`.metrics.structure_report`),
         ``auc``, ``roc``, ``frames``, ``notes``, ``unscored``, ``learning``, ``num_high_states``,
-        ``num_low_states``, ``mean_diagonal_by_lag``, ``baseline`` and ``timings``.
+        ``num_low_states``, ``mean_diagonal_by_lag``, ``scaling``, ``baseline`` and ``timings``.
     """
+    if scaling not in SCALINGS:
+        raise ValueError(f"scaling must be one of {SCALINGS}, got {scaling!r}")
     D, scored = _check_split(split)
     actions = tuple(split.actions)
-    if standardise:
-        mean, std = _standardiser(split.train)
-    else:
-        mean, std = torch.zeros(D, dtype=torch.float64), torch.ones(D, dtype=torch.float64)
+    standardise = scaling == "standardise"
+    mean, std = _standardiser(split.train)
+    kwargs = {"train": {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist()},
+              "model": {}, "standardise": {"scaling": "none"}}[scaling]
+    kwargs = {**kwargs, **(model_kwargs or {})}
 
     def prep(x: torch.Tensor) -> torch.Tensor:
         return ((x.double() - mean) / std).float() if standardise else x.float()
@@ -220,7 +230,7 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
     train_labels = [int(c) for c in split.train_labels]
     with single_thread():
         t0 = time.perf_counter()
-        model, log, assignment = learn_demos(train, model_kwargs, epochs, [actions[c] for c in train_labels])
+        model, log, assignment = learn_demos(train, kwargs, epochs, [actions[c] for c in train_labels])
         t1 = time.perf_counter()
         posts = [model.filter(x).double().cpu().numpy() for x in tests]
         t2 = time.perf_counter()
@@ -248,13 +258,15 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
     n_test = int(len(labels))
     res["timings"] = {"learn_s": t1 - t0, "filter_s": t2 - t1, "filter_ms_per_frame": 1e3 * (t2 - t1) / n_test,
                       "lags_s": t4 - t3, "train_frames": int(sum(len(x) for x in train)), "test_frames": n_test}
-    res["standardise"] = {"mean": mean.tolist(), "std": std.tolist()} if standardise else None
-    res["scaling"] = {"mode": model.config.get("scaling"), "loc": model.feature_loc.tolist(),
-                      "scale": model.feature_scale.tolist()}
+    res["scaling"] = {"protocol": scaling, "model": model.config.get("scaling"),
+                      "loc": model.feature_loc.tolist(), "scale": model.feature_scale.tolist()}
+    if standardise:
+        res["scaling"]["standardised_by_protocol"] = {"mean": mean.tolist(), "std": std.tolist()}
     if baseline:
         res["baseline"] = run_baseline_split(split, seed=seed, grid=baseline_grid)
     if keep:
-        res["state"] = ProtocolState(model, posts, mean, std, names)
+        unit = (mean, std) if standardise else (torch.zeros(D, dtype=torch.float64), torch.ones(D, dtype=torch.float64))
+        res["state"] = ProtocolState(model, posts, *unit, names)
     return res
 
 
@@ -311,7 +323,8 @@ class ProtocolState:
     Attributes:
         model: the learned GHDBN.
         posteriors: per test activity, its ``(T, H)`` online posterior.
-        mean, std: the standardisation the model saw (zeros and ones when none).
+        mean, std: the standardisation the protocol applied before the model (zeros and ones
+            when the model got the split's own units).
         names: XH -> action index (training-only naming), or None.
     """
 

@@ -12,8 +12,8 @@ What is trained on, what is tested:
   (:func:`~.protocol.name_states`): no test label enters a prediction. Naming each XH after the
   test frames it claims is reported too, as an upper bound (``mean_diagonal_oracle_naming``).
 
-The features reach the model in their own units (px/s, px/s, rad); the model scales them itself,
-from the training frames it has seen (:class:`GHDBN`'s online ``scaling``). Table I has
+The features reach the model in their own units (px/s, px/s, rad), with the mean and deviation of
+the training frames as its fixed scaling (:class:`GHDBN`'s ``scaling="fixed"``). Table I has
 no idle class, so idle test frames are left out of the confusion matrix; where they go is reported
 under ``idle`` (the open point of Fig. 5's caption), and :mod:`.studies` learns an idle state too.
 """
@@ -101,7 +101,7 @@ LAGS: tuple[int | None, ...] = (0, 5, 12, None)
 
 
 def recognise(data: VideoSet, config: RecognitionConfig, classes: tuple[str, ...] | None = None,
-              keep_posteriors: bool = False, baseline: bool = False, lags=LAGS, standardise: bool = False) -> dict:
+              keep_posteriors: bool = False, baseline: bool = False, lags=LAGS, scaling: str = "train") -> dict:
     """Learn from the demonstrations of ``config.order``, filter the test videos, score
     (:func:`~.protocol.run_protocol`: XH named from the training demonstrations only).
 
@@ -113,8 +113,8 @@ def recognise(data: VideoSet, config: RecognitionConfig, classes: tuple[str, ...
             (a :class:`~.protocol.ProtocolState`).
         baseline: also run the tuned supervised hmmlearn baseline.
         lags: the latency study's lags (``mean_diagonal_by_lag``; 0 = online, None = offline).
-        standardise: standardise with the training frames before the model sees them (default:
-            the model's own scaling; see :func:`~.protocol.run_protocol`).
+        scaling: how the model's features are scaled (:func:`~.protocol.run_protocol`; default:
+            the training frames' mean and deviation, given to the model as its fixed scaling).
 
     Returns:
         The :func:`~.protocol.run_protocol` dict, with ``idle`` (where the idle test frames go) and
@@ -122,7 +122,7 @@ def recognise(data: VideoSet, config: RecognitionConfig, classes: tuple[str, ...
     """
     split = video_split(data, config.order, classes)
     res = run_protocol(split, config.model, baseline=baseline, seed=config.seed, epochs=config.epochs, lags=lags,
-                       keep=keep_posteriors, standardise=standardise)
+                       keep=keep_posteriors, scaling=scaling)
     for r in res["learning"]:
         r["video"] = split.train_names[r["demo"]]
     res["idle"] = res["unscored"].get("idle", {"frames": 0})

@@ -90,7 +90,7 @@ def run_experiment(config: RecognitionConfig, out, *, data_dir=None, baseline: b
         "classes": classes,
         **{k: res[k] for k in ("naming", "confusion", "mean_diagonal", "mean_diagonal_oracle_naming", "mapping",
                                "structure", "notes", "auc", "frames", "mean_diagonal_by_lag", "num_high_states",
-                               "num_low_states", "idle", "unscored", "learning", "standardise", "scaling")},
+                               "num_low_states", "idle", "unscored", "learning", "scaling")},
         "num_xh": res["num_high_states"], "num_xl": res["num_low_states"],
         "paper": PAPER_TABLE,
         "tracker_hand_error_px": _nanmean([v.hand_error for v in data.videos]),
