@@ -199,7 +199,9 @@ def name_high_states(model: GHDBN, standardiser: Standardiser) -> list[str]:
 # Reproduction follows the learned XL transitions generatively, so a skill keeps them as sharp as
 # its demonstrations (the recognition default, 0.1, smooths them toward every ITM edge, which helps
 # recognise unseen variants but lets the imitating hand wander along edges no demonstration took).
-SKILL_MODEL: dict = {"prob_floor": 1e-4, "eta": 0.05}
+# The skill standardises its clips itself (:class:`Standardiser`, from all of them), so the model
+# takes them as they come (``scaling="none"``), as when the skills were measured.
+SKILL_MODEL: dict = {"prob_floor": 1e-4, "eta": 0.05, "scaling": "none"}
 
 
 def renumber_after_merges(h: int, merged: list[tuple[int, int]], num_before: int) -> int:
