@@ -322,7 +322,29 @@ def _recognition(doc: dict) -> str:
         f"Structure the model found: one XH per action with no XH holding two (exact) in {exact} of {n} seeds; "
         f"XH grown: {grown}; adjusted Rand index of the demonstrations' XH "
         f"against their actions {ari.get('mean', float('nan')):.2f} ± {ari.get('std', float('nan')):.2f}.",
+        *_confusion_beside_paper(sm),
     ])
+
+
+# Table I of the paper (rows predicted, columns actual), the same numbers as
+# ghdbn_torch.experiments.recognition.PAPER_TABLE; kept here so the report needs no torch
+_PAPER = {"classes": ["dislocate", "approach", "hit"],
+          "confusion": [[0.6758, 0.2226, 0.1207], [0.0580, 0.7626, 0.0690], [0.2662, 0.0148, 0.8103]]}
+
+
+def _confusion_beside_paper(sm: dict) -> list[str]:
+    """The mean confusion matrix over seeds beside the paper's Table I, when the classes match."""
+    conf, classes = sm.get("confusion_mean"), sm.get("classes")
+    if conf is None or classes is None:
+        return []
+    idx = [_PAPER["classes"].index(c) if c in _PAPER["classes"] else None for c in classes]
+    rows = []
+    for i, c in enumerate(classes):
+        paper = [_pct(_PAPER["confusion"][idx[i]][idx[j]]) if idx[i] is not None and idx[j] is not None else "—"
+                 for j in range(len(classes))]
+        rows.append([f"**{c}**", *[_pct(v) for v in conf[i]], *paper])
+    return ["", "Confusion matrix, mean over the seeds (rows predicted, columns actual), beside the paper's "
+            "Table I:", "", _table(["predicted \\ actual", *classes, *[f"paper: {c}" for c in classes]], rows)]
 
 
 @renderer("imitation")
