@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from ghdbn_torch.experiments.metrics import adjusted_rand, structure_report
-from ghdbn_torch.experiments.protocol import Split, name_states, remap_assignments, run_protocol
+from ghdbn_torch.experiments.protocol import Split, name_states, run_protocol
 from ghdbn_torch.synthetic import synthetic_action
 
 
@@ -39,14 +39,6 @@ def test_structure_report_cases():
     assert folded["assignment"] == [["a", 0], ["b", 0], ["b", 0], ["c", 1]]
     with pytest.raises(ValueError, match="assignments"):
         structure_report([0], ["a", "b"])
-
-
-def test_remap_assignments_follows_each_drop():
-    # before: XH 0..3; merge (1, 3) then (0, 2): 3 -> 1, 2 -> 0, then indices close up: 0, 1
-    assert remap_assignments([0, 1, 2, 3, 3], [(1, 3), (0, 2)]) == [0, 1, 0, 1, 1]
-    assert remap_assignments([0, 2, 1], []) == [0, 2, 1]
-    # the kept state can be the higher index
-    assert remap_assignments([0, 1, 2], [(2, 0)]) == [1, 0, 1]
 
 
 def _split(seed: int, per_action: int = 2) -> Split:

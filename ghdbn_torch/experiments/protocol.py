@@ -19,11 +19,12 @@ import torch
 
 from .._threads import single_thread
 from ..models.ghdbn import GHDBN
+from ..models.growth import renumber_after_merges
 from .baseline import HMMBaseline, hmmlearn_available, tune_baseline
 from .metrics import score, structure_report
 
-__all__ = ["ProtocolState", "Split", "learn_demos", "name_states", "SCALINGS", "remap_assignments",
-           "run_baseline_split", "run_protocol"]
+__all__ = ["ProtocolState", "Split", "learn_demos", "name_states", "SCALINGS", "run_baseline_split",
+           "run_protocol"]
 
 
 @dataclass
@@ -86,24 +87,6 @@ def _check_split(split: Split) -> tuple[int, tuple[int, ...]]:
 
 
 # ---------------------------------------------------------------------------------------------- learning
-def remap_assignments(assignment: list[int], merged: list[tuple[int, int]]) -> list[int]:
-    """Earlier demonstrations' XH after the merges one :meth:`GHDBN.learn` made.
-
-    ``merged`` lists ``(keep, drop)`` pairs in the XH indices from before that learn's merges, as
-    :class:`~ghdbn_torch.models.ghdbn.LearnReport` gives them; each drop leaves the indices above it
-    one lower."""
-    if not merged:
-        return list(assignment)
-    alive = list(range(max(max(assignment, default=0), *(max(p) for p in merged)) + 1))
-    owner = {h: h for h in alive}
-    for keep, drop in merged:
-        for h, o in owner.items():
-            if o == drop:
-                owner[h] = keep
-        alive.remove(drop)
-    return [alive.index(owner[h]) for h in assignment]
-
-
 def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epochs: int = 1,
                 labels: list[str] | None = None) -> tuple[GHDBN, list[dict], list[int]]:
     """Learn a GHDBN from demonstrations in the given order, without labels.
@@ -125,7 +108,8 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
         assignment = []
         for i, x in enumerate(train):
             r = model.learn(x)
-            assignment = remap_assignments(assignment, r.merged) + [r.high_state]
+            before = r.num_high_states + len(r.merged)  # XH before this call's merges
+            assignment = [renumber_after_merges(h, r.merged, before) for h in assignment] + [r.high_state]
             log.append({"demo": i, "action": None if labels is None else labels[i], "epoch": epoch,
                         "high_state": r.high_state, "created": r.created, "merged": [list(m) for m in r.merged],
                         "statistic": None if not np.isfinite(r.statistic) else round(r.statistic, 5),

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ..models.growth import renumber_after_merges  # noqa: F401  (re-exported)
 from ..models.ghdbn import GHDBN, single_thread
 from ..scenes import SceneConfig, generate_episode
 from ..vision.features import imitation_features
@@ -202,22 +203,6 @@ def name_high_states(model: GHDBN, standardiser: Standardiser) -> list[str]:
 # The skill standardises its clips itself (:class:`Standardiser`, from all of them), so the model
 # takes them as they come (``scaling="none"``), as when the skills were measured.
 SKILL_MODEL: dict = {"prob_floor": 1e-4, "eta": 0.05, "scaling": "none"}
-
-
-def renumber_after_merges(h: int, merged: list[tuple[int, int]], num_before: int) -> int:
-    """The index XH ``h`` has after one :meth:`GHDBN.learn` call's merges.
-
-    Args:
-        h: an XH index as it was before the merges.
-        merged: the call's ``(kept, removed)`` pairs (:attr:`LearnReport.merged`, indices as before).
-        num_before: how many XH there were before the merges.
-    """
-    kept_for = {drop: keep for keep, drop in merged}
-    while h in kept_for:  # a removed state lives on in the one it was merged into
-        h = kept_for[h]
-    if not 0 <= h < num_before:
-        raise ValueError(f"XH {h} is not one of the {num_before} states before the merges")
-    return h - sum(1 for d in kept_for if d < h)
 
 
 def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | None = None,

@@ -168,3 +168,19 @@ def evidence_after_event(tables: dict[str, Tensor], event: ItmEvent) -> dict[str
         trans[:, event.b, event.a] = 0.0
         t["evidence_trans"] = trans
     return t
+
+
+def renumber_after_merges(h: int, merged: list[tuple[int, int]], num_before: int) -> int:
+    """The index XH ``h`` has after one :meth:`GHDBN.learn` call's merges.
+
+    Args:
+        h: an XH index as it was before the merges.
+        merged: the call's ``(kept, removed)`` pairs (:attr:`LearnReport.merged`, indices as before).
+        num_before: how many XH there were before the merges.
+    """
+    kept_for = {drop: keep for keep, drop in merged}
+    while h in kept_for:  # a removed state lives on in the one it was merged into
+        h = kept_for[h]
+    if not 0 <= h < num_before:
+        raise ValueError(f"XH {h} is not one of the {num_before} states before the merges")
+    return h - sum(1 for d in kept_for if d < h)
