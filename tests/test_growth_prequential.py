@@ -291,3 +291,17 @@ def test_a_file_saved_without_evidence_loads_with_none(tmp_path):
     assert again.evidence_trans.shape == (model.num_high_states, model.num_low_states, model.num_low_states)
     assert float(again.evidence_trans.abs().sum()) == 0.0
     assert torch.equal(again.low_trans, model.low_trans)
+
+
+def test_a_model_whose_cpts_were_set_by_hand_learns_and_saves(tmp_path):
+    """CPTs written directly (as synthetic.random_ghdbn does) leave no evidence: it starts empty, of the right shape."""
+    from ghdbn_torch.synthetic import random_ghdbn, smooth_demos
+
+    model = random_ghdbn(3, 7, seed=1)
+    model.config["growth"] = "prequential"
+    model.save(tmp_path / "m.safetensors")
+    assert GHDBN.load(tmp_path / "m.safetensors").evidence_init.shape == (3, 7)
+    r = model.learn(smooth_demos(0, 1, 30, 0.05)[0])
+    H, L = model.num_high_states, model.num_low_states
+    assert model.evidence_trans.shape == (H, L, L)
+    assert float(model.evidence_init[r.high_state].sum()) == pytest.approx(1.0, abs=1e-4)

@@ -481,6 +481,14 @@ class GHDBN(nn.Module):
             t[h] = value[0]
             setattr(self, name, t)
 
+    def _sync_evidence(self) -> None:
+        """Evidence buffers whose shape is not (H, L[, L]) (CPTs set by hand, not learned) become empty counts."""
+        H, L = self.low_trans.shape[0], self.low_trans.shape[-1]
+        for name, dims in EVIDENCE_BUFFERS.items():
+            shape = (H,) + (L,) * len(dims)
+            if tuple(getattr(self, name).shape) != shape:
+                setattr(self, name, self.low_trans.new_zeros(shape))
+
     def _end_prior(self) -> float:
         """e_0: the end probability of a new node and of a fresh XH."""
         return min(max(0.05, self.config["end_floor"]), 1 - self.config["end_floor"])
@@ -549,6 +557,7 @@ class GHDBN(nn.Module):
         if self.config["inference"] == "particle":
             engine = ParticleTwoSlice(self.config["num_particles"], generator)
         counts = {ADD_NODE: 0, REMOVE_NODE: 0, ADD_EDGE: 0, REMOVE_EDGE: 0}
+        self._sync_evidence()
         # 1. the ITM over every frame, each event resizing the CPTs once
         self._apply_itm_events(self.itm.update_many(y), counts)
         if self.num_low_states < 2:
@@ -664,6 +673,7 @@ class GHDBN(nn.Module):
         H = self.num_high_states
         if not (0 <= keep < H and 0 <= drop < H) or keep == drop:
             raise ValueError(f"merge_high needs two different states in [0, {H}), got {keep}, {drop}")
+        self._sync_evidence()
         c0 = self.em_settings.prior_count
 
         def mix(a: Tensor, b: Tensor, wa: Tensor, wb: Tensor) -> Tensor:
@@ -823,6 +833,7 @@ class GHDBN(nn.Module):
         """Write the model to ``path`` atomically (safetensors with a JSON header; no pickle)."""
         from .io import save_model
 
+        self._sync_evidence()
         save_model(self, path)
 
     @classmethod
