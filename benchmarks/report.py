@@ -347,6 +347,33 @@ def _confusion_beside_paper(sm: dict) -> list[str]:
             "Table I:", "", _table(["predicted \\ actual", *classes, *[f"paper: {c}" for c in classes]], rows)]
 
 
+@renderer("growth_separation")
+def _growth_separation(doc: dict) -> str:
+    f = doc["figures"]
+    orders = f["orders"]
+    rows = []
+    for source, cells in f["table"].items():
+        def both(crit, key, fmt, cells=cells):
+            vals = [cells.get(f"{o}/{crit}", {}).get(key) for o in orders]
+            return " / ".join("—" if v is None else fmt(v) for v in vals)
+
+        rows.append([f"`{source}`", both("adapt", "exact", _pct), both("prequential", "exact", _pct),
+                     both("adapt", "adjusted_rand", lambda v: f"{v:.2f}"),
+                     both("prequential", "adjusted_rand", lambda v: f"{v:.2f}"),
+                     both("adapt", "auc", lambda v: f"{v:.2f}"), both("prequential", "auc", lambda v: f"{v:.2f}"),
+                     both("adapt", "repeats_own_xh_best", _pct)])
+    return "\n".join([
+        f"Growth criteria per source, seeds {_seeds(f['seeds'])}, demonstrations {' / '.join(orders)} "
+        "(each cell: the two orders). Exact: runs with one XH per action; ARI: adjusted Rand index; "
+        "separation: the probability that a new action's statistic exceeds a repeat's (1 = they never "
+        "overlap); cap: with every demonstration assigned to its own action's XH by hand, how often a "
+        "repeat is explained best by its own XH, which bounds what any growth decision can reach:",
+        "",
+        _table(["source", "exact, adapt", "exact, prequential", "ARI, adapt", "ARI, prequential",
+                "separation, adapt", "separation, prequential", "cap"], rows),
+    ])
+
+
 @renderer("imitation")
 def _imitation(doc: dict) -> str:
     f = doc["figures"]
