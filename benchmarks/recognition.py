@@ -14,11 +14,11 @@ the test frames it claims (test labels used: an upper bound, never the headline)
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import warnings
 
 import numpy as np
+from _args import add_model_arguments, model_settings
 from _results import write_results  # benchmarks/ is on sys.path when run as a script
 from tqdm import tqdm
 
@@ -38,14 +38,11 @@ def main() -> None:
     """Print one row per seed and the summary; write the results file."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=HELD_OUT)
-    ap.add_argument("--model", default="{}", help="JSON GHDBN settings over the defaults (default: none)")
-    ap.add_argument("--scaling", default="train", choices=("train", "model", "standardise"),
-                    help="the model's feature scaling (default train: the training frames' statistics, fixed; "
-                         "model: its own online scaling; see ghdbn_torch.experiments.protocol.run_protocol)")
+    add_model_arguments(ap)
     ap.add_argument("--no-baseline", action="store_true", help="skip the tuned baseline")
     ap.add_argument("--out", help="results file (default benchmarks/results/recognition.json)")
     args = ap.parse_args()
-    model = json.loads(args.model)
+    model = model_settings(ap, args)
     head = (f"{'seed':>4} {'ours':>7} {'oracle':>7} {'tuned HMM':>9} {'lag 5':>7} {'lag 12':>7} {'offline':>7} "
             f"{'XH':>3} {'exact':>5} {'ARI':>5}  baseline setting")
     tqdm.write(head)

@@ -37,7 +37,6 @@ for _k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # bef
     os.environ.setdefault(_k, "1")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
@@ -46,6 +45,7 @@ from multiprocessing import get_context  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _args import add_model_arguments, model_settings  # noqa: E402
 from _results import write_results  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 from tqdm import tqdm  # noqa: E402
 
@@ -214,13 +214,10 @@ def main() -> None:
                          "written to the temporary folder unless --out is given")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the tuned supervised baseline")
-    ap.add_argument("--scaling", default="train", choices=("train", "model", "standardise"),
-                    help="the model's feature scaling (default train: the training frames' statistics, fixed; "
-                         "model: its own online scaling; see ghdbn_torch.experiments.protocol.run_protocol)")
-    ap.add_argument("--model", default="{}", help="JSON GHDBN settings over the defaults (default: none)")
+    add_model_arguments(ap)
     ap.add_argument("--out", help="results file (default benchmarks/results/robustness.json)")
     args = ap.parse_args()
-    model = json.loads(args.model)
+    model = model_settings(ap, args)
     plan = {}
     for s in args.sources:
         seeds = _seeds(args.seeds) if args.seeds else SOURCES[s]["seeds"]
