@@ -111,6 +111,12 @@ def _mean_sd(values: list) -> tuple[float | None, float | None, float | None]:
     return mean, (sum((x - mean) ** 2 for x in v) / len(v)) ** 0.5, min(v)
 
 
+def _pct_sd(values: list) -> str:
+    """``mean% ± sd`` (in points) of the non-null fractions ``values``; an em dash if there are none."""
+    m, sd, _ = _mean_sd(values)
+    return "—" if m is None else f"{_pct(m)} ± {100 * sd:.1f}"
+
+
 def _min_seed(values: list, seeds: list) -> str:
     """The lowest of the non-null ``values`` and its seed: '80.0% (seed 3)'."""
     pairs = [(v, s) for v, s in zip(values, seeds) if v is not None]
@@ -267,12 +273,9 @@ def _recognition_demos(doc: dict) -> str:
     f = doc["figures"]
     rows = []
     for r in f["rows"]:
-        m, sd, lo = _mean_sd(r["ours"])
-        bm, bsd, _ = _mean_sd(r["baseline"])
         xh = _mean_sd(r["num_high"])[0]
-        rows.append([str(r["demos_per_action"]), "—" if m is None else f"{_pct(m)} ± {100 * sd:.1f}",
-                     _min_seed(r["ours"], f["seeds"]), "—" if bm is None else f"{_pct(bm)} ± {100 * bsd:.1f}",
-                     "—" if xh is None else f"{xh:.1f}"])
+        rows.append([str(r["demos_per_action"]), _pct_sd(r["ours"]), _min_seed(r["ours"], f["seeds"]),
+                     _pct_sd(r["baseline"]), "—" if xh is None else f"{xh:.1f}"])
     return "\n".join([
         f"Mean diagonal against demonstrations per action (seeds {_seeds(f['seeds'])}; mean ± sd over seeds):",
         "",
@@ -285,9 +288,7 @@ def _recognition_ceiling(doc: dict) -> str:
     f = doc["figures"]
     rows = []
     for r in f["rows"]:
-        m, sd, lo = _mean_sd(r["values"])
-        rows.append([r["name"], "—" if m is None else f"{_pct(m)} ± {100 * sd:.1f}",
-                     _min_seed(r["values"], f["seeds"])])
+        rows.append([r["name"], _pct_sd(r["values"]), _min_seed(r["values"], f["seeds"])])
     return "\n".join([
         f"Mean diagonal on the same test frames (the composites of seeds {_seeds(f['seeds'])}; mean ± sd over "
         "seeds, and the lowest seed):",
@@ -326,21 +327,17 @@ def _recognition(doc: dict) -> str:
     ])
 
 
-# Table I of the paper (rows predicted, columns actual), the same numbers as
-# ghdbn_torch.experiments.recognition.PAPER_TABLE; kept here so the report needs no torch
-_PAPER = {"classes": ["dislocate", "approach", "hit"],
-          "confusion": [[0.6758, 0.2226, 0.1207], [0.0580, 0.7626, 0.0690], [0.2662, 0.0148, 0.8103]]}
-
-
 def _confusion_beside_paper(sm: dict) -> list[str]:
     """The mean confusion matrix over seeds beside the paper's Table I, when the classes match."""
+    from ghdbn_torch.experiments.recognition import PAPER_TABLE as paper_table
+
     conf, classes = sm.get("confusion_mean"), sm.get("classes")
     if conf is None or classes is None:
         return []
-    idx = [_PAPER["classes"].index(c) if c in _PAPER["classes"] else None for c in classes]
+    idx = [paper_table["classes"].index(c) if c in paper_table["classes"] else None for c in classes]
     rows = []
     for i, c in enumerate(classes):
-        paper = [_pct(_PAPER["confusion"][idx[i]][idx[j]]) if idx[i] is not None and idx[j] is not None else "—"
+        paper = [_pct(paper_table["confusion"][idx[i]][idx[j]]) if idx[i] is not None and idx[j] is not None else "—"
                  for j in range(len(classes))]
         rows.append([f"**{c}**", *[_pct(v) for v in conf[i]], *paper])
     return ["", "Confusion matrix, mean over the seeds (rows predicted, columns actual), beside the paper's "

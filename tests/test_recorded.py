@@ -73,14 +73,19 @@ def test_recorded_set_reads_like_the_generated_one(recorded):
     assert [v.single for v in data.videos] == [len(ep.segments) == 1 for ep in episodes]
 
 
+def _recognition_cli(root, out, *flags) -> dict:
+    """``ghdbn experiment recognition --data root`` in a fresh process (no studies); its results.json."""
+    r = subprocess.run([sys.executable, "-m", "ghdbn_torch.cli", "experiment", "recognition", "--data", str(root),
+                        "--out", str(out), "--no-studies", "--quiet", *flags],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return json.loads((out / "results.json").read_text())
+
+
 def test_command_line_runs_the_experiment_on_a_recorded_set(recorded, tmp_path):
     root = recorded[0]
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "ghdbn_torch.cli", "experiment", "recognition", "--data", str(root),
-                        "--out", str(out), "--no-studies", "--no-figures", "--quiet"],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    res = json.loads((out / "results.json").read_text())
+    res = _recognition_cli(root, out, "--no-figures")
     assert res["data"] == str(root) and 0.0 <= res["mean_diagonal"] <= 1.0
     assert res["tracker_hand_error_px"] is None
     assert sum(res["frames"].values()) > 0 and res["num_xh"] >= 1
@@ -262,11 +267,7 @@ def test_command_line_learns_a_set_with_its_own_actions(tmp_path):
         videos.append({"features": f"t{i}.npz", "segments": [["left", 0, 30], ["right", 30, 60]]})
     _manifest(tmp_path, videos, actions=["left", "right"])
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "ghdbn_torch.cli", "experiment", "recognition", "--data", str(tmp_path),
-                        "--out", str(out), "--no-studies", "--no-baseline", "--quiet"],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    res = json.loads((out / "results.json").read_text())
+    res = _recognition_cli(tmp_path, out, "--no-baseline")
     assert res["classes"] == ["left", "right"] and res["mean_diagonal"] > 0.9  # two well-separated actions
     assert res["naming"] == "train" and res["structure"]["num_actions"] == 2
     for name in res["figures"]:  # 4 features and two actions of its own: the figures still draw

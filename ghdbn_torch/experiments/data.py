@@ -176,10 +176,13 @@ def prepare_videos(seed: int = 0, workdir=None, num_videos: int = PAPER_VIDEOS, 
     return VideoSet(seed, videos, workdir, timings)
 
 
-def standardiser(demos: list[Video]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean and standard deviation ``(3,)`` of the training demonstrations' frames only."""
-    x = torch.cat([v.features for v in demos])
-    return x.mean(0), x.std(0).clamp(min=1e-6)
+def standardiser(demos) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and standard deviation ``(D,)`` (float64) of the training demonstrations' frames only.
+
+    ``demos``: :class:`Video` objects or ``(T, D)`` tensors. A feature constant over them gets a
+    deviation of 1e-6 of the frames' largest magnitude (at least 1e-6), never 0."""
+    x = torch.cat([(v.features if isinstance(v, Video) else v).double() for v in demos])
+    return x.mean(0), x.std(0).clamp(min=1e-6 * float(x.abs().max().clamp(min=1.0)))
 
 
 def action_index(name: str) -> int:

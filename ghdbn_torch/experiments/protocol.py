@@ -21,6 +21,7 @@ from .._threads import single_thread
 from ..models.ghdbn import GHDBN
 from ..models.growth import renumber_after_merges
 from .baseline import HMMBaseline, hmmlearn_available, tune_baseline
+from .data import standardiser
 from .metrics import score, structure_report
 
 __all__ = ["ProtocolState", "Split", "learn_demos", "name_states", "SCALINGS", "run_baseline_split",
@@ -157,12 +158,6 @@ def _unscored_report(post: np.ndarray, labels: np.ndarray, scored: tuple[int, ..
     return out
 
 
-def _standardiser(train: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-    x = torch.cat([t.double() for t in train])
-    return x.mean(0), x.std(0).clamp(min=1e-6 * float(x.abs().max().clamp(min=1.0)))
-
-
-# ---------------------------------------------------------------------------------------------- the protocol
 SCALINGS = ("train", "model", "standardise")
 
 
@@ -202,7 +197,7 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
     D, scored = _check_split(split)
     actions = tuple(split.actions)
     standardise = scaling == "standardise"
-    mean, std = _standardiser(split.train)
+    mean, std = standardiser(split.train)
     kwargs = {"train": {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist()},
               "model": {}, "standardise": {"scaling": "none"}}[scaling]
     kwargs = {**kwargs, **(model_kwargs or {})}
@@ -275,7 +270,7 @@ def run_baseline_split(split: Split, *, seed: int = 0, standardise: bool = True,
     if not hmmlearn_available():
         return {"skipped": "hmmlearn is not installed (pip install hmmlearn)"}
     D, scored = _check_split(split)
-    mean, std = _standardiser(split.train) if standardise else (torch.zeros(D, dtype=torch.float64),
+    mean, std = standardiser(split.train) if standardise else (torch.zeros(D, dtype=torch.float64),
                                                                 torch.ones(D, dtype=torch.float64))
 
     def prep(x: torch.Tensor) -> np.ndarray:
