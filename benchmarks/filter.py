@@ -55,14 +55,7 @@ def hmmlearn_fps(flat, x: np.ndarray, repeats: int) -> float:
 
 
 def _hmmlearn_fps(flat, x: np.ndarray, repeats: int) -> float:
-    from hmmlearn.hmm import GaussianHMM
-
-    K = flat.log_init.shape[0]
-    hmm = GaussianHMM(n_components=K, covariance_type="full", init_params="", params="")
-    hmm.startprob_ = flat.log_init.exp().double().numpy()
-    hmm.transmat_ = flat.log_trans.exp().double().numpy()
-    hmm.means_ = flat.means.double().numpy()
-    hmm.covars_ = flat.covariances.double().numpy()
+    hmm = flat.to_hmmlearn()
     B, T, D = x.shape
     lengths = np.full(B, T)
     sec = best_of(lambda: hmm.score(x.reshape(-1, D), lengths), repeats)

@@ -92,15 +92,7 @@ def test_kernel_modes_agree(tiny, mode):
 
 def hmmlearn_hmm(flat):
     """hmmlearn's GaussianHMM holding the flattened model's parameters (no fitting)."""
-    from hmmlearn.hmm import GaussianHMM
-
-    K = flat.log_init.shape[0]
-    hmm = GaussianHMM(n_components=K, covariance_type="full", init_params="", params="")
-    hmm.startprob_ = flat.log_init.exp().numpy()
-    hmm.transmat_ = flat.log_trans.exp().numpy()
-    hmm.means_ = flat.means.numpy()
-    hmm.covars_ = flat.covariances.numpy()
-    return hmm
+    return flat.to_hmmlearn()
 
 
 def hmmlearn_score(flat, x: np.ndarray) -> float:

@@ -240,15 +240,7 @@ def test_a_version_1_file_loads_as_unscaled(tmp_path):
 
 
 def _hmmlearn(flat):
-    from hmmlearn.hmm import GaussianHMM
-
-    K = flat.log_init.shape[0]
-    hmm = GaussianHMM(n_components=K, covariance_type="full", init_params="", params="")
-    hmm.startprob_ = flat.log_init.exp().double().numpy()
-    hmm.transmat_ = flat.log_trans.exp().double().numpy()
-    hmm.means_ = flat.means.double().numpy()
-    hmm.covars_ = flat.covariances.double().numpy()
-    return hmm
+    return flat.to_hmmlearn()
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])

@@ -131,6 +131,24 @@ class FlatHMM:
     high_of: Tensor
     low_of: Tensor
 
+    def to_hmmlearn(self):
+        """hmmlearn's ``GaussianHMM`` (full covariances, float64) holding these parameters, unfitted:
+        ``score``, ``predict_proba`` and ``decode`` then treat raw observations as this model does.
+        Needs hmmlearn (``pip install hmmlearn``)."""
+        try:
+            from hmmlearn.hmm import GaussianHMM
+        except ImportError as e:
+            raise ImportError("FlatHMM.to_hmmlearn needs hmmlearn: pip install hmmlearn") from e
+
+        def host(t: Tensor):
+            return t.detach().double().cpu().numpy()
+
+        hmm = GaussianHMM(n_components=int(self.log_init.shape[0]), covariance_type="full", init_params="",
+                          params="")
+        hmm.startprob_, hmm.transmat_ = host(self.log_init.exp()), host(self.log_trans.exp())
+        hmm.means_, hmm.covars_ = host(self.means), host(self.covariances)
+        return hmm
+
 
 # LowParams attribute -> GHDBN buffer
 _PARAM_BUFFERS = (("init", "low_init"), ("trans", "low_trans"), ("end", "end_low"),
