@@ -51,8 +51,7 @@ from _results import write_results  # benchmarks/ is on sys.path when run as a s
 
 from ghdbn_torch import GHDBN
 from ghdbn_torch.experiments.metrics import structure_report
-from ghdbn_torch.experiments.protocol import remap_assignments
-from ghdbn_torch.models.growth import GROWTH_CRITERIA
+from ghdbn_torch.models.growth import GROWTH_CRITERIA, renumber_after_merges
 from ghdbn_torch.synthetic import synthetic_action
 
 NOISE = [0.1, 0.15, 0.2, 0.25, 0.3, 0.15, 0.2, 0.1]  # as benchmarks/growth.py
@@ -114,8 +113,9 @@ def unsupervised(demos, labels, criterion: str) -> dict:
     t0 = time.perf_counter()
     assignment = []
     for x in demos:
+        before = model.num_high_states
         r = model.learn(x)
-        assignment = remap_assignments(assignment, r.merged) + [r.high_state]
+        assignment = [renumber_after_merges(h, r.merged, before) for h in assignment] + [r.high_state]
     seconds = time.perf_counter() - t0
     rep = structure_report(assignment, labels)
     return {"exact": rep["exact"], "adjusted_rand": rep["adjusted_rand"], "num_xh": rep["num_xh"],
