@@ -27,6 +27,14 @@ that under ``MAX_ERROR`` nats for a map over standardised features; a map that s
 deviations (raw units without scaling) is split into groups of nearby nodes (farthest-point
 centres) until every node is within reach of its group's reference, at one pair of products per
 group. Nodes far from a frame carry an error small beside their own distance.
+
+**How far a frame may lie.** The squared distance of a frame is formed in the model's dtype, so a
+frame too many deviations from the nodes overflows it (float32 holds squares up to about 3e38):
+:func:`max_standardised` gives the largest |z| the public boundary accepts, sqrt(finfo.max) / 2²⁴
+(about 1.1e12 for float32, 8e146 for float64). Below it a frame's distance, times a precision of
+up to 1e4 and summed over D ≤ 100 features and 10⁷ frames, stays finite; the model refuses frames
+beyond it (:func:`ghdbn_torch.models.validation.check_range`). What reaches :meth:`GaussianEmission.log_prob`
+anyway is clamped to a finite, very small density.
 """
 from __future__ import annotations
 
@@ -35,11 +43,16 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["GaussianEmission", "MAX_ERROR"]
+__all__ = ["GaussianEmission", "MAX_ERROR", "max_standardised"]
 
 MAX_ERROR = 1e-3  # nats: bound on the rounding of a near node's log-density that sets the groups
 _NEAR = 6.0  # deviations between a frame and the nodes that matter to it, in that bound
 _MIN_GROUP = 8  # nodes per group at least, on average: G <= ceil(L / _MIN_GROUP)
+
+
+def max_standardised(dtype: torch.dtype) -> float:
+    """The largest |z| (standardised units) of a frame the model takes in ``dtype``: sqrt(finfo.max) / 2²⁴."""
+    return math.sqrt(torch.finfo(dtype).max) / 2.0 ** 24
 
 
 def _groups(mu: Tensor, cinv: Tensor, reach: float) -> list[tuple[Tensor, int]]:
@@ -83,6 +96,7 @@ class GaussianEmission:
         precision: (L, D, D) Σ⁻¹ in the user's units, S⁻¹ Σ_l⁻¹ S⁻¹.
         log_norm: (L,) the normalising constants, in the user's units.
         groups: G, the groups of the expansion.
+        loc, scale: (D,) float64, the feature scaling (zeros and ones for none).
     """
 
     def __init__(self, means: Tensor, covariances: Tensor, loc: Tensor | None = None, scale: Tensor | None = None):
@@ -96,6 +110,7 @@ class GaussianEmission:
         prec = cinv.transpose(-1, -2) @ cinv  # Σ⁻¹ = C⁻ᵀ C⁻¹, standardised units
         mu = means.to(torch.float64)
         self._loc, self._inv_scale, self._scale, self._prec = loc, 1.0 / scale, scale, prec
+        self.loc, self.scale = loc, scale
         self.means = (loc + scale * mu).to(dtype)
         self.log_norm = (-torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1) - 0.5 * D * math.log(2 * math.pi)
                          - torch.log(scale).sum()).to(dtype)

@@ -245,11 +245,13 @@ class StreamingFilter:
     def log_likelihood(self) -> Tensor:
         return self._loglik[0] if self.batch_size is None else self._loglik
 
+    @torch.no_grad()
     def step(self, y: Tensor) -> Tensor:
-        """Take one frame, (D,) or (B, D); return P(XH_t | y_1:t), (H,) or (B, H)."""
+        """Take one frame, (D,) or (B, D); return P(XH_t | y_1:t), (H,) or (B, H). Runs without autograd."""
         from ..models.validation import check_frame
 
-        y = check_frame(y, self.dim, self.batch_size, self.emission.means)
+        em = self.emission
+        y = check_frame(y, self.dim, self.batch_size, em.means, scaling=(em.loc, em.scale))
         self._logb = logb = self.emission.log_prob(y)
         if self.alpha is None:
             self.alpha, logc = self.kernel.init(logb)
@@ -288,6 +290,7 @@ class FixedLagStream(StreamingFilter):
         post = _high_posterior(self._alphas[k], beta).transpose(0, 1)  # (B, H)
         return post[0] if self.batch_size is None else post
 
+    @torch.no_grad()
     def step(self, y: Tensor) -> Tensor | None:
         """Take one frame, (D,) or (B, D); return P(XH_{t-lag} | y_1:t), or None while t <= lag."""
         super().step(y)
@@ -300,6 +303,7 @@ class FixedLagStream(StreamingFilter):
         del self._alphas[0], self._b[0]
         return post
 
+    @torch.no_grad()
     def flush(self) -> Tensor:
         """The posteriors of the frames not yet reported, oldest first: (k, H) or (k, B, H), k <= lag;
         the stream can go on after it (those frames are then forgotten)."""

@@ -35,7 +35,9 @@ import torch
 from torch import Tensor
 
 __all__ = ["EMSettings", "LowParams", "ParticleTwoSlice", "em_pass", "em_pass_active", "active_states",
-           "covariance_pass"]
+           "covariance_pass", "floor_covariances", "PD_TOL"]
+
+PD_TOL = 1e-3  # a stored covariance's eigenvalues are >= min_variance · (1 − PD_TOL)
 
 
 @dataclass(frozen=True)
@@ -233,7 +235,10 @@ def covariance_pass(y: Tensor, weights: Tensor, means: Tensor, covariances: Tens
     with S_tl = (y_t − μ_l)(y_t − μ_l)ᵀ + σ²_min I and a_tl = r_tl w_tl. The rates depend only on
     the counts, never on Σ, so the T steps are taken at once in closed form:
     Σ_T = Π_t (1 − a_t) Σ_0 + Σ_t a_t Π_{s>t} (1 − a_s) S_t. Every S_t is ≥ σ²_min I and each step
-    is a convex combination, so Σ_l stays ≥ σ²_min I.
+    is a convex combination, so Σ_l stays ≥ σ²_min I in exact arithmetic. In floating point it
+    stays so by construction: the sum is formed in float64 whatever the model's dtype (a float32 sum of
+    outer products of far frames lost the floor: an eigenvalue of −0.4 with σ²_min = 0.01), made
+    symmetric, and stored through :func:`floor_covariances`.
 
     Args:
         y: (T, D) frames.
@@ -245,20 +250,51 @@ def covariance_pass(y: Tensor, weights: Tensor, means: Tensor, covariances: Tens
     """
     if s.voting:
         weights = _vote(weights, 1)
+    f64 = torch.float64
     active = torch.nonzero(weights.sum(0) > 0).flatten()
-    w = weights[:, active]  # (T, S)
-    counts = cov_count[active] + torch.cumsum(w, 0)  # count after each frame
+    w = weights[:, active].to(f64)  # (T, S)
+    counts = cov_count[active].to(f64) + torch.cumsum(w, 0)  # count after each frame
     a = _rate(counts, s) * w  # (T, S)
     keep = 1 - a
     # suffix products Π_{s>t} (1 − a_s)
     suffix = torch.flip(torch.cumprod(torch.flip(keep, [0]), 0), [0])
     after = torch.cat([suffix[1:], torch.ones_like(suffix[:1])], 0)
-    jitter = s.min_variance * torch.eye(y.shape[-1], dtype=y.dtype, device=y.device)
-    diff = y[:, None, :] - means[active][None]  # (T, S, D)
+    jitter = s.min_variance * torch.eye(y.shape[-1], dtype=f64, device=y.device)
+    diff = y.to(f64)[:, None, :] - means[active].to(f64)[None]  # (T, S, D)
     coef = a * after  # (T, S)
     scatter = torch.einsum("ts,tsd,tse->sde", coef, diff, diff) + coef.sum(0)[:, None, None] * jitter
-    covariances[active] = suffix[0][:, None, None] * covariances[active] + scatter
-    cov_count[active] = counts[-1]
+    new = suffix[0][:, None, None] * covariances[active].to(f64) + scatter
+    covariances[active] = floor_covariances(0.5 * (new + new.transpose(-1, -2)), s.min_variance, covariances.dtype)
+    cov_count[active] = counts[-1].to(cov_count.dtype)
+
+
+def floor_covariances(covariances: Tensor, floor: float, dtype: torch.dtype) -> Tensor:
+    """Covariances (N, D, D), float64, stored in ``dtype`` with every eigenvalue of the stored matrix
+    ≥ ``floor`` · (1 − PD_TOL).
+
+    A matrix that meets this once rounded to ``dtype`` is stored as it is (the rounding alone). One that
+    does not (an eigenvalue under the floor, or a spread of eigenvalues wider than ``dtype`` resolves:
+    rounding moves each eigenvalue by up to ε √D λ_max) becomes V max(λ, f) Vᵀ with
+    f = floor + 2 ε D λ_max, which the rounding cannot take under the floor; ε is ``dtype``'s epsilon.
+    """
+    out = covariances.to(dtype)
+    if not covariances.shape[0]:
+        return out
+    f64, D = torch.float64, covariances.shape[-1]
+    eps = torch.finfo(dtype).eps
+    for attempt in range(4):
+        low = torch.linalg.eigvalsh(out.to(f64)).amin(-1) < floor * (1 - PD_TOL)
+        if not bool(low.any()):
+            return out
+        idx = torch.nonzero(low).flatten()
+        lam, vec = torch.linalg.eigh(covariances[idx])
+        f = floor + (2.0 ** attempt) * 2.0 * eps * D * lam.abs().amax(-1, keepdim=True)  # (n, 1)
+        fixed = (vec * torch.maximum(lam, f)[:, None, :]) @ vec.transpose(-1, -2)
+        fixed = 0.5 * (fixed + fixed.transpose(-1, -2))
+        covariances, out = covariances.clone(), out.clone()
+        covariances[idx] = fixed
+        out[idx] = fixed.to(dtype)
+    raise RuntimeError("floor_covariances: a covariance stays under its eigenvalue floor after rounding")
 
 
 class ParticleTwoSlice:

@@ -281,6 +281,9 @@ class ParticleFilterStream:
         self._resample = get_resampler(resampling)
         self._resample_name = resampling
         self._points = RESAMPLE_POINTS_FROM.get(resampling)  # None: a scheme registered elsewhere
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be None or a torch.Generator, got {type(generator).__name__} "
+                            f"{generator!r}")
         self.tables = model if isinstance(model, ParticleTables) else ParticleTables.from_model(model)
         tb = self.tables
         like = tb.low_init
@@ -366,7 +369,7 @@ class ParticleFilterStream:
         from ..models.validation import check_frame
 
         em = self.tables.emission
-        y = check_frame(y, em.means.shape[-1], self.batch_size, em.means)
+        y = check_frame(y, em.means.shape[-1], self.batch_size, em.means, scaling=(em.loc, em.scale))
         post = self.step_log_prob(em.log_prob(y))
         return post[0] if self.batch_size is None else post
 

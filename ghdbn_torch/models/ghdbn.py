@@ -38,7 +38,6 @@ and the properties :attr:`GHDBN.means` and :attr:`GHDBN.covariances`.
 """
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass, field
 
@@ -50,13 +49,14 @@ from ..inference.emission import GaussianEmission
 from ..inference.exact import FixedLagStream, FlatKernel, StreamingFilter, forward_filter, sequence_log_likelihood
 from ..inference.exact import smooth as smooth_posteriors
 from ..inference.online_em import (EMSettings, LowParams, ParticleTwoSlice, active_states, covariance_pass,
-                                   em_pass_active)
+                                   em_pass_active, floor_covariances)
 from . import cpt
 from . import scaling as fscale
 from .growth import (EVIDENCE_BUFFERS, GROWTH_CRITERIA, evidence_after_event, evidence_counts, evidence_params,
-                     free_parameters, should_grow)
+                     free_parameters, high_cap_warning, should_grow)
 from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ITM, cap_warning
-from .validation import check_lengths, check_sequence
+from .validation import (as_index, check_device, check_dtype, check_generator, check_lengths, check_no_options,
+                         check_range, check_sequence, check_settings, learned_state_problems)
 
 __all__ = ["GHDBN", "LearnReport", "FlatHMM"]
 
@@ -85,6 +85,8 @@ class LearnReport:
         nodes_added, nodes_removed, edges_added, edges_removed: ITM events of this demonstration.
         frames_without_node: frames that would have got an ITM node of their own but found the
             map at ``max_nodes`` (see the warning :meth:`GHDBN.learn` gives once).
+        growth_capped: the growth test asked for a new XH but the model was at ``max_high_states``;
+            the demonstration went to ``high_state``, the best existing XH (warned once per model).
         num_high_states, num_low_states: sizes after learning.
 
     The log-likelihoods are densities of the demonstration in the user's units, as
@@ -107,6 +109,7 @@ class LearnReport:
     edges_added: int = 0
     edges_removed: int = 0
     frames_without_node: int = 0
+    growth_capped: bool = False
     num_high_states: int = 0
     num_low_states: int = 0
 
@@ -213,7 +216,14 @@ class GHDBN(nn.Module):
             (with XH fixed during a demonstration the Rao-Blackwellised filter integrates the whole low level exactly,
             so this is the exact pass).
         num_particles: particles per candidate XH for ``inference="particle"``.
-        dtype, device: of the buffers.
+        max_high_states: cap on XH states, None (default) for none. At the cap a demonstration the
+            growth test would give a new XH is assigned to the best existing one instead (the one
+            the test compared with), ``LearnReport.growth_capped`` says so, and a ``UserWarning`` is
+            given once per model; ``learn(demo, high_state=num_high_states)`` is refused there.
+        dtype, device: of the buffers; float32 or float64.
+
+    Every number is checked when the model is built (finite, in its range); a setting that cannot
+    work raises ValueError (:func:`~ghdbn_torch.models.validation.check_settings`).
     """
 
     def __init__(self, obs_dim: int, *, scaling: str = "online", feature_mean=None, feature_std=None,
@@ -224,33 +234,21 @@ class GHDBN(nn.Module):
                  merge_threshold: float | None = None, merge_max_gain: float | None = None,
                  new_edge_prob: float = 0.01, prob_floor: float = 0.1,
                  end_floor: float = 1e-3, fit_passes: int = 2, inference: str = "exact",
-                 num_particles: int = 1000, dtype: torch.dtype = torch.float32,
+                 num_particles: int = 1000, max_high_states: int | None = None, dtype: torch.dtype = torch.float32,
                  device: torch.device | str | None = None):
         super().__init__()
         if not isinstance(obs_dim, int) or isinstance(obs_dim, bool) or obs_dim < 1:
             raise ValueError(f"obs_dim must be a positive int, got {obs_dim!r}")
-        if e_max is None:
-            e_max = 0.6 * math.sqrt(obs_dim)
-        if init_variance is None:
-            init_variance = (e_max / 2.0) ** 2
+        check_dtype(dtype)
+        check_device(device)
         if eta_schedule not in ("adaptive", "fixed"):
             raise ValueError(f"eta_schedule must be 'adaptive' or 'fixed', got {eta_schedule!r}")
         if covariance not in ("learned", "fixed"):
             raise ValueError(f"covariance must be 'learned' or 'fixed', got {covariance!r}")
         if growth not in GROWTH_CRITERIA:
             raise ValueError(f"growth must be one of {GROWTH_CRITERIA}, got {growth!r}")
-        if not (0 < eta <= 1):
-            raise ValueError(f"eta must lie in (0, 1], got {eta!r}")
-        if not (0 < min_variance <= init_variance):
-            raise ValueError(f"need 0 < min_variance <= init_variance, got {min_variance!r}, {init_variance!r}")
-        if not (0 < end_floor < 0.5) or not (0 < prob_floor < 1) or not (0 < new_edge_prob <= 1):
-            raise ValueError("end_floor must lie in (0, 0.5), prob_floor in (0, 1), new_edge_prob in (0, 1]")
         if inference not in FILTER_METHODS:
             raise ValueError(f"inference must be one of {FILTER_METHODS}, got {inference!r}")
-        if isinstance(num_particles, bool) or not isinstance(num_particles, int) or num_particles < 1:
-            raise ValueError(f"num_particles must be a positive int, got {num_particles!r}")
-        if not isinstance(fit_passes, int) or fit_passes < 1:
-            raise ValueError(f"fit_passes must be an int >= 1, got {fit_passes!r}")
         if scaling not in fscale.SCALINGS:
             raise ValueError(f"scaling must be one of {fscale.SCALINGS}, got {scaling!r}")
         if scaling == "fixed":
@@ -259,21 +257,20 @@ class GHDBN(nn.Module):
             raise ValueError(f"feature_mean and feature_std are for scaling='fixed', got scaling={scaling!r}")
         else:
             loc, scale = torch.zeros(obs_dim, dtype=torch.float64), torch.ones(obs_dim, dtype=torch.float64)
-        self.config = dict(
+        self.config = check_settings(dict(  # numbers checked (finite, in range), dependent defaults filled in
             obs_dim=obs_dim, scaling=scaling,
             feature_mean=loc.tolist() if scaling == "fixed" else None,
             feature_std=scale.tolist() if scaling == "fixed" else None,
-            e_max=float(e_max), itm_epsilon=float(itm_epsilon), max_nodes=int(max_nodes),
-            eta=float(eta), eta_schedule=eta_schedule, voting=bool(voting), covariance=covariance,
-            init_variance=float(init_variance), min_variance=float(min_variance), growth=growth,
-            growth_threshold=float(growth_threshold), chi2_alpha=float(chi2_alpha),
-            merge_threshold=None if merge_threshold is None else float(merge_threshold),
-            merge_max_gain=float(growth_threshold) / 2.0 if merge_max_gain is None else float(merge_max_gain),
-            new_edge_prob=float(new_edge_prob), prob_floor=float(prob_floor), end_floor=float(end_floor),
-            fit_passes=int(fit_passes), inference=inference, num_particles=int(num_particles),
-        )
+            e_max=e_max, itm_epsilon=itm_epsilon, max_nodes=max_nodes,
+            eta=eta, eta_schedule=eta_schedule, voting=bool(voting), covariance=covariance,
+            init_variance=init_variance, min_variance=min_variance, growth=growth,
+            growth_threshold=growth_threshold, chi2_alpha=chi2_alpha, merge_threshold=merge_threshold,
+            merge_max_gain=merge_max_gain, new_edge_prob=new_edge_prob, prob_floor=prob_floor, end_floor=end_floor,
+            fit_passes=fit_passes, inference=inference, num_particles=num_particles, max_high_states=max_high_states,
+        ))
+        c = self.config
         self.obs_dim = obs_dim
-        self.itm = ITM(obs_dim, e_max=e_max, epsilon=itm_epsilon, max_nodes=max_nodes)
+        self.itm = ITM(obs_dim, e_max=c["e_max"], epsilon=c["itm_epsilon"], max_nodes=c["max_nodes"])
         f = dict(dtype=dtype, device=device)
         self.register_buffer("high_init", torch.zeros(0, **f))
         self.register_buffer("high_trans", torch.zeros(0, 0, **f))
@@ -297,7 +294,7 @@ class GHDBN(nn.Module):
         self.register_buffer("feature_m2", torch.zeros(obs_dim, **f64))
         self.register_buffer("feature_diff_count", torch.zeros((), **f64))
         self.register_buffer("feature_diff_sq", torch.zeros(obs_dim, **f64))
-        self._cap_warned = False
+        self._cap_warned = self._high_cap_warned = False
         self.itm.to(**f)
 
     # ------------------------------------------------------------------ sizes and derived tensors
@@ -359,13 +356,18 @@ class GHDBN(nn.Module):
             if self.config["covariance"] == "fixed":  # fixed at init_variance·I in standardised units
                 covs = self.config["init_variance"] * torch.eye(self.obs_dim, dtype=covs.dtype,
                                                                 device=covs.device).expand_as(covs).clone()
-            else:
+            else:  # the floor, and positive definite as stored (:func:`floor_covariances`)
                 covs = fscale.floor_eigenvalues(covs, self.config["min_variance"])
+                covs = floor_covariances(covs.to(torch.float64), self.config["min_variance"], covs.dtype)
             self.itm.nodes, self.scaled_covariances = nodes, covs
         self.feature_loc, self.feature_scale = loc.clone(), scale.clone()
 
     def _apply(self, fn, recurse=True):
-        """``.to()``, ``.double()``, ...: the scaling buffers move with the model but stay float64."""
+        """``.to()``, ``.double()``, ...: the scaling buffers move with the model but stay float64; a dtype
+        other than float32/float64 or the meta device is refused before anything moves."""
+        probe = fn(self.scaled_covariances[:0])
+        check_dtype(probe.dtype)
+        check_device(probe.device)
         keep = {name: self._buffers[name] for name in _FLOAT64_BUFFERS}
         super()._apply(fn, recurse)
         for name, old in keep.items():
@@ -532,10 +534,15 @@ class GHDBN(nn.Module):
             says whether that state is new.
         """
         y = check_sequence(demo, self.obs_dim, self.feature_loc, name="demo", allow_batch=False)  # float64
+        check_generator(generator)
         if high_state is not None and (isinstance(high_state, bool) or not isinstance(high_state, int)
                                        or not 0 <= high_state <= self.num_high_states):
             raise ValueError(f"high_state must be None or an int in [0, {self.num_high_states}] (an existing "
                              f"XH, or {self.num_high_states} for a new one), got {high_state!r}")
+        cap = self.config["max_high_states"]
+        if high_state == self.num_high_states and cap is not None and high_state >= cap:
+            raise ValueError(f"high_state={high_state} would create a new XH, but the model is at "
+                             f"max_high_states={cap}; assign the demonstration to an existing XH (0 to {cap - 1})")
         if self.num_low_states == 0 and not bool((y != y[:1]).any()):
             raise ValueError("the first demonstration must hold at least two distinct frames to seed the ITM, "
                              f"got {y.shape[0]} identical frame(s)")
@@ -548,11 +555,13 @@ class GHDBN(nn.Module):
                                                                self.feature_diff_count, self.feature_diff_sq, y)
                     self._rescale(mean, fscale.online_scale(n, mean, m2, dn, d2))
                     self.feature_count, self.feature_m2, self.feature_diff_count, self.feature_diff_sq = n, m2, dn, d2
+                check_range(y, self.feature_loc, self.feature_scale, name="demo", dtype=self._like().dtype)
                 z = ((y - self.feature_loc) / self.feature_scale).to(self._like().dtype)
-                if not bool(torch.isfinite(z).all()):
-                    raise ValueError(f"demo overflows the model's {z.dtype} once standardised (largest |value| "
-                                     f"{float(y.abs().max()):.3g}); use a float64 model or smaller numbers")
                 report = self._learn(z, generator, high_state)
+                problems = learned_state_problems(self)
+                if problems:  # never accept a model that cannot be used
+                    raise ValueError(f"learning this demonstration left the model unusable ({'; '.join(problems)}); "
+                                     "it was rolled back, unchanged")
         except BaseException:  # leave the model exactly as it was
             self.load_state_dict(backup)
             self.itm.frames_without_node = refused
@@ -567,6 +576,9 @@ class GHDBN(nn.Module):
             self._cap_warned = True
             warnings.warn(cap_warning(self.config["max_nodes"], self.config["e_max"], report.frames_without_node),
                           UserWarning, stacklevel=2)
+        if report.growth_capped and not self._high_cap_warned:  # once per model
+            self._high_cap_warned = True
+            warnings.warn(high_cap_warning(self.config["max_high_states"]), UserWarning, stacklevel=2)
         return report
 
     def _learn(self, y: Tensor, generator: torch.Generator | None, forced: int | None = None) -> LearnReport:
@@ -617,6 +629,10 @@ class GHDBN(nn.Module):
                                      self.config["growth_threshold"], self.config["chi2_alpha"])
             report.adapted_score = float(adapted[best]) / T
         report.statistic = stat
+        cap = self.config["max_high_states"]
+        if grow and forced is None and cap is not None and H >= cap:  # at the cap: the best existing XH
+            grow, report.growth_capped = False, True
+            report.adapted_score = float(adapted[best]) / T
         if forced is not None:  # assigned by hand: the test's verdict is reported, not followed
             grow = forced == H
             if not grow:
@@ -689,6 +705,7 @@ class GHDBN(nn.Module):
     def merge_high(self, keep: int, drop: int) -> None:
         """Merge XH state ``drop`` into ``keep``: CPT rows averaged by the evidence each has seen."""
         H = self.num_high_states
+        keep, drop = as_index(keep, "keep"), as_index(drop, "drop")
         if not (0 <= keep < H and 0 <= drop < H) or keep == drop:
             raise ValueError(f"merge_high needs two different states in [0, {H}), got {keep}, {drop}")
         self._sync_evidence()
@@ -731,6 +748,7 @@ class GHDBN(nn.Module):
                 raise ValueError("lengths= is for a batch (B, T, D); a single (T, D) sequence has no lengths")
             x = x[None]
         lengths = check_lengths(lengths, x.shape[0], x.shape[1], x.device)
+        check_range(x, self.feature_loc, self.feature_scale, lengths=lengths)
         return x, lengths, single
 
     @torch.no_grad()
@@ -744,10 +762,13 @@ class GHDBN(nn.Module):
             method: ``"exact"`` (default), ``"particle"`` (SMC) or ``"rbpf"`` (Rao-Blackwellised).
             num_particles: particles per stream for the particle methods.
             generator: the random source of the particle methods.
-            **kwargs: passed to the particle filter (e.g. ``resampling``, ``ess_threshold``).
+            **kwargs: passed to the particle filter (e.g. ``resampling``, ``ess_threshold``); the
+                exact filter takes none (TypeError).
         """
         if method not in FILTER_METHODS:
             raise ValueError(f"method must be one of {FILTER_METHODS}, got {method!r}")
+        check_no_options(method, kwargs, "filter")
+        check_generator(generator)
         x, lengths, single = self._prepare(obs, lengths)
         if method == "exact":
             post, _ = forward_filter(self.kernel(), self.emission(), x, lengths)
@@ -792,11 +813,14 @@ class GHDBN(nn.Module):
         ``ParticleFilterStream``, taking ``num_particles``, ``generator`` and ``**kwargs``).
         ``lag=k`` (exact only) gives a :class:`FixedLagStream`: ``step(y_t)`` returns
         P(XH_{t-k} | y_1:t) (None for the first k frames) and ``flush()`` the last k at the end.
+        The exact streams take no ``**kwargs`` (TypeError). Steps run without autograd.
         """
         if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
             raise ValueError(f"batch_size must be None or a positive int, got {batch_size!r}")
         if method not in FILTER_METHODS:
             raise ValueError(f"method must be one of {FILTER_METHODS}, got {method!r}")
+        check_no_options(method, kwargs, "stream")
+        check_generator(generator)
         if lag is not None:
             if isinstance(lag, bool) or not isinstance(lag, int) or lag < 0:
                 raise ValueError(f"lag must be None or an int >= 0, got {lag!r}")
@@ -847,19 +871,21 @@ class GHDBN(nn.Module):
                                       unexpected_keys, error_msgs)
 
     # ------------------------------------------------------------------ persistence
-    def save(self, path) -> None:
-        """Write the model to ``path`` atomically (safetensors with a JSON header; no pickle)."""
+    def save(self, path, *, key: bytes | str | None = None) -> None:
+        """Write the model to ``path`` atomically (safetensors with a JSON header; no pickle); with
+        ``key``, signed (HMAC-SHA256). See :mod:`.io` for what the digest does and does not protect."""
         from .io import save_model
 
         self._sync_evidence()
-        save_model(self, path)
+        save_model(self, path, key=key)
 
     @classmethod
-    def load(cls, path, device: torch.device | str | None = None) -> "GHDBN":
-        """Read a model written by :meth:`save`; refuses truncated, tampered or foreign files."""
+    def load(cls, path, device: torch.device | str | None = None, *, key: bytes | str | None = None) -> "GHDBN":
+        """Read a model written by :meth:`save`; refuses truncated, damaged, foreign or invalid files, and
+        with ``key`` an unsigned or wrongly signed one (ValueError)."""
         from .io import load_model
 
-        return load_model(cls, path, device=device)
+        return load_model(cls, path, device=device, key=key)
 
     def extra_repr(self) -> str:
         return (f"obs_dim={self.obs_dim}, scaling={self.config['scaling']}, high_states={self.num_high_states}, "

@@ -55,7 +55,7 @@ from . import cpt
 from .itm import ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ItmEvent
 
 __all__ = ["EVIDENCE_BUFFERS", "GROWTH_CRITERIA", "chi2_quantile", "evidence_after_event", "evidence_counts",
-           "evidence_params", "free_parameters", "should_grow"]
+           "evidence_params", "free_parameters", "high_cap_warning", "should_grow"]
 
 # the evidence buffers of a GHDBN (H leading), with the dims that index XL
 EVIDENCE_BUFFERS: dict[str, tuple[int, ...]] = {"evidence_init": (1,), "evidence_trans": (1, 2),
@@ -168,6 +168,14 @@ def evidence_after_event(tables: dict[str, Tensor], event: ItmEvent) -> dict[str
         trans[:, event.b, event.a] = 0.0
         t["evidence_trans"] = trans
     return t
+
+
+def high_cap_warning(max_high_states: int) -> str:
+    """The message for a model that reached ``max_high_states``: what happens now and what to change."""
+    return (f"GHDBN: the model is at its cap of max_high_states={max_high_states} XH states; a demonstration the "
+            "growth test would have given a new XH was assigned to the best existing XH instead (the one the "
+            "test compared it with), so a new action now adapts an old one. Raise max_high_states, or None for no "
+            "cap. (Warned once per model; LearnReport.growth_capped marks every such demonstration.)")
 
 
 def renumber_after_merges(h: int, merged: list[tuple[int, int]], num_before: int) -> int:

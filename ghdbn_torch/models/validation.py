@@ -1,26 +1,66 @@
-"""Checks of user input at the public boundary: clear messages, nothing changed on failure."""
+"""Checks of user input at the public boundary: clear messages, nothing changed on failure.
+
+Observations are refused when they cannot be numbers of the model (not floating, NaN or infinite,
+on the ``meta`` device, overflowing the model's dtype on conversion) or when they lie so many
+deviations from the model's features that the log-density's quadratic form would overflow
+(:func:`check_range`, :func:`~ghdbn_torch.inference.emission.max_standardised`). Settings that
+cannot work (a NaN threshold, an infinite or negative distance, a half-precision dtype) are refused
+when the model is built (:func:`check_settings`), and :func:`learned_state_problems` is what
+``learn`` checks before it accepts a demonstration: every buffer finite, every covariance
+positive definite.
+"""
 from __future__ import annotations
+
+import math
+import operator
 
 import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["as_float_tensor", "check_sequence", "check_lengths", "check_frame"]
+from ..inference.emission import max_standardised
+from ..inference.online_em import PD_TOL
+
+__all__ = ["SUPPORTED_DTYPES", "as_float_tensor", "as_index", "check_sequence", "check_lengths", "check_frame",
+           "check_range", "check_generator", "check_no_options", "check_dtype", "check_device", "check_settings",
+           "learned_state_problems"]
+
+SUPPORTED_DTYPES = (torch.float32, torch.float64)
 
 
 def as_float_tensor(x, name: str, like: Tensor) -> Tensor:
-    """``x`` as a floating tensor on ``like``'s device and dtype; refuses ints, bools and non-numbers."""
+    """``x`` as a floating tensor on ``like``'s device and dtype, detached from autograd; refuses ints,
+    bools, non-numbers, meta tensors, NaN and infinities, and values that overflow ``like``'s dtype."""
     if isinstance(x, np.ndarray):
         x = torch.from_numpy(x)
     if not isinstance(x, Tensor):
         raise TypeError(f"{name} must be a float torch.Tensor (or numpy array), got {type(x).__name__}")
     if not torch.is_floating_point(x):
         raise TypeError(f"{name} must have a floating dtype (features are real numbers), got {x.dtype}")
-    x = x.to(device=like.device, dtype=like.dtype)
+    if x.is_meta:
+        raise ValueError(f"{name} is a meta tensor (a shape without values); pass a tensor holding the features")
+    x = x.detach()
     if not bool(torch.isfinite(x).all()):
         bad = int((~torch.isfinite(x)).sum())
         raise ValueError(f"{name} holds {bad} NaN or infinite value(s); every feature must be finite")
+    wide = torch.finfo(x.dtype).max > torch.finfo(like.dtype).max
+    x = x.to(device=like.device, dtype=like.dtype)
+    if wide and not bool(torch.isfinite(x).all()):
+        bad = int((~torch.isfinite(x)).sum())
+        raise ValueError(f"{name} overflows {str(like.dtype).replace('torch.', '')}: {bad} value(s) beyond "
+                         f"±{torch.finfo(like.dtype).max:.3g}, the model's dtype's range; use a float64 model "
+                         "or smaller numbers")
     return x
+
+
+def as_index(v, name: str) -> int:
+    """``v`` as a Python int (ints and integer scalars; not bools, floats or tensors with a fraction)."""
+    if isinstance(v, bool) or isinstance(v, float):
+        raise TypeError(f"{name} must be an int, got {v!r}")
+    try:
+        return operator.index(v)
+    except TypeError:
+        raise TypeError(f"{name} must be an int, got {type(v).__name__} {v!r}") from None
 
 
 def check_sequence(obs, dim: int, like: Tensor, name: str = "obs", allow_batch: bool = True) -> Tensor:
@@ -47,6 +87,8 @@ def check_lengths(lengths, batch: int, T: int, device) -> Tensor | None:
         lengths = torch.as_tensor(np.asarray(lengths))
     if not isinstance(lengths, Tensor):
         raise TypeError(f"lengths must be a 1-D integer tensor of shape ({batch},), got {type(lengths).__name__}")
+    if lengths.is_meta:
+        raise ValueError("lengths is a meta tensor (a shape without values); pass the lengths themselves")
     if torch.is_floating_point(lengths) or lengths.dtype == torch.bool:
         raise TypeError(f"lengths must have an integer dtype, got {lengths.dtype}")
     if tuple(lengths.shape) != (batch,):
@@ -56,10 +98,160 @@ def check_lengths(lengths, batch: int, T: int, device) -> Tensor | None:
     return lengths.to(device=device, dtype=torch.long)
 
 
-def check_frame(y, dim: int, batch: int | None, like: Tensor) -> Tensor:
-    """Validate one streamed frame: (D,) for a single stream or (B, D); returns it as (B, D)."""
+def check_frame(y, dim: int, batch: int | None, like: Tensor,
+                scaling: tuple[Tensor, Tensor] | None = None) -> Tensor:
+    """Validate one streamed frame: (D,) for a single stream or (B, D); returns it as (B, D).
+
+    ``scaling``: (loc, scale) of the model, to refuse a frame too far out for its dtype (:func:`check_range`).
+    """
     x = as_float_tensor(y, "frame", like)
     want = (dim,) if batch is None else (batch, dim)
     if tuple(x.shape) != want:
         raise ValueError(f"frame must have shape {want}, got {tuple(x.shape)}")
+    if scaling is not None:
+        check_range(x, *scaling, name="frame")
     return x.reshape(-1, dim)
+
+
+def check_range(x: Tensor, loc: Tensor, scale: Tensor, name: str = "obs", lengths: Tensor | None = None,
+                dtype: torch.dtype | None = None) -> None:
+    """Refuse observations ``x`` (..., D) with a value farther than
+    :func:`~ghdbn_torch.inference.emission.max_standardised` (of the model's ``dtype``, default x's) from
+    ``loc`` in units of ``scale`` ((D,) float64: the model's standardised units), where the log-density's
+    quadratic form would overflow.
+
+    ``lengths``: (B,) for a padded batch (B, T, D); the padding is not checked.
+    """
+    dtype = x.dtype if dtype is None else dtype
+    D = x.shape[-1]
+    if lengths is not None:
+        live = torch.arange(x.shape[1], device=x.device)[None, :] < lengths[:, None]  # (B, T)
+        x = torch.where(live[..., None], x, loc.to(dtype=x.dtype, device=x.device))
+    flat = x.reshape(-1, D)
+    hi, lo = flat.amax(0).to(torch.float64), flat.amin(0).to(torch.float64)
+    far_hi, far_lo = (hi - loc).abs() / scale, (lo - loc).abs() / scale
+    z = torch.maximum(far_hi, far_lo)
+    limit = max_standardised(dtype)
+    if bool((z > limit).any()):
+        d = int(z.argmax())
+        value = float(hi[d] if far_hi[d] >= far_lo[d] else lo[d])
+        overflows = float(z[d]) > torch.finfo(dtype).max
+        dtype = str(dtype).replace("torch.", "")
+        overflow = f" overflows {dtype} once standardised:" if overflows else ""
+        raise ValueError(f"{name}{overflow} has the value {value:.3g} in feature {d}, {float(z[d]):.3g} deviations "
+                         f"(the model's standardised units) from the feature's mean {float(loc[d]):.3g}: a {dtype} "
+                         f"model takes values within {limit:.3g} deviations (beyond, its log-density's squared "
+                         "distance overflows); use a float64 model, or check the data")
+
+
+def check_generator(generator, name: str = "generator") -> None:
+    """``generator`` must be None or a :class:`torch.Generator`."""
+    if generator is not None and not isinstance(generator, torch.Generator):
+        raise TypeError(f"{name} must be None or a torch.Generator (e.g. torch.Generator().manual_seed(0)), "
+                        f"got {type(generator).__name__} {generator!r}")
+
+
+def check_no_options(method: str, kwargs: dict, where: str) -> None:
+    """The exact filter has no particle options: keywords it does not take are a TypeError, not ignored."""
+    if kwargs and method == "exact":
+        raise TypeError(f"{where}(method='exact') got unexpected keyword argument(s) {sorted(kwargs)}; "
+                        "those are options of the particle methods ('particle', 'rbpf')")
+
+
+def check_dtype(dtype) -> None:
+    """The model's dtype: float32 or float64 (its Cholesky factors and eigenvalue floors need one of them)."""
+    if not isinstance(dtype, torch.dtype):
+        raise TypeError(f"dtype must be torch.float32 or torch.float64, got {type(dtype).__name__} {dtype!r}")
+    if dtype not in SUPPORTED_DTYPES:
+        raise ValueError(f"dtype must be torch.float32 or torch.float64 (the model's Cholesky factors and "
+                         f"eigenvalue floors need them; half precision and complex are not supported), got {dtype}")
+
+
+def check_device(device) -> None:
+    """The model's device: None or anything :class:`torch.device` takes, except ``meta`` (no values)."""
+    if device is None:
+        return
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError) as e:
+        raise ValueError(f"device must be None or a torch device (e.g. 'cpu', 'cuda:0'), got {device!r}: {e}") from None
+    if dev.type == "meta":
+        raise ValueError("device='meta' holds shapes without values; a GHDBN learns values: use 'cpu' or an "
+                         "accelerator")
+
+
+def _real(config: dict, name: str, lo: float | None = None, hi: float | None = None, lo_open: bool = True,
+          hi_open: bool = False, optional: bool = False) -> None:
+    v = config[name]
+    if v is None and optional:
+        return
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {type(v).__name__} {v!r}") from None
+    if not math.isfinite(f):
+        raise ValueError(f"{name} must be a finite number, got {v!r}")
+    if lo is not None and (f < lo or (lo_open and f == lo)) or hi is not None and (f > hi or (hi_open and f == hi)):
+        left = "(-inf" if lo is None else f"{'(' if lo_open else '['}{lo:g}"
+        right = "inf)" if hi is None else f"{hi:g}{')' if hi_open else ']'}"
+        interval = f"{left}, {right}"
+        raise ValueError(f"{name} must lie in {interval}, got {v!r}")
+    config[name] = f
+
+
+def _int(config: dict, name: str, minimum: int, optional: bool = False) -> None:
+    v = config[name]
+    if v is None and optional:
+        return
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum:
+        raise ValueError(f"{name} must be {'None or ' if optional else ''}an int >= {minimum}, got {v!r}")
+    config[name] = int(v)
+
+
+def check_settings(config: dict) -> dict:
+    """A GHDBN's numeric settings checked and converted in place (floats finite and in range, ints
+    ints), the defaults that depend on others filled in (``e_max`` 0.6 √D, ``init_variance``
+    (e_max / 2)², ``merge_max_gain`` half of ``growth_threshold``); returns ``config``. Raises
+    ValueError naming the setting, its allowed range and the value."""
+    if config["e_max"] is None:
+        config["e_max"] = 0.6 * math.sqrt(config["obs_dim"])
+    _real(config, "e_max", 0.0)
+    if config["init_variance"] is None:
+        config["init_variance"] = (config["e_max"] / 2.0) ** 2
+    _real(config, "itm_epsilon", 0.0, 1.0, lo_open=False)
+    _int(config, "max_nodes", 2)
+    _real(config, "eta", 0.0, 1.0)
+    _real(config, "init_variance", 0.0)
+    _real(config, "min_variance", 0.0)
+    if not config["min_variance"] <= config["init_variance"]:
+        raise ValueError(f"need 0 < min_variance <= init_variance, got {config['min_variance']!r}, "
+                         f"{config['init_variance']!r}")
+    _real(config, "growth_threshold")
+    if config["merge_max_gain"] is None:
+        config["merge_max_gain"] = config["growth_threshold"] / 2.0
+    _real(config, "chi2_alpha", 0.0, 1.0, hi_open=True)
+    _real(config, "merge_threshold", 0.0, lo_open=False, optional=True)
+    _real(config, "merge_max_gain")
+    _real(config, "new_edge_prob", 0.0, 1.0)
+    _real(config, "prob_floor", 0.0, 1.0, hi_open=True)
+    _real(config, "end_floor", 0.0, 0.5, hi_open=True)
+    _int(config, "fit_passes", 1)
+    _int(config, "num_particles", 1)
+    _int(config, "max_high_states", 1, optional=True)
+    return config
+
+
+def learned_state_problems(model) -> list[str]:
+    """What would make ``model`` (a GHDBN) unusable: its non-finite buffers, and covariances whose
+    smallest eigenvalue (as stored, standardised units) is under ``min_variance`` · (1 − PD_TOL)."""
+    problems = [name for name, t in model.state_dict().items() if t.is_floating_point() and t.numel()
+                and not bool(torch.isfinite(t).all())]
+    covs = model.scaled_covariances
+    if covs.shape[0] and "scaled_covariances" not in problems:
+        low = torch.linalg.eigvalsh(covs.to(torch.float64)).amin(-1)
+        floor = model.config["min_variance"] * (1 - PD_TOL)
+        if bool((low < floor).any()):
+            bad = torch.nonzero(low < floor).flatten().tolist()
+            problems.append(f"scaled_covariances of node(s) {bad[:5]} with eigenvalues down to {float(low.min()):.3g} "
+                            f"(floor {model.config['min_variance']:g})")
+    return problems
