@@ -11,8 +11,8 @@ from conftest import standardised_demos
 from ghdbn_torch import GHDBN
 from ghdbn_torch.inference.online_em import EMSettings, LowParams, em_pass
 from ghdbn_torch.models import cpt
-from ghdbn_torch.models.growth import (EVIDENCE_BUFFERS, evidence_after_event, evidence_counts, evidence_params,
-                                       should_grow)
+from ghdbn_torch.models.growth import (EVIDENCE_BUFFERS, TRANSITION_EVIDENCE, evidence_after_event, evidence_counts,
+                                       evidence_params, should_grow)
 from ghdbn_torch.models.itm import ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ItmEvent
 from ghdbn_torch.synthetic import synthetic_action
 
@@ -161,7 +161,7 @@ def test_statistic_is_the_prequential_comparison_it_reports():
             if not z:  # no ITM event: the nodes are those the model scores with
                 H, c0 = model.num_high_states, 1.0
                 counts = [torch.cat([getattr(model, n), torch.zeros((1,) + getattr(model, n).shape[1:],
-                                                                    dtype=torch.float64)]) for n in EVIDENCE_BUFFERS]
+                                                                    dtype=torch.float64)]) for n in TRANSITION_EVIDENCE]
                 cand = evidence_params(*counts, model.allowed, c0, 0.05)
                 cov = model.scaled_covariances if hasattr(model, "scaled_covariances") else model.covariances
                 from ghdbn_torch.inference.emission import GaussianEmission
@@ -284,7 +284,7 @@ def test_a_file_saved_without_evidence_loads_with_none(tmp_path):
     with safe_open(str(path), framework="pt") as f:
         meta = f.metadata()
         tensors = {k: f.get_tensor(k) for k in f.keys() if k not in EVIDENCE_BUFFERS}
-    meta["sha256"] = io._digest(tensors)
+    meta.update(format_version="2", sha256=io._digest(tensors))  # a version 2 file, as written before the evidence
     old = tmp_path / "old.safetensors"
     save_file(tensors, str(old), metadata=meta)
     again = GHDBN.load(old)

@@ -52,9 +52,10 @@ from ..inference.online_em import (EMSettings, LowParams, ParticleTwoSlice, acti
                                    em_pass_active, floor_covariances)
 from . import cpt
 from . import scaling as fscale
-from .growth import (EVIDENCE_BUFFERS, GROWTH_CRITERIA, evidence_after_event, evidence_counts, evidence_params,
-                     free_parameters, high_cap_warning, should_grow)
+from .growth import (EVIDENCE_BUFFERS, GROWTH_CRITERIA, TRANSITION_EVIDENCE, evidence_after_event, evidence_counts,
+                     evidence_params, free_parameters, high_cap_warning, should_grow)
 from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ITM, cap_warning
+from .occupancy import demo_counts, occupancy_scores
 from .validation import (as_index, check_device, check_dtype, check_generator, check_lengths, check_no_options,
                          check_range, check_sequence, check_settings, learned_state_problems)
 
@@ -193,10 +194,16 @@ class GHDBN(nn.Module):
         covariance: ``"learned"`` (EM(η)) or ``"fixed"`` (kept at ``init_variance``·I).
         init_variance: variance of a new node's Gaussian, in standardised units; default ``(e_max / 2)²``.
         min_variance: floor of the learned covariances (times I), in standardised units.
-        growth: ``"adapt"``, ``"lrt"``, ``"bic"``, ``"chi2"`` or ``"prequential"`` (no threshold; it keeps
-            each XH's evidence, soft counts of its demonstrations; see :mod:`.growth`).
+        growth: ``"adapt"``, ``"lrt"``, ``"bic"``, ``"chi2"``, ``"prequential"`` (no threshold; it keeps
+            each XH's evidence, soft counts of its demonstrations; see :mod:`.growth`) or
+            ``"occupancy"`` (no threshold: the Bayesian evidence of the XL states a demonstration
+            uses, :mod:`.occupancy`).
         growth_threshold: nats per frame for ``"adapt"`` and ``"lrt"``.
         chi2_alpha: significance level for ``"chi2"``.
+        occupancy_concentration: α of ``"occupancy"``: each XH's Dirichlet prior over the XL states
+            it uses weighs as much as α frames spread over all of them (:mod:`.occupancy`).
+        crp_concentration: γ of ``"occupancy"``: the Chinese-restaurant weight of a new XH, against
+            an existing XH's number of demonstrations.
         merge_threshold: nats per frame under which two XH merge (the paper's merge, e.g. 0.05);
             None (the default) disables merging: measured on the scene data, merging costs
             recognition once there are more than a few demonstrations per action (see the README).
@@ -231,6 +238,7 @@ class GHDBN(nn.Module):
                  max_nodes: int = 150, eta: float = 1e-3, eta_schedule: str = "adaptive", voting: bool = False,
                  covariance: str = "learned", init_variance: float | None = None, min_variance: float = 1e-2,
                  growth: str = "adapt", growth_threshold: float = 0.25, chi2_alpha: float = 0.01,
+                 occupancy_concentration: float = 10.0, crp_concentration: float = 1.0,
                  merge_threshold: float | None = None, merge_max_gain: float | None = None,
                  new_edge_prob: float = 0.01, prob_floor: float = 0.1,
                  end_floor: float = 1e-3, fit_passes: int = 2, inference: str = "exact",
@@ -264,7 +272,8 @@ class GHDBN(nn.Module):
             e_max=e_max, itm_epsilon=itm_epsilon, max_nodes=max_nodes,
             eta=eta, eta_schedule=eta_schedule, voting=bool(voting), covariance=covariance,
             init_variance=init_variance, min_variance=min_variance, growth=growth,
-            growth_threshold=growth_threshold, chi2_alpha=chi2_alpha, merge_threshold=merge_threshold,
+            growth_threshold=growth_threshold, chi2_alpha=chi2_alpha, occupancy_concentration=occupancy_concentration,
+            crp_concentration=crp_concentration, merge_threshold=merge_threshold,
             merge_max_gain=merge_max_gain, new_edge_prob=new_edge_prob, prob_floor=prob_floor, end_floor=end_floor,
             fit_passes=fit_passes, inference=inference, num_particles=num_particles, max_high_states=max_high_states,
         ))
@@ -485,7 +494,7 @@ class GHDBN(nn.Module):
         """Every XH's evidence and a fresh XH's (no counts) take one EM(η) pass over the demonstration, the
         rate 1/(count + c_0) with no η floor (a posterior mean); returns them moved, and their prequential scores."""
         c0 = self.em_settings.prior_count
-        counts = [getattr(self, name) for name in EVIDENCE_BUFFERS]
+        counts = [getattr(self, name) for name in TRANSITION_EVIDENCE]
         counts = [torch.cat([t, t.new_zeros((1,) + t.shape[1:])], 0) for t in counts]
         p = evidence_params(*counts, self.allowed, c0, self._end_prior())
         s = EMSettings(eta=0.0, schedule="adaptive", prior_count=c0, learn_covariance=False)
@@ -495,7 +504,7 @@ class GHDBN(nn.Module):
     def _write_evidence(self, h: int, p: LowParams, w: int) -> None:
         """Store candidate ``w`` of :meth:`_evidence_pass` as XH ``h``'s evidence."""
         one = LowParams(*(t[w:w + 1] for t in (p.init, p.trans, p.end, p.init_count, p.trans_count, p.end_count)))
-        for name, value in zip(EVIDENCE_BUFFERS, evidence_counts(one, self.allowed, self.em_settings.prior_count,
+        for name, value in zip(TRANSITION_EVIDENCE, evidence_counts(one, self.allowed, self.em_settings.prior_count,
                                                                  self._end_prior())):
             t = getattr(self, name).clone()
             t[h] = value[0]
@@ -596,6 +605,7 @@ class GHDBN(nn.Module):
         logb = self.emission(standardised=True).log_prob(y)  # (T, L), of the standardised frames
         H = self.num_high_states
         act = active_states(logb)  # the XL states this demonstration can occupy
+        occupancy = demo_counts(logb)  # its soft counts of each XL state (:mod:`.occupancy`)
         # 2. one batched EM(η) pass: every existing XH and a fresh one learn the demonstration
         fresh = self._fresh_params()
         before = LowParams(*(getattr(self, name) for _, name in _PARAM_BUFFERS))
@@ -625,6 +635,11 @@ class GHDBN(nn.Module):
             ll_best = float(static[best])
             if prequential:  # the fresh XH against every existing one
                 ll_new, ll_best = float(preq_ev[H]), float(preq_ev[:H].max())
+            if self.config["growth"] == "occupancy":  # node usage: a new XH against every existing one
+                w = occupancy_scores(occupancy, self.evidence_occupancy, self.high_count, self.config[
+                    "occupancy_concentration"], self.config["crp_concentration"])
+                best = int(w[:H].argmax())
+                ll_new, ll_best = float(w[H]), float(w[best])
             grow, stat = should_grow(self.config["growth"], ll_new, ll_best, T, k,
                                      self.config["growth_threshold"], self.config["chi2_alpha"])
             report.adapted_score = float(adapted[best]) / T
@@ -663,6 +678,7 @@ class GHDBN(nn.Module):
         if prequential:
             self._write_evidence(h, evidence, H if grow else h)
         self.high_count[h] += 1.0
+        self.evidence_occupancy[h] += occupancy.to(self.evidence_occupancy)
         self._refresh_high_init()
         # 5. the shared node covariances
         if s.learn_covariance:
