@@ -181,7 +181,7 @@ def check_device(device) -> None:
 
 
 def _real(config: dict, name: str, lo: float | None = None, hi: float | None = None, lo_open: bool = True,
-          hi_open: bool = False, optional: bool = False) -> None:
+          hi_open: bool = False, optional: bool = False, infinite: bool = False) -> None:
     v = config[name]
     if v is None and optional:
         return
@@ -189,8 +189,8 @@ def _real(config: dict, name: str, lo: float | None = None, hi: float | None = N
         f = float(v)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a real number, got {type(v).__name__} {v!r}") from None
-    if not math.isfinite(f):
-        raise ValueError(f"{name} must be a finite number, got {v!r}")
+    if math.isnan(f) or not (infinite or math.isfinite(f)):
+        raise ValueError(f"{name} must be a {'number (not NaN)' if infinite else 'finite number'}, got {v!r}")
     if lo is not None and (f < lo or (lo_open and f == lo)) or hi is not None and (f > hi or (hi_open and f == hi)):
         left = "(-inf" if lo is None else f"{'(' if lo_open else '['}{lo:g}"
         right = "inf)" if hi is None else f"{hi:g}{')' if hi_open else ']'}"
@@ -233,7 +233,7 @@ def check_settings(config: dict) -> dict:
     _real(config, "occupancy_concentration", 0.0)
     _real(config, "crp_concentration", 0.0)
     _real(config, "merge_threshold", 0.0, lo_open=False, optional=True)
-    _real(config, "merge_max_gain")
+    _real(config, "merge_max_gain", infinite=True)  # inf: merging is not guarded
     _real(config, "new_edge_prob", 0.0, 1.0)
     _real(config, "prob_floor", 0.0, 1.0, hi_open=True)
     _real(config, "end_floor", 0.0, 0.5, hi_open=True)
