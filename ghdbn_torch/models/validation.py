@@ -186,6 +186,8 @@ def _real(config: dict, name: str, lo: float | None = None, hi: float | None = N
     if v is None and optional:
         return
     try:
+        if isinstance(v, (str, bytes)):
+            raise TypeError
         f = float(v)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a real number, got {type(v).__name__} {v!r}") from None
