@@ -887,19 +887,21 @@ class GHDBN(nn.Module):
                                       unexpected_keys, error_msgs)
 
     # ------------------------------------------------------------------ persistence
-    def save(self, path) -> None:
-        """Write the model to ``path`` atomically (safetensors with a JSON header; no pickle)."""
+    def save(self, path, *, key: bytes | str | None = None) -> None:
+        """Write the model to ``path`` atomically (safetensors with a JSON header; no pickle); with
+        ``key``, signed (HMAC-SHA256). See :mod:`.io` for what the digest does and does not protect."""
         from .io import save_model
 
         self._sync_evidence()
-        save_model(self, path)
+        save_model(self, path, key=key)
 
     @classmethod
-    def load(cls, path, device: torch.device | str | None = None) -> "GHDBN":
-        """Read a model written by :meth:`save`; refuses truncated, tampered or foreign files."""
+    def load(cls, path, device: torch.device | str | None = None, *, key: bytes | str | None = None) -> "GHDBN":
+        """Read a model written by :meth:`save`; refuses truncated, damaged, foreign or invalid files, and
+        with ``key`` an unsigned or wrongly signed one (ValueError)."""
         from .io import load_model
 
-        return load_model(cls, path, device=device)
+        return load_model(cls, path, device=device, key=key)
 
     def extra_repr(self) -> str:
         return (f"obs_dim={self.obs_dim}, scaling={self.config['scaling']}, high_states={self.num_high_states}, "

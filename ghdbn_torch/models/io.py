@@ -1,34 +1,84 @@
 """Saving and loading a GHDBN: one safetensors file whose header carries the JSON configuration.
 
-Nothing is unpickled: safetensors holds raw tensors, the header holds JSON, and a SHA-256 digest
-of every tensor's name, dtype, shape and bytes detects a tampered or damaged file. Writing goes to
-a temporary file in the same folder, then ``os.replace``, so a crash never leaves half a model.
+Nothing is unpickled: safetensors holds raw tensors, the header holds JSON strings. The header's
+``__metadata__`` (version 3) holds ``format`` (``"ghdbn-torch"``), ``format_version``, ``config``
+(the model's configuration, JSON), ``dtype``, ``sha256`` and, in a signed file, ``hmac_sha256``.
 
-The feature scaling (``feature_loc``, ``feature_scale`` and the running moments, float64 buffers)
-is saved with the model, its kind (``scaling``, and for ``"fixed"`` the values) in the JSON
-configuration. Version 1 files (before the model owned its scaling) hold their covariances as
-``covariances`` and assumed standardised features: they load with ``scaling="none"``.
+**The digest** (version 3) is a SHA-256 over the whole content: every metadata field but the digest
+itself (``hmac_sha256`` included) and every tensor's name, dtype, shape and bytes, each length-prefixed,
+so that a single flipped bit anywhere in the header or the tensors is refused. The feature scaling
+(``feature_loc``, ``feature_scale`` and the running moments, float64 buffers) is saved with the model.
+
+**What it protects against.** The SHA-256 digest detects corruption and accidental edits: a
+truncated or damaged file, a flipped bit, a hand-edited header. It is not a signature: anyone can
+change a file and recompute it, so it says nothing about who wrote the file. For files passed
+between machines or people, save and load with a key, ``save_model(model, path, key=...)``: the
+file then also carries an HMAC-SHA256 under that key, and ``load_model(..., key=...)`` refuses a
+file without one or with a wrong one, which detects deliberate tampering by anyone who does not
+hold the key. It does not hide the model (nothing is encrypted) and a key cannot be recovered from
+a file. Either way loading never unpickles, so a file cannot run code; and whatever the digest
+says, :func:`load_model` checks every invariant of the model (finite buffers, probabilities in
+[0, 1], rows that sum to 1, positive definite covariances, a symmetric ITM graph, consistent
+shapes, configuration types; :func:`model_problems`) and refuses a file that breaks one, naming it.
+
+**Writing** goes to a temporary file in the target's folder, named ``<target name>.<random>.tmp``,
+which is flushed to disk (``os.fsync``), given the user's umask permissions (``0o666 & ~umask``),
+renamed over the target (``os.replace``), and the folder is synced. A crash or interrupt never
+leaves half a model: the old file stays as it was, and the temporary file is removed on any
+exception, ``KeyboardInterrupt`` included. Only a process killed outright (``kill -9``, power loss)
+can leave a ``<target name>.*.tmp`` behind; it is never loaded, and it is safe to delete.
+
+**Older files.** Version 2 and version 1 files load, their digest checked as it was written: it
+covers the tensors only, not the header, so re-save an old file to protect its configuration.
+Version 1 files (before the model owned its scaling) hold their covariances as ``covariances`` and
+assumed standardised features: they load with ``scaling="none"``. Old files cannot be signed.
 """
 from __future__ import annotations
 
 import hashlib
+import hmac
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
-__all__ = ["save_model", "load_model", "FORMAT", "FORMAT_VERSION"]
+from .growth import EVIDENCE_BUFFERS
+
+__all__ = ["save_model", "load_model", "file_info", "model_problems", "FORMAT", "FORMAT_VERSION"]
 
 FORMAT = "ghdbn-torch"
-FORMAT_VERSION = 2
-_READS = ("1", "2")
+FORMAT_VERSION = 3
+_READS = ("1", "2", "3")
+_SHA, _HMAC = "sha256", "hmac_sha256"
+_V3_FIELDS = {"format", "format_version", "config", "dtype", _SHA, _HMAC}
+_DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch.float32,
+           "float64": torch.float64}
+_FLOAT64 = ("feature_loc", "feature_scale", "feature_count", "feature_m2", "feature_diff_count", "feature_diff_sq")
+_PROBABILITIES = ("high_init", "high_trans", "end_high", "low_init", "low_trans", "end_low")
+_ROWS = ("high_init", "high_trans", "low_init", "low_trans")  # each row a distribution over its last dim
+_COUNTS = ("high_count", "low_init_count", "low_trans_count", "end_low_count", "cov_count", *EVIDENCE_BUFFERS,
+           "feature_count", "feature_m2", "feature_diff_count", "feature_diff_sq")
+# configuration key -> the JSON kinds it may hold ("number": int or float, not bool, not NaN)
+_CONFIG_KINDS = {
+    "obs_dim": ("int",), "scaling": ("str",), "feature_mean": ("numbers", "null"), "feature_std": ("numbers", "null"),
+    "e_max": ("number",), "itm_epsilon": ("number",), "max_nodes": ("int",), "eta": ("number",),
+    "eta_schedule": ("str",), "voting": ("bool",), "covariance": ("str",), "init_variance": ("number",),
+    "min_variance": ("number",), "growth": ("str",), "growth_threshold": ("number",), "chi2_alpha": ("number",),
+    "merge_threshold": ("number", "null"), "merge_max_gain": ("number",), "new_edge_prob": ("number",),
+    "prob_floor": ("number",), "end_floor": ("number",), "fit_passes": ("int",), "inference": ("str",),
+    "num_particles": ("int",), "max_high_states": ("int", "null"),
+}  # a setting not listed here is the constructor's to accept or refuse
 
 
+# ---------------------------------------------------------------------- digests
 def _digest(tensors: dict[str, torch.Tensor]) -> str:
+    """The digest of version 1 and 2 files: SHA-256 of each tensor's name, dtype, shape and bytes (no header)."""
     h = hashlib.sha256()
     for name in sorted(tensors):
         t = tensors[name].detach().cpu().contiguous()
@@ -37,67 +87,313 @@ def _digest(tensors: dict[str, torch.Tensor]) -> str:
     return h.hexdigest()
 
 
-def save_model(model, path) -> None:
-    """Write ``model`` to ``path`` atomically."""
-    path = Path(path)
+def _content_digest(meta: dict[str, str], tensors: dict[str, torch.Tensor], key: bytes | None = None) -> str:
+    """The version 3 digest: SHA-256 (or, with ``key``, HMAC-SHA256) of every metadata field but the
+    digest being computed (``sha256``; with a key also ``hmac_sha256``) and of every tensor's name,
+    dtype, shape and bytes, each field length-prefixed so that no two contents hash the same stream."""
+    h = hmac.new(key, digestmod=hashlib.sha256) if key is not None else hashlib.sha256()
+    skip = {_SHA, _HMAC} if key is not None else {_SHA}
+
+    def field(b: bytes) -> None:
+        h.update(len(b).to_bytes(8, "big"))
+        h.update(b)
+
+    field(b"ghdbn-torch model file, digest of version 3")
+    items = sorted((k, v) for k, v in meta.items() if k not in skip)
+    field(str(len(items)).encode())
+    for k, v in items:
+        field(k.encode("utf-8", "surrogatepass"))
+        field(v.encode("utf-8", "surrogatepass"))
+    field(str(len(tensors)).encode())
+    for name in sorted(tensors):
+        t = tensors[name].detach().cpu().contiguous()
+        field(name.encode("utf-8", "surrogatepass"))
+        field(f"{t.dtype}|{tuple(t.shape)}".encode())
+        h.update((t.numel() * t.element_size()).to_bytes(8, "big"))
+        if t.numel():
+            h.update(t.reshape(-1).view(torch.uint8).numpy())
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------------- arguments
+def _check_path(path, doing: str) -> Path:
+    """``path`` as a Path, or a TypeError/ValueError saying what a model file path must be."""
+    if isinstance(path, (bytes, bytearray)) or not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"the path to {doing} must be a str or os.PathLike, got {type(path).__name__}")
+    text = os.fspath(path)
+    if not isinstance(text, str):
+        raise TypeError(f"the path to {doing} must be a str or os.PathLike of str, got {type(text).__name__}")
+    if text == "":
+        raise ValueError(f"the path to {doing} is empty: give a file name, e.g. 'model.ghdbn'")
+    if "\0" in text:
+        raise ValueError(f"the path to {doing} holds a NUL character: {text!r}")
+    if text.endswith(("/", os.sep)) or Path(text).is_dir():
+        raise ValueError(f"the path to {doing}, {text!r}, is a folder; give a file name in it, "
+                         f"e.g. {os.path.join(text, 'model.ghdbn')!r}")
+    return Path(text)
+
+
+def _check_key(key) -> bytes | None:
+    """A signing key as bytes (a str is UTF-8 encoded), None for none."""
+    if key is None:
+        return None
+    if isinstance(key, str):
+        key = key.encode("utf-8")
+    elif isinstance(key, (bytes, bytearray, memoryview)):
+        key = bytes(key)
+    else:
+        raise TypeError(f"key must be bytes or str, got {type(key).__name__}")
+    if not key:
+        raise ValueError("key is empty: give the secret bytes (or text) shared by whoever saves and loads the file")
+    return key
+
+
+# ---------------------------------------------------------------------- saving
+def save_model(model, path, *, key=None) -> None:
+    """Write ``model`` to ``path`` atomically, as version 3 (see the module docstring).
+
+    Args:
+        model: the GHDBN; a model that breaks an invariant (:func:`model_problems`) is refused with a
+            ValueError, so that no file is written that :func:`load_model` would refuse.
+        path: a file name (str or os.PathLike); its folder is created if missing.
+        key: optional signing key (bytes or str): the file also carries an HMAC-SHA256 under it, and
+            ``load_model(..., key=key)`` then verifies it.
+    """
+    path = _check_path(path, "save to")
+    key = _check_key(key)
+    problems = model_problems(model)
+    if problems:
+        raise ValueError(f"refusing to save a model that breaks its invariants: {'; '.join(problems[:3])}")
     tensors = {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
     meta = {
         "format": FORMAT,
         "format_version": str(FORMAT_VERSION),
         "config": json.dumps(model.config, sort_keys=True),
         "dtype": str(model.scaled_covariances.dtype).replace("torch.", ""),
-        "sha256": _digest(tensors),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    if key is not None:
+        meta[_HMAC] = _content_digest(meta, tensors, key)
+    meta[_SHA] = _content_digest(meta, tensors)
+    _write_atomic(path, tensors, meta)
+
+
+def _umask() -> int:
+    """The process's umask (read by setting it and putting it back at once)."""
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+def _write_atomic(path: Path, tensors: dict, meta: dict) -> None:
+    """safetensors file -> temporary file beside ``path``, fsync, umask permissions, rename, fsync the folder."""
+    folder = path.parent
+    folder.mkdir(parents=True, exist_ok=True)
+    mode = 0o666 & ~_umask()
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=folder)
     try:
+        os.close(fd)
         save_file(tensors, tmp, metadata=meta)
+        with open(tmp, "rb+") as f:
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, mode)  # after writing: a umask such as 0o222 leaves no write permission
         os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
+        try:
             os.unlink(tmp)
+        except FileNotFoundError:
+            pass
         raise
+    _fsync_folder(folder)
 
 
-def load_model(cls, path, device=None):
-    """Read a model of class ``cls`` from ``path``; raises ValueError for anything not ours or damaged."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no GHDBN model file at {str(path)!r}")
+def _fsync_folder(folder: Path) -> None:
+    """Make the rename durable: fsync the folder, where the OS lets a folder be opened (not on Windows)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # some file systems refuse fsync on a folder
+        pass
+    finally:
+        os.close(fd)
+
+
+# ---------------------------------------------------------------------- loading
+def _read(path: Path) -> tuple[dict[str, str], dict[str, torch.Tensor]]:
+    """The metadata and tensors of a safetensors file; anything safetensors cannot parse is a ValueError."""
     try:
         with safe_open(str(path), framework="pt", device="cpu") as f:
             meta = f.metadata() or {}
             tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except (PermissionError, IsADirectoryError):
+        raise
     except Exception as e:  # safetensors raises its own error types for a bad header or size
-        raise ValueError(f"{str(path)!r} is not a readable ghdbn-torch model file (safetensors): {e}") from None
+        raise ValueError(f"{str(path)!r} is not a readable ghdbn-torch model file (safetensors could not parse "
+                         f"it: {e})") from None
+    return meta, tensors
+
+
+def _version(meta: dict, where: str) -> str:
     if meta.get("format") != FORMAT:
-        raise ValueError(f"{str(path)!r} is a safetensors file but not a ghdbn-torch model "
-                         f"(format={meta.get('format')!r})")
-    if meta.get("format_version") not in _READS:
-        raise ValueError(f"{str(path)!r} has model format version {meta.get('format_version')!r}; "
-                         f"this ghdbn-torch reads versions {', '.join(_READS)}")
-    if meta.get("sha256") != _digest(tensors):
-        raise ValueError(f"{str(path)!r} failed its integrity check: "
-                         "the tensors do not match the digest it was saved with")
+        raise ValueError(f"{where} is a safetensors file but not a ghdbn-torch model (format={meta.get('format')!r})")
+    version = meta.get("format_version")
+    if version not in _READS:
+        raise ValueError(f"{where} has model format version {version!r}; this ghdbn-torch reads versions "
+                         f"{', '.join(_READS)}")
+    return version
+
+
+def file_info(path) -> dict:
+    """What a model file's header says, without checking or loading it: ``format_version`` (int),
+    ``signed`` (whether it carries an HMAC signature; only ``load_model(path, key=...)`` verifies it),
+    ``dtype`` and ``config`` (dict). Raises ValueError for a file that is not a ghdbn-torch model."""
+    path = _check_path(path, "read")
+    if not path.is_file():
+        raise FileNotFoundError(f"no GHDBN model file at {str(path)!r}")
+    meta, _ = _read(path)
+    where = repr(str(path))
+    version = _version(meta, where)
+    return {"format_version": int(version), "signed": _HMAC in meta, "dtype": meta.get("dtype"),
+            "config": _parse_config(meta, where)}
+
+
+def load_model(cls, path, device=None, *, key=None):
+    """Read a model of class ``cls`` from ``path``.
+
+    Raises FileNotFoundError for a missing file and ValueError for anything not ours, damaged, failing
+    its digest or signature, or breaking an invariant of the model (the message names it).
+
+    Args:
+        cls: the model class (GHDBN).
+        path: the file (str or os.PathLike).
+        device: where to put the model (default: CPU).
+        key: the signing key the file was saved with (bytes or str). Given, the file must be a
+            version 3 file signed with this key; without it a signed file loads on its SHA-256 digest
+            alone (:func:`file_info` says whether a file is signed).
+    """
+    path = _check_path(path, "load from")
+    key = _check_key(key)
+    where = repr(str(path))
+    if not path.is_file():
+        raise FileNotFoundError(f"no GHDBN model file at {str(path)!r}")
+    meta, tensors = _read(path)
+    version = _version(meta, where)
+    if version == "3":
+        _check_digest(meta, tensors, key, where)
+    else:
+        if key is not None:
+            raise ValueError(f"{where} is a version {version} file, which cannot be signed, and a key was given; "
+                             "load it without a key and save it again with the key to sign it")
+        if meta.get(_SHA) != _digest(tensors):
+            raise ValueError(f"{where} failed its integrity check: the tensors do not match the digest it was "
+                             "saved with")
+    bad = f"{where} holds an invalid ghdbn-torch model"
+    name = meta.get("dtype", "float32")
+    if name not in _DTYPES:
+        raise ValueError(f"{bad}: its dtype {name!r} is not one of {', '.join(_DTYPES)}")
+    dtype = _DTYPES[name]
+    config = _parse_config(meta, where)
+    if version == "1":
+        tensors, config = _from_version_1(tensors, config)
+    problems = _config_problems(config) + _tensor_problems(tensors, dtype)
+    if problems:
+        raise ValueError(f"{bad}: {'; '.join(problems[:3])}")
     try:
-        config = json.loads(meta["config"])
-        dtype = getattr(torch, meta.get("dtype", "float32"))
-        if meta["format_version"] == "1":
-            tensors, config = _from_version_1(tensors, config)
         model = cls(**config, dtype=dtype)
         model.load_state_dict(tensors, strict=True)
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
-        raise ValueError(f"{str(path)!r} holds an inconsistent ghdbn-torch model: {e}") from None
-    _check_consistent(model, path)
+        raise ValueError(f"{bad}: {e}") from None
+    problems = model_problems(model)
+    if problems:
+        raise ValueError(f"{bad}: {'; '.join(problems[:3])}")
     return model.to(device) if device is not None else model
+
+
+def _check_digest(meta: dict, tensors: dict, key: bytes | None, where: str) -> None:
+    """A version 3 file's header fields, SHA-256 digest and (with ``key``) HMAC signature."""
+    if not _same(meta.get(_SHA, ""), _content_digest(meta, tensors)):
+        raise ValueError(f"{where} failed its integrity check: its header and tensors do not match the "
+                         "digest it was saved with (damaged or edited)")
+    unknown = sorted(set(meta) - _V3_FIELDS)
+    if unknown:
+        raise ValueError(f"{where} holds an invalid ghdbn-torch model: its header holds unknown fields {unknown}")
+    if key is None:
+        return
+    if _HMAC not in meta:
+        raise ValueError(f"{where} is not signed, and a key was given: refusing an unsigned file "
+                         "(load it without a key only if you trust where it came from)")
+    if not _same(meta[_HMAC], _content_digest(meta, tensors, key)):
+        raise ValueError(f"{where} failed its signature check: it was signed with another key, or changed "
+                         "after it was signed")
+
+
+def _same(stored: str, computed: str) -> bool:
+    """A digest read from a file equals the one computed (constant time; any text compares)."""
+    return hmac.compare_digest(stored.encode("utf-8", "surrogatepass"), computed.encode())
+
+
+def _parse_config(meta: dict, where: str) -> dict:
+    if "config" not in meta:
+        raise ValueError(f"{where} holds an invalid ghdbn-torch model: its header has no config")
+    try:
+        config = json.loads(meta["config"])
+    except (ValueError, RecursionError) as e:
+        raise ValueError(f"{where} holds an invalid ghdbn-torch model: its config is not JSON ({e})") from None
+    if not isinstance(config, dict):
+        raise ValueError(f"{where} holds an invalid ghdbn-torch model: its config is a JSON "
+                         f"{type(config).__name__}, not an object")
+    return config
+
+
+def _kind_ok(value, kind: str) -> bool:
+    def number(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and not (isinstance(v, float) and math.isnan(v))
+
+    return {"int": lambda v: isinstance(v, int) and not isinstance(v, bool),
+            "number": number,
+            "numbers": lambda v: isinstance(v, list) and all(number(x) for x in v),
+            "str": lambda v: isinstance(v, str),
+            "bool": lambda v: isinstance(v, bool),
+            "null": lambda v: v is None}[kind](value)
+
+
+def _config_problems(config: dict) -> list[str]:
+    """What is wrong with the types of a configuration (its values are the constructor's to check)."""
+    problems = []
+    for name, value in config.items():
+        kinds = _CONFIG_KINDS.get(name, ())
+        if kinds and not any(_kind_ok(value, k) for k in kinds):
+            want = " or ".join({"numbers": "a list of numbers", "null": "null", "number": "a number (not NaN)",
+                                "int": "an int", "str": "a string", "bool": "a bool"}[k] for k in kinds)
+            problems.append(f"config setting {name!r} is {json.dumps(value)[:60]}, expected {want}")
+    return problems
+
+
+def _tensor_problems(tensors: dict, dtype: torch.dtype) -> list[str]:
+    """The file's tensors against the dtypes the model holds them in (load_state_dict would cast silently),
+    and its boolean bytes (a bool tensor read from bytes other than 0 and 1 is not a bool)."""
+    problems = []
+    for name, t in tensors.items():
+        want = torch.float64 if name in _FLOAT64 else torch.bool if name == "itm.adjacency" else dtype
+        if t.dtype != want:
+            problems.append(f"{name} is stored as {str(t.dtype).replace('torch.', '')}, expected "
+                            f"{str(want).replace('torch.', '')}")
+        elif want == torch.bool and t.numel() and int(t.view(torch.uint8).max()) > 1:
+            problems.append(f"{name} holds bytes other than 0 and 1 (not boolean)")
+    return problems
 
 
 def _from_version_1(tensors: dict, config: dict) -> tuple[dict, dict]:
     """A version 1 file's tensors and config as version 2 has them: the features were used as they came."""
     tensors = dict(tensors)
-    tensors["scaled_covariances"] = tensors.pop("covariances")
-    D = int(config["obs_dim"])
+    if "covariances" in tensors:
+        tensors["scaled_covariances"] = tensors.pop("covariances")
+    D = config.get("obs_dim")
+    if not isinstance(D, int) or isinstance(D, bool) or D < 1:
+        return tensors, dict(config, scaling="none")  # the config check names it
     f64 = dict(dtype=torch.float64)
     tensors.update(feature_loc=torch.zeros(D, **f64), feature_scale=torch.ones(D, **f64),
                    feature_count=torch.zeros((), **f64), feature_m2=torch.zeros(D, **f64),
@@ -105,23 +401,100 @@ def _from_version_1(tensors: dict, config: dict) -> tuple[dict, dict]:
     return tensors, dict(config, scaling="none")
 
 
-def _check_consistent(model, path) -> None:
+# ---------------------------------------------------------------------- invariants
+def _row_tolerance(dtype: torch.dtype, n: int) -> float:
+    """How far from 1 a row of n probabilities normalised in ``dtype`` may sum (rounding of n terms)."""
+    return 8.0 * torch.finfo(dtype).eps * (n + 8)
+
+
+def model_problems(model) -> list[str]:
+    """Every invariant of a GHDBN that ``model`` breaks, as messages naming it (empty: none).
+
+    Checked: shapes consistent with H = ``num_high_states``, L = ``num_low_states`` and D = ``obs_dim``;
+    dtypes (the model's, float64 for the scaling, bool for the ITM graph); every float buffer finite;
+    the CPTs probabilities in [0, 1], with the rows of ``high_init``, ``high_trans``, ``low_init`` and
+    ``low_trans`` summing to 1 (to a rounding tolerance of the dtype) and ``low_trans`` zero off the
+    ITM's edges and self loops; counts non-negative; the covariances symmetric and positive definite
+    (Cholesky, in float64 as the emission factorises them); the ITM adjacency symmetric without self
+    loops; ``feature_scale`` > 0, and the scaling as the configuration says for ``"none"`` and ``"fixed"``;
+    the configuration's settings of the right JSON types (its values are the constructor's to check).
+    """
     H, L, D = model.num_high_states, model.num_low_states, model.obs_dim
+    buffers = dict(model.named_buffers())
     want = {
         "high_init": (H,), "high_trans": (H, H), "end_high": (H,), "high_count": (H,), "low_init": (H, L),
         "low_trans": (H, L, L), "end_low": (H, L), "low_init_count": (H,), "low_trans_count": (H, L),
         "end_low_count": (H, L), "scaled_covariances": (L, D, D), "cov_count": (L,),
         "feature_loc": (D,), "feature_scale": (D,), "feature_count": (), "feature_m2": (D,),
-        "feature_diff_count": (), "feature_diff_sq": (D,),
-        "evidence_init": (H, L), "evidence_trans": (H, L, L), "evidence_end": (H, L),
+        "feature_diff_count": (), "feature_diff_sq": (D,), "itm.nodes": (L, D), "itm.adjacency": (L, L),
+        **{name: (H,) + (L,) * len(dims) for name, dims in EVIDENCE_BUFFERS.items()},  # the growth evidence
     }
-    for name, shape in want.items():
-        got = tuple(getattr(model, name).shape)
-        if got != shape:
-            raise ValueError(f"{str(path)!r} holds an inconsistent model: {name} has shape {got}, expected {shape}")
-    if tuple(model.itm.adjacency.shape) != (L, L):
-        raise ValueError(f"{str(path)!r} holds an inconsistent model: ITM adjacency is not ({L}, {L})")
-    scale, loc = model.feature_scale, model.feature_loc
-    if not (bool(torch.isfinite(loc).all()) and bool(torch.isfinite(scale).all()) and bool((scale > 0).all())):
-        raise ValueError(f"{str(path)!r} holds an inconsistent model: its feature scaling is not finite and "
-                         f"positive (loc {loc.tolist()}, scale {scale.tolist()})")
+    problems = [f"{name} has shape {tuple(buffers[name].shape)}, expected {shape} (H={H}, L={L}, D={D})"
+                for name, shape in want.items() if name in buffers and tuple(buffers[name].shape) != shape]
+    problems += [f"{name} is missing" for name in want if name not in buffers]
+    if problems:
+        return problems
+    dtype = buffers["scaled_covariances"].dtype
+    for name, t in buffers.items():
+        expected = torch.float64 if name in _FLOAT64 else torch.bool if name == "itm.adjacency" else dtype
+        if t.dtype != expected:
+            problems.append(f"{name} has dtype {t.dtype}, expected {expected}")
+        elif t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            problems.append(f"{name} is not finite ({int((~torch.isfinite(t)).sum())} NaN or infinite entries)")
+    if problems:
+        return problems
+    b = {name: t.detach().cpu() for name, t in buffers.items()}
+    for name in _PROBABILITIES:
+        t = b[name]
+        if t.numel() and not bool(((t >= 0) & (t <= 1)).all()):
+            problems.append(f"{name} holds probabilities outside [0, 1] (from {float(t.min()):g} "
+                            f"to {float(t.max()):g})")
+    for name in _ROWS if H else ():
+        sums = b[name].to(torch.float64).sum(-1)
+        worst = int((sums - 1).abs().reshape(-1).argmax())
+        if abs(float(sums.reshape(-1)[worst]) - 1) > _row_tolerance(dtype, b[name].shape[-1]):
+            row = tuple(int(i) for i in np.unravel_index(worst, tuple(sums.shape)))
+            problems.append(f"{name} has rows that do not sum to 1 (row {row or '(the only one)'} sums to "
+                            f"{float(sums.reshape(-1)[worst]):.9g})")
+    allowed = b["itm.adjacency"] | torch.eye(L, dtype=torch.bool)
+    if H and L and bool((b["low_trans"][:, ~allowed] != 0).any()):
+        problems.append("low_trans gives probability to XL moves off the ITM's edges and self loops")
+    for name in _COUNTS:
+        if name in b and b[name].numel() and float(b[name].min()) < 0:
+            problems.append(f"{name} holds negative counts (down to {float(b[name].min()):g})")
+    covs = b["scaled_covariances"]
+    if L:
+        asym = (covs - covs.transpose(-1, -2)).abs().amax((-1, -2))
+        size = covs.abs().amax((-1, -2))
+        sym_bad = asym > 1e3 * torch.finfo(dtype).eps * size
+        if bool(sym_bad.any()):
+            problems.append(f"scaled_covariances[{int(sym_bad.nonzero()[0])}] is not symmetric "
+                            f"(|Σ − Σᵀ| up to {float(asym.max()):g})")
+        else:
+            info = torch.linalg.cholesky_ex(covs.to(torch.float64)).info
+            if bool((info > 0).any()):
+                problems.append(f"scaled_covariances[{int((info > 0).nonzero()[0])}] is not positive definite "
+                                "(its Cholesky factorisation fails)")
+    adj = b["itm.adjacency"]
+    if L and not torch.equal(adj, adj.T):
+        problems.append("itm.adjacency is not symmetric")
+    if L and bool(adj.diagonal().any()):
+        problems.append("itm.adjacency has self loops (its diagonal must be False)")
+    if not bool((b["feature_scale"] > 0).all()):
+        problems.append(f"feature_scale is not positive ({b['feature_scale'].tolist()})")
+    problems += _scaling_problems(model.config, b["feature_loc"], b["feature_scale"])
+    return problems + _config_problems(model.config)
+
+
+def _scaling_problems(config: dict, loc: torch.Tensor, scale: torch.Tensor) -> list[str]:
+    """The scaling buffers against what the configuration says they are."""
+    kind = config.get("scaling")
+    if kind == "none" and not (bool((loc == 0).all()) and bool((scale == 1).all())):
+        return ["scaling is 'none' but feature_loc/feature_scale are not 0/1"]
+    if kind == "fixed":
+        mean, std = config.get("feature_mean"), config.get("feature_std")
+        given = [torch.tensor(v, dtype=torch.float64) if isinstance(v, list) else None for v in (mean, std)]
+        if any(g is None or g.shape != loc.shape or not torch.equal(g, t) for g, t in zip(given, (loc, scale))):
+            return ["scaling is 'fixed' but feature_loc/feature_scale differ from the config's feature_mean/"
+                    "feature_std"]
+    return []
