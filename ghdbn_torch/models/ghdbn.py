@@ -647,7 +647,6 @@ class GHDBN(nn.Module):
         cap = self.config["max_high_states"]
         if grow and forced is None and cap is not None and H >= cap:  # at the cap: the best existing XH
             grow, report.growth_capped = False, True
-            report.adapted_score = float(adapted[best]) / T
         if forced is not None:  # assigned by hand: the test's verdict is reported, not followed
             grow = forced == H
             if not grow:
