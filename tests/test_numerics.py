@@ -233,9 +233,9 @@ def test_stream_steps_keep_no_autograd_graph(model32, kw):
     {"end_floor": math.inf}, {"new_edge_prob": math.nan}, {"chi2_alpha": math.inf}, {"chi2_alpha": 1.0},
     {"itm_epsilon": math.nan}, {"merge_threshold": math.nan}, {"merge_threshold": -0.1},
     {"merge_max_gain": math.nan}, {"max_nodes": 2.5}, {"max_nodes": 1}, {"fit_passes": 0},
-    {"num_particles": True}, {"max_high_states": 0}, {"max_high_states": 1.5}, {"growth_threshold": "high"}, {"eta": "0.001"},
-    {"eta": 1 + 0j}, {"dtype": torch.float16}, {"dtype": torch.bfloat16}, {"dtype": torch.complex64},
-    {"device": "meta"},
+    {"num_particles": True}, {"max_high_states": 0}, {"max_high_states": 1.5}, {"growth_threshold": "high"},
+    {"eta": "0.001"}, {"eta": 1 + 0j}, {"dtype": torch.float16}, {"dtype": torch.bfloat16}, {"dtype": torch.complex64},
+    {"device": "meta"}, {"occupancy_concentration": 0.0}, {"crp_concentration": math.nan},
 ])
 def test_settings_that_cannot_work_are_refused_when_built(kwargs):
     with pytest.raises(ValueError) as e:

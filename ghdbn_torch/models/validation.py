@@ -232,6 +232,9 @@ def check_settings(config: dict) -> dict:
     if config["merge_max_gain"] is None:
         config["merge_max_gain"] = config["growth_threshold"] / 2.0
     _real(config, "chi2_alpha", 0.0, 1.0, hi_open=True)
+    for name in ("occupancy_concentration", "crp_concentration"):  # α and γ of growth="occupancy"
+        if name in config:
+            _real(config, name, 0.0)
     _real(config, "occupancy_concentration", 0.0)
     _real(config, "crp_concentration", 0.0)
     _real(config, "merge_threshold", 0.0, lo_open=False, optional=True)
