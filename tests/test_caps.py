@@ -41,7 +41,7 @@ def same(a: GHDBN, b: GHDBN) -> bool:
     return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
 
 
-@pytest.mark.parametrize("growth", ["adapt", "prequential"])
+@pytest.mark.parametrize("growth", ["adapt", "prequential", "occupancy"])
 def test_at_the_cap_a_new_action_goes_to_the_best_existing_state(growth):
     demos = distinct_demos()
     free = GHDBN(2, growth=growth)
