@@ -117,12 +117,14 @@ def run_experiment(config: RecognitionConfig, out, *, data_dir=None, baseline: b
         t0 = time.perf_counter()
         tests = data.tests()
         k = int(np.argmax([len(v.segments) * 1000 + len(v.labels) for v in tests]))
-        fg.plot_fig5(tests[k], state.posteriors[k], res["mapping"], out / FIGURES[0], data.actions)
-        fg.plot_itm(state.model, state.mean, state.std, data.demos(config.order), out / FIGURES[1], data.actions)
-        fg.plot_confusion(res["confusion"], classes, PAPER_TABLE["confusion"] if classes == list(
-            PAPER_TABLE["classes"]) else None, out / FIGURES[2])
-        base = results.get("baseline")
-        fg.plot_roc(res["roc"], res["auc"], out / FIGURES[3], base if base and "roc" in base else None)
+        acts, base = list(data.actions), results.get("baseline")
+        figs = (fg.plot_posterior(state.posteriors[k], res["mapping"], video=tests[k], actions=acts),
+                fg.plot_itm(state.model, data.demos(config.order), mean=state.mean, std=state.std, actions=acts),
+                fg.plot_confusion(res["confusion"], classes, PAPER_TABLE["confusion"] if classes == list(
+                    PAPER_TABLE["classes"]) else None),
+                fg.plot_roc(res["roc"], res["auc"], base if base and "roc" in base else None, actions=acts))
+        for fig, name in zip(figs, FIGURES):
+            fg.save_figure(fig, out / name)  # PNG, 150 dpi
         results["figures"] = list(FIGURES)
         results["fig5_video"] = tests[k].name
         results["timings"]["figures_s"] = time.perf_counter() - t0

@@ -6,9 +6,9 @@ scene (``robot="2d"``) or of the NAO's table (``robot="nao"``), inferring action
 time. It writes ``results.json`` (``success_rate``, ``trials``, one outcome per trial; ``filter``:
 the XL state filter the performed actions ran, as the filter objects describe themselves;
 ``structure``: how the skill's XH line up with the demonstrated actions, the same report as
-recognition's, :meth:`.demos.LearnedSkill.structure`), a Fig. 6-left strip (``strip.png``:
-frames, then P(approach) and P(dislocate) over time), and for the NAO a video of the first trials
-from PyBullet's camera (``nao.mp4``).
+recognition's, :meth:`.demos.LearnedSkill.structure`), a Fig. 6-left strip (``strip.png`` at 150
+dpi, :func:`plot_strip`: frames, then P(approach) and P(dislocate) over time), and for the NAO a
+video of the first trials from PyBullet's camera (``nao.mp4``).
 
 Success: the learned actions were performed in the demonstrated order (approach, then dislocate,
 by the behavioural names of the XH states chosen), nothing is held at the end, and the object lies
@@ -24,7 +24,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..experiments.figures import save_figure
 from ..models.ghdbn import single_thread
+from ..palette import action_colours, scene_colour
 from .demos import ACTION_NAMES, LearnedSkill, learn_skill
 from .envs import NAO_PX_PER_M, NaoPlane, Plane2D
 from .loop import ImitationConfig, Imitator, Run
@@ -112,60 +114,72 @@ def summary_line(results: dict) -> str:
 
 
 def _draw_2d(ax, snap: dict, config) -> None:
+    """One 2-D snapshot (hand, object, target on the table) in the palette's scene colours."""
     from matplotlib.patches import Circle, Rectangle
 
     ax.set_xlim(0, config.width)
     ax.set_ylim(config.height, 0)
     ax.set_aspect("equal")
-    ax.set_facecolor((0.89, 0.87, 0.84))
+    ax.set_facecolor(scene_colour("table"))
     half = config.target_size / 2
     g = snap["target"]
-    ax.add_patch(Rectangle((g[0] - half, g[1] - half), 2 * half, 2 * half, color=(0.22, 0.65, 0.24)))
-    ax.add_patch(Circle(snap["obj"], config.object_radius, color=(0.12, 0.37, 0.78)))
-    ax.add_patch(Circle(snap["hand"], config.hand_radius, color=(0.8, 0.16, 0.16), alpha=0.8))
+    ax.add_patch(Rectangle((g[0] - half, g[1] - half), 2 * half, 2 * half, color=scene_colour("target")))
+    ax.add_patch(Circle(snap["obj"], config.object_radius, color=scene_colour("object")))
+    ax.add_patch(Circle(snap["hand"], config.hand_radius, color=scene_colour("hand"), alpha=0.8))
     ax.set_xticks([])
     ax.set_yticks([])
 
 
-def plot_strip(run: Run, names: list[str], path, config=None, num_frames: int = 6, title: str | None = None) -> Path:
-    """Fig. 6 (left): frames of one imitation, then P(approach), P(dislocate) over time (PNG).
+def plot_strip(run: Run, names: list[str], *, config=None, num_frames: int = 6, title: str | None = None,
+               ax=None):
+    """Fig. 6 (left): frames of one imitation, then P(approach), P(dislocate) over time.
+
+    Built with the object-oriented API (no pyplot state, the backend untouched); save it with
+    :func:`~ghdbn_torch.experiments.figures.save_figure`. Colours from :mod:`ghdbn_torch.palette`.
 
     Args:
         run: a recorded :class:`Run` (frames are 2-D snapshots or camera images).
         names: the action name of each XH.
-        path: the PNG to write.
         config: the 2-D scene config (for drawing snapshots).
         num_frames: frames in the top row.
         title: figure title.
+        ax: draw the probability panel alone into this axes instead of a new figure.
+
+    Returns:
+        The figure (``ax.figure`` if ``ax`` was given).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from ..scenes import SceneConfig
 
     config = config or SceneConfig()
-    T = len(run.high_probs)
-    picks = np.linspace(0, max(len(run.frames), 1) - 1, num_frames).round().astype(int) if run.frames else []
-    fig = plt.figure(figsize=(2.0 * num_frames, 4.4))
-    grid = fig.add_gridspec(2, num_frames, height_ratios=[1.3, 1.0])
-    for k, t in enumerate(picks):
-        ax = fig.add_subplot(grid[0, k])
-        frame = run.frames[t]
-        if isinstance(frame, dict):
-            _draw_2d(ax, frame, config)
-        else:
-            ax.imshow(frame)
-            ax.set_xticks([])
-            ax.set_yticks([])
-        ax.set_title(f"t = {t}", fontsize=9)
-    ax = fig.add_subplot(grid[1, :])
-    probs = np.asarray(run.high_probs)
-    for name, colour in zip(ACTION_NAMES, ("tab:red", "tab:blue")):
+    probs = np.asarray(run.high_probs, dtype=np.float64)
+    T = len(probs)
+    if probs.ndim != 2 or probs.shape[1] != len(names):
+        raise ValueError(f"names must name the run's {probs.shape[-1] if probs.ndim == 2 else '?'} XH states, "
+                         f"got {len(names)} names")
+    if ax is None:
+        from matplotlib.figure import Figure
+
+        picks = np.linspace(0, len(run.frames) - 1, num_frames).round().astype(int) if run.frames else []
+        fig = Figure(figsize=(2.0 * num_frames, 4.4), layout="constrained")
+        grid = fig.add_gridspec(2, num_frames, height_ratios=[1.3, 1.0]) if len(picks) else None
+        for k, t in enumerate(picks):
+            top = fig.add_subplot(grid[0, k])
+            frame = run.frames[t]
+            if isinstance(frame, dict):
+                _draw_2d(top, frame, config)
+            else:
+                top.imshow(frame)
+                top.set_xticks([])
+                top.set_yticks([])
+            top.set_title(f"t = {t}", fontsize=9)
+        ax = fig.add_subplot(grid[1, :]) if grid is not None else fig.add_subplot()
+        if title:
+            fig.suptitle(title, fontsize=10)
+    colours = action_colours([*ACTION_NAMES, *names])
+    for name in ACTION_NAMES:
         cols = [h for h, n in enumerate(names) if n == name]
         p = probs[:, cols].sum(1) if cols else np.zeros(T)
-        ax.plot(np.arange(T), p, color=colour, label=f"P({name})")
+        ax.plot(np.arange(T), p, color=colours[name], label=f"P({name})")
     for a in run.actions[1:]:
         ax.axvline(a.start, color="grey", ls=":", lw=1)
     ax.set_ylim(-0.02, 1.02)
@@ -173,14 +187,7 @@ def plot_strip(run: Run, names: list[str], path, config=None, num_frames: int = 
     ax.set_xlabel("time step")
     ax.set_ylabel("P(XH)")
     ax.legend(loc="center right", fontsize=8)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return ax.figure
 
 
 def run_experiment(robot: str = "2d", trials: int = 100, seed: int = 0, out=None, demos: int = 10,
@@ -248,7 +255,8 @@ def run_experiment(robot: str = "2d", trials: int = 100, seed: int = 0, out=None
         out.mkdir(parents=True, exist_ok=True)
         if runs:
             title = f"{robot}: {', '.join(runs[0].action_names)} (aims: {', '.join(runs[0].aims)})"
-            results["strip"] = str(plot_strip(runs[0], skill.names, out / "strip.png", title=title))
+            strip = plot_strip(runs[0], skill.names, title=title)
+            results["strip"] = str(save_figure(strip, out / "strip.png"))  # PNG, 150 dpi
             if robot == "nao":
                 results["video"] = str(_write_video([f for r in runs for f in r.frames], out / "nao.mp4", fps))
         (out / "results.json").write_text(json.dumps(results, indent=1))

@@ -38,6 +38,7 @@ import numpy as np
 import torch
 from typing_extensions import Self
 
+from ..palette import scene_colour
 from .arm import NaoArm
 from .urdf import primitive_urdf_path
 from .workspace import GeneratorLike, TabletopLayout, TableWorkspace, sample_tabletop
@@ -165,6 +166,8 @@ class NaoScene:
         n = p.getNumJoints(self.robot, physicsClientId=cid)
         infos = [p.getJointInfo(self.robot, i, physicsClientId=cid) for i in range(n)]
         self.joint_index = {info[1].decode(): i for i, info in enumerate(infos)}
+        for link in range(-1, n):  # one body colour (the mesh-free copy's links are otherwise random colours)
+            p.changeVisualShape(self.robot, link, rgbaColor=(*scene_colour("robot"), 1), physicsClientId=cid)
         self.link_index = {info[12].decode(): i for i, info in enumerate(infos)}
         self.arm_indices = [self.joint_index[name] for name in self.arm.joint_names]
         self.wrist_link = self.link_index[self.arm.end_link]
@@ -194,14 +197,15 @@ class NaoScene:
         self.cube = p.createMultiBody(
             0.05,
             p.createCollisionShape(p.GEOM_BOX, halfExtents=(s, s, s), physicsClientId=cid),
-            p.createVisualShape(p.GEOM_BOX, halfExtents=(s, s, s), rgbaColor=(0.9, 0.1, 0.1, 1), physicsClientId=cid),
+            p.createVisualShape(p.GEOM_BOX, halfExtents=(s, s, s), rgbaColor=(*scene_colour("object"), 1),
+                                physicsClientId=cid),
             (*ws.table_center_xy, ws.table_z + s), physicsClientId=cid,
         )
         p.changeDynamics(self.cube, -1, lateralFriction=1.0, restitution=0.0, physicsClientId=cid)
         p.changeDynamics(self.table, -1, lateralFriction=1.0, restitution=0.0, physicsClientId=cid)
         self.marker = p.createMultiBody(
             0.0, -1,
-            p.createVisualShape(p.GEOM_CYLINDER, radius=0.02, length=0.002, rgbaColor=(0.1, 0.8, 0.2, 1),
+            p.createVisualShape(p.GEOM_CYLINDER, radius=0.02, length=0.002, rgbaColor=(*scene_colour("target"), 1),
                                 physicsClientId=cid),
             (*ws.table_center_xy, ws.table_z + 0.001), physicsClientId=cid,
         )
