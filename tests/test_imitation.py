@@ -202,7 +202,9 @@ def test_cli_rejects_bad_input(tmp_path, capsys):
         main(["imitate", "--trials", "0", "--out", str(tmp_path)])
     with pytest.raises(SystemExit):
         main(["imitate", "--scene", "2d", "--robot", "nao", "--out", str(tmp_path)])
-    assert main(["imitate", "--scene", "2d", "--trials", "1", "--record", "-1", "--out", str(tmp_path)]) == 2
+    with pytest.raises(SystemExit) as e:  # argparse refuses a negative count, exit 2
+        main(["imitate", "--scene", "2d", "--trials", "1", "--record", "-1", "--out", str(tmp_path)])
+    assert e.value.code == 2
 
 
 def test_particle_state_filter_converges_to_the_exact_one(skill):

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from ..cli import check_out_dir, int_between, positive_int, seed
 from .recognition import DEFAULT_MODEL, PAPER_ORDER, RecognitionConfig
 
 __all__ = ["demo", "recognition", "register"]
@@ -38,8 +39,6 @@ def _config(args) -> RecognitionConfig:
         GHDBN(obs_dim=3, **model)  # fail before any video is made
     except TypeError as e:
         raise ValueError(f"--model: {e}") from e
-    if args.videos < 8:
-        raise ValueError(f"--videos must be at least 8, got {args.videos}")
     return RecognitionConfig(seed=args.seed, order=order, num_videos=args.videos, smooth=args.smooth,
                              epochs=args.epochs, model=model)
 
@@ -49,7 +48,9 @@ def recognition(args: argparse.Namespace) -> int:
     the composite videos online, and compare with the paper's Table I and a supervised baseline."""
     from .runner import run_experiment
 
-    run_experiment(_config(args), args.out, data_dir=args.data, baseline=not args.no_baseline,
+    cfg = _config(args)
+    check_out_dir(args.out)
+    run_experiment(cfg, args.out, data_dir=args.data, baseline=not args.no_baseline,
                    studies=not args.no_studies, figures=not args.no_figures, progress=not args.quiet)
     return 0
 
@@ -60,13 +61,14 @@ def demo(args: argparse.Namespace) -> int:
     from .runner import run_experiment
 
     cfg = RecognitionConfig(seed=args.seed)
+    check_out_dir(args.out)
     run_experiment(cfg, args.out, baseline=True, studies=False, figures=True, progress=not args.quiet)
     print(f"figures and results.json in {args.out}/")
     return 0
 
 
 def _common(p) -> None:
-    p.add_argument("--seed", type=int, default=0, help="data set seed (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="data set seed, 0 to 2**32-1 (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -87,13 +89,15 @@ def register(subparsers) -> None:
     r.add_argument("--order", default=None,
                    help="learned actions in learning order, comma-separated (default dislocate,approach,hit; "
                         "with --data, the data set's actions that have a single-action recording, in its order)")
-    r.add_argument("--videos", type=int, default=24, help="videos generated (default 24, the paper's 1655 frames)")
+    r.add_argument("--videos", type=int_between(8), default=24,
+                   help="videos generated, at least 8 (default 24, the paper's 1655 frames)")
     r.add_argument("--data", default=None, metavar="DIR",
                    help="a recorded data set instead of a generated one: a folder with dataset.json listing "
                         "videos or motion-capture tracks (.npz/.csv) and their labelled segments "
                         "(see ghdbn_torch.experiments.recorded)")
-    r.add_argument("--smooth", type=int, default=3, help="causal smoothing of tracked positions, frames (default 3)")
-    r.add_argument("--epochs", type=int, default=1, help="passes over the demonstrations (default 1)")
+    r.add_argument("--smooth", type=positive_int, default=3,
+                   help="causal smoothing of tracked positions, frames (default 3)")
+    r.add_argument("--epochs", type=positive_int, default=1, help="passes over the demonstrations (default 1)")
     r.add_argument("--model", default=None, help=f"JSON GHDBN settings over the defaults {DEFAULT_MODEL}")
     r.add_argument("--no-baseline", action="store_true", help="skip the supervised hmmlearn baseline")
     r.add_argument("--no-studies", action="store_true", help="skip the eta, order and idle studies")

@@ -5,16 +5,9 @@
 """
 from __future__ import annotations
 
-import argparse
+from ..cli import check_out_dir, non_negative_int, positive_int, seed
 
 __all__ = ["register"]
-
-
-def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return value
 
 
 def register(subparsers) -> None:
@@ -27,10 +20,12 @@ def register(subparsers) -> None:
     where = p.add_mutually_exclusive_group()
     where.add_argument("--scene", choices=["2d"], default=None, help="imitate in the 2-D tabletop (default)")
     where.add_argument("--robot", choices=["nao"], default=None, help="imitate with the simulated NAO (PyBullet)")
-    p.add_argument("--trials", type=_positive, default=100, help="random scenes to imitate in (default 100)")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the scenes and demonstrations (default 0)")
-    p.add_argument("--demos", type=_positive, default=10, help="demonstrated activities to learn from (default 10)")
-    p.add_argument("--record", type=int, default=1, help="trials whose frames go into the strip/video (default 1)")
+    p.add_argument("--trials", type=positive_int, default=100, help="random scenes to imitate in (default 100)")
+    p.add_argument("--seed", type=seed, default=0,
+                   help="random seed of the scenes and demonstrations, 0 to 2**32-1 (default 0)")
+    p.add_argument("--demos", type=positive_int, default=10, help="demonstrated activities to learn from (default 10)")
+    p.add_argument("--record", type=non_negative_int, default=1,
+                   help="trials whose frames go into the strip/video (default 1)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_run)
@@ -40,8 +35,7 @@ def _run(args) -> int:
     from .experiment import run_experiment, summary_line
 
     robot = "nao" if args.robot == "nao" else "2d"
-    if args.record < 0:
-        raise ValueError(f"--record must be >= 0, got {args.record}")
+    check_out_dir(args.out)
     res = run_experiment(robot=robot, trials=args.trials, seed=args.seed, out=args.out, demos=args.demos,
                          record=args.record, progress=not args.quiet)
     print(f"{summary_line(res)}; results in {args.out}/results.json")

@@ -63,8 +63,12 @@ def make_dataset(num_videos: int = PAPER_VIDEOS, seed: int = 0, total_frames: in
         The list of :class:`Episode`.
 
     Raises:
+        TypeError: ``num_videos`` or ``total_frames`` not an int.
         ValueError: ``num_videos < 1`` or a ``total_frames`` that cannot be met.
     """
+    for name, v in (("num_videos", num_videos), ("total_frames", total_frames)):
+        if (v is not None or name == "num_videos") and (isinstance(v, bool) or not isinstance(v, int)):
+            raise TypeError(f"{name} must be an int, got {type(v).__name__} {v!r}")
     if num_videos < 1:
         raise ValueError(f"num_videos must be at least 1, got {num_videos}")
     cfg = config or SceneConfig()
