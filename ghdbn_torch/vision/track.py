@@ -390,11 +390,9 @@ def open_video(path) -> tuple[cv2.VideoCapture, float, int]:
     if size == 0:
         raise ValueError(f"{str(path)!r} is empty (0 bytes); expected a video file (.mp4, .avi, ...)")
     cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        with open(path, "rb") as f:
-            head = f.read(12)
-        raise ValueError(f"{str(path)!r} ({size} bytes, starting {head!r}) is not a video OpenCV can "
-                         "open: expected a video file (.mp4, .avi, ...); it may be truncated or corrupt")
+    if not cap.isOpened():  # the message quotes none of the file's bytes: it may not be the user's
+        raise ValueError(f"{str(path)!r} ({size} bytes) is not a video OpenCV can open: expected a video "
+                         "file (.mp4, .avi, ...); it may be truncated or corrupt")
     fps = cap.get(cv2.CAP_PROP_FPS)
     declared = cap.get(cv2.CAP_PROP_FRAME_COUNT)
     return cap, (fps if fps and fps > 0 and np.isfinite(fps) else 25.0), int(declared) if declared > 0 else 0
