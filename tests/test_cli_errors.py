@@ -162,6 +162,7 @@ def test_deeply_nested_manifest(tmp_path, capsys):
         load_recorded(tmp_path)
     _refused(["experiment", "recognition", "--data", tmp_path, "--out", tmp_path / "o", "--quiet"], capsys, 2,
              "nested too deeply")
+    assert not (tmp_path / "o").exists(), "a refused data set leaves no empty output folder behind"
 
 
 def test_paths_stay_inside_the_data_set_folder(tmp_path, capsys):

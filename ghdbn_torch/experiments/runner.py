@@ -46,8 +46,7 @@ def run_experiment(config: RecognitionConfig, out, *, data_dir=None, baseline: b
     """
     from tqdm import tqdm
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(out)  # made once the data are in hand: a refused data set leaves no empty folder behind
     t_start = time.perf_counter()
     if data_dir is not None:
         from .recorded import count_recordings
@@ -72,7 +71,9 @@ def run_experiment(config: RecognitionConfig, out, *, data_dir=None, baseline: b
             bar.close()
             raise ValueError(f"{data_dir}: no single-action recording of {missing} to learn from; the order is "
                              f"{list(config.order)}")
+        out.mkdir(parents=True, exist_ok=True)
     else:
+        out.mkdir(parents=True, exist_ok=True)
         data = prepare_videos(config.seed, out / "videos", config.num_videos, config.smooth,
                               progress=lambda name: step(f"tracked {name}"))
     res = recognise(data, config, keep_posteriors=True, baseline=baseline)
