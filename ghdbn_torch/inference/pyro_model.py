@@ -5,7 +5,7 @@ Notation: B = sequences, T = time, H = XH states, L = XL states, K = H·L flat s
 Per frame t the model samples ``x_high_t`` (XH) and then ``x_low_t`` (XL), both enumerable
 (``infer={"enumerate": "parallel"}``) inside ``pyro.markov``, and observes
 ``y_t ~ MultivariateNormal(μ_l, Σ_l)``. EL and EH are summed out analytically, so the pair follows
-the flat step (DESIGN.md; :mod:`.exact`)
+the flat step (docs/design.md; :mod:`.exact`)
 
     P(h', l' | h, l) = (1 − e[h, l]) δ(h', h) A_h[l, l'] + e[h, l] B[h, h'] π_{h'}[l'],
 
