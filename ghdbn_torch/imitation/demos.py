@@ -22,7 +22,6 @@ the same report recognition gives); it never reaches the learner or the imitatio
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,7 +29,8 @@ import torch
 from torch import Tensor
 
 from ..models.growth import renumber_after_merges  # noqa: F401  (re-exported)
-from ..models.ghdbn import GHDBN, single_thread
+from .._threads import single_thread
+from ..models.ghdbn import GHDBN
 from ..scenes import SceneConfig, generate_episode
 from ..vision.features import imitation_features
 
@@ -242,8 +242,3 @@ def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | Non
                         actions_per_activity=round(len(clips) / max(num_episodes, 1)),
                         max_clip_frames=max(len(c.features) for c in clips), fps=cfg.fps,
                         contact_radius=cfg.hand_radius + cfg.object_radius + 1.0, reports=reports)
-
-
-def dumps(skill: LearnedSkill) -> str:
-    """The skill's summary as JSON text."""
-    return json.dumps(skill.summary(), indent=1)

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from ..experiments.figures import save_figure
-from ..models.ghdbn import single_thread
+from .._threads import single_thread
 from ..palette import action_colours, scene_colour
 from .demos import ACTION_NAMES, LearnedSkill, learn_skill
 from .envs import NAO_PX_PER_M, NaoPlane, Plane2D

@@ -53,7 +53,7 @@ class EMSettings:
         min_variance: every covariance stays ≥ this times the identity.
     """
 
-    eta: float = 0.05
+    eta: float
     schedule: str = "adaptive"
     voting: bool = False
     prior_count: float = 1.0

@@ -443,11 +443,6 @@ class GHDBN(nn.Module):
         for name, t in evidence.items():
             setattr(self, name, t)
 
-    def _params_of(self, h: int) -> LowParams:
-        return LowParams(self.low_init[h].clone(), self.low_trans[h].clone(), self.end_low[h].clone(),
-                         self.low_init_count[h].clone(), self.low_trans_count[h].clone(),
-                         self.end_low_count[h].clone())
-
     def _fresh_params(self) -> LowParams:
         L = self.num_low_states
         z = self.low_init.new_zeros

@@ -143,15 +143,6 @@ class ITM(nn.Module):
         self.adjacency = self.adjacency[keep][:, keep]
         events.append(ItmEvent(REMOVE_NODE, i))
 
-    def seed(self, x: Tensor) -> list[ItmEvent]:
-        """Start an empty map from two distinct inputs ``x`` (2, D), joined by an edge."""
-        if self.num_nodes:
-            raise RuntimeError("ITM.seed is for an empty map")
-        events: list[ItmEvent] = []
-        self._add_node(x[0], events, -1)
-        self._add_node(x[1], events, 0)
-        return events
-
     def update(self, x: Tensor) -> list[ItmEvent]:
         """Apply the five ITM rules for one input ``x`` (D,); returns the events, in order.
 
