@@ -397,6 +397,7 @@ def _imitation(doc: dict) -> str:
     ])
 
 
+@renderer("robustness_occupancy")
 @renderer("robustness")
 def _robustness(doc: dict) -> str:
     f = doc["figures"]
@@ -409,14 +410,59 @@ def _robustness(doc: dict) -> str:
                      _pct(src.get("exact_fraction"), 0), "—" if ari is None else f"{ari:.2f}",
                      _counts(src["num_xh"]["counts"])])
     p = f.get("protocol", {})
+    model = p.get("model") or "GHDBN defaults"
+    settings = ", ".join(f"{k}={v!r}" for k, v in model.items()) if isinstance(model, dict) else model
     return "\n".join([
-        f"Each source, seeds as listed: mean diagonal ± sd over runs and the lowest (naming: {p.get('naming')}; "
+        f"GHDBN settings: {settings}. Each source, seeds as listed: mean diagonal ± sd over runs and the lowest "
+        f"(naming: {p.get('naming')}; "
         "baseline: the supervised hmmlearn HMMs tuned on the training recordings; oracle naming uses the test "
         "labels and is an upper bound), runs where ours ≥ the baseline, runs with the exact structure, the mean "
         "adjusted Rand index and the XH counts over runs:",
         "",
         _table(["source", "runs (seeds)", "ours", "tuned baseline", "oracle naming (upper bound)", "ours ≥ baseline",
                 "exact structure", "ARI", "XH grown (×runs)"], rows),
+    ])
+
+
+@renderer("soak")
+def _soak(doc: dict) -> str:
+    f = doc["figures"]
+    m = f["model"]
+
+    def row(name: str, p: dict) -> list[str]:
+        first, last = p["windows"][0], p["windows"][-1]
+        caps = f"XH ≤ {p['max_high_states'] or '∞'}, XL ≤ {p['max_nodes']}" if "max_nodes" in p else "as learned"
+        return [name, f"{p['frames']:,}", caps, f"{p['max_num_high']} / {p['max_num_low']}",
+                f"{_sig(first['fps'])} → {_sig(last['fps'])} ({_ratio(last['fps'], first['fps'])})",
+                f"{p['reference']['rss_mib']:.0f} MiB, {p['rss_growth_mib']:+.1f} MiB "
+                f"({'flat' if p['memory_flat'] else '**not flat**'})",
+                f"{p['reference']['model_bytes'] / 1024:,.0f} → {p['model_bytes_max'] / 1024:,.0f} KiB"]
+
+    lr, un, one, many = f["learning"], f["uncapped"], f["stream_single"], f["stream_batch"]
+    rows = [row("online learning, capped", lr), row("reference: online learning, no XH cap", un),
+            row("`stream()`, one stream", one), row(f"`stream({many['batch_size']})`", many)]
+    bounded = lr["within_caps"] and lr["fps_bounded"]
+    return "\n".join([
+        f"{f['frames']:,} frames of online learning, then {f['frames']:,} through one stream and {f['frames']:,} "
+        f"through {many['batch_size']} ({m['dtype']}, D = {m['obs_dim']}, {m['scaling']} scaling, growth "
+        f"`{m['growth']}`; demonstrations: synthetic actions and novel random walks in turn). Each phase is recorded "
+        f"every {100 // f['windows']}% of its frames and compared with its first window, measured in the same run: "
+        f"memory is flat when the resident set grows by less than {_pct(f['rss_margin'], 0)} of the first window's; "
+        f"frames/s are the first window's and the last's:",
+        "",
+        _table(["phase", "frames", "caps", "XH / XL at most", "frames/s, first → last window",
+                "RSS in the first window, growth after", "model bytes, first → most"], rows),
+        "",
+        f"Capped learning took {lr['demos']:,} demonstrations ({lr['novel_demos']:,} novel), created "
+        f"{lr['created']} XH and assigned {lr['growth_capped']:,} that the growth test would have given a new one to "
+        f"an existing XH; {lr['frames_without_node']:,} frames found the ITM at its cap. Cost "
+        f"{'stayed' if bounded else 'did **not** stay'} bounded by the caps (last window at least "
+        f"{_pct(f['fps_floor'], 0)} of the first's frames/s: {_ratio(lr['fps_last_over_first'], 1)}); without the XH "
+        f"cap, {un['frames']:,} frames grew {un['max_num_high']} XH and the last window ran at "
+        f"{_ratio(un['fps_last_over_first'], 1)} the first's. Streams: every buffer and log-likelihood finite "
+        f"({'yes' if lr['finite'] and one['finite'] and many['finite'] else '**no**'}); posteriors sum to 1 within "
+        f"{max(one['max_posterior_sum_error'], many['max_posterior_sum_error']):.1e}; the batched frames carried "
+        f"`requires_grad` and the outputs {'did not' if not many['output_requires_grad'] else '**did**'}.",
     ])
 
 
