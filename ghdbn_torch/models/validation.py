@@ -235,8 +235,6 @@ def check_settings(config: dict) -> dict:
     for name in ("occupancy_concentration", "crp_concentration"):  # α and γ of growth="occupancy"
         if name in config:
             _real(config, name, 0.0)
-    _real(config, "occupancy_concentration", 0.0)
-    _real(config, "crp_concentration", 0.0)
     _real(config, "merge_threshold", 0.0, lo_open=False, optional=True)
     _real(config, "merge_max_gain", infinite=True)  # inf: merging is not guarded
     _real(config, "new_edge_prob", 0.0, 1.0)
