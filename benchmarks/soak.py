@@ -12,9 +12,10 @@ Run: python benchmarks/soak.py [--frames 1e6] [--quick] [--seed 0] [--batch 64] 
    streams, frames of B at a time, given with ``requires_grad=True`` to show steps keep no graph).
    The frames are synthetic activities and novel walks, cycled from a pool drawn once.
 
-For reference, the same demonstrations are first learned without ``max_high_states`` (and the default
+For reference, the same demonstrations are then learned without ``max_high_states`` (and the default
 ``max_nodes``) for 20,000 frames (``--uncapped-frames``), to show what the caps bound: there XH grows with
-the novel inputs and each demonstration costs more than the one before.
+the novel inputs and each demonstration costs more than the one before. It runs last, so that the
+memory it takes does not hide growth in the phases before it.
 
 Every 5% of a phase's frames it records the window's frames/s, XH and XL counts, the resident set
 size (``/proc/self/statm``; peak from ``getrusage``) and the model's bytes (its state_dict), and
@@ -209,15 +210,16 @@ def main() -> None:
     uncapped_frames = (int(args.uncapped_frames) if args.uncapped_frames is not None
                        else 5_000 if args.quick else 20_000)
     torch.set_num_threads(1)
-    print(f"reference: online learning without max_high_states (max_nodes at its default), {uncapped_frames:,} "
-          "frames of the same demonstrations:")
-    _, uncapped = soak_learning(uncapped_frames, args.seed, capped=False)
     print(f"online learning, {frames:,} frames (max_high_states={MAX_HIGH}, max_nodes={MAX_NODES}):")
     model, learning = soak_learning(frames, args.seed)
     print(f"streaming, one stream, {frames:,} frames:")
     single = soak_stream(model, frames, None, args.seed + 1)
     print(f"streaming, {args.batch} streams, {frames:,} frames:")
     batched = soak_stream(model, frames, args.batch, args.seed + 2)
+    # last, so that its memory (which grows with XH) does not raise the others' first-window RSS
+    print(f"reference: online learning without max_high_states (max_nodes at its default), {uncapped_frames:,} "
+          "frames of the same demonstrations:")
+    _, uncapped = soak_learning(uncapped_frames, args.seed, capped=False)
     print(f"without the cap: XH {uncapped['max_num_high']} after {uncapped['frames']:,} frames, last window "
           f"{uncapped['fps_last_over_first']:.2f}x the first's frames/s")
     for name, phase in (("learning", learning), ("one stream", single), (f"{args.batch} streams", batched)):
