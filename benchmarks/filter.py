@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from _results import write_results  # benchmarks/ is on sys.path when run as a script
 
-from ghdbn_torch import GHDBN
+from ghdbn_torch import GHDBN, single_thread
 from ghdbn_torch.inference.exact import forward_filter
 from ghdbn_torch.synthetic import random_ghdbn, synthetic_action
 
@@ -87,13 +87,14 @@ def learning_fps(num_low: int, demos: int, seed: int = 0) -> tuple[float, int, i
     g = torch.Generator().manual_seed(seed)
     data = [synthetic_action(k % 3, g, dim=3, noise=0.15) for k in range(demos)]
     model = GHDBN(3, e_max=0.25, max_nodes=num_low)
-    for d in data[:6]:  # grow the map to its cap first
-        model.learn(d)
-    rest = data[6:]
-    t0 = time.perf_counter()
-    for d in rest:
-        model.learn(d)
-    sec = time.perf_counter() - t0
+    with single_thread():  # learning is a chain of small ops: one thread, the caller's choice
+        for d in data[:6]:  # grow the map to its cap first
+            model.learn(d)
+        rest = data[6:]
+        t0 = time.perf_counter()
+        for d in rest:
+            model.learn(d)
+        sec = time.perf_counter() - t0
     return sum(len(d) for d in rest) / sec, model.num_low_states, model.num_high_states
 
 

@@ -5,7 +5,8 @@ action being performed frame by frame, and reproduce it by goal-level imitation.
 """
 __version__ = "0.1.0"
 
+from ._threads import single_thread  # noqa: E402
 from .models.ghdbn import GHDBN, LearnReport  # noqa: E402
 from .models.itm import ITM  # noqa: E402
 
-__all__ = ["GHDBN", "LearnReport", "ITM", "__version__"]
+__all__ = ["GHDBN", "LearnReport", "ITM", "single_thread", "__version__"]

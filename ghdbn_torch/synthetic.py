@@ -94,14 +94,16 @@ def smooth_demos(seed: int, reps: int, length: int, noise: float) -> list[Tensor
 def smooth_model(seed: int = 0, reps: int = 3, length: int = 60, noise: float = 0.05):
     """A GHDBN learned from :func:`smooth_demos` standardised by their own mean and deviation;
     returns ``(model, mean (3,), std (3,))`` (standardise test draws with the same two)."""
+    from ._threads import single_thread
     from .models.ghdbn import GHDBN
 
     train = smooth_demos(seed, reps, length, noise)
     allx = torch.cat(train)
     mu, sd = allx.mean(0), allx.std(0)
     model = GHDBN(obs_dim=3)
-    for d in train:
-        model.learn((d - mu) / sd)
+    with single_thread():
+        for d in train:
+            model.learn((d - mu) / sd)
     return model, mu, sd
 
 

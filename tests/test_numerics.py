@@ -175,7 +175,7 @@ def test_float64_input_that_overflows_a_float32_model_says_so(model32):
 
 def test_a_learn_that_would_leave_a_non_finite_buffer_is_rolled_back(monkeypatch):
     """The post-learn check: a NaN written by any step (here the covariance pass) refuses the demo."""
-    import ghdbn_torch.models.ghdbn as mod
+    import ghdbn_torch.models.learning as mod
 
     model = GHDBN(2)
     d0, d1 = walks(2, 40, 2, 1.0)

@@ -1,27 +1,23 @@
-"""The Growing Hierarchical Dynamic Bayesian Network (paper section II, Fig. 1 and 2).
+"""The Growing Hierarchical Dynamic Bayesian Network (paper section II, Fig. 1 and 2): the public façade.
 
 Notation: B = batch, T = time, H = XH states (complex actions), L = XL states (elementary
 behaviours, one per ITM node), D = features. The CPT buffers and their shapes are listed in
 :mod:`ghdbn_torch.models.cpt`.
 
-Learning (:meth:`GHDBN.learn`) takes one complete demonstration at a time, without labels:
+Learning (:meth:`GHDBN.learn`) takes one complete demonstration at a time, without labels, in the
+steps of :mod:`.learning`: ITM update → CPT events → one batched EM(η) pass → scores → growth
+test → commit → covariances → merge. Structure changes (CPT resizing, an XH appended or merged)
+are :mod:`.structure`'s. Merging is off by default (``merge_threshold``): two existing XH whose
+per-frame scores on the demonstration differ by less than ``merge_threshold`` (both within the
+growth threshold of the best) merge if the demonstration is a clear repeat of the XH it joined
+(it gained less than ``merge_max_gain`` nats per frame in adapting to it): two states that both
+explain a variant badly score alike by chance, and merging on such evidence lets, with many
+demonstrations, one action swallow another.
 
-1. every frame goes through the ITM; each node/edge event resizes or masks the CPTs once;
-2. one batched EM(η) pass (paper eq. 2) streams the demonstration through every existing XH and
-   a fresh one, each learning it from the filtered two-slice posteriors;
-3. one scoring pass gives its complete-sequence likelihood under every XH as it stood, under
-   every XH as adapted, and under the fresh XH as fitted;
-4. the growth criterion (:mod:`.growth`) either adds the fresh XH or assigns the demonstration to
-   the best existing one (by its score as it stood), which keeps the CPTs it reached in the pass;
-5. the node covariances take an EM(η) pass with the XL posterior of the chosen XH;
-6. if merging is on (``merge_threshold``; off by default), two existing XH whose per-frame scores
-   on the demonstration differ by less than ``merge_threshold`` (both within the growth
-   threshold of the best) merge, if the
-   demonstration is a clear repeat of the XH it joined: its best XH gained less than
-   ``merge_max_gain`` nats per frame in adapting to it. A demonstration that its best XH explains
-   only just well enough not to grow (a variant, or a third action) says little about whether two
-   other states are alike: two states that both explain it badly score alike by chance, and
-   merging on such evidence lets, with many demonstrations, one action swallow another.
+Inference reads :meth:`GHDBN.params`, one immutable bundle of the parameters (:mod:`.params`),
+cached by the model and rebuilt after learning, a merge, ``load_state_dict``, ``.to()``,
+:meth:`GHDBN.set_scaling` or an assignment of a buffer. Edit buffers by assignment
+(``model.low_trans = t``), not in place, or the cached bundle does not see the change.
 
 **Units.** Features may come in any units and offset: the model owns a per-feature scaling
 z = (y − loc) / scale (:mod:`.scaling`; ``scaling="online"`` by default, learned from the frames
@@ -35,134 +31,34 @@ is learned in the new standardised units. Every public boundary takes and gives 
 units: :meth:`GHDBN.filter`, :meth:`GHDBN.smooth`, :meth:`GHDBN.log_likelihood` (the density of
 the observations as given), :meth:`GHDBN.stream`, :meth:`GHDBN.emission`, :meth:`GHDBN.flatten`,
 and the properties :attr:`GHDBN.means` and :attr:`GHDBN.covariances`.
+
+**Threads.** :meth:`GHDBN.learn` runs on torch's current intra-op threads; learning is a long chain
+of small sequential tensor ops, for which one thread is usually faster: wrap the calls in
+:func:`ghdbn_torch.single_thread` (the caller's choice; nothing process-wide is changed here).
 """
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor, nn
 
-from .._threads import single_thread
 from ..inference.emission import GaussianEmission
-from ..inference.exact import FixedLagStream, FlatKernel, StreamingFilter, forward_filter, sequence_log_likelihood
+from ..inference.exact import FixedLagStream, FlatKernel, StreamingFilter, forward_filter
 from ..inference.exact import smooth as smooth_posteriors
-from ..inference.online_em import (EMSettings, LowParams, ParticleTwoSlice, active_states, covariance_pass,
-                                   em_pass_active, floor_covariances)
-from . import cpt
+from ..inference.online_em import EMSettings
 from . import scaling as fscale
-from .growth import (EVIDENCE_BUFFERS, GROWTH_CRITERIA, TRANSITION_EVIDENCE, evidence_after_event, evidence_counts,
-                     evidence_params, free_parameters, high_cap_warning, should_grow)
-from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ITM, cap_warning
-from .occupancy import demo_counts, occupancy_scores
+from . import structure
+from .growth import GROWTH_CRITERIA, high_cap_warning
+from .itm import ITM, cap_warning
+from .learning import LearnReport, learn_standardised
+from .params import FlatHMM, ModelParams, PARAM_BUFFERS, flat_hmm, user_covariances, user_means
 from .validation import (as_index, check_device, check_dtype, check_generator, check_lengths, check_no_options,
                          check_range, check_sequence, check_settings, learned_state_problems)
 
-__all__ = ["GHDBN", "LearnReport", "FlatHMM"]
+__all__ = ["GHDBN", "LearnReport", "FlatHMM", "ModelParams"]
 
 FILTER_METHODS = ("exact", "particle", "rbpf")
-
-
-@dataclass
-class LearnReport:
-    """What one call of :meth:`GHDBN.learn` did.
-
-    Attributes:
-        high_state: the XH state the demonstration was assigned to (after any merge).
-        created: a new XH state was added for it.
-        merged: pairs (kept, removed) of XH states merged, indices as before the merge.
-        frames: T.
-        scores: per-frame log-likelihood of the demonstration under each XH that existed before.
-        fresh_score: per-frame prequential log-likelihood under a fresh XH learning it from scratch.
-        adapted_score: per-frame log-likelihood under the best existing XH once adapted to it.
-        fitted_score: per-frame log-likelihood under the fresh XH once fitted to it.
-        statistic: the growth statistic compared (see :mod:`.growth`); for ``"prequential"``, the fresh
-            XH's prequential score minus the best existing XH's, per frame (grows when > 0).
-        log_likelihood_before: per-frame log-likelihood under the assigned XH before its update
-            (None when created).
-        log_likelihood_after: per-frame log-likelihood under the assigned XH's CPTs after learning
-            (at the node Gaussians it was learned with, before any merge).
-        nodes_added, nodes_removed, edges_added, edges_removed: ITM events of this demonstration.
-        frames_without_node: frames that would have got an ITM node of their own but found the
-            map at ``max_nodes`` (see the warning :meth:`GHDBN.learn` gives once).
-        growth_capped: the growth test asked for a new XH but the model was at ``max_high_states``;
-            the demonstration went to ``high_state``, the best existing XH (warned once per model).
-        num_high_states, num_low_states: sizes after learning.
-
-    The log-likelihoods are densities of the demonstration in the user's units, as
-    :meth:`GHDBN.log_likelihood` gives them (learning computes them in standardised units).
-    """
-
-    high_state: int
-    created: bool
-    merged: list[tuple[int, int]] = field(default_factory=list)
-    frames: int = 0
-    scores: list[float] = field(default_factory=list)
-    fresh_score: float = float("nan")
-    adapted_score: float = float("nan")
-    fitted_score: float = float("nan")
-    statistic: float = float("nan")
-    log_likelihood_before: float | None = None
-    log_likelihood_after: float = float("nan")
-    nodes_added: int = 0
-    nodes_removed: int = 0
-    edges_added: int = 0
-    edges_removed: int = 0
-    frames_without_node: int = 0
-    growth_capped: bool = False
-    num_high_states: int = 0
-    num_low_states: int = 0
-
-
-@dataclass
-class FlatHMM:
-    """The GHDBN as one HMM over K = H·L flat states k = h·L + l.
-
-    Attributes:
-        log_init: (K,) log P(z_1 = k).
-        log_trans: (K, K) log P(z_t = k' | z_{t-1} = k).
-        means: (K, D) Gaussian means, in the units of the observations the model is given.
-        covariances: (K, D, D) Gaussian covariances, in the same units.
-        high_of: (K,) long, the XH of each flat state.
-        low_of: (K,) long, the XL of each flat state.
-    """
-
-    log_init: Tensor
-    log_trans: Tensor
-    means: Tensor
-    covariances: Tensor
-    high_of: Tensor
-    low_of: Tensor
-
-    def to_hmmlearn(self):
-        """hmmlearn's ``GaussianHMM`` (full covariances, float64) holding these parameters, unfitted:
-        ``score``, ``predict_proba`` and ``decode`` then treat raw observations as this model does.
-        Needs hmmlearn (``pip install hmmlearn``)."""
-        try:
-            from hmmlearn.hmm import GaussianHMM
-        except ImportError as e:
-            raise ImportError("FlatHMM.to_hmmlearn needs hmmlearn: pip install hmmlearn") from e
-
-        def host(t: Tensor):
-            return t.detach().double().cpu().numpy()
-
-        hmm = GaussianHMM(n_components=int(self.log_init.shape[0]), covariance_type="full", init_params="",
-                          params="")
-        hmm.startprob_, hmm.transmat_ = host(self.log_init.exp()), host(self.log_trans.exp())
-        hmm.means_, hmm.covars_ = host(self.means), host(self.covariances)
-        return hmm
-
-
-# LowParams attribute -> GHDBN buffer
-_PARAM_BUFFERS = (("init", "low_init"), ("trans", "low_trans"), ("end", "end_low"),
-                  ("init_count", "low_init_count"), ("trans_count", "low_trans_count"),
-                  ("end_count", "end_low_count"))
-
-
-_FLOAT64_BUFFERS = ("feature_loc", "feature_scale", "feature_count", "feature_m2", "feature_diff_count",
-                    "feature_diff_sq")
-_TABLE_BUFFERS = {"covariances": "scaled_covariances"}  # cpt.LOW_TABLES name -> GHDBN buffer
 
 
 class GHDBN(nn.Module):
@@ -249,16 +145,12 @@ class GHDBN(nn.Module):
             raise ValueError(f"obs_dim must be a positive int, got {obs_dim!r}")
         check_dtype(dtype)
         check_device(device)
-        if eta_schedule not in ("adaptive", "fixed"):
-            raise ValueError(f"eta_schedule must be 'adaptive' or 'fixed', got {eta_schedule!r}")
-        if covariance not in ("learned", "fixed"):
-            raise ValueError(f"covariance must be 'learned' or 'fixed', got {covariance!r}")
-        if growth not in GROWTH_CRITERIA:
-            raise ValueError(f"growth must be one of {GROWTH_CRITERIA}, got {growth!r}")
-        if inference not in FILTER_METHODS:
-            raise ValueError(f"inference must be one of {FILTER_METHODS}, got {inference!r}")
-        if scaling not in fscale.SCALINGS:
-            raise ValueError(f"scaling must be one of {fscale.SCALINGS}, got {scaling!r}")
+        for name, value, choices in (("eta_schedule", eta_schedule, ("adaptive", "fixed")),
+                                     ("covariance", covariance, ("learned", "fixed")),
+                                     ("growth", growth, GROWTH_CRITERIA), ("inference", inference, FILTER_METHODS),
+                                     ("scaling", scaling, fscale.SCALINGS)):
+            if value not in choices:
+                raise ValueError(f"{name} must be one of {choices}, got {value!r}")
         if scaling == "fixed":
             loc, scale = fscale.check_scaling(feature_mean, feature_std, obs_dim)
         elif feature_mean is not None or feature_std is not None:
@@ -280,33 +172,12 @@ class GHDBN(nn.Module):
         c = self.config
         self.obs_dim = obs_dim
         self.itm = ITM(obs_dim, e_max=c["e_max"], epsilon=c["itm_epsilon"], max_nodes=c["max_nodes"])
-        f = dict(dtype=dtype, device=device)
-        self.register_buffer("high_init", torch.zeros(0, **f))
-        self.register_buffer("high_trans", torch.zeros(0, 0, **f))
-        self.register_buffer("end_high", torch.zeros(0, **f))
-        self.register_buffer("high_count", torch.zeros(0, **f))
-        self.register_buffer("low_init", torch.zeros(0, 0, **f))
-        self.register_buffer("low_trans", torch.zeros(0, 0, 0, **f))
-        self.register_buffer("end_low", torch.zeros(0, 0, **f))
-        self.register_buffer("low_init_count", torch.zeros(0, **f))
-        self.register_buffer("low_trans_count", torch.zeros(0, 0, **f))
-        self.register_buffer("end_low_count", torch.zeros(0, 0, **f))
-        self.register_buffer("scaled_covariances", torch.zeros(0, obs_dim, obs_dim, **f))
-        self.register_buffer("cov_count", torch.zeros(0, **f))
-        for name, dims in EVIDENCE_BUFFERS.items():  # the prequential criterion's soft counts (:mod:`.growth`)
-            self.register_buffer(name, torch.zeros((0,) * (len(dims) + 1), **f))
-        # the feature scaling z = (y − feature_loc) / feature_scale and the running moments, always float64
-        f64 = dict(dtype=torch.float64, device=device)
-        self.register_buffer("feature_loc", loc.to(**f64))
-        self.register_buffer("feature_scale", scale.to(**f64))
-        self.register_buffer("feature_count", torch.zeros((), **f64))
-        self.register_buffer("feature_m2", torch.zeros(obs_dim, **f64))
-        self.register_buffer("feature_diff_count", torch.zeros((), **f64))
-        self.register_buffer("feature_diff_sq", torch.zeros(obs_dim, **f64))
+        structure.register_buffers(self, obs_dim, loc, scale, dtype, device)
         self._cap_warned = self._high_cap_warned = False
-        self.itm.to(**f)
+        self._generation, self._params = 0, None  # the cached ModelParams: (generation, sources, bundle)
+        self.itm.to(dtype=dtype, device=device)
 
-    # ------------------------------------------------------------------ sizes and derived tensors
+    # ------------------------------------------------------------------ sizes, parameters and derived tensors
     @property
     def num_high_states(self) -> int:
         """H, the number of complex actions learned."""
@@ -317,11 +188,25 @@ class GHDBN(nn.Module):
         """L, the number of elementary behaviours (ITM nodes)."""
         return self.itm.num_nodes
 
+    def params(self) -> ModelParams:
+        """The model's parameters as one immutable bundle (:class:`~ghdbn_torch.models.params.ModelParams`:
+        copies of the CPTs, the standardised node Gaussians, the feature scaling and the allowed XL moves),
+        with what inference compiles from them. Cached: the same object until the model changes (see the
+        module docstring)."""
+        sources = tuple(getattr(self, name) for _, name in PARAM_BUFFERS) + (self.itm.nodes, self.itm.adjacency)
+        hit = self._params
+        if hit is None or hit[0] != self._generation or any(a is not b for a, b in zip(hit[1], sources)):
+            hit = self._params = (self._generation, sources, ModelParams.of(self))
+        return hit[2]
+
+    def _changed(self) -> None:
+        """The parameters changed (learn, merge, load, ``.to()``, set_scaling): the next :meth:`params` rebuilds."""
+        self._generation += 1
+
     @property
     def means(self) -> Tensor:
         """(L, D) emission means in the user's units: the ITM nodes, feature_loc + feature_scale ⊙ w_l."""
-        w = self.itm.nodes.to(torch.float64)
-        return (self.feature_loc + self.feature_scale * w).to(self.itm.nodes.dtype)
+        return user_means(self.itm.nodes, self.feature_loc, self.feature_scale)
 
     @property
     def covariances(self) -> Tensor:
@@ -329,9 +214,7 @@ class GHDBN(nn.Module):
 
         Assigning it sets the stored ``scaled_covariances`` from covariances in the user's units.
         """
-        s = self.feature_scale
-        c = self.scaled_covariances
-        return (c.to(torch.float64) * s[:, None] * s[None, :]).to(c.dtype)
+        return user_covariances(self.scaled_covariances, self.feature_scale)
 
     @covariances.setter
     def covariances(self, value: Tensor) -> None:
@@ -352,24 +235,11 @@ class GHDBN(nn.Module):
         standardised units (the same Gaussians in the user's units).
         """
         loc, scale = fscale.check_scaling(feature_mean, feature_std, self.obs_dim)
-        self._rescale(loc.to(self.feature_loc.device), scale.to(self.feature_loc.device))
+        structure.rescale(self, loc.to(self.feature_loc.device), scale.to(self.feature_loc.device))
         self.config.update(scaling="fixed", feature_mean=loc.tolist(), feature_std=scale.tolist())
-        for name in _FLOAT64_BUFFERS[2:]:
+        for name in structure.FLOAT64_BUFFERS[2:]:
             getattr(self, name).zero_()
-
-    def _rescale(self, loc: Tensor, scale: Tensor) -> None:
-        """Move the stored nodes and covariances to the scaling (loc, scale), then adopt it."""
-        r, b = fscale.affine_change(self.feature_loc, self.feature_scale, loc, scale)
-        if self.num_low_states:
-            nodes, covs = fscale.reexpress(self.itm.nodes, self.scaled_covariances, r, b)
-            if self.config["covariance"] == "fixed":  # fixed at init_variance·I in standardised units
-                covs = self.config["init_variance"] * torch.eye(self.obs_dim, dtype=covs.dtype,
-                                                                device=covs.device).expand_as(covs).clone()
-            else:  # the floor, and positive definite as stored (:func:`floor_covariances`)
-                covs = fscale.floor_eigenvalues(covs, self.config["min_variance"])
-                covs = floor_covariances(covs.to(torch.float64), self.config["min_variance"], covs.dtype)
-            self.itm.nodes, self.scaled_covariances = nodes, covs
-        self.feature_loc, self.feature_scale = loc.clone(), scale.clone()
+        self._changed()
 
     def _apply(self, fn, recurse=True):
         """``.to()``, ``.double()``, ...: the scaling buffers move with the model but stay float64; a dtype
@@ -377,10 +247,11 @@ class GHDBN(nn.Module):
         probe = fn(self.scaled_covariances[:0])
         check_dtype(probe.dtype)
         check_device(probe.device)
-        keep = {name: self._buffers[name] for name in _FLOAT64_BUFFERS}
+        keep = {name: self._buffers[name] for name in structure.FLOAT64_BUFFERS}
         super()._apply(fn, recurse)
         for name, old in keep.items():
             self._buffers[name] = old.to(device=self._buffers[name].device)
+        self._changed()
         return self
 
     @property
@@ -392,7 +263,7 @@ class GHDBN(nn.Module):
     @property
     def high_step(self) -> Tensor:
         """(H, H) B: the XH transition taken when a low-level sequence ends (EH folded in)."""
-        return cpt.high_transition(self.high_trans, self.end_high, self.high_init)
+        return self.params().high_step
 
     @property
     def em_settings(self) -> EMSettings:
@@ -410,115 +281,12 @@ class GHDBN(nn.Module):
     def emission(self, standardised: bool = False) -> GaussianEmission:
         """The node Gaussians compiled for evaluation: of observations in the user's units
         (default), or, with ``standardised=True``, of standardised ones (what learning uses)."""
-        if standardised:
-            return GaussianEmission(self.itm.nodes, self.scaled_covariances)
-        return GaussianEmission(self.itm.nodes, self.scaled_covariances, self.feature_loc, self.feature_scale)
+        return self.params().emission(standardised)
 
     def kernel(self, mode: str = "auto") -> FlatKernel:
         """The flat transition compiled for filtering (see :class:`FlatKernel`)."""
         self._require_trained()
-        return FlatKernel(self.high_init, self.high_step, self.low_init, self.low_trans, self.end_low, mode=mode)
-
-    # ------------------------------------------------------------------ structure events
-    def _low_tables(self) -> dict[str, Tensor]:
-        """The tables :func:`cpt.apply_event` resizes, by its names (its ``covariances`` are the standardised ones)."""
-        return {name: getattr(self, _TABLE_BUFFERS.get(name, name)) for name in cpt.LOW_TABLES}
-
-    def _apply_itm_events(self, events, counts: dict[str, int]) -> None:
-        if not events:
-            return
-        tables = self._low_tables()
-        cov_init = self.config["init_variance"] * torch.eye(self.obs_dim, dtype=self.scaled_covariances.dtype,
-                                                              device=self.scaled_covariances.device)
-        end_init = min(max(0.05, self.config["end_floor"]), 1 - self.config["end_floor"])
-        for ev in events:
-            tables = cpt.apply_event(tables, ev, new_edge_prob=self.config["new_edge_prob"], end_init=end_init,
-                                     cov_init=cov_init)
-            counts[ev.kind] += 1
-        for name, t in tables.items():
-            setattr(self, _TABLE_BUFFERS.get(name, name), t)
-        evidence = {name: getattr(self, name) for name in EVIDENCE_BUFFERS}
-        for ev in events:
-            evidence = evidence_after_event(evidence, ev)
-        for name, t in evidence.items():
-            setattr(self, name, t)
-
-    def _fresh_params(self) -> LowParams:
-        L = self.num_low_states
-        z = self.low_init.new_zeros
-        allowed = self.allowed.to(self.low_trans.dtype)
-        end0 = min(max(0.05, self.config["end_floor"]), 1 - self.config["end_floor"])
-        return LowParams(z(L) + 1.0 / L, cpt.normalise(allowed), z(L) + end0, z(()), z(L), z(L))
-
-    def _floored(self, p: LowParams) -> LowParams:
-        """Keep every allowed entry ≥ prob_floor (renormalised) and e within [end_floor, 1 − end_floor]."""
-        fl, ef = self.config["prob_floor"], self.config["end_floor"]
-        allowed = self.allowed.to(p.trans.dtype)
-        p.trans = cpt.normalise(torch.clamp(p.trans, min=fl) * allowed)
-        p.init = cpt.normalise(torch.clamp(p.init, min=fl))
-        p.end = torch.clamp(p.end, ef, 1 - ef)
-        return p
-
-    def _write_params(self, h: int, p: LowParams) -> None:
-        for name, value in (("low_init", p.init), ("low_trans", p.trans), ("end_low", p.end),
-                            ("low_init_count", p.init_count), ("low_trans_count", p.trans_count),
-                            ("end_low_count", p.end_count)):
-            t = getattr(self, name).clone()
-            t[h] = value
-            setattr(self, name, t)
-
-    def _append_high(self, p: LowParams) -> int:
-        H = self.num_high_states
-        for name, value in (("low_init", p.init), ("low_trans", p.trans), ("end_low", p.end),
-                            ("low_init_count", p.init_count), ("low_trans_count", p.trans_count),
-                            ("end_low_count", p.end_count)):
-            setattr(self, name, torch.cat([getattr(self, name), value[None].to(getattr(self, name))], 0))
-        trans = cpt.append_index(self.high_trans, (0, 1), 0.0)
-        trans[-1] = 1.0
-        trans[:, -1] = 1.0 if H == 0 else trans[:H, :H].mean()
-        self.high_trans = cpt.normalise(trans)
-        self.end_high = cpt.append_index(self.end_high, (0,), 1.0)
-        self.high_count = cpt.append_index(self.high_count, (0,), 0.0)
-        self.high_init = cpt.append_index(self.high_init, (0,), 0.0)
-        for name in EVIDENCE_BUFFERS:  # no evidence yet (the prequential criterion writes it)
-            t = getattr(self, name)
-            setattr(self, name, torch.cat([t, t.new_zeros((1,) + tuple(self.low_trans.shape[1:t.ndim]))], 0))
-        return H
-
-    def _evidence_pass(self, logb: Tensor, act: Tensor) -> tuple[LowParams, Tensor]:
-        """Every XH's evidence and a fresh XH's (no counts) take one EM(η) pass over the demonstration, the
-        rate 1/(count + c_0) with no η floor (a posterior mean); returns them moved, and their prequential scores."""
-        c0 = self.em_settings.prior_count
-        counts = [getattr(self, name) for name in TRANSITION_EVIDENCE]
-        counts = [torch.cat([t, t.new_zeros((1,) + t.shape[1:])], 0) for t in counts]
-        p = evidence_params(*counts, self.allowed, c0, self._end_prior())
-        s = EMSettings(eta=0.0, schedule="adaptive", prior_count=c0, learn_covariance=False)
-        _, score = em_pass_active(p, logb, s, act)
-        return p, score
-
-    def _write_evidence(self, h: int, p: LowParams, w: int) -> None:
-        """Store candidate ``w`` of :meth:`_evidence_pass` as XH ``h``'s evidence."""
-        one = LowParams(*(t[w:w + 1] for t in (p.init, p.trans, p.end, p.init_count, p.trans_count, p.end_count)))
-        for name, value in zip(TRANSITION_EVIDENCE, evidence_counts(one, self.allowed, self.em_settings.prior_count,
-                                                                 self._end_prior())):
-            t = getattr(self, name).clone()
-            t[h] = value[0]
-            setattr(self, name, t)
-
-    def _sync_evidence(self) -> None:
-        """Evidence buffers whose shape is not (H, L[, L]) (CPTs set by hand, not learned) become empty counts."""
-        H, L = self.low_trans.shape[0], self.low_trans.shape[-1]
-        for name, dims in EVIDENCE_BUFFERS.items():
-            shape = (H,) + (L,) * len(dims)
-            if tuple(getattr(self, name).shape) != shape:
-                setattr(self, name, self.low_trans.new_zeros(shape))
-
-    def _end_prior(self) -> float:
-        """e_0: the end probability of a new node and of a fresh XH."""
-        return min(max(0.05, self.config["end_floor"]), 1 - self.config["end_floor"])
-
-    def _refresh_high_init(self) -> None:
-        self.high_init = cpt.normalise(self.high_count + 1.0)
+        return self.params().kernel(mode)
 
     # ------------------------------------------------------------------ learning
     def learn(self, demo, generator: torch.Generator | None = None, *, high_state: int | None = None) -> LearnReport:
@@ -536,6 +304,9 @@ class GHDBN(nn.Module):
         Returns:
             A :class:`LearnReport`; ``high_state`` is the XH it was assigned to and ``created``
             says whether that state is new.
+
+        Learning runs on torch's current intra-op threads; many short calls are usually faster on
+        one, which the caller chooses: ``with ghdbn_torch.single_thread(): model.learn(demo)``.
         """
         y = check_sequence(demo, self.obs_dim, self.feature_loc, name="demo", allow_batch=False)  # float64
         check_generator(generator)
@@ -552,16 +323,17 @@ class GHDBN(nn.Module):
                              f"got {y.shape[0]} identical frame(s)")
         backup = {k: v.clone() for k, v in self.state_dict().items()}
         refused = self.itm.frames_without_node
+        self._changed()
         try:
-            with torch.no_grad(), single_thread():
+            with torch.no_grad():
                 if self.config["scaling"] == "online":  # the statistics take the demo in; the model moves to them
                     n, mean, m2, dn, d2 = fscale.online_update(self.feature_loc, self.feature_count, self.feature_m2,
                                                                self.feature_diff_count, self.feature_diff_sq, y)
-                    self._rescale(mean, fscale.online_scale(n, mean, m2, dn, d2))
+                    structure.rescale(self, mean, fscale.online_scale(n, mean, m2, dn, d2))
                     self.feature_count, self.feature_m2, self.feature_diff_count, self.feature_diff_sq = n, m2, dn, d2
                 check_range(y, self.feature_loc, self.feature_scale, name="demo", dtype=self._like().dtype)
                 z = ((y - self.feature_loc) / self.feature_scale).to(self._like().dtype)
-                report = self._learn(z, generator, high_state)
+                report = learn_standardised(self, z, generator, high_state)
                 problems = learned_state_problems(self)
                 if problems:  # never accept a model that cannot be used
                     raise ValueError(f"learning this demonstration left the model unusable ({'; '.join(problems)}); "
@@ -570,6 +342,8 @@ class GHDBN(nn.Module):
             self.load_state_dict(backup)
             self.itm.frames_without_node = refused
             raise
+        finally:
+            self._changed()
         shift = -float(torch.log(self.feature_scale).sum())  # log-densities of z -> of y, per frame
         report.scores = [v + shift for v in report.scores]
         for name in ("fresh_score", "adapted_score", "fitted_score", "log_likelihood_before", "log_likelihood_after"):
@@ -585,132 +359,6 @@ class GHDBN(nn.Module):
             warnings.warn(high_cap_warning(self.config["max_high_states"]), UserWarning, stacklevel=2)
         return report
 
-    def _learn(self, y: Tensor, generator: torch.Generator | None, forced: int | None = None) -> LearnReport:
-        T = y.shape[0]
-        engine = None
-        if self.config["inference"] == "particle":
-            engine = ParticleTwoSlice(self.config["num_particles"], generator)
-        counts = {ADD_NODE: 0, REMOVE_NODE: 0, ADD_EDGE: 0, REMOVE_EDGE: 0}
-        self._sync_evidence()
-        # 1. the ITM over every frame, each event resizing the CPTs once
-        self._apply_itm_events(self.itm.update_many(y), counts)
-        if self.num_low_states < 2:
-            raise ValueError("the first demonstration must hold at least two distinct frames to seed the ITM")
-        s = self.em_settings
-        logb = self.emission(standardised=True).log_prob(y)  # (T, L), of the standardised frames
-        H = self.num_high_states
-        act = active_states(logb)  # the XL states this demonstration can occupy
-        occupancy = demo_counts(logb)  # its soft counts of each XL state (:mod:`.occupancy`)
-        # 2. one batched EM(η) pass: every existing XH and a fresh one learn the demonstration
-        fresh = self._fresh_params()
-        before = LowParams(*(getattr(self, name) for _, name in _PARAM_BUFFERS))
-        stacked = LowParams(*(torch.cat([getattr(self, name), getattr(fresh, attr)[None]], 0)
-                              for attr, name in _PARAM_BUFFERS))
-        filtered, preq = em_pass_active(stacked, logb, s, act, engine)
-        prequential = self.config["growth"] == "prequential"
-        if prequential:  # each XH's evidence, and a fresh XH's, scored by its own pass (:mod:`.growth`)
-            evidence, preq_ev = self._evidence_pass(logb, act)
-        # 3. one scoring pass: each XH as it stood, each XH adapted, the fresh XH fitted
-        after = [self._floored(LowParams(*(getattr(stacked, attr)[w] for attr, _ in _PARAM_BUFFERS)))
-                 for w in range(H + 1)]
-        inits = torch.cat([before.init, torch.stack([p.init for p in after])], 0)
-        trans = torch.cat([before.trans, torch.stack([p.trans for p in after])], 0)
-        ends = torch.cat([before.end, torch.stack([p.end for p in after])], 0)
-        ll = sequence_log_likelihood(inits[:, act], trans[:, act][:, :, act], ends[:, act], logb[:, act])
-        static, adapted, fitted = ll[:H], ll[H:2 * H], float(ll[2 * H])
-        report = LearnReport(high_state=-1, created=False, frames=T, scores=(static / T).tolist(),
-                             fresh_score=float(preq[H]) / T, fitted_score=fitted / T)
-        # 4. grow, or assign to the best existing XH
-        if H == 0:
-            grow, stat = True, float("inf")
-        else:
-            best = int(preq_ev[:H].argmax()) if prequential else int(static.argmax())
-            k = free_parameters(filtered[H].sum(0) > 0.5, self.allowed)
-            ll_new = float(adapted[best]) if self.config["growth"] == "adapt" else fitted
-            ll_best = float(static[best])
-            if prequential:  # the fresh XH against every existing one
-                ll_new, ll_best = float(preq_ev[H]), float(preq_ev[:H].max())
-            if self.config["growth"] == "occupancy":  # node usage: a new XH against every existing one
-                w = occupancy_scores(occupancy, self.evidence_occupancy, self.high_count, self.config[
-                    "occupancy_concentration"], self.config["crp_concentration"])
-                best = int(w[:H].argmax())
-                ll_new, ll_best = float(w[H]), float(w[best])
-            grow, stat = should_grow(self.config["growth"], ll_new, ll_best, T, k,
-                                     self.config["growth_threshold"], self.config["chi2_alpha"])
-            report.adapted_score = float(adapted[best]) / T
-        report.statistic = stat
-        cap = self.config["max_high_states"]
-        if grow and forced is None and cap is not None and H >= cap:  # at the cap: the best existing XH
-            grow, report.growth_capped = False, True
-        if forced is not None:  # assigned by hand: the test's verdict is reported, not followed
-            grow = forced == H
-            if not grow:
-                best = forced
-                report.adapted_score = float(adapted[best]) / T
-        if grow:
-            chosen, filtered = after[H], filtered[H]
-            report.log_likelihood_after = fitted / T
-            refit = LowParams(*(getattr(stacked, attr)[H:] for attr, _ in _PARAM_BUFFERS))
-            for _ in range(self.config["fit_passes"] - 1):  # refine the fresh state on its demonstration
-                refit = LowParams(*(getattr(refit, attr).clone() for attr, _ in _PARAM_BUFFERS))
-                for attr in ("init_count", "trans_count", "end_count"):
-                    getattr(refit, attr).zero_()
-                f, _ = em_pass_active(refit, logb, s, act, engine)
-                chosen = self._floored(LowParams(*(getattr(refit, attr)[0] for attr, _ in _PARAM_BUFFERS)))
-                filtered = f[0]
-                report.log_likelihood_after = float(sequence_log_likelihood(
-                    chosen.init[None, act], chosen.trans[None][:, act][:, :, act], chosen.end[None, act],
-                    logb[:, act])[0]) / T
-            h = self._append_high(chosen)
-            report.created = True
-        else:
-            h = best
-            report.log_likelihood_before = report.scores[h]
-            report.log_likelihood_after = float(adapted[h]) / T
-            self._write_params(h, after[h])
-            filtered = filtered[h]
-        if prequential:
-            self._write_evidence(h, evidence, H if grow else h)
-        self.high_count[h] += 1.0
-        self.evidence_occupancy[h] += occupancy.to(self.evidence_occupancy)
-        self._refresh_high_init()
-        # 5. the shared node covariances
-        if s.learn_covariance:
-            covs, cc = self.scaled_covariances.clone(), self.cov_count.clone()
-            covariance_pass(y, filtered, self.itm.nodes, covs, cc, s)
-            self.scaled_covariances, self.cov_count = covs, cc
-        # 6. merge existing XH that explain this demonstration equally well
-        gain = float(adapted[h] - static[h]) / T if not grow else float("inf")
-        if (forced is None and self.config["merge_threshold"] is not None and H > 1
-                and gain < self.config["merge_max_gain"]):
-            h = self._merge_similar(static / T, h, report)
-        report.high_state = h
-        report.nodes_added, report.nodes_removed = counts[ADD_NODE], counts[REMOVE_NODE]
-        report.edges_added, report.edges_removed = counts[ADD_EDGE], counts[REMOVE_EDGE]
-        report.num_high_states, report.num_low_states = self.num_high_states, self.num_low_states
-        return report
-
-    def _merge_similar(self, per_frame: Tensor, assigned: int, report: LearnReport) -> int:
-        """Merge XH states whose per-frame scores differ by < merge_threshold near the best score."""
-        thr, grow_thr = self.config["merge_threshold"], self.config["growth_threshold"]
-        best = float(per_frame.max())
-        close = [h for h in range(per_frame.shape[0]) if float(per_frame[h]) >= best - grow_thr]
-        removed: list[int] = []
-        for i in close:
-            for j in close:
-                if i < j and i not in removed and j not in removed and abs(float(per_frame[i] - per_frame[j])) < thr:
-                    keep, drop = (i, j) if float(per_frame[i]) >= float(per_frame[j]) else (j, i)
-                    report.merged.append((keep, drop))
-                    removed.append(drop)
-        alive = list(range(per_frame.shape[0]))  # original index of each current state
-        for keep, drop in report.merged:
-            self.merge_high(alive.index(keep), alive.index(drop))
-            alive.remove(drop)
-            if assigned == drop:
-                assigned = keep
-        assigned = alive.index(assigned)
-        return assigned
-
     @torch.no_grad()
     def merge_high(self, keep: int, drop: int) -> None:
         """Merge XH state ``drop`` into ``keep``: CPT rows averaged by the evidence each has seen."""
@@ -718,35 +366,8 @@ class GHDBN(nn.Module):
         keep, drop = as_index(keep, "keep"), as_index(drop, "drop")
         if not (0 <= keep < H and 0 <= drop < H) or keep == drop:
             raise ValueError(f"merge_high needs two different states in [0, {H}), got {keep}, {drop}")
-        self._sync_evidence()
-        c0 = self.em_settings.prior_count
-
-        def mix(a: Tensor, b: Tensor, wa: Tensor, wb: Tensor) -> Tensor:
-            wa, wb = wa + c0, wb + c0
-            return (wa * a + wb * b) / (wa + wb)
-
-        k, d = keep, drop
-        init = mix(self.low_init[k], self.low_init[d], self.low_init_count[k], self.low_init_count[d])
-        trans = mix(self.low_trans[k], self.low_trans[d], self.low_trans_count[k][:, None],
-                    self.low_trans_count[d][:, None])
-        end = mix(self.end_low[k], self.end_low[d], self.end_low_count[k], self.end_low_count[d])
-        p = LowParams(init, trans, end, self.low_init_count[k] + self.low_init_count[d],
-                      self.low_trans_count[k] + self.low_trans_count[d], self.end_low_count[k] + self.end_low_count[d])
-        self._write_params(k, self._floored(p))
-        ht = self.high_trans.clone()
-        ht[:, k] += ht[:, d]
-        ht[k] = mix(ht[k], ht[d], self.high_count[k], self.high_count[d])
-        self.end_high[k] = mix(self.end_high[k], self.end_high[d], self.high_count[k], self.high_count[d])
-        self.high_count[k] += self.high_count[d]
-        self.high_trans = cpt.normalise(cpt.delete_index(ht, (0, 1), d))
-        for name in EVIDENCE_BUFFERS:  # the merged state has seen both states' demonstrations
-            t = getattr(self, name).clone()
-            t[k] += t[d]
-            setattr(self, name, t)
-        for name in ("end_high", "high_count", "low_init", "low_trans", "end_low", "low_init_count",
-                     "low_trans_count", "end_low_count", *EVIDENCE_BUFFERS):
-            setattr(self, name, cpt.delete_index(getattr(self, name), (0,), d))
-        self._refresh_high_init()
+        structure.merge_high(self, keep, drop)
+        self._changed()
 
     # ------------------------------------------------------------------ inference
     def _prepare(self, obs, lengths):
@@ -781,7 +402,8 @@ class GHDBN(nn.Module):
         check_generator(generator)
         x, lengths, single = self._prepare(obs, lengths)
         if method == "exact":
-            post, _ = forward_filter(self.kernel(), self.emission(), x, lengths)
+            p = self.params()
+            post, _ = forward_filter(p.kernel(), p.emission(), x, lengths)
         else:
             from ..inference import particles
 
@@ -805,14 +427,16 @@ class GHDBN(nn.Module):
         if lag is not None and (isinstance(lag, bool) or not isinstance(lag, int) or lag < 0):
             raise ValueError(f"lag must be None or an int >= 0, got {lag!r}")
         x, lengths, single = self._prepare(obs, lengths)
-        post = smooth_posteriors(self.kernel(), self.emission(), x, lengths, lag=lag)
+        p = self.params()
+        post = smooth_posteriors(p.kernel(), p.emission(), x, lengths, lag=lag)
         return post[0] if single else post
 
     @torch.no_grad()
     def log_likelihood(self, obs, lengths=None) -> Tensor:
         """log p(y_1:T) under the model: (T, D) -> (), (B, T, D) -> (B,)."""
         x, lengths, single = self._prepare(obs, lengths)
-        _, ll = forward_filter(self.kernel(), self.emission(), x, lengths)
+        p = self.params()
+        _, ll = forward_filter(p.kernel(), p.emission(), x, lengths)
         return ll[0] if single else ll
 
     def stream(self, batch_size: int | None = None, *, method: str = "exact", num_particles: int = 1000,
@@ -848,37 +472,15 @@ class GHDBN(nn.Module):
     def flatten(self) -> FlatHMM:
         """The same model as one flat HMM over (XH, XL), in the user's units; see :class:`FlatHMM`."""
         self._require_trained()
-        H, L = self.num_high_states, self.num_low_states
-        e = self.end_low[:, :, None, None]  # (H, L, 1, 1)
-        eye = torch.eye(H, dtype=e.dtype, device=e.device)
-        stay = (1 - e) * eye[:, None, :, None] * self.low_trans[:, :, None, :]  # (H, L, H', L')
-        switch = e * self.high_step[:, None, :, None] * self.low_init[None, None, :, :]
-        trans = (stay + switch).reshape(H * L, H * L)
-        init = (self.high_init[:, None] * self.low_init).reshape(-1)
-        idx = torch.arange(H * L, device=init.device)
-        return FlatHMM(log_init=torch.log(init), log_trans=torch.log(trans),
-                       means=self.means.repeat(H, 1), covariances=self.covariances.repeat(H, 1, 1),
-                       high_of=idx // L, low_of=idx % L)
+        return flat_hmm(self.params())
 
     # ------------------------------------------------------------------ state dict with growing shapes
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
                               unexpected_keys, error_msgs):
-        trans = state_dict.get(prefix + "low_trans")
-        for name, dims in EVIDENCE_BUFFERS.items():  # files from before the evidence: none kept yet
-            if trans is not None and prefix + name not in state_dict:
-                state_dict[prefix + name] = trans.new_zeros(tuple(trans.shape[:len(dims) + 1]))
-        for name in list(self._buffers):
-            key = prefix + name
-            if key in state_dict and state_dict[key].shape != self._buffers[name].shape:
-                self._buffers[name] = torch.empty_like(state_dict[key], dtype=self._buffers[name].dtype,
-                                                       device=self._buffers[name].device)
-        for name in ("nodes", "adjacency"):
-            key = prefix + "itm." + name
-            buf = self.itm._buffers[name]
-            if key in state_dict and state_dict[key].shape != buf.shape:
-                self.itm._buffers[name] = torch.empty(state_dict[key].shape, dtype=buf.dtype, device=buf.device)
+        structure.resize_for_load(self, state_dict, prefix)
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
                                       unexpected_keys, error_msgs)
+        self._changed()
 
     # ------------------------------------------------------------------ persistence
     def save(self, path, *, key: bytes | str | None = None) -> None:
@@ -886,7 +488,7 @@ class GHDBN(nn.Module):
         ``key``, signed (HMAC-SHA256). See :mod:`.io` for what the digest does and does not protect."""
         from .io import save_model
 
-        self._sync_evidence()
+        structure.sync_evidence(self)
         save_model(self, path, key=key)
 
     @classmethod

@@ -1,0 +1,201 @@
+"""Structure changes of a GHDBN: its buffers, the CPTs resized by the ITM's events, XH states appended and merged.
+
+Notation: H = XH states, L = XL states (ITM nodes), D = features. Each function takes the GHDBN
+(``model``) it changes and replaces the buffers it touches by new tensors; the buffers and their
+shapes are listed in :mod:`.cpt`, the evidence buffers in :mod:`.growth`.
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ..inference.online_em import LowParams, floor_covariances
+from . import cpt
+from . import scaling as fscale
+from .growth import EVIDENCE_BUFFERS, TRANSITION_EVIDENCE, evidence_after_event, evidence_counts
+from .params import LOW_BUFFERS, append_low, low_params, write_low
+
+__all__ = ["FLOAT64_BUFFERS", "append_high", "apply_itm_events", "end_prior", "floored", "fresh_params",
+           "merge_high", "refresh_high_init", "register_buffers", "rescale", "resize_for_load", "sync_evidence",
+           "write_evidence"]
+
+#: the feature scaling and its running moments: float64 whatever the model's dtype
+FLOAT64_BUFFERS = ("feature_loc", "feature_scale", "feature_count", "feature_m2", "feature_diff_count",
+                   "feature_diff_sq")
+_TABLE_BUFFERS = {"covariances": "scaled_covariances"}  # cpt.LOW_TABLES name -> GHDBN buffer
+
+
+def register_buffers(model, obs_dim: int, loc: Tensor, scale: Tensor, dtype: torch.dtype, device) -> None:
+    """Register every buffer of an empty GHDBN (no XH, no XL) with the feature scaling (loc, scale)."""
+    f = dict(dtype=dtype, device=device)
+    for name, ndim in (("high_init", 1), ("high_trans", 2), ("end_high", 1), ("high_count", 1)):
+        model.register_buffer(name, torch.zeros((0,) * ndim, **f))
+    for name, ndim in (("low_init", 2), ("low_trans", 3), ("end_low", 2), ("low_init_count", 1),
+                       ("low_trans_count", 2), ("end_low_count", 2)):
+        model.register_buffer(name, torch.zeros((0,) * ndim, **f))
+    model.register_buffer("scaled_covariances", torch.zeros(0, obs_dim, obs_dim, **f))
+    model.register_buffer("cov_count", torch.zeros(0, **f))
+    for name, dims in EVIDENCE_BUFFERS.items():  # the prequential criterion's soft counts (:mod:`.growth`)
+        model.register_buffer(name, torch.zeros((0,) * (len(dims) + 1), **f))
+    # the feature scaling z = (y − feature_loc) / feature_scale and the running moments, always float64
+    f64 = dict(dtype=torch.float64, device=device)
+    model.register_buffer("feature_loc", loc.to(**f64))
+    model.register_buffer("feature_scale", scale.to(**f64))
+    model.register_buffer("feature_count", torch.zeros((), **f64))
+    model.register_buffer("feature_m2", torch.zeros(obs_dim, **f64))
+    model.register_buffer("feature_diff_count", torch.zeros((), **f64))
+    model.register_buffer("feature_diff_sq", torch.zeros(obs_dim, **f64))
+
+
+def rescale(model, loc: Tensor, scale: Tensor) -> None:
+    """Move the stored nodes and covariances to the feature scaling (loc, scale), then adopt it."""
+    c = model.config
+    r, b = fscale.affine_change(model.feature_loc, model.feature_scale, loc, scale)
+    if model.num_low_states:
+        nodes, covs = fscale.reexpress(model.itm.nodes, model.scaled_covariances, r, b)
+        if c["covariance"] == "fixed":  # fixed at init_variance·I in standardised units
+            covs = c["init_variance"] * torch.eye(model.obs_dim, dtype=covs.dtype,
+                                                  device=covs.device).expand_as(covs).clone()
+        else:  # the floor, and positive definite as stored (:func:`floor_covariances`)
+            covs = fscale.floor_eigenvalues(covs, c["min_variance"])
+            covs = floor_covariances(covs.to(torch.float64), c["min_variance"], covs.dtype)
+        model.itm.nodes, model.scaled_covariances = nodes, covs
+    model.feature_loc, model.feature_scale = loc.clone(), scale.clone()
+
+
+def end_prior(config: dict) -> float:
+    """e_0: the end probability of a new node and of a fresh XH."""
+    return min(max(0.05, config["end_floor"]), 1 - config["end_floor"])
+
+
+def apply_itm_events(model, events, counts: dict[str, int]) -> None:
+    """Resize or mask the CPTs, the covariances and the evidence once per ITM event, in order; ``counts``
+    (by event kind) is incremented."""
+    if not events:
+        return
+    c = model.config
+    tables = {name: getattr(model, _TABLE_BUFFERS.get(name, name)) for name in cpt.LOW_TABLES}
+    covs = model.scaled_covariances
+    cov_init = c["init_variance"] * torch.eye(model.obs_dim, dtype=covs.dtype, device=covs.device)
+    for ev in events:
+        tables = cpt.apply_event(tables, ev, new_edge_prob=c["new_edge_prob"], end_init=end_prior(c),
+                                 cov_init=cov_init)
+        counts[ev.kind] += 1
+    for name, t in tables.items():
+        setattr(model, _TABLE_BUFFERS.get(name, name), t)
+    evidence = {name: getattr(model, name) for name in EVIDENCE_BUFFERS}
+    for ev in events:
+        evidence = evidence_after_event(evidence, ev)
+    for name, t in evidence.items():
+        setattr(model, name, t)
+
+
+def fresh_params(model) -> LowParams:
+    """The low-level CPTs a new XH starts from: uniform π, A uniform over the allowed moves, e = e_0, no counts."""
+    L = model.num_low_states
+    z = model.low_init.new_zeros
+    allowed = model.allowed.to(model.low_trans.dtype)
+    return LowParams(z(L) + 1.0 / L, cpt.normalise(allowed), z(L) + end_prior(model.config), z(()), z(L), z(L))
+
+
+def floored(p: LowParams, allowed: Tensor, prob_floor: float, end_floor: float) -> LowParams:
+    """``p`` (changed and returned) with every allowed entry ≥ prob_floor (renormalised) and e within
+    [end_floor, 1 − end_floor]."""
+    a = allowed.to(p.trans.dtype)
+    p.trans = cpt.normalise(torch.clamp(p.trans, min=prob_floor) * a)
+    p.init = cpt.normalise(torch.clamp(p.init, min=prob_floor))
+    p.end = torch.clamp(p.end, end_floor, 1 - end_floor)
+    return p
+
+
+def append_high(model, p: LowParams) -> int:
+    """Add a new XH with low-level CPTs ``p``: A^H row and column, EH = 1, no count, no evidence; its index."""
+    H = model.num_high_states
+    append_low(model, p)
+    trans = cpt.append_index(model.high_trans, (0, 1), 0.0)
+    trans[-1] = 1.0
+    trans[:, -1] = 1.0 if H == 0 else trans[:H, :H].mean()
+    model.high_trans = cpt.normalise(trans)
+    model.end_high = cpt.append_index(model.end_high, (0,), 1.0)
+    model.high_count = cpt.append_index(model.high_count, (0,), 0.0)
+    model.high_init = cpt.append_index(model.high_init, (0,), 0.0)
+    for name in EVIDENCE_BUFFERS:  # no evidence yet (the prequential criterion writes it)
+        t = getattr(model, name)
+        setattr(model, name, torch.cat([t, t.new_zeros((1,) + tuple(model.low_trans.shape[1:t.ndim]))], 0))
+    return H
+
+
+def write_evidence(model, h: int, p: LowParams, w: int) -> None:
+    """Store candidate ``w`` of the evidence pass (:func:`.learning.evidence_step`) as XH ``h``'s evidence."""
+    one = LowParams(*(getattr(p, attr)[w:w + 1] for attr, _ in LOW_BUFFERS))
+    for name, value in zip(TRANSITION_EVIDENCE, evidence_counts(one, model.allowed, model.em_settings.prior_count,
+                                                             end_prior(model.config))):
+        t = getattr(model, name).clone()
+        t[h] = value[0]
+        setattr(model, name, t)
+
+
+def sync_evidence(model) -> None:
+    """Evidence buffers whose shape is not (H, L[, L]) (CPTs set by hand, not learned) become empty counts."""
+    H, L = model.low_trans.shape[0], model.low_trans.shape[-1]
+    for name, dims in EVIDENCE_BUFFERS.items():
+        shape = (H,) + (L,) * len(dims)
+        if tuple(getattr(model, name).shape) != shape:
+            setattr(model, name, model.low_trans.new_zeros(shape))
+
+
+def refresh_high_init(model) -> None:
+    """P(XH_1) from the demonstrations each XH has learned (one pseudo-count each)."""
+    model.high_init = cpt.normalise(model.high_count + 1.0)
+
+
+def merge_high(model, keep: int, drop: int) -> None:
+    """Merge XH ``drop`` into ``keep`` (valid, different indices): CPT rows averaged by the evidence each has
+    seen, the evidence and demonstration counts added, ``drop`` deleted."""
+    sync_evidence(model)
+    c0 = model.em_settings.prior_count
+
+    def mix(a: Tensor, b: Tensor, wa: Tensor, wb: Tensor) -> Tensor:
+        wa, wb = wa + c0, wb + c0
+        return (wa * a + wb * b) / (wa + wb)
+
+    k, d = keep, drop
+    lo = low_params(model)
+    init = mix(lo.init[k], lo.init[d], lo.init_count[k], lo.init_count[d])
+    trans = mix(lo.trans[k], lo.trans[d], lo.trans_count[k][:, None], lo.trans_count[d][:, None])
+    end = mix(lo.end[k], lo.end[d], lo.end_count[k], lo.end_count[d])
+    p = LowParams(init, trans, end, lo.init_count[k] + lo.init_count[d], lo.trans_count[k] + lo.trans_count[d],
+                  lo.end_count[k] + lo.end_count[d])
+    write_low(model, k, floored(p, model.allowed, model.config["prob_floor"], model.config["end_floor"]))
+    ht = model.high_trans.clone()
+    ht[:, k] += ht[:, d]
+    ht[k] = mix(ht[k], ht[d], model.high_count[k], model.high_count[d])
+    model.end_high[k] = mix(model.end_high[k], model.end_high[d], model.high_count[k], model.high_count[d])
+    model.high_count[k] += model.high_count[d]
+    model.high_trans = cpt.normalise(cpt.delete_index(ht, (0, 1), d))
+    for name in EVIDENCE_BUFFERS:  # the merged state has seen both states' demonstrations
+        t = getattr(model, name).clone()
+        t[k] += t[d]
+        setattr(model, name, t)
+    for name in ("end_high", "high_count", *(name for _, name in LOW_BUFFERS), *EVIDENCE_BUFFERS):
+        setattr(model, name, cpt.delete_index(getattr(model, name), (0,), d))
+    refresh_high_init(model)
+
+
+def resize_for_load(model, state_dict: dict, prefix: str) -> None:
+    """Before ``load_state_dict``: give every buffer (the ITM's included) the shape it has in ``state_dict``,
+    and files from before the evidence buffers empty evidence."""
+    trans = state_dict.get(prefix + "low_trans")
+    for name, dims in EVIDENCE_BUFFERS.items():  # files from before the evidence: none kept yet
+        if trans is not None and prefix + name not in state_dict:
+            state_dict[prefix + name] = trans.new_zeros(tuple(trans.shape[:len(dims) + 1]))
+    for name in list(model._buffers):
+        key = prefix + name
+        if key in state_dict and state_dict[key].shape != model._buffers[name].shape:
+            model._buffers[name] = torch.empty_like(state_dict[key], dtype=model._buffers[name].dtype,
+                                                    device=model._buffers[name].device)
+    for name in ("nodes", "adjacency"):
+        key = prefix + "itm." + name
+        buf = model.itm._buffers[name]
+        if key in state_dict and state_dict[key].shape != buf.shape:
+            model.itm._buffers[name] = torch.empty(state_dict[key].shape, dtype=buf.dtype, device=buf.device)
