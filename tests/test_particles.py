@@ -241,7 +241,7 @@ def test_draw_matches_its_weights_and_never_picks_a_zero():
 
 def test_rbpf_stay_prediction_grouped_by_xh_equals_the_single_gemm(monkeypatch):
     import ghdbn_torch.inference.particles as P
-
+    from ghdbn_torch.inference.particles import rbpf
     from ghdbn_torch.synthetic import random_ghdbn
 
     model = random_ghdbn(4, 9, seed=3, dtype=torch.float64)
@@ -249,7 +249,7 @@ def test_rbpf_stay_prediction_grouped_by_xh_equals_the_single_gemm(monkeypatch):
     g = torch.Generator().manual_seed(1)
     h = torch.randint(0, 4, (3, 50), generator=g)
     alpha = torch.softmax(torch.randn(3, 50, 9, generator=g, dtype=torch.float64), -1)
-    one = f._stay_and_end(h, alpha)
-    monkeypatch.setattr(P, "_GEMM_MAX_ROWS", 0)
-    grouped = f._stay_and_end(h, alpha)
+    one = rbpf.stay_and_end(f, h, alpha)
+    monkeypatch.setattr(rbpf, "_GEMM_MAX_ROWS", 0)
+    grouped = rbpf.stay_and_end(f, h, alpha)
     assert torch.allclose(one, grouped, atol=1e-12)

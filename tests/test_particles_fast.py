@@ -13,6 +13,7 @@ import pytest
 import torch
 
 import ghdbn_torch.inference.particles as P
+from ghdbn_torch.inference.particles import rbpf
 from ghdbn_torch.synthetic import random_ghdbn, smooth_demos
 
 
@@ -26,32 +27,57 @@ def model64():
     return model, x
 
 
-def test_tables_are_compiled_once_per_model_state():
+def test_tables_follow_the_model_and_a_filter_keeps_its_own():
+    """No cache: tables compiled from a model are its current CPTs; a filter keeps those it was built with."""
     model = random_ghdbn(3, 7, seed=1)
     a = P.ParticleTables.from_model(model)
-    assert P.ParticleTables.from_model(model) is a
+    assert torch.equal(a.low_init, model.low_init) and torch.equal(a.end_flat, model.end_low.reshape(-1))
+    f = P.ParticleFilterStream(model, None, 16, torch.Generator().manual_seed(0))
+    before = (a.end_flat.clone(), f.tables.end_flat.clone(), f.tables.opt_stay.clone())
     with torch.no_grad():
-        model.end_low.mul_(1.0)  # an in-place change, even one that keeps the values
+        model.end_low.mul_(0.5)  # an in-place change: a new compile sees it, compiled tables keep their own
     b = P.ParticleTables.from_model(model)
-    assert b is not a and P.ParticleTables.from_model(model) is b
-    model.low_trans = model.low_trans.clone()  # a new tensor
-    assert P.ParticleTables.from_model(model) is not b
+    assert torch.allclose(b.end_flat, 0.5 * before[0]) and torch.equal(a.end_flat, before[0])
+    assert torch.equal(f.tables.end_flat, before[1]) and torch.equal(f.tables.opt_stay, before[2])
     demo = smooth_demos(0, 1, 30, 0.05)[0]
-    trained = P.ParticleTables.from_model(model)
     model.learn(demo)  # learning changes the CPTs (and may add states): the tables follow
     after = P.ParticleTables.from_model(model)
-    assert after is not trained and after.H == model.num_high_states and after.L == model.num_low_states
+    assert after.H == model.num_high_states and after.L == model.num_low_states
+    assert torch.equal(after.high_step, model.high_step)
     r = P.particle_filter(model, demo[None], num_particles=32, generator=torch.Generator().manual_seed(0))
     assert bool(torch.isfinite(r.log_likelihood).all())
+
+
+def test_an_untrained_model_is_refused():
+    from ghdbn_torch import GHDBN
+
+    with pytest.raises(RuntimeError, match="learned nothing"):
+        P.ParticleTables.from_model(GHDBN(3))
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_threads_is_the_callers_choice_and_changes_no_result(model64, threads):
+    model, x = model64
+    before = torch.get_num_threads()
+    kw = dict(num_particles=64, generator=torch.Generator().manual_seed(1))
+    default = P.particle_filter(model, x, **kw)
+    assert torch.get_num_threads() == before, "the default leaves torch's threads alone"
+    kw["generator"] = torch.Generator().manual_seed(1)
+    chosen = P.particle_filter(model, x, threads=threads, **kw)
+    assert torch.get_num_threads() == before, "restored after the call"
+    assert torch.allclose(default.filtered_high_probs, chosen.filtered_high_probs, atol=1e-12)
+    assert torch.allclose(default.log_likelihood, chosen.log_likelihood, atol=1e-12)
+    with pytest.raises(ValueError, match="threads"):
+        P.particle_filter(model, x, threads=0)
 
 
 def test_rbpf_grouped_path_equals_the_single_gemm(model64, monkeypatch):
     model, x = model64
     kw = dict(rao_blackwellised=True, num_particles=200)
     one = P.particle_filter(model, x, generator=torch.Generator().manual_seed(4), **kw)
-    monkeypatch.setattr(P, "_GEMM_MAX_ROWS", 0)
+    monkeypatch.setattr(rbpf, "_GEMM_MAX_ROWS", 0)
     f = P.ParticleFilterStream(model, 2, 200, torch.Generator(), rao_blackwellised=True)
-    assert not f._rb_single
+    assert not f._single_gemm
     grouped = P.particle_filter(model, x, generator=torch.Generator().manual_seed(4), **kw)
     assert torch.allclose(one.filtered_high_probs, grouped.filtered_high_probs, atol=1e-9)
     assert torch.allclose(one.log_likelihood, grouped.log_likelihood, atol=1e-9)
@@ -65,7 +91,7 @@ def test_rbpf_grouped_path_equals_the_single_gemm(model64, monkeypatch):
 def test_stream_equals_batch_for_every_scheme(model64, monkeypatch, grouped, rb, proposal, resampling):
     model, x = model64
     if grouped:
-        monkeypatch.setattr(P, "_GEMM_MAX_ROWS", 0)
+        monkeypatch.setattr(rbpf, "_GEMM_MAX_ROWS", 0)
     kw = dict(rao_blackwellised=rb, proposal=proposal, resampling=resampling, ess_threshold=0.8)
     batch = P.particle_filter(model, x, num_particles=50, generator=torch.Generator().manual_seed(7), **kw)
     stream = P.ParticleFilterStream(model, 2, 50, torch.Generator().manual_seed(7), **kw)
@@ -91,7 +117,7 @@ def test_rbpf_grouped_path_recovers(monkeypatch):
     """The degenerate-weights recovery on the grouped path, as tests/test_particles.py checks it on the other."""
     from ghdbn_torch.inference.emission import GaussianEmission
 
-    monkeypatch.setattr(P, "_GEMM_MAX_ROWS", 0)
+    monkeypatch.setattr(rbpf, "_GEMM_MAX_ROWS", 0)
     H, L = 2, 4
     low_init = torch.zeros(H, L)
     low_init[:, 0] = 1.0
@@ -99,7 +125,7 @@ def test_rbpf_grouped_path_recovers(monkeypatch):
     tb = P.ParticleTables(torch.full((H,), 1.0 / H), torch.full((H, H), 1.0 / H), low_init,
                           torch.eye(L).expand(H, L, L).clone(), torch.full((H, L), 0.01), em)
     f = P.ParticleFilterStream(tb, 2, 32, torch.Generator().manual_seed(0), rao_blackwellised=True)
-    assert not f._rb_single
+    assert not f._single_gemm
     f.step_log_prob(torch.zeros(2, 4))
     with pytest.warns(RuntimeWarning, match="degenerate"):
         post = f.step_log_prob(torch.tensor([[-math.inf, -1.0, -2.0, -3.0], [0.0, -1.0, -2.0, -3.0]]))
