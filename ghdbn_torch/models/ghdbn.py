@@ -7,12 +7,7 @@ behaviours, one per ITM node), D = features. The CPT buffers and their shapes ar
 Learning (:meth:`GHDBN.learn`) takes one complete demonstration at a time, without labels, in the
 steps of :mod:`.learning`: ITM update → CPT events → one batched EM(η) pass → scores → growth
 test → commit → covariances → merge. Structure changes (CPT resizing, an XH appended or merged)
-are :mod:`.structure`'s. Merging is off by default (``merge_threshold``): two existing XH whose
-per-frame scores on the demonstration differ by less than ``merge_threshold`` (both within the
-growth threshold of the best) merge if the demonstration is a clear repeat of the XH it joined
-(it gained less than ``merge_max_gain`` nats per frame in adapting to it): two states that both
-explain a variant badly score alike by chance, and merging on such evidence lets, with many
-demonstrations, one action swallow another.
+are :mod:`.structure`'s. Merging is off by default (``merge_threshold``; :func:`.learning.merge_step`).
 
 Inference reads :meth:`GHDBN.params`, one immutable bundle of the parameters (:mod:`.params`),
 cached by the model and rebuilt after learning, a merge, ``load_state_dict``, ``.to()``,
@@ -53,8 +48,9 @@ from .growth import GROWTH_CRITERIA, high_cap_warning
 from .itm import ITM, cap_warning
 from .learning import LearnReport, learn_standardised
 from .params import FlatHMM, ModelParams, PARAM_BUFFERS, flat_hmm, user_covariances, user_means
-from .validation import (as_index, check_device, check_dtype, check_generator, check_lengths, check_no_options,
-                         check_range, check_sequence, check_settings, learned_state_problems)
+from .validation import (as_index, check_device, check_dtype, check_generator, check_lag, check_learn, check_lengths,
+                         check_no_options, check_range, check_sequence, check_settings, check_stream,
+                         learned_state_problems)
 
 __all__ = ["GHDBN", "LearnReport", "FlatHMM", "ModelParams"]
 
@@ -310,27 +306,14 @@ class GHDBN(nn.Module):
         """
         y = check_sequence(demo, self.obs_dim, self.feature_loc, name="demo", allow_batch=False)  # float64
         check_generator(generator)
-        if high_state is not None and (isinstance(high_state, bool) or not isinstance(high_state, int)
-                                       or not 0 <= high_state <= self.num_high_states):
-            raise ValueError(f"high_state must be None or an int in [0, {self.num_high_states}] (an existing "
-                             f"XH, or {self.num_high_states} for a new one), got {high_state!r}")
-        cap = self.config["max_high_states"]
-        if high_state == self.num_high_states and cap is not None and high_state >= cap:
-            raise ValueError(f"high_state={high_state} would create a new XH, but the model is at "
-                             f"max_high_states={cap}; assign the demonstration to an existing XH (0 to {cap - 1})")
-        if self.num_low_states == 0 and not bool((y != y[:1]).any()):
-            raise ValueError("the first demonstration must hold at least two distinct frames to seed the ITM, "
-                             f"got {y.shape[0]} identical frame(s)")
+        check_learn(y, high_state, self.num_high_states, self.num_low_states, self.config["max_high_states"])
         backup = {k: v.clone() for k, v in self.state_dict().items()}
         refused = self.itm.frames_without_node
         self._changed()
         try:
             with torch.no_grad():
                 if self.config["scaling"] == "online":  # the statistics take the demo in; the model moves to them
-                    n, mean, m2, dn, d2 = fscale.online_update(self.feature_loc, self.feature_count, self.feature_m2,
-                                                               self.feature_diff_count, self.feature_diff_sq, y)
-                    structure.rescale(self, mean, fscale.online_scale(n, mean, m2, dn, d2))
-                    self.feature_count, self.feature_m2, self.feature_diff_count, self.feature_diff_sq = n, m2, dn, d2
+                    structure.update_scaling(self, y)
                 check_range(y, self.feature_loc, self.feature_scale, name="demo", dtype=self._like().dtype)
                 z = ((y - self.feature_loc) / self.feature_scale).to(self._like().dtype)
                 report = learn_standardised(self, z, generator, high_state)
@@ -344,11 +327,7 @@ class GHDBN(nn.Module):
             raise
         finally:
             self._changed()
-        shift = -float(torch.log(self.feature_scale).sum())  # log-densities of z -> of y, per frame
-        report.scores = [v + shift for v in report.scores]
-        for name in ("fresh_score", "adapted_score", "fitted_score", "log_likelihood_before", "log_likelihood_after"):
-            if getattr(report, name) is not None:
-                setattr(report, name, getattr(report, name) + shift)
+        report.shift_scores(-float(torch.log(self.feature_scale).sum()))  # log-densities of z -> of y, per frame
         report.frames_without_node = self.itm.frames_without_node - refused
         if report.frames_without_node and not self._cap_warned:  # once per model
             self._cap_warned = True
@@ -424,8 +403,7 @@ class GHDBN(nn.Module):
             lengths: (B,) valid lengths of a padded batch; rows past a length are zero.
             lag: frames of look-ahead, or None for the whole sequence.
         """
-        if lag is not None and (isinstance(lag, bool) or not isinstance(lag, int) or lag < 0):
-            raise ValueError(f"lag must be None or an int >= 0, got {lag!r}")
+        check_lag(lag)
         x, lengths, single = self._prepare(obs, lengths)
         p = self.params()
         post = smooth_posteriors(p.kernel(), p.emission(), x, lengths, lag=lag)
@@ -449,17 +427,8 @@ class GHDBN(nn.Module):
         P(XH_{t-k} | y_1:t) (None for the first k frames) and ``flush()`` the last k at the end.
         The exact streams take no ``**kwargs`` (TypeError). Steps run without autograd.
         """
-        if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
-            raise ValueError(f"batch_size must be None or a positive int, got {batch_size!r}")
-        if method not in FILTER_METHODS:
-            raise ValueError(f"method must be one of {FILTER_METHODS}, got {method!r}")
-        check_no_options(method, kwargs, "stream")
-        check_generator(generator)
+        check_stream(batch_size, method, FILTER_METHODS, lag, kwargs, generator)
         if lag is not None:
-            if isinstance(lag, bool) or not isinstance(lag, int) or lag < 0:
-                raise ValueError(f"lag must be None or an int >= 0, got {lag!r}")
-            if method != "exact":
-                raise ValueError(f"lag= (fixed-lag smoothing) needs method='exact', got {method!r}")
             return FixedLagStream(self.kernel(), self.emission(), batch_size, self.obs_dim, lag)
         if method == "exact":
             return StreamingFilter(self.kernel(), self.emission(), batch_size, self.obs_dim)

@@ -91,6 +91,13 @@ class LearnReport:
     num_high_states: int = 0
     num_low_states: int = 0
 
+    def shift_scores(self, shift: float) -> None:
+        """Add ``shift`` to every per-frame log-likelihood (learning's standardised units -> the user's)."""
+        self.scores = [v + shift for v in self.scores]
+        for name in ("fresh_score", "adapted_score", "fitted_score", "log_likelihood_before", "log_likelihood_after"):
+            if getattr(self, name) is not None:
+                setattr(self, name, getattr(self, name) + shift)
+
 
 class Demo(NamedTuple):
     """The demonstration as the steps read it, once the ITM has seen it.
@@ -286,7 +293,15 @@ def covariance_step(model, demo: Demo, filtered: Tensor, s: EMSettings) -> None:
 
 def merge_step(model, per_frame: Tensor, assigned: int, report: LearnReport) -> int:
     """Step 7: merge XH states whose per-frame scores (H,) differ by < merge_threshold near the best score
-    (within the growth threshold); appends the pairs to ``report.merged``; the assigned XH's new index."""
+    (within the growth threshold); appends the pairs to ``report.merged``; the assigned XH's new index.
+
+    :func:`learn_standardised` takes this step only after a demonstration that is a clear repeat of the
+    XH it joined (it gained less than ``merge_max_gain`` nats per frame in adapting to it). A
+    demonstration that its best XH explains only just well enough not to grow (a variant, or a third
+    action) says little about whether two other states are alike: two states that both explain it
+    badly score alike by chance, and merging on such evidence lets, with many demonstrations, one
+    action swallow another.
+    """
     thr, grow_thr = model.config["merge_threshold"], model.config["growth_threshold"]
     best = float(per_frame.max())
     close = [h for h in range(per_frame.shape[0]) if float(per_frame[h]) >= best - grow_thr]

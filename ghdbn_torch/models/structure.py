@@ -17,7 +17,7 @@ from .params import LOW_BUFFERS, append_low, low_params, write_low
 
 __all__ = ["FLOAT64_BUFFERS", "append_high", "apply_itm_events", "end_prior", "floored", "fresh_params",
            "merge_high", "refresh_high_init", "register_buffers", "rescale", "resize_for_load", "sync_evidence",
-           "write_evidence"]
+           "update_scaling", "write_evidence"]
 
 #: the feature scaling and its running moments: float64 whatever the model's dtype
 FLOAT64_BUFFERS = ("feature_loc", "feature_scale", "feature_count", "feature_m2", "feature_diff_count",
@@ -61,6 +61,15 @@ def rescale(model, loc: Tensor, scale: Tensor) -> None:
             covs = floor_covariances(covs.to(torch.float64), c["min_variance"], covs.dtype)
         model.itm.nodes, model.scaled_covariances = nodes, covs
     model.feature_loc, model.feature_scale = loc.clone(), scale.clone()
+
+
+def update_scaling(model, y: Tensor) -> None:
+    """``scaling="online"``: the running moments take the demonstration ``y`` (T, D) float64 in, and the
+    model moves to the scaling they give (:func:`rescale`)."""
+    n, mean, m2, dn, d2 = fscale.online_update(model.feature_loc, model.feature_count, model.feature_m2,
+                                               model.feature_diff_count, model.feature_diff_sq, y)
+    rescale(model, mean, fscale.online_scale(n, mean, m2, dn, d2))
+    model.feature_count, model.feature_m2, model.feature_diff_count, model.feature_diff_sq = n, m2, dn, d2
 
 
 def end_prior(config: dict) -> float:

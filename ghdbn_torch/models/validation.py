@@ -158,6 +158,40 @@ def check_no_options(method: str, kwargs: dict, where: str) -> None:
                         "those are options of the particle methods ('particle', 'rbpf')")
 
 
+def check_lag(lag) -> None:
+    """A fixed-lag smoother's look-ahead: None (the whole sequence) or an int >= 0."""
+    if lag is not None and (isinstance(lag, bool) or not isinstance(lag, int) or lag < 0):
+        raise ValueError(f"lag must be None or an int >= 0, got {lag!r}")
+
+
+def check_stream(batch_size, method: str, methods: tuple[str, ...], lag, kwargs: dict, generator) -> None:
+    """The arguments of ``GHDBN.stream``."""
+    if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
+        raise ValueError(f"batch_size must be None or a positive int, got {batch_size!r}")
+    if method not in methods:
+        raise ValueError(f"method must be one of {methods}, got {method!r}")
+    check_no_options(method, kwargs, "stream")
+    check_generator(generator)
+    check_lag(lag)
+    if lag is not None and method != "exact":
+        raise ValueError(f"lag= (fixed-lag smoothing) needs method='exact', got {method!r}")
+
+
+def check_learn(y: Tensor, high_state, num_high: int, num_low: int, cap: int | None) -> None:
+    """The arguments of ``GHDBN.learn`` beyond the frames themselves: ``high_state`` None or in [0, H] (H only
+    under the cap ``max_high_states``), and a first demonstration of at least two distinct frames."""
+    if high_state is not None and (isinstance(high_state, bool) or not isinstance(high_state, int)
+                                   or not 0 <= high_state <= num_high):
+        raise ValueError(f"high_state must be None or an int in [0, {num_high}] (an existing "
+                         f"XH, or {num_high} for a new one), got {high_state!r}")
+    if high_state == num_high and cap is not None and high_state >= cap:
+        raise ValueError(f"high_state={high_state} would create a new XH, but the model is at "
+                         f"max_high_states={cap}; assign the demonstration to an existing XH (0 to {cap - 1})")
+    if num_low == 0 and not bool((y != y[:1]).any()):
+        raise ValueError("the first demonstration must hold at least two distinct frames to seed the ITM, "
+                         f"got {y.shape[0]} identical frame(s)")
+
+
 def check_dtype(dtype) -> None:
     """The model's dtype: float32 or float64 (its Cholesky factors and eigenvalue floors need one of them)."""
     if not isinstance(dtype, torch.dtype):
