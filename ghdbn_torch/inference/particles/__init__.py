@@ -64,13 +64,17 @@ they, not the arithmetic, set the speed), so the work is arranged for few of the
 * :mod:`.estimates`: :func:`particle_filter` (:mod:`.batch`) computes the estimates and log-likelihood
   increments of a block of frames together, after the block; the weights are normalised by one
   ``log_softmax``, the particles that switched XH (few) are found once and handled alone;
-* :mod:`.stream`: :class:`ParticleFilterStream`, one frame at a time.
+* :mod:`.stream`: :class:`ParticleFilterStream`, one frame at a time;
+* :mod:`.reference`: the same filters of one sequence written as the equations above, a plain loop
+  over the frames (:func:`reference_smc`, :func:`reference_rbpf`), where a reader can start; the fast
+  path is tested against them (same generator, same draws, the same result to float precision).
 """
 from __future__ import annotations
 
 from .batch import ParticleFilterResult, particle_filter
+from .reference import reference_rbpf, reference_smc
 from .stream import DEGENERATE_ACTIONS, PROPOSALS, ParticleFilterStream
 from .tables import ParticleTables
 
 __all__ = ["DEGENERATE_ACTIONS", "PROPOSALS", "ParticleFilterResult", "ParticleFilterStream", "ParticleTables",
-           "particle_filter"]
+           "particle_filter", "reference_rbpf", "reference_smc"]

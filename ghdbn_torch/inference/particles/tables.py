@@ -28,6 +28,7 @@ class ParticleTables:
         emission: the node Gaussians.
 
     Attributes:
+        high_init, high_step, low_init, low_trans, end_low, emission: the arguments.
         end_flat: (H·L,) e at flat index z = h·L + l.
         succ: (H·L·K,) long, the allowed successors l' of each z, padded, K per z.
         succ_table, high_step_table, low_init_table, high_init_table: :class:`GuideTable` of
@@ -46,6 +47,7 @@ class ParticleTables:
         H, L = low_init.shape
         self.H, self.L = H, L
         self.high_init, self.high_step, self.low_init, self.end_low = high_init, high_step, low_init, end_low
+        self.low_trans = low_trans
         self.emission = emission
         self.end_flat = end_low.reshape(-1).contiguous()
         K = max(int((low_trans > 0).sum(-1).max()), 1)
