@@ -21,6 +21,7 @@ import warnings
 import torch
 from torch import Tensor
 
+from .checks import check_frame
 from .emission import GaussianEmission
 
 __all__ = ["FixedLagStream", "FlatKernel", "forward_filter", "smooth", "StreamingFilter", "sequence_log_likelihood"]
@@ -248,8 +249,6 @@ class StreamingFilter:
     @torch.no_grad()
     def step(self, y: Tensor) -> Tensor:
         """Take one frame, (D,) or (B, D); return P(XH_t | y_1:t), (H,) or (B, H). Runs without autograd."""
-        from ..models.validation import check_frame
-
         em = self.emission
         y = check_frame(y, self.dim, self.batch_size, em.means, scaling=(em.loc, em.scale))
         self._logb = logb = self.emission.log_prob(y)
