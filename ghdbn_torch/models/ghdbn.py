@@ -48,9 +48,8 @@ from .growth import GROWTH_CRITERIA, high_cap_warning
 from .itm import ITM, cap_warning
 from .learning import LearnReport, learn_standardised
 from .params import FlatHMM, ModelParams, PARAM_BUFFERS, flat_hmm, user_covariances, user_means
-from .validation import (as_index, check_device, check_dtype, check_generator, check_lag, check_learn, check_lengths,
-                         check_no_options, check_range, check_sequence, check_settings, check_stream,
-                         learned_state_problems)
+from .validation import (as_index, check_batch, check_device, check_dtype, check_filter, check_generator, check_lag,
+                         check_learn, check_range, check_sequence, check_settings, check_stream, learned_state_problems)
 
 __all__ = ["GHDBN", "LearnReport", "FlatHMM", "ModelParams"]
 
@@ -351,15 +350,7 @@ class GHDBN(nn.Module):
     # ------------------------------------------------------------------ inference
     def _prepare(self, obs, lengths):
         self._require_trained()
-        x = check_sequence(obs, self.obs_dim, self._like())
-        single = x.ndim == 2
-        if single:
-            if lengths is not None:
-                raise ValueError("lengths= is for a batch (B, T, D); a single (T, D) sequence has no lengths")
-            x = x[None]
-        lengths = check_lengths(lengths, x.shape[0], x.shape[1], x.device)
-        check_range(x, self.feature_loc, self.feature_scale, lengths=lengths)
-        return x, lengths, single
+        return check_batch(obs, lengths, self.obs_dim, self._like(), self.feature_loc, self.feature_scale)
 
     @torch.no_grad()
     def filter(self, obs, lengths=None, *, method: str = "exact", num_particles: int = 1000,
@@ -375,10 +366,7 @@ class GHDBN(nn.Module):
             **kwargs: passed to the particle filter (e.g. ``resampling``, ``ess_threshold``); the
                 exact filter takes none (TypeError).
         """
-        if method not in FILTER_METHODS:
-            raise ValueError(f"method must be one of {FILTER_METHODS}, got {method!r}")
-        check_no_options(method, kwargs, "filter")
-        check_generator(generator)
+        check_filter(method, FILTER_METHODS, kwargs, generator)
         x, lengths, single = self._prepare(obs, lengths)
         if method == "exact":
             p = self.params()

@@ -23,8 +23,9 @@ from torch import Tensor
 from ..inference.checks import as_float_tensor, check_frame, check_range
 from ..inference.online_em import PD_TOL
 
-__all__ = ["SUPPORTED_DTYPES", "as_float_tensor", "as_index", "check_sequence", "check_lengths", "check_frame",
-           "check_range", "check_generator", "check_no_options", "check_dtype", "check_device", "check_settings",
+__all__ = ["SUPPORTED_DTYPES", "as_float_tensor", "as_index", "check_batch", "check_sequence", "check_lengths",
+           "check_frame", "check_filter", "check_lag", "check_learn", "check_range", "check_generator",
+           "check_no_options", "check_dtype", "check_device", "check_settings", "check_stream",
            "learned_state_problems"]
 
 SUPPORTED_DTYPES = (torch.float32, torch.float64)
@@ -87,6 +88,28 @@ def check_no_options(method: str, kwargs: dict, where: str) -> None:
     if kwargs and method == "exact":
         raise TypeError(f"{where}(method='exact') got unexpected keyword argument(s) {sorted(kwargs)}; "
                         "those are options of the particle methods ('particle', 'rbpf')")
+
+
+def check_batch(obs, lengths, dim: int, like: Tensor, loc: Tensor, scale: Tensor) -> tuple[Tensor, Tensor | None, bool]:
+    """Observations (T, D) or (B, T, D) and their ``lengths`` for inference: ``(x (B, T, D), lengths (B,) long
+    or None, single)``, ``single`` when a (T, D) sequence was given; values checked against the scaling."""
+    x = check_sequence(obs, dim, like)
+    single = x.ndim == 2
+    if single:
+        if lengths is not None:
+            raise ValueError("lengths= is for a batch (B, T, D); a single (T, D) sequence has no lengths")
+        x = x[None]
+    lengths = check_lengths(lengths, x.shape[0], x.shape[1], x.device)
+    check_range(x, loc, scale, lengths=lengths)
+    return x, lengths, single
+
+
+def check_filter(method: str, methods: tuple[str, ...], kwargs: dict, generator) -> None:
+    """The arguments of ``GHDBN.filter`` beyond the observations."""
+    if method not in methods:
+        raise ValueError(f"method must be one of {methods}, got {method!r}")
+    check_no_options(method, kwargs, "filter")
+    check_generator(generator)
 
 
 def check_lag(lag) -> None:
