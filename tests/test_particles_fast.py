@@ -28,17 +28,17 @@ def model64():
 
 
 def test_tables_follow_the_model_and_a_filter_keeps_its_own():
-    """No cache: tables compiled from a model are its current CPTs; a filter keeps those it was built with."""
+    """No cache here: tables compiled from a model are its current CPTs; a filter keeps those it was built with."""
     model = random_ghdbn(3, 7, seed=1)
     a = P.ParticleTables.from_model(model)
     assert torch.equal(a.low_init, model.low_init) and torch.equal(a.end_flat, model.end_low.reshape(-1))
     f = P.ParticleFilterStream(model, None, 16, torch.Generator().manual_seed(0))
     before = (a.end_flat.clone(), f.tables.end_flat.clone(), f.tables.opt_stay.clone())
-    with torch.no_grad():
-        model.end_low.mul_(0.5)  # an in-place change: a new compile sees it, compiled tables keep their own
+    model.end_low = model.end_low * 0.5  # a new CPT: a new compile sees it, compiled tables keep their own
     b = P.ParticleTables.from_model(model)
     assert torch.allclose(b.end_flat, 0.5 * before[0]) and torch.equal(a.end_flat, before[0])
     assert torch.equal(f.tables.end_flat, before[1]) and torch.equal(f.tables.opt_stay, before[2])
+    assert torch.allclose(P.ParticleTables.from_model(model.params()).opt_stay, b.opt_stay)  # the bundle alone
     demo = smooth_demos(0, 1, 30, 0.05)[0]
     model.learn(demo)  # learning changes the CPTs (and may add states): the tables follow
     after = P.ParticleTables.from_model(model)

@@ -10,7 +10,8 @@ invert the cumulative weights C_n = Σ_{m ≤ n} w_m at N points u_i ∈ [0, 1):
 * ``"stratified"``: u_i = (i + U_i) / N with independent U_i;
 * ``"multinomial"``: u_i i.i.d. U[0, 1) (sorted, which leaves the law of the counts unchanged).
 
-Randomness enters only through the explicit ``torch.Generator``.
+Randomness enters only through the ``torch.Generator`` passed; ``generator=None`` draws from torch's
+default generator (reproducible after ``torch.manual_seed``).
 """
 from __future__ import annotations
 
@@ -21,7 +22,6 @@ from torch import Tensor
 
 __all__ = [
     "RESAMPLERS",
-    "RESAMPLE_POINTS",
     "RESAMPLE_POINTS_FROM",
     "ancestors",
     "effective_sample_size",
@@ -92,16 +92,10 @@ def multinomial_points(shape, like: Tensor, generator: torch.Generator | None = 
     return _multinomial_from(_uniform(tuple(shape), like, generator), shape[-1])
 
 
-# The sorted points of each built-in scheme, apart from their inversion: a filter draws them for
-# every stream at every frame (so that no stream's randomness depends on the others) and inverts
+# The sorted points of each built-in scheme from uniforms drawn by the caller: (one uniform per stream
+# (else N), the map from those uniforms (..., 1 or N) and N to the points (..., N)). A filter draws them
+# for every stream at every frame (so that no stream's randomness depends on the others) and inverts
 # only the streams that resample.
-RESAMPLE_POINTS: dict[str, Callable] = {
-    "systematic": systematic_points,
-    "stratified": stratified_points,
-    "multinomial": multinomial_points,
-}
-# The same points from uniforms drawn by the caller: (one uniform per stream (else N), the map
-# from those uniforms (..., 1 or N) and N to the points (..., N)).
 RESAMPLE_POINTS_FROM: dict[str, tuple[bool, Callable[[Tensor, int], Tensor]]] = {
     "systematic": (True, _systematic_from),
     "stratified": (False, _systematic_from),

@@ -40,15 +40,14 @@ def invert(cdf: Tensor, u: Tensor) -> Tensor:
     return (cdf <= u[..., None]).sum(-1)
 
 
-def draw(p: Tensor, u: Tensor, with_total: bool = False):
+def draw(p: Tensor, u: Tensor) -> Tensor:
     """One draw per row of unnormalised weights p (..., C) for uniforms u (...) ∈ [0, 1).
 
     k = #{j : c_j ≤ u · c_C} with c the running sums: a zero-weight entry never satisfies
     c_{k-1} ≤ u · c_C < c_k, so it is never drawn. The one exception is rounding, when u · c_C
     lands on c_C itself; such a draw is moved to the row's last non-zero entry (an all-zero row, whose
     weights the caller then finds degenerate, gives 0, as :func:`invert` does). Three passes over
-    p, against ten for :func:`cumulative` followed by :func:`invert`. ``with_total`` also returns
-    the row sums (...), which the running sums give for free.
+    p, against ten for :func:`cumulative` followed by :func:`invert`.
     """
     c = torch.cumsum(p, -1)
     k = (c <= u[..., None] * c[..., -1:]).sum(-1)
@@ -57,7 +56,7 @@ def draw(p: Tensor, u: Tensor, with_total: bool = False):
     if bool(over.any()):  # rounding: u · total reached the total
         nz = (p > 0).to(torch.long) * torch.arange(1, C + 1, device=p.device)
         k = torch.where(over, (nz.max(-1).values - 1).clamp_min(0), k)  # an all-zero row gives 0
-    return (k, c[..., -1]) if with_total else k
+    return k
 
 
 class GuideTable:

@@ -116,7 +116,7 @@ def _next(f: ParticleFilterStream, frame: Frame, draws: FrameDraws) -> Step:
     cum = torch.cumsum(options, 1)  # running sums of the options (w^0, w^{h'}), the last Z
     Z = cum[:, H:H + 1]
     log_w = log_w_prev + torch.log(Z).view(B, N)
-    weights, inc = normalise(log_w, B == 1), None
+    weights = normalise(log_w, B == 1)
     if weights.norm_max != weights.norm_max:  # NaN; recovery: α ∝ b over every node, h kept
         log_b = frame.log_b
         inc = increment(LateIncrement(log_w, frame.shift))

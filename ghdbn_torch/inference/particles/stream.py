@@ -10,6 +10,7 @@ import warnings
 import torch
 from torch import Tensor
 
+from ..checks import check_frame
 from ..resampling import RESAMPLE_POINTS_FROM, ancestors, get_resampler
 from . import rbpf
 from .estimates import estimate_now
@@ -156,8 +157,6 @@ class ParticleFilterStream:
     @torch.no_grad()
     def step(self, y: Tensor) -> Tensor:
         """Take one frame, (D,) or (B, D); return the estimate of P(XH_t | y_1:t), (H,) or (B, H)."""
-        from ...models.validation import check_frame
-
         em = self.tables.emission
         y = check_frame(y, em.means.shape[-1], self.batch_size, em.means, scaling=(em.loc, em.scale))
         post = self.step_log_prob(em.log_prob(y))

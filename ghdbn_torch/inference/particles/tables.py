@@ -87,14 +87,18 @@ class ParticleTables:
 
     @classmethod
     def from_model(cls, model) -> ParticleTables:
-        """Compile the current CPTs of a trained :class:`~ghdbn_torch.models.ghdbn.GHDBN`.
+        """Compile the CPTs of a trained :class:`~ghdbn_torch.models.ghdbn.GHDBN` or of a parameter bundle.
 
-        ``model`` is anything exposing the GHDBN's tensors ``high_init``, ``high_step``, ``low_init``,
-        ``low_trans``, ``end_low`` and its ``emission()``. The tables are compiled afresh at each call
-        and cached nowhere, from copies of the CPTs: a filter compiles them once, when it is built, and
-        keeps them for its life whatever later happens to the model; one built after a change sees it.
+        ``model``: a GHDBN, whose ``params()`` (the immutable bundle the exact filter reads too) is
+        compiled, or anything exposing the bundle's tensors ``high_init``, ``high_step``, ``low_init``,
+        ``low_trans``, ``end_low`` and its ``emission()`` (copied here, so later changes to them are not
+        seen). Nothing is cached here: a filter compiles its tables once, when it is built, and keeps
+        them for its life; one built after the model changed sees the change.
         """
-        if model.high_init.numel() == 0:
+        params = model.params() if callable(getattr(model, "params", None)) else model
+        if params.high_init.numel() == 0:
             raise RuntimeError("the model has learned nothing yet: call learn(demo) with a demonstration first")
-        cpts = (model.high_init, model.high_step, model.low_init, model.low_trans, model.end_low)
-        return cls(*(t.detach().clone() for t in cpts), model.emission())
+        cpts = (params.high_init, params.high_step, params.low_init, params.low_trans, params.end_low)
+        if params is model:  # not a bundle of copies: take our own
+            cpts = tuple(t.detach().clone() for t in cpts)
+        return cls(*cpts, params.emission())
