@@ -123,3 +123,17 @@ def test_one_thread_or_two_learn_the_same_model():
     for k in states[0]:
         assert states[0][k].shape == states[1][k].shape, k
         assert torch.allclose(states[0][k].double(), states[1][k].double(), atol=1e-6), k
+
+
+def test_a_model_that_has_filtered_can_be_deep_copied_and_pickled():
+    """The cached bundle (with its sparse compiled tables) stays behind; the copy filters the same."""
+    import copy
+    import pickle
+
+    model, demos = learned()
+    x = demos[0][:30]
+    post = model.filter(x)
+    assert model.params().kernel("sparse").mode == "sparse"
+    for other in (copy.deepcopy(model), pickle.loads(pickle.dumps(model))):
+        assert torch.equal(other.filter(x), post)
+        assert other.params() is not model.params()

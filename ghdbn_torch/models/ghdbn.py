@@ -198,6 +198,11 @@ class GHDBN(nn.Module):
         """The parameters changed (learn, merge, load, ``.to()``, set_scaling): the next :meth:`params` rebuilds."""
         self._generation += 1
 
+    def __getstate__(self):
+        """``copy.deepcopy`` and pickling leave the cached bundle behind (its compiled sparse tables cannot be
+        copied); the copy compiles its own."""
+        return {**super().__getstate__(), "_params": None}
+
     @property
     def means(self) -> Tensor:
         """(L, D) emission means in the user's units: the ITM nodes, feature_loc + feature_scale ⊙ w_l."""
