@@ -137,3 +137,13 @@ def test_a_model_that_has_filtered_can_be_deep_copied_and_pickled():
     for other in (copy.deepcopy(model), pickle.loads(pickle.dumps(model))):
         assert torch.equal(other.filter(x), post)
         assert other.params() is not model.params()
+
+
+def test_what_is_compiled_from_a_bundle_is_built_once_and_dies_with_it():
+    model, demos = learned(reps=1)
+    calls = []
+    p = model.params()
+    assert p.compiled("tables", lambda: calls.append(1) or len(calls)) == 1
+    assert model.params().compiled("tables", lambda: calls.append(1) or len(calls)) == 1 and calls == [1]
+    model.learn(demos[0])
+    assert model.params().compiled("tables", lambda: calls.append(1) or len(calls)) == 2

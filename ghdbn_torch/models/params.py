@@ -13,8 +13,10 @@ fields with the GHDBN buffers that store them (stacked over XH); :func:`low_para
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import TypeVar
 
 import torch
 from torch import Tensor
@@ -23,6 +25,8 @@ from ..inference.emission import GaussianEmission
 from ..inference.exact import FlatKernel
 from ..inference.online_em import LowParams
 from . import cpt
+
+T = TypeVar("T")
 
 __all__ = ["FlatHMM", "LOW_BUFFERS", "ModelParams", "PARAM_BUFFERS", "append_low", "flat_hmm", "low_params",
            "user_covariances", "user_means", "write_low"]
@@ -122,22 +126,24 @@ class ModelParams:
         """(H, H) B: the XH transition taken when a low-level sequence ends (EH folded in)."""
         return cpt.high_transition(self.high_trans, self.end_high, self.high_init)
 
+    def compiled(self, key, build: Callable[[], T]) -> T:
+        """``build()``, called once per bundle and ``key`` (hashable) and kept with it: what inference compiles
+        from these parameters (e.g. particle tables) lives exactly as long as they do."""
+        if key not in self._compiled:
+            self._compiled[key] = build()
+        return self._compiled[key]
+
     def kernel(self, mode: str = "auto") -> FlatKernel:
         """The flat transition compiled for filtering (see :class:`FlatKernel`), once per ``mode``."""
-        key = ("kernel", mode)
-        if key not in self._compiled:
-            self._compiled[key] = FlatKernel(self.high_init, self.high_step, self.low_init, self.low_trans,
-                                             self.end_low, mode=mode)
-        return self._compiled[key]
+        return self.compiled(("kernel", mode), lambda: FlatKernel(self.high_init, self.high_step, self.low_init,
+                                                                  self.low_trans, self.end_low, mode=mode))
 
     def emission(self, standardised: bool = False) -> GaussianEmission:
         """The node Gaussians compiled for evaluation: of observations in the user's units (default), or,
         with ``standardised=True``, of standardised ones."""
-        key = ("emission", standardised)
-        if key not in self._compiled:
-            scaling = () if standardised else (self.feature_loc, self.feature_scale)
-            self._compiled[key] = GaussianEmission(self.means, self.covariances, *scaling)
-        return self._compiled[key]
+        scaling = () if standardised else (self.feature_loc, self.feature_scale)
+        return self.compiled(("emission", standardised),
+                             lambda: GaussianEmission(self.means, self.covariances, *scaling))
 
 
 @dataclass
