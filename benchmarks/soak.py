@@ -20,9 +20,11 @@ memory it takes does not hide growth in the phases before it.
 Every 5% of a phase's frames it records the window's frames/s, XH and XL counts, the resident set
 size (``/proc/self/statm``; peak from ``getrusage``) and the model's bytes (its state_dict), and
 compares the later windows with the first (the reference measured in the same run): memory is
-flat when no later window's RSS exceeds the first's by more than ``RSS_MARGIN`` of it, and cost is
-bounded when XH and XL never exceed their caps and the last window's frames/s is at least
-``FPS_FLOOR`` of the first's. The verdicts are reported, not asserted. Results go to
+flat when the median RSS of the last quarter of the windows exceeds the first window's by less
+than ``RSS_MARGIN`` of it (a leak grows steadily; the largest growth of any one window is reported
+too), and cost is bounded when XH and XL never exceed their caps and the median frames/s of the
+last quarter is at least ``FPS_FLOOR`` of the first window's (the machine may be shared: one slow
+window says little). The verdicts are reported, not asserted. Results go to
 ``benchmarks/results/soak.json`` (``--out``), which ``benchmarks/report.py`` renders into the README.
 """
 from __future__ import annotations
@@ -31,6 +33,7 @@ import argparse
 import math
 import os
 import resource
+import statistics
 import time
 import warnings
 
@@ -110,20 +113,26 @@ class Windows:
             self.next = self._boundary(len(self.rows) + 1)
 
     def summary(self) -> dict:
-        """The windows beside the first (the reference): RSS growth, frames/s ratios, sizes within the caps."""
+        """The windows beside the first (the reference). Memory and cost are judged on the median of the last
+        quarter of the windows, so that one window slowed by other work on the machine, or one transient
+        allocation, does not decide; the largest growth of any window is reported beside it."""
         rows = self.rows
         ref = rows[0]
         later = rows[1:] or rows
-        growth = max(r["rss_mib"] for r in later) - ref["rss_mib"]
+        tail = later[-max(1, len(later) // 4):]
+        growth = statistics.median(r["rss_mib"] for r in tail) - ref["rss_mib"]
+        fps_tail = statistics.median(r["fps"] for r in tail)
         elapsed = rows[-1]["elapsed_s"]
         return {"windows": rows, "frames": rows[-1]["frames"], "seconds": elapsed,
-                "fps": rows[-1]["frames"] / elapsed if elapsed > 0 else None,
+                "fps": rows[-1]["frames"] / elapsed if elapsed > 0 else None, "tail_windows": len(tail),
                 "reference": {"fps": ref["fps"], "rss_mib": ref["rss_mib"], "model_bytes": ref["model_bytes"]},
                 "rss_growth_mib": growth, "rss_growth_fraction": growth / ref["rss_mib"],
+                "rss_growth_max_mib": max(r["rss_mib"] for r in later) - ref["rss_mib"],
                 "memory_flat": growth <= RSS_MARGIN * ref["rss_mib"],
                 "model_bytes_max": max(r["model_bytes"] for r in rows),
+                "fps_tail": fps_tail, "fps_tail_over_first": fps_tail / ref["fps"],
+                "fps_bounded": fps_tail >= FPS_FLOOR * ref["fps"],
                 "fps_last_over_first": rows[-1]["fps"] / ref["fps"],
-                "fps_bounded": rows[-1]["fps"] >= FPS_FLOOR * ref["fps"],
                 "fps_min_over_first": min(r["fps"] for r in later) / ref["fps"],
                 "max_num_high": max(r["num_high"] for r in rows), "max_num_low": max(r["num_low"] for r in rows)}
 
@@ -220,13 +229,14 @@ def main() -> None:
     print(f"reference: online learning without max_high_states (max_nodes at its default), {uncapped_frames:,} "
           "frames of the same demonstrations:")
     _, uncapped = soak_learning(uncapped_frames, args.seed, capped=False)
-    print(f"without the cap: XH {uncapped['max_num_high']} after {uncapped['frames']:,} frames, last window "
-          f"{uncapped['fps_last_over_first']:.2f}x the first's frames/s")
+    print(f"without the cap: XH {uncapped['max_num_high']} after {uncapped['frames']:,} frames, last quarter "
+          f"{uncapped['fps_tail_over_first']:.2f}x the first window's frames/s")
     for name, phase in (("learning", learning), ("one stream", single), (f"{args.batch} streams", batched)):
-        print(f"{name}: {phase['fps']:,.0f} frames/s overall, last window {phase['fps_last_over_first']:.2f}x "
-              f"the first; RSS {phase['reference']['rss_mib']:.0f} MiB in the first window, "
-              f"{phase['rss_growth_mib']:+.1f} MiB after ({'flat' if phase['memory_flat'] else 'NOT flat'} "
-              f"within {RSS_MARGIN:.0%})")
+        print(f"{name}: {phase['fps']:,.0f} frames/s overall, last quarter {phase['fps_tail_over_first']:.2f}x "
+              f"the first window; RSS {phase['reference']['rss_mib']:.0f} MiB in the first window, "
+              f"{phase['rss_growth_mib']:+.1f} MiB in the last quarter "
+              f"({'flat' if phase['memory_flat'] else 'NOT flat'} within {RSS_MARGIN:.0%}), "
+              f"{phase['rss_growth_max_mib']:+.1f} MiB at most")
     write_results("soak", {
         "frames": frames, "seed": args.seed, "quick": args.quick, "windows": WINDOWS, "rss_margin": RSS_MARGIN,
         "fps_floor": FPS_FLOOR,
