@@ -28,6 +28,16 @@ the argmax: a MAP step of the online (sequential) DP mixture over demonstrations
 in nats, per frame or in the features' units; α and γ are stated priors, the same on every data
 set (α was chosen on tuning seeds 0-9 of the suite, reported on 100-119).
 
+**Which states.** The demonstration is scored on the map as the ITM leaves it after taking the
+demonstration in, so frames that found no node near sit on new nodes of their own, which every
+existing XH predicts at its prior diluted by all its data: a repeat that strays counts a little
+towards a new XH. Two alternatives were measured on tuning seeds 0-9 of the suite: scoring on the
+nodes known before the demonstration (frames far from all of them are then charged to the nearest
+node's XH, so a new action far from the map joins an old XH), and that plus one shared *novel*
+category for the frames farther than ``e_max`` from every known node (which in 6-12 features
+makes most frames novel and splits more). Neither gave a better adjusted Rand index on average
+over the recorded sources.
+
 **What it assumes.** Frames are exchangeable given the XH: the order and the dwelling of a
 demonstration are ignored by this decision (not by the model, whose rows still learn them), so the
 evidence is over-confident on long, slow demonstrations. The counts are soft, so Γ of non-integer
