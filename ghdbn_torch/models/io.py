@@ -49,6 +49,8 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 
 from .growth import EVIDENCE_BUFFERS
+from .structure import BUFFER_DIMS, buffer_shape
+from .structure import FLOAT64_BUFFERS as _FLOAT64
 
 __all__ = ["save_model", "load_model", "file_info", "model_problems", "FORMAT", "FORMAT_VERSION"]
 
@@ -59,7 +61,6 @@ _SHA, _HMAC = "sha256", "hmac_sha256"
 _V3_FIELDS = {"format", "format_version", "config", "dtype", _SHA, _HMAC}
 _DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch.float32,
            "float64": torch.float64}
-_FLOAT64 = ("feature_loc", "feature_scale", "feature_count", "feature_m2", "feature_diff_count", "feature_diff_sq")
 _PROBABILITIES = ("high_init", "high_trans", "end_high", "low_init", "low_trans", "end_low")
 _ROWS = ("high_init", "high_trans", "low_init", "low_trans")  # each row a distribution over its last dim
 _COUNTS = ("high_count", "low_init_count", "low_trans_count", "end_low_count", "cov_count", *EVIDENCE_BUFFERS,
@@ -421,14 +422,9 @@ def model_problems(model) -> list[str]:
     """
     H, L, D = model.num_high_states, model.num_low_states, model.obs_dim
     buffers = dict(model.named_buffers())
-    want = {
-        "high_init": (H,), "high_trans": (H, H), "end_high": (H,), "high_count": (H,), "low_init": (H, L),
-        "low_trans": (H, L, L), "end_low": (H, L), "low_init_count": (H,), "low_trans_count": (H, L),
-        "end_low_count": (H, L), "scaled_covariances": (L, D, D), "cov_count": (L,),
-        "feature_loc": (D,), "feature_scale": (D,), "feature_count": (), "feature_m2": (D,),
-        "feature_diff_count": (), "feature_diff_sq": (D,), "itm.nodes": (L, D), "itm.adjacency": (L, L),
-        **{name: (H,) + (L,) * len(dims) for name, dims in EVIDENCE_BUFFERS.items()},  # the growth evidence
-    }
+    want = {name: buffer_shape(name, H, L, D) for name in BUFFER_DIMS if name not in EVIDENCE_BUFFERS}
+    want.update({"itm.nodes": (L, D), "itm.adjacency": (L, L)})
+    want.update({name: buffer_shape(name, H, L, D) for name in EVIDENCE_BUFFERS})  # the growth evidence
     problems = [f"{name} has shape {tuple(buffers[name].shape)}, expected {shape} (H={H}, L={L}, D={D})"
                 for name, shape in want.items() if name in buffers and tuple(buffers[name].shape) != shape]
     problems += [f"{name} is missing" for name in want if name not in buffers]

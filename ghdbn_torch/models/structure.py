@@ -15,36 +15,37 @@ from . import scaling as fscale
 from .growth import EVIDENCE_BUFFERS, TRANSITION_EVIDENCE, evidence_after_event, evidence_counts
 from .params import LOW_BUFFERS, append_low, low_params, write_low
 
-__all__ = ["FLOAT64_BUFFERS", "append_high", "apply_itm_events", "end_prior", "floored", "fresh_params",
-           "merge_high", "refresh_high_init", "register_buffers", "rescale", "resize_for_load", "sync_evidence",
-           "update_scaling", "write_evidence"]
+__all__ = ["BUFFER_DIMS", "FLOAT64_BUFFERS", "append_high", "apply_itm_events", "buffer_shape", "end_prior",
+           "floored", "fresh_params", "merge_high", "refresh_high_init", "register_buffers", "rescale",
+           "resize_for_load", "sync_evidence", "update_scaling", "write_evidence"]
 
 #: the feature scaling and its running moments: float64 whatever the model's dtype
 FLOAT64_BUFFERS = ("feature_loc", "feature_scale", "feature_count", "feature_m2", "feature_diff_count",
                    "feature_diff_sq")
+#: every GHDBN buffer (the ITM's apart) and its shape in H (XH states), L (XL states) and D (features), in order
+BUFFER_DIMS: dict[str, str] = {
+    "high_init": "H", "high_trans": "HH", "end_high": "H", "high_count": "H", "low_init": "HL", "low_trans": "HLL",
+    "end_low": "HL", "low_init_count": "H", "low_trans_count": "HL", "end_low_count": "HL",
+    "scaled_covariances": "LDD", "cov_count": "L",
+    **{name: "H" + "L" * len(dims) for name, dims in EVIDENCE_BUFFERS.items()},  # the growth evidence
+    "feature_loc": "D", "feature_scale": "D", "feature_count": "", "feature_m2": "D", "feature_diff_count": "",
+    "feature_diff_sq": "D",
+}
 _TABLE_BUFFERS = {"covariances": "scaled_covariances"}  # cpt.LOW_TABLES name -> GHDBN buffer
 
 
+def buffer_shape(name: str, H: int, L: int, D: int) -> tuple[int, ...]:
+    """The shape buffer ``name`` of :data:`BUFFER_DIMS` has in a model of H XH, L XL states and D features."""
+    return tuple({"H": H, "L": L, "D": D}[c] for c in BUFFER_DIMS[name])
+
+
 def register_buffers(model, obs_dim: int, loc: Tensor, scale: Tensor, dtype: torch.dtype, device) -> None:
-    """Register every buffer of an empty GHDBN (no XH, no XL) with the feature scaling (loc, scale)."""
-    f = dict(dtype=dtype, device=device)
-    for name, ndim in (("high_init", 1), ("high_trans", 2), ("end_high", 1), ("high_count", 1)):
-        model.register_buffer(name, torch.zeros((0,) * ndim, **f))
-    for name, ndim in (("low_init", 2), ("low_trans", 3), ("end_low", 2), ("low_init_count", 1),
-                       ("low_trans_count", 2), ("end_low_count", 2)):
-        model.register_buffer(name, torch.zeros((0,) * ndim, **f))
-    model.register_buffer("scaled_covariances", torch.zeros(0, obs_dim, obs_dim, **f))
-    model.register_buffer("cov_count", torch.zeros(0, **f))
-    for name, dims in EVIDENCE_BUFFERS.items():  # the prequential criterion's soft counts (:mod:`.growth`)
-        model.register_buffer(name, torch.zeros((0,) * (len(dims) + 1), **f))
-    # the feature scaling z = (y − feature_loc) / feature_scale and the running moments, always float64
-    f64 = dict(dtype=torch.float64, device=device)
-    model.register_buffer("feature_loc", loc.to(**f64))
-    model.register_buffer("feature_scale", scale.to(**f64))
-    model.register_buffer("feature_count", torch.zeros((), **f64))
-    model.register_buffer("feature_m2", torch.zeros(obs_dim, **f64))
-    model.register_buffer("feature_diff_count", torch.zeros((), **f64))
-    model.register_buffer("feature_diff_sq", torch.zeros(obs_dim, **f64))
+    """Register every buffer of an empty GHDBN (no XH, no XL) with the feature scaling (loc, scale):
+    z = (y − feature_loc) / feature_scale, float64 like the running moments."""
+    for name in BUFFER_DIMS:
+        t = {"feature_loc": loc, "feature_scale": scale}.get(name)
+        t = torch.zeros(buffer_shape(name, 0, 0, obs_dim)) if t is None else t
+        model.register_buffer(name, t.to(dtype=torch.float64 if name in FLOAT64_BUFFERS else dtype, device=device))
 
 
 def rescale(model, loc: Tensor, scale: Tensor) -> None:
