@@ -5,7 +5,7 @@ Notation: B = streams, N = particles per stream, T = time, H = XH states, L = XL
 K = most allowed successors of one XL state, D = features. Tensors are (B, N, ...); a plain-SMC
 particle is one flat index z = h·L + l.
 
-The flat step of the model (see :mod:`.exact`) is
+The flat step of the model (see :mod:`ghdbn_torch.inference.exact`) is
 
     P(h', l' | h, l) = (1 − e[h, l]) δ(h', h) A_h[l, l'] + e[h, l] B[h, h'] π_{h'}[l'],      (1)
 
@@ -39,8 +39,10 @@ the option integrated out as well. The first frame is the same with options h �
 Σ_l π_h[l] b(l), so its estimate is exact.
 
 In both, log p(y_t | y_1:t−1) ≈ log Σ_n w_{t−1,n} × (increment), and the particles are resampled
-(:mod:`ghdbn_torch.inference.resampling`) when the ESS falls under ``ess_threshold · N``. Randomness only through the
-explicit ``torch.Generator``; no autograd.
+(:mod:`ghdbn_torch.inference.resampling`) when the ESS falls under ``ess_threshold · N``. Randomness
+only through the ``torch.Generator`` given (``generator=None``: a fresh one seeded by the OS, so two
+runs differ); no autograd. Neither filter changes torch's intra-op threads unless asked
+(``particle_filter(threads=1)``).
 
 **Degenerate weights** (every particle of a stream impossible, which Gaussians reach only when the
 densities underflow): ``on_degenerate="raise"`` raises ValueError; ``"recover"`` (default) warns,
@@ -65,6 +67,8 @@ they, not the arithmetic, set the speed), so the work is arranged for few of the
   increments of a block of frames together, after the block; the weights are normalised by one
   ``log_softmax``, the particles that switched XH (few) are found once and handled alone;
 * :mod:`.stream`: :class:`ParticleFilterStream`, one frame at a time;
+* :mod:`.low`: :class:`.low.LowParticles`, one set of XL particles along a fixed XH's chain (EM(η)'s
+  particle E-step and the imitation's particle state filter);
 * :mod:`.reference`: the same filters of one sequence written as the equations above, a plain loop
   over the frames (:func:`reference_smc`, :func:`reference_rbpf`), where a reader can start; the fast
   path is tested against them (same generator, same draws, the same result to float precision).

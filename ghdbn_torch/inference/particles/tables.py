@@ -32,7 +32,7 @@ class ParticleTables:
         end_flat: (H·L,) e at flat index z = h·L + l.
         succ: (H·L·K,) long, the allowed successors l' of each z, padded, K per z.
         succ_table, high_step_table, low_init_table, high_init_table: :class:`GuideTable` of
-            A_h[l, succ], B[h, ·], π_h and P(XH_1) (the bootstrap's; compiled on first use).
+            A_h[l, succ], B[h, ·], π_h and P(XH_1) (the bootstrap's).
         stay_end: (L, H·(L + 1)): for each h the block [(1 − e[h, l]) A_h[l, l'] | e[h, l]], the
             RBPF's stay prediction and end probability in one product.
         stay_by_row, end_by_row: (L, H, L) (1 − e[h, l]) A_h[l, l'] and (L, H, 1) e[h, l], by row l.
@@ -40,6 +40,9 @@ class ParticleTables:
             before the frame's likelihood, (1 − e[z]) A_h[l, succ] and e[z] B[h, ·] (eq. 3).
         opt_next, opt_next_high: (H·L·(K + H),) long, the flat state each option leads to, h·L + succ
             for the K stays and h'·L for the H switches (whose l' is drawn apart, ∝ π_{h'} b), and its XH.
+
+    Only ``end_flat``, ``K``, ``succ`` and ``succ_probs`` are compiled when the tables are built; the
+    others on first use, so that each filter pays for its own.
     """
 
     def __init__(self, high_init: Tensor, high_step: Tensor, low_init: Tensor, low_trans: Tensor,
@@ -55,18 +58,48 @@ class ParticleTables:
         self.K = K
         self.succ = succ[..., :K].reshape(-1).contiguous()
         self.succ_probs = probs[..., :K].reshape(H * L, K).contiguous()
-        self.stay = (1 - end_low)[:, :, None] * low_trans  # (H, L, L)
-        blocks = torch.cat([self.stay, end_low[:, :, None]], -1)  # (H, L, L + 1)
-        self.stay_end = blocks.permute(1, 0, 2).reshape(L, H * (L + 1)).contiguous()
-        self.stay_by_row = self.stay.permute(1, 0, 2).contiguous()  # (L, H, L): [l, h, l']
-        self.end_by_row = end_low.transpose(0, 1)[:, :, None].contiguous()  # (L, H, 1)
-        high_of = torch.arange(H * L, device=low_init.device) // L
-        self.opt_stay = (1 - self.end_flat)[:, None] * self.succ_probs
-        self.opt_switch = self.end_flat[:, None] * high_step[high_of]
-        nxt = torch.cat([(high_of * L)[:, None] + self.succ.view(H * L, K),
-                         (torch.arange(H, device=low_init.device) * L).expand(H * L, H)], -1)
-        self.opt_next = nxt.reshape(-1).contiguous()
-        self.opt_next_high = self.opt_next // L
+
+    # the RBPF's tables, compiled on first use
+    @cached_property
+    def stay(self) -> Tensor:
+        return (1 - self.end_low)[:, :, None] * self.low_trans  # (H, L, L)
+
+    @cached_property
+    def stay_end(self) -> Tensor:
+        blocks = torch.cat([self.stay, self.end_low[:, :, None]], -1)  # (H, L, L + 1)
+        return blocks.permute(1, 0, 2).reshape(self.L, self.H * (self.L + 1)).contiguous()
+
+    @cached_property
+    def stay_by_row(self) -> Tensor:
+        return self.stay.permute(1, 0, 2).contiguous()  # (L, H, L): [l, h, l']
+
+    @cached_property
+    def end_by_row(self) -> Tensor:
+        return self.end_low.transpose(0, 1)[:, :, None].contiguous()  # (L, H, 1)
+
+    # the optimal proposal's, compiled on first use
+    @cached_property
+    def _high_of(self) -> Tensor:
+        return torch.arange(self.H * self.L, device=self.low_init.device) // self.L  # (H·L,) the XH of each z
+
+    @cached_property
+    def opt_stay(self) -> Tensor:
+        return (1 - self.end_flat)[:, None] * self.succ_probs
+
+    @cached_property
+    def opt_switch(self) -> Tensor:
+        return self.end_flat[:, None] * self.high_step[self._high_of]
+
+    @cached_property
+    def opt_next(self) -> Tensor:
+        H, L, K = self.H, self.L, self.K
+        nxt = torch.cat([(self._high_of * L)[:, None] + self.succ.view(H * L, K),
+                         (torch.arange(H, device=self.low_init.device) * L).expand(H * L, H)], -1)
+        return nxt.reshape(-1).contiguous()
+
+    @cached_property
+    def opt_next_high(self) -> Tensor:
+        return self.opt_next // self.L
 
     # the guide tables only the bootstrap proposal draws from, compiled on first use
     @cached_property
