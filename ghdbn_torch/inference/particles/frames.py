@@ -86,7 +86,8 @@ def prepare_frames(tables: ParticleTables, log_b: Tensor, kind: str, single_gemm
     b = torch.exp(log_b - shift)  # (T, B, L)
     c = b @ tables.low_init.transpose(0, 1)  # (T, B, H)
     start = tables.low_init * b[:, :, None, :]  # (T, B, H, L), π_h b, its sums are c
-    restart, per_frame = None, {}
+    restart, none = None, (None,) * T
+    option_cdf = option_log_z = switch_cdf = prediction = none  # the per-frame parts, T each
     if kind == "rbpf":
         tiny = torch.finfo(tables.low_init.dtype).tiny
         restart = (start / c.clamp_min(tiny)[..., None]).reshape(T, B * H, L)
@@ -94,18 +95,18 @@ def prepare_frames(tables: ParticleTables, log_b: Tensor, kind: str, single_gemm
             pred = tables.stay_by_row * b[:, :, None, None, :]  # (T, B, L, H, L)
             w_switch = tables.end_by_row * (tables.high_step * c[:, :, None, :])[:, :, None]  # (T, B, L, H, H)
             blocks = torch.cat([pred, pred.sum(-1, keepdim=True), w_switch], -1)
-            per_frame["prediction"] = blocks.reshape((T, L, H * (L + 1 + H)) if B == 1 else (T, B, L, H * (L + 1 + H)))
+            prediction = blocks.reshape((T, L, H * (L + 1 + H)) if B == 1 else (T, B, L, H * (L + 1 + H))).unbind(0)
     elif kind == "optimal":
         w_stay = tables.opt_stay * torch.index_select(b, -1, tables.succ).view(T, B, H * L, K)
         options = torch.cat([w_stay, tables.opt_switch * c[:, :, None, :]], -1)  # (T, B, H·L, K + H)
+        option_cdf = cumulative(options).reshape(T, B * H * L, K + H).unbind(0)
+        option_log_z = torch.log(options.sum(-1)).reshape(T, B * H * L).unbind(0)
         switch_cdf = torch.cat([start.new_full((T, B, K, L), math.inf), cumulative(start)], 2)
-        per_frame["option_cdf"] = cumulative(options).reshape(T, B * H * L, K + H)
-        per_frame["option_log_z"] = torch.log(options.sum(-1)).reshape(T, B * H * L)
-        per_frame["switch_cdf"] = switch_cdf.reshape(T, B * (K + H), L)
+        switch_cdf = switch_cdf.reshape(T, B * (K + H), L).unbind(0)
     block = FrameBlock(log_b.reshape(T, B, L), b.reshape(T, B, L), c.reshape(T, B, H), restart)
-    per_frame = {name: x.unbind(0) for name, x in per_frame.items()}
     shifts = shift.reshape(T, B).unbind(0)
-    return [Frame(block, t, shifts[t], **{name: x[t] for name, x in per_frame.items()}) for t in range(T)]
+    return [Frame(block, t, *parts)
+            for t, parts in enumerate(zip(shifts, option_cdf, option_log_z, switch_cdf, prediction))]
 
 
 class FrameDraws(NamedTuple):

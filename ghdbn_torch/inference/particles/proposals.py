@@ -50,7 +50,7 @@ def bootstrap_step(f: ParticleFilterStream, frame: Frame, draws: FrameDraws) -> 
         z = h * L + torch.where(ends, l_switch, l_stay)
     log_lik = take(log_b, f._rows * L + z % L)  # log N(y_t | μ_{l_n}), (B, N)
     z = z.view(-1)
-    log_w = f.log_weights + log_lik
+    log_w = f.state.log_weights + log_lik
     weights, inc = normalise(log_w, B == 1), LateIncrement(log_w, 0.0)
     if weights.norm_max != weights.norm_max:  # NaN: a stream's particles are all impossible
         weights, z, inc = _recover(f, weights, inc, log_b, z, u_recover)
@@ -80,12 +80,12 @@ def optimal_step(f: ParticleFilterStream, frame: Frame, draws: FrameDraws) -> St
         z = torch.index_select(tables.opt_next, 0, flat_option) + l_switch
         h = torch.index_select(tables.opt_next_high, 0, flat_option)
         log_z = torch.index_select(frame.option_log_z, 0, row).view(B, N)
-    log_w = f.log_weights + log_z
+    log_w = f.state.log_weights + log_z
     weights, inc = normalise(log_w, B == 1), LateIncrement(log_w, frame.shift)  # logsumexp(log_w) + shift, late
     if weights.norm_max != weights.norm_max:  # NaN: a stream's particles are all impossible
         weights, z, inc = _recover(f, weights, inc, frame.log_b, z, u_low)
     estimate = HistogramEstimate(h, weights.linear)
-    if draws.has_points and not weights.norm_max * weights.norm_max * f._ess_limit > 1.0:  # no resampling
+    if draws.points_block is not None and not weights.norm_max * weights.norm_max * f._ess_limit > 1.0:  # no resampling
         return Step(ParticleState(z, None, weights.log), estimate, inc)
     log_w, (z,) = f._maybe_resample(weights, draws, [z])
     return Step(ParticleState(z, None, log_w), estimate, inc)

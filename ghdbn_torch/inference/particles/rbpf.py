@@ -60,7 +60,7 @@ def _first(f: ParticleFilterStream, frame: Frame, draws: FrameDraws) -> Step:
     if any_bad:
         each = bad[:, None].expand(B, N).reshape(-1, 1)
         alpha = torch.where(each, b[:, None, :].expand(B, N, L).reshape(-1, L), alpha)
-    log_w = torch.full_like(f.log_weights, -math.log(N))
+    log_w = torch.full_like(f.state.log_weights, -math.log(N))
     return Step(ParticleState(h.view(-1), alpha, log_w), estimate, inc)
 
 
@@ -112,7 +112,7 @@ def _next(f: ParticleFilterStream, frame: Frame, draws: FrameDraws) -> Step:
     B, N = f.B, f.num_particles
     (u_option,) = draws.uniforms
     stay, options = _options(f, frame)  # (B·N, L), (B·N, 1 + H)
-    log_w_prev = f.log_weights
+    log_w_prev = f.state.log_weights
     cum = torch.cumsum(options, 1)  # running sums of the options (w^0, w^{h'}), the last Z
     Z = cum[:, H:H + 1]
     log_w = log_w_prev + torch.log(Z).view(B, N)
@@ -149,7 +149,7 @@ def _next(f: ParticleFilterStream, frame: Frame, draws: FrameDraws) -> Step:
         new_high = new_high.index_copy(0, switched, to_high)
         restart_rows = to_high if B == 1 else to_high + (switched // N) * H
         alpha.index_copy_(0, switched, torch.index_select(frame.restart, 0, restart_rows))
-    if draws.has_points and not weights.norm_max * weights.norm_max * f._ess_limit > 1.0:  # no resampling
+    if draws.points_block is not None and not weights.norm_max * weights.norm_max * f._ess_limit > 1.0:  # no resampling
         return Step(ParticleState(new_high, alpha, weights.log), estimate, inc)
     log_w, (new_high, alpha) = f._maybe_resample(weights, draws, [new_high, alpha])
     return Step(ParticleState(new_high, alpha, log_w), estimate, inc)

@@ -229,7 +229,7 @@ class ParticleFilterStream:
         B, N = self.B, self.num_particles
         # the scheme's points are drawn every frame for every stream, so that no stream's
         # randomness depends on the others; only the streams that resample are inverted
-        anc = self._resample(weights.linear, self.generator) if not draws.has_points else None
+        anc = self._resample(weights.linear, self.generator) if draws.points_block is None else None
         if not weights.norm_max * weights.norm_max * self._ess_limit > 1.0:  # ESS = 1 / ‖w‖² < threshold · N
             return weights.log, tensors
         points = draws.points
