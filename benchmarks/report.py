@@ -430,37 +430,40 @@ def _soak(doc: dict) -> str:
     m = f["model"]
 
     def row(name: str, p: dict) -> list[str]:
-        first, last = p["windows"][0], p["windows"][-1]
         caps = f"XH ≤ {p['max_high_states'] or '∞'}, XL ≤ {p['max_nodes']}" if "max_nodes" in p else "as learned"
+        ref = p["reference"]
         return [name, f"{p['frames']:,}", caps, f"{p['max_num_high']} / {p['max_num_low']}",
-                f"{_sig(first['fps'])} → {_sig(last['fps'])} ({_ratio(last['fps'], first['fps'])})",
-                f"{p['reference']['rss_mib']:.0f} MiB, {p['rss_growth_mib']:+.1f} MiB "
-                f"({'flat' if p['memory_flat'] else '**not flat**'})",
-                f"{p['reference']['model_bytes'] / 1024:,.0f} → {p['model_bytes_max'] / 1024:,.0f} KiB"]
+                f"{_sig(ref['fps'])} → {_sig(p['fps_tail'])} ({_ratio(p['fps_tail'], ref['fps'])})",
+                f"{ref['rss_mib']:.0f} MiB → {p['rss_growth_mib']:+.1f} MiB "
+                f"({'flat' if p['memory_flat'] else '**not flat**'}; at most {p['rss_growth_max_mib']:+.1f})",
+                f"{ref['model_bytes'] / 1024:,.0f} → {p['model_bytes_max'] / 1024:,.0f} KiB"]
 
     lr, un, one, many = f["learning"], f["uncapped"], f["stream_single"], f["stream_batch"]
     rows = [row("online learning, capped", lr), row("reference: online learning, no XH cap", un),
             row("`stream()`, one stream", one), row(f"`stream({many['batch_size']})`", many)]
     bounded = lr["within_caps"] and lr["fps_bounded"]
+    finite = lr["finite"] and one["finite"] and many["finite"]
     return "\n".join([
         f"{f['frames']:,} frames of online learning, then {f['frames']:,} through one stream and {f['frames']:,} "
         f"through {many['batch_size']} ({m['dtype']}, D = {m['obs_dim']}, {m['scaling']} scaling, growth "
         f"`{m['growth']}`; demonstrations: synthetic actions and novel random walks in turn). Each phase is recorded "
-        f"every {100 // f['windows']}% of its frames and compared with its first window, measured in the same run: "
-        f"memory is flat when the resident set grows by less than {_pct(f['rss_margin'], 0)} of the first window's; "
-        f"frames/s are the first window's and the last's:",
+        f"every {100 // f['windows']}% of its frames; its first window is the reference for the median of its last "
+        f"quarter (memory is flat when the resident set grew by less than {_pct(f['rss_margin'], 0)} of the first "
+        "window's; the largest growth of any window beside it):",
         "",
-        _table(["phase", "frames", "caps", "XH / XL at most", "frames/s, first → last window",
-                "RSS in the first window, growth after", "model bytes, first → most"], rows),
+        _table(["phase", "frames", "caps", "XH / XL at most", "frames/s, first window → last quarter",
+                "RSS, first window → last quarter", "model bytes, first → most"], rows),
         "",
         f"Capped learning took {lr['demos']:,} demonstrations ({lr['novel_demos']:,} novel), created "
         f"{lr['created']} XH and assigned {lr['growth_capped']:,} that the growth test would have given a new one to "
-        f"an existing XH; {lr['frames_without_node']:,} frames found the ITM at its cap. Cost "
-        f"{'stayed' if bounded else 'did **not** stay'} bounded by the caps (last window at least "
-        f"{_pct(f['fps_floor'], 0)} of the first's frames/s: {_ratio(lr['fps_last_over_first'], 1)}); without the XH "
-        f"cap, {un['frames']:,} frames grew {un['max_num_high']} XH and the last window ran at "
-        f"{_ratio(un['fps_last_over_first'], 1)} the first's. Streams: every buffer and log-likelihood finite "
-        f"({'yes' if lr['finite'] and one['finite'] and many['finite'] else '**no**'}); posteriors sum to 1 within "
+        f"an existing XH; {lr['frames_without_node']:,} frames found the ITM at its cap. Its cost "
+        f"{'stayed' if bounded else 'did **not** stay'} bounded (the last quarter at least "
+        f"{_pct(f['fps_floor'], 0)} of the first window's frames/s); without the XH cap, {un['frames']:,} frames of "
+        f"the same demonstrations grew {un['max_num_high']} XH, its model bytes "
+        f"{_ratio(un['model_bytes_max'], un['reference']['model_bytes'])} its first window's, and its last quarter "
+        f"ran at {_ratio(un['fps_tail'], un['reference']['fps'])} its first window's frames/s. Every buffer and "
+        f"log-likelihood finite at the end: {'yes' if finite else '**no**'}. A stream's model does not change, so "
+        "its frames/s move only with the machine's load (the line below gives it); posteriors summed to 1 within "
         f"{max(one['max_posterior_sum_error'], many['max_posterior_sum_error']):.1e}; the batched frames carried "
         f"`requires_grad` and the outputs {'did not' if not many['output_requires_grad'] else '**did**'}.",
     ])
