@@ -38,7 +38,7 @@ def test_tables_follow_the_model_and_a_filter_keeps_its_own():
     b = P.ParticleTables.from_model(model)
     assert torch.allclose(b.end_flat, 0.5 * before[0]) and torch.equal(a.end_flat, before[0])
     assert torch.equal(f.tables.end_flat, before[1]) and torch.equal(f.tables.opt_stay, before[2])
-    assert torch.allclose(P.ParticleTables.from_model(model.params()).opt_stay, b.opt_stay)  # the bundle alone
+    assert P.ParticleTables.from_model(model.params()) is b, "kept with the bundle, which has not changed"
     demo = smooth_demos(0, 1, 30, 0.05)[0]
     model.learn(demo)  # learning changes the CPTs (and may add states): the tables follow
     after = P.ParticleTables.from_model(model)

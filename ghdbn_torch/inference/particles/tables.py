@@ -120,18 +120,25 @@ class ParticleTables:
 
     @classmethod
     def from_model(cls, model) -> ParticleTables:
-        """Compile the CPTs of a trained :class:`~ghdbn_torch.models.ghdbn.GHDBN` or of a parameter bundle.
+        """The tables of a trained :class:`~ghdbn_torch.models.ghdbn.GHDBN` or of a parameter bundle.
 
         ``model``: a GHDBN, whose ``params()`` (the immutable bundle the exact filter reads too) is
-        compiled, or anything exposing the bundle's tensors ``high_init``, ``high_step``, ``low_init``,
-        ``low_trans``, ``end_low`` and its ``emission()`` (copied here, so later changes to them are not
-        seen). Nothing is cached here: a filter compiles its tables once, when it is built, and keeps
-        them for its life; one built after the model changed sees the change.
+        compiled; or such a bundle; or anything exposing the bundle's tensors ``high_init``,
+        ``high_step``, ``low_init``, ``low_trans``, ``end_low`` and its ``emission()`` (copied here).
+        A bundle with ``compiled(key, build)`` keeps its tables (compiled once, they live as long as
+        the bundle, which the model replaces when it changes); anything else is compiled at each call.
+        Nothing is cached in this module: a filter takes its tables when it is built and keeps them.
         """
         params = model.params() if callable(getattr(model, "params", None)) else model
         if params.high_init.numel() == 0:
             raise RuntimeError("the model has learned nothing yet: call learn(demo) with a demonstration first")
+        if callable(getattr(params, "compiled", None)):
+            return params.compiled("particle_tables", lambda: cls._compile(params, copy=False))
+        return cls._compile(params, copy=params is model)
+
+    @classmethod
+    def _compile(cls, params, copy: bool) -> ParticleTables:
         cpts = (params.high_init, params.high_step, params.low_init, params.low_trans, params.end_low)
-        if params is model:  # not a bundle of copies: take our own
+        if copy:  # not a bundle of copies: take our own
             cpts = tuple(t.detach().clone() for t in cpts)
         return cls(*cpts, params.emission())
