@@ -63,8 +63,8 @@ CASES = {name: n * PARAMETRISATIONS[name] for name, n in EXAMPLES.items()}
 
 
 def props(name: str):
-    # no shrinking: a failing case is reported as drawn (its draws are printed), so that the cases marked
-    # xfail below, which fail on every run, cost no more time than passing ones
+    # no shrinking: a failing case is reported as drawn (its draws are printed) and costs no more time
+    # than a passing one
     return settings(max_examples=EXAMPLES[name], deadline=None, derandomize=True, database=None,
                     phases=[Phase.explicit, Phase.generate], print_blob=True,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -318,14 +318,9 @@ def accepted_or_refused(call, model: GHDBN, what: str, check=None):
     return out
 
 
-# A defect these cases find (reported; test_an_xh_keeps_a_start_distribution_when_its_nodes_go is its minimal
-# form): an ITM node removal leaves a zero row in low_init for an XH whose start mass was all on the removed
-# nodes; learn accepts the model, model_problems names it, save refuses it.
-LOW_INIT_DEFECT = pytest.mark.xfail(strict=True, reason="ITM node removals can leave an XH's low_init row all zero "
-                                    "(cpt.apply_event REMOVE_NODE renormalises a zero row to zero); learn accepts it")
-LOW_INIT_CASES = {("adapt", "float32"), ("lrt", "float32")}
-LEARN_PARAMS = [pytest.param(growth, dtype, id=f"{growth}-{name}",
-                             marks=LOW_INIT_DEFECT if (growth, name) in LOW_INIT_CASES else ())
+# These cases found a defect, now fixed (test_an_xh_keeps_a_start_distribution_when_its_nodes_go is its minimal
+# form): an ITM node removal left a zero low_init row for an XH whose start mass was all on the removed nodes.
+LEARN_PARAMS = [pytest.param(growth, dtype, id=f"{growth}-{name}")
                 for growth in GROWTH_CRITERIA for dtype, name in zip(DTYPES, ("float32", "float64"))]
 
 
@@ -372,9 +367,6 @@ def test_learn_accepts_valid_demos_and_refuses_bad_ones_without_change(growth, d
         event(f"H={model.num_high_states}")
 
 
-@pytest.mark.xfail(strict=True, reason="ITM node removals can leave an XH's low_init row all zero (cpt.apply_event "
-                   "REMOVE_NODE renormalises a zero row to zero); learn accepts it, model_problems names it, save "
-                   "refuses it")
 def test_an_xh_keeps_a_start_distribution_when_its_nodes_go():
     """Three demonstrations of five frames, each with one far frame that online scaling takes in: each rescaling
     merges the standardised nodes, so the ITM removes one and adds one, and XH 0's start mass ends on none."""

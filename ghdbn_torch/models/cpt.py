@@ -97,7 +97,10 @@ def apply_event(tables: dict[str, Tensor], event: ItmEvent, *, new_edge_prob: fl
     elif event.kind == REMOVE_NODE:
         for name, dims in LOW_TABLES.items():
             t[name] = delete_index(t[name], dims, a)
-        t["low_init"] = normalise(t["low_init"])
+        # an XH whose start mass was all on the removed node starts anywhere, as a fresh XH does
+        init = normalise(t["low_init"])
+        empty = init.sum(-1, keepdim=True) == 0
+        t["low_init"] = torch.where(empty, torch.full_like(init, 1.0 / max(init.shape[-1], 1)), init)
         t["low_trans"] = normalise(t["low_trans"])
     elif event.kind in (ADD_EDGE, REMOVE_EDGE):
         trans = t["low_trans"].clone()
