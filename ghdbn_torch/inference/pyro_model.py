@@ -57,11 +57,11 @@ class PyroTables:
 
     @classmethod
     def from_model(cls, model, dtype: torch.dtype | None = None) -> PyroTables:
-        """Compile a trained GHDBN, optionally in another dtype (float64 for exact comparisons)."""
-        model._require_trained()
+        """Compile a trained GHDBN, optionally in another dtype (float64 for exact comparisons); an untrained
+        one raises the RuntimeError of its :meth:`~ghdbn_torch.models.ghdbn.GHDBN.flatten`."""
+        flat = model.flatten()
         dtype = dtype or model.high_init.dtype
         H, L = model.num_high_states, model.num_low_states
-        flat = model.flatten()
         joint = torch.exp(flat.log_trans.to(dtype)).reshape(H, L, H, L)
         high_cond = joint.sum(-1)
         safe = torch.where(high_cond > 0, high_cond, torch.ones_like(high_cond))

@@ -379,7 +379,7 @@ class GHDBN(nn.Module):
         else:
             from ..inference import particles
 
-            post, _ = particles.particle_filter(self, x, lengths, rao_blackwellised=method == "rbpf",
+            post, _ = particles.particle_filter(self.params(), x, lengths, rao_blackwellised=method == "rbpf",
                                                 num_particles=num_particles, generator=generator, **kwargs)
         return post[0] if single else post
 
@@ -427,7 +427,7 @@ class GHDBN(nn.Module):
             return StreamingFilter(self.kernel(), self.emission(), batch_size, self.obs_dim)
         from ..inference.particles import ParticleFilterStream
 
-        return ParticleFilterStream(self, batch_size, num_particles, generator,
+        return ParticleFilterStream(self.params(), batch_size, num_particles, generator,
                                     rao_blackwellised=method == "rbpf", **kwargs)
 
     @torch.no_grad()
