@@ -1,8 +1,9 @@
 """The XL particle set along one XH's chain (:class:`ghdbn_torch.inference.particles.low.LowParticles`).
 
 Checked against the exact forward recursion of one chain (brute force, here), and draw for draw against
-the two particle sets it is meant to replace: EM(η)'s ``ParticleTwoSlice`` and the imitation's
-``ParticleActionFilter`` (same generator, same draws, the same estimates to float precision).
+the two readers built on it, EM(η)'s ``ParticleTwoSlice`` and the imitation's ``ParticleActionFilter``
+(same generator, same draws, the same estimates to float precision): what they report per frame is
+what the particle set holds.
 """
 from __future__ import annotations
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ..inference.particles.low import LowParticles
 from ..models.ghdbn import GHDBN
 from ..vision.features import imitation_features
 from .demos import STILL_SPEED, Standardiser
@@ -91,9 +92,10 @@ class ActionFilter:
 class ParticleActionFilter(ActionFilter):
     """:class:`ActionFilter` by sequential Monte Carlo, as the paper's imitation loop samples its state.
 
-    N particles per stream over XL: drawn from π_h at the first frame, then from A_h[XL_{t-1}, ·]
-    (the transition CPTs of the chosen XH are the proposal, paper III), weighted by N(y_t | μ_XL),
-    resampled (systematic by default) when the effective sample size falls under
+    N particles per stream over XL (:class:`~ghdbn_torch.inference.particles.low.LowParticles`, the
+    XL particle set EM's particle E-step runs too): drawn from π_h at the first frame, then from
+    A_h[XL_{t-1}, ·] (the transition CPTs of the chosen XH are the proposal, paper III), weighted by
+    N(y_t | μ_XL), resampled (systematic by default) when the effective sample size falls under
     ``ess_threshold`` · N. ``alpha`` is the weighted histogram of the particles; prediction,
     hazard and end follow :class:`ActionFilter` from it.
 
@@ -109,50 +111,24 @@ class ParticleActionFilter(ActionFilter):
     def __init__(self, model: GHDBN, high: Tensor, num_particles: int = 1000,
                  generator: torch.Generator | None = None, resampling: str = "systematic",
                  ess_threshold: float = 0.5):
-        from ..inference.resampling import get_resampler
-
         super().__init__(model, high)
-        if isinstance(num_particles, bool) or not isinstance(num_particles, int) or num_particles < 1:
-            raise ValueError(f"num_particles must be a positive int, got {num_particles!r}")
+        self.particles = LowParticles(num_particles, generator, resampling, ess_threshold)
         self.N, self.generator = num_particles, generator
-        self.resampling, self.resample = resampling, get_resampler(resampling)
-        self.ess_threshold = ess_threshold
-        self.low: Tensor | None = None  # (B, N) particles
-        self.logw: Tensor | None = None  # (B, N) log-weights
+        self.resampling, self.ess_threshold = resampling, ess_threshold
 
-    def _draw(self, probs: Tensor) -> Tensor:
-        """One categorical draw per row of ``probs`` (..., L) (:func:`ghdbn_torch.inference.sampling.draw`)."""
-        from ..inference.sampling import draw
-
-        return draw(probs, torch.rand(probs.shape[:-1], generator=self.generator, dtype=probs.dtype,
-                                      device=probs.device))
+    @property
+    def low(self) -> Tensor | None:
+        """``(B, N)`` the particles' XL, None before the first frame."""
+        return self.particles.low
 
     def update(self, y: Tensor) -> Tensor:
         """Take standardised features ``(B, D)``; returns the particle estimate of α_t ``(B, L)``."""
         logb = self.emission.log_prob(y)  # (B, L)
-        B, L = logb.shape
-        rows = torch.arange(B, device=logb.device)[:, None]
-        if self.low is None:
-            self.low = self._draw(self.init[:, None, :].expand(B, self.N, L).contiguous())
-            prev_lse = torch.full((B,), float(torch.log(torch.tensor(float(self.N)))), dtype=logb.dtype)
-            logw = logb[rows, self.low]
-        else:
-            prev_lse = torch.logsumexp(self.logw, -1)
-            w = torch.exp(self.logw - prev_lse[:, None])
-            again = 1.0 / (w * w).sum(-1) < self.ess_threshold * self.N
-            if bool(again.any()):
-                anc = self.resample(w, self.generator)
-                self.low = torch.where(again[:, None], torch.gather(self.low, 1, anc), self.low)
-                flat = (prev_lse - float(torch.log(torch.tensor(float(self.N)))))[:, None].expand_as(self.logw)
-                self.logw = torch.where(again[:, None], flat, self.logw)
-            self.low = self._draw(self.trans[rows, self.low])  # XL_t ~ A_h[XL_{t-1}, ·]
-            logw = self.logw + logb[rows, self.low]
-        lse = torch.logsumexp(logw, -1)
-        self.logw = logw
-        w = torch.exp(logw - lse[:, None])
-        alpha = logb.new_zeros(B, L).scatter_add_(1, self.low, w)
+        parts = self.particles
+        inc = parts.start(self.init, logb) if parts.low is None else parts.move(self.trans, logb)
+        alpha = parts.histogram()
         self.alpha = alpha / alpha.sum(-1, keepdim=True)  # float32 sums of N weights drift by ~1e-5
-        self.log_likelihood = self.log_likelihood + (lse - prev_lse)
+        self.log_likelihood = self.log_likelihood + inc
         self.hazard = (self.alpha * self.end).sum(-1)
         self.ended = 1 - (1 - self.ended) * (1 - self.hazard)
         self.t += 1

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from .particles.low import LowParticles
+
 __all__ = ["EMSettings", "LowParams", "ParticleTwoSlice", "em_pass", "em_pass_active", "active_states",
            "covariance_pass", "floor_covariances", "PD_TOL"]
 
@@ -173,8 +175,7 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
     p.end_count.copy_(counts[1])
     # the demonstration is complete: EL_T = 1
     if engine is not None:
-        alpha_end, lc = engine.final(p.end)
-        ll = ll + lc
+        ll = ll + engine.final(p.end)[1]
     g = alpha * p.end
     z = g.sum(-1, keepdim=True).clamp_min(tiny)
     if engine is None:
@@ -297,8 +298,9 @@ def floor_covariances(covariances: Tensor, floor: float, dtype: torch.dtype) -> 
     raise RuntimeError("floor_covariances: a covariance stays under its eigenvalue floor after rounding")
 
 
-class ParticleTwoSlice:
-    """Particle estimates of the posteriors EM(η) reads, one frame at a time (``inference="particle"``).
+class ParticleTwoSlice(LowParticles):
+    """EM(η)'s particle E-step (``inference="particle"``): :class:`~.particles.low.LowParticles` read frame
+    by frame as :func:`em_pass` reads the exact recursion.
 
     For M candidate submodels at once, N particles each: XL_1 ~ π, then XL_t ~ A[XL_{t-1}, ·]
     (the transition CPT as it is at frame t, so the estimates follow the online updates), weighted
@@ -313,60 +315,24 @@ class ParticleTwoSlice:
         ess_threshold: fraction of N.
     """
 
-    def __init__(self, num_particles: int, generator: torch.Generator | None, resampling: str = "systematic",
-                 ess_threshold: float = 0.5):
-        from .resampling import get_resampler
-
-        if isinstance(num_particles, bool) or not isinstance(num_particles, int) or num_particles < 1:
-            raise ValueError(f"num_particles must be a positive int, got {num_particles!r}")
-        self.N, self.generator = num_particles, generator
-        self.resample = get_resampler(resampling)
-        self.ess_threshold = ess_threshold
-
-    def _draw(self, probs: Tensor) -> Tensor:
-        """One categorical draw per row of probs (..., L) (:func:`.sampling.draw`)."""
-        from .sampling import draw
-
-        return draw(probs, torch.rand(probs.shape[:-1], generator=self.generator, dtype=probs.dtype,
-                                      device=probs.device))
-
     def first(self, init: Tensor, logb0: Tensor) -> tuple[Tensor, Tensor]:
         """Frame 1: α̂_1 (M, L) and log p̂(y_1) (M,)."""
-        M, L = init.shape
-        self.rows = torch.arange(M, device=init.device)[:, None]
-        self.low = self._draw(init[:, None, :].expand(M, self.N, L).contiguous())  # (M, N)
-        self.logw = logb0[self.low]
-        lse = torch.logsumexp(self.logw, -1)
-        w = torch.exp(self.logw - lse[:, None])
-        alpha = init.new_zeros(M, L).scatter_add_(1, self.low, w)
-        return alpha, lse - torch.log(torch.tensor(float(self.N), dtype=init.dtype))
+        ll = self.start(init, logb0)
+        return self.histogram(), ll
 
     def step(self, trans: Tensor, end: Tensor, logb: Tensor) -> tuple[Tensor, Tensor]:
-        """Frame t: ξ̂_t (M, L, L) and log p̂(y_t, EL_{t-1} = 0 | y_1:t-1) (M,)."""
-        M, L = end.shape
-        lse = torch.logsumexp(self.logw, -1, keepdim=True)
-        w = torch.exp(self.logw - lse)
-        ess = 1.0 / (w * w).sum(-1)
-        again = ess < self.ess_threshold * self.N
-        if bool(again.any()):
-            anc = self.resample(w, self.generator)
-            self.low = torch.where(again[:, None], torch.gather(self.low, 1, anc), self.low)
-            flat = torch.log(torch.tensor(1.0 / self.N, dtype=w.dtype)) + lse
-            self.logw = torch.where(again[:, None], flat.expand_as(self.logw), self.logw)
-        prev = self.low
-        new = self._draw(trans[self.rows, prev])  # (M, N) ~ A[prev, ·]
-        logw = self.logw + torch.log1p(-end[self.rows, prev]) + logb[new]
-        lse_new = torch.logsumexp(logw, -1)
-        if not bool(torch.isfinite(lse_new).all()):
+        """Frame t: ξ̂_t (M, L, L) and log p̂(y_t, EL_{t-1} = 0 | y_1:t-1) (M,).
+
+        Raises:
+            ValueError: every particle of a candidate has zero weight (the frame is impossible under its
+                transitions).
+        """
+        inc = self.move(trans, logb, end)
+        if not bool(torch.isfinite(inc).all()):
             raise ValueError("every particle has zero weight at this frame: the demonstration is impossible "
                              "under a candidate's transitions (exact inference handles such frames)")
-        w = torch.exp(logw - lse_new[:, None])
-        xi = end.new_zeros(M, L * L).scatter_add_(1, prev * L + new, w).reshape(M, L, L)
-        self.low, self.logw = new, logw
-        return xi, lse_new - lse[:, 0]  # resampling keeps the total weight, so this is the increment
+        return self.two_slice(), inc
 
     def final(self, end: Tensor) -> tuple[Tensor, Tensor]:
-        """The observed EL_T = 1: (unused α̂, log p̂(EL_T = 1 | y_1:T)) (M,)."""
-        lse = torch.logsumexp(self.logw, -1, keepdim=True)
-        w = torch.exp(self.logw - lse)
-        return w, torch.log((w * end[self.rows, self.low]).sum(-1))
+        """The observed EL_T = 1: (the normalised weights (M, N), log p̂(EL_T = 1 | y_1:T) (M,))."""
+        return self.weights(), self.end_log_prob(end)
