@@ -43,7 +43,7 @@ from ..inference.exact import FixedLagStream, FlatKernel, StreamingFilter, forwa
 from ..inference.exact import smooth as smooth_posteriors
 from ..inference.online_em import EMSettings
 from . import scaling as fscale
-from . import structure
+from . import structure, verbs
 from .growth import GROWTH_CRITERIA, high_cap_warning
 from .itm import ITM, cap_warning
 from .learning import LearnReport, learn_standardised
@@ -435,6 +435,30 @@ class GHDBN(nn.Module):
         """The same model as one flat HMM over (XH, XL), in the user's units; see :class:`FlatHMM`."""
         self._require_trained()
         return flat_hmm(self.params())
+
+    # ------------------------------------------------------------------ HMM-library verbs (:mod:`.verbs`)
+    def forward(self, obs, lengths=None) -> Tensor:
+        """``model(obs)``: :meth:`log_likelihood` (the ``nn.Module`` convention)."""
+        return self.log_likelihood(obs, lengths)
+
+    def decode(self, obs, lengths=None) -> verbs.Decoded:
+        """The Viterbi path on the flat chain, (T, D) or (B, T, D): :class:`~.verbs.Decoded` (``high``, ``low``
+        paths, -1 past a length; ``log_prob``, log p(path, y))."""
+        return verbs.decode(self, obs, lengths)
+
+    def sample(self, T: int, generator: torch.Generator | None = None, num_sequences=None) -> verbs.Sampled:
+        """``T`` frames (``num_sequences`` sequences; None: one, unbatched) drawn from the flat chain and the
+        node Gaussians, in the user's units, with their paths: :class:`~.verbs.Sampled`."""
+        return verbs.sample(self, T, generator, num_sequences)
+
+    def learn_many(self, demos, generator: torch.Generator | None = None, *, lengths=None) -> list[LearnReport]:
+        """:meth:`learn` each of a list of (T_i, D) or a padded (B, T, D) with ``lengths``, in order; all or
+        none: if one is refused, the model is restored to its state before the call and the error raised."""
+        return verbs.learn_many(self, demos, lengths, generator)
+
+    def summary(self) -> str:
+        """A few lines: sizes, scaling, growth criterion, and each XH's demonstrations and occupancy."""
+        return verbs.summary(self)
 
     # ------------------------------------------------------------------ state dict with growing shapes
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
