@@ -5,9 +5,9 @@ Notation: B = streams (the real hand, or imagined futures), L = XL states, D = 3
 environment); hand motion is solved in *scale units*, pixels divided by the action's normalising
 distance, so the damping means the same on any table.
 
-* :class:`ActionFilter`: the exact filter of XL given one XH per stream,
-  P(XL_t | y_1:t, XH = h), with the one-step prediction P(XL_t+1 | y_1:t, XH = h) that the
-  control uses, the log predictive likelihood, and the probability that the action has ended.
+* :class:`ActionFilter`: the exact filter of XL given one XH per stream while its action goes on,
+  P(XL_t | y_1:t, XH = h, EL_1:t−1 = 0), with the one-step prediction that the control uses, the log
+  predictive likelihood, and the probability that the action has ended.
 * :func:`desired_feature_motion`: Δy = Σ_l P(XL = l) (μ_l − y), the linear combination of one
   control per XL state toward its ITM node, with intensity P(XL = l); optionally each control
   measured in its node's precision (the loop's default, see the function).
@@ -21,6 +21,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ..inference.chain import chain_predict, stay_matrix
 from ..inference.particles.low import LowParticles
 from ..models.ghdbn import GHDBN
 from ..vision.features import imitation_features
@@ -33,20 +34,29 @@ __all__ = ["ActionFilter", "PlaneFeatureMap", "damped_least_squares", "desired_f
 class ActionFilter:
     """Exact filter of XL inside one complex action per stream, XH = ``high[b]`` held fixed.
 
-    The low-level chain of action h starts from π_h and moves by A_h (it has not ended while it is
-    being performed), so α_t(l) ∝ N(y_t | μ_l) Σ_l' α_t-1(l') A_h[l', l]. The end of the action is
-    the event EL = 1 of the model: with hazard e[h, l] at each frame, P(ended by t) =
-    1 − Π_s (1 − Σ_l α_s(l) e[h, l]).
+    The low-level chain of action h starts from π_h and moves by A_h, and while the action is being
+    performed it has not ended: EL = 0 at every frame so far. Its filter is the chain filter of
+    :mod:`ghdbn_torch.inference.chain`, the one EM(η) learns A_h and e_h with, so the prediction
+    carries the (1 − e) factor of the observed EL_t = 0:
+
+        P(XL_t+1 = l | y_1:t, EL_1:t = 0) ∝ Σ_l' α_t(l') (1 − e[h, l']) A_h[l', l],
+        α_t+1(l) ∝ N(y_t+1 | μ_l) P(XL_t+1 = l | y_1:t, EL_1:t = 0).
+
+    The prediction's mass is 1 − hazard, the hazard being P(EL_t = 1 | y_1:t, EL_1:t−1 = 0) =
+    Σ_l α_t(l) e[h, l]; P(ended by t) = 1 − Π_s (1 − hazard_s). The emission update is taken in log
+    space with the prediction floored at 1e-30, so a stream whose frame no reachable state explains
+    (an imagined future gone astray) moves to the states that do instead of losing all its mass.
 
     Args:
         model: a trained GHDBN.
         high: ``(B,)`` long, the XH of each stream.
 
     Attributes:
-        alpha: ``(B, L)`` P(XL_t | y_1:t, XH = h), None before the first frame.
-        log_likelihood: ``(B,)`` log p(y_1:t | XH = h, not ended).
+        alpha: ``(B, L)`` P(XL_t | y_1:t, XH = h, EL_1:t−1 = 0), None before the first frame.
+        log_likelihood: ``(B,)`` Σ_s log p(y_s | y_1:s−1, XH = h, EL_1:s−1 = 0), the frames' predictive
+            log-likelihood while the action goes on.
         ended: ``(B,)`` P(the action has ended by t).
-        hazard: ``(B,)`` P(EL_t = 1 | y_1:t, XH = h) of the last frame.
+        hazard: ``(B,)`` P(EL_t = 1 | y_1:t, XH = h, EL_1:t−1 = 0) of the last frame.
     """
 
     def __init__(self, model: GHDBN, high: Tensor):
@@ -55,6 +65,7 @@ class ActionFilter:
         self.init = model.low_init[high]  # (B, L) π_h
         self.trans = model.low_trans[high]  # (B, L, L) A_h
         self.end = model.end_low[high]  # (B, L) e[h, ·]
+        self.stay = stay_matrix(self.trans, self.end)  # (B, L, L) (1 − e) A_h
         self.means = model.means  # (L, D)
         self.emission = model.emission()
         B = high.shape[0]
@@ -64,13 +75,18 @@ class ActionFilter:
         self.hazard = self.init.new_zeros(B)
         self.t = 0
 
+    def _next(self, p: Tensor) -> Tensor:
+        """P(XL_t+1 | ·, EL_t = 0) (B, L) from P(XL_t | ·) (B, L): the chain's prediction, renormalised."""
+        p = chain_predict(p, self.stay)
+        return p / p.sum(-1, keepdim=True).clamp_min(torch.finfo(p.dtype).tiny)
+
     def predict(self, steps: int = 1) -> Tensor:
-        """``(B, L)`` P(XL_t+k | y_1:t, XH = h), k = ``steps``: π_h A_h^(k−1) before the first
-        frame, else α A_h^k."""
-        p = self.init[:, None, :] if self.alpha is None else torch.bmm(self.alpha[:, None, :], self.trans)
+        """``(B, L)`` P(XL_t+k | y_1:t, XH = h, EL_1:t+k−1 = 0), k = ``steps``: π_h moved k − 1 times
+        before the first frame, else α_t moved k times (each move by (1 − e) A_h, renormalised)."""
+        p = self.init if self.alpha is None else self._next(self.alpha)
         for _ in range(steps - 1):
-            p = torch.bmm(p, self.trans)
-        return p[:, 0]
+            p = self._next(p)
+        return p
 
     def update(self, y: Tensor) -> Tensor:
         """Take standardised features ``(B, D)``; returns α_t ``(B, L)``."""
@@ -95,6 +111,7 @@ class ParticleActionFilter(ActionFilter):
     N particles per stream over XL (:class:`~ghdbn_torch.inference.particles.low.LowParticles`, the
     XL particle set EM's particle E-step runs too): drawn from π_h at the first frame, then from
     A_h[XL_{t-1}, ·] (the transition CPTs of the chosen XH are the proposal, paper III), weighted by
+    (1 − e[h, XL_{t-1}]) (the action goes on: EL_{t-1} = 0, as in :class:`ActionFilter`) and by
     N(y_t | μ_XL), resampled (systematic by default) when the effective sample size falls under
     ``ess_threshold`` · N. ``alpha`` is the weighted histogram of the particles; prediction,
     hazard and end follow :class:`ActionFilter` from it.
@@ -125,7 +142,10 @@ class ParticleActionFilter(ActionFilter):
         """Take standardised features ``(B, D)``; returns the particle estimate of α_t ``(B, L)``."""
         logb = self.emission.log_prob(y)  # (B, L)
         parts = self.particles
-        inc = parts.start(self.init, logb) if parts.low is None else parts.move(self.trans, logb)
+        if parts.low is None:
+            inc = parts.start(self.init, logb)
+        else:  # weights × (1 − e[XL_t−1]): EL_t−1 = 0; the increment, over P̂(EL_t−1 = 0), is the predictive one
+            inc = parts.move(self.trans, logb, self.end) - torch.log((1 - self.hazard).clamp_min(1e-30))
         alpha = parts.histogram()
         self.alpha = alpha / alpha.sum(-1, keepdim=True)  # float32 sums of N weights drift by ~1e-5
         self.log_likelihood = self.log_likelihood + inc

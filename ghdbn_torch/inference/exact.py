@@ -21,6 +21,7 @@ import warnings
 import torch
 from torch import Tensor
 
+from .chain import chain_filter
 from .checks import check_frame
 from .emission import GaussianEmission
 
@@ -318,7 +319,7 @@ def sequence_log_likelihood(low_init: Tensor, low_trans: Tensor, end_low: Tensor
     """log p(y_1:T, EL_1:T-1 = 0, EL_T = 1 | XH = m) for M candidate submodels at once.
 
     A complete demonstration is one run of one XH's low-level sequence: it starts from π_m, moves
-    by A_m without ending for T − 1 steps and ends at T.
+    by A_m without ending for T − 1 steps and ends at T: :func:`.chain.chain_filter`'s log-likelihood.
 
     Args:
         low_init: (M, L) π.
@@ -329,18 +330,4 @@ def sequence_log_likelihood(low_init: Tensor, low_trans: Tensor, end_low: Tensor
     Returns:
         (M,) log-likelihoods.
     """
-    stay = (1 - end_low)[:, :, None] * low_trans  # (M, L, L')
-    m = logb.max(-1, keepdim=True).values
-    b = torch.exp(logb - m)  # (T, L)
-    tiny = torch.finfo(logb.dtype).tiny
-    rows = b.unbind(0)
-    cs = []  # the normalisers, logged once at the end
-    alpha = (low_init * rows[0])[:, None, :]  # (M, 1, L): row vectors (far faster in bmm than columns)
-    for t, bt in enumerate(rows):
-        if t:
-            alpha = torch.bmm(alpha, stay).mul_(bt)
-        c = alpha.sum(2, keepdim=True).clamp_(min=tiny)
-        cs.append(c)
-        alpha = alpha / c
-    cs.append((alpha[:, 0] * end_low).sum(-1)[:, None, None])
-    return torch.log(torch.cat(cs, 1).clamp_min(tiny)).sum((1, 2)) + m.sum()
+    return chain_filter(low_init, low_trans, end_low, logb).log_likelihood

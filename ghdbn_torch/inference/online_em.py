@@ -16,7 +16,8 @@ Robbins–Monro schedule that averages over all data at first and forgets at rat
 with weight one.
 
 The posteriors are the filtered two-slice ones, P(XL_{t-1}, XL_t | y_1:t), of a complete
-demonstration of one XH: EL_t = 0 for t < T and EL_T = 1 are known.
+demonstration of one XH: EL_t = 0 for t < T and EL_T = 1 are known; each frame is one step of the
+chain filter of :mod:`.chain` (:func:`~.chain.chain_step`) under the parameters as they stand then.
 
 The pass also scores the demonstration *prequentially*: frame t is predicted from the candidate's
 parameters as they stood when it arrived (having learned from frames < t only), through the
@@ -34,6 +35,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from .chain import chain_start, chain_step
 from .particles.low import LowParticles
 
 __all__ = ["EMSettings", "LowParams", "ParticleTwoSlice", "em_pass", "em_pass_active", "active_states",
@@ -129,10 +131,8 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
     M = p.init.shape[0]
     # frame 1: the prior π, no parent
     if engine is None:
-        alpha = p.init * b[0]
-        c = alpha.sum(-1, keepdim=True).clamp_min(tiny)
-        ll = torch.log(c[:, 0]) + m[0]
-        alpha = alpha / c
+        alpha, c = chain_start(p.init, b[0])
+        ll = torch.log(c) + m[0]
     else:
         alpha, ll = engine.first(p.init, logb[0])
     w = _vote(alpha, 1) if s.voting else alpha
@@ -147,10 +147,8 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
     counts = torch.stack([p.trans_count, p.end_count]) + s.prior_count  # (2, M, L), c + c_0
     for t in range(1, T):
         if engine is None:
-            xi = (alpha * torch.rsub(p.end, 1))[:, :, None] * p.trans * rows[t]
-            c = xi.sum((1, 2)).clamp_(min=tiny)
+            xi, c = chain_step(alpha, p.trans, p.end, rows[t])
             cs.append(c)
-            xi = xi / c[:, None, None]
         else:
             xi, lc = engine.step(p.trans, p.end, logb[t])
             ll = ll + lc
