@@ -90,17 +90,18 @@ def test_equals_the_imitation_particle_filter_draw_for_draw(resampling):
     f = ParticleActionFilter(model, high, 200, torch.Generator().manual_seed(5), resampling=resampling)
     p = LowParticles(200, torch.Generator().manual_seed(5), resampling=resampling)
     g = torch.Generator().manual_seed(6)
+    go_on = torch.ones(2, dtype=torch.float64)  # P̂(EL_t−1 = 0) from frame t − 1's particles (none at t = 1)
     for t in range(15):
         y = model.means[t % 7].expand(2, -1) + 0.4 * torch.randn(2, model.obs_dim, generator=g, dtype=torch.float64)
         log_b = f.emission.log_prob(y)
         inc = p.start(f.init, log_b) if t == 0 else p.move(f.trans, log_b, f.end)  # the action goes on
-        go_on = torch.ones(2, dtype=torch.float64) if t == 0 else 1 - (hist * f.end).sum(-1) / hist.sum(-1)
         before = f.log_likelihood
         alpha = f.update(y)
         assert torch.equal(p.low, f.low), f"the same draws at frame {t}"
         hist = p.histogram()
         assert torch.allclose(hist / hist.sum(-1, keepdim=True), alpha, atol=1e-12)
         assert torch.allclose(inc - torch.log(go_on), f.log_likelihood - before, atol=1e-6)  # predictive
+        go_on = 1 - (hist * f.end).sum(-1) / hist.sum(-1)
 
 
 def test_argument_validation():

@@ -25,6 +25,10 @@ adds back): c_t scales with it and α, ξ do not.
   P(EL_{t−1} = 0 | y_1:t−1, EL_1:t−2 = 0)), one batched product with the compiled
   :func:`stay_matrix` (1 − e) A: the form for fixed parameters, when ξ is not wanted.
 * :func:`chain_filter`: a whole demonstration under fixed parameters, by :func:`chain_predict`'s product.
+
+Readers: :func:`~ghdbn_torch.inference.online_em.em_pass` (the two-slice steps),
+:func:`~ghdbn_torch.inference.exact.sequence_log_likelihood` (:func:`chain_filter`) and the imitation's
+``ActionFilter`` (:func:`chain_predict`, then its own emission update, floored for imagined futures).
 """
 from __future__ import annotations
 
