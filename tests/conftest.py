@@ -34,3 +34,15 @@ def learned3():
     model = GHDBN(3, dtype=torch.float64)
     reports = [model.learn(d) for _, d in demos]
     return model, demos, reports, stats
+
+
+def random_chains(M: int = 2, L: int = 5, seed: int = 0, generator: torch.Generator | None = None):
+    """M random single-action chains on a path graph (edges l–l±1 and self loops, like an ITM's), float64:
+    (init (M, L), trans (M, L, L), end (M, L)), drawn from ``generator`` (default: a fresh one seeded ``seed``)."""
+    g = generator if generator is not None else torch.Generator().manual_seed(seed)
+    allowed = (torch.arange(L)[:, None] - torch.arange(L)[None]).abs() <= 1
+    trans = torch.rand(M, L, L, generator=g, dtype=torch.float64) * allowed
+    trans = trans / trans.sum(-1, keepdim=True)
+    init = torch.rand(M, L, generator=g, dtype=torch.float64) + 0.1
+    end = 0.02 + 0.2 * torch.rand(M, L, generator=g, dtype=torch.float64)
+    return init / init.sum(-1, keepdim=True), trans, end

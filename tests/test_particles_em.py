@@ -4,6 +4,8 @@ from __future__ import annotations
 import pytest
 import torch
 
+from conftest import random_chains
+
 from ghdbn_torch.inference.exact import sequence_log_likelihood
 from ghdbn_torch.inference.online_em import ParticleTwoSlice
 
@@ -29,13 +31,7 @@ def particle_two_slice(init, trans, end, logb, num_particles, generator=None):
 
 def _submodels(M: int = 2, L: int = 5, seed: int = 0):
     """M random submodels on a chain graph (edges l–l±1 and self loops), like an ITM's."""
-    g = torch.Generator().manual_seed(seed)
-    allowed = (torch.arange(L)[:, None] - torch.arange(L)[None]).abs() <= 1
-    trans = torch.rand(M, L, L, generator=g, dtype=torch.float64) * allowed
-    trans = trans / trans.sum(-1, keepdim=True)
-    init = torch.rand(M, L, generator=g, dtype=torch.float64) + 0.1
-    end = 0.02 + 0.2 * torch.rand(M, L, generator=g, dtype=torch.float64)
-    return init / init.sum(-1, keepdim=True), trans, end
+    return random_chains(M, L, seed)
 
 
 def _exact(init, trans, end, logb):

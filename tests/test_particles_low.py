@@ -12,6 +12,8 @@ import math
 import pytest
 import torch
 
+from conftest import random_chains
+
 from ghdbn_torch.imitation.control import ParticleActionFilter
 from ghdbn_torch.inference.online_em import ParticleTwoSlice
 from ghdbn_torch.inference.particles.low import LowParticles
@@ -21,14 +23,10 @@ from ghdbn_torch.synthetic import random_ghdbn
 def _chains(M: int = 2, L: int = 5, T: int = 20, seed: int = 0):
     """M random chains on a path graph (l–l±1 and self loops) and a demonstration's log-densities (T, L)."""
     g = torch.Generator().manual_seed(seed)
-    allowed = (torch.arange(L)[:, None] - torch.arange(L)[None]).abs() <= 1
-    trans = torch.rand(M, L, L, generator=g, dtype=torch.float64) * allowed
-    trans = trans / trans.sum(-1, keepdim=True)
-    init = torch.rand(M, L, generator=g, dtype=torch.float64) + 0.1
-    end = 0.02 + 0.2 * torch.rand(M, L, generator=g, dtype=torch.float64)
+    init, trans, end = random_chains(M, L, generator=g)
     path = (torch.arange(T) * L // T).to(torch.float64) + 0.3 * torch.randn(T, generator=g, dtype=torch.float64)
     logb = -0.5 * (path[:, None] - torch.arange(L, dtype=torch.float64)) ** 2 - 0.5 * math.log(2 * math.pi)
-    return init / init.sum(-1, keepdim=True), trans, end, logb
+    return init, trans, end, logb
 
 
 def _exact(init, trans, end, logb):
