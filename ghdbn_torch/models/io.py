@@ -408,6 +408,20 @@ def _row_tolerance(dtype: torch.dtype, n: int) -> float:
     return 8.0 * torch.finfo(dtype).eps * (n + 8)
 
 
+def row_problems(buffers: dict, H: int) -> list[str]:
+    """The probability rows (``high_init``, ``high_trans``, ``low_init``, ``low_trans`` in ``buffers``) that do
+    not sum to 1 within the dtype's rounding tolerance, as messages; none when H = 0."""
+    problems = []
+    for name in _ROWS if H else ():
+        sums = buffers[name].to(torch.float64).sum(-1)
+        worst = int((sums - 1).abs().reshape(-1).argmax())
+        if abs(float(sums.reshape(-1)[worst]) - 1) > _row_tolerance(buffers[name].dtype, buffers[name].shape[-1]):
+            row = tuple(int(i) for i in np.unravel_index(worst, tuple(sums.shape)))
+            problems.append(f"{name} has rows that do not sum to 1 (row {row or '(the only one)'} sums to "
+                            f"{float(sums.reshape(-1)[worst]):.9g})")
+    return problems
+
+
 def model_problems(model) -> list[str]:
     """Every invariant of a GHDBN that ``model`` breaks, as messages naming it (empty: none).
 
@@ -445,13 +459,7 @@ def model_problems(model) -> list[str]:
         if t.numel() and not bool(((t >= 0) & (t <= 1)).all()):
             problems.append(f"{name} holds probabilities outside [0, 1] (from {float(t.min()):g} "
                             f"to {float(t.max()):g})")
-    for name in _ROWS if H else ():
-        sums = b[name].to(torch.float64).sum(-1)
-        worst = int((sums - 1).abs().reshape(-1).argmax())
-        if abs(float(sums.reshape(-1)[worst]) - 1) > _row_tolerance(dtype, b[name].shape[-1]):
-            row = tuple(int(i) for i in np.unravel_index(worst, tuple(sums.shape)))
-            problems.append(f"{name} has rows that do not sum to 1 (row {row or '(the only one)'} sums to "
-                            f"{float(sums.reshape(-1)[worst]):.9g})")
+    problems += row_problems(b, H)
     allowed = b["itm.adjacency"] | torch.eye(L, dtype=torch.bool)
     if H and L and bool((b["low_trans"][:, ~allowed] != 0).any()):
         problems.append("low_trans gives probability to XL moves off the ITM's edges and self loops")

@@ -240,13 +240,10 @@ def learned_state_problems(model) -> list[str]:
     eigenvalue (as stored, standardised units) is under ``min_variance`` · (1 − PD_TOL)."""
     problems = [name for name, t in model.state_dict().items() if t.is_floating_point() and t.numel()
                 and not bool(torch.isfinite(t).all())]
-    for name in ("high_init", "high_trans", "low_init", "low_trans"):
-        t = getattr(model, name)
-        if t.numel() and name not in problems:
-            tol = 1e3 * torch.finfo(t.dtype).eps * max(t.shape[-1], 1)
-            off = (t.to(torch.float64).sum(-1) - 1).abs()
-            if bool((off > tol).any()):
-                problems.append(f"{name} has rows summing to {1 + float(off.max()):.6g} or further from 1, not 1")
+    if not problems:  # the rows' check of a model file (:func:`.io.row_problems`), on the model as learned
+        from .io import row_problems
+
+        problems += row_problems(dict(model.named_buffers()), model.num_high_states)
     covs = model.scaled_covariances
     if covs.shape[0] and "scaled_covariances" not in problems:
         low = torch.linalg.eigvalsh(covs.to(torch.float64)).amin(-1)
