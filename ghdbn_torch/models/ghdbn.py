@@ -430,6 +430,13 @@ class GHDBN(nn.Module):
         return ParticleFilterStream(self.params(), batch_size, num_particles, generator,
                                     rao_blackwellised=method == "rbpf", **kwargs)
 
+    def streams(self, ids=(), *, capacity: int = 8):
+        """Exact live streams by id, opened, closed and restarted while they run (``add``, ``drop``, ``reset``),
+        each step advancing only the streams named: :class:`~ghdbn_torch.inference.streams.KeyedStream`."""
+        from ..inference.streams import KeyedStream
+
+        return KeyedStream(self.kernel(), self.emission(), self.obs_dim, ids, capacity=capacity)
+
     @torch.no_grad()
     def flatten(self) -> FlatHMM:
         """The same model as one flat HMM over (XH, XL), in the user's units; see :class:`FlatHMM`."""

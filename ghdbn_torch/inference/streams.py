@@ -1,0 +1,237 @@
+"""Live streams by id: one batched exact filter over a set of streams that changes while it runs.
+
+Notation: K = streams stepped in one call, C = slots held (K <= C), H = XH states, L = XL states,
+D = features.
+
+A server that follows many live feeds (robots, cameras) sees streams start, stop and restart at any
+time, and at a given moment only some of them have a new frame. :class:`KeyedStream` keeps one
+slot per stream, named by any hashable id, and holds the scaled forward messages of all of them in
+one (H, L, C) tensor:
+
+* :meth:`KeyedStream.add` opens a stream (its next frame is its first: P(XH_1, XL_1) times the
+  frame's emission), :meth:`KeyedStream.drop` closes it and frees its slot for the next one,
+  :meth:`KeyedStream.reset` starts it again from its first frame;
+* :meth:`KeyedStream.step` takes one frame of each of K named streams and advances only those
+  (a masked step): the K messages are gathered, stepped by the kernel's public
+  :meth:`~.exact.FlatKernel.step` (or :meth:`~.exact.FlatKernel.init` for a stream's first frame),
+  and written back. A stream not named keeps its message and its log-likelihood.
+
+So each stream's posteriors are those of its own :class:`~.exact.StreamingFilter` fed its own frames
+(the same kernel and emission; a column of a batched product is not bitwise the same as a batch of
+one in every BLAS, so they agree to float rounding: see ``tests/test_streams.py``). Nothing here
+reads the kernel's internals: only ``init``, ``step``, ``H`` and ``L``.
+"""
+from __future__ import annotations
+
+from collections.abc import Hashable, Iterable, Mapping
+
+import torch
+from torch import Tensor
+
+from .checks import check_frame
+from .emission import GaussianEmission
+
+__all__ = ["KeyedStream"]
+
+
+class KeyedStream:
+    """The exact filter over live streams named by id: add, drop, reset, and masked steps.
+
+    Args:
+        kernel: the compiled flat transition (:class:`~.exact.FlatKernel`, or anything with its
+            ``init``, ``step``, ``H`` and ``L``).
+        emission: the compiled Gaussians, of observations in the user's units.
+        dim: D, the feature dimension.
+        ids: the streams open at the start (any hashable ids, each once).
+        capacity: slots allocated at the start (they grow by doubling when more streams are open).
+
+    Attributes:
+        num_high: H.
+    """
+
+    def __init__(self, kernel, emission: GaussianEmission, dim: int, ids: Iterable[Hashable] = (),
+                 capacity: int = 8):
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+            raise ValueError(f"capacity must be a positive int, got {capacity!r}")
+        self.kernel, self.emission, self.dim = kernel, emission, dim
+        self.num_high = kernel.H
+        like = emission.means
+        self._alpha = like.new_zeros(kernel.H, kernel.L, capacity)  # (H, L, C) scaled messages
+        self._loglik = like.new_zeros(capacity)  # (C,) log p(y_1:t) of each slot
+        self._frames = [0] * capacity  # frames seen by each slot (0: its next frame is its first)
+        self._slot: dict[Hashable, int] = {}
+        self._free = list(range(capacity - 1, -1, -1))  # free slots, the lowest last (popped first)
+        self.add(*ids)
+
+    # ------------------------------------------------------------------ the set of streams
+    @property
+    def ids(self) -> list:
+        """The open streams' ids, in the order they were added."""
+        return list(self._slot)
+
+    def __len__(self) -> int:
+        return len(self._slot)
+
+    def __contains__(self, stream_id) -> bool:
+        try:
+            return stream_id in self._slot
+        except TypeError:  # unhashable: never an id
+            return False
+
+    @property
+    def capacity(self) -> int:
+        """C, the slots allocated."""
+        return len(self._frames)
+
+    def add(self, *ids: Hashable) -> None:
+        """Open one stream per id; each one's next frame is its first. All or none: an id already open
+        (or given twice, or unhashable) raises ValueError/TypeError and opens nothing."""
+        _check_ids(ids, "add")
+        known = [i for i in ids if i in self._slot]
+        if known:
+            raise ValueError(f"add: stream id(s) {known!r} are already open; reset() restarts a stream, "
+                             "drop() closes one")
+        if len(ids) > len(self._free):
+            self._grow(len(self._slot) + len(ids))
+        for i in ids:
+            s = self._free.pop()
+            self._slot[i] = s
+            self._frames[s] = 0
+            self._loglik[s] = 0.0
+
+    def drop(self, *ids: Hashable) -> None:
+        """Close the streams ``ids`` and free their slots. All or none: an unknown id raises ValueError."""
+        slots = self._slots(ids, "drop")
+        for i, s in zip(ids, slots):
+            del self._slot[i]
+            self._frames[s] = 0
+            self._loglik[s] = 0.0
+            self._free.append(s)
+        self._free.sort(reverse=True)  # reuse the lowest slots first: the live ones stay packed
+
+    def reset(self, *ids: Hashable) -> None:
+        """Start the streams ``ids`` again: the next frame of each is its first, its log-likelihood 0.
+        All or none: an unknown id raises ValueError."""
+        for s in self._slots(ids, "reset"):
+            self._frames[s] = 0
+            self._loglik[s] = 0.0
+
+    def frames_seen(self, stream_id: Hashable) -> int:
+        """Frames the stream has taken since it was added or last reset."""
+        return self._frames[self._slots((stream_id,), "frames_seen")[0]]
+
+    def log_likelihood(self, stream_id: Hashable) -> Tensor:
+        """log p(y_1:t) of the stream so far, a () tensor (0 before its first frame)."""
+        return self._loglik[self._slots((stream_id,), "log_likelihood")[0]].clone()
+
+    def posterior(self, stream_id: Hashable) -> Tensor:
+        """P(XH_t | y_1:t) (H,) of the stream after its last frame; ValueError before its first."""
+        s = self._slots((stream_id,), "posterior")[0]
+        if self._frames[s] == 0:
+            raise ValueError(f"posterior: stream {stream_id!r} has taken no frame since it was added or reset")
+        return self._alpha[:, :, s].sum(1)
+
+    # ------------------------------------------------------------------ the step
+    @torch.no_grad()
+    def step(self, ids, frames=None) -> Tensor:
+        """Advance the named streams by one frame each; the others keep their state.
+
+        Args:
+            ids: the K streams stepped, each once, all open; or a mapping ``{id: frame (D,)}`` (then
+                ``frames`` is None).
+            frames: (K, D) their frames, row k for ``ids[k]``, in the user's units.
+
+        Returns:
+            (K, H): P(XH_t | y_1:t) of each stepped stream after its frame, row k for ``ids[k]``.
+        """
+        if isinstance(ids, Mapping):
+            if frames is not None:
+                raise TypeError("step: give either a mapping {id: frame} or ids and frames, not both")
+            ids, frames = list(ids.keys()), [_as_tensor(f) for f in ids.values()]
+            bad = [tuple(f.shape) for f in frames if tuple(f.shape) != (self.dim,)]
+            if bad:
+                raise ValueError(f"step: each frame of the mapping must have shape ({self.dim},), got {bad[0]}")
+            frames = torch.stack(frames) if frames else None
+        elif isinstance(ids, (str, bytes)) or not isinstance(ids, Iterable):
+            raise TypeError(f"step: ids must be a sequence of stream ids (or a mapping id -> frame), got "
+                            f"{type(ids).__name__} {ids!r}; for one stream pass [stream_id] and a (1, D) frame")
+        ids = tuple(ids)
+        slots = self._slots(ids, "step")
+        K, like = len(ids), self._loglik
+        if K == 0:
+            if frames is not None and tuple(getattr(frames, "shape", ())) not in ((0, self.dim), (0,)):
+                raise ValueError(f"step: frames must have shape (0, {self.dim}) for no ids, got "
+                                 f"{tuple(frames.shape)}")
+            return like.new_zeros(0, self.num_high)
+        if frames is None:
+            raise TypeError(f"step: frames (K, D) = ({K}, {self.dim}) are needed for the {K} id(s)")
+        em = self.emission
+        y = check_frame(frames, self.dim, K, like, scaling=(em.loc, em.scale))  # (K, D)
+        logb = em.log_prob(y)  # (K, L)
+        fresh = [k for k, s in enumerate(slots) if self._frames[s] == 0]
+        going = [k for k, s in enumerate(slots) if self._frames[s] > 0]
+        for rows, first in ((going, False), (fresh, True)):
+            if not rows:
+                continue
+            at = torch.tensor([slots[k] for k in rows], device=like.device)
+            lb = logb if len(rows) == K else logb[torch.tensor(rows, device=like.device)]
+            if first:
+                alpha, logc = self.kernel.init(lb)
+            else:
+                alpha, logc = self.kernel.step(self._alpha.index_select(2, at), lb)
+            self._alpha.index_copy_(2, at, alpha)
+            self._loglik.index_add_(0, at, logc)
+        for s in slots:
+            self._frames[s] += 1
+        at = torch.tensor(slots, device=like.device)
+        return self._alpha.index_select(2, at).sum(1).transpose(0, 1)
+
+    # ------------------------------------------------------------------ slots
+    def _slots(self, ids, where: str) -> list[int]:
+        _check_ids(ids, where)
+        unknown = [i for i in ids if i not in self._slot]
+        if unknown:
+            raise ValueError(f"{where}: unknown stream id(s) {unknown!r}; open ones: {_few(self.ids)} "
+                             "(add() opens a stream)")
+        return [self._slot[i] for i in ids]
+
+    def _grow(self, need: int) -> None:
+        """Allocate slots for ``need`` open streams at least (doubling)."""
+        old = self.capacity
+        new = max(need, 2 * old)
+        self._alpha = torch.cat([self._alpha, self._alpha.new_zeros(*self._alpha.shape[:2], new - old)], 2)
+        self._loglik = torch.cat([self._loglik, self._loglik.new_zeros(new - old)])
+        self._frames += [0] * (new - old)
+        self._free = sorted(self._free + list(range(old, new)), reverse=True)
+
+
+def _check_ids(ids, where: str) -> None:
+    """Ids must be hashable and not repeated within one call."""
+    for i in ids:
+        try:
+            hash(i)
+        except TypeError:
+            raise TypeError(f"{where}: a stream id must be hashable (an int, a str, a tuple...), got "
+                            f"{type(i).__name__} {i!r}") from None
+    if len(set(ids)) != len(ids):
+        seen, twice = set(), []
+        for i in ids:
+            if i in seen and i not in twice:
+                twice.append(i)
+            seen.add(i)
+        raise ValueError(f"{where}: stream id(s) {twice!r} given more than once; each stream takes one frame a step")
+
+
+def _as_tensor(frame) -> Tensor:
+    if isinstance(frame, Tensor):
+        return frame
+    import numpy as np
+
+    if isinstance(frame, np.ndarray):
+        return torch.from_numpy(frame)
+    raise TypeError(f"step: each frame must be a float torch.Tensor (or numpy array) of shape (D,), got "
+                    f"{type(frame).__name__}")
+
+
+def _few(ids: list, n: int = 8) -> str:
+    return repr(ids) if len(ids) <= n else repr(ids[:n])[:-1] + f", ... ({len(ids)} in all)]"
