@@ -103,12 +103,13 @@ def reference_digest(path, key: bytes | None = None) -> str:
     return h.hexdigest()
 
 
-def test_version_3_digest_is_over_the_whole_content(saved):
+def test_version_4_digest_is_over_the_whole_content(saved):
     header, _ = raw_parts(saved)
     meta = header["__metadata__"]
-    assert meta["format_version"] == "3" and set(meta) == {"format", "format_version", "config", "dtype", "sha256"}
+    assert meta["format_version"] == "4" and set(meta) == {"format", "format_version", "config", "dtype",
+                                                           "high_state_names", "sha256"}
     assert meta["sha256"] == reference_digest(saved)
-    assert io.file_info(saved)["signed"] is False and io.file_info(saved)["format_version"] == 3
+    assert io.file_info(saved)["signed"] is False and io.file_info(saved)["format_version"] == 4
 
 
 @pytest.mark.parametrize("field,value", [

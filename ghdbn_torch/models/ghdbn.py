@@ -43,6 +43,7 @@ from ..inference.exact import FixedLagStream, FlatKernel, StreamingFilter, forwa
 from ..inference.exact import smooth as smooth_posteriors
 from ..inference.online_em import EMSettings
 from . import scaling as fscale
+from . import names as xh_names
 from . import structure, verbs
 from .growth import GROWTH_CRITERIA, high_cap_warning
 from .itm import ITM, cap_warning
@@ -289,7 +290,8 @@ class GHDBN(nn.Module):
         return self.params().kernel(mode)
 
     # ------------------------------------------------------------------ learning
-    def learn(self, demo, generator: torch.Generator | None = None, *, high_state: int | None = None) -> LearnReport:
+    def learn(self, demo, generator: torch.Generator | None = None, *, high_state: int | None = None,
+              name: str | None = None) -> LearnReport:
         """Learn from one complete demonstration (T, D), unlabelled; see the module docstring.
 
         Args:
@@ -300,6 +302,8 @@ class GHDBN(nn.Module):
                 known: an existing XH index (``0 <= high_state < num_high_states``) learns it,
                 ``num_high_states`` creates a new XH for it; no merge follows. The scores and the
                 statistic are still reported, so one can see what the test would have done.
+            name: an action name for the XH the demonstration went to (:mod:`.names`): it labels that
+                XH if it has no name yet, and changes nothing the learning does.
 
         Returns:
             A :class:`LearnReport`; ``high_state`` is the XH it was assigned to and ``created``
@@ -310,6 +314,7 @@ class GHDBN(nn.Module):
         """
         y = check_sequence(demo, self.obs_dim, self.feature_loc, name="demo", allow_batch=False)  # float64
         check_generator(generator)
+        name = xh_names.check_name(name)
         check_learn(y, high_state, self.num_high_states, self.num_low_states, self.config["max_high_states"])
         backup = {k: v.clone() for k, v in self.state_dict().items()}
         refused = self.itm.frames_without_node
@@ -331,6 +336,7 @@ class GHDBN(nn.Module):
             raise
         finally:
             self._changed()
+        xh_names.label(self, report.high_state, name)
         report.shift_scores(-float(torch.log(self.feature_scale).sum()))  # log-densities of z -> of y, per frame
         report.frames_without_node = self.itm.frames_without_node - refused
         if report.frames_without_node and not self._cap_warned:  # once per model
@@ -471,6 +477,7 @@ class GHDBN(nn.Module):
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
                               unexpected_keys, error_msgs):
         structure.resize_for_load(self, state_dict, prefix)
+        xh_names.fill_missing(state_dict, prefix)
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
                                       unexpected_keys, error_msgs)
         self._changed()
@@ -492,6 +499,23 @@ class GHDBN(nn.Module):
 
         return load_model(cls, path, device=device, key=key)
 
+    # ------------------------------------------------------------------ action names (:mod:`.names`)
+    @property
+    def high_state_names(self) -> list[str | None]:
+        """The action name of each XH state (H entries; None for unnamed); saved and loaded with the model."""
+        return list(xh_names.aligned(self))
+
+    def name_high_state(self, h: int, name: str | None) -> None:
+        """Name XH state ``h`` (``0 <= h < num_high_states``) ``name`` (a non-empty str; None clears it)."""
+        xh_names.set_name(self, h, name)
+
+    def get_extra_state(self) -> Tensor:
+        return xh_names.encode(xh_names.aligned(self))
+
+    def set_extra_state(self, state) -> None:
+        self._high_names = xh_names.decode(state, self.num_high_states)
+
     def extra_repr(self) -> str:
+        named = xh_names.aligned(self)
         return (f"obs_dim={self.obs_dim}, scaling={self.config['scaling']}, high_states={self.num_high_states}, "
-                f"low_states={self.num_low_states}")
+                f"low_states={self.num_low_states}" + (f", names={named}" if any(named) else ""))

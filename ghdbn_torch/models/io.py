@@ -1,13 +1,16 @@
 """Saving and loading a GHDBN: one safetensors file whose header carries the JSON configuration.
 
 Nothing is unpickled: safetensors holds raw tensors, the header holds JSON strings. The header's
-``__metadata__`` (version 3) holds ``format`` (``"ghdbn-torch"``), ``format_version``, ``config``
-(the model's configuration, JSON), ``dtype``, ``sha256`` and, in a signed file, ``hmac_sha256``.
+``__metadata__`` (version 4) holds ``format`` (``"ghdbn-torch"``), ``format_version``, ``config``
+(the model's configuration, JSON), ``dtype``, ``high_state_names`` (the action name of each XH, a
+JSON list of H strings or nulls; :mod:`.names`), ``sha256`` and, in a signed file, ``hmac_sha256``.
 
-**The digest** (version 3) is a SHA-256 over the whole content: every metadata field but the digest
-itself (``hmac_sha256`` included) and every tensor's name, dtype, shape and bytes, each length-prefixed,
-so that a single flipped bit anywhere in the header or the tensors is refused. The feature scaling
-(``feature_loc``, ``feature_scale`` and the running moments, float64 buffers) is saved with the model.
+**The digest** (version 4, as version 3) is a SHA-256 over the whole content: every metadata field but
+the digest itself (``hmac_sha256`` and ``high_state_names`` included) and every tensor's name, dtype,
+shape and bytes, each length-prefixed, so that a single flipped bit anywhere in the header or the
+tensors is refused. The model's preprocessing is saved with it: the feature scaling (``feature_loc``,
+``feature_scale`` and the running moments, float64 buffers), which every verb of the loaded model
+applies to raw features as before, and the XH names.
 
 **What it protects against.** The SHA-256 digest detects corruption and accidental edits: a
 truncated or damaged file, a flipped bit, a hand-edited header. It is not a signature: anyone can
@@ -28,7 +31,8 @@ leaves half a model: the old file stays as it was, and the temporary file is rem
 exception, ``KeyboardInterrupt`` included. Only a process killed outright (``kill -9``, power loss)
 can leave a ``<target name>.*.tmp`` behind; it is never loaded, and it is safe to delete.
 
-**Older files.** Version 2 and version 1 files load, their digest checked as it was written: it
+**Older files.** Version 3 files (before the names) load with every XH unnamed, their digest checked
+as for version 4. Version 2 and version 1 files load, their digest checked as it was written: it
 covers the tensors only, not the header, so re-save an old file to protect its configuration.
 Version 1 files (before the model owned its scaling) hold their covariances as ``covariances`` and
 assumed standardised features: they load with ``scaling="none"``. Old files cannot be signed.
@@ -48,6 +52,7 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
+from . import names as xh_names
 from .growth import EVIDENCE_BUFFERS
 from .structure import BUFFER_DIMS, buffer_shape
 from .structure import FLOAT64_BUFFERS as _FLOAT64
@@ -55,10 +60,11 @@ from .structure import FLOAT64_BUFFERS as _FLOAT64
 __all__ = ["save_model", "load_model", "file_info", "model_problems", "FORMAT", "FORMAT_VERSION"]
 
 FORMAT = "ghdbn-torch"
-FORMAT_VERSION = 3
-_READS = ("1", "2", "3")
-_SHA, _HMAC = "sha256", "hmac_sha256"
+FORMAT_VERSION = 4
+_READS = ("1", "2", "3", "4")
+_SHA, _HMAC, _NAMES = "sha256", "hmac_sha256", "high_state_names"
 _V3_FIELDS = {"format", "format_version", "config", "dtype", _SHA, _HMAC}
+_FIELDS = {"3": _V3_FIELDS, "4": _V3_FIELDS | {_NAMES}}  # the header fields each digested version may hold
 _DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch.float32,
            "float64": torch.float64}
 _PROBABILITIES = ("high_init", "high_trans", "end_high", "low_init", "low_trans", "end_low")
@@ -89,7 +95,7 @@ def _digest(tensors: dict[str, torch.Tensor]) -> str:
 
 
 def _content_digest(meta: dict[str, str], tensors: dict[str, torch.Tensor], key: bytes | None = None) -> str:
-    """The version 3 digest: SHA-256 (or, with ``key``, HMAC-SHA256) of every metadata field but the
+    """The version 3 and 4 digest: SHA-256 (or, with ``key``, HMAC-SHA256) of every metadata field but the
     digest being computed (``sha256``; with a key also ``hmac_sha256``) and of every tensor's name,
     dtype, shape and bytes, each field length-prefixed so that no two contents hash the same stream."""
     h = hmac.new(key, digestmod=hashlib.sha256) if key is not None else hashlib.sha256()
@@ -151,7 +157,7 @@ def _check_key(key) -> bytes | None:
 
 # ---------------------------------------------------------------------- saving
 def save_model(model, path, *, key=None) -> None:
-    """Write ``model`` to ``path`` atomically, as version 3 (see the module docstring).
+    """Write ``model`` to ``path`` atomically, as version 4 (see the module docstring).
 
     Args:
         model: the GHDBN; a model that breaks an invariant (:func:`model_problems`) is refused with a
@@ -165,12 +171,14 @@ def save_model(model, path, *, key=None) -> None:
     problems = model_problems(model)
     if problems:
         raise ValueError(f"refusing to save a model that breaks its invariants: {'; '.join(problems[:3])}")
-    tensors = {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
+    tensors = {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()
+               if k != xh_names.EXTRA_STATE_KEY}  # the names go in the header
     meta = {
         "format": FORMAT,
         "format_version": str(FORMAT_VERSION),
         "config": json.dumps(model.config, sort_keys=True),
         "dtype": str(model.scaled_covariances.dtype).replace("torch.", ""),
+        _NAMES: json.dumps(model.high_state_names, ensure_ascii=False),
     }
     if key is not None:
         meta[_HMAC] = _content_digest(meta, tensors, key)
@@ -250,15 +258,20 @@ def _version(meta: dict, where: str) -> str:
 def file_info(path) -> dict:
     """What a model file's header says, without checking or loading it: ``format_version`` (int),
     ``signed`` (whether it carries an HMAC signature; only ``load_model(path, key=...)`` verifies it),
-    ``dtype`` and ``config`` (dict). Raises ValueError for a file that is not a ghdbn-torch model."""
+    ``dtype``, ``config`` (dict) and ``high_state_names`` (as the header holds them: a list, or None
+    for a file before version 4). Raises ValueError for a file that is not a ghdbn-torch model."""
     path = _check_path(path, "read")
     if not path.is_file():
         raise FileNotFoundError(f"no GHDBN model file at {str(path)!r}")
     meta, _ = _read(path)
     where = repr(str(path))
     version = _version(meta, where)
+    try:
+        names = json.loads(meta[_NAMES]) if _NAMES in meta else None
+    except ValueError:
+        names = None
     return {"format_version": int(version), "signed": _HMAC in meta, "dtype": meta.get("dtype"),
-            "config": _parse_config(meta, where)}
+            "config": _parse_config(meta, where), "high_state_names": names}
 
 
 def load_model(cls, path, device=None, *, key=None):
@@ -272,7 +285,7 @@ def load_model(cls, path, device=None, *, key=None):
         path: the file (str or os.PathLike).
         device: where to put the model (default: CPU).
         key: the signing key the file was saved with (bytes or str). Given, the file must be a
-            version 3 file signed with this key; without it a signed file loads on its SHA-256 digest
+            version 3 or 4 file signed with this key; without it a signed file loads on its SHA-256 digest
             alone (:func:`file_info` says whether a file is signed).
     """
     path = _check_path(path, "load from")
@@ -282,8 +295,8 @@ def load_model(cls, path, device=None, *, key=None):
         raise FileNotFoundError(f"no GHDBN model file at {str(path)!r}")
     meta, tensors = _read(path)
     version = _version(meta, where)
-    if version == "3":
-        _check_digest(meta, tensors, key, where)
+    if version in _FIELDS:
+        _check_digest(meta, tensors, key, where, _FIELDS[version])
     else:
         if key is not None:
             raise ValueError(f"{where} is a version {version} file, which cannot be signed, and a key was given; "
@@ -292,6 +305,7 @@ def load_model(cls, path, device=None, *, key=None):
             raise ValueError(f"{where} failed its integrity check: the tensors do not match the digest it was "
                              "saved with")
     bad = f"{where} holds an invalid ghdbn-torch model"
+    tensors.pop(xh_names.EXTRA_STATE_KEY, None)  # the names come from the header (none before version 4)
     name = meta.get("dtype", "float32")
     if name not in _DTYPES:
         raise ValueError(f"{bad}: its dtype {name!r} is not one of {', '.join(_DTYPES)}")
@@ -302,6 +316,12 @@ def load_model(cls, path, device=None, *, key=None):
     problems = _config_problems(config) + _tensor_problems(tensors, dtype)
     if problems:
         raise ValueError(f"{bad}: {'; '.join(problems[:3])}")
+    H = int(tensors["high_init"].shape[0]) if "high_init" in tensors and tensors["high_init"].ndim == 1 else 0
+    try:
+        names = xh_names.parse(meta[_NAMES], H, f"its {_NAMES}") if _NAMES in meta else [None] * H
+    except ValueError as e:
+        raise ValueError(f"{bad}: {e}") from None
+    tensors[xh_names.EXTRA_STATE_KEY] = xh_names.encode(names)
     try:
         model = cls(**config, dtype=dtype)
         model.load_state_dict(tensors, strict=True)
@@ -313,12 +333,12 @@ def load_model(cls, path, device=None, *, key=None):
     return model.to(device) if device is not None else model
 
 
-def _check_digest(meta: dict, tensors: dict, key: bytes | None, where: str) -> None:
-    """A version 3 file's header fields, SHA-256 digest and (with ``key``) HMAC signature."""
+def _check_digest(meta: dict, tensors: dict, key: bytes | None, where: str, fields: set = _V3_FIELDS) -> None:
+    """A version 3 or 4 file's header ``fields``, SHA-256 digest and (with ``key``) HMAC signature."""
     if not _same(meta.get(_SHA, ""), _content_digest(meta, tensors)):
         raise ValueError(f"{where} failed its integrity check: its header and tensors do not match the "
                          "digest it was saved with (damaged or edited)")
-    unknown = sorted(set(meta) - _V3_FIELDS)
+    unknown = sorted(set(meta) - fields)
     if unknown:
         raise ValueError(f"{where} holds an invalid ghdbn-torch model: its header holds unknown fields {unknown}")
     if key is None:

@@ -11,6 +11,7 @@ from torch import Tensor
 
 from ..inference.online_em import LowParams, floor_covariances
 from . import cpt
+from . import names as xh_names
 from . import scaling as fscale
 from .growth import EVIDENCE_BUFFERS, TRANSITION_EVIDENCE, evidence_after_event, evidence_counts
 from .params import LOW_BUFFERS, append_low, low_params, write_low
@@ -132,6 +133,7 @@ def append_high(model, p: LowParams) -> int:
     for name in EVIDENCE_BUFFERS:  # no evidence yet (the prequential criterion writes it)
         t = getattr(model, name)
         setattr(model, name, torch.cat([t, t.new_zeros((1,) + tuple(model.low_trans.shape[1:t.ndim]))], 0))
+    xh_names.appended(model)  # unnamed
     return H
 
 
@@ -163,6 +165,7 @@ def merge_high(model, keep: int, drop: int) -> None:
     """Merge XH ``drop`` into ``keep`` (valid, different indices): CPT rows averaged by the evidence each has
     seen, the evidence and demonstration counts added, ``drop`` deleted."""
     sync_evidence(model)
+    xh_names.merged(model, keep, drop)  # keep's name, else drop's
     c0 = model.em_settings.prior_count
 
     def mix(a: Tensor, b: Tensor, wa: Tensor, wb: Tensor) -> Tensor:

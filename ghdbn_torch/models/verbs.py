@@ -1,5 +1,6 @@
-"""The HMM-library verbs of :class:`~ghdbn_torch.models.ghdbn.GHDBN`: Viterbi decoding, sampling, learning a
-batch of demonstrations, and a summary.
+"""The verbs of :class:`~ghdbn_torch.models.ghdbn.GHDBN` beyond filtering (:mod:`.filtering`): learning one
+demonstration as a transaction, the HMM-library verbs (Viterbi decoding, sampling, learning a batch of
+demonstrations) and a summary. Their named results are in :mod:`ghdbn_torch.results`.
 
 Notation: B = batch, T = time, H = XH states, L = XL states, D = features, K = H·L flat states k = h·L + l.
 
@@ -10,46 +11,23 @@ user's units, like the rest of the public boundary.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+import warnings
 
 import torch
 from torch import Tensor
 
-from .learning import LearnReport
-from .validation import check_generator, check_lengths, check_sequence
+from ..results import Decoded, Sampled
+from . import structure
+from .growth import high_cap_warning
+from .itm import cap_warning
+from .learning import LearnReport, learn_standardised
+from .validation import (check_generator, check_learn, check_lengths, check_range, check_sequence,
+                         learned_state_problems)
 
-__all__ = ["Decoded", "Sampled", "decode", "learn_many", "sample", "summary"]
+__all__ = ["Decoded", "Sampled", "decode", "learn", "learn_many", "sample", "summary"]
 
 #: a Viterbi chunk of the batch holds at most this many (sequence, from-state, to-state) scores
 _CHUNK_SCORES = 1 << 24
-
-
-class Decoded(NamedTuple):
-    """The most likely path of a sequence (:meth:`GHDBN.decode`).
-
-    Attributes:
-        high: (T,) or (B, T) long, the XH state of each frame (-1 past a sequence's length).
-        low: (T,) or (B, T) long, the XL state (ITM node) of each frame (-1 past a sequence's length).
-        log_prob: () or (B,) float64, log p(path, y) of the path and the observations (in the user's units).
-    """
-
-    high: Tensor
-    low: Tensor
-    log_prob: Tensor
-
-
-class Sampled(NamedTuple):
-    """Sequences drawn from the model (:meth:`GHDBN.sample`).
-
-    Attributes:
-        obs: (T, D) or (B, T, D) observations in the user's units, in the model's dtype.
-        high: (T,) or (B, T) long, the XH path that generated them.
-        low: (T,) or (B, T) long, the XL path.
-    """
-
-    obs: Tensor
-    high: Tensor
-    low: Tensor
 
 
 def _viterbi(log_init: Tensor, log_trans: Tensor, log_like: Tensor, lengths: Tensor) -> tuple[Tensor, Tensor]:
@@ -138,6 +116,44 @@ def sample(model, T: int, generator: torch.Generator | None = None, num_sequence
     return Sampled(y, high, low)
 
 
+def learn(model, demo, generator: torch.Generator | None, high_state: int | None) -> LearnReport:
+    """Learn one demonstration, all or nothing: see :meth:`GHDBN.learn`. The model is snapshot first and, on any
+    exception or if the learned state is unusable, restored exactly before the error is raised."""
+    y = check_sequence(demo, model.obs_dim, model.feature_loc, name="demo", allow_batch=False)  # float64
+    check_generator(generator)
+    check_learn(y, high_state, model.num_high_states, model.num_low_states, model.config["max_high_states"])
+    backup = {k: v.clone() for k, v in model.state_dict().items()}
+    refused = model.itm.frames_without_node
+    model._changed()
+    try:
+        with torch.no_grad():
+            if model.config["scaling"] == "online":  # the statistics take the demo in; the model moves to them
+                structure.update_scaling(model, y)
+            check_range(y, model.feature_loc, model.feature_scale, name="demo", dtype=model._like().dtype)
+            z = ((y - model.feature_loc) / model.feature_scale).to(model._like().dtype)
+            report = learn_standardised(model, z, generator, high_state)
+            problems = learned_state_problems(model)
+            if problems:  # never accept a model that cannot be used
+                raise ValueError(f"learning this demonstration left the model unusable ({'; '.join(problems)}); "
+                                 "it was rolled back, unchanged")
+    except BaseException:  # leave the model exactly as it was
+        model.load_state_dict(backup)
+        model.itm.frames_without_node = refused
+        raise
+    finally:
+        model._changed()
+    report.shift_scores(-float(torch.log(model.feature_scale).sum()))  # log-densities of z -> of y, per frame
+    report.frames_without_node = model.itm.frames_without_node - refused
+    if report.frames_without_node and not model._cap_warned:  # once per model
+        model._cap_warned = True
+        warnings.warn(cap_warning(model.config["max_nodes"], model.config["e_max"], report.frames_without_node),
+                      UserWarning, stacklevel=3)
+    if report.growth_capped and not model._high_cap_warned:  # once per model
+        model._high_cap_warned = True
+        warnings.warn(high_cap_warning(model.config["max_high_states"]), UserWarning, stacklevel=3)
+    return report
+
+
 def _demo_list(model, demos, lengths) -> list[Tensor]:
     """``demos`` (a list of (T_i, D) or a padded (B, T, D) with ``lengths``) as checked (T_i, D) tensors."""
     like = model.feature_loc
@@ -203,7 +219,9 @@ def summary(model) -> str:
         mass = torch.full((H, L), math.nan, dtype=torch.float64)
     lines.append(f"  XH: {H} states (demos: high_count and its share; occupancy: posterior mass seen by its XL rows, "
                  "over the XL holding >= 1)")
+    names = model.high_state_names
     for h in range(H):
-        lines.append(f"    XH {h}: demos {float(counts[h]):g}, share {float(share[h]):.2f}, occupancy "
+        label = "" if names[h] is None else f" {names[h]!r}"
+        lines.append(f"    XH {h}{label}: demos {float(counts[h]):g}, share {float(share[h]):.2f}, occupancy "
                      f"{float(mass[h].sum()):.4g} over {int((mass[h] >= 1).sum())}/{L} XL")
     return "\n".join(lines)
