@@ -7,6 +7,7 @@ import hmac
 import json
 import os
 import struct
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -510,3 +511,204 @@ def test_version_2_files_still_load_and_are_checked(small, saved, tmp_path):
     save_file(tensors, str(damaged), metadata=read(tmp_path / "v2")[0])
     with pytest.raises(ValueError, match="integrity check"):
         GHDBN.load(damaged)
+
+
+# ---------------------------------------------------------------------- action names, saved with the model
+def names_state(model):
+    return model.high_state_names, {k: v.clone() for k, v in model.state_dict().items()}
+
+
+def test_name_high_state_sets_names_and_refuses_bad_input_unchanged(small):
+    m = GHDBN(2, dtype=torch.float64)
+    m.load_state_dict(small.state_dict())
+    H = m.num_high_states
+    assert m.high_state_names == [None] * H
+    m.name_high_state(0, "approach")
+    assert m.high_state_names == ["approach"] + [None] * (H - 1)
+    before, state = names_state(m)
+    for h, name, err in [(H, "x", ValueError), (-1, "x", ValueError), (True, "x", TypeError), (0.0, "x", TypeError),
+                         ("0", "x", TypeError), (0, 3, TypeError), (0, b"x", TypeError), (0, "", ValueError),
+                         (0, "  ", ValueError), (0, "x" * 201, ValueError), (0, "\ud800", ValueError)]:
+        with pytest.raises(err):
+            m.name_high_state(h, name)
+        assert m.high_state_names == before and same_state_dict(m.state_dict(), state)
+    m.name_high_state(0, None)
+    assert m.high_state_names == [None] * H
+    m.high_state_names.append("not kept")  # a copy: the model's list is not the caller's
+    assert len(m.high_state_names) == H
+
+
+def same_state_dict(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_names_round_trip_through_the_file_and_its_header(small, tmp_path):
+    m = GHDBN(2, dtype=torch.float64)
+    m.load_state_dict(small.state_dict())
+    H = m.num_high_states
+    want = ["approche ✋"] + [None] * (H - 1)
+    m.name_high_state(0, want[0])
+    m.save(tmp_path / "n.ghdbn")
+    header, _ = raw_parts(tmp_path / "n.ghdbn")
+    assert json.loads(header["__metadata__"]["high_state_names"]) == want  # plain JSON in the header
+    back = GHDBN.load(tmp_path / "n.ghdbn")
+    assert back.high_state_names == want and same_state(back, m)
+    assert io.file_info(tmp_path / "n.ghdbn")["high_state_names"] == want
+    assert repr(want[0]) in back.summary() and "names=" in repr(back)
+    # the digest and the signature cover the names
+    meta, tensors = read(tmp_path / "n.ghdbn")
+    meta["high_state_names"] = json.dumps(["dislocate"] + [None] * (H - 1))
+    save_file(tensors, str(tmp_path / "edited"), metadata=meta)
+    with pytest.raises(ValueError, match="integrity check"):
+        GHDBN.load(tmp_path / "edited")
+    m.save(tmp_path / "s.ghdbn", key="k")
+    forged = rewrite(tmp_path / "s.ghdbn", tmp_path / "forged", lambda meta, c, t: meta.update(
+        high_state_names=json.dumps(["dislocate"] + [None] * (H - 1))), key=b"another key")
+    with pytest.raises(ValueError, match="signature check"):
+        GHDBN.load(forged, key="k")
+    assert GHDBN.load(tmp_path / "s.ghdbn", key="k").high_state_names == want
+
+
+@pytest.mark.parametrize("names,message", [
+    (lambda H: "[", "not JSON"),
+    (lambda H: json.dumps([None] * (H + 1)), "JSON list of"),
+    (lambda H: json.dumps({"0": "a"}), "JSON list of"),
+    (lambda H: json.dumps([3] + [None] * (H - 1)), "must be a str"),
+    (lambda H: json.dumps([""] + [None] * (H - 1)), "non-empty"),
+])
+def test_malformed_names_with_a_valid_digest_are_refused(saved, small, tmp_path, names, message):
+    H = small.num_high_states
+    bad = rewrite(saved, tmp_path / "bad", lambda meta, c, t: meta.update(high_state_names=names(H)))
+    with pytest.raises(ValueError, match=message) as e:
+        GHDBN.load(bad)
+    assert "invalid ghdbn-torch model" in str(e.value)
+
+
+def test_a_version_3_file_loads_unnamed_and_refuses_a_names_field(saved, small, tmp_path):
+    def v3(meta, config, tensors):
+        meta["format_version"] = "3"
+        meta.pop("high_state_names")
+
+    back = GHDBN.load(rewrite(saved, tmp_path / "v3", v3))
+    assert same_state(back, small) and back.high_state_names == [None] * small.num_high_states
+    assert io.file_info(tmp_path / "v3")["format_version"] == 3
+    assert io.file_info(tmp_path / "v3")["high_state_names"] is None
+    with pytest.raises(ValueError, match="unknown fields"):  # version 3 had no names field
+        GHDBN.load(rewrite(saved, tmp_path / "v3n", lambda meta, c, t: meta.update(format_version="3")))
+
+
+def test_a_state_dict_from_before_the_names_loads_unnamed(small):
+    state = {k: v for k, v in small.state_dict().items() if k != "_extra_state"}
+    m = GHDBN(2, dtype=torch.float64)
+    m.load_state_dict(state)  # strict: the missing names are filled in, unnamed
+    assert m.high_state_names == [None] * small.num_high_states
+    assert same_state_dict({k: v for k, v in m.state_dict().items() if k != "_extra_state"}, state)
+
+
+def test_saved_scaling_is_used_after_load_on_raw_features(tmp_path):
+    """Raw features far from the origin, in units far from 1: the loaded model standardises them itself and
+    filters them exactly as the model that was saved; a model without the saved scaling does not."""
+    g = torch.Generator().manual_seed(3)
+    loc, scale = torch.tensor([640.0, -20.0, 5e4]), torch.tensor([120.0, 0.5, 3e3])
+    m = GHDBN(3)
+    for k in range(3):
+        m.learn(synthetic_action(k, g, length=50) * scale + loc, name=("approach", "dislocate", "hit")[k])
+    m.save(tmp_path / "raw.ghdbn")
+    back = GHDBN.load(tmp_path / "raw.ghdbn")
+    raw = synthetic_action(1, g, length=60) * scale + loc
+    assert torch.equal(back.feature_loc, m.feature_loc) and torch.equal(back.feature_scale, m.feature_scale)
+    assert float(((m.feature_loc - loc.double()).abs() / scale).max()) < 1  # it learned the raw units
+    assert torch.equal(back.filter(raw), m.filter(raw))
+    assert torch.equal(back.log_likelihood(raw), m.log_likelihood(raw))
+    assert back.high_state_names == m.high_state_names
+    unscaled = GHDBN(3, scaling="none")
+    unscaled.load_state_dict({k: v for k, v in m.state_dict().items() if not k.startswith("feature_")}, strict=False)
+    assert not torch.allclose(unscaled.filter(raw), m.filter(raw))  # the scaling is what makes them equal
+
+
+def test_a_named_demo_changes_nothing_learning_does_and_labels_its_xh():
+    g1, g2 = torch.Generator().manual_seed(4), torch.Generator().manual_seed(4)
+    kinds = [0, 1, 2, 0, 1]
+    demos = [synthetic_action(k, g1, length=40) for k in kinds]
+    assert all(torch.equal(d, synthetic_action(k, g2, length=40)) for d, k in zip(demos, kinds))
+    plain, named = GHDBN(3), GHDBN(3)
+    went = []
+    for d, k in zip(demos, kinds):
+        a, b = plain.learn(d), named.learn(d, name=("approach", "dislocate", "hit")[k])
+        assert repr(a) == repr(b)  # the same report (repr: NaN scores compare equal)
+        went.append(a.high_state)  # where the unnamed learning put it (no merging: indices stay)
+    sa = {k: v for k, v in plain.state_dict().items() if k != "_extra_state"}
+    sb = {k: v for k, v in named.state_dict().items() if k != "_extra_state"}
+    assert same_state_dict(sa, sb)
+    want = [None] * plain.num_high_states
+    for h, k in zip(went, kinds):  # each XH named after the first demonstration that went to it
+        want[h] = want[h] or ("approach", "dislocate", "hit")[k]
+    assert plain.num_high_states >= 2
+    assert named.high_state_names == want and plain.high_state_names == [None] * plain.num_high_states
+
+
+def test_a_named_demo_into_an_xh_named_otherwise_warns_and_keeps_the_name():
+    g = torch.Generator().manual_seed(0)
+    m = GHDBN(3)
+    first = m.learn(synthetic_action(0, g, length=40), name="approach")
+    with pytest.warns(UserWarning, match="already named 'approach'"):
+        again = m.learn(synthetic_action(0, g, length=40), high_state=first.high_state, name="reach")
+    assert again.high_state == first.high_state and m.high_state_names[first.high_state] == "approach"
+
+
+@pytest.mark.parametrize("name,err", [(3, TypeError), ("", ValueError), (["a"], TypeError)])
+def test_a_bad_name_at_learn_time_is_refused_before_learning(name, err):
+    g = torch.Generator().manual_seed(0)
+    m = GHDBN(3)
+    m.learn(synthetic_action(0, g, length=40), name="approach")
+    before, state = names_state(m)
+    with pytest.raises(err):
+        m.learn(synthetic_action(1, g, length=40), name=name)
+    assert m.high_state_names == before and same_state_dict(m.state_dict(), state)
+
+
+def test_names_follow_merges_by_hand_and_in_learning():
+    g = torch.Generator().manual_seed(0)
+    m = GHDBN(3)
+    for k in range(3):
+        m.learn(synthetic_action(k, g, length=40), high_state=m.num_high_states)
+    m.learn(synthetic_action(0, g, length=40), high_state=m.num_high_states)  # 4 XH
+    for h, n in ((0, "a"), (2, "c"), (3, "d")):
+        m.name_high_state(h, n)
+    m.merge_high(1, 0)  # 1 is unnamed: the merged state takes 0's name; the later ones move down
+    assert m.high_state_names == ["a", "c", "d"]
+    with pytest.warns(UserWarning, match="keeps the name 'c'"):
+        m.merge_high(1, 2)  # both named: the kept state's name stays
+    assert m.high_state_names == ["a", "c"]
+    # merges inside learn (settings that merge on seed 4's ninth demonstration, found by search)
+    g = torch.Generator().manual_seed(4)
+    m = GHDBN(3, merge_threshold=2.0, growth_threshold=0.05, merge_max_gain=5.0)
+    merged = 0
+    for i in range(12):
+        before, H = m.high_state_names, m.num_high_states
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = m.learn(synthetic_action(i % 3, g, length=40), name="abc"[i % 3])
+        names = before + [None] * (r.num_high_states + len(r.merged) - H)  # a state appended before merging
+        alive = list(range(len(names)))
+        for keep, drop in r.merged:  # documented: indices as before the merge
+            k, d = alive.index(keep), alive.index(drop)
+            names[k] = names[k] or names[d]
+            del names[d]
+            alive.remove(drop)
+        names[r.high_state] = names[r.high_state] or "abc"[i % 3]
+        assert m.high_state_names == names
+        merged += len(r.merged)
+    assert merged >= 1
+
+
+def test_a_refused_learn_many_restores_the_names():
+    g = torch.Generator().manual_seed(0)
+    m = GHDBN(3)
+    m.learn(synthetic_action(0, g, length=40), name="approach")
+    before, state = names_state(m)
+    bad = synthetic_action(1, g, length=40)
+    bad[5, 0] = float("nan")
+    with pytest.raises(ValueError):
+        m.learn_many([synthetic_action(2, g, length=40), bad])
+    assert m.high_state_names == before and same_state_dict(m.state_dict(), state)

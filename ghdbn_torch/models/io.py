@@ -318,7 +318,7 @@ def load_model(cls, path, device=None, *, key=None):
         raise ValueError(f"{bad}: {'; '.join(problems[:3])}")
     H = int(tensors["high_init"].shape[0]) if "high_init" in tensors and tensors["high_init"].ndim == 1 else 0
     try:
-        names = xh_names.parse(meta[_NAMES], H, f"its {_NAMES}") if _NAMES in meta else [None] * H
+        names = xh_names.parse(meta[_NAMES], H, f"its {_NAMES}") if version == "4" and _NAMES in meta else [None] * H
     except ValueError as e:
         raise ValueError(f"{bad}: {e}") from None
     tensors[xh_names.EXTRA_STATE_KEY] = xh_names.encode(names)
