@@ -90,6 +90,7 @@ class Standardiser:
         return z * self.std.to(z) + self.mean.to(z)
 
     def to_dict(self) -> dict:
+        """The statistics as plain lists, ``{"mean": [...], "std": [...]}`` (JSON-ready)."""
         return {"mean": self.mean.tolist(), "std": self.std.tolist()}
 
 

@@ -88,6 +88,7 @@ class Plane2D:
         return self.held
 
     def release(self) -> None:
+        """Let go of the object where it is."""
         self.held = False
 
     def frame(self) -> dict:
@@ -95,6 +96,7 @@ class Plane2D:
         return {"hand": self.hand.copy(), "obj": self.obj.copy(), "target": self.target.copy(), "held": self.held}
 
     def close(self) -> None:
+        """Nothing to free: the 2-D scene holds no outside resources."""
         pass
 
 
@@ -142,9 +144,11 @@ class NaoPlane:
 
     @property
     def held(self) -> bool:
+        """Whether the hand holds the cube (the scene's grasp constraint is on)."""
         return self.scene.holding
 
     def contact(self) -> bool:
+        """Hand touching (or holding) the cube, as the scene's contact test says."""
         return self.scene.contact()
 
     def observed_contact(self) -> float | None:
@@ -162,6 +166,7 @@ class NaoPlane:
             self.offset = self.obj - self.hand
 
     def grasp(self) -> bool:
+        """Hold the cube if the hand touches it, and let the constraint settle it under the hand."""
         ok = self.scene.grasp()
         if ok:
             self.scene.step(1.0 / self.fps)  # let the constraint pull the cube under the hand
@@ -170,13 +175,16 @@ class NaoPlane:
         return ok
 
     def release(self) -> None:
+        """Let go of the cube, and let it land for a few physics steps."""
         self.scene.release()
         for _ in range(5):  # let the cube land
             self.scene.step(1.0 / self.fps)
         self._sync()
 
     def frame(self) -> np.ndarray:
+        """A camera image of the scene (the scene's ``render()``)."""
         return self.scene.render()
 
     def close(self) -> None:
+        """Nothing to free here: the scene belongs to the caller, who closes it."""
         pass

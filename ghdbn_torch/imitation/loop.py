@@ -141,10 +141,12 @@ class Run:
 
     @property
     def action_names(self) -> list[str]:
+        """The name of each performed action's pairing, in order."""
         return [a.pairing.name for a in self.actions]
 
     @property
     def aims(self) -> list[str]:
+        """What each performed action was aimed at, in order."""
         return [a.pairing.aim for a in self.actions]
 
 

@@ -120,6 +120,7 @@ class FrameDraws(NamedTuple):
 
     @property
     def has_points(self) -> bool:
+        """Whether the resampling points were drawn with the uniforms (False for a scheme that draws its own)."""
         return self.points_block is not None
 
     @property
