@@ -51,6 +51,7 @@ _COMMAND_MODULES = [
     "ghdbn_torch.scenes.cli",
     "ghdbn_torch.vision.cli",
     "ghdbn_torch.imitation.cli",
+    "ghdbn_torch.scale.cli",
 ]
 
 _DEBUG_ENV = "GHDBN_DEBUG"

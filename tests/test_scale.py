@@ -1,0 +1,126 @@
+"""Recognition of a corpus on Ray (:mod:`ghdbn_torch.scale`): a small folder of rendered videos and a features
+file, recognised on a local Ray with 2 CPUs, equal to ``model.filter`` on the same features in this process
+(float64, to 1e-10: a padded batch is not bitwise a batch of one); a corrupt video reported and skipped;
+a rerun that skips the recordings already done. Skipped when Ray (the ``scale`` extra) is absent."""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'ghdbn-torch[scale]')")
+pytest.importorskip("cv2", reason="OpenCV (the 'vision' extra) renders and tracks the videos")
+
+from ghdbn_torch import GHDBN  # noqa: E402
+from ghdbn_torch.scenes import RenderOptions, generate_episode, render_episode  # noqa: E402
+from ghdbn_torch.vision import Track, track_features, track_video  # noqa: E402
+
+ACTIVITIES = [["approach", "dislocate"], ["approach", "hit"], ["approach"]]
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def _true_track(ep) -> Track:
+    T = ep.num_frames
+    return Track(hand=ep.hand, objects=ep.objects, target=ep.target, hand_visible=np.ones(T, bool),
+                 objects_visible=np.ones((T, 1), bool), target_visible=np.ones(T, bool), fps=25.0, size=(320, 240),
+                 hand_radius=12.5, object_radius=8.5)
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory):
+    """A model learned from ground-truth features of 6 episodes, saved; a folder of 3 rendered videos, one
+    .npy features file and one corrupt video."""
+    root = tmp_path_factory.mktemp("corpus")
+    model = GHDBN(3, dtype=torch.float64)
+    for seed in range(6):
+        ep = generate_episode([["approach"], ["dislocate"], ["hit"]][seed % 3], seed=100 + seed)
+        model.learn(track_features(_true_track(ep), "recognition", dtype=torch.float64))
+    model_path = root / "model.safetensors"
+    model.save(model_path)
+    videos = root / "videos"
+    videos.mkdir()
+    for k, acts in enumerate(ACTIVITIES):
+        render_episode(generate_episode(acts, seed=k), videos / f"v{k}.mp4", RenderOptions(seed=k))
+    feats = track_features(_true_track(generate_episode(["hit"], seed=7)), "recognition", dtype=torch.float64)
+    np.save(videos / "f.npy", feats.numpy())
+    (videos / "broken.mp4").write_bytes(os.urandom(2000))
+    return model, model_path, videos
+
+
+def _reference(model, path):
+    """model.filter and log_likelihood of the recording's features, in this process."""
+    if path.suffix == ".npy":
+        x = torch.from_numpy(np.load(path))
+    else:
+        x = track_features(track_video(path), "recognition", dtype=torch.float64)
+    return model.filter(x).numpy(), float(model.log_likelihood(x))
+
+
+def test_corpus_equals_one_process_failure_reported_and_resume(local_ray, corpus, tmp_path):
+    from ghdbn_torch.scale.recognise import recognise
+
+    model, model_path, videos = corpus
+    out = tmp_path / "out"
+    s = recognise(model_path, [videos], out, batch_size=2, progress=False)
+    assert (s["recordings"], s["ok"], s["failed"], s["skipped"]) == (5, 4, 1, 0)
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["ok"] == 4 and on_disk["model_sha256"] == s["model_sha256"]
+    by_name = {r["name"]: r for r in on_disk["results"]}
+    assert by_name["broken"]["status"] == "failed" and "not a video" in by_name["broken"]["error"]
+    assert not (out / "broken.json").exists() and not (out / "broken.npz").exists()
+    for name in ("v0", "v1", "v2", "f"):
+        path = videos / (name + (".npy" if name == "f" else ".mp4"))
+        want_post, want_ll = _reference(model, path)
+        with np.load(out / f"{name}.npz") as z:
+            np.testing.assert_allclose(z["posterior"], want_post, rtol=0, atol=1e-10)
+            assert abs(float(z["log_likelihood"]) - want_ll) <= 1e-9 * max(1.0, abs(want_ll))
+        line = json.loads((out / f"{name}.json").read_text())
+        assert line["frames"] == len(want_post) and line["status"] == "ok"
+        best = want_post.argmax(1)  # the segments: the runs of the most probable XH, covering every frame
+        segs = line["segments"]
+        assert segs[0]["start"] == 0 and segs[-1]["stop"] == len(best)
+        assert all(a["stop"] == b["start"] for a, b in zip(segs, segs[1:]))
+        assert all((best[g["start"]:g["stop"]] == g["high_state"]).all() for g in segs)
+        assert all(a["high_state"] != b["high_state"] for a, b in zip(segs, segs[1:]))
+        assert line["timings"]["read_seconds"] > 0 and line["timings"]["filter_seconds"] > 0
+
+    # resume: everything done is skipped; a recording whose summary is gone is redone, alone
+    stamp = {n: (out / f"{n}.npz").stat().st_mtime_ns for n in ("v0", "v1", "f")}
+    (out / "v2.json").unlink()
+    s2 = recognise(model_path, [videos], out, batch_size=2, progress=False)
+    assert (s2["ok"], s2["skipped"], s2["failed"]) == (1, 3, 1)
+    assert {r["name"]: r["status"] for r in s2["results"]} == {"broken": "failed", "f": "skipped", "v0": "skipped",
+                                                                "v1": "skipped", "v2": "ok"}
+    assert {n: (out / f"{n}.npz").stat().st_mtime_ns for n in stamp} == stamp
+    with np.load(out / "v2.npz") as z:
+        np.testing.assert_allclose(z["posterior"], _reference(model, videos / "v2.mp4")[0], rtol=0, atol=1e-10)
+
+
+def test_cli_reports_the_failure_and_a_changed_model_redoes_everything(local_ray, corpus, tmp_path, capsys):
+    from ghdbn_torch.cli import main
+
+    model, model_path, videos = corpus
+    out = tmp_path / "out"
+    inputs = [str(videos / "f.npy"), str(videos / "broken.mp4")]
+    assert main(["recognise", str(model_path), *inputs, "--out", str(out), "--quiet", "--batch-size", "1"]) == 1
+    assert "1 recording(s) failed (broken)" in capsys.readouterr().err
+    other = tmp_path / "other.safetensors"
+    model.save(other)
+    m2 = GHDBN.load(other)
+    m2.high_init = torch.flip(m2.high_init, [0])  # another model: its file's digest differs
+    m2.save(other)
+    assert main(["recognise", str(other), inputs[0], "--out", str(out), "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert (s["ok"], s["skipped"]) == (1, 0)
+    with np.load(out / "f.npz") as z:
+        np.testing.assert_allclose(z["posterior"], _reference(m2, videos / "f.npy")[0], rtol=0, atol=1e-10)
+    assert main(["recognise", str(model_path), str(tmp_path / "missing.npy"), "--out", str(out), "--quiet"]) == 2
