@@ -124,3 +124,36 @@ def test_cli_reports_the_failure_and_a_changed_model_redoes_everything(local_ray
     with np.load(out / "f.npz") as z:
         np.testing.assert_allclose(z["posterior"], _reference(m2, videos / "f.npy")[0], rtol=0, atol=1e-10)
     assert main(["recognise", str(model_path), str(tmp_path / "missing.npy"), "--out", str(out), "--quiet"]) == 2
+
+
+def test_stream_server_equals_local_streams_with_concurrent_pushes(local_ray, corpus):
+    """The Ray actor holding a KeyedStream: pushes in flight together are stepped together, each stream's
+    posteriors those of a local stream set fed the same frames; a bad push fails alone."""
+    from ghdbn_torch.scale.serve import stream_server
+
+    model, model_path, _ = corpus
+    server = stream_server(model_path, capacity=2)
+    local = model.streams()
+    ids = ["a", "b", "c", "d", "e"]
+    ray.get(server.open.remote(ids))
+    local.add(*ids)
+    g = torch.Generator().manual_seed(3)
+    groups = [["a", "c"], ["b"], ["e", "d"]]
+    for rnd in range(6):
+        if rnd == 3:  # a restart and a close between rounds
+            ray.get([server.reset.remote(["b"]), server.close.remote(["e"])])
+            local.reset("b")
+            local.drop("e")
+            groups = [["a", "c"], ["b"], ["d"]]
+        frames = {i: model.means[rnd % model.num_low_states] + torch.randn(3, generator=g, dtype=torch.float64)
+                  for i in ids}
+        refs = [server.push.remote(gr, torch.stack([frames[i] for i in gr]).numpy()) for gr in groups]
+        bad = server.push.remote(["nope"], np.zeros((1, 3)))  # in flight with the others
+        for gr, ref in zip(groups, refs):
+            want = local.step(gr, torch.stack([frames[i] for i in gr])).numpy()
+            np.testing.assert_allclose(ray.get(ref), want, rtol=0, atol=1e-12)
+        with pytest.raises(ValueError, match="unknown stream id"):
+            ray.get(bad)
+    stats = ray.get(server.stats.remote())
+    assert stats["frames"] == 3 * 5 + 3 * 4 and stats["open_streams"] == 4
+    ray.kill(server)
