@@ -33,28 +33,23 @@ of small sequential tensor ops, for which one thread is usually faster: wrap the
 """
 from __future__ import annotations
 
-import warnings
-
 import torch
 from torch import Tensor, nn
 
 from ..inference.emission import GaussianEmission
-from ..inference.exact import FixedLagStream, FlatKernel, StreamingFilter, forward_filter
-from ..inference.exact import smooth as smooth_posteriors
+from ..inference.exact import FixedLagStream, FlatKernel, StreamingFilter  # noqa: F401  (the docs name them)
 from ..inference.online_em import EMSettings
-from . import scaling as fscale
+from ..results import Decoded, FilterResult, Sampled
+from . import filtering, structure, verbs
 from . import names as xh_names
-from . import structure, verbs
-from .growth import GROWTH_CRITERIA, high_cap_warning
-from .itm import ITM, cap_warning
-from .learning import LearnReport, learn_standardised
-from .params import FlatHMM, ModelParams, PARAM_BUFFERS, flat_hmm, user_covariances, user_means
-from .validation import (as_index, check_batch, check_device, check_dtype, check_filter, check_generator, check_lag,
-                         check_learn, check_range, check_sequence, check_settings, check_stream, learned_state_problems)
+from . import scaling as fscale
+from .config import FILTER_METHODS, model_config
+from .itm import ITM
+from .learning import LearnReport
+from .params import FlatHMM, ModelParams, flat_hmm, user_covariances, user_means
+from .validation import as_index, check_batch, check_filter, check_lag, check_stream
 
-__all__ = ["GHDBN", "LearnReport", "FlatHMM", "ModelParams"]
-
-FILTER_METHODS = ("exact", "particle", "rbpf")
+__all__ = ["FILTER_METHODS", "Decoded", "FilterResult", "FlatHMM", "GHDBN", "LearnReport", "ModelParams", "Sampled"]
 
 
 class GHDBN(nn.Module):
@@ -136,35 +131,9 @@ class GHDBN(nn.Module):
                  end_floor: float = 1e-3, fit_passes: int = 2, inference: str = "exact",
                  num_particles: int = 1000, max_high_states: int | None = None, dtype: torch.dtype = torch.float32,
                  device: torch.device | str | None = None):
+        settings = {k: v for k, v in locals().items() if k not in ("self", "dtype", "device", "__class__")}
         super().__init__()
-        if not isinstance(obs_dim, int) or isinstance(obs_dim, bool) or obs_dim < 1:
-            raise ValueError(f"obs_dim must be a positive int, got {obs_dim!r}")
-        check_dtype(dtype)
-        check_device(device)
-        for name, value, choices in (("eta_schedule", eta_schedule, ("adaptive", "fixed")),
-                                     ("covariance", covariance, ("learned", "fixed")),
-                                     ("growth", growth, GROWTH_CRITERIA), ("inference", inference, FILTER_METHODS),
-                                     ("scaling", scaling, fscale.SCALINGS)):
-            if value not in choices:
-                raise ValueError(f"{name} must be one of {choices}, got {value!r}")
-        if scaling == "fixed":
-            loc, scale = fscale.check_scaling(feature_mean, feature_std, obs_dim)
-        elif feature_mean is not None or feature_std is not None:
-            raise ValueError(f"feature_mean and feature_std are for scaling='fixed', got scaling={scaling!r}")
-        else:
-            loc, scale = torch.zeros(obs_dim, dtype=torch.float64), torch.ones(obs_dim, dtype=torch.float64)
-        self.config = check_settings(dict(  # numbers checked (finite, in range), dependent defaults filled in
-            obs_dim=obs_dim, scaling=scaling,
-            feature_mean=loc.tolist() if scaling == "fixed" else None,
-            feature_std=scale.tolist() if scaling == "fixed" else None,
-            e_max=e_max, itm_epsilon=itm_epsilon, max_nodes=max_nodes,
-            eta=eta, eta_schedule=eta_schedule, voting=bool(voting), covariance=covariance,
-            init_variance=init_variance, min_variance=min_variance, growth=growth,
-            growth_threshold=growth_threshold, chi2_alpha=chi2_alpha, occupancy_concentration=occupancy_concentration,
-            crp_concentration=crp_concentration, merge_threshold=merge_threshold,
-            merge_max_gain=merge_max_gain, new_edge_prob=new_edge_prob, prob_floor=prob_floor, end_floor=end_floor,
-            fit_passes=fit_passes, inference=inference, num_particles=num_particles, max_high_states=max_high_states,
-        ))
+        self.config, loc, scale = model_config(settings, dtype, device)  # checked; dependent defaults filled in
         c = self.config
         self.obs_dim = obs_dim
         self.itm = ITM(obs_dim, e_max=c["e_max"], epsilon=c["itm_epsilon"], max_nodes=c["max_nodes"])
@@ -189,11 +158,7 @@ class GHDBN(nn.Module):
         copies of the CPTs, the standardised node Gaussians, the feature scaling and the allowed XL moves),
         with what inference compiles from them. Cached: the same object until the model changes (see the
         module docstring)."""
-        sources = tuple(getattr(self, name) for _, name in PARAM_BUFFERS) + (self.itm.nodes, self.itm.adjacency)
-        hit = self._params
-        if hit is None or hit[0] != self._generation or any(a is not b for a, b in zip(hit[1], sources)):
-            hit = self._params = (self._generation, sources, ModelParams.of(self))
-        return hit[2]
+        return ModelParams.cached(self)
 
     def _changed(self) -> None:
         """The parameters changed (learn, merge, load, ``.to()``, set_scaling): the next :meth:`params` rebuilds."""
@@ -236,22 +201,12 @@ class GHDBN(nn.Module):
         standardised units (the same Gaussians in the user's units).
         """
         loc, scale = fscale.check_scaling(feature_mean, feature_std, self.obs_dim)
-        structure.rescale(self, loc.to(self.feature_loc.device), scale.to(self.feature_loc.device))
-        self.config.update(scaling="fixed", feature_mean=loc.tolist(), feature_std=scale.tolist())
-        for name in structure.FLOAT64_BUFFERS[2:]:
-            getattr(self, name).zero_()
+        structure.fix_scaling(self, loc, scale)
         self._changed()
 
     def _apply(self, fn, recurse=True):
-        """``.to()``, ``.double()``, ...: the scaling buffers move with the model but stay float64; a dtype
-        other than float32/float64 or the meta device is refused before anything moves."""
-        probe = fn(self.scaled_covariances[:0])
-        check_dtype(probe.dtype)
-        check_device(probe.device)
-        keep = {name: self._buffers[name] for name in structure.FLOAT64_BUFFERS}
-        super()._apply(fn, recurse)
-        for name, old in keep.items():
-            self._buffers[name] = old.to(device=self._buffers[name].device)
+        """``.to()``, ``.double()``, ...: scaling buffers stay float64 (:func:`.structure.apply_keeping_scaling`)."""
+        structure.apply_keeping_scaling(self, lambda f: super(GHDBN, self)._apply(f, recurse), fn)
         self._changed()
         return self
 
@@ -312,41 +267,7 @@ class GHDBN(nn.Module):
         Learning runs on torch's current intra-op threads; many short calls are usually faster on
         one, which the caller chooses: ``with ghdbn_torch.single_thread(): model.learn(demo)``.
         """
-        y = check_sequence(demo, self.obs_dim, self.feature_loc, name="demo", allow_batch=False)  # float64
-        check_generator(generator)
-        name = xh_names.check_name(name)
-        check_learn(y, high_state, self.num_high_states, self.num_low_states, self.config["max_high_states"])
-        backup = {k: v.clone() for k, v in self.state_dict().items()}
-        refused = self.itm.frames_without_node
-        self._changed()
-        try:
-            with torch.no_grad():
-                if self.config["scaling"] == "online":  # the statistics take the demo in; the model moves to them
-                    structure.update_scaling(self, y)
-                check_range(y, self.feature_loc, self.feature_scale, name="demo", dtype=self._like().dtype)
-                z = ((y - self.feature_loc) / self.feature_scale).to(self._like().dtype)
-                report = learn_standardised(self, z, generator, high_state)
-                problems = learned_state_problems(self)
-                if problems:  # never accept a model that cannot be used
-                    raise ValueError(f"learning this demonstration left the model unusable ({'; '.join(problems)}); "
-                                     "it was rolled back, unchanged")
-        except BaseException:  # leave the model exactly as it was
-            self.load_state_dict(backup)
-            self.itm.frames_without_node = refused
-            raise
-        finally:
-            self._changed()
-        xh_names.label(self, report.high_state, name)
-        report.shift_scores(-float(torch.log(self.feature_scale).sum()))  # log-densities of z -> of y, per frame
-        report.frames_without_node = self.itm.frames_without_node - refused
-        if report.frames_without_node and not self._cap_warned:  # once per model
-            self._cap_warned = True
-            warnings.warn(cap_warning(self.config["max_nodes"], self.config["e_max"], report.frames_without_node),
-                          UserWarning, stacklevel=2)
-        if report.growth_capped and not self._high_cap_warned:  # once per model
-            self._high_cap_warned = True
-            warnings.warn(high_cap_warning(self.config["max_high_states"]), UserWarning, stacklevel=2)
-        return report
+        return verbs.learn(self, demo, generator, high_state, name)
 
     @torch.no_grad()
     def merge_high(self, keep: int, drop: int) -> None:
@@ -365,7 +286,7 @@ class GHDBN(nn.Module):
 
     @torch.no_grad()
     def filter(self, obs, lengths=None, *, method: str = "exact", num_particles: int = 1000,
-               generator: torch.Generator | None = None, **kwargs) -> Tensor:
+               generator: torch.Generator | None = None, full: bool = False, **kwargs) -> Tensor | FilterResult:
         """P(XH_t | y_1:t) for every frame: (T, D) -> (T, H), (B, T, D) -> (B, T, H).
 
         Args:
@@ -374,20 +295,19 @@ class GHDBN(nn.Module):
             method: ``"exact"`` (default), ``"particle"`` (SMC) or ``"rbpf"`` (Rao-Blackwellised).
             num_particles: particles per stream for the particle methods.
             generator: the random source of the particle methods.
+            full: False (default) returns the posterior tensor above. True returns a
+                :class:`~ghdbn_torch.results.FilterResult` from the same pass: ``high`` (that tensor),
+                ``low`` P(XL_t | y_1:t) (T, L) or (B, T, L) and ``log_likelihood`` log p(y_1:T) () or (B,)
+                (for ``"exact"`` equal to :meth:`log_likelihood`; the particle methods give their estimates
+                from the same draws as ``full=False``, stepping frame by frame: see :mod:`.filtering`).
             **kwargs: passed to the particle filter (e.g. ``resampling``, ``ess_threshold``); the
                 exact filter takes none (TypeError).
         """
         check_filter(method, FILTER_METHODS, kwargs, generator)
-        x, lengths, single = self._prepare(obs, lengths)
-        if method == "exact":
-            p = self.params()
-            post, _ = forward_filter(p.kernel(), p.emission(), x, lengths)
-        else:
-            from ..inference import particles
-
-            post, _ = particles.particle_filter(self.params(), x, lengths, rao_blackwellised=method == "rbpf",
-                                                num_particles=num_particles, generator=generator, **kwargs)
-        return post[0] if single else post
+        if not isinstance(full, bool):
+            raise TypeError(f"full must be a bool, got {type(full).__name__} {full!r}")
+        return filtering.filter_posteriors(self, obs, lengths, method=method, num_particles=num_particles,
+                                           generator=generator, full=full, kwargs=kwargs)
 
     @torch.no_grad()
     def smooth(self, obs, lengths=None, *, lag: int | None = None) -> Tensor:
@@ -403,18 +323,12 @@ class GHDBN(nn.Module):
             lag: frames of look-ahead, or None for the whole sequence.
         """
         check_lag(lag)
-        x, lengths, single = self._prepare(obs, lengths)
-        p = self.params()
-        post = smooth_posteriors(p.kernel(), p.emission(), x, lengths, lag=lag)
-        return post[0] if single else post
+        return filtering.smooth(self, obs, lengths, lag)
 
     @torch.no_grad()
     def log_likelihood(self, obs, lengths=None) -> Tensor:
         """log p(y_1:T) under the model: (T, D) -> (), (B, T, D) -> (B,)."""
-        x, lengths, single = self._prepare(obs, lengths)
-        p = self.params()
-        _, ll = forward_filter(p.kernel(), p.emission(), x, lengths)
-        return ll[0] if single else ll
+        return filtering.log_likelihood(self, obs, lengths)
 
     def stream(self, batch_size: int | None = None, *, method: str = "exact", num_particles: int = 1000,
                generator: torch.Generator | None = None, lag: int | None = None, **kwargs):
@@ -427,14 +341,7 @@ class GHDBN(nn.Module):
         The exact streams take no ``**kwargs`` (TypeError). Steps run without autograd.
         """
         check_stream(batch_size, method, FILTER_METHODS, lag, kwargs, generator)
-        if lag is not None:
-            return FixedLagStream(self.kernel(), self.emission(), batch_size, self.obs_dim, lag)
-        if method == "exact":
-            return StreamingFilter(self.kernel(), self.emission(), batch_size, self.obs_dim)
-        from ..inference.particles import ParticleFilterStream
-
-        return ParticleFilterStream(self.params(), batch_size, num_particles, generator,
-                                    rao_blackwellised=method == "rbpf", **kwargs)
+        return filtering.open_stream(self, batch_size, method, num_particles, generator, lag, kwargs)
 
     def streams(self, ids=(), *, capacity: int = 8):
         """Exact live streams by id, opened, closed and restarted while they run (``add``, ``drop``, ``reset``),
@@ -454,14 +361,14 @@ class GHDBN(nn.Module):
         """``model(obs)``: :meth:`log_likelihood` (the ``nn.Module`` convention)."""
         return self.log_likelihood(obs, lengths)
 
-    def decode(self, obs, lengths=None) -> verbs.Decoded:
-        """The Viterbi path on the flat chain, (T, D) or (B, T, D): :class:`~.verbs.Decoded` (``high``, ``low``
-        paths, -1 past a length; ``log_prob``, log p(path, y))."""
+    def decode(self, obs, lengths=None) -> Decoded:
+        """The Viterbi path on the flat chain, (T, D) or (B, T, D): :class:`~ghdbn_torch.results.Decoded`
+        (``high``, ``low`` paths, -1 past a length; ``log_prob``, log p(path, y))."""
         return verbs.decode(self, obs, lengths)
 
-    def sample(self, T: int, generator: torch.Generator | None = None, num_sequences=None) -> verbs.Sampled:
+    def sample(self, T: int, generator: torch.Generator | None = None, num_sequences=None) -> Sampled:
         """``T`` frames (``num_sequences`` sequences; None: one, unbatched) drawn from the flat chain and the
-        node Gaussians, in the user's units, with their paths: :class:`~.verbs.Sampled`."""
+        node Gaussians, in the user's units, with their paths: :class:`~ghdbn_torch.results.Sampled`."""
         return verbs.sample(self, T, generator, num_sequences)
 
     def learn_many(self, demos, generator: torch.Generator | None = None, *, lengths=None) -> list[LearnReport]:

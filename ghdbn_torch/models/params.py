@@ -111,6 +111,16 @@ class ModelParams:
         tensors.update(means=nodes, allowed=allowed)
         return cls(**{k: v.detach().clone() for k, v in tensors.items()})
 
+    @classmethod
+    def cached(cls, module) -> ModelParams:
+        """``GHDBN.params()``: the bundle kept on ``module`` (``module._params``: its generation, the buffers it
+        was copied from, the bundle), rebuilt when ``module._generation`` moved or a buffer was reassigned."""
+        sources = tuple(getattr(module, name) for _, name in PARAM_BUFFERS) + (module.itm.nodes, module.itm.adjacency)
+        hit = module._params
+        if hit is None or hit[0] != module._generation or any(a is not b for a, b in zip(hit[1], sources)):
+            hit = module._params = (module._generation, sources, cls.of(module))
+        return hit[2]
+
     @property
     def num_high_states(self) -> int:
         """H."""

@@ -15,10 +15,11 @@ from . import names as xh_names
 from . import scaling as fscale
 from .growth import EVIDENCE_BUFFERS, TRANSITION_EVIDENCE, evidence_after_event, evidence_counts
 from .params import LOW_BUFFERS, append_low, low_params, write_low
+from .validation import check_device, check_dtype
 
-__all__ = ["BUFFER_DIMS", "FLOAT64_BUFFERS", "append_high", "apply_itm_events", "buffer_shape", "end_prior",
-           "floored", "fresh_params", "merge_high", "refresh_high_init", "register_buffers", "rescale",
-           "resize_for_load", "sync_evidence", "update_scaling", "write_evidence"]
+__all__ = ["BUFFER_DIMS", "FLOAT64_BUFFERS", "append_high", "apply_itm_events", "apply_keeping_scaling",
+           "buffer_shape", "end_prior", "fix_scaling", "floored", "fresh_params", "merge_high", "refresh_high_init",
+           "register_buffers", "rescale", "resize_for_load", "sync_evidence", "update_scaling", "write_evidence"]
 
 #: the feature scaling and its running moments: float64 whatever the model's dtype
 FLOAT64_BUFFERS = ("feature_loc", "feature_scale", "feature_count", "feature_m2", "feature_diff_count",
@@ -63,6 +64,29 @@ def rescale(model, loc: Tensor, scale: Tensor) -> None:
             covs = floor_covariances(covs.to(torch.float64), c["min_variance"], covs.dtype)
         model.itm.nodes, model.scaled_covariances = nodes, covs
     model.feature_loc, model.feature_scale = loc.clone(), scale.clone()
+
+
+def fix_scaling(model, loc: Tensor, scale: Tensor) -> None:
+    """``GHDBN.set_scaling``: move what the model learned to the scaling (loc, scale) (checked, (D,) float64),
+    adopt it as ``scaling="fixed"`` and forget the running moments."""
+    dev = model.feature_loc.device
+    rescale(model, loc.to(dev), scale.to(dev))
+    model.config.update(scaling="fixed", feature_mean=loc.tolist(), feature_std=scale.tolist())
+    for name in FLOAT64_BUFFERS[2:]:
+        getattr(model, name).zero_()
+
+
+def apply_keeping_scaling(model, apply, fn) -> None:
+    """``GHDBN._apply`` (``.to()``, ``.double()``, ...) by ``apply(fn)``, nn.Module's: the scaling buffers move with
+    the model but stay float64; a dtype other than float32/float64 or the meta device is refused before
+    anything moves."""
+    probe = fn(model.scaled_covariances[:0])
+    check_dtype(probe.dtype)
+    check_device(probe.device)
+    keep = {name: model._buffers[name] for name in FLOAT64_BUFFERS}
+    apply(fn)
+    for name, old in keep.items():
+        model._buffers[name] = old.to(device=model._buffers[name].device)
 
 
 def update_scaling(model, y: Tensor) -> None:

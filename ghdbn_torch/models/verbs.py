@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 
 from ..results import Decoded, Sampled
+from . import names as xh_names
 from . import structure
 from .growth import high_cap_warning
 from .itm import cap_warning
@@ -116,11 +117,12 @@ def sample(model, T: int, generator: torch.Generator | None = None, num_sequence
     return Sampled(y, high, low)
 
 
-def learn(model, demo, generator: torch.Generator | None, high_state: int | None) -> LearnReport:
+def learn(model, demo, generator: torch.Generator | None, high_state: int | None, name: str | None) -> LearnReport:
     """Learn one demonstration, all or nothing: see :meth:`GHDBN.learn`. The model is snapshot first and, on any
     exception or if the learned state is unusable, restored exactly before the error is raised."""
     y = check_sequence(demo, model.obs_dim, model.feature_loc, name="demo", allow_batch=False)  # float64
     check_generator(generator)
+    name = xh_names.check_name(name)
     check_learn(y, high_state, model.num_high_states, model.num_low_states, model.config["max_high_states"])
     backup = {k: v.clone() for k, v in model.state_dict().items()}
     refused = model.itm.frames_without_node
@@ -142,6 +144,7 @@ def learn(model, demo, generator: torch.Generator | None, high_state: int | None
         raise
     finally:
         model._changed()
+    xh_names.label(model, report.high_state, name)
     report.shift_scores(-float(torch.log(model.feature_scale).sum()))  # log-densities of z -> of y, per frame
     report.frames_without_node = model.itm.frames_without_node - refused
     if report.frames_without_node and not model._cap_warned:  # once per model
