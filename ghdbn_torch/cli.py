@@ -10,7 +10,9 @@ checked with :func:`check_out_dir` or :func:`check_out_file` before any work sta
 The command never ends in a traceback. :func:`main` returns one of the exit codes of
 :data:`EXIT_CODES` and prints one line ``ghdbn COMMAND: error: ...`` to stderr on failure:
 a ``ValueError``, ``TypeError`` or ``FileNotFoundError`` is bad usage or input (exit 2, its
-message alone); any other exception is a failed run (exit 1, printed as ``error: <type>:
+message alone), and so is a missing optional dependency (:class:`~ghdbn_torch._extras.MissingExtraError`,
+whose message names the extra to install: ``pip install 'ghdbn-torch[vision]'``); any other exception
+is a failed run (exit 1, printed as ``error: <type>:
 <message>``); Ctrl-C exits 130. With the environment variable ``GHDBN_DEBUG=1`` the exception
 is raised instead, traceback and all.
 """
@@ -25,6 +27,7 @@ import textwrap
 from pathlib import Path
 
 from . import __version__
+from ._extras import MissingExtraError
 
 __all__ = ["EXIT_CODES", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_USAGE", "build_parser",
            "check_out_dir", "check_out_file", "float_between", "int_between", "main", "non_negative_float",
@@ -41,7 +44,7 @@ EXIT_CODES = {
     EXIT_FAILED: "the run failed: an unexpected error, printed as 'error: <type>: <message>' "
                  "(GHDBN_DEBUG=1 shows its traceback), or a system error while running (disk full, ...)",
     EXIT_USAGE: "bad usage or input: an unknown option, a value out of range, a missing or malformed input "
-                "file or data set, an --out that cannot be written",
+                "file or data set, an --out that cannot be written, an optional extra not installed",
     EXIT_INTERRUPTED: "interrupted (Ctrl-C)",
 }
 
@@ -221,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"{name}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except (ValueError, TypeError, FileNotFoundError) as e:
+    except (ValueError, TypeError, FileNotFoundError, MissingExtraError) as e:
         if _debug():
             raise
         print(f"{name}: error: {_one_line(e)}", file=sys.stderr)

@@ -21,7 +21,8 @@ demonstration. No test frame is seen.
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import logsumexp
+
+from .._extras import require
 
 __all__ = ["HMMBaseline", "TUNING_GRID", "hmmlearn_available", "tune_baseline"]
 
@@ -73,8 +74,8 @@ class HMMBaseline:
         """Fit one HMM per class from its labelled ``(T, D)`` demonstrations."""
         import logging
 
-        from hmmlearn.hmm import GaussianHMM
-        from threadpoolctl import threadpool_limits  # scikit-learn's, which hmmlearn requires
+        GaussianHMM = require("hmmlearn.hmm", "the supervised baseline").GaussianHMM
+        threadpool_limits = require("threadpoolctl", "the supervised baseline").threadpool_limits  # scikit-learn's
 
         self.classes = sorted(demos)
         self.models = []
@@ -171,7 +172,7 @@ class HMMBaseline:
             alpha = (np.exp(self.log_start) if prev is None else prev @ trans) * b[t]
             z = alpha.sum()
             if not z > 1e-250:  # every likely state underflowed: this frame in log space
-                pred = self.log_start if prev is None else logsumexp(
+                pred = self.log_start if prev is None else require("scipy.special", "the baseline").logsumexp(
                     np.log(np.maximum(prev, 1e-300))[:, None] + self.log_trans, axis=0)
                 la = pred + logb[t]
                 alpha = np.exp(la - la.max())

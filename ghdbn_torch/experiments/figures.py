@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._extras import require
 from ..palette import action_colours
 
 __all__ = ["DPI", "plot_confusion", "plot_itm", "plot_posterior", "plot_roc", "save_figure"]
@@ -62,7 +63,7 @@ def _as_array(x) -> np.ndarray:
 
 def _frames(path, ts) -> list[np.ndarray]:
     """Frames ``ts`` of a video file, RGB."""
-    import cv2
+    cv2 = require("cv2", "reading video frames")
 
     cap = cv2.VideoCapture(str(path))
     out, t, want = [], 0, set(ts)

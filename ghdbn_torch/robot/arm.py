@@ -24,6 +24,7 @@ from typing import NamedTuple
 
 import torch
 
+from .._extras import require
 from .urdf import nao_urdf_text
 
 __all__ = ["ARM_JOINTS", "IKResult", "NaoArm"]
@@ -96,7 +97,7 @@ class NaoArm:
         hand_offset: tuple[float, float, float] | torch.Tensor | None = None,
         urdf_text: str | None = None,
     ) -> None:
-        import pytorch_kinematics as pk
+        pk = require("pytorch_kinematics", "the NAO arm's kinematics")
 
         source = nao_urdf_text() if urdf_text is None else urdf_text
         self.end_link = end_link

@@ -34,14 +34,19 @@ from __future__ import annotations
 import weakref
 from dataclasses import dataclass
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
-from typing_extensions import Self
 
+from .._extras import require
 from ..palette import scene_colour
 from .arm import NaoArm
 from .urdf import primitive_urdf_path
 from .workspace import GeneratorLike, TabletopLayout, TableWorkspace, sample_tabletop
+
+if TYPE_CHECKING:  # annotations only (typing.Self is Python 3.11+)
+    from typing_extensions import Self
 
 __all__ = ["CAMERAS", "CameraSpec", "NaoScene"]
 
@@ -123,7 +128,7 @@ class NaoScene:
         null_gain: float = 0.01,
         grasp_force: float = 20.0,
     ) -> None:
-        import pybullet
+        pybullet = require("pybullet", "the PyBullet scene")
 
         self._pb = pybullet
         self.client = -1

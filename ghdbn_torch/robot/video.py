@@ -10,8 +10,14 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from typing_extensions import Self
+
+from .._extras import require
+
+if TYPE_CHECKING:  # annotations only (typing.Self is Python 3.11+)
+    from typing_extensions import Self
 
 __all__ = ["VideoRecorder", "read_video"]
 
@@ -43,7 +49,7 @@ class VideoRecorder:
         self._writer = None
 
     def _open(self, width: int, height: int) -> None:
-        import cv2
+        cv2 = require("cv2", "writing robot videos")
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fourcc = cv2.VideoWriter_fourcc(*_CODECS[self.path.suffix.lower()])
@@ -55,7 +61,7 @@ class VideoRecorder:
 
     def write(self, frame: np.ndarray) -> None:
         """Append one ``(H, W, 3)`` uint8 RGB frame (the size of every frame must agree)."""
-        import cv2
+        cv2 = require("cv2", "writing robot videos")
 
         frame = np.asarray(frame)
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
@@ -90,7 +96,7 @@ def read_video(path: str | os.PathLike) -> np.ndarray:
         FileNotFoundError: if ``path`` does not exist.
         RuntimeError: if OpenCV cannot open it.
     """
-    import cv2
+    cv2 = require("cv2", "reading videos")
 
     if not Path(path).is_file():
         raise FileNotFoundError(path)

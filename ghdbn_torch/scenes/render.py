@@ -13,10 +13,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from .._extras import lazy_module
 from .generator import Episode
+
+cv2 = lazy_module("cv2", "reading and writing videos")  # the [vision] extra; imported on first use
 
 __all__ = ["FOURCC_SUFFIX", "RenderOptions", "render_episode", "render_frame"]
 

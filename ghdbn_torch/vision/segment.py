@@ -13,8 +13,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
+
+from .._extras import lazy_module
+
+cv2 = lazy_module("cv2", "reading and writing videos")  # the [vision] extra; imported on first use
 
 __all__ = ["Blob", "SegmentConfig", "Segmenter", "occluded_distance", "visible_fraction"]
 

@@ -22,10 +22,12 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from .._extras import lazy_module
 from .segment import Blob, SegmentConfig, Segmenter, occluded_distance
+
+cv2 = lazy_module("cv2", "reading and writing videos")  # the [vision] extra; imported on first use
 
 __all__ = ["Track", "Tracker", "TrackerConfig", "open_video", "track_frames", "track_video"]
 
