@@ -1,8 +1,15 @@
-"""The GHDBN as a Pyro model: Pyro's machinery agrees with our exact filter and a brute force."""
+"""The GHDBN as a Pyro model: Pyro's machinery agrees with our exact filter, hmmlearn and a brute force;
+GHDBN.pyro()'s table sites: exact ELBO at the learned tables, masking, gradients, SVI, NUTS."""
 from __future__ import annotations
 
+import contextlib
+import copy
+
+import pyro
 import pytest
 import torch
+from pyro import poutine
+from pyro.infer import Trace_ELBO, TraceEnum_ELBO
 
 from ghdbn_torch import GHDBN
 from ghdbn_torch.inference.pyro_model import (
@@ -12,6 +19,8 @@ from ghdbn_torch.inference.pyro_model import (
     pyro_log_likelihood,
     sample_sequences,
 )
+from ghdbn_torch.models.cpt import normalise
+from ghdbn_torch.models.pyro import PyroGHDBN
 
 
 def _line(p0, p1, T: int, seed: int, noise: float = 0.05) -> torch.Tensor:
@@ -101,3 +110,183 @@ def test_tables_are_normalised(tiny):
     tb = PyroTables.from_model(tiny, torch.float64)
     assert torch.allclose(tb.high_cond.sum(-1), torch.ones_like(tb.high_cond.sum(-1)))
     assert torch.allclose(tb.low_cond.sum(-1), torch.ones_like(tb.low_cond.sum(-1)))
+
+
+# ---------------------------------------------------------------------------------------------- GHDBN.pyro()
+
+METHODS = ("filter", "scan")
+
+
+@pytest.fixture(scope="module")
+def padded(tiny):
+    """Three sequences drawn from the tiny model, padded to 14 frames with far-off values past their lengths."""
+    s = tiny.sample(14, torch.Generator().manual_seed(3), num_sequences=3)
+    lengths = torch.tensor([14, 9, 4])
+    x = s.obs.clone()
+    for b, n in enumerate(lengths.tolist()):
+        x[b, n:] = 1e6  # never looked at
+    return x, lengths
+
+
+def _prior_log_prob(pm: PyroGHDBN, values: dict) -> float:
+    tr = poutine.trace(poutine.condition(pm.sample_tables, data=values)).get_trace()
+    return float(sum(site["fn"].log_prob(site["value"]).sum() for site in tr.nodes.values()
+                     if site["type"] == "sample"))
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_collapsed_priors_give_the_exact_log_likelihood(tiny, padded, method):
+    """At the learned tables the model's factor is model.log_likelihood summed over the padded batch, and
+    hmmlearn's score on the flattened model sequence by sequence; the ELBO of a point guide there is that
+    plus the prior's log-density, by Trace_ELBO and TraceEnum_ELBO alike."""
+    x, lengths = padded
+    pm = tiny.pyro(dtype=torch.float64, method=method)
+    values = pm.learned_values()
+    tr = poutine.trace(poutine.condition(pm.model, data=values)).get_trace(x, lengths)
+    tr.compute_log_prob()
+    factor = float(tr.nodes["obs"]["log_prob_sum"])
+    ours = float(tiny.log_likelihood(x, lengths).sum())
+    hmm = tiny.flatten().to_hmmlearn()
+    theirs = sum(hmm.score(x[b, :n].numpy()) for b, n in enumerate(lengths.tolist()))
+    assert factor == pytest.approx(ours, rel=1e-10) and factor == pytest.approx(theirs, rel=1e-9)
+    assert torch.allclose(pm.log_likelihood(x, lengths), tiny.log_likelihood(x, lengths), rtol=1e-10, atol=0)
+    prior = _prior_log_prob(pm, values)
+    pyro.clear_param_store()
+    for elbo in (Trace_ELBO(max_plate_nesting=1), TraceEnum_ELBO(max_plate_nesting=1)):
+        with pytest.warns(UserWarning, match="no sample sites configured for enumeration") \
+                if isinstance(elbo, TraceEnum_ELBO) else contextlib.nullcontext():
+            loss = elbo.loss(pm.model, pm.guide, x, lengths)
+        assert -loss == pytest.approx(ours + prior, rel=1e-10)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_padded_batch_is_the_sum_of_separate_sequences(tiny, padded, method):
+    """Value and gradient: the padding never counts, a sequence alone gives its own term."""
+    x, lengths = padded
+    pm = tiny.pyro(dtype=torch.float64, method=method)
+
+    def leaves():
+        return {k: v.clone().requires_grad_() for k, v in pm.learned_values().items()}
+
+    together = leaves()
+    ll = pm.log_likelihood(x, lengths, together)
+    ll.sum().backward()
+    alone = leaves()
+    each = torch.stack([pm.log_likelihood(x[b, :n], values=alone) for b, n in enumerate(lengths.tolist())])
+    each.sum().backward()
+    assert torch.allclose(ll, each, rtol=1e-12, atol=0)
+    for k in together:
+        assert torch.isfinite(together[k].grad).all(), k
+        assert torch.allclose(together[k].grad, alone[k].grad, rtol=1e-9, atol=1e-12), k
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_gradients_reach_the_tables(tiny, padded, method):
+    """Autograd's directional derivative along one CPT row (mass moved between two allowed entries), one end
+    probability and one mean coordinate, against central differences of GHDBN.log_likelihood on copies of the
+    model holding the moved tables (the exact filter of inference/exact.py, not this code)."""
+    x, lengths = padded
+    pm = tiny.pyro(dtype=torch.float64, method=method)
+    base = pm.learned_values()
+    leaves = {k: v.clone().requires_grad_() for k, v in base.items()}
+    pm.log_likelihood(x, lengths, leaves).sum().backward()
+    name = max((k for k in base if k.startswith("low_trans")), key=lambda k: float(leaves[k].grad.std(-1).max()))
+    grad = leaves[name].grad
+    r = int(grad.std(-1).argmax())  # the row where moving mass matters most, between its extreme entries
+    i, j = int(grad[r].argmax()), int(grad[r].argmin())
+
+    def row_move(v):
+        v[r, i], v[r, j] = 1.0, -1.0
+        return v
+
+    def one(idx):
+        def move(v):
+            v[idx] = 1.0
+            return v
+        return move
+
+    moves = {name: row_move, "end_low": one((0, 1)), "means": one((1, 0))}
+    eps = 1e-5
+    for key, move in moves.items():
+        d = move(torch.zeros_like(base[key]))
+        analytic = float((leaves[key].grad * d).sum())
+
+        def ll(sign, key=key, d=d):
+            v = dict(base)
+            v[key] = base[key] + sign * eps * d
+            return float(pm.to_model(v).log_likelihood(x, lengths).sum())
+
+        numeric = (ll(1) - ll(-1)) / (2 * eps)
+        assert analytic == pytest.approx(numeric, rel=1e-5, abs=1e-6), key
+        assert abs(analytic) > 1e-3, key  # a direction that matters
+
+
+def test_svi_on_data_from_a_perturbed_model_raises_held_out_likelihood(tiny):
+    """Data from a model whose tables and means moved: SVI (MAP) from the learned tables, on training sequences,
+    gives tables under which held-out sequences of the moved model are more likely than under the learned ones."""
+    true = copy.deepcopy(tiny)
+    true.end_low = (tiny.end_low * 4).clamp(max=0.6)
+    true.low_trans = normalise(tiny.low_trans ** 3 * tiny.allowed)  # sharper rows, on the same edges
+    true.itm.nodes = tiny.itm.nodes + 0.3
+    g = torch.Generator().manual_seed(7)
+    train, test = true.sample(40, g, num_sequences=12).obs, true.sample(40, g, num_sequences=12).obs
+    pyro.clear_param_store()
+    pm = tiny.pyro(concentration=1.0, mean_scale=1.0, dtype=torch.float64)
+    losses = pm.fit(train, num_steps=150, lr=0.05)
+    assert losses[-1] < losses[0]
+    refined = pm.to_model()
+    before, after = float(tiny.log_likelihood(test).sum()), float(refined.log_likelihood(test).sum())
+    best = float(true.log_likelihood(test).sum())
+    assert after > before + 0.5 * (best - before), (before, after, best)
+    assert torch.equal(tiny.itm.nodes, copy.deepcopy(tiny).itm.nodes)  # the source model is not changed
+
+
+def test_nuts_on_a_small_model_stays_at_a_sharp_prior(tiny, padded):
+    """NUTS on the tables: with a prior far stronger than three short sequences, the posterior mean of every
+    site lies at the prior's (the learned tables)."""
+    from pyro.infer import MCMC, NUTS
+
+    x, lengths = padded
+    pm = tiny.pyro(concentration=1e4, mean_scale=0.01, dtype=torch.float64)
+    pyro.set_rng_seed(0)
+    mcmc = MCMC(NUTS(pm.model, max_tree_depth=3, jit_compile=False), num_samples=15, warmup_steps=15,
+                disable_progbar=True)
+    mcmc.run(x, lengths)
+    samples = mcmc.get_samples()
+    for k, v in pm.learned_values().items():
+        assert torch.isfinite(samples[k]).all()
+        assert torch.allclose(samples[k].mean(0), v, atol=0.03), k
+
+
+def test_autonormal_and_minibatch_fit(tiny, padded):
+    x, lengths = padded
+    pyro.clear_param_store()
+    pm = tiny.pyro(dtype=torch.float64)
+    guide = pm.autoguide("normal", init_scale=0.01)
+    losses = pm.fit(x, lengths, num_steps=5, guide=guide, subsample_size=2, elbo="trace_enum")
+    assert len(losses) == 5 and all(torch.isfinite(torch.tensor(losses)))
+    model = pm.to_model(guide.median())
+    assert torch.isfinite(model.log_likelihood(x, lengths)).all()
+
+
+def test_pyro_refuses_bad_input(tiny, padded):
+    x, lengths = padded
+    for kwargs, match in [({"concentration": 0.0}, "concentration"), ({"mean_scale": -1.0}, "mean_scale"),
+                          ({"method": "fast"}, "method"), ({"dtype": torch.float16}, "dtype")]:
+        with pytest.raises(ValueError, match=match):
+            tiny.pyro(**kwargs)
+    with pytest.raises(RuntimeError, match="learned nothing"):
+        PyroGHDBN(GHDBN(obs_dim=2))
+    pm = tiny.pyro(dtype=torch.float64)
+    with pytest.raises(ValueError, match="unknown site"):
+        pm.tables({"nope": torch.zeros(1)})
+    with pytest.raises(ValueError, match="D=2"):
+        pm.log_likelihood(torch.zeros(5, 3))
+    bad = pm.learned_values()
+    bad["end_low"] = torch.full_like(bad["end_low"], float("nan"))
+    before = {k: v.clone() for k, v in tiny.state_dict().items()}
+    with pytest.raises(ValueError, match="unusable"):
+        pm.to_model(bad)
+    assert all(torch.equal(v, tiny.state_dict()[k]) for k, v in before.items())
+    with pytest.raises(ValueError, match="num_steps"):
+        pm.fit(x, lengths, num_steps=0)

@@ -32,7 +32,7 @@ from pyro.ops.indexing import Vindex
 from torch import Tensor
 
 __all__ = ["PyroTables", "discrete_hmm", "map_segmentation", "pyro_log_likelihood", "pyro_model",
-           "sample_sequences"]
+           "sample_sequences", "flat_tables", "scan_log_likelihood", "structured_log_likelihood"]
 
 
 @dataclass
@@ -199,3 +199,110 @@ def discrete_hmm(model, num_steps: int | None = None) -> dist.DiscreteHMM:
     obs_dist = dist.MultivariateNormal(flat.means, covariance_matrix=flat.covariances)
     return dist.DiscreteHMM(torch.zeros(K, dtype=first.dtype, device=first.device), trans, obs_dist,
                             duration=num_steps)
+
+
+def flat_tables(high_init: Tensor, high_step: Tensor, low_init: Tensor, low_trans: Tensor,
+                end_low: Tensor) -> tuple[Tensor, Tensor]:
+    """The flat chain over K = H·L states k = h·L + l: (K,) P(z_1) and (K, K) P(z_t | z_{t-1}), differentiable."""
+    H, L = low_init.shape
+    e = end_low[:, :, None, None]
+    eye = torch.eye(H, dtype=e.dtype, device=e.device)
+    trans = (1 - e) * eye[:, None, :, None] * low_trans[:, :, None, :] + e * high_step[:, None, :, None] * low_init
+    return (high_init[:, None] * low_init).reshape(H * L), trans.reshape(H * L, H * L)
+
+
+def _log(p: Tensor) -> Tensor:
+    """log p with −inf at the zeros, and a zero (not NaN) gradient there."""
+    pos = p > 0
+    return torch.where(pos, torch.log(torch.where(pos, p, torch.ones_like(p))), torch.full_like(p, -torch.inf))
+
+
+def _logmatmulexp(x: Tensor, y: Tensor) -> Tensor:
+    """log(exp(x) @ exp(y)), stable, with −inf entries allowed."""
+    tiny = torch.finfo(x.dtype).min
+    xs = x.detach().amax(-1, keepdim=True).clamp(min=tiny)
+    ys = y.detach().amax(-2, keepdim=True).clamp(min=tiny)
+    return _log(torch.exp(x - xs) @ torch.exp(y - ys)) + xs + ys
+
+
+def scan_log_likelihood(init: Tensor, trans: Tensor, logb: Tensor, lengths: Tensor | None = None) -> Tensor:
+    """log p(y_1:T) of a flat HMM by a parallel scan over time (the algorithm of Pyro's ``DiscreteHMM``):
+    ⌈log2 T⌉ rounds of batched K×K products in log space, instead of T sequential steps. Stable at any
+    scale, and for small K faster than the step-by-step recursion; its cost grows as K³.
+
+    Args:
+        init: (K,) P(z_1); trans: (K, K) P(z_t | z_{t-1}).
+        logb: (B, T, K) emission log-densities of the flat states.
+        lengths: (B,) long valid lengths, or None; the frames past a length count as the identity.
+
+    Returns:
+        (B,) log p(y_b).
+    """
+    B, T, K = logb.shape
+    v = _log(init) + logb[:, 0]  # (B, K)
+    if T == 1:
+        return torch.logsumexp(v, -1)
+    m = _log(trans)[None, None] + logb[:, 1:, None, :]  # (B, T-1, K, K)
+    if lengths is not None:
+        eye = _log(torch.eye(K, dtype=logb.dtype, device=logb.device))
+        live = torch.arange(1, T, device=logb.device)[None, :] < lengths[:, None]  # (B, T-1)
+        m = torch.where(live[:, :, None, None], m, eye)
+    while m.shape[1] > 1:
+        n = m.shape[1] // 2 * 2
+        pair = _logmatmulexp(m[:, 0:n:2], m[:, 1:n:2])
+        m = torch.cat([pair, m[:, n:]], 1) if n < m.shape[1] else pair
+    return torch.logsumexp(v[:, :, None] + m[:, 0], (1, 2))
+
+
+def structured_log_likelihood(high_init: Tensor, high_step: Tensor, low_init: Tensor, low_trans: Tensor,
+                              end_low: Tensor, logb: Tensor, lengths: Tensor | None = None) -> Tensor:
+    """log p(y_1:T) of the flat chain, differentiable in every table: the forward recursion on its structure.
+
+    The exact filter's step (:mod:`.exact`), written out of place for autograd and with dense L×L blocks:
+    α_t(h', l') ∝ b_t(l') [Σ_l α(h', l)(1 − e[h', l]) A_h'[l, l'] + π_h'[l'] Σ_h B[h, h'] Σ_l α(h, l) e[h, l]],
+    O(B (H L² + H²)) per frame, never O(B (H L)²) as a flat HMM (``DiscreteHMM``) needs. Messages are
+    rescaled every frame; where every likely node underflowed at some frame (the sum is not finite) the
+    whole batch is redone in log space by :func:`scan_log_likelihood`.
+
+    Args:
+        high_init: (H,) P(XH_1).
+        high_step: (H, H) B, the XH step taken when EL fires (:func:`~ghdbn_torch.models.cpt.high_transition`).
+        low_init: (H, L) π_h.
+        low_trans: (H, L, L) A_h.
+        end_low: (H, L) e[h, l].
+        logb: (B, T, L) emission log-densities log N(y_t | node l); frames past a length are ignored (any
+            finite value; pass zeros there, a NaN would reach the gradient).
+        lengths: (B,) long valid lengths in [1, T], or None for all T.
+
+    Returns:
+        (B,) log p(y_b) (the emission densities' units).
+    """
+    B, T, L = logb.shape
+    H = high_init.shape[0]
+    # one batched product gives both the moves within an XH and the mass that ends: [(1 − e) A | e]
+    move = torch.cat([(1 - end_low)[:, :, None] * low_trans, end_low[:, :, None]], -1)  # (H, L, L + 1)
+    step_t = high_step.transpose(0, 1)  # (H', H)
+    enter = low_init[:, None, :]  # (H, 1, L)
+    m = logb.detach().amax(-1, keepdim=True)  # (B, T, 1)
+    b = torch.exp(logb - m)
+    live = None if lengths is None else torch.arange(T, device=logb.device)[:, None] < lengths[None, :]  # (T, B)
+    total = m[:, :, 0].sum(1) if live is None else (m[:, :, 0] * live.transpose(0, 1)).sum(1)
+    alpha = None
+    for t in range(T):
+        if alpha is None:
+            pred = (high_init[:, None] * low_init)[:, None, :].expand(H, B, L)  # (H, B, L)
+        else:
+            out = torch.bmm(alpha, move)  # (H, B, L + 1)
+            pred = out[..., :L] + (step_t @ out[..., L])[:, :, None] * enter
+        u = pred * b[:, t][None]
+        c = u.sum((0, 2))  # (B,)
+        if live is None:
+            total, alpha = total + torch.log(c), u / c[None, :, None]
+        else:
+            c = torch.where(live[t], c, torch.ones_like(c))  # a stream past its length: any positive value
+            total = total + torch.where(live[t], torch.log(c), torch.zeros_like(c))
+            alpha = torch.where(live[t][None, :, None], u / c[None, :, None], alpha) if t else u / c[None, :, None]
+    if not bool(torch.isfinite(total).all()):  # every likely node underflowed at some frame: in log space
+        init, trans = flat_tables(high_init, high_step, low_init, low_trans, end_low)
+        return scan_log_likelihood(init, trans, logb.repeat(1, 1, H), lengths)
+    return total

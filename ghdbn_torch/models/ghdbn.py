@@ -380,6 +380,14 @@ class GHDBN(nn.Module):
         """A few lines: sizes, scaling, growth criterion, and each XH's demonstrations and occupancy."""
         return verbs.summary(self)
 
+    def pyro(self, concentration: float | None = 10.0, mean_scale: float | None = 0.25, dtype=None, method="auto"):
+        """This structure as a Pyro model whose tables are sample sites (Dirichlet rows, Beta end probabilities,
+        Normal means) centred on the learned ones, for SVI, NUTS or one's own priors: :class:`~.pyro.PyroGHDBN`
+        (``.model(obs, lengths)``, ``.guide``, ``.fit``, ``.to_model``)."""
+        from .pyro import PyroGHDBN
+
+        return PyroGHDBN(self, concentration, mean_scale, dtype, method)
+
     # ------------------------------------------------------------------ state dict with growing shapes
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
                               unexpected_keys, error_msgs):
