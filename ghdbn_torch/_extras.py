@@ -12,7 +12,7 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-__all__ = ["EXTRAS", "MissingExtraError", "lazy_module", "require"]
+__all__ = ["EXTRAS", "MissingExtraError", "lazy_module", "missing_message", "require"]
 
 #: import name -> (distribution, extra that installs it)
 EXTRAS: dict[str, tuple[str, str]] = {
@@ -23,7 +23,6 @@ EXTRAS: dict[str, tuple[str, str]] = {
     "qibullet": ("qibullet", "robot"),
     "hmmlearn": ("hmmlearn", "experiments"),
     "scipy": ("scipy", "experiments"),
-    "sklearn": ("scikit-learn", "experiments"),
     "threadpoolctl": ("threadpoolctl", "experiments"),
     "ray": ("ray", "scale"),
 }
@@ -33,7 +32,7 @@ class MissingExtraError(ImportError):
     """An optional dependency is not installed; the message says which extra brings it."""
 
 
-def _message(name: str, feature: str | None) -> str:
+def missing_message(name: str, feature: str | None) -> str:
     dist, extra = EXTRAS.get(name.split(".")[0], (name, None))
     what = f"{feature} needs" if feature else "this needs"
     fix = f"pip install 'ghdbn-torch[{extra}]'" if extra else f"pip install {dist}"
@@ -53,7 +52,7 @@ def require(name: str, feature: str | None = None) -> ModuleType:
         missing = (e.name or name).split(".")[0]
         if missing not in EXTRAS and missing != name.split(".")[0]:
             raise  # something else is broken inside an installed package
-        raise MissingExtraError(_message(name, feature), name=name) from e
+        raise MissingExtraError(missing_message(name, feature), name=name) from e
 
 
 class _LazyModule:

@@ -22,6 +22,8 @@ import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+from .._extras import MissingExtraError, missing_message
+
 __all__ = [
     "default_cache_dir",
     "mesh_free_urdf_text",
@@ -40,13 +42,17 @@ def nao_urdf_path() -> Path:
     """Path of ``nao.urdf`` inside the installed ``qibullet`` package.
 
     Raises:
+        MissingExtraError: if qibullet is not installed (the ``[robot]`` extra).
         FileNotFoundError: if qibullet is installed without its robot data.
     """
     import importlib.util
 
-    spec = importlib.util.find_spec("qibullet")
+    try:
+        spec = importlib.util.find_spec("qibullet")
+    except (ImportError, ValueError):  # a broken or blocked installation reads as none
+        spec = None
     if spec is None or spec.origin is None:
-        raise FileNotFoundError("the qibullet package is not installed; it ships the NAO's URDF")
+        raise MissingExtraError(missing_message("qibullet", "the NAO's URDF (shipped by qibullet)"), name="qibullet")
     path = Path(spec.origin).parent / "robot_data" / "nao.urdf"
     if not path.is_file():
         raise FileNotFoundError(f"qibullet is installed but {path} is missing")
