@@ -89,6 +89,7 @@ non_negative_int = int_between(0)
 non_negative_int.__doc__ = "An argparse type: an integer >= 0."
 #: An argparse type for ``--seed``: an integer from 0 to 2**32 - 1 (what every generator accepts).
 seed = int_between(0, 2**32 - 1)
+seed.__doc__ = "An argparse type for ``--seed``: an integer from 0 to 2**32 - 1 (what every generator accepts)."
 
 
 def float_between(low: float, high: float | None = None):
