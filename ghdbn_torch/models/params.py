@@ -179,11 +179,10 @@ class FlatHMM:
     def to_hmmlearn(self):
         """hmmlearn's ``GaussianHMM`` (full covariances, float64) holding these parameters, unfitted:
         ``score``, ``predict_proba`` and ``decode`` then treat raw observations as this model does.
-        Needs hmmlearn (``pip install hmmlearn``)."""
-        try:
-            from hmmlearn.hmm import GaussianHMM
-        except ImportError as e:
-            raise ImportError("FlatHMM.to_hmmlearn needs hmmlearn: pip install hmmlearn") from e
+        Needs hmmlearn (``pip install 'ghdbn-torch[experiments]'``)."""
+        from .._extras import require
+
+        GaussianHMM = require("hmmlearn.hmm", "FlatHMM.to_hmmlearn").GaussianHMM
 
         def host(t: Tensor):
             return t.detach().double().cpu().numpy()

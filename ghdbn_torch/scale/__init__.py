@@ -13,9 +13,6 @@ __all__ = ["require_ray"]
 
 def require_ray():
     """Import and return ``ray``, or raise ImportError naming the extra that installs it."""
-    try:
-        import ray
-    except ImportError as e:
-        raise ImportError("this needs Ray, which comes with the 'scale' extra: pip install 'ghdbn-torch[scale]' "
-                          f"(importing ray failed: {e})") from e
-    return ray
+    from .._extras import require  # MissingExtraError (an ImportError; the CLI's exit 2) naming [scale]
+
+    return require("ray", "running on Ray")
