@@ -89,3 +89,4 @@ nav:
       - scale: api/scale.md
       - palette and synthetic: api/misc.md
   - Design note: design.md
+  - How the model is learned: model.md
