@@ -68,7 +68,7 @@ class ImitationConfig:
             particle filter whose proposal is the chosen XH's transition CPT) or ``"exact"``.
             Imagined futures in target inference are predicted exactly either way.
         num_particles: particles of the ``"particle"`` state filter.
-        seed: seed of the particle filter's generator.
+        seed: seed of the particle filter's generator (one made on the model's device).
     """
 
     gain: float = 1.0
@@ -167,17 +167,18 @@ class Imitator:
         self.config = config or ImitationConfig()
         if self.config.state_filter not in ("particle", "exact"):
             raise ValueError(f"state_filter must be 'particle' or 'exact', got {self.config.state_filter!r}")
-        self._generator = torch.Generator().manual_seed(self.config.seed)
         self.means = self.model.means
         self.precisions = node_precisions(self.model.emission())
         self._like = self.model.low_init
+        dev = self._like.device
+        self._generator = torch.Generator(device=dev).manual_seed(self.config.seed)  # draws on the model's device
         self.max_steps = int(self.config.max_steps_factor * skill.max_clip_frames)
         self.horizon = int(self.config.horizon_factor * skill.max_clip_frames)
-        angles = torch.arange(16, dtype=self._like.dtype) * (2 * torch.pi / 16)
-        speeds = torch.tensor([0.03, 0.1, 0.2, 0.35, 0.5, 0.7, 1.0], dtype=self._like.dtype)
+        angles = torch.arange(16, dtype=self._like.dtype, device=dev) * (2 * torch.pi / 16)
+        speeds = torch.tensor([0.03, 0.1, 0.2, 0.35, 0.5, 0.7, 1.0], dtype=self._like.dtype, device=dev)
         dirs = torch.stack([torch.cos(angles), torch.sin(angles)], -1)
         # candidate steps as fractions of the largest step, in (along, across) the hand-goal line
-        self._steps = torch.cat([torch.zeros(1, 2, dtype=self._like.dtype),
+        self._steps = torch.cat([torch.zeros(1, 2, dtype=self._like.dtype, device=dev),
                                  (speeds[:, None, None] * dirs[None]).reshape(-1, 2)], 0)
 
     def feature_map(self, env) -> PlaneFeatureMap:
@@ -226,8 +227,9 @@ class Imitator:
         u = steps / scale[:, None, None]
         cost = self._cost(Fc.reshape(B, C, -1), y_star[:, None], None if W is None else W[:, None], u)
         best = cost.argmin(1)
-        u = u[torch.arange(B), best]  # (B, 2) scale units
-        best_cost = cost[torch.arange(B), best]
+        rows = torch.arange(B, device=u.device)
+        u = u[rows, best]  # (B, 2) scale units
+        best_cost = cost[rows, best]
         for _ in range(cfg.refine):
             F0, J = fmap.jacobian(hand, hand + u * scale[:, None], *state, scale)
             du = damped_least_squares(J * scale[:, None, None], y_star - F0, cfg.damping, W, u)
@@ -322,10 +324,10 @@ class Imitator:
         scale = _t([max(float(np.linalg.norm(goal - env.hand)), 1.0)], like)
         env.prev_hand = env.hand.copy()  # a new action starts from rest
         if self.config.state_filter == "particle":
-            filt = ParticleActionFilter(self.model, torch.tensor([pairing.high]), self.config.num_particles,
-                                        self._generator)
+            filt = ParticleActionFilter(self.model, torch.tensor([pairing.high], device=like.device),
+                                        self.config.num_particles, self._generator)
         else:
-            filt = ActionFilter(self.model, torch.tensor([pairing.high]))
+            filt = ActionFilter(self.model, torch.tensor([pairing.high], device=like.device))
         y = self._observe(fmap, env, aim_object, scale)
         filt.update(y)
         start = len(log["hand"])
@@ -336,7 +338,8 @@ class Imitator:
                 break
             hand, prev = _t(env.hand, like)[None], _t(env.prev_hand, like)[None]
             state = (_t(env.obj, like)[None], _t(env.target, like)[None],
-                     torch.tensor([bool(env.held)]), _t(env.offset, like)[None], torch.tensor([aim_object]))
+                     torch.tensor([bool(env.held)], device=like.device), _t(env.offset, like)[None],
+                     torch.tensor([aim_object], device=like.device))
             nxt, _ = self.control(fmap, filt, y, hand, prev, state, scale, env.max_step)
             env.move(nxt[0].double().cpu().numpy())
             y = self._observe(fmap, env, aim_object, scale)

@@ -12,6 +12,13 @@ invert the cumulative weights C_n = Σ_{m ≤ n} w_m at N points u_i ∈ [0, 1):
 
 Randomness enters only through the ``torch.Generator`` passed; ``generator=None`` draws from torch's
 default generator (reproducible after ``torch.manual_seed``).
+
+**Devices.** A generator draws on its own device, so it must be on the device of the tensors it draws
+for, the model's: ``torch.Generator(device=model.low_init.device).manual_seed(seed)``. One on another
+device is refused with a ValueError that says so (:func:`check_generator_device`), never moved or
+replaced: a CPU generator's numbers copied to a GPU every frame would make each frame wait for the host,
+and the same seed on two devices gives different numbers anyway (CUDA's generator is not the CPU's), so a
+CUDA run with a seeded generator is reproducible on CUDA and equal to the CPU run in distribution only.
 """
 from __future__ import annotations
 
@@ -25,6 +32,7 @@ __all__ = [
     "RESAMPLE_POINTS_FROM",
     "ancestors",
     "effective_sample_size",
+    "check_generator_device",
     "get_resampler",
     "multinomial",
     "register_resampler",
@@ -63,7 +71,19 @@ def ancestors(weights: Tensor, u: Tensor) -> Tensor:
     return idx.clamp_(max=weights.shape[-1] - 1)
 
 
+def check_generator_device(generator: torch.Generator | None, device: torch.device | str,
+                           name: str = "generator") -> None:
+    """Refuse a generator on another device than ``device`` (ValueError naming both and the fix); None passes."""
+    if generator is None:
+        return
+    g, d = generator.device, torch.device(device)
+    if g.type != d.type or (g.type != "cpu" and (g.index or 0) != (d.index or 0)):
+        raise ValueError(f"{name} is on {g} but draws for tensors on {d} (the model's device): a generator draws "
+                         f"on its own device; make one there, torch.Generator(device={str(d)!r}).manual_seed(seed)")
+
+
 def _uniform(shape, like: Tensor, generator: torch.Generator | None) -> Tensor:
+    check_generator_device(generator, like.device)
     return torch.rand(shape, generator=generator, dtype=like.dtype, device=like.device)
 
 

@@ -24,7 +24,7 @@ import math
 import torch
 from torch import Tensor
 
-from ..resampling import get_resampler
+from ..resampling import check_generator_device, get_resampler
 from ..sampling import draw
 
 __all__ = ["LowParticles"]
@@ -74,6 +74,7 @@ class LowParticles:
         Returns log p̂(y_1) (B,).
         """
         B, L = init.shape
+        check_generator_device(self.generator, init.device)
         self.L = L
         self.low = self._draw(init[:, None, :].expand(B, self.N, L).contiguous())  # (B, N)
         self.prev = None

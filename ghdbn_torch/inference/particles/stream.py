@@ -11,7 +11,7 @@ import torch
 from torch import Tensor
 
 from ..checks import check_frame
-from ..resampling import RESAMPLE_POINTS_FROM, ancestors, get_resampler
+from ..resampling import RESAMPLE_POINTS_FROM, ancestors, check_generator_device, get_resampler
 from . import rbpf
 from .estimates import estimate_now
 from .frames import Frame, FrameDraws, FrameUniforms, prepare_frames
@@ -42,7 +42,8 @@ class ParticleFilterStream:
         num_particles: N per stream.
         generator: the only source of randomness. None: a fresh generator seeded by the OS, so that
             two runs differ; pass a seeded one for reproducible draws. The uniforms of up to
-            ``_MAX_AHEAD`` frames are drawn from it at once, ahead of the frames.
+            ``_MAX_AHEAD`` frames are drawn from it at once, ahead of the frames. It must be on the
+            model's device (ValueError otherwise: see :mod:`..resampling`).
         rao_blackwellised: RBPF (sample XH, integrate XL and EL exactly) instead of plain SMC.
         resampling: a scheme of :data:`.resampling.RESAMPLERS` (``"systematic"``, ``"stratified"``,
             ``"multinomial"``).
@@ -83,6 +84,7 @@ class ParticleFilterStream:
                             f"{generator!r}")
         self.tables = tables = model if isinstance(model, ParticleTables) else ParticleTables.from_model(model)
         like, dev = tables.low_init, tables.low_init.device
+        check_generator_device(generator, dev)
         if generator is None:
             generator = torch.Generator(device=dev)
             generator.seed()
