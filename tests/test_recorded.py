@@ -272,3 +272,49 @@ def test_command_line_learns_a_set_with_its_own_actions(tmp_path):
     assert res["naming"] == "train" and res["structure"]["num_actions"] == 2
     for name in res["figures"]:  # 4 features and two actions of its own: the figures still draw
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_own_actions_and_five_raw_feature_columns_through_the_experiment(tmp_path):
+    """Actions 'wave', 'pour', 'stir' and D = 5 feature columns in raw units of very different sizes (CSV with its
+    own column names, and .npz): read as written, learned without labels, and the saved model carries the XH
+    names the experiment gave from the training demonstrations."""
+    from ghdbn_torch import GHDBN
+
+    g = np.random.default_rng(1)
+    loc = np.array([1000.0, -3.0, 0.0, 50.0, 7.0])  # e.g. grams, degrees, m/s ... : far from standardised
+    scale = np.array([200.0, 0.01, 1.0, 30.0, 0.5])
+    centre = {"wave": np.array([-2.0, 0, 0, 1, 0]), "pour": np.array([2.0, 0, 0, -1, 0]),
+              "stir": np.array([0.0, 2.0, -2.0, 0, 1])}
+    cols = ["grip_force_g", "wrist_deg", "speed_m_s", "cup_tilt_deg", "flow"]
+
+    def frames(a, n):
+        return loc + scale * (centre[a] + g.normal(0, 0.25, size=(n, 5)))
+
+    videos = []
+    for i, a in enumerate(["wave", "pour", "stir"] * 2):
+        if i % 2:
+            np.savez(tmp_path / f"d{i}.npz", features=frames(a, 40))
+            videos.append({"features": f"d{i}.npz", "segments": [[a, 0, 40]]})
+        else:
+            np.savetxt(tmp_path / f"d{i}.csv", frames(a, 40), delimiter=",", header=",".join(cols), comments="")
+            videos.append({"features": f"d{i}.csv", "segments": [[a, 0, 40]]})
+    tests = []
+    for i, order in enumerate([("wave", "pour", "stir"), ("stir", "wave", "pour")]):
+        x = np.concatenate([frames(a, 30) for a in order])
+        tests.append(x)
+        np.savez(tmp_path / f"t{i}.npz", features=x)
+        videos.append({"features": f"t{i}.npz", "segments": [[a, 30 * k, 30 * k + 30] for k, a in enumerate(order)]})
+    _manifest(tmp_path, videos, actions=["wave", "pour", "stir"])
+    data = load_recorded(tmp_path)
+    assert data.actions == ("wave", "pour", "stir") and all(v.features.shape[1] == 5 for v in data.videos)
+    np.testing.assert_allclose(data.videos[-1].features.numpy(), tests[-1], rtol=1e-12)  # used as written
+    np.testing.assert_array_equal(data.videos[-1].labels, [2] * 30 + [0] * 30 + [1] * 30)
+    out = tmp_path / "out"
+    res = _recognition_cli(tmp_path, out, "--no-baseline", "--no-figures")
+    assert res["classes"] == ["wave", "pour", "stir"] and res["mean_diagonal"] > 0.9  # well-separated actions
+    model = GHDBN.load(out / "model.safetensors")
+    assert model.obs_dim == 5 and model.high_state_names == res["mapping"]
+    assert set(res["mapping"]) == {"wave", "pour", "stir"}
+    x = torch.from_numpy(tests[0])  # the saved model filters raw frames: it owns its scaling
+    named = [model.high_state_names[int(h)] for h in model.filter(x).argmax(-1)[[15, 45, 75]]]
+    assert named == ["wave", "pour", "stir"]

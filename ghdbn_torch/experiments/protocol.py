@@ -214,6 +214,8 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
         posts = [model.filter(x).double().cpu().numpy() for x in tests]
         t2 = time.perf_counter()
         names = name_states(model, assignment, train_labels, train, len(actions))
+    for h, n in enumerate(names):  # the model (saved by the runner) carries the training-data naming
+        model.name_high_state(h, None if n is None else actions[n])
     post, labels = np.concatenate(posts), np.concatenate([np.asarray(v) for v in split.test_labels])
     mapping = [n if n in scored else None for n in names]
     res = score(post, labels, list(scored), list(actions), mapping=mapping)
