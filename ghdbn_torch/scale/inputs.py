@@ -149,6 +149,7 @@ def read_features(path, kind: str = "recognition", dim: int | None = None, num_o
 
         from ..vision import track_features, track_video
 
+        start = time.perf_counter()  # a worker's first import of OpenCV is not the recording's time
         track = track_video(p)
         feats = track_features(track, kind, dtype=torch.float64).numpy()
         fps = float(track.fps)
