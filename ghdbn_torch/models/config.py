@@ -8,11 +8,12 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ..inference.online_em import EMSettings
 from . import scaling as fscale
 from .growth import GROWTH_CRITERIA
 from .validation import check_device, check_dtype, check_settings
 
-__all__ = ["FILTER_METHODS", "SETTINGS", "model_config"]
+__all__ = ["FILTER_METHODS", "SETTINGS", "em_settings", "model_config"]
 
 FILTER_METHODS = ("exact", "particle", "rbpf")
 
@@ -51,3 +52,9 @@ def model_config(settings: dict, dtype: torch.dtype, device) -> tuple[dict, Tens
     config.update(feature_mean=loc.tolist() if scaling == "fixed" else None,
                   feature_std=scale.tolist() if scaling == "fixed" else None, voting=bool(settings["voting"]))
     return check_settings(config), loc, scale
+
+
+def em_settings(config: dict) -> EMSettings:
+    """``GHDBN.em_settings``: the EM(η) settings of a model's ``config``."""
+    return EMSettings(eta=config["eta"], schedule=config["eta_schedule"], voting=config["voting"],
+                      learn_covariance=config["covariance"] == "learned", min_variance=config["min_variance"])

@@ -14,18 +14,13 @@ cached by the model and rebuilt after learning, a merge, ``load_state_dict``, ``
 :meth:`GHDBN.set_scaling` or an assignment of a buffer. Edit buffers by assignment
 (``model.low_trans = t``), not in place, or the cached bundle does not see the change.
 
-**Units.** Features may come in any units and offset: the model owns a per-feature scaling
-z = (y − loc) / scale (:mod:`.scaling`; ``scaling="online"`` by default, learned from the frames
-passed to :meth:`GHDBN.learn`; or ``"fixed"``, given; or ``"none"``). Everything that carries the
-features' units is stored standardised: the ITM nodes (``itm.nodes``) and the node covariances
-(the buffer ``scaled_covariances``), so ``e_max``, ``init_variance`` and ``min_variance`` are
-unit-free. Online, each demonstration first updates the running moments (float64), the stored
-nodes and covariances are moved exactly to the new scaling (an affine change of coordinates; a
-covariance that this leaves under ``min_variance`` is floored there), and then the demonstration
-is learned in the new standardised units. Every public boundary takes and gives the user's
-units: :meth:`GHDBN.filter`, :meth:`GHDBN.smooth`, :meth:`GHDBN.log_likelihood` (the density of
-the observations as given), :meth:`GHDBN.stream`, :meth:`GHDBN.emission`, :meth:`GHDBN.flatten`,
-and the properties :attr:`GHDBN.means` and :attr:`GHDBN.covariances`.
+**Units.** Features may come in any units: the model owns a per-feature scaling z = (y − loc) / scale
+(:mod:`.scaling`: ``"online"`` by default, whose running moments (float64) each demonstration updates before
+it is learned, the stored nodes and covariances moved exactly to the new scaling; ``"fixed"``; ``"none"``).
+What carries the features' units (``itm.nodes``, ``scaled_covariances``) is stored standardised, so
+``e_max``, ``init_variance`` and ``min_variance`` are unit-free; every public boundary takes and gives the
+user's units: ``filter``, ``smooth``, ``log_likelihood`` (the density of the observations as given),
+``stream``, ``emission``, ``flatten``, ``means``, ``covariances``. Results: :mod:`ghdbn_torch.results`.
 
 **Threads.** :meth:`GHDBN.learn` runs on torch's current intra-op threads; learning is a long chain
 of small sequential tensor ops, for which one thread is usually faster: wrap the calls in
@@ -43,11 +38,11 @@ from ..results import Decoded, FilterResult, Sampled
 from . import filtering, structure, verbs
 from . import names as xh_names
 from . import scaling as fscale
-from .config import FILTER_METHODS, model_config
+from .config import FILTER_METHODS, em_settings, model_config
 from .itm import ITM
 from .learning import LearnReport
 from .params import FlatHMM, ModelParams, flat_hmm, user_covariances, user_means
-from .validation import as_index, check_batch, check_filter, check_lag, check_stream
+from .validation import check_batch, check_filter, check_lag, check_stream
 
 __all__ = ["FILTER_METHODS", "Decoded", "FilterResult", "FlatHMM", "GHDBN", "LearnReport", "ModelParams", "Sampled"]
 
@@ -57,15 +52,10 @@ class GHDBN(nn.Module):
 
     Args:
         obs_dim: feature dimension D.
-        scaling: how the features are standardised before anything else sees them (see
-            "Units" in the module docstring): ``"online"`` (default) learns each feature's mean
-            and standard deviation from every frame passed to :meth:`learn`; the first
-            demonstration sets them (its own mean and deviation, or three times its
-            frame-to-frame noise for a feature it hardly moves: :mod:`.scaling`) and each later
-            one updates them before it is learned. ``"fixed"`` uses ``feature_mean`` and
-            ``feature_std``; ``"none"`` takes the features as they come (loc 0, scale 1). The
-            scaling is saved with the model; ``feature_loc`` and ``feature_scale`` (float64
-            buffers) hold it, z = (y − feature_loc) / feature_scale.
+        scaling: how the features are standardised ("Units" in the module docstring; saved with the
+            model in the float64 buffers ``feature_loc``, ``feature_scale``): ``"online"`` (default),
+            each feature's mean and deviation over every frame passed to :meth:`learn` (:mod:`.scaling`);
+            ``"fixed"``, ``feature_mean`` and ``feature_std``; ``"none"``, as they come (loc 0, scale 1).
         feature_mean, feature_std: (D,) the scaling for ``scaling="fixed"`` (the deviations > 0),
             in the features' units; also :meth:`set_scaling`.
         e_max: ITM insertion distance, in standardised units; default ``0.6 * sqrt(D)``.
@@ -73,9 +63,7 @@ class GHDBN(nn.Module):
         max_nodes: cap on XL states.
         eta: EM(η) rate η (the forgetting rate). Under the default ``"adaptive"`` schedule a row's
             rate is 1/count until it reaches η: with the default 1e-3 a state averages up to a
-            thousand visits per row, so learning 120 demonstrations per action does not forget
-            the first ones (η = 0.05 cost about 30 points there on the scene data, and was within
-            the seed-to-seed spread of 1e-3 at 3 per action).
+            thousand visits per row, so learning many demonstrations does not forget the first ones.
         eta_schedule: ``"adaptive"`` (1/count, never below η) or ``"fixed"`` (η, as in the paper).
         voting: use Voting-EM.
         covariance: ``"learned"`` (EM(η)) or ``"fixed"`` (kept at ``init_variance``·I).
@@ -98,17 +86,14 @@ class GHDBN(nn.Module):
             than this (nats per frame) in adapting to; default half of ``growth_threshold``.
         new_edge_prob: mass a new ITM edge gets in each row before renormalisation.
         prob_floor: smallest probability of an allowed transition or prior entry after learning.
-            The default 0.1 smooths every XH's rows toward the ITM's edges, so that a state does
-            not rule out a move its few demonstrations happened not to show (measured on the
-            scene data: better with 3 demonstrations per action and far better with 12 or more
-            than 1e-4, which leaves the rows as sharp as the demonstrations).
+            The default 0.1 smooths every XH's rows toward the ITM's edges, so that a state does not
+            rule out a move its few demonstrations happened not to show (1e-4 keeps them sharp).
         end_floor: the end probabilities e stay in [end_floor, 1 − end_floor].
         fit_passes: EM(η) passes that fit the fresh XH to a demonstration.
         inference: how learning infers the XL posteriors EM(η) reads: ``"exact"`` (default),
             ``"particle"`` (SMC estimates drawn frame by frame from the parameters as EM(η)
             leaves them, :class:`~ghdbn_torch.inference.online_em.ParticleTwoSlice`) or ``"rbpf"``
-            (with XH fixed during a demonstration the Rao-Blackwellised filter integrates the whole low level exactly,
-            so this is the exact pass).
+            (with XH fixed during a demonstration the RBPF integrates the low level exactly: the exact pass).
         num_particles: particles per candidate XH for ``inference="particle"``.
         max_high_states: cap on XH states, None (default) for none. At the cap a demonstration the
             growth test would give a new XH is assigned to the best existing one instead (the one
@@ -184,22 +169,16 @@ class GHDBN(nn.Module):
 
     @covariances.setter
     def covariances(self, value: Tensor) -> None:
-        inv = 1.0 / self.feature_scale.to(value.device)
-        self.scaled_covariances = (value.to(torch.float64) * inv[:, None] * inv[None, :]).to(value.dtype)
+        self.scaled_covariances = structure.standardised_covariances(value, self.feature_scale)
 
     def standardise(self, obs) -> Tensor:
         """Observations (..., D) in the user's units -> the model's standardised units (its dtype and device)."""
-        x = obs if isinstance(obs, Tensor) else torch.as_tensor(obs)
-        z = (x.to(device=self.feature_loc.device, dtype=torch.float64) - self.feature_loc) / self.feature_scale
-        return z.to(self._like().dtype)
+        return structure.standardised(obs, self.feature_loc, self.feature_scale, self._like().dtype)
 
     @torch.no_grad()
     def set_scaling(self, feature_mean, feature_std) -> None:
-        """Fix the feature scaling at ``feature_mean``, ``feature_std`` (D,) (``scaling="fixed"`` from now on).
-
-        What the model has learned is kept: its nodes and covariances are moved exactly to the new
-        standardised units (the same Gaussians in the user's units).
-        """
+        """Fix the feature scaling at ``feature_mean``, ``feature_std`` (D,) (``scaling="fixed"`` from now on); what
+        the model learned is moved exactly to the new standardised units (the same Gaussians in the user's units)."""
         loc, scale = fscale.check_scaling(feature_mean, feature_std, self.obs_dim)
         structure.fix_scaling(self, loc, scale)
         self._changed()
@@ -223,9 +202,8 @@ class GHDBN(nn.Module):
 
     @property
     def em_settings(self) -> EMSettings:
-        c = self.config
-        return EMSettings(eta=c["eta"], schedule=c["eta_schedule"], voting=c["voting"],
-                          learn_covariance=c["covariance"] == "learned", min_variance=c["min_variance"])
+        """The EM(η) settings of :attr:`config` (:func:`.config.em_settings`)."""
+        return em_settings(self.config)
 
     def _like(self) -> Tensor:
         return self.high_init if self.high_init.numel() else self.scaled_covariances.new_zeros(1)
@@ -262,21 +240,14 @@ class GHDBN(nn.Module):
 
         Returns:
             A :class:`LearnReport`; ``high_state`` is the XH it was assigned to and ``created``
-            says whether that state is new.
-
-        Learning runs on torch's current intra-op threads; many short calls are usually faster on
-        one, which the caller chooses: ``with ghdbn_torch.single_thread(): model.learn(demo)``.
+            says whether that state is new. (Threads: see the module docstring.)
         """
         return verbs.learn(self, demo, generator, high_state, name)
 
     @torch.no_grad()
     def merge_high(self, keep: int, drop: int) -> None:
         """Merge XH state ``drop`` into ``keep``: CPT rows averaged by the evidence each has seen."""
-        H = self.num_high_states
-        keep, drop = as_index(keep, "keep"), as_index(drop, "drop")
-        if not (0 <= keep < H and 0 <= drop < H) or keep == drop:
-            raise ValueError(f"merge_high needs two different states in [0, {H}), got {keep}, {drop}")
-        structure.merge_high(self, keep, drop)
+        structure.merge_high(self, *structure.check_merge(self.num_high_states, keep, drop))
         self._changed()
 
     # ------------------------------------------------------------------ inference

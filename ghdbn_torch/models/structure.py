@@ -15,11 +15,12 @@ from . import names as xh_names
 from . import scaling as fscale
 from .growth import EVIDENCE_BUFFERS, TRANSITION_EVIDENCE, evidence_after_event, evidence_counts
 from .params import LOW_BUFFERS, append_low, low_params, write_low
-from .validation import check_device, check_dtype
+from .validation import as_index, check_device, check_dtype
 
 __all__ = ["BUFFER_DIMS", "FLOAT64_BUFFERS", "append_high", "apply_itm_events", "apply_keeping_scaling",
-           "buffer_shape", "end_prior", "fix_scaling", "floored", "fresh_params", "merge_high", "refresh_high_init",
-           "register_buffers", "rescale", "resize_for_load", "sync_evidence", "update_scaling", "write_evidence"]
+           "buffer_shape", "check_merge", "end_prior", "fix_scaling", "floored", "fresh_params", "merge_high",
+           "refresh_high_init", "register_buffers", "rescale", "resize_for_load", "standardised",
+           "standardised_covariances", "sync_evidence", "update_scaling", "write_evidence"]
 
 #: the feature scaling and its running moments: float64 whatever the model's dtype
 FLOAT64_BUFFERS = ("feature_loc", "feature_scale", "feature_count", "feature_m2", "feature_diff_count",
@@ -87,6 +88,27 @@ def apply_keeping_scaling(model, apply, fn) -> None:
     apply(fn)
     for name, old in keep.items():
         model._buffers[name] = old.to(device=model._buffers[name].device)
+
+
+def standardised(obs, loc: Tensor, scale: Tensor, dtype: torch.dtype) -> Tensor:
+    """``GHDBN.standardise``: observations (..., D) in the user's units -> (y − loc) / scale in ``dtype``, on loc's
+    device (computed in float64)."""
+    x = obs if isinstance(obs, Tensor) else torch.as_tensor(obs)
+    return ((x.to(device=loc.device, dtype=torch.float64) - loc) / scale).to(dtype)
+
+
+def standardised_covariances(value: Tensor, scale: Tensor) -> Tensor:
+    """Covariances (L, D, D) in the user's units -> standardised, S⁻¹ Σ S⁻¹ with S = diag(scale), in value's dtype."""
+    inv = 1.0 / scale.to(value.device)
+    return (value.to(torch.float64) * inv[:, None] * inv[None, :]).to(value.dtype)
+
+
+def check_merge(H: int, keep, drop) -> tuple[int, int]:
+    """``GHDBN.merge_high``'s indices: two different XH states in [0, H) as ints, else ValueError."""
+    keep, drop = as_index(keep, "keep"), as_index(drop, "drop")
+    if not (0 <= keep < H and 0 <= drop < H) or keep == drop:
+        raise ValueError(f"merge_high needs two different states in [0, {H}), got {keep}, {drop}")
+    return keep, drop
 
 
 def update_scaling(model, y: Tensor) -> None:
