@@ -48,7 +48,9 @@ class Video:
     Attributes:
         name: file stem, ``video_NNN``.
         path: the video file.
-        features: ``(T, 3)`` float64 recognition features (unstandardised: px/s, px/s, rad).
+        features: ``(T, D)`` float64 features, raw: the D = 3 recognition features (px/s, px/s, rad;
+            :data:`ghdbn_torch.vision.features.RECOGNITION_UNITS`) of a video or tracks, or a recorded
+            set's own D columns, in their own units.
         labels: ``(T,)`` int, index into the set's ``actions`` (the generator's
             :data:`ghdbn_torch.scenes.ACTIONS` by default; scoring only).
         segments: ``(action, start, stop)`` ground-truth ranges (scoring and figures only).

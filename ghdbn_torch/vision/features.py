@@ -31,6 +31,12 @@ so a still hand reads neither as moving toward (0) nor away (pi). The change is 
 and 20 px, ``w > 0.998``, so the angle is within 0.2 % of ``|theta - pi/2|`` of ``theta``.
 Gradients are finite everywhere, 0 from the undefined ``theta`` where ``a`` or ``b`` is exactly 0.
 Setting a scale to 0 gives a hard switch.
+
+**Units.** The features come out in these units (:data:`RECOGNITION_UNITS`, :data:`IMITATION_UNITS`),
+not standardised: speeds in the positions' unit per second (px/s from video), angles in radians,
+the normalised distance and the contact without unit. Give them to
+:class:`~ghdbn_torch.models.ghdbn.GHDBN` as they are: the model learns its own feature scaling
+(``scaling="online"``) and saves it with itself.
 """
 from __future__ import annotations
 
@@ -40,7 +46,9 @@ import torch
 
 __all__ = [
     "IMITATION_NAMES",
+    "IMITATION_UNITS",
     "RECOGNITION_NAMES",
+    "RECOGNITION_UNITS",
     "angle_between",
     "imitation_features",
     "recognition_features",
@@ -50,7 +58,11 @@ __all__ = [
 ]
 
 RECOGNITION_NAMES = ("hand_speed", "distance_variation", "hand_object_angle")
+#: the unit of each recognition feature, for positions in pixels (another length unit replaces px)
+RECOGNITION_UNITS = ("px/s", "px/s", "rad")
 IMITATION_NAMES = ("target_distance", "hand_target_angle", "contact")
+#: the unit of each imitation feature ("1": none; the distance is a ratio of two distances)
+IMITATION_UNITS = ("1", "rad", "1")
 
 
 def still_angle() -> float:
@@ -86,7 +98,8 @@ def _norm(v: torch.Tensor) -> torch.Tensor:
 
 
 def velocity(p: torch.Tensor, fps: float = 25.0) -> torch.Tensor:
-    """Backward-difference velocity ``(..., T, 2)`` in px/s, the first frame copying the second."""
+    """Backward-difference velocity ``(..., T, 2)`` (or ``(..., T, 3)``) in the positions' unit per second
+    (px/s from video), the first frame copying the second."""
     p = _check("positions", p)
     if p.size(-2) < 2:
         return torch.zeros_like(p)
@@ -210,7 +223,9 @@ def track_features(track, kind: str = "recognition", obj: int = 0, dtype=None, *
         **kwargs: passed on; ``contact_radius`` defaults to the track's hand + object radii.
 
     Returns:
-        ``(T, 3)`` or ``(T, 6)``.
+        ``(T, 3)`` or ``(T, 6)``, raw (not standardised): recognition hand speed (px/s), distance
+        variation (px/s) and angle (rad); imitation normalised target distance (no unit), angle
+        (rad) and contact (in [0, 1]). :data:`RECOGNITION_UNITS` and :data:`IMITATION_UNITS` list them.
     """
     if kind not in ("recognition", "imitation", "all"):
         raise ValueError(f"kind must be 'recognition', 'imitation' or 'all', got {kind!r}")
