@@ -255,17 +255,20 @@ def test_imitation_experiment_saves_its_strip_at_150_dpi(tmp_path):
         assert im.size == (12 * 150, round(4.4 * 150))  # figsize (2 in x 6 frames, 4.4 in) x 150 dpi
 
 
-@pytest.mark.parametrize("notebook", ["01_recognition.ipynb", "02_imitation.ipynb"])
+@pytest.mark.parametrize("notebook", ["01_recognition.ipynb", "02_imitation.ipynb", "03_pyro.ipynb"])
 def test_notebooks_show_their_figures_inline(notebook):
-    """Executed, every cell that plots carries a PNG (not the text '<Figure size ...>')."""
+    """Executed, every cell that plots (a package ``plot_`` function or pyplot's ``subplots(``) carries a PNG
+    (not the text '<Figure size ...>')."""
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
     nb = nbformat.read(ROOT / "notebooks" / notebook, as_version=4)
     nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
                             resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
-    plotting = [c for c in nb.cells if c.cell_type == "code" and ("plot_" in c.source and "import" not in c.source)]
+    plotting = [c for c in nb.cells if c.cell_type == "code" and (("plot_" in c.source or "subplots(" in c.source)
+                                                                   and "import" not in c.source)]
     assert plotting
     for cell in plotting:
         data = [o.get("data", {}) for o in cell.outputs]
-        assert sum("image/png" in d for d in data) >= cell.source.count("plot_"), cell.source
+        assert sum("image/png" in d for d in data) >= cell.source.count("plot_") + cell.source.count("subplots("), \
+            cell.source
         assert not any(d.get("text/plain", "").startswith("<Figure") and "image/png" not in d for d in data)
