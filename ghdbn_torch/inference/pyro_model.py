@@ -219,10 +219,11 @@ def _log(p: Tensor) -> Tensor:
 
 def _logmatmulexp(x: Tensor, y: Tensor) -> Tensor:
     """log(exp(x) @ exp(y)), stable, with −inf entries allowed."""
-    tiny = torch.finfo(x.dtype).min
-    xs = x.detach().amax(-1, keepdim=True).clamp(min=tiny)
-    ys = y.detach().amax(-2, keepdim=True).clamp(min=tiny)
-    return _log(torch.exp(x - xs) @ torch.exp(y - ys)) + xs + ys
+    finfo = torch.finfo(x.dtype)
+    xs = x.detach().amax(-1, keepdim=True).clamp(min=finfo.min)
+    ys = y.detach().amax(-2, keepdim=True).clamp(min=finfo.min)
+    # a product entry that is exactly zero becomes log(tiny) (about −87 in float32, −708 in float64), not −inf
+    return torch.log((torch.exp(x - xs) @ torch.exp(y - ys)).clamp(min=finfo.tiny)) + (xs + ys)
 
 
 def scan_log_likelihood(init: Tensor, trans: Tensor, logb: Tensor, lengths: Tensor | None = None) -> Tensor:
