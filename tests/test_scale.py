@@ -44,6 +44,7 @@ def corpus(tmp_path_factory):
     for seed in range(6):
         ep = generate_episode([["approach"], ["dislocate"], ["hit"]][seed % 3], seed=100 + seed)
         model.learn(track_features(_true_track(ep), "recognition", dtype=torch.float64))
+    model.name_high_state(0, "first")  # a named XH: segments carry its name, the others XH<h>
     model_path = root / "model.safetensors"
     model.save(model_path)
     videos = root / "videos"
@@ -91,6 +92,7 @@ def test_corpus_equals_one_process_failure_reported_and_resume(local_ray, corpus
         assert all(a["stop"] == b["start"] for a, b in zip(segs, segs[1:]))
         assert all((best[g["start"]:g["stop"]] == g["high_state"]).all() for g in segs)
         assert all(a["high_state"] != b["high_state"] for a, b in zip(segs, segs[1:]))
+        assert all(g["action"] == ("first" if g["high_state"] == 0 else f"XH{g['high_state']}") for g in segs)
         assert line["timings"]["read_seconds"] > 0 and line["timings"]["filter_seconds"] > 0
 
     # resume: everything done is skipped; a recording whose summary is gone is redone, alone

@@ -59,13 +59,7 @@ def segments(posterior: np.ndarray, names: list[str]) -> list[dict]:
 
 def _action_names(model) -> list[str]:
     """The model's XH names where it has them (``model.name_high_state``), else ``XH<h>``."""
-    try:
-        from ..models import names as xh_names
-
-        given = xh_names.aligned(model)
-    except (ImportError, AttributeError):
-        given = [None] * model.num_high_states
-    return [n if n else f"XH{h}" for h, n in enumerate(given)]
+    return [n if n else f"XH{h}" for h, n in enumerate(model.high_state_names)]
 
 
 class Recogniser:
@@ -124,8 +118,8 @@ class Recogniser:
             x[b, :len(f)] = torch.from_numpy(f)
         x = x.to(self.device)
         lengths = lengths.to(self.device)
-        post = self.model.filter(x, lengths).cpu().numpy()
-        ll = self.model.log_likelihood(x, lengths).cpu().numpy()
+        res = self.model.filter(x, lengths, full=True)  # the posterior and log p(y_1:T) from one pass
+        post, ll = res.high.cpu().numpy(), res.log_likelihood.cpu().numpy()
         return [post[b, :len(f)] for b, f in enumerate(feats)], [float(v) for v in ll]
 
 
