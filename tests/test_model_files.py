@@ -651,8 +651,9 @@ def test_a_named_demo_into_an_xh_named_otherwise_warns_and_keeps_the_name():
     g = torch.Generator().manual_seed(0)
     m = GHDBN(3)
     first = m.learn(synthetic_action(0, g, length=40), name="approach")
-    with pytest.warns(UserWarning, match="already named 'approach'"):
+    with pytest.warns(UserWarning, match="already named 'approach'") as caught:
         again = m.learn(synthetic_action(0, g, length=40), high_state=first.high_state, name="reach")
+    assert caught[0].filename == __file__  # the warning points at the caller's line
     assert again.high_state == first.high_state and m.high_state_names[first.high_state] == "approach"
 
 

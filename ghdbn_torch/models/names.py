@@ -20,6 +20,8 @@ header instead (:mod:`.io`, version 4).
 from __future__ import annotations
 
 import json
+import os
+import sys
 import warnings
 
 import torch
@@ -88,8 +90,17 @@ def label(model, h: int, name: str | None) -> None:
         names[h] = name
     elif names[h] != name:
         warnings.warn(f"the demonstration named {name!r} went to XH {h}, already named {names[h]!r}: the name "
-                      f"{names[h]!r} is kept (rename it with name_high_state)", UserWarning, stacklevel=3)
+                      f"{names[h]!r} is kept (rename it with name_high_state)", UserWarning, stacklevel=_user_level())
     model._high_names = names
+
+
+def _user_level() -> int:
+    """The ``stacklevel`` of the first caller outside this package (a warning points at the user's line)."""
+    package = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    level, frame = 1, sys._getframe(1)
+    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(package + os.sep):
+        frame, level = frame.f_back, level + 1
+    return level
 
 
 def appended(model) -> None:
@@ -108,7 +119,7 @@ def merged(model, keep: int, drop: int) -> None:
         names[keep] = b
     elif b is not None and a != b:
         warnings.warn(f"XH {drop} ({b!r}) merged into XH {keep} ({a!r}); the merged state keeps the name {a!r}",
-                      UserWarning, stacklevel=4)
+                      UserWarning, stacklevel=_user_level())
     del names[drop]
     model._high_names = names
 
