@@ -9,12 +9,30 @@ Everything is drawn from an explicit ``torch.Generator``.
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
 
-__all__ = ["NUM_SYNTHETIC_ACTIONS", "synthetic_action", "synthetic_activity", "smooth_demos", "smooth_model",
-           "random_ghdbn"]
+__all__ = ["NUM_SYNTHETIC_ACTIONS", "Activity", "SmoothModel", "synthetic_action", "synthetic_activity",
+           "smooth_demos", "smooth_model", "random_ghdbn"]
+
+
+class Activity(NamedTuple):
+    """Actions chained into one sequence (:func:`synthetic_activity`): ``obs`` (T, dim) features, ``labels``
+    (T,) long, the action each frame belongs to."""
+
+    obs: Tensor
+    labels: Tensor
+
+
+class SmoothModel(NamedTuple):
+    """:func:`smooth_model`'s result: the learned ``model`` (a GHDBN) and the ``mean`` (3,) and ``std`` (3,) its
+    training draws were standardised by (standardise test draws with the same two)."""
+
+    model: Any
+    mean: Tensor
+    std: Tensor
 
 NUM_SYNTHETIC_ACTIONS = 3
 
@@ -72,11 +90,11 @@ def _embedding(dim: int) -> Tensor:
     return q.T.contiguous() * math.sqrt(dim / 3.0)
 
 
-def synthetic_activity(kinds: list[int], generator: torch.Generator, dim: int = 3, **kwargs) -> tuple[Tensor, Tensor]:
-    """Actions chained into one sequence; returns (T, dim) features and (T,) long labels."""
+def synthetic_activity(kinds: list[int], generator: torch.Generator, dim: int = 3, **kwargs) -> Activity:
+    """Actions chained into one sequence: an :class:`Activity`, (T, dim) features and (T,) long labels."""
     parts = [synthetic_action(k, generator, dim, **kwargs) for k in kinds]
     labels = torch.cat([torch.full((len(p),), k, dtype=torch.long) for k, p in zip(kinds, parts)])
-    return torch.cat(parts, 0), labels
+    return Activity(torch.cat(parts, 0), labels)
 
 
 def smooth_demos(seed: int, reps: int, length: int, noise: float) -> list[Tensor]:
@@ -91,9 +109,9 @@ def smooth_demos(seed: int, reps: int, length: int, noise: float) -> list[Tensor
     return [2 * p + noise * torch.randn(length, 3, generator=g) for _ in range(reps) for p in protos]
 
 
-def smooth_model(seed: int = 0, reps: int = 3, length: int = 60, noise: float = 0.05):
-    """A GHDBN learned from :func:`smooth_demos` standardised by their own mean and deviation;
-    returns ``(model, mean (3,), std (3,))`` (standardise test draws with the same two)."""
+def smooth_model(seed: int = 0, reps: int = 3, length: int = 60, noise: float = 0.05) -> SmoothModel:
+    """A GHDBN learned from :func:`smooth_demos` standardised by their own mean and deviation: a
+    :class:`SmoothModel` ``(model, mean (3,), std (3,))`` (standardise test draws with the same two)."""
     from ._threads import single_thread
     from .models.ghdbn import GHDBN
 
@@ -104,7 +122,7 @@ def smooth_model(seed: int = 0, reps: int = 3, length: int = 60, noise: float = 
     with single_thread():
         for d in train:
             model.learn((d - mu) / sd)
-    return model, mu, sd
+    return SmoothModel(model, mu, sd)
 
 
 def random_ghdbn(num_high: int, num_low: int, dim: int = 3, degree: int = 3, seed: int = 0,

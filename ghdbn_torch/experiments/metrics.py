@@ -8,9 +8,11 @@ action (the action was split, e.g. hit with and without a wind-up); an action ma
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
-__all__ = ["adjusted_rand", "auc", "confusion", "map_states", "roc_curve", "score", "structure_report"]
+__all__ = ["RocCurve", "adjusted_rand", "auc", "confusion", "map_states", "roc_curve", "score", "structure_report"]
 
 
 def map_states(pred: np.ndarray, labels: np.ndarray, num_states: int, classes: list[int]) -> list[int | None]:
@@ -44,14 +46,21 @@ def confusion(pred_class: np.ndarray, labels: np.ndarray, classes: list[int]) ->
     return m
 
 
-def roc_curve(scores: np.ndarray, positive: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """False- and true-positive rates over every threshold of ``scores`` (ties handled jointly)."""
+class RocCurve(NamedTuple):
+    """:func:`roc_curve`'s result: ``fpr`` and ``tpr``, the false- and true-positive rates, from (0, 0) on."""
+
+    fpr: np.ndarray
+    tpr: np.ndarray
+
+
+def roc_curve(scores: np.ndarray, positive: np.ndarray) -> RocCurve:
+    """False- and true-positive rates over every threshold of ``scores`` (ties handled jointly): a :class:`RocCurve`."""
     order = np.argsort(-scores, kind="stable")
     s, y = scores[order], positive[order].astype(float)
     tp, fp = np.cumsum(y), np.cumsum(1 - y)
     last = np.r_[np.nonzero(np.diff(s))[0], len(s) - 1]  # the end of each run of equal scores
     P, N = max(tp[-1], 1.0), max(fp[-1], 1.0)
-    return np.r_[0.0, fp[last] / N], np.r_[0.0, tp[last] / P]
+    return RocCurve(np.r_[0.0, fp[last] / N], np.r_[0.0, tp[last] / P])
 
 
 def auc(scores: np.ndarray, positive: np.ndarray) -> float:

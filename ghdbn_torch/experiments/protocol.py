@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -24,7 +25,7 @@ from .baseline import HMMBaseline, hmmlearn_available, tune_baseline
 from .data import standardiser
 from .metrics import score, structure_report
 
-__all__ = ["ProtocolState", "Split", "learn_demos", "name_states", "SCALINGS", "run_baseline_split",
+__all__ = ["LearnedDemos", "ProtocolState", "Split", "learn_demos", "name_states", "SCALINGS", "run_baseline_split",
            "run_protocol"]
 
 
@@ -88,8 +89,18 @@ def _check_split(split: Split) -> tuple[int, tuple[int, ...]]:
 
 
 # ---------------------------------------------------------------------------------------------- learning
+class LearnedDemos(NamedTuple):
+    """:func:`learn_demos`'s result: the ``model``; its ``log``, per learned demonstration what
+    :meth:`GHDBN.learn` reported (plain JSON); the ``assignment``, the XH each demonstration of the last pass
+    ends in once every later merge is applied."""
+
+    model: GHDBN
+    log: list[dict]
+    assignment: list[int]
+
+
 def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epochs: int = 1,
-                labels: list[str] | None = None) -> tuple[GHDBN, list[dict], list[int]]:
+                labels: list[str] | None = None) -> LearnedDemos:
     """Learn a GHDBN from demonstrations in the given order, without labels.
 
     Args:
@@ -100,8 +111,7 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             did (never passed to the model).
 
     Returns:
-        The model, per learned demonstration what :meth:`GHDBN.learn` reported, and the XH each
-        demonstration of the last pass ends in once every later merge is applied.
+        A :class:`LearnedDemos` (``model``, ``log``, ``assignment``).
     """
     model = GHDBN(obs_dim=int(train[0].shape[1]), **(model_kwargs or {}))
     log, assignment = [], []
@@ -115,7 +125,7 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
                         "high_state": r.high_state, "created": r.created, "merged": [list(m) for m in r.merged],
                         "statistic": None if not np.isfinite(r.statistic) else round(r.statistic, 5),
                         "num_high_states": r.num_high_states, "num_low_states": r.num_low_states})
-    return model, log, assignment
+    return LearnedDemos(model, log, assignment)
 
 
 def name_states(model: GHDBN, assignment: list[int], train_labels: list[int], train: list[torch.Tensor],
