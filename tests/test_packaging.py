@@ -260,3 +260,28 @@ def test_the_readme_test_command_is_the_ci_one():
     commands = [ln.strip() for ln in readme.splitlines() if "python -m pytest" in ln and "pip install" in ln]
     assert len(commands) == 1, commands
     assert commands[0] in ci
+
+
+def test_the_readme_first_example_runs_on_raw_features_with_the_core_alone(tmp_path):
+    """The first Python block of the README, run as it is (in an empty folder) where no extra is installed."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = re.search(r"```python\n(.*?)```", readme, re.S).group(1)
+    assert "GHDBN(obs_dim=3)" in block and "standardis" not in block.split("#")[0]
+    script = tmp_path / "first_example.py"
+    script.write_text(BLOCKER + block)
+    r = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                       check=False)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "XH 0 'approach'" in r.stdout and (tmp_path / "model.ghdbn").is_file()
+    guesses = ast.literal_eval(r.stdout.strip().splitlines()[-1])  # the printed names, one per 10 frames
+    assert guesses[0] == "approach" and guesses[-1] == "hit"
+
+
+def test_the_readme_commands_install_what_they_run():
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    bash = re.findall(r"```bash\n(.*?)```", readme, re.S)
+    demo = [c for c in bash if "ghdbn demo" in c]
+    assert len(demo) == 1 and re.search(r"\.\[[^\]]*vision[^\]]*experiments[^\]]*\]", demo[0])  # videos + baseline
+    tests = [c for c in bash if "pytest" in c]
+    assert len(tests) == 1 and ".[all,test]" in tests[0]
+    assert any(c.strip() == "pip install -e ." for c in bash)  # the model alone: the core
