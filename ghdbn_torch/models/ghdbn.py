@@ -139,10 +139,9 @@ class GHDBN(nn.Module):
         return self.itm.num_nodes
 
     def params(self) -> ModelParams:
-        """The model's parameters as one immutable bundle (:class:`~ghdbn_torch.models.params.ModelParams`:
-        copies of the CPTs, the standardised node Gaussians, the feature scaling and the allowed XL moves),
-        with what inference compiles from them. Cached: the same object until the model changes (see the
-        module docstring)."""
+        """The model's parameters as one immutable bundle (:class:`~ghdbn_torch.models.params.ModelParams`: copies
+        of the CPTs, the standardised node Gaussians, the feature scaling and the allowed XL moves), with what
+        inference compiles from them; the same object until the model changes (see the module docstring)."""
         return ModelParams.cached(self)
 
     def _changed(self) -> None:
@@ -150,8 +149,7 @@ class GHDBN(nn.Module):
         self._generation += 1
 
     def __getstate__(self):
-        """``copy.deepcopy`` and pickling leave the cached bundle behind (its compiled sparse tables cannot be
-        copied); the copy compiles its own."""
+        """``copy.deepcopy`` and pickling leave the cached bundle (sparse tables) behind; the copy compiles its own."""
         return {**super().__getstate__(), "_params": None}
 
     @property
@@ -213,8 +211,7 @@ class GHDBN(nn.Module):
             raise RuntimeError("the model has learned nothing yet: call learn(demo) with a demonstration first")
 
     def emission(self, standardised: bool = False) -> GaussianEmission:
-        """The node Gaussians compiled for evaluation: of observations in the user's units
-        (default), or, with ``standardised=True``, of standardised ones (what learning uses)."""
+        """The node Gaussians compiled for observations in the user's units (``standardised=True``: learning's)."""
         return self.params().emission(standardised)
 
     def kernel(self, mode: str = "auto") -> FlatKernel:
@@ -230,11 +227,10 @@ class GHDBN(nn.Module):
         Args:
             demo: (T, D) float frames, one complete demonstration.
             generator: the random source of ``inference="particle"`` (unused by exact inference).
-            high_state: None (the default, the paper's unsupervised learning) lets the growth
-                test decide. An int assigns the demonstration by hand instead, when its action is
-                known: an existing XH index (``0 <= high_state < num_high_states``) learns it,
-                ``num_high_states`` creates a new XH for it; no merge follows. The scores and the
-                statistic are still reported, so one can see what the test would have done.
+            high_state: None (the default, the paper's unsupervised learning) lets the growth test decide.
+                An int assigns the demonstration by hand, when its action is known: an existing XH index
+                (``0 <= high_state < num_high_states``) learns it, ``num_high_states`` creates a new XH for it;
+                no merge follows. The scores and statistic are still reported (what the test would have done).
             name: an action name for the XH the demonstration went to (:mod:`.names`): it labels that
                 XH if it has no name yet, and changes nothing the learning does.
 
@@ -266,11 +262,10 @@ class GHDBN(nn.Module):
             method: ``"exact"`` (default), ``"particle"`` (SMC) or ``"rbpf"`` (Rao-Blackwellised).
             num_particles: particles per stream for the particle methods.
             generator: the random source of the particle methods.
-            full: False (default) returns the posterior tensor above. True returns a
-                :class:`~ghdbn_torch.results.FilterResult` from the same pass: ``high`` (that tensor),
-                ``low`` P(XL_t | y_1:t) (T, L) or (B, T, L) and ``log_likelihood`` log p(y_1:T) () or (B,)
-                (for ``"exact"`` equal to :meth:`log_likelihood`; the particle methods give their estimates
-                from the same draws as ``full=False``, stepping frame by frame: see :mod:`.filtering`).
+            full: False (default): the posterior tensor above. True: a :class:`~ghdbn_torch.results.FilterResult`
+                of the same pass, ``high`` (that tensor), ``low`` P(XL_t | y_1:t) (T, L) or (B, T, L) and
+                ``log_likelihood`` () or (B,) (exact: = :meth:`log_likelihood`; particle methods: their estimates,
+                from the same draws as ``full=False``, stepping frame by frame; see :mod:`.filtering`).
             **kwargs: passed to the particle filter (e.g. ``resampling``, ``ess_threshold``); the
                 exact filter takes none (TypeError).
         """
@@ -359,16 +354,15 @@ class GHDBN(nn.Module):
 
         return PyroGHDBN(self, concentration, mean_scale, dtype, method)
 
-    # ------------------------------------------------------------------ state dict with growing shapes
-    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
-                              unexpected_keys, error_msgs):
+    # ------------------------------------------------------------------ state dict (growing shapes) and files
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs):
         structure.resize_for_load(self, state_dict, prefix)
         xh_names.fill_missing(state_dict, prefix)
-        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
-                                      unexpected_keys, error_msgs)
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                                      error_msgs)
         self._changed()
 
-    # ------------------------------------------------------------------ persistence
     def save(self, path, *, key: bytes | str | None = None) -> None:
         """Write the model to ``path`` atomically (safetensors with a JSON header; no pickle); with
         ``key``, signed (HMAC-SHA256). See :mod:`.io` for what the digest does and does not protect."""
