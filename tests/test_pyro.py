@@ -290,3 +290,72 @@ def test_pyro_refuses_bad_input(tiny, padded):
     assert all(torch.equal(v, tiny.state_dict()[k]) for k, v in before.items())
     with pytest.raises(ValueError, match="num_steps"):
         pm.fit(x, lengths, num_steps=0)
+
+
+def _hand_tables():
+    """H = 2 XH over a 5-node path graph, both starting at node 0: a move 4 -> 2 takes three steps."""
+    L = 5
+    allowed = (torch.arange(L)[:, None] - torch.arange(L)[None]).abs() <= 1
+    low_trans = torch.stack([allowed * torch.rand(L, L, generator=torch.Generator().manual_seed(h), dtype=torch.float64)
+                             for h in range(2)])
+    low_trans = normalise(low_trans)
+    low_init = torch.zeros(2, L, dtype=torch.float64)
+    low_init[:, 0] = 1
+    return (torch.tensor([0.7, 0.3], dtype=torch.float64), torch.tensor([[0.2, 0.8], [0.9, 0.1]], dtype=torch.float64),
+            low_init, low_trans, torch.full((2, L), 0.1, dtype=torch.float64))
+
+
+def _brute_force(tables, logb, lengths):
+    """log-sum-exp over every (XH, XL) path, each scored by the step formula written out per frame."""
+    high_init, step, low_init, low_trans, end = tables
+    H, L = low_init.shape
+    states = [(h, l_) for h in range(H) for l_ in range(L)]
+    out = []
+    for b, n in enumerate(lengths.tolist()):
+        score = {}
+        for h, l_ in states:
+            score[(h, l_)] = torch.log(high_init[h] * low_init[h, l_]) + logb[b, 0, l_]
+        for t in range(1, n):
+            new = {}
+            for h2, l2 in states:
+                terms = [score[(h, l_)] + torch.log((1 - end[h, l_]) * (h == h2) * low_trans[h, l_, l2]
+                                                    + end[h, l_] * step[h, h2] * low_init[h2, l2])
+                         for h, l_ in states]
+                new[(h2, l2)] = torch.logsumexp(torch.stack(terms), 0) + logb[b, t, l2]
+            score = new
+        out.append(torch.logsumexp(torch.stack(list(score.values())), 0))
+    return torch.stack(out)
+
+
+@pytest.mark.parametrize("case", ["random", "extreme"])
+def test_recursions_equal_brute_force_at_any_scale(case, monkeypatch):
+    """The structured recursion and the scan against a brute force over all paths, padded streams included:
+    on a random model with moderate emissions, and on a sparse one whose observations jump 3,000 nats to
+    nodes the chain cannot reach so soon, where the rescaled messages underflow and both log-space fallbacks
+    must take over (counted)."""
+    import ghdbn_torch.inference.pyro_model as pm
+    from ghdbn_torch.synthetic import random_ghdbn
+
+    if case == "random":
+        p = random_ghdbn(2, 3, seed=5, dtype=torch.float64).params()
+        tables = (p.high_init, p.high_step, p.low_init, p.low_trans, p.end_low)
+        logb = 3 * torch.randn(3, 5, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    else:
+        tables = _hand_tables()
+        logb = torch.full((3, 5, 5), -3000.0, dtype=torch.float64)
+        for b, nodes in enumerate([(0, 4, 2, 1, 0), (0, 1, 4, 2, 2), (0, 0, 0, 0, 0)]):
+            logb[b, torch.arange(5), torch.tensor(nodes)] = 0.0
+    lengths = torch.tensor([5, 4, 1])
+    live = torch.arange(5)[None, :] < lengths[:, None]
+    lb = torch.where(live[..., None], logb, torch.zeros_like(logb))
+    want = _brute_force(tables, lb, lengths)
+    fallbacks = []
+    log_scan = pm._log_scan
+    monkeypatch.setattr(pm, "_log_scan", lambda *a: fallbacks.append(1) or log_scan(*a))
+    ours = pm.structured_log_likelihood(*tables, lb, lengths)
+    H = tables[0].shape[0]
+    scan = pm.scan_log_likelihood(*pm.flat_tables(*tables), lb.repeat(1, 1, H), lengths)
+    assert len(fallbacks) == (2 if case == "extreme" else 0)
+    assert torch.isfinite(ours).all() and torch.isfinite(scan).all()
+    assert torch.allclose(ours, want, rtol=1e-12, atol=1e-9), (ours - want)
+    assert torch.allclose(scan, want, rtol=1e-12, atol=1e-9), (scan - want)

@@ -219,17 +219,20 @@ def _log(p: Tensor) -> Tensor:
 
 def _logmatmulexp(x: Tensor, y: Tensor) -> Tensor:
     """log(exp(x) @ exp(y)), stable, with −inf entries allowed."""
-    finfo = torch.finfo(x.dtype)
-    xs = x.detach().amax(-1, keepdim=True).clamp(min=finfo.min)
-    ys = y.detach().amax(-2, keepdim=True).clamp(min=finfo.min)
-    # a product entry that is exactly zero becomes log(tiny) (about −87 in float32, −708 in float64), not −inf
-    return torch.log((torch.exp(x - xs) @ torch.exp(y - ys)).clamp(min=finfo.tiny)) + (xs + ys)
+    lowest = torch.finfo(x.dtype).min
+    xs = x.detach().amax(-1, keepdim=True).clamp(min=lowest)
+    ys = y.detach().amax(-2, keepdim=True).clamp(min=lowest)
+    return _log(torch.exp(x - xs) @ torch.exp(y - ys)) + (xs + ys)
 
 
 def scan_log_likelihood(init: Tensor, trans: Tensor, logb: Tensor, lengths: Tensor | None = None) -> Tensor:
     """log p(y_1:T) of a flat HMM by a parallel scan over time (the algorithm of Pyro's ``DiscreteHMM``):
-    ⌈log2 T⌉ rounds of batched K×K products in log space, instead of T sequential steps. Stable at any
-    scale, and for small K faster than the step-by-step recursion; its cost grows as K³.
+    ⌈log2 T⌉ rounds of batched K×K products instead of T sequential steps; for small K faster than the
+    step-by-step recursion, but its cost grows as K³.
+
+    The frame matrices P ⊙ b_t are rescaled by each frame's largest emission and every product by its largest
+    entry (the scales, constants of the graph, are added back in log space), so the products stay in range; a
+    batch whose sum is not finite anyway is redone in log space (log-sum-exp products, stable at any scale).
 
     Args:
         init: (K,) P(z_1); trans: (K, K) P(z_t | z_{t-1}).
@@ -239,6 +242,33 @@ def scan_log_likelihood(init: Tensor, trans: Tensor, logb: Tensor, lengths: Tens
     Returns:
         (B,) log p(y_b).
     """
+    B, T, K = logb.shape
+    live = None if lengths is None else torch.arange(T, device=logb.device)[None, :] < lengths[:, None]  # (B, T)
+    top = logb.detach().amax(-1)  # (B, T)
+    scale = (top if live is None else torch.where(live, top, torch.zeros_like(top))).sum(1)  # (B,)
+    b = torch.exp(logb - top[..., None])
+    v = init * b[:, 0]  # (B, K)
+    if T > 1:
+        m = trans * b[:, 1:, None, :]  # (B, T-1, K, K)
+        if live is not None:
+            eye = torch.eye(K, dtype=m.dtype, device=m.device)
+            m = torch.where(live[:, 1:, None, None], m, eye)
+        while m.shape[1] > 1:
+            n = m.shape[1] // 2 * 2
+            pair = m[:, 0:n:2] @ m[:, 1:n:2]
+            top = pair.detach().amax((-2, -1), keepdim=True)
+            pair = pair / top
+            scale = scale + torch.log(top).sum((1, 2, 3))
+            m = torch.cat([pair, m[:, n:]], 1) if n < m.shape[1] else pair
+        v = (v[:, None, :] @ m[:, 0])[:, 0]
+    total = torch.log(v.sum(-1)) + scale
+    if not bool(torch.isfinite(total).all()):  # something underflowed all the same: in log space
+        return _log_scan(init, trans, logb, lengths)
+    return total
+
+
+def _log_scan(init: Tensor, trans: Tensor, logb: Tensor, lengths: Tensor | None) -> Tensor:
+    """:func:`scan_log_likelihood` with log-sum-exp products: slower, stable at any scale."""
     B, T, K = logb.shape
     v = _log(init) + logb[:, 0]  # (B, K)
     if T == 1:
@@ -263,7 +293,7 @@ def structured_log_likelihood(high_init: Tensor, high_step: Tensor, low_init: Te
     α_t(h', l') ∝ b_t(l') [Σ_l α(h', l)(1 − e[h', l]) A_h'[l, l'] + π_h'[l'] Σ_h B[h, h'] Σ_l α(h, l) e[h, l]],
     O(B (H L² + H²)) per frame, never O(B (H L)²) as a flat HMM (``DiscreteHMM``) needs. Messages are
     rescaled every frame; where every likely node underflowed at some frame (the sum is not finite) the
-    whole batch is redone in log space by :func:`scan_log_likelihood`.
+    whole batch is redone in log space by a parallel scan (:func:`scan_log_likelihood`'s fallback).
 
     Args:
         high_init: (H,) P(XH_1).
@@ -305,5 +335,5 @@ def structured_log_likelihood(high_init: Tensor, high_step: Tensor, low_init: Te
             alpha = torch.where(live[t][None, :, None], u / c[None, :, None], alpha) if t else u / c[None, :, None]
     if not bool(torch.isfinite(total).all()):  # every likely node underflowed at some frame: in log space
         init, trans = flat_tables(high_init, high_step, low_init, low_trans, end_low)
-        return scan_log_likelihood(init, trans, logb.repeat(1, 1, H), lengths)
+        return _log_scan(init, trans, logb.repeat(1, 1, H), lengths)
     return total
