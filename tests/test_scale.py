@@ -113,16 +113,17 @@ def test_cli_reports_the_failure_and_a_changed_model_redoes_everything(local_ray
     model, model_path, videos = corpus
     out = tmp_path / "out"
     inputs = [str(videos / "f.npy"), str(videos / "broken.mp4")]
-    assert main(["recognise", str(model_path), *inputs, "--out", str(out), "--quiet", "--batch-size", "1"]) == 1
-    assert "1 recording(s) failed (broken)" in capsys.readouterr().err
+    rc = main(["recognise", str(model_path), *inputs, "--out", str(out), "--quiet", "--batch-size", "1"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "1 recording(s) failed (broken)" in err, (rc, err, (out / "summary.json").read_text())
     other = tmp_path / "other.safetensors"
     model.save(other)
     m2 = GHDBN.load(other)
     m2.high_init = torch.flip(m2.high_init, [0])  # another model: its file's digest differs
     m2.save(other)
-    assert main(["recognise", str(other), inputs[0], "--out", str(out), "--quiet"]) == 0
+    rc = main(["recognise", str(other), inputs[0], "--out", str(out), "--quiet"])
     s = json.loads((out / "summary.json").read_text())
-    assert (s["ok"], s["skipped"]) == (1, 0)
+    assert rc == 0 and (s["ok"], s["skipped"]) == (1, 0), (rc, capsys.readouterr().err, s)
     with np.load(out / "f.npz") as z:
         np.testing.assert_allclose(z["posterior"], _reference(m2, videos / "f.npy")[0], rtol=0, atol=1e-10)
     assert main(["recognise", str(model_path), str(tmp_path / "missing.npy"), "--out", str(out), "--quiet"]) == 2
