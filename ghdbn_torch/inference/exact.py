@@ -245,6 +245,7 @@ class StreamingFilter:
 
     @property
     def log_likelihood(self) -> Tensor:
+        """log p(y_1:t) of the frames stepped so far: () for one stream, (B,) for a batch."""
         return self._loglik[0] if self.batch_size is None else self._loglik
 
     @torch.no_grad()
