@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+import warnings
 
 import pyro
 import pyro.distributions as dist
@@ -32,6 +33,7 @@ from pyro.infer import TraceEnum_ELBO
 from ghdbn_torch import GHDBN, single_thread
 from ghdbn_torch.inference.pyro_model import pyro_model as enumerated_model
 from ghdbn_torch.models import cpt
+from ghdbn_torch.models.pyro import SCAN_MAX_WORK
 from ghdbn_torch.synthetic import random_ghdbn, synthetic_action
 
 
@@ -96,7 +98,8 @@ def bench(name: str, model: GHDBN, B: int, T: int, repeats: int, enumerated: boo
     obs = model.sample(T, torch.Generator().manual_seed(1), num_sequences=B).obs
     row = {"model": name, "H": model.num_high_states, "L": model.num_low_states,
            "K": model.num_high_states * model.num_low_states, "B": B, "T": T,
-           "edges": int(model.allowed.sum())}
+           "edges": int(model.allowed.sum()),
+           "method": "scan" if B * (model.num_high_states * model.num_low_states) ** 3 <= SCAN_MAX_WORK else "filter"}
     pyro.clear_param_store()
     pm = model.pyro()
     ours_s, ours_loss = timed(elbo_step(pm.model, pm.guide, obs), repeats)
@@ -110,7 +113,8 @@ def bench(name: str, model: GHDBN, B: int, T: int, repeats: int, enumerated: boo
         elbo = TraceEnum_ELBO(max_plate_nesting=1)
         with torch.no_grad():
             row["enumerated_s"], _ = timed(lambda: elbo.loss(enumerated_model, lambda *a: None, model, obs), 0)
-    print(f"{name:>10} {row['H']:>3} {row['L']:>4} {row['K']:>5} {ours_s * 1e3:>10.1f} {ref_s * 1e3:>14.1f} "
+    print(f"{name:>10} {row['H']:>3} {row['L']:>4} {row['K']:>5} {row['method']:>7} {ours_s * 1e3:>10.1f} "
+          f"{ref_s * 1e3:>14.1f} "
           f"{ref_s / ours_s:>9.1f}x {row['loss_rel_diff']:>10.1e}"
           + (f" {row['enumerated_s'] * 1e3:>12.0f}" if enumerated else ""), flush=True)
     return row
@@ -122,7 +126,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--batch", type=int, default=16, metavar="B")
     ap.add_argument("--frames", type=int, default=120, metavar="T")
-    ap.add_argument("--sizes", nargs="+", metavar="H:L", help="random models (default 2:6 4:30)")
+    ap.add_argument("--sizes", nargs="+", metavar="H:L", help="random models (default 2:6 3:8 4:12)")
     ap.add_argument("--out", help="results file (default benchmarks/results/pyro_elbo.json)")
     args = ap.parse_args()
     try:
@@ -131,14 +135,15 @@ def main() -> None:
         ap.error(f"--sizes: expected H:L pairs of integers, got {args.sizes}")
     if any(len(hl) != 2 or min(hl) < 1 for hl in sizes) or args.batch < 1 or args.frames < 2 or args.threads < 1:
         ap.error("expected --sizes H:L >= 1, --batch >= 1, --frames >= 2, --threads >= 1")
-    sizes = sizes or ([(2, 6)] if args.quick else [(2, 6), (4, 30)])
+    sizes = sizes or ([(2, 6)] if args.quick else [(2, 6), (3, 8), (4, 12)])
     repeats = 2 if args.quick else 5
     torch.set_num_threads(args.threads)
+    warnings.filterwarnings("ignore", "TraceEnum_ELBO found no sample sites", UserWarning)  # by design: none left
     load = os.getloadavg()
     print(f"torch {torch.__version__}, pyro {pyro.__version__}, {args.threads} thread(s), float32, B = {args.batch}, "
           f"T = {args.frames}; TraceEnum_ELBO loss + grads, best of {repeats}; load average {load[0]:.2f}")
-    print(f"{'model':>10} {'H':>3} {'L':>4} {'K':>5} {'ours ms':>10} {'DiscreteHMM ms':>14} {'speed-up':>10} "
-          f"{'loss diff':>10} {'enumerated ms':>12}")
+    print(f"{'model':>10} {'H':>3} {'L':>4} {'K':>5} {'method':>7} {'ours ms':>10} {'DiscreteHMM ms':>14} "
+          f"{'speed-up':>10} {'loss diff':>10} {'enumerated ms':>12}")
     rows = [bench("learned", learned_model(), args.batch, args.frames, repeats, enumerated=not args.quick)]
     for H, L in sizes:
         rows.append(bench("random", random_ghdbn(H, L, dim=3, seed=H * 1000 + L), args.batch, args.frames,

@@ -53,8 +53,8 @@ __all__ = ["METHODS", "PyroGHDBN", "RowSite"]
 
 #: how the likelihood sums XH and XL out (:class:`PyroGHDBN`'s ``method``)
 METHODS = ("auto", "filter", "scan")
-#: ``method="auto"`` scans where B·K³ is at most this (the crossover measured on CPU at T = 120, one thread)
-SCAN_MAX_WORK = 1 << 16
+#: ``method="auto"`` scans where B·K³ is at most this (K ≤ 25 at B = 16: the crossover measured on CPU, one thread)
+SCAN_MAX_WORK = 1 << 18
 
 #: the Dirichlet tables: (name, the ModelParams field)
 _ROW_TABLES = ("high_init", "high_trans", "low_init", "low_trans")
