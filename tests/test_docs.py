@@ -100,7 +100,8 @@ def test_every_public_module_has_an_api_page():
     assert blocks, f"no ::: blocks under {API}"
     wanted = {m.__name__ for m in public_modules() if hasattr(m, "__all__") and m.__name__.rsplit(".", 1)[-1] != "cli"}
     rendered = {name for name in wanted if name in blocks or any(b.startswith(name + ".") for b in blocks)}
-    assert wanted - {"ghdbn_torch"} <= rendered, f"modules without an API page: {sorted(wanted - rendered)}"
+    assert wanted - {"ghdbn_torch"} <= rendered, (f"modules without an API page: {sorted(wanted - rendered)}: add a "
+                                          f"'::: module' block to a page of docs/api/")
     unknown = {b for b in blocks if not any(b == m or b.startswith(m + ".") for m in wanted | {"ghdbn_torch._threads"})}
     assert not unknown, f"::: blocks naming no public module: {sorted(unknown)}"
 
