@@ -135,3 +135,31 @@ def test_bad_ids_and_shapes_are_refused_and_change_nothing(model):
     # numpy frames are taken as well
     out = ks.step([2], np.asarray(y[2:3]))
     assert out.shape == (1, model.num_high_states)
+
+
+def test_repeated_steps_of_the_same_streams_stay_equal_through_changes(model):
+    """The step of the same ids as the last one skips the checks it already made (every slot in order: in
+    place); adds, drops and resets between such steps are seen."""
+    y = _frames(model, 40, 7)
+    ks = model.streams(["a", "b"], capacity=2)
+    ref = {"a": model.stream(), "b": model.stream()}
+    script = [["a", "b"]] * 3 + [["b"]] * 2 + ["reset a", ["a", "b"], ["a", "b"], "drop b", "add c", ["a", "c"],
+                                               ["a", "c"], ["c"], ["c"]]
+    t = 0
+    for op in script:
+        if isinstance(op, str):
+            verb, i = op.split()
+            getattr(ks, verb)(i)
+            if verb == "drop":
+                del ref[i]
+            else:
+                ref[i] = model.stream()
+            continue
+        out = ks.step(op, y[t:t + len(op)])
+        for k, i in enumerate(op):
+            torch.testing.assert_close(out[k], ref[i].step(y[t + k]), **TOL)
+        t += len(op)
+    with pytest.raises(ValueError, match=r"shape \(1, 3\), got \(2, 3\)"):
+        ks.step(["c"], y[:2])  # the planned step checks its frames too
+    with pytest.raises(TypeError, match="are needed"):
+        ks.step(["c"])

@@ -61,6 +61,7 @@ class KeyedStream:
         self._frames = [0] * capacity  # frames seen by each slot (0: its next frame is its first)
         self._slot: dict[Hashable, int] = {}
         self._free = list(range(capacity - 1, -1, -1))  # free slots, the lowest last (popped first)
+        self._plan = None  # (ids, slots tensor, every slot in order, slots) of the last step, while it holds
         self.add(*ids)
 
     # ------------------------------------------------------------------ the set of streams
@@ -93,6 +94,7 @@ class KeyedStream:
                              "drop() closes one")
         if len(ids) > len(self._free):
             self._grow(len(self._slot) + len(ids))
+        self._plan = None
         for i in ids:
             s = self._free.pop()
             self._slot[i] = s
@@ -102,6 +104,7 @@ class KeyedStream:
     def drop(self, *ids: Hashable) -> None:
         """Close the streams ``ids`` and free their slots. All or none: an unknown id raises ValueError."""
         slots = self._slots(ids, "drop")
+        self._plan = None
         for i, s in zip(ids, slots):
             del self._slot[i]
             self._frames[s] = 0
@@ -112,7 +115,9 @@ class KeyedStream:
     def reset(self, *ids: Hashable) -> None:
         """Start the streams ``ids`` again: the next frame of each is its first, its log-likelihood 0.
         All or none: an unknown id raises ValueError."""
-        for s in self._slots(ids, "reset"):
+        slots = self._slots(ids, "reset")
+        self._plan = None
+        for s in slots:
             self._frames[s] = 0
             self._loglik[s] = 0.0
 
@@ -156,6 +161,9 @@ class KeyedStream:
             raise TypeError(f"step: ids must be a sequence of stream ids (or a mapping id -> frame), got "
                             f"{type(ids).__name__} {ids!r}; for one stream pass [stream_id] and a (1, D) frame")
         ids = tuple(ids)
+        plan = self._plan
+        if plan is not None and plan[0] == ids:  # the same streams as the last step, all going on
+            return self._step_again(plan, frames)
         slots = self._slots(ids, "step")
         K, like = len(ids), self._loglik
         if K == 0:
@@ -184,7 +192,30 @@ class KeyedStream:
         for s in slots:
             self._frames[s] += 1
         at = torch.tensor(slots, device=like.device)
+        # the next step of the same streams is planned: all of them are going on now
+        self._plan = (ids, at, slots == list(range(self.capacity)), slots)
         return self._alpha.index_select(2, at).sum(1).transpose(0, 1)
+
+    def _step_again(self, plan, frames) -> Tensor:
+        """The step of the planned streams (checked by the step that planned it): the kernel's step on
+        their messages, in place when they are every slot in order."""
+        ids, at, full, slots = plan
+        em = self.emission
+        if frames is None:
+            raise TypeError(f"step: frames (K, D) = ({len(ids)}, {self.dim}) are needed for the {len(ids)} id(s)")
+        y = check_frame(frames, self.dim, len(ids), self._loglik, scaling=(em.loc, em.scale))
+        logb = em.log_prob(y)
+        if full:
+            self._alpha, logc = self.kernel.step(self._alpha, logb)
+            self._loglik = self._loglik + logc
+        else:
+            alpha, logc = self.kernel.step(self._alpha.index_select(2, at), logb)
+            self._alpha.index_copy_(2, at, alpha)
+            self._loglik.index_add_(0, at, logc)
+        for s in slots:
+            self._frames[s] += 1
+        post = self._alpha if full else self._alpha.index_select(2, at)
+        return post.sum(1).transpose(0, 1)
 
     # ------------------------------------------------------------------ slots
     def _slots(self, ids, where: str) -> list[int]:
