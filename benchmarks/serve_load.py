@@ -1,16 +1,17 @@
 """Load test of the live stream server (:mod:`ghdbn_torch.scale.serve`) over loopback, and the per-core rate of
 the streams it steps.
 
-Run: python benchmarks/serve_load.py [--streams 1000] [--fps 25] [--seconds 10] [--clients 4] [--out FILE]
+Run: python benchmarks/serve_load.py [--streams 1000 4000] [--fps 25] [--seconds 10] [--clients 4] [--out FILE]
 
 A local Ray (this machine's CPUs) runs one :class:`~ghdbn_torch.scale.serve.StreamServer` actor (one CPU,
 one torch thread) holding a model learned from the synthetic actions (D = 3, float32), and ``--clients``
-client actors that share ``--streams`` simulated streams. Every 1/fps seconds each client pushes one frame
-of each of its streams in one call (a camera gateway), the frames drawn beforehand from the model itself
-(``model.sample``), and waits for the posteriors. A frame's latency runs from its tick (when it was due) to
-its posterior's arrival at the client. A client still waiting for the previous reply at a tick drops that
-tick's frames (they are never sent: ``dropped``); a reply that comes after the next tick is ``late``.
-Bounded: at most 5,000 streams, 60 seconds, 64 clients; loopback only.
+client actors that share the simulated streams; one load test, with a fresh server, per count of
+``--streams``. Every 1/fps seconds each client pushes one frame of each of its streams in one call (a
+camera gateway), the frames drawn beforehand from the model itself (``model.sample``), and waits for the
+posteriors. A frame's latency runs from its tick (when it was due) to its posterior's arrival at the
+client. A client still waiting for the previous reply at a tick drops that tick's frames (they are never
+sent: ``dropped``); a reply that comes after the next tick is ``late``. Bounded: at most 4 counts of at
+most 5,000 streams, 60 seconds each, 64 clients; loopback only.
 
 ``per_core``: frames per second of one torch thread, in this process, for the stream set's masked step
 (:meth:`~ghdbn_torch.inference.streams.KeyedStream.step`, all streams stepped) and for ``model.filter`` of
@@ -124,53 +125,33 @@ def _timed(fn, *args) -> float:
     return time.perf_counter() - t0
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--streams", type=int, default=1000, help=f"simulated streams (1 to {MAX_STREAMS})")
-    p.add_argument("--fps", type=float, default=25.0, help="frames per second of each stream")
-    p.add_argument("--seconds", type=float, default=10.0, help=f"how long the load runs (at most {MAX_SECONDS:g})")
-    p.add_argument("--clients", type=int, default=4, help=f"client actors sharing the streams (1 to {MAX_CLIENTS})")
-    p.add_argument("--out", default=None, help="results file (default benchmarks/results/serve_load.json)")
-    args = p.parse_args(argv)
-    if not (1 <= args.streams <= MAX_STREAMS and 0 < args.seconds <= MAX_SECONDS and 1 <= args.clients <= MAX_CLIENTS
-            and 0 < args.fps <= 1000 and args.clients <= args.streams):
-        p.error(f"bounds: 1 <= streams <= {MAX_STREAMS}, 0 < seconds <= {MAX_SECONDS:g}, "
-                f"1 <= clients <= min({MAX_CLIENTS}, streams), 0 < fps <= 1000")
+def load_run(model: GHDBN, path: Path, streams: int, fps: float, seconds: float, clients: int) -> dict:
+    """One load test: a fresh server, ``clients`` client actors sharing ``streams`` streams; its figures."""
     import ray
 
     from ghdbn_torch.scale.serve import stream_server
 
-    torch.set_num_threads(1)
-    model = learned_model()
-    per_core = per_core_rates(model)
-    T = max(int(round(args.fps * min(args.seconds, 10.0))), 1)  # frames drawn per stream (replayed in a loop)
-    obs = model.sample(T, generator=torch.Generator().manual_seed(1), num_sequences=args.streams).obs
+    T = max(int(round(fps * min(seconds, 10.0))), 1)  # frames drawn per stream (replayed in a loop)
+    obs = model.sample(T, generator=torch.Generator().manual_seed(1), num_sequences=streams).obs
     obs = obs.to(torch.float64).numpy()
-    ray.init(num_cpus=os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
-    try:
-        with tempfile.TemporaryDirectory() as d:
-            path = Path(d) / "model.safetensors"
-            model.save(path)
-            server = stream_server(path, capacity=args.streams)
-        ids = list(range(args.streams))
-        ray.get(server.open.remote(ids))
-        client_cls = ray.remote(num_cpus=0)(Client)
-        clients = [client_cls.remote() for _ in range(args.clients)]
-        parts = np.array_split(np.arange(args.streams), args.clients)
-        ray.get(server.push.remote(ids, obs[:, 0]))  # warm: the first frames of every stream
-        ray.get([c.ready.remote(server) for c in clients])
-        start_at = time.time() + 1.0
-        runs = ray.get([c.run.remote(server, [int(i) for i in part], obs[part], args.fps, start_at, args.seconds)
-                        for c, part in zip(clients, parts)])
-        stats = ray.get(server.stats.remote())
-    finally:
-        ray.shutdown()
+    server = stream_server(path, capacity=streams)
+    ids = list(range(streams))
+    ray.get(server.open.remote(ids))
+    client_cls = ray.remote(num_cpus=0)(Client)
+    pool = [client_cls.remote() for _ in range(clients)]
+    parts = np.array_split(np.arange(streams), clients)
+    ray.get(server.push.remote(ids, obs[:, 0]))  # warm: the first frames of every stream
+    ray.get([c.ready.remote(server) for c in pool])
+    start_at = time.time() + 1.0
+    runs = ray.get([c.run.remote(server, [int(i) for i in part], obs[part], fps, start_at, seconds)
+                    for c, part in zip(pool, parts)])
+    stats = ray.get(server.stats.remote())
+    for a in [server, *pool]:
+        ray.kill(a)
     lat = np.concatenate([np.repeat(r["latencies"], r["per_push"]) for r in runs]) * 1000.0
     offered = sum(r["ticks"] * r["per_push"] for r in runs)
-    figures = {
-        "streams": args.streams, "fps": args.fps, "seconds": args.seconds, "clients": args.clients,
-        "cpus": os.cpu_count(), "server": "one StreamServer actor, 1 CPU, 1 torch thread, float32, D = 3",
-        "model": {"H": model.num_high_states, "L": model.num_low_states},
+    return {
+        "streams": streams, "fps": fps, "seconds": seconds, "clients": clients,
         "frames_offered": offered, "frames_sent": sum(r["sent"] for r in runs),
         "frames_dropped": sum(r["dropped"] for r in runs), "frames_late": sum(r["late"] for r in runs),
         "dropped_fraction": sum(r["dropped"] for r in runs) / offered if offered else None,
@@ -179,11 +160,42 @@ def main(argv=None) -> int:
         "server_steps": stats["steps"], "server_frames": stats["frames"],
         "mean_step_frames": stats["frames"] / stats["steps"] if stats["steps"] else None,
         "server_step_seconds": stats["step_seconds"],
+        "server_busy_fraction": stats["step_seconds"] / seconds,
         "server_step_fps": stats["frames"] / stats["step_seconds"] if stats["step_seconds"] else None,
-        "per_core": per_core,
     }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--streams", type=int, nargs="+", default=[1000, 4000],
+                   help=f"simulated streams, one load test per count (1 to {MAX_STREAMS} each)")
+    p.add_argument("--fps", type=float, default=25.0, help="frames per second of each stream")
+    p.add_argument("--seconds", type=float, default=10.0, help=f"how long each load runs (at most {MAX_SECONDS:g})")
+    p.add_argument("--clients", type=int, default=4, help=f"client actors sharing the streams (1 to {MAX_CLIENTS})")
+    p.add_argument("--out", default=None, help="results file (default benchmarks/results/serve_load.json)")
+    args = p.parse_args(argv)
+    if not (all(max(1, args.clients) <= n <= MAX_STREAMS for n in args.streams) and len(args.streams) <= 4
+            and 0 < args.seconds <= MAX_SECONDS and 1 <= args.clients <= MAX_CLIENTS and 0 < args.fps <= 1000):
+        p.error(f"bounds: at most 4 counts, clients <= streams <= {MAX_STREAMS}, 0 < seconds <= {MAX_SECONDS:g}, "
+                f"1 <= clients <= {MAX_CLIENTS}, 0 < fps <= 1000")
+    import ray
+
+    torch.set_num_threads(1)
+    model = learned_model()
+    per_core = per_core_rates(model)
+    ray.init(num_cpus=os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            path = Path(d) / "model.safetensors"
+            model.save(path)
+            runs = [load_run(model, path, n, args.fps, args.seconds, args.clients) for n in args.streams]
+    finally:
+        ray.shutdown()
+    figures = {"cpus": os.cpu_count(), "server": "one StreamServer actor, 1 CPU, 1 torch thread, float32, D = 3",
+               "model": {"H": model.num_high_states, "L": model.num_low_states}, "runs": runs, "per_core": per_core}
     write_results("serve_load", figures, out=args.out)
-    print({k: v for k, v in figures.items() if k != "per_core"})
+    for r in runs:
+        print(r)
     print(per_core)
     return 0
 
