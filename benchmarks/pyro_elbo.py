@@ -11,7 +11,8 @@ Normal means) feed two likelihoods of the same B sequences of T frames, drawn fr
   and a ``MultivariateNormal`` per flat state, observed in the same plate.
 
 Each is timed as ``TraceEnum_ELBO(max_plate_nesting=1).loss_and_grads`` with an ``AutoDelta`` guide at the
-learned tables (best of ``repeats`` after one warm-up); the two losses must agree (they are the same ELBO).
+learned tables, the two in turn (best of ``repeats`` rounds after one warm-up round, so both see the same load);
+the two losses must agree (they are the same ELBO).
 The first model is learned online from generated demonstrations (``ghdbn_torch.synthetic``, three actions
 three times); the others are ``random_ghdbn`` of the sizes given. The enumerated model with XH and XL as sites
 (``inference.pyro_model.pyro_model``, fixed tables, loss only) is timed once on the learned model, for
@@ -63,15 +64,17 @@ def discrete_hmm_model(pm, obs: torch.Tensor) -> None:
         pyro.factor("units", -T * torch.log(pm.scale).sum().to(pm.dtype).expand(B))  # density of z -> of y
 
 
-def timed(fn, repeats: int) -> tuple[float, float]:
-    """(best seconds of ``repeats`` after one warm-up, the last value)."""
-    value = fn()
-    best = float("inf")
+def timed(fns, repeats: int) -> tuple[list[float], list]:
+    """Each of ``fns`` called in turn, ``repeats`` rounds after one warm-up round (so they share the machine's
+    load): (the best seconds of each, the last value of each)."""
+    values = [fn() for fn in fns]
+    best = [float("inf")] * len(fns)
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        value = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, value
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            values[i] = fn()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best, values
 
 
 def elbo_step(model, guide, *args):
@@ -102,17 +105,18 @@ def bench(name: str, model: GHDBN, B: int, T: int, repeats: int, enumerated: boo
            "method": "scan" if B * (model.num_high_states * model.num_low_states) ** 3 <= SCAN_MAX_WORK else "filter"}
     pyro.clear_param_store()
     pm = model.pyro()
-    ours_s, ours_loss = timed(elbo_step(pm.model, pm.guide, obs), repeats)
-    pyro.clear_param_store()
-    pm = model.pyro()
-    ref_s, ref_loss = timed(elbo_step(lambda x: discrete_hmm_model(pm, x), pm.guide, obs), repeats)
+    ours = elbo_step(pm.model, pm.guide, obs)
+    ref = elbo_step(lambda x: discrete_hmm_model(pm, x), pm.autoguide("delta"), obs)  # the same initial values
+    (ours_s, ref_s), (ours_loss, ref_loss) = timed([ours, ref], repeats)
     row.update(ours_s=ours_s, discrete_hmm_s=ref_s, ours_loss=ours_loss, discrete_hmm_loss=ref_loss,
                loss_rel_diff=abs(ours_loss - ref_loss) / abs(ref_loss),
                exact_ll=float(model.log_likelihood(obs).sum()))
     if enumerated:
         elbo = TraceEnum_ELBO(max_plate_nesting=1)
-        with torch.no_grad():
-            row["enumerated_s"], _ = timed(lambda: elbo.loss(enumerated_model, lambda *a: None, model, obs), 0)
+        with torch.no_grad():  # once, no warm-up: it takes seconds
+            t0 = time.perf_counter()
+            row["enumerated_loss"] = elbo.loss(enumerated_model, lambda *a: None, model, obs)
+            row["enumerated_s"] = time.perf_counter() - t0
     print(f"{name:>10} {row['H']:>3} {row['L']:>4} {row['K']:>5} {row['method']:>7} {ours_s * 1e3:>10.1f} "
           f"{ref_s * 1e3:>14.1f} "
           f"{ref_s / ours_s:>9.1f}x {row['loss_rel_diff']:>10.1e}"
@@ -136,7 +140,7 @@ def main() -> None:
     if any(len(hl) != 2 or min(hl) < 1 for hl in sizes) or args.batch < 1 or args.frames < 2 or args.threads < 1:
         ap.error("expected --sizes H:L >= 1, --batch >= 1, --frames >= 2, --threads >= 1")
     sizes = sizes or ([(2, 6)] if args.quick else [(2, 6), (3, 8), (4, 12)])
-    repeats = 2 if args.quick else 5
+    repeats = 2 if args.quick else 7
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore", "TraceEnum_ELBO found no sample sites", UserWarning)  # by design: none left
     load = os.getloadavg()

@@ -141,7 +141,14 @@ class PyroGHDBN:
         self.loc, self.scale = p.feature_loc, p.feature_scale  # float64 (D,)
         self.learned_tables = {name: getattr(p, name).to(dtype) for name in _ROW_TABLES + _END_TABLES}
         self.learned_tables["means"] = (p.feature_loc + p.feature_scale * p.means.to(torch.float64)).to(dtype)
-        self._scaled_tril = torch.linalg.cholesky(p.covariances.to(torch.float64)).to(dtype)  # standardised
+        tril = torch.linalg.cholesky(p.covariances.to(torch.float64))  # (L, D, D), standardised
+        self._scaled_tril = tril.to(dtype)
+        # log N(z | μ_l, Σ_l) = −½ |W_l (z − μ_l)|² + c_l with W_l = tril_l⁻¹, c_l = −Σ log diag(tril_l) − D/2 log 2π
+        self._whiten = torch.linalg.solve_triangular(tril, torch.eye(self.obs_dim, dtype=torch.float64)[None],
+                                                     upper=False).to(dtype)
+        self._log_norm = (-torch.log(torch.diagonal(tril, dim1=-2, dim2=-1)).sum(-1)
+                          - 0.5 * self.obs_dim * math.log(2 * math.pi)).to(dtype)
+        self._loc, self._scale = self.loc.to(dtype), self.scale.to(dtype)
         supports = {name: self.learned_tables[name] > 0 for name in _ROW_TABLES}
         supports["low_trans"] = p.allowed[None].expand_as(p.low_trans)
         self.sites = {} if self.concentration is None else {
@@ -208,8 +215,9 @@ class PyroGHDBN:
         live = torch.arange(T, device=x.device)[None, :] < lengths[:, None]  # (B, T)
         z = (x.to(torch.float64) - self.loc) / self.scale
         z = torch.where(live[..., None], z, torch.zeros_like(z)).to(self.dtype)  # padding never reaches a grad
-        mu = ((tb["means"].to(torch.float64) - self.loc) / self.scale).to(self.dtype)
-        logb = dist.MultivariateNormal(mu, scale_tril=self._scaled_tril).log_prob(z[:, :, None, :])
+        mu = (tb["means"] - self._loc) / self._scale  # (L, D)
+        zw = torch.einsum("btd,lkd->btlk", z, self._whiten) - torch.einsum("ld,lkd->lk", mu, self._whiten)
+        logb = self._log_norm - 0.5 * zw.square().sum(-1)  # (B, T, L)
         logb = torch.where(live[..., None], logb, torch.zeros_like(logb))
         step = cpt.high_transition(tb["high_trans"], tb["end_high"], tb["high_init"])
         full = None if bool((lengths == T).all()) else lengths
