@@ -308,3 +308,128 @@ def test_fixed_lag_stream_refuses_bad_settings(learned3):
         model.stream(lag=2, method="particle")
     with pytest.raises(ValueError, match="frame must have shape"):
         model.stream(lag=2).step(torch.zeros(2, dtype=torch.float64))
+
+
+# -- the fused step: every route of the kernel, the chunked loop's log-space redo, the live frame path ------
+
+
+def log_space_filter(model, y: torch.Tensor, node_logb: torch.Tensor | None = None):
+    """P(XH_t | y_1:t) and log p(y) by the textbook forward recursion in log space on the flattened model
+    (torch.distributions densities, logsumexp over all K x K transitions): independent of the kernel.
+    ``node_logb`` (T, L): use these emission log-densities instead (to leave a dtype's own rounding out)."""
+    flat = model.flatten()
+    if node_logb is None:
+        mvn = torch.distributions.MultivariateNormal(flat.means.double(), covariance_matrix=flat.covariances.double())
+        logb = mvn.log_prob(y.double()[:, None, :])  # (T, K)
+    else:
+        logb = node_logb.double()[:, flat.low_of]
+    la = flat.log_init.double() + logb[0]
+    rows = []
+    for t in range(y.shape[0]):
+        if t:
+            la = torch.logsumexp(la[:, None] + flat.log_trans.double(), 0) + logb[t]
+        p = torch.softmax(la, 0)
+        rows.append(torch.zeros(model.num_high_states, dtype=torch.float64).index_add_(0, flat.high_of, p))
+    return torch.stack(rows), torch.logsumexp(la, 0)
+
+
+@pytest.mark.parametrize("mode", ["flat", "dense", "sparse"])
+def test_every_route_equals_brute_force(tiny, mode):
+    from ghdbn_torch.inference.exact import forward_filter
+
+    kernel = tiny.kernel(mode)
+    assert kernel.route(1) == mode and kernel.route(4096) == mode
+    g = torch.Generator().manual_seed(3)
+    y = synthetic_action(1, g, dim=2, length=4, dtype=torch.float64)
+    post, ll = brute_force_filter(tiny, y)
+    got, got_ll = forward_filter(kernel, tiny.emission(), y[None].expand(3, -1, -1), None, time_chunk=2)
+    assert torch.allclose(got, post.expand(3, -1, -1), atol=1e-10)
+    assert torch.allclose(got_ll, ll.expand(3), rtol=1e-10)
+
+
+def test_auto_route_by_batch_and_all_routes_agree(learned3):
+    """auto takes the one-matmul route at small K·B and the structured one beyond; both equal the log-space
+    recursion, in float64 and (looser) float32, through forward_filter and the live stream alike."""
+    from ghdbn_torch.inference.exact import forward_filter
+
+    model, _, _, (mu, sd) = learned3
+    kernel = model.kernel()
+    K = model.num_high_states * model.num_low_states
+    small, big = 1, (1 << 18) // (K * K) + 1
+    assert kernel.route(small) == "flat" and kernel.route(big) in ("dense", "sparse")
+    g = torch.Generator().manual_seed(11)
+    x = (synthetic_activity([1, 2, 0], g, dim=3, dtype=torch.float64)[0] - mu) / sd
+    ref, ref_ll = log_space_filter(model, x)
+    for B in (small, 5, big):
+        post, ll = forward_filter(kernel, model.emission(), x[None].expand(B, -1, -1).contiguous(), None, time_chunk=50)
+        assert torch.allclose(post, ref.expand(B, -1, -1), atol=1e-9)
+        assert torch.allclose(ll, ref_ll.expand(B), rtol=1e-9)
+    f = model.stream(2)
+    rows = torch.stack([f.step(torch.stack([x[t], x[t]])) for t in range(len(x))], 1)
+    assert torch.allclose(rows, ref.expand(2, -1, -1), atol=1e-9)
+    assert torch.allclose(f.log_likelihood, ref_ll.expand(2), rtol=1e-9)
+    m32 = GHDBN(3)
+    m32.load_state_dict(model.state_dict())
+    assert torch.allclose(m32.filter(x.float()).double(), ref, atol=1e-4)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_chunked_filter_redoes_underflowed_frames_in_log_space(dtype):
+    """Frames where every node with a non-zero prediction has an emission that underflows (here the first
+    frame of a chunk, one mid-chunk, the very first, and one of a padded stream): the chunked loop finds them
+    after the chunk and redoes them; it equals the log-space recursion on the same emission densities and
+    the stream frame by frame."""
+    from ghdbn_torch.synthetic import random_ghdbn
+
+    model = random_ghdbn(2, 12, seed=4, dtype=dtype)
+    model.low_init = torch.zeros_like(model.low_init)
+    model.low_init[:, 0] = 1.0  # every XH starts on node 0 only
+    em = model.emission()
+    near, far = em.means[0], em.means[(em.means - em.means[0]).norm(dim=-1).argmax()]
+    x = near.repeat(3, 24, 1).to(dtype)
+    x[:, 0] = near + 30 * (far - near)  # the first frame: only node 0 predicted, its density underflows
+    x[1, 9] = near + 40 * (far - near)
+    x[2, 8] = near + 40 * (far - near)  # the first frame of the second chunk
+    lengths = torch.tensor([24, 24, 12])
+    post = model.filter(x, lengths=lengths)  # the default chunk is longer than T: see the small one below
+    from ghdbn_torch.inference.exact import forward_filter
+
+    small, small_ll = forward_filter(model.kernel(), em, x, lengths, time_chunk=8)
+    assert torch.allclose(small, post, atol=1e-6 if dtype == torch.float32 else 1e-12)
+    tol = dict(atol=1e-4, rtol=1e-4) if dtype == torch.float32 else dict(atol=1e-9, rtol=1e-9)
+    for i in range(3):
+        n = int(lengths[i])
+        ref, ref_ll = log_space_filter(model, x[i, :n], em.log_prob(x[i, :n]))  # float32: its densities' rounding
+        assert torch.allclose(small[i, :n].double(), ref, **tol)
+        assert torch.allclose(small_ll[i].double(), ref_ll, **tol)
+        assert bool((small[i, n:] == 0).all())
+        f = model.stream()
+        rows = torch.stack([f.step(x[i, t]) for t in range(n)])
+        assert torch.allclose(rows, small[i, :n], atol=1e-6 if dtype == torch.float32 else 1e-12)
+
+
+def test_live_frame_path_equals_log_prob_and_defers_to_the_full_check(learned3):
+    model = learned3[0]
+    em = model.emission()
+    g = torch.Generator().manual_seed(2)
+    y = torch.randn(4, 3, generator=g, dtype=torch.float64)
+    assert torch.allclose(em.frame_log_prob(y, (4, 3)), em.log_prob(y), atol=1e-9, rtol=0)
+    assert torch.allclose(em.frame_log_prob(y[0], (3,)), em.log_prob(y[:1]), atol=1e-9, rtol=0)
+    assert em.frame_log_prob(y.float(), (4, 3)) is None  # another dtype
+    assert em.frame_log_prob(y, (3,)) is None  # another shape
+    for bad in (float("nan"), float("inf"), 1e300):
+        z = y.clone()
+        z[1, 2] = bad
+        assert em.frame_log_prob(z, (4, 3)) is None
+    from ghdbn_torch.inference.checks import check_frame
+
+    for bad, kind in ((float("nan"), "NaN"), (1e300, "deviations")):
+        f = model.stream()
+        f.step(y[0])
+        frame = y[1].clone()
+        frame[0] = bad
+        with pytest.raises(ValueError, match=kind):
+            check_frame(frame, 3, None, em.means, scaling=(em.loc, em.scale))
+        with pytest.raises(ValueError, match=kind):
+            f.step(frame)
+        assert f.t == 1  # the refused frame left the stream as it was

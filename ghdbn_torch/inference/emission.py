@@ -130,6 +130,10 @@ class GaussianEmission:
             ))
         self.order = torch.argsort(torch.cat([idx for idx, _ in groups])) if len(groups) > 1 else None
         self._big = torch.finfo(dtype).max / 4  # an overflowing distance stops here: results stay finite
+        # a frame is within max_standardised of loc when ‖z − c_0‖∞ is this far at most (c_0 the first reference;
+        # the margin keeps the bound on the safe side of the rounding of z − c_0)
+        c0 = float(((self.parts[0][0] - loc) / scale).abs().max()) if D else 0.0
+        self._frame_reach = max_standardised(dtype) * (1 - 1e-9) - c0
 
     @property
     def precision(self) -> Tensor:
@@ -148,6 +152,30 @@ class GaussianEmission:
         if self.order is None:
             return cols[0]
         return torch.index_select(torch.cat(cols, 1), 1, self.order)
+
+    def frame_log_prob(self, y: Tensor, shape: tuple[int, ...]) -> Tensor | None:
+        """A live frame's :meth:`log_prob` in as few kernel launches as possible, or None to say "check it first".
+
+        ``y`` of ``shape``, (D,) or (B, D), in the model's dtype and device -> (B, L). None where ``y`` is of
+        another shape, dtype or device, or holds a value that is not finite or may lie farther than
+        :func:`max_standardised` from the features' mean: the caller validates it
+        (:func:`ghdbn_torch.inference.checks.check_frame`, which refuses it or passes it) and calls
+        :meth:`log_prob`. The range test is one bound, ‖z − c_0‖∞ + ‖c_0‖∞, on the difference the expansion
+        forms anyway, so a frame that passes it is one the full check accepts.
+        """
+        if y.dtype != self.means.dtype or y.device != self.means.device or tuple(y.shape) != shape:
+            return None
+        D = self.means.shape[1]
+        y = y.reshape(-1, D).to(torch.float64)
+        ref, quad, lin, const = self.parts[0]
+        d = (y - ref) * self._inv_scale  # z − c_0
+        if not float(d.abs().amax()) <= self._frame_reach:  # also NaN and infinities
+            return None
+        if self.order is not None:
+            return self.log_prob(y)
+        d = d.to(quad.dtype)
+        maha = torch.addmm(const, (d[:, :, None] * d[:, None, :]).view(-1, D * D), quad).addmm_(d, lin)
+        return torch.sub(self.log_norm, maha.clamp_(0.0, self._big), alpha=0.5)
 
     def log_prob(self, y: Tensor, chunk: int = 1 << 16) -> Tensor:
         """(..., D) observations in the user's units -> (..., L): log-density under each node's Gaussian."""

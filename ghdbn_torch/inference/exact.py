@@ -16,9 +16,11 @@ log-normalisers add up to log p(y_1:t).
 """
 from __future__ import annotations
 
+import math
 import warnings
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from .chain import chain_filter
@@ -28,8 +30,19 @@ from .emission import GaussianEmission
 __all__ = ["FixedLagStream", "FlatKernel", "forward_filter", "smooth", "StreamingFilter", "sequence_log_likelihood"]
 
 
+_FLAT_WORK = 1 << 18  # auto: the one-matmul transition while K² B, its multiply-adds, is at most this
+_FLAT_MAX_K = 1024  # ... and K is at most this (the K × K matrix is compiled once, K² entries)
+_DIV_MAX_B = 16  # above, normalise by a reciprocal's product: a (B,) divisor broadcast over (H, L, B) is slow on CPU
+
+
 class FlatKernel:
     """The flat transition compiled once from the CPTs; :meth:`step` is the per-frame hot path.
+
+    Three routes compute the same prediction: ``"flat"``, one (K, K) @ (K, B) product with the whole flat
+    transition (block-diagonal stay plus the rank-H switch) compiled into one matrix, K = H·L; ``"dense"``,
+    batched L × L blocks, then the rank-H switch through P(h, EL = 1) and B; ``"sparse"``, the same with the
+    blocks as one CSR matrix. At B = 1 and small K a step is a handful of kernel launches whatever the
+    arithmetic, so fewer, larger products win; at large K·B the structured routes do less work.
 
     Args:
         high_init: (H,) P(XH_1).
@@ -37,81 +50,129 @@ class FlatKernel:
         low_init: (H, L) π_h.
         low_trans: (H, L, L) A_h, zero off the allowed transitions.
         end_low: (H, L) e[h, l].
-        mode: ``"sparse"`` (CSR block-diagonal product), ``"dense"`` (batched L×L blocks) or
-            ``"auto"`` (sparse when under a quarter of the block entries are allowed).
+        mode: ``"flat"``, ``"dense"``, ``"sparse"`` or ``"auto"``: per call, ``"flat"`` while K² B ≤ 2¹⁸
+            (and K ≤ 1024), else ``"sparse"`` when under a quarter of the block entries are allowed, else
+            ``"dense"``.
+
+    Attributes:
+        mode: the route for large batches (``"flat"``, ``"dense"`` or ``"sparse"``); :meth:`route` gives a
+            batch's.
     """
 
     def __init__(self, high_init: Tensor, high_step: Tensor, low_init: Tensor, low_trans: Tensor,
                  end_low: Tensor, mode: str = "auto"):
+        if mode not in ("auto", "flat", "sparse", "dense"):
+            raise ValueError(f"mode must be 'auto', 'flat', 'sparse' or 'dense', got {mode!r}")
         H, L = low_init.shape
         self.H, self.L = H, L
         stay = (1 - end_low)[:, :, None] * low_trans  # (H, L, L): l -> l' without ending
         self._stay, self._stay_csr = stay, None  # for the backward pass, compiled when first used
         self.start = high_init[:, None] * low_init  # (H, L)
         self.high_step = high_step
-        self.high_step_t = high_step.transpose(0, 1).contiguous()  # (H', H)
         self.low_init = low_init[:, :, None]  # (H, L, 1)
         self.end_row = end_low[:, None, :].contiguous()  # (H, 1, L), for P(EL = 1) as a product
-        nnz = int((low_trans[0] > 0).sum()) if H else 0
+        self.high_step_t = high_step.transpose(0, 1).contiguous()  # (H', H)
+        self.auto = mode == "auto"
         if mode == "auto":
+            nnz = int((low_trans[0] > 0).sum()) if H else 0
             mode = "sparse" if nnz < 0.25 * L * L else "dense"
-        if mode not in ("sparse", "dense"):
-            raise ValueError(f"mode must be 'auto', 'sparse' or 'dense', got {mode!r}")
         self.mode = mode
-        if mode == "dense":
-            self.stay_t = stay.transpose(1, 2).contiguous()  # (H, L', L)
-        else:
-            # rows (h, l'), cols (h, l): the transpose of the block-diagonal stay matrix, as CSR.
-            self.stay_csr = _block_csr(stay.transpose(1, 2))
+        self.stay_t = stay.transpose(1, 2).contiguous()  # (H, L', L)
+        self.stay_csr = _block_csr(self.stay_t) if mode == "sparse" else None  # rows (h, l'), cols (h, l)
+        self._flat_t = None
+
+    @property
+    def flat_t(self) -> Tensor:
+        """(K, K) the whole flat transition, transposed: P(h', l' | h, l) at [(h', l'), (h, l)]; built on first use."""
+        if self._flat_t is None:
+            H, L = self.H, self.L
+            ends = torch.zeros(H, H, L, dtype=self.start.dtype, device=self.start.device)
+            ends[torch.arange(H), torch.arange(H)] = self.end_row[:, 0]  # (H, K): P(EL = 1) of (h, l) at [h, (h, l)]
+            switch = (self.low_init * self.high_step_t[:, None, :]).reshape(H * L, H)  # π_h'[l'] B[h, h']
+            flat = switch @ ends.reshape(H, H * L)  # the rank-H switch
+            flat.view(H, L, H, L).diagonal(dim1=0, dim2=2).add_(self.stay_t.permute(1, 2, 0))  # + the stay blocks
+            self._flat_t = flat
+        return self._flat_t
+
+    def route(self, batch: int) -> str:
+        """The route :meth:`predict` takes for ``batch`` streams: ``"flat"``, ``"dense"`` or ``"sparse"``."""
+        K = self.H * self.L
+        if self.auto and K <= _FLAT_MAX_K and K * K * batch <= _FLAT_WORK:
+            return "flat"
+        return self.mode
 
     def backward(self, v: Tensor) -> Tensor:
         """The transposed step: v (H, L, N) = b_{t+1} ⊙ β_{t+1} -> β_t (H, L, N), unnormalised.
 
         β_t(h, l) = (1 − e[h, l]) Σ_l' A_h[l, l'] v(h, l') + e[h, l] Σ_h' B[h, h'] Σ_l' π_h'[l'] v(h', l').
         """
-        if self.mode == "dense":
-            stay = torch.bmm(self._stay, v)
-        else:
+        if self.mode == "sparse":
             if self._stay_csr is None:
                 self._stay_csr = _block_csr(self._stay)
             stay = (self._stay_csr @ v.reshape(self.H * self.L, -1)).reshape(v.shape)
+        else:
+            stay = torch.bmm(self._stay, v)
         enter = (self.low_init * v).sum(1)  # (H', N): Σ_l' π_h'[l'] v(h', l')
         switch = self.high_step @ enter  # (H, N)
         return stay.addcmul_(self.end_row.transpose(1, 2), switch[:, None, :])
 
     def _emit(self, pred: Tensor, logb: Tensor) -> tuple[Tensor, Tensor]:
         """Multiply by the emission (B, L) and rescale; returns α (H, L, B) and log c (B,)."""
-        m = logb.max(-1, keepdim=True).values
-        alpha = pred * torch.exp(logb - m).transpose(0, 1)[None]
+        m = logb.amax(-1)  # (B,)
+        alpha = pred * torch.exp(logb.T - m)
         c = alpha.sum((0, 1))
-        bad = ~(c > 0)
-        if bool(bad.any()):  # every likely node underflowed: redo those streams in log space
-            logp = torch.log(pred[:, :, bad]) + logb[bad].transpose(0, 1)[None]
-            lse = torch.logsumexp(logp.reshape(-1, logp.shape[-1]), 0)
-            alpha[:, :, bad] = torch.exp(logp - lse)
-            c = c.clone()
-            c[bad] = 1.0
-            m = m.clone()
-            m[bad, 0] = lse
-        return alpha / c, torch.log(c) + m[:, 0]
+        if c.numel() and not float(c.amin()) > 0:  # every likely node underflowed somewhere
+            return _emit_log_space(pred, logb, alpha, c, m)
+        return alpha.div_(c), torch.log(c).add_(m)
 
     def init(self, logb: Tensor) -> tuple[Tensor, Tensor]:
         """First frame: (B, L) emission log-probs -> α_1 (H, L, B), log p(y_1) (B,)."""
-        return self._emit(self.start[:, :, None].expand(-1, -1, logb.shape[0]), logb)
+        return self._emit(self.start[:, :, None], logb)
 
     def predict(self, alpha: Tensor) -> Tensor:
         """One-step prediction P(h', l' | y_1:t) (H, L, B) from α_t (H, L, B)."""
-        if self.mode == "dense":
+        H, L, B = alpha.shape
+        route = self.route(B)
+        if route == "flat":
+            return (self.flat_t @ alpha.reshape(H * L, B)).view(H, L, B)
+        if route == "dense":
             stay = torch.bmm(self.stay_t, alpha)
         else:
-            stay = (self.stay_csr @ alpha.reshape(self.H * self.L, -1)).reshape(alpha.shape)
-        ends = torch.bmm(self.end_row, alpha)[:, 0]  # (H, B): P(h, EL_t = 1 | y_1:t)
-        switch = self.high_step_t @ ends  # (H', B)
-        return stay.addcmul_(self.low_init, switch[:, None, :])
+            stay = (self.stay_csr @ alpha.reshape(H * L, B)).view(H, L, B)
+        ends = torch.bmm(self.end_row, alpha).view(H, B)  # P(h, EL_t = 1 | y_1:t)
+        return stay.addcmul_(self.low_init, (self.high_step_t @ ends)[:, None, :])  # + π_h'[l'] Σ_h B[h, h'] ends
 
     def step(self, alpha: Tensor, logb: Tensor) -> tuple[Tensor, Tensor]:
         """α_{t-1} (H, L, B), emission log-probs (B, L) -> α_t (H, L, B), log p(y_t | y_1:t-1) (B,)."""
         return self._emit(self.predict(alpha), logb)
+
+
+def _scaled_exp(d: Tensor) -> Tensor:
+    """exp(d) for d <= 0, zero where it would be below the dtype's smallest normal number (in place on d).
+
+    exp's subnormal results are many times slower to compute on CPU, and slow every product they enter."""
+    lo = math.log(torch.finfo(d.dtype).tiny) + 1.0
+    return F.threshold_(torch.exp_(d.clamp_(min=lo)), math.exp(lo) * 1.5, 0.0)
+
+
+def _emit_log_space(pred: Tensor, logb: Tensor, alpha: Tensor, c: Tensor, m: Tensor) -> tuple[Tensor, Tensor]:
+    """:meth:`FlatKernel._emit` for the streams whose every likely node underflowed (``c`` not > 0): those
+    redone in log space; ``alpha`` (H, L, B) = pred · exp(logb − m), unnormalised, m (B,) the emission's max.
+
+    The log-densities are shifted by their max before log(pred) is added (logb − m is exact near the max,
+    and log(pred) + logb would round at logb's magnitude, far frames' being large)."""
+    bad = ~(c > 0)
+    B = logb.shape[0]
+    alpha = alpha.expand(-1, -1, B).clone()
+    logp = torch.log(pred.expand(-1, -1, B)[:, :, bad]) + (logb[bad] - m[bad, None]).T[None]  # (H, L, n)
+    top = logp.reshape(-1, logp.shape[-1]).amax(0)
+    w = torch.exp(logp - top)
+    total = w.sum((0, 1))
+    alpha[:, :, bad] = w / total
+    c, m = c.clone(), m.clone()
+    c[bad] = 1.0
+    m[bad] += top + torch.log(total)
+    return alpha / c, torch.log(c) + m
 
 
 def _block_csr(blocks: Tensor) -> Tensor:
@@ -131,43 +192,65 @@ def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, 
     """Filter a batch: obs (B, T, D), lengths (B,) or None -> P(XH_t | y_1:t) (B, T, H), log p (B,).
 
     Positions at or past a stream's length hold zeros and do not change its log-likelihood. The
-    emissions of a chunk of frames are computed and rescaled at once; the loop over frames does
-    only the transition, the product and the normalisation. If ``alphas`` is a list, the scaled
-    messages P(XH_t, XL_t | y_1:t) (H, L, B) of every frame are appended to it (for :func:`smooth`).
+    emissions of a chunk of frames are computed and rescaled at once, into a buffer the chunk's messages
+    are written into; the loop over frames does only the prediction (:meth:`FlatKernel.predict`), the
+    product with the emission, the sum and the division: four kernel launches a frame, no host sync.
+    Emissions, predictions and messages below the dtype's smallest normal number are set to zero (above
+    B = 1 for the last two): their mass, under 1e-38 of the total in float32, is far below rounding, and
+    subnormal operands slow every product on CPU many times over, the matrix products most.
+    Whether a frame's every likely node underflowed (its sum not positive) is read once per chunk; from
+    the first such frame the chunk is redone frame by frame, that frame's streams in log space. If
+    ``alphas`` is a list, the scaled messages P(XH_t, XL_t | y_1:t) (H, L, B) of every frame are appended
+    to it (for :func:`smooth`).
     """
     B, T, _ = obs.shape
-    H = kernel.H
+    H, L = kernel.H, kernel.L
+    tiny = torch.finfo(obs.dtype).tiny
     post = obs.new_zeros(T, H, B)
     logc = obs.new_zeros(T, B)
     alpha = None
     live_all = None if lengths is None else torch.arange(T, device=obs.device)[:, None] < lengths[None, :]  # (T, B)
+    partial = [False] * T if lengths is None else (~live_all.all(1)).tolist()  # frames some stream is past
     for t0 in range(0, T, time_chunk):
-        logb = emission.log_prob(obs[:, t0:t0 + time_chunk]).transpose(0, 1)  # (t, B, L)
-        m = logb.max(-1, keepdim=True).values
-        b = torch.exp(logb - m).transpose(1, 2).contiguous()  # (t, L, B)
-        logc[t0:t0 + b.shape[0]] = m[..., 0]
-        for k in range(b.shape[0]):
-            t = t0 + k
-            pred = kernel.start[:, :, None] * b[k][None] if alpha is None else kernel.predict(alpha).mul_(b[k])
-            mass = pred.sum(1)  # (H, B)
-            c = mass.sum(0)
-            if not bool((c > 0).all()):  # every likely node underflowed somewhere: redo in log space
-                raw = kernel.start[:, :, None] if alpha is None else kernel.predict(alpha)
-                pred, lc = kernel._emit(raw.expand(-1, -1, B), logb[k])
-                mass, c = pred.sum(1), torch.ones_like(c)
-                logc[t] = lc
-            new = pred.div_(c)
-            if live_all is not None and alpha is not None:
-                new = torch.where(live_all[t][None, None], new, alpha)
-                post[t] = new.sum(1)
-            else:
-                post[t] = mass / c
+        logb = emission.log_prob(obs[:, t0:t0 + time_chunk]).transpose(0, 1)  # (n, B, L)
+        n = logb.shape[0]
+        m = logb.amax(-1)  # (n, B)
+        b = _scaled_exp(logb - m[..., None]).transpose(1, 2).contiguous()  # (n, L, B)
+        a = obs.new_empty(n, H, L, B)  # the chunk's messages, written in place
+        c = obs.new_empty(n, B)
+        frames, bs, cs = a.unbind(0), b.unbind(0), c.unbind(0)
+        before = alpha
+        for k in range(n):
+            pred = kernel.start[:, :, None] if alpha is None else kernel.predict(alpha)
+            if B > 1 and alpha is not None:
+                F.threshold_(pred, tiny, 0.0)
+            new = torch.mul(pred, bs[k], out=frames[k])
+            torch.sum(new, (0, 1), out=cs[k])
+            if B == 1:
+                new.div_(cs[k])
+            else:  # subnormal to zero
+                F.threshold_(new.div_(cs[k]) if B <= _DIV_MAX_B else new.mul_(torch.reciprocal(cs[k])), tiny, 0.0)
+            if partial[t0 + k] and alpha is not None:
+                new.copy_(torch.where(live_all[t0 + k][None, None], new, alpha))
             alpha = new
-            if alphas is not None:
-                alphas.append(new)
-            logc[t] += torch.log(c)
+        if not bool((c > 0).all()):  # some frame's every likely node underflowed: redo from the first
+            first = int((~(c > 0)).any(1).nonzero()[0, 0])
+            alpha = frames[first - 1] if first else before
+            for k in range(first, n):
+                pred = kernel.start[:, :, None] if alpha is None else kernel.predict(alpha)
+                new, lc = kernel._emit(pred, logb[k])
+                if partial[t0 + k] and alpha is not None:
+                    new = torch.where(live_all[t0 + k][None, None], new, alpha)
+                frames[k].copy_(new)
+                cs[k].fill_(1.0)
+                m[k] = lc
+                alpha = frames[k]
+        post[t0:t0 + n] = a.sum(2)
+        logc[t0:t0 + n] = torch.log(c).add_(m)
+        if alphas is not None:
+            alphas.extend(frames)
         if progress is not None:
-            progress.update(b.shape[0])
+            progress.update(n)
     if live_all is not None:
         logc = logc * live_all
         post = post * live_all[:, None, :]
@@ -241,6 +324,7 @@ class StreamingFilter:
         self.alpha: Tensor | None = None
         self.t = 0
         b = 1 if batch_size is None else batch_size
+        self._shape = (dim,) if batch_size is None else (batch_size, dim)
         self._loglik = emission.means.new_zeros(b)
 
     @property
@@ -252,8 +336,10 @@ class StreamingFilter:
     def step(self, y: Tensor) -> Tensor:
         """Take one frame, (D,) or (B, D); return P(XH_t | y_1:t), (H,) or (B, H). Runs without autograd."""
         em = self.emission
-        y = check_frame(y, self.dim, self.batch_size, em.means, scaling=(em.loc, em.scale))
-        self._logb = logb = self.emission.log_prob(y)
+        logb = em.frame_log_prob(y, self._shape) if isinstance(y, Tensor) else None
+        if logb is None:  # not plainly a frame of the model's: the full check refuses it or passes it
+            logb = em.log_prob(check_frame(y, self.dim, self.batch_size, em.means, scaling=(em.loc, em.scale)))
+        self._logb = logb
         if self.alpha is None:
             self.alpha, logc = self.kernel.init(logb)
         else:
