@@ -257,6 +257,25 @@ def test_skill_reports_its_structure_against_the_demonstrated_actions(skill):
     assert skill.summary()["structure"] == st
 
 
+def test_skill_has_one_xh_per_demonstrated_action_decided_on_the_whole_map(skill):
+    """The default structure ("map-first"): against the generator's actions of the clips, exactly one XH per
+    action, and every clip learned in the XH a scratch model decided for it on the map all the clips make."""
+    from ghdbn_torch.imitation.demos import Standardiser, demo_clips
+    from ghdbn_torch.models.ghdbn import GHDBN
+    from ghdbn_torch.models.learning import map_first_structure
+
+    st = skill.structure()
+    assert st["exact"] and st["num_xh"] == 2 and sorted(skill.names) == ["approach", "dislocate"]
+    clips = demo_clips(10, 0)
+    stdz = Standardiser.fit([c.features for c in clips])
+    scratch = GHDBN(3, e_max=0.6, prob_floor=1e-4, eta=0.05, scaling="none", growth="occupancy", merge_threshold=None)
+    decided = map_first_structure(scratch, [stdz(c.features) for c in clips])
+    assert [r["decided_high_state"] for r in skill.reports] == decided == [r["final_high_state"] for r in skill.reports]
+    assert [r["action"] for r in skill.reports] == [c.action for c in clips]
+    with pytest.raises(ValueError, match="structure must be one of"):
+        learn_skill(1, seed=0, structure="offline")
+
+
 def test_assignments_are_renumbered_through_merges():
     # 5 states; 2 merged into 0 and 3 into 1: states 0, 1, 4 remain as 0, 1, 2
     assert [renumber_after_merges(h, [(0, 2), (1, 3)], 5) for h in range(5)] == [0, 1, 0, 1, 2]

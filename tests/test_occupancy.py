@@ -147,3 +147,60 @@ def test_priors_are_checked_when_the_model_is_built():
             GHDBN(2, growth="occupancy", occupancy_concentration=bad)
         with pytest.raises(ValueError, match="crp_concentration"):
             GHDBN(2, growth="occupancy", crp_concentration=bad)
+
+
+# ---------------------------------------------------------------------------- the map laid first
+def test_lay_map_is_the_itm_over_every_frame_and_learning_then_adds_no_node():
+    """The map lay_map leaves is an ITM's own over all the demonstrations' frames in order (an independent
+    ITM run over them), the CPTs are sized to it, and learning them then changes the map only as a second
+    ITM pass over the same frames does (a handful of nodes at most, against the map's whole growth)."""
+    from ghdbn_torch import ITM
+    from ghdbn_torch.models.learning import lay_map
+
+    demos, _ = standardised_demos(3, reps=2, seed=5)
+    model = GHDBN(3, growth="occupancy", scaling="none", dtype=torch.float64)
+    lay_map(model, [d.double() for _, d in demos])
+    itm = ITM(3, e_max=model.config["e_max"], max_nodes=model.config["max_nodes"]).double()
+    itm.update_many(torch.cat([d.double() for _, d in demos]))
+    assert torch.equal(model.itm.nodes, itm.nodes) and torch.equal(model.itm.adjacency, itm.adjacency)
+    L = model.num_low_states
+    assert model.scaled_covariances.shape == (L, 3, 3) and model.evidence_occupancy.shape == (0, L)
+    grown = GHDBN(3, growth="occupancy", scaling="none", dtype=torch.float64)
+    grown_reports = [grown.learn(d.double()) for _, d in demos]
+    reports = [model.learn(d.double()) for _, d in demos]
+    itm.update_many(torch.cat([d.double() for _, d in demos]))
+    assert torch.equal(model.itm.nodes, itm.nodes) and torch.equal(model.itm.adjacency, itm.adjacency)
+    assert sum(r.nodes_added for r in reports) < sum(r.nodes_added for r in grown_reports[1:])
+
+
+def test_lay_map_refuses_a_moving_scaling_or_a_learned_model_and_changes_nothing():
+    from ghdbn_torch.models.learning import lay_map
+
+    demos, _ = standardised_demos(3, reps=1, seed=5)
+    model = GHDBN(3)  # scaling="online"
+    with pytest.raises(ValueError, match="scaling='online'"):
+        lay_map(model, [d for _, d in demos])
+    assert model.num_low_states == 0
+    model = GHDBN(3, scaling="none")
+    model.learn(demos[0][1])
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    with pytest.raises(ValueError, match="before learning"):
+        lay_map(model, [d for _, d in demos])
+    assert all(torch.equal(v, model.state_dict()[k]) for k, v in before.items())
+    with pytest.raises(ValueError, match=r"\(T, 3\)"):
+        lay_map(GHDBN(3, scaling="none"), [torch.zeros(5, 2)])
+
+
+def test_map_first_structure_finds_the_generators_actions():
+    """On the synthetic source (3 actions × 3 demonstrations, interleaved): the XH decided on the laid map
+    are the generator's actions, numbered by first appearance, in at least 11 of 12 runs."""
+    from ghdbn_torch.models.learning import map_first_structure
+
+    wrong = []
+    for dim in (3, 6, 12):
+        for seed in range(3, 7):
+            demos, _ = standardised_demos(dim, reps=3, seed=seed)
+            got = map_first_structure(GHDBN(dim, growth="occupancy", scaling="none"), [d for _, d in demos])
+            if got != [k for k, _ in demos]:  # kinds come 0, 1, 2, 0, 1, 2, ...: first appearance is the kind
+                wrong.append((dim, seed, got))
+    assert len(wrong) <= 1, wrong

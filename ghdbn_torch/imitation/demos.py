@@ -10,8 +10,9 @@ complex activity, ``approach`` then ``dislocate``. The learner sees it as clips,
 *aim* of a clip is read from its behaviour: the scene element (the object as it was when the clip
 began, or the target) nearest to where the hand comes to rest. Features are computed relative to
 that aim (paper IV-B: the "target position" of the action), standardised with statistics pooled
-over every clip (stored in :class:`Standardiser`), and each clip goes to :meth:`GHDBN.learn`,
-which grows the XH states by itself.
+over every clip (stored in :class:`Standardiser`), and each clip goes to :meth:`GHDBN.learn`.
+Which clips share an XH is decided without labels, by default on the map all the clips make
+(:func:`learn_skill`'s ``structure``).
 
 After learning, XH states are named by what they do, for reporting only
 (:func:`name_high_states`): a state whose prior starts at contact is ``dislocate`` (it carries the
@@ -31,10 +32,11 @@ from torch import Tensor
 from ..models.growth import renumber_after_merges  # noqa: F401  (re-exported)
 from .._threads import single_thread
 from ..models.ghdbn import GHDBN
+from ..models.learning import map_first_structure
 from ..scenes import SceneConfig, generate_episode
 from ..vision.features import imitation_features
 
-__all__ = ["DemoClip", "Standardiser", "LearnedSkill", "aim_of", "demo_clips", "learn_skill",
+__all__ = ["DemoClip", "SKILL_STRUCTURES", "Standardiser", "LearnedSkill", "aim_of", "demo_clips", "learn_skill",
            "name_high_states", "renumber_after_merges"]
 
 #: the learned XH states are named by behaviour; these are the names used
@@ -205,10 +207,27 @@ def name_high_states(model: GHDBN, standardiser: Standardiser) -> list[str]:
 # takes them as they come (``scaling="none"``), as when the skills were measured.
 SKILL_MODEL: dict = {"prob_floor": 1e-4, "eta": 0.05, "scaling": "none"}
 
+#: how :func:`learn_skill` decides which clips share an XH
+SKILL_STRUCTURES = ("map-first", "online")
+
 
 def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | None = None,
-                e_max: float | None = 0.6, progress: bool = False, **model_kwargs) -> LearnedSkill:
+                e_max: float | None = 0.6, progress: bool = False, structure: str = "map-first",
+                **model_kwargs) -> LearnedSkill:
     """Learn the approach-and-dislocate skill from generated demonstrations, unsupervised.
+
+    Which clips share an XH (``structure``):
+
+    * ``"map-first"`` (default): decided on the map all the clips make. A scratch GHDBN lays the ITM
+      map over every clip first, then learns them in order with ``growth="occupancy"`` (unless
+      ``growth`` is given), and the skill's model learns each clip with the XH that decided
+      (``high_state=``), its own map growing as the clips come, as under ``"online"``
+      (:func:`~ghdbn_torch.models.learning.map_first_structure`). Online, a repeat of an action seen
+      once lays many of its frames on nodes of its own, which no XH has used yet, and the occupancy
+      evidence charges them to every existing XH: the map's growth, not the clip, then grows an XH.
+    * ``"online"``: the model's growth test decides clip by clip, as the clips come (the skills of
+      earlier sessions: ``growth="adapt"``, whose statistic on repeats of an action seen once lies
+      on both sides of its threshold).
 
     Args:
         num_episodes: demonstrated activities (two movements each).
@@ -217,27 +236,38 @@ def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | Non
         e_max: ITM insertion distance in standardised units (finer than the default so the
             end of a movement is pinned down well).
         progress: show a tqdm bar.
+        structure: ``"map-first"`` or ``"online"``, above.
         **model_kwargs: passed to :class:`GHDBN`, over :data:`SKILL_MODEL`.
 
     Returns:
-        The :class:`LearnedSkill`.
+        The :class:`LearnedSkill`; each entry of its ``reports`` says, under ``"map-first"``, the XH
+        the structure pass gave the clip (``decided_high_state``).
     """
     from tqdm.auto import tqdm
 
+    if structure not in SKILL_STRUCTURES:
+        raise ValueError(f"structure must be one of {SKILL_STRUCTURES}, got {structure!r}")
     cfg = config or SceneConfig()
     clips = demo_clips(num_episodes, seed, cfg)
     stdz = Standardiser.fit([c.features for c in clips])
-    model = GHDBN(obs_dim=3, e_max=e_max, **{**SKILL_MODEL, **model_kwargs})
+    kwargs = {**SKILL_MODEL, **model_kwargs}
+    model = GHDBN(obs_dim=3, e_max=e_max, **kwargs)
     reports = []
     with single_thread():
-        for c in tqdm(clips, desc="learning", disable=not progress):
-            r = model.learn(stdz(c.features))
+        decided = None
+        if structure == "map-first":
+            scratch = GHDBN(obs_dim=3, e_max=e_max, **{"growth": "occupancy", **kwargs})
+            decided = map_first_structure(scratch, [stdz(c.features) for c in clips])
+        for i, c in enumerate(tqdm(clips, desc="learning", disable=not progress)):
+            r = model.learn(stdz(c.features), high_state=None if decided is None else decided[i])
             for earlier in reports:
                 earlier["final_high_state"] = renumber_after_merges(earlier["final_high_state"], r.merged,
                                                                     r.num_high_states + len(r.merged))
             reports.append({"aim": c.aim, "action": c.action, "frames": r.frames, "high_state": r.high_state,
                             "final_high_state": r.high_state, "created": r.created,
                             "merged": [list(m) for m in r.merged]})
+            if decided is not None:
+                reports[-1]["decided_high_state"] = decided[i]
     names = name_high_states(model, stdz)
     return LearnedSkill(model=model, standardiser=stdz, names=names,
                         actions_per_activity=round(len(clips) / max(num_episodes, 1)),

@@ -32,13 +32,14 @@ from ..inference.exact import sequence_log_likelihood
 from ..inference.online_em import (EMSettings, LowParams, ParticleTwoSlice, active_states, covariance_pass,
                                    em_pass_active)
 from . import structure
-from .growth import TRANSITION_EVIDENCE, evidence_params, free_parameters, should_grow
+from .growth import TRANSITION_EVIDENCE, evidence_params, free_parameters, renumber_after_merges, should_grow
 from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE
 from .occupancy import demo_counts, occupancy_scores
 from .params import LOW_BUFFERS, low_params, write_low
 
 __all__ = ["Decision", "Demo", "LearnReport", "PassResult", "Scores", "commit_step", "covariance_step", "em_step",
-           "evidence_step", "growth_step", "itm_step", "learn_standardised", "merge_step", "score_step"]
+           "evidence_step", "growth_step", "itm_step", "lay_map", "learn_standardised", "map_first_structure",
+           "merge_step", "score_step"]
 
 
 @dataclass
@@ -163,6 +164,56 @@ class Decision(NamedTuple):
     best: int
     statistic: float
     capped: bool
+
+
+def lay_map(model, demos: list[Tensor]) -> dict[str, int]:
+    """Step 1 alone, for every demonstration at hand, before any is learned: the ITM lays its map over all
+    their frames (standardised, (T, D) each) and the CPTs follow its events; returns the events by kind.
+
+    Learning the demonstrations afterwards then decides each one's XH on the map they all made, as it
+    would decide the last one, instead of on the map as far as it had grown: a repeat of an action
+    seen once finds its frames on nodes the map already holds (learning runs the ITM over them again,
+    which adds few), not on nodes it lays itself, which no XH has used yet. This matters to
+    ``growth="occupancy"``, whose evidence charges such frames to every existing XH (:mod:`.occupancy`).
+    It needs every demonstration in advance (what a batch of recordings gives) and a scaling that no
+    longer moves (``"none"`` or ``"fixed"``): the map is laid in the model's standardised units.
+    """
+    if model.config["scaling"] == "online":
+        raise ValueError("lay_map needs a feature scaling that stays put (scaling='none' or 'fixed', or "
+                         "set_scaling first), got scaling='online': the map would move with the next demonstration")
+    if model.num_high_states:
+        raise ValueError(f"lay_map lays the map before learning; the model has learned {model.num_high_states} XH")
+    counts = {ADD_NODE: 0, REMOVE_NODE: 0, ADD_EDGE: 0, REMOVE_EDGE: 0}
+    structure.sync_evidence(model)
+    for z in demos:
+        if z.dim() != 2 or z.shape[-1] != model.obs_dim:
+            raise ValueError(f"lay_map needs (T, {model.obs_dim}) demonstrations, got shape {tuple(z.shape)}")
+        structure.apply_itm_events(model, model.itm.update_many(z.to(model._like().dtype)), counts)
+    model._changed()
+    return counts
+
+
+def map_first_structure(scratch, demos: list[Tensor]) -> list[int]:
+    """The XH of every demonstration, decided on the map they all make: ``scratch``, an empty GHDBN, lays
+    its map over all of them (:func:`lay_map`), then learns them in order with its own growth criterion;
+    returns each one's XH as learning ends (renumbered through any merge), numbered by first appearance.
+
+    Give the result to a model that learns the same demonstrations in the same order with
+    ``high_state=`` to have that structure with the parameters online learning gives them (its map
+    growing as the demonstrations come), or use ``scratch`` itself.
+
+    Args:
+        scratch: an empty GHDBN with a scaling that stays put (``"none"`` or ``"fixed"``); it is changed.
+        demos: (T, D) demonstrations in the user's units, in the order they will be learned.
+    """
+    lay_map(scratch, [scratch.standardise(y) for y in demos])
+    final: list[int] = []
+    for y in demos:
+        r = scratch.learn(y)
+        before = r.num_high_states + len(r.merged)
+        final = [renumber_after_merges(h, r.merged, before) for h in final] + [r.high_state]
+    order: dict[int, int] = {}
+    return [order.setdefault(h, len(order)) for h in final]
 
 
 def itm_step(model, z: Tensor, counts: dict[str, int]) -> Demo:
