@@ -229,6 +229,32 @@ def _particles(doc: dict) -> str:
     ])
 
 
+@renderer("pyro_elbo")
+def _pyro_elbo(doc: dict) -> str:
+    f = doc["figures"]
+    r0 = f["rows"][0]
+    rows = [[r["model"], str(r["H"]), str(r["L"]), str(r["K"]), f"`{r['method']}`", _sig(1e3 * r["ours_s"]),
+             _sig(1e3 * r["discrete_hmm_s"]), _ratio(r["discrete_hmm_s"], r["ours_s"]),
+             f"{r['loss_rel_diff']:.0e}" if r["loss_rel_diff"] else "0"]
+            for r in f["rows"]]
+    enum = next((r for r in f["rows"] if r.get("enumerated_s") is not None), None)
+    return "\n".join([
+        f"`TraceEnum_ELBO` loss and gradients per step of `model.pyro().model` with its `AutoDelta` guide, on "
+        f"B = {r0['B']} sequences of T = {r0['T']} frames drawn from the model ({f['dtype']}, "
+        f"{_n(f['threads'], 'torch thread')}, best of {f['repeats']}), beside `pyro.distributions.DiscreteHMM` on "
+        "the same flat model (K = H·L states) with the same sites, in the same run. The first model is learned "
+        "online from generated demonstrations, the others are random; `method` is the one `auto` chose; the two "
+        "losses are the same ELBO (their relative difference in the last column):",
+        "",
+        _table(["model", "H", "L", "K", "method", "ours, ms", "DiscreteHMM, ms", "DiscreteHMM / ours",
+                "loss difference"], rows),
+    ] + ([] if enum is None else [
+        "",
+        f"For reference, the enumerated model (`inference.pyro_model.pyro_model`: XH and XL as enumerated sites, "
+        f"fixed tables, loss only) took {_sig(enum['enumerated_s'])} s once on the learned model's batch.",
+    ]))
+
+
 @renderer("vision")
 def _vision(doc: dict) -> str:
     f = doc["figures"]
