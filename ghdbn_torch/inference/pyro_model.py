@@ -18,6 +18,14 @@ the MAP (XH, XL) path, i.e. the Viterbi path of the flat HMM.
 * :func:`map_segmentation` — ``infer_discrete(temperature=0)``: the MAP XH and XL per frame;
 * :func:`sample_sequences` — ``Predictive``: (XH, XL, y) sequences drawn from the model;
 * :func:`discrete_hmm` — ``pyro.distributions.DiscreteHMM`` from :meth:`GHDBN.flatten`.
+
+The tables here are fixed. With the tables as sample sites (:meth:`GHDBN.pyro`,
+:class:`ghdbn_torch.models.pyro.PyroGHDBN`) XH and XL are summed out instead of enumerated, by the
+differentiable recursions below, which need only tensors:
+
+* :func:`structured_log_likelihood` — the exact filter's structured step, out of place for autograd;
+* :func:`scan_log_likelihood` — a parallel scan over the flat chain's K × K matrices (for small K);
+* :func:`flat_tables` — the flat chain's P(z_1) and P(z_t | z_{t-1}) from the structured tables.
 """
 from __future__ import annotations
 
