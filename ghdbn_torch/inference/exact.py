@@ -119,11 +119,15 @@ class FlatKernel:
     def _emit(self, pred: Tensor, logb: Tensor) -> tuple[Tensor, Tensor]:
         """Multiply by the emission (B, L) and rescale; returns α (H, L, B) and log c (B,)."""
         m = logb.amax(-1)  # (B,)
-        alpha = pred * torch.exp(logb.T - m)
+        B = logb.shape[0]
+        alpha = pred * (torch.exp(logb.T - m) if B == 1 else _scaled_exp(logb.T - m))
         c = alpha.sum((0, 1))
         if c.numel() and not float(c.amin()) > 0:  # every likely node underflowed somewhere
             return _emit_log_space(pred, logb, alpha, c, m)
-        return alpha.div_(c), torch.log(c).add_(m)
+        alpha.div_(c)
+        if B > 1:  # subnormals to zero, as forward_filter does
+            F.threshold_(alpha, torch.finfo(alpha.dtype).tiny, 0.0)
+        return alpha, torch.log(c).add_(m)
 
     def init(self, logb: Tensor) -> tuple[Tensor, Tensor]:
         """First frame: (B, L) emission log-probs -> α_1 (H, L, B), log p(y_1) (B,)."""
@@ -220,7 +224,10 @@ def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, 
         c = obs.new_empty(n, B)
         frames, bs, cs = a.unbind(0), b.unbind(0), c.unbind(0)
         before = alpha
-        for k in range(n):
+        one = B == 1 and kernel.route(1) == "flat" and not any(partial[t0:t0 + n])
+        if one:  # one stream on the flat route: vectors and a matrix-vector product
+            alpha = _one_stream_chunk(kernel, alpha, b, a, c)
+        for k in range(0 if one else n):
             pred = kernel.start[:, :, None] if alpha is None else kernel.predict(alpha)
             if B > 1 and alpha is not None:
                 F.threshold_(pred, tiny, 0.0)
@@ -255,6 +262,34 @@ def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, 
         logc = logc * live_all
         post = post * live_all[:, None, :]
     return post.permute(2, 0, 1), logc.sum(0)
+
+
+def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Tensor, c: Tensor) -> Tensor:
+    """:func:`forward_filter`'s frame loop for B = 1 on the flat route, the messages as (K,) vectors: one
+    matrix-vector product, the product with the emission, the sum and the division a frame.
+
+    Args:
+        alpha: (H, L, 1) the message before the chunk, or None at the first frame.
+        b: (n, L, 1) the chunk's rescaled emissions.
+        a, c: (n, H, L, 1) and (n, 1), written: the chunk's messages and normalisers.
+
+    Returns:
+        The chunk's last message, (H, L, 1).
+    """
+    n, H, L = a.shape[0], kernel.H, kernel.L
+    flat = kernel.flat_t
+    rows = a.view(n, H * L).unbind(0)
+    bk = b.view(n, 1, L).expand(n, H, L).reshape(n, H * L).unbind(0)  # each frame's emission, for every XH
+    prev = None if alpha is None else alpha.view(H * L)
+    sums = []
+    for k in range(n):
+        new = torch.mul(kernel.start.view(-1) if prev is None else torch.mv(flat, prev), bk[k], out=rows[k])
+        total = new.sum()
+        new.div_(total)
+        sums.append(total)
+        prev = new
+    c.view(n).copy_(torch.stack(sums))
+    return a[n - 1]
 
 
 def _normalised(beta: Tensor) -> Tensor:
