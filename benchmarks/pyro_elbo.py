@@ -45,7 +45,7 @@ def discrete_hmm_model(pm, obs: torch.Tensor) -> None:
     B, T, _ = obs.shape
     e = tb["end_low"][:, :, None, None]
     step = cpt.high_transition(tb["high_trans"], tb["end_high"], tb["high_init"])
-    eye = torch.eye(H, dtype=e.dtype)
+    eye = torch.eye(H, dtype=e.dtype, device=e.device)
     trans = ((1 - e) * eye[:, None, :, None] * tb["low_trans"][:, :, None, :]
              + e * step[:, None, :, None] * tb["low_init"][None, None]).reshape(H * L, H * L)
     init = (tb["high_init"][:, None] * tb["low_init"]).reshape(-1)
@@ -59,7 +59,7 @@ def discrete_hmm_model(pm, obs: torch.Tensor) -> None:
     emission = dist.MultivariateNormal(mu, scale_tril=pm._scaled_tril.repeat(H, 1, 1))
     z = ((obs.double() - pm.loc) / pm.scale).to(pm.dtype)
     with pyro.plate("sequences", B):
-        hmm = dist.DiscreteHMM(torch.zeros(H * L, dtype=pm.dtype), logits, emission, duration=T)
+        hmm = dist.DiscreteHMM(torch.zeros(H * L, dtype=pm.dtype, device=obs.device), logits, emission, duration=T)
         pyro.sample("obs", hmm, obs=z)
         pyro.factor("units", -T * torch.log(pm.scale).sum().to(pm.dtype).expand(B))  # density of z -> of y
 

@@ -290,6 +290,11 @@ def test_pyro_refuses_bad_input(tiny, padded):
     assert all(torch.equal(v, tiny.state_dict()[k]) for k, v in before.items())
     with pytest.raises(ValueError, match="num_steps"):
         pm.fit(x, lengths, num_steps=0)
+    moved = copy.deepcopy(tiny)
+    stale = moved.pyro(dtype=torch.float64)
+    moved.learn(_line(*LOW, 20, 99))
+    with pytest.raises(ValueError, match="changed"):
+        stale.to_model()
 
 
 def _hand_tables():

@@ -132,7 +132,7 @@ class PyroGHDBN:
         self.concentration = _positive(concentration, "concentration", True)
         self.mean_scale = _positive(mean_scale, "mean_scale", True)
         self._source = model
-        p = model.params()
+        p = self._params = model.params()
         dtype = dtype or p.high_init.dtype
         if dtype not in (torch.float32, torch.float64):
             raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
@@ -144,7 +144,8 @@ class PyroGHDBN:
         tril = torch.linalg.cholesky(p.covariances.to(torch.float64))  # (L, D, D), standardised
         self._scaled_tril = tril.to(dtype)
         # log N(z | μ_l, Σ_l) = −½ |W_l (z − μ_l)|² + c_l with W_l = tril_l⁻¹, c_l = −Σ log diag(tril_l) − D/2 log 2π
-        self._whiten = torch.linalg.solve_triangular(tril, torch.eye(self.obs_dim, dtype=torch.float64)[None],
+        eye = torch.eye(self.obs_dim, dtype=torch.float64, device=tril.device)
+        self._whiten = torch.linalg.solve_triangular(tril, eye[None],
                                                      upper=False).to(dtype)
         self._log_norm = (-torch.log(torch.diagonal(tril, dim1=-2, dim2=-1)).sum(-1)
                           - 0.5 * self.obs_dim * math.log(2 * math.pi)).to(dtype)
@@ -283,7 +284,11 @@ class PyroGHDBN:
     def to_model(self, values: dict[str, Tensor] | None = None):
         """A copy of the GHDBN this was built from with the tables at ``values`` (default: :attr:`guide`'s
         median, the MAP after :meth:`fit`): CPT buffers and ITM nodes replaced, structure and counts kept.
-        A table that would leave the model unusable raises ValueError (the source model is never changed)."""
+        A table that would leave the model unusable, or a source model changed since, raises ValueError (the
+        source model is never changed)."""
+        if self._source.params() is not self._params:
+            raise ValueError("the GHDBN changed (learned, merged or was edited) after pyro() copied its tables; "
+                             "call model.pyro() again for its current structure")
         values = self.guide.median() if values is None else values
         with torch.no_grad():
             tb = {k: v.detach() for k, v in self.tables(values).items()}
