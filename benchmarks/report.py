@@ -229,6 +229,28 @@ def _particles(doc: dict) -> str:
     ])
 
 
+@renderer("ab_refactor")
+def _ab_refactor(doc: dict) -> str:
+    f = doc["figures"]
+    rows = [[r["case"], _sig(1e3 * r["before_s"]), _sig(1e3 * r["after_s"]), f"{r['ratio']:.2f}",
+             f"{r['ratio_quartiles'][0]:.2f}–{r['ratio_quartiles'][1]:.2f}", f"{r['ratio_of_best']:.2f}"]
+            for r in f["rows"]]
+    ls, le = f["load_start"], f["load_end"]
+    return "\n".join([
+        f"Before and after the session-5 refactor of the core (issue 14), in one run: `{f['before']['commit'][:7]}` "
+        f"beside `{f['after']['commit'][:7]}`, each imported by its own resident worker on one torch thread and "
+        f"asked in turn for one timed call, {f['repeats']} times per case (so each pair of calls shares the "
+        "machine's load); milliseconds per call (medians), the paired ratio after / before (median and "
+        "quartiles; under 1: faster after) and the ratio of the best calls. "
+        f"Outputs equal at both commits: {'yes' if f['outputs_equal'] else 'NO'}. Load average "
+        f"{ls[0]:.2f} at the start, {le[0]:.2f} at the end (1 min) on {doc['machine']['cpu_count']} cores. The "
+        "code timed is the two commits' clean worktrees; the line below describes the driver (its tree, threads "
+        "and CPU time, the workers' not counted).",
+        "",
+        _table(["case", "before, ms", "after, ms", "after / before", "quartiles", "best / best"], rows),
+    ])
+
+
 @renderer("pyro_elbo")
 def _pyro_elbo(doc: dict) -> str:
     f = doc["figures"]
