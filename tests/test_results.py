@@ -87,6 +87,7 @@ def test_helpers_return_named_tuples():
     """The package's other multi-value returns are named too (and still unpack as before)."""
     from ghdbn_torch.experiments.metrics import RocCurve, roc_curve
     from ghdbn_torch.experiments.protocol import LearnedDemos, learn_demos
+    from ghdbn_torch.experiments.sources import TabletopRecordings, tabletop_recordings
     from ghdbn_torch.synthetic import Activity, synthetic_activity
 
     act = synthetic_activity([0, 2], torch.Generator().manual_seed(0), dim=3, length=20)
@@ -95,6 +96,9 @@ def test_helpers_return_named_tuples():
     roc = roc_curve(np.array([0.9, 0.8, 0.3, 0.1]), np.array([True, False, True, False]))
     assert isinstance(roc, RocCurve)
     assert roc.fpr.tolist() == [0.0, 0.0, 0.5, 0.5, 1.0] and roc.tpr.tolist() == [0.0, 0.5, 0.5, 1.0, 1.0]
+    rec = tabletop_recordings(0)
+    assert isinstance(rec, TabletopRecordings) and rec.train and rec.tests
+    assert [r.name for r in rec.train] == [r.name for r in tabletop_recordings(0, rec.variation).train]
     learned = learn_demos([act.obs[:20], act.obs[20:]], {"growth_threshold": -1e9})
     assert isinstance(learned, LearnedDemos) and learned.assignment == [0, 1]
     assert learned.model.num_high_states == 2 and [r["high_state"] for r in learned.log] == [0, 1]

@@ -28,6 +28,7 @@ import time
 import warnings
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -38,9 +39,9 @@ from .data import VideoSet, position_features
 from .protocol import Split
 
 # the aeon names are re-exported from :mod:`.aeon`, where they live
-__all__ = ["AEON_SETS", "SMOOTH_SECONDS", "SourceUnavailable", "TSData", "TabletopVariation", "aeon_data_dir",
-           "aeon_split", "chain_split", "draw_tabletop", "load_aeon", "read_ts", "recorded_split",
-           "tabletop_recordings", "tabletop_tracks", "tabletop_videos", "write_recorded"]
+__all__ = ["AEON_SETS", "SMOOTH_SECONDS", "SourceUnavailable", "TSData", "TabletopRecordings", "TabletopVariation",
+           "TrackedSplit", "aeon_data_dir", "aeon_split", "chain_split", "draw_tabletop", "load_aeon", "read_ts",
+           "recorded_split", "tabletop_recordings", "tabletop_tracks", "tabletop_videos", "write_recorded"]
 
 # causal smoothing of positions, in seconds: the experiment's 3 frames at 25 fps, kept in time
 SMOOTH_SECONDS = 0.12
@@ -209,12 +210,28 @@ class Recording:
     episode: object
 
 
-def tabletop_recordings(seed: int, variation: TabletopVariation | None = None
-                        ) -> tuple[list[Recording], list[Recording], TabletopVariation]:
+class TabletopRecordings(NamedTuple):
+    """:func:`tabletop_recordings`'s result: the ``train`` demonstrations and ``tests`` activities (positions in
+    ``variation.units``) and the ``variation`` they were drawn with."""
+
+    train: list[Recording]
+    tests: list[Recording]
+    variation: TabletopVariation
+
+
+class TrackedSplit(NamedTuple):
+    """:func:`tabletop_videos`'s result: the ``split`` and a ``report`` (plain JSON: the mean tracked-vs-true hand
+    error ``hand_error_px`` and the ``render_s`` and ``track_s`` seconds)."""
+
+    split: Split
+    report: dict
+
+
+def tabletop_recordings(seed: int, variation: TabletopVariation | None = None) -> TabletopRecordings:
     """The demonstrations (grouped in ``variation.order``) and test activities of one tabletop run.
 
     Returns:
-        ``(train, tests, variation)``; positions in ``variation.units``.
+        A :class:`TabletopRecordings` ``(train, tests, variation)``; positions in ``variation.units``.
     """
     v = variation or draw_tabletop(seed)
     cfg = v.scene_config()
@@ -230,7 +247,7 @@ def tabletop_recordings(seed: int, variation: TabletopVariation | None = None
     train = [rec(f"demo_{i:02d}_{a}", _episode([a], cfg, g))
              for i, a in enumerate(a for a in v.order for _ in range(v.demos_per_action))]
     tests = [rec(f"test_{i:02d}", _episode(_chain_plan(g, pause), cfg, g)) for i in range(v.num_tests)]
-    return train, tests, v
+    return TabletopRecordings(train, tests, v)
 
 
 def _features(hand, obj, v: TabletopVariation, hand_radius_px: float) -> torch.Tensor:
@@ -263,7 +280,7 @@ def tabletop_tracks(seed: int, variation: TabletopVariation | None = None, **fix
 
 
 def tabletop_videos(seed: int, variation: TabletopVariation | None = None, workdir=None, progress=None,
-                    **fixed) -> tuple[Split, dict]:
+                    **fixed) -> TrackedSplit:
     """The tabletop source through video files and the tracker: the scenes of
     :func:`tabletop_tracks` (without its added noise) rendered with the variation's sensor noise,
     blur and lighting drift, tracked, and featurised from the tracked positions (in
@@ -276,8 +293,8 @@ def tabletop_videos(seed: int, variation: TabletopVariation | None = None, workd
         progress: optional callable ``(name)`` after each video is tracked.
 
     Returns:
-        ``(split, report)``: the report has the mean tracked-vs-true hand error (pixels) and the
-        render and track seconds.
+        A :class:`TrackedSplit` ``(split, report)``: the report has the mean tracked-vs-true hand error
+        (pixels) and the render and track seconds.
     """
     from ..vision import track_video
 
@@ -308,7 +325,7 @@ def tabletop_videos(seed: int, variation: TabletopVariation | None = None, workd
             tmp.cleanup()
     split = _tabletop_split(f"tabletop-videos seed {seed} ({v.units}, {v.fps} fps)", train, tests,
                             feats[:len(train)], feats[len(train):])
-    return split, {"hand_error_px": float(np.mean(errors)), "render_s": t_render, "track_s": t_track}
+    return TrackedSplit(split, {"hand_error_px": float(np.mean(errors)), "render_s": t_render, "track_s": t_track})
 
 
 # ---------------------------------------------------------------------------------------------- recorded
