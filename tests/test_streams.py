@@ -163,3 +163,67 @@ def test_repeated_steps_of_the_same_streams_stay_equal_through_changes(model):
         ks.step(["c"], y[:2])  # the planned step checks its frames too
     with pytest.raises(TypeError, match="are needed"):
         ks.step(["c"])
+
+
+@pytest.mark.parametrize("method", ["particle", "rbpf"])
+def test_particle_streams_by_id_equal_separate_particle_streams_draw_for_draw(model, method):
+    """Each id has its own generator (``generators(id)`` at each add and reset): interleaved adds, drops, resets
+    and steps of random subsets give exactly the results of separate particle streams with those generators."""
+    rng = random.Random(4)
+    seeds = iter(range(100, 10_000))
+    issued = {}
+
+    def generators(i):
+        issued[i] = next(seeds)
+        return torch.Generator().manual_seed(issued[i])
+
+    def separate(i):
+        return model.stream(method=method, num_particles=64, generator=torch.Generator().manual_seed(issued[i]),
+                            ess_threshold=0.7)
+
+    ks = model.streams(["a", "b"], method=method, num_particles=64, generators=generators, ess_threshold=0.7)
+    ref = {i: separate(i) for i in ("a", "b")}
+    pool, pos = _frames(model, 400, 8), 0
+    for n in range(60):
+        op = rng.random()
+        if op < 0.1:
+            ks.add(n)
+            ref[n] = separate(n)
+        elif op < 0.15 and len(ref) > 1:
+            i = rng.choice(list(ref))
+            ks.drop(i)
+            del ref[i]
+        elif op < 0.22:
+            i = rng.choice(list(ref))
+            ks.reset(i)
+            ref[i] = separate(i)
+        else:
+            ids = rng.sample(list(ref), rng.randint(1, len(ref)))
+            out = ks.step(ids, pool[pos:pos + len(ids)])
+            for k, i in enumerate(ids):
+                assert torch.equal(out[k], ref[i].step(pool[pos + k])), (n, i)
+                assert torch.equal(ks.posterior(i), out[k])
+            pos += len(ids)
+    for i, f in ref.items():
+        assert ks.frames_seen(i) == f.t and torch.equal(ks.log_likelihood(i), f.log_likelihood)
+
+
+def test_stream_set_options_are_checked(model):
+    with pytest.raises(TypeError, match=r"method='exact'\) got unexpected keyword argument\(s\) \['generators'\]"):
+        model.streams(generators=lambda i: torch.Generator())
+    with pytest.raises(TypeError, match=r"\['resampling'\]"):
+        model.streams(resampling="systematic")
+    with pytest.raises(ValueError, match="method must be one of"):
+        model.streams(method="viterbi")
+    with pytest.raises(ValueError, match="resampl"):
+        model.streams(method="particle", resampling="nope")
+    with pytest.raises(TypeError, match="generators must be None or a callable"):
+        model.streams(method="rbpf", generators=torch.Generator())
+    ps = model.streams(["x"], method="particle", num_particles=16)
+    with pytest.raises(ValueError, match=r"unknown stream id\(s\) \['y'\]"):
+        ps.step(["x", "y"], _frames(model, 2, 0))
+    with pytest.raises(ValueError, match=r"shape \(1, 3\)"):
+        ps.step(["x"], _frames(model, 2, 0))
+    assert ps.frames_seen("x") == 0  # nothing moved
+    with pytest.raises(ValueError, match="no frame"):
+        ps.posterior("x")

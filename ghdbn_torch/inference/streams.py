@@ -16,6 +16,8 @@ one (H, L, C) tensor:
   :meth:`~.exact.FlatKernel.step` (or :meth:`~.exact.FlatKernel.init` for a stream's first frame),
   and written back. A stream not named keeps its message and its log-likelihood.
 
+:class:`KeyedParticleStream` does the same for the particle filters, one stream at a time (see there).
+
 So each stream's posteriors are those of its own :class:`~.exact.StreamingFilter` fed its own frames
 (the same kernel and emission; a column of a batched product is not bitwise the same as a batch of
 one in every BLAS, so they agree to float rounding: see ``tests/test_streams.py``). Nothing here
@@ -31,7 +33,7 @@ from torch import Tensor
 from .checks import check_frame
 from .emission import GaussianEmission
 
-__all__ = ["KeyedStream"]
+__all__ = ["KeyedParticleStream", "KeyedStream", "keyed_stream"]
 
 
 class KeyedStream:
@@ -266,3 +268,149 @@ def _as_tensor(frame) -> Tensor:
 
 def _few(ids: list, n: int = 8) -> str:
     return repr(ids) if len(ids) <= n else repr(ids[:n])[:-1] + f", ... ({len(ids)} in all)]"
+
+
+class KeyedParticleStream:
+    """The particle filters (SMC or RBPF) over live streams named by id: add, drop, reset, and steps of some.
+
+    One :class:`~.particles.ParticleFilterStream` of a single stream per id, each with its own generator,
+    so a stream's draws never depend on the others: a stream opened with the generator ``g`` takes,
+    frame for frame, the draws of a separate ``ParticleFilterStream(model, None, N, g, ...)`` fed its
+    frames, and gives its results exactly. The streams are stepped one after another (not batched: a
+    particle stream's randomness is drawn for the whole batch at once, so a batch could not keep each
+    stream's draws its own as streams come and go).
+
+    Args:
+        model: the model's parameter bundle (``GHDBN.params()``) or compiled particle tables.
+        dim: D.
+        ids: the streams open at the start.
+        num_particles: N per stream.
+        generators: called with a stream's id each time it is added or reset, returning the stream's
+            ``torch.Generator`` (on the model's device); None: a fresh OS-seeded generator per stream.
+        rao_blackwellised: RBPF instead of plain SMC.
+        **options: the particle filter's options (``resampling``, ``ess_threshold``, ``on_degenerate``,
+            ``proposal``).
+
+    Attributes:
+        num_high: H.
+    """
+
+    def __init__(self, model, dim: int, ids: Iterable[Hashable] = (), num_particles: int = 1000, generators=None,
+                 rao_blackwellised: bool = False, **options):
+        from .particles import ParticleFilterStream
+        from .particles.tables import ParticleTables
+
+        if generators is not None and not callable(generators):
+            raise TypeError(f"generators must be None or a callable id -> torch.Generator, got "
+                            f"{type(generators).__name__} {generators!r}")
+        self.tables = model if isinstance(model, ParticleTables) else ParticleTables.from_model(model)
+        self.dim, self.num_high = dim, self.tables.H
+        self._generators = generators
+
+        def make(stream_id):
+            g = None if generators is None else generators(stream_id)
+            return ParticleFilterStream(self.tables, None, num_particles, g, rao_blackwellised, **options)
+
+        self._make = make
+        ParticleFilterStream(self.tables, None, num_particles, None, rao_blackwellised, **options)  # checks them
+        self._streams: dict[Hashable, object] = {}
+        self._last: dict[Hashable, Tensor] = {}
+        self.add(*ids)
+
+    @property
+    def ids(self) -> list:
+        """The open streams' ids, in the order they were added."""
+        return list(self._streams)
+
+    def __len__(self) -> int:
+        return len(self._streams)
+
+    def __contains__(self, stream_id) -> bool:
+        try:
+            return stream_id in self._streams
+        except TypeError:
+            return False
+
+    def add(self, *ids: Hashable) -> None:
+        """Open one stream per id (its generator from ``generators(id)``). All or none, as
+        :meth:`KeyedStream.add`."""
+        _check_ids(ids, "add")
+        known = [i for i in ids if i in self._streams]
+        if known:
+            raise ValueError(f"add: stream id(s) {known!r} are already open; reset() restarts a stream, "
+                             "drop() closes one")
+        made = {i: self._make(i) for i in ids}  # a generator that fails fails before anything opens
+        self._streams.update(made)
+
+    def drop(self, *ids: Hashable) -> None:
+        """Close the streams ``ids``. All or none: an unknown id raises ValueError."""
+        self._known(ids, "drop")
+        for i in ids:
+            del self._streams[i]
+            self._last.pop(i, None)
+
+    def reset(self, *ids: Hashable) -> None:
+        """Start the streams ``ids`` again, each with a new generator from ``generators(id)``."""
+        self._known(ids, "reset")
+        fresh = {i: self._make(i) for i in ids}
+        self._streams.update(fresh)
+        for i in ids:
+            self._last.pop(i, None)
+
+    def frames_seen(self, stream_id: Hashable) -> int:
+        """Frames the stream has taken since it was added or last reset."""
+        self._known((stream_id,), "frames_seen")
+        return self._streams[stream_id].t
+
+    def log_likelihood(self, stream_id: Hashable) -> Tensor:
+        """The estimate of log p(y_1:t) of the stream so far, a () tensor."""
+        self._known((stream_id,), "log_likelihood")
+        return self._streams[stream_id].log_likelihood
+
+    def posterior(self, stream_id: Hashable) -> Tensor:
+        """The estimate of P(XH_t | y_1:t) (H,) after the stream's last frame; ValueError before its first."""
+        self._known((stream_id,), "posterior")
+        if stream_id not in self._last:
+            raise ValueError(f"posterior: stream {stream_id!r} has taken no frame since it was added or reset")
+        return self._last[stream_id]
+
+    @torch.no_grad()
+    def step(self, ids, frames) -> Tensor:
+        """One frame for each of the K streams ``ids``: ``frames`` (K, D) -> (K, H) estimates of P(XH_t | y_1:t).
+        The ids and the frames' shape and values are checked before any stream moves."""
+        if isinstance(ids, (str, bytes)) or not isinstance(ids, Iterable):
+            raise TypeError(f"step: ids must be a sequence of stream ids, got {type(ids).__name__} {ids!r}")
+        ids = tuple(ids)
+        self._known(ids, "step")
+        em = self.tables.emission
+        if not ids:
+            return em.means.new_zeros(0, self.num_high)
+        y = check_frame(frames, self.dim, len(ids), em.means, scaling=(em.loc, em.scale))
+        rows = []
+        for k, i in enumerate(ids):
+            post = self._streams[i].step(y[k])
+            self._last[i] = post
+            rows.append(post)
+        return torch.stack(rows)
+
+    def _known(self, ids, where: str) -> None:
+        _check_ids(ids, where)
+        unknown = [i for i in ids if i not in self._streams]
+        if unknown:
+            raise ValueError(f"{where}: unknown stream id(s) {unknown!r}; open ones: {_few(self.ids)} "
+                             "(add() opens a stream)")
+
+
+def keyed_stream(params, dim: int, ids=(), *, method: str = "exact", capacity: int = 8, num_particles: int = 1000,
+                 generators=None, **options):
+    """The stream set of ``method`` for a model's parameter bundle: :class:`KeyedStream` (``"exact"``; no
+    particle options) or :class:`KeyedParticleStream` (``"particle"``, ``"rbpf"``)."""
+    if method == "exact":
+        if options or generators is not None:
+            given = sorted(options) + (["generators"] if generators is not None else [])
+            raise TypeError(f"streams(method='exact') got unexpected keyword argument(s) {given}; those are "
+                            "options of the particle methods ('particle', 'rbpf')")
+        return KeyedStream(params.kernel(), params.emission(), dim, ids, capacity=capacity)
+    if method not in ("particle", "rbpf"):
+        raise ValueError(f"method must be one of ('exact', 'particle', 'rbpf'), got {method!r}")
+    return KeyedParticleStream(params, dim, ids, num_particles, generators, method == "rbpf", **options)

@@ -309,12 +309,17 @@ class GHDBN(nn.Module):
         check_stream(batch_size, method, FILTER_METHODS, lag, kwargs, generator)
         return filtering.open_stream(self, batch_size, method, num_particles, generator, lag, kwargs)
 
-    def streams(self, ids=(), *, capacity: int = 8):
-        """Exact live streams by id, opened, closed and restarted while they run (``add``, ``drop``, ``reset``),
-        each step advancing only the streams named: :class:`~ghdbn_torch.inference.streams.KeyedStream`."""
-        from ..inference.streams import KeyedStream
+    def streams(self, ids=(), *, method: str = "exact", capacity: int = 8, num_particles: int = 1000,
+                generators=None, **kwargs):
+        """Live streams by id, opened, closed and restarted while they run (``add``, ``drop``, ``reset``), each
+        step advancing only the streams named: exact, batched (:class:`~ghdbn_torch.inference.streams.KeyedStream`),
+        or ``"particle"`` / ``"rbpf"`` with a generator per stream (``generators(id)``) and the particle
+        options in ``kwargs`` (:class:`~ghdbn_torch.inference.streams.KeyedParticleStream`)."""
+        from ..inference.streams import keyed_stream
 
-        return KeyedStream(self.kernel(), self.emission(), self.obs_dim, ids, capacity=capacity)
+        self._require_trained()
+        return keyed_stream(self.params(), self.obs_dim, ids, method=method, capacity=capacity,
+                            num_particles=num_particles, generators=generators, **kwargs)
 
     @torch.no_grad()
     def flatten(self) -> FlatHMM:
