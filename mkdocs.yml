@@ -74,7 +74,7 @@ nav:
       - Particle filters: guide/particles.md
       - Saving and loading: guide/files.md
       - Command line: guide/cli.md
-      - Scaling out on Ray: scaling.md
+      - "Scaling: corpora, streams, devices": scaling.md
       - Scaling (Ray, GPUs): scaling.md
       - Figures and results: guide/figures.md
   - Tutorials: []
