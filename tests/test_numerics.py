@@ -304,21 +304,21 @@ def test_bad_indices_meta_tensors_and_generators_are_clear_errors(model32):
 
 def test_learn_refuses_a_probability_row_that_does_not_sum_to_one(monkeypatch):
     """Defence in depth behind cpt.apply_event: a learn that left an unnormalised row is rolled back."""
-    import ghdbn_torch.models.ghdbn as ghdbn_module
     from ghdbn_torch.models import validation
+    from ghdbn_torch.models import verbs as learn_module  # GHDBN.learn's transaction (verbs.learn) calls it
 
     g = torch.Generator().manual_seed(3)
     model = GHDBN(2)
     model.learn(torch.randn(20, 2, generator=g).cumsum(0))
     before = {k: v.clone() for k, v in model.state_dict().items()}
-    real = ghdbn_module.learn_standardised
+    real = learn_module.learn_standardised
 
     def breaks_a_row(m, *a, **k):
         report = real(m, *a, **k)
         m.low_init = m.low_init * 0.5
         return report
 
-    monkeypatch.setattr(ghdbn_module, "learn_standardised", breaks_a_row)
+    monkeypatch.setattr(learn_module, "learn_standardised", breaks_a_row)
     with pytest.raises(ValueError, match="low_init"):
         model.learn(torch.randn(20, 2, generator=g).cumsum(0))
     assert all(torch.equal(v, before[k]) for k, v in model.state_dict().items())
