@@ -11,8 +11,10 @@ one step of the flat chain is
 so the forward message α_t(h', l') ∝ N(y_t | l') [Σ_l α(h', l)(1 − e[h', l]) A_{h'}[l, l']
 + π_{h'}[l'] Σ_h B[h, h'] Σ_l α(h, l) e[h, l]]. The first term is a block-diagonal sparse product
 (H blocks, E non-zeros each), the second a rank-H update: a step costs O(B (H E + H²)), never
-O(B (H L)²). Messages are kept scaled (sum one per stream), in the layout (H, L, B), and the
-log-normalisers add up to log p(y_1:t).
+O(B (H L)²). Where K² B is small (K = H L), the cost of a step is the launch of its kernels, not its
+arithmetic: there the whole flat transition is one K × K matrix and a step one product
+(:meth:`FlatKernel.route`). Messages are kept scaled (sum one per stream), in the layout (H, L, B),
+and the log-normalisers add up to log p(y_1:t).
 """
 from __future__ import annotations
 
