@@ -433,3 +433,22 @@ def test_live_frame_path_equals_log_prob_and_defers_to_the_full_check(learned3):
         with pytest.raises(ValueError, match=kind):
             f.step(frame)
         assert f.t == 1  # the refused frame left the stream as it was
+
+
+def test_filter_leaves_the_thread_s_subnormal_mode_as_it_was(learned3):
+    """forward_filter flushes subnormals to zero on CPU while it runs (they slow its products many times
+    over), and leaves the caller's setting as it found it, on or off."""
+    model = learned3[0]
+    x = torch.randn(20, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+
+    def flushing() -> bool:
+        return bool(torch.tensor([1e-40], dtype=torch.float32).mul_(1.0)[0] == 0)
+
+    ref = model.filter(x)
+    assert not flushing()
+    if torch.set_flush_denormal(True):
+        try:
+            assert torch.allclose(model.filter(x), ref, atol=1e-12) and flushing()
+        finally:
+            torch.set_flush_denormal(False)
+    assert not flushing()

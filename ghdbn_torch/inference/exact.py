@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from contextlib import contextmanager
 
 import torch
 import torch.nn.functional as F
@@ -126,9 +127,7 @@ class FlatKernel:
         c = alpha.sum((0, 1))
         if c.numel() and not float(c.amin()) > 0:  # every likely node underflowed somewhere
             return _emit_log_space(pred, logb, alpha, c, m)
-        alpha.div_(c)
-        if B > 1:  # subnormals to zero, as forward_filter does
-            F.threshold_(alpha, torch.finfo(alpha.dtype).tiny, 0.0)
+        F.threshold_(alpha.div_(c), torch.finfo(alpha.dtype).tiny, 0.0)  # subnormals to zero, as forward_filter
         return alpha, torch.log(c).add_(m)
 
     def init(self, logb: Tensor) -> tuple[Tensor, Tensor]:
@@ -193,16 +192,45 @@ def _block_csr(blocks: Tensor) -> Tensor:
         return torch.sparse_csr_tensor(crow, cols, vals, size=(H * L, H * L), check_invariants=False)
 
 
+@contextmanager
+def _subnormals_flushed(device: torch.device):
+    """On CPU, this thread computes with subnormal numbers flushed to zero (FTZ/DAZ) inside the block and
+    as before after it (the state before is read by a probe: 1e-40 · 1 is 0 only with flushing on)."""
+    if device.type != "cpu":
+        yield
+        return
+    before = bool(torch.tensor([1e-40], dtype=torch.float32).mul_(1.0)[0] == 0)
+    if before or not torch.set_flush_denormal(True):
+        yield
+        return
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
+
+
 def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths: Tensor | None,
                    time_chunk: int = 256, progress=None, alphas: list | None = None) -> tuple[Tensor, Tensor]:
+    """Filter a batch: obs (B, T, D), lengths (B,) or None -> P(XH_t | y_1:t) (B, T, H), log p (B,).
+
+    Runs :func:`_forward_filter` with subnormal numbers flushed to zero on this thread (CPU; restored
+    after): subnormal operands, such as the products of small messages, slow every arithmetic
+    instruction many times over, and their mass is far below rounding.
+    """
+    with _subnormals_flushed(obs.device):
+        return _forward_filter(kernel, emission, obs, lengths, time_chunk, progress, alphas)
+
+
+def _forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths: Tensor | None,
+                    time_chunk: int = 256, progress=None, alphas: list | None = None) -> tuple[Tensor, Tensor]:
     """Filter a batch: obs (B, T, D), lengths (B,) or None -> P(XH_t | y_1:t) (B, T, H), log p (B,).
 
     Positions at or past a stream's length hold zeros and do not change its log-likelihood. The
     emissions of a chunk of frames are computed and rescaled at once, into a buffer the chunk's messages
     are written into; the loop over frames does only the prediction (:meth:`FlatKernel.predict`), the
     product with the emission, the sum and the division: four kernel launches a frame, no host sync.
-    Emissions, predictions and messages below the dtype's smallest normal number are set to zero (above
-    B = 1 for the last two): their mass, under 1e-38 of the total in float32, is far below rounding, and
+    Emissions, messages and (above B = 1) predictions below the dtype's smallest normal number are set to
+    zero: their mass, under 1e-38 of the total in float32, is far below rounding, and
     subnormal operands slow every product on CPU many times over, the matrix products most.
     Whether a frame's every likely node underflowed (its sum not positive) is read once per chunk; from
     the first such frame the chunk is redone frame by frame, that frame's streams in log space. If
@@ -235,10 +263,7 @@ def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, 
                 F.threshold_(pred, tiny, 0.0)
             new = torch.mul(pred, bs[k], out=frames[k])
             torch.sum(new, (0, 1), out=cs[k])
-            if B == 1:
-                new.div_(cs[k])
-            else:  # subnormal to zero
-                F.threshold_(new.div_(cs[k]) if B <= _DIV_MAX_B else new.mul_(torch.reciprocal(cs[k])), tiny, 0.0)
+            F.threshold_(new.div_(cs[k]) if B <= _DIV_MAX_B else new.mul_(torch.reciprocal(cs[k])), tiny, 0.0)
             if partial[t0 + k] and alpha is not None:
                 new.copy_(torch.where(live_all[t0 + k][None, None], new, alpha))
             alpha = new
@@ -279,7 +304,7 @@ def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Te
         The chunk's last message, (H, L, 1).
     """
     n, H, L = a.shape[0], kernel.H, kernel.L
-    flat = kernel.flat_t
+    flat, tiny = kernel.flat_t, torch.finfo(a.dtype).tiny
     rows = a.view(n, H * L).unbind(0)
     bk = b.view(n, 1, L).expand(n, H, L).reshape(n, H * L).unbind(0)  # each frame's emission, for every XH
     prev = None if alpha is None else alpha.view(H * L)
@@ -287,7 +312,7 @@ def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Te
     for k in range(n):
         new = torch.mul(kernel.start.view(-1) if prev is None else torch.mv(flat, prev), bk[k], out=rows[k])
         total = new.sum()
-        new.div_(total)
+        F.threshold_(new.div_(total), tiny, 0.0)  # subnormal to zero
         sums.append(total)
         prev = new
     c.view(n).copy_(torch.stack(sums))
