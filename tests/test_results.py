@@ -187,3 +187,20 @@ def test_full_is_checked(raw):  # noqa: F811
         model.filter(y, full=True, threads=1)  # the exact filter takes no particle options
     with pytest.raises(RuntimeError, match="learned nothing"):
         GHDBN(3).filter(y, full=True)
+
+
+def test_vision_and_robot_helpers_return_named_tuples():
+    from ghdbn_torch.robot.workspace import Polar, TableWorkspace
+    from ghdbn_torch.vision.segment import ColourMasks, SegmentConfig, Segmenter
+
+    ws = TableWorkspace()
+    sx, sy = ws.shoulder_xy
+    p = ws.polar(np.array([[sx + 0.15, sy], [sx, sy + 0.1]]))
+    assert isinstance(p, Polar)
+    assert np.allclose(p.r, [0.15, 0.1]) and np.allclose(p.bearing, [0.0, math.pi / 2])  # by hand
+    frame = np.zeros((8, 8, 3), dtype=np.uint8)  # BGR: a pure red left half, a pure blue right half
+    frame[:, :4, 2] = 255
+    frame[:, 4:, 0] = 255
+    m = Segmenter(SegmentConfig(scale=1)).masks(frame)
+    assert isinstance(m, ColourMasks)
+    assert m.red[:, :4].all() and not m.red[:, 4:].any() and m.blue[:, 4:].all() and not m.green.any()

@@ -27,7 +27,7 @@ import torch
 from .._extras import require
 from .urdf import nao_urdf_text
 
-__all__ = ["ARM_JOINTS", "IKResult", "NaoArm"]
+__all__ = ["ARM_JOINTS", "IKResult", "JointLimits", "NaoArm"]
 
 ARM_JOINTS = ("RShoulderPitch", "RShoulderRoll", "RElbowYaw", "RElbowRoll", "RWristYaw")
 
@@ -68,6 +68,13 @@ def _joint_origin_xyz(urdf_text: str, joint_name: str) -> tuple[float, float, fl
             x, y, z = (float(v) for v in xyz.split())
             return x, y, z
     raise ValueError(f"the URDF has no joint named {joint_name!r}")
+
+
+class JointLimits(NamedTuple):
+    """:attr:`NaoArm.joint_limits`: the ``lower`` and ``upper`` limits, each ``(J,)``, radians."""
+
+    lower: torch.Tensor
+    upper: torch.Tensor
 
 
 class NaoArm:
@@ -140,9 +147,9 @@ class NaoArm:
         return len(self.joint_names)
 
     @property
-    def joint_limits(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(lower, upper)``, each ``(J,)``, radians, from the URDF."""
-        return self.lower, self.upper
+    def joint_limits(self) -> JointLimits:
+        """:class:`JointLimits` ``(lower, upper)``, each ``(J,)``, radians, from the URDF."""
+        return JointLimits(self.lower, self.upper)
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> NaoArm:
         """Move every tensor (and the chain) to ``device`` / ``dtype``, in place; returns ``self``."""

@@ -34,7 +34,7 @@ from __future__ import annotations
 import weakref
 from dataclasses import dataclass
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch
@@ -48,10 +48,17 @@ from .workspace import GeneratorLike, TabletopLayout, TableWorkspace, sample_tab
 if TYPE_CHECKING:  # annotations only (typing.Self is Python 3.11+)
     from typing_extensions import Self
 
-__all__ = ["CAMERAS", "CameraSpec", "NaoScene"]
+__all__ = ["CAMERAS", "CameraSpec", "HandPose", "NaoScene"]
 
 #: Joint angles (radians) held by the joints outside the right arm: the left arm hangs down.
 REST_POSTURE = {"LShoulderPitch": 1.45, "LShoulderRoll": 0.15, "LElbowYaw": -1.2, "LElbowRoll": -0.5}
+
+
+class HandPose(NamedTuple):
+    """:meth:`NaoScene.hand_pose`: PyBullet's ``position`` ``(3,)`` m and ``rotation`` ``(3, 3)`` of the end link."""
+
+    position: np.ndarray
+    rotation: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -298,13 +305,13 @@ class NaoScene:
         """Whether the cube is grasped."""
         return self._constraint is not None
 
-    def hand_pose(self) -> tuple[np.ndarray, np.ndarray]:
+    def hand_pose(self) -> HandPose:
         """PyBullet's pose of the ``end_link`` frame: position ``(3,)`` m and rotation ``(3, 3)``."""
         self._check_open()
         state = self._pb.getLinkState(self.robot, self.wrist_link, computeForwardKinematics=True,
                                       physicsClientId=self.client)
         rotation = np.asarray(self._pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
-        return np.asarray(state[4]), rotation
+        return HandPose(np.asarray(state[4]), rotation)
 
     def hand_position(self) -> np.ndarray:
         """``(3,)`` the hand point in the world frame, m (from PyBullet's link state)."""

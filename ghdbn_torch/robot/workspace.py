@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-__all__ = ["GeneratorLike", "TableWorkspace", "TabletopLayout", "sample_tabletop"]
+__all__ = ["GeneratorLike", "Polar", "TableWorkspace", "TabletopLayout", "sample_tabletop"]
 
 #: An explicit source of randomness: a ``torch.Generator``, a ``numpy.random.Generator``, or an
 #: int seed (a fresh ``torch.Generator`` seeded with it).
@@ -39,6 +39,13 @@ def _uniform(generator: GeneratorLike, *shape: int) -> np.ndarray:
     raise TypeError(
         f"expected a torch.Generator, a numpy.random.Generator or an int seed, got {type(generator).__name__}"
     )
+
+
+class Polar(NamedTuple):
+    """:meth:`TableWorkspace.polar`: ``r``, the planar distance from the shoulder (m), and ``bearing`` (radians)."""
+
+    r: np.ndarray
+    bearing: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -74,10 +81,10 @@ class TableWorkspace:
         if not self.table_z + self.cube_size < self.hover_z:
             raise ValueError("the hover plane must lie above the top of a cube resting on the table")
 
-    def polar(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Planar distance from the shoulder and bearing of points ``(..., 2)``."""
+    def polar(self, xy: np.ndarray) -> Polar:
+        """Planar distance from the shoulder and bearing of points ``(..., 2)``: :class:`Polar` ``(r, bearing)``."""
         rel = np.asarray(xy, dtype=np.float64) - np.asarray(self.shoulder_xy)
-        return np.hypot(rel[..., 0], rel[..., 1]), np.arctan2(rel[..., 1], rel[..., 0])
+        return Polar(np.hypot(rel[..., 0], rel[..., 1]), np.arctan2(rel[..., 1], rel[..., 0]))
 
     def contains(self, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """``(...,)`` bool: the points ``(..., 2)`` lie in the reachable sector shrunk by ``margin`` m."""

@@ -12,6 +12,7 @@ keeps its own centroid. Centroids are then refined on luminance (see ``_refine``
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -19,7 +20,7 @@ from .._extras import lazy_module
 
 cv2 = lazy_module("cv2", "reading and writing videos")  # the [vision] extra; imported on first use
 
-__all__ = ["Blob", "SegmentConfig", "Segmenter", "occluded_distance", "visible_fraction"]
+__all__ = ["Blob", "ColourMasks", "SegmentConfig", "Segmenter", "occluded_distance", "visible_fraction"]
 
 
 @dataclass(frozen=True)
@@ -149,6 +150,14 @@ def _blobs(mask: np.ndarray, min_area: float, keep: int, frame: np.ndarray | Non
     return out
 
 
+class ColourMasks(NamedTuple):
+    """:meth:`Segmenter.masks`' result: binary uint8 masks of the ``red`` (hand), ``blue`` and ``green`` pixels."""
+
+    red: np.ndarray
+    blue: np.ndarray
+    green: np.ndarray
+
+
 class Segmenter:
     """Finds the hand, object and target blobs of BGR frames."""
 
@@ -163,8 +172,8 @@ class Segmenter:
         table = float(np.percentile(s, 95))
         self.saturation = int(np.clip(table + c.saturation_margin, c.min_saturation, c.max_saturation))
 
-    def masks(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Binary masks of red, blue and green, uint8, on the frame shrunk ``config.scale`` times."""
+    def masks(self, frame: np.ndarray) -> ColourMasks:
+        """Binary masks of red, blue and green, uint8, on the frame shrunk ``config.scale`` times: ColourMasks."""
         c = self.config
         if c.scale > 1:
             h, w = frame.shape[:2]
@@ -179,7 +188,7 @@ class Segmenter:
         red |= cv2.inRange(hsv, (r2, s, v), (r3, 255, 255))
         blue = cv2.inRange(hsv, (c.blue_hue[0], s, v), (c.blue_hue[1], 255, 255))
         green = cv2.inRange(hsv, (c.green_hue[0], s, v), (c.green_hue[1], 255, 255))
-        return red, blue, green
+        return ColourMasks(red, blue, green)
 
     def __call__(self, frame: np.ndarray, num_objects: int = 1):
         """Blobs of one frame: ``(hand, objects, target)``, each the largest of its colour (the

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from typing import NamedTuple
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +30,7 @@ from .segment import Blob, SegmentConfig, Segmenter, occluded_distance
 
 cv2 = lazy_module("cv2", "reading and writing videos")  # the [vision] extra; imported on first use
 
-__all__ = ["Track", "Tracker", "TrackerConfig", "open_video", "track_frames", "track_video"]
+__all__ = ["Track", "Tracker", "TrackerConfig", "VideoSource", "open_video", "track_frames", "track_video"]
 
 
 @dataclass(frozen=True)
@@ -373,11 +374,21 @@ class Tracker:
                      target_size=side)
 
 
-def open_video(path) -> tuple[cv2.VideoCapture, float, int]:
+class VideoSource(NamedTuple):
+    """:func:`open_video`'s result: the OpenCV ``capture``, its ``fps`` (25 when the container gives none) and
+    ``declared_frames`` (0 when the container says nothing)."""
+
+    capture: cv2.VideoCapture
+    fps: float
+    declared_frames: int
+
+
+def open_video(path) -> VideoSource:
     """Open ``path`` for reading with clear errors.
 
     Returns:
-        ``(capture, fps, declared_frames)``; ``declared_frames`` is 0 when the container says nothing.
+        A :class:`VideoSource` ``(capture, fps, declared_frames)``; ``declared_frames`` is 0 when the
+        container says nothing.
 
     Raises:
         FileNotFoundError: no such file.
@@ -397,7 +408,7 @@ def open_video(path) -> tuple[cv2.VideoCapture, float, int]:
                          "file (.mp4, .avi, ...); it may be truncated or corrupt")
     fps = cap.get(cv2.CAP_PROP_FPS)
     declared = cap.get(cv2.CAP_PROP_FRAME_COUNT)
-    return cap, (fps if fps and fps > 0 and np.isfinite(fps) else 25.0), int(declared) if declared > 0 else 0
+    return VideoSource(cap, fps if fps and fps > 0 and np.isfinite(fps) else 25.0, int(declared) if declared > 0 else 0)
 
 
 def track_frames(frames: Iterable[np.ndarray], fps: float = 25.0, num_objects: int = 1,
