@@ -204,3 +204,20 @@ def test_map_first_structure_finds_the_generators_actions():
             if got != [k for k, _ in demos]:  # kinds come 0, 1, 2, 0, 1, 2, ...: first appearance is the kind
                 wrong.append((dim, seed, got))
     assert len(wrong) <= 1, wrong
+
+
+def test_the_protocol_learns_with_the_map_first_structure_when_asked():
+    """learn_demos(structure="map-first"): every demonstration ends in the XH map_first_structure decided
+    (here the generator's actions), the model learns with them given; a wrong value is refused."""
+    from ghdbn_torch.experiments.protocol import learn_demos
+    from ghdbn_torch.models.learning import map_first_structure
+
+    demos, _ = standardised_demos(3, reps=3, seed=4)
+    train = [d for _, d in demos]
+    kw = {"growth": "occupancy", "scaling": "none"}
+    decided = map_first_structure(GHDBN(3, **kw), train)
+    got = learn_demos(train, {**kw, "structure": "map-first"})
+    assert got.assignment == decided == [k for k, _ in demos]
+    assert got.model.num_high_states == 3
+    with pytest.raises(ValueError, match="structure must be"):
+        learn_demos(train, {**kw, "structure": "later"})

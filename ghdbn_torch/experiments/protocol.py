@@ -105,7 +105,11 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
 
     Args:
         train: ``(T, D)`` demonstrations (already in the units the model is to see).
-        model_kwargs: keyword arguments of :class:`GHDBN`.
+        model_kwargs: keyword arguments of :class:`GHDBN`, and optionally ``"structure"``:
+            ``"online"`` (default: the growth test decides demonstration by demonstration) or
+            ``"map-first"`` (the XH of each demonstration decided on the map all of them make,
+            :func:`~ghdbn_torch.models.learning.map_first_structure`, then given to learning; the
+            first epoch only; needs a scaling that stays put).
         epochs: passes over the demonstrations.
         labels: the true action of each demonstration, recorded in the log beside what the model
             did (never passed to the model).
@@ -113,12 +117,21 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     Returns:
         A :class:`LearnedDemos` (``model``, ``log``, ``assignment``).
     """
-    model = GHDBN(obs_dim=int(train[0].shape[1]), **(model_kwargs or {}))
+    kwargs = dict(model_kwargs or {})
+    structure = kwargs.pop("structure", "online")
+    if structure not in ("online", "map-first"):
+        raise ValueError(f"structure must be 'online' or 'map-first', got {structure!r}")
+    model = GHDBN(obs_dim=int(train[0].shape[1]), **kwargs)
+    decided = None
+    if structure == "map-first":
+        from ..models.learning import map_first_structure
+
+        decided = map_first_structure(GHDBN(obs_dim=model.obs_dim, **kwargs), list(train))
     log, assignment = [], []
     for epoch in range(epochs):
         assignment = []
         for i, x in enumerate(train):
-            r = model.learn(x)
+            r = model.learn(x, high_state=decided[i] if decided is not None and epoch == 0 else None)
             before = r.num_high_states + len(r.merged)  # XH before this call's merges
             assignment = [renumber_after_merges(h, r.merged, before) for h in assignment] + [r.high_state]
             log.append({"demo": i, "action": None if labels is None else labels[i], "epoch": epoch,
