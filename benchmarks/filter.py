@@ -87,7 +87,7 @@ def keep_threads():
 def learned_model(H: int, L: int) -> GHDBN:
     """A GHDBN learned from H synthetic demonstrations (seed from H and L), each its own XH, L capped."""
     g = torch.Generator().manual_seed(H * 1000 + L)
-    model = GHDBN(3, max_nodes=L, e_max=0.6 / L ** 0.5, min_variance=1e-3, growth_threshold=-1e9)
+    model = GHDBN(3, max_nodes=L, e_max=0.6 / L ** 0.5, min_variance=1e-4, growth_threshold=-1e9)
     with single_thread(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # frames beyond e_max once the map is at its cap: expected here
         for k in range(H):
@@ -355,6 +355,8 @@ def main() -> None:
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false "
                                    "intra_op_parallelism_threads=1").strip()
     torch.set_num_threads(args.threads)
+    from threadpoolctl import threadpool_limits  # numpy's BLAS (hmmlearn's) on the same threads; its idle
+    threadpool_limits(args.threads)              # workers would otherwise spin on CPU time the others are charged
     T = 50 if args.quick else 100
     repeats = 1 if args.quick else 3
     sizes = given or ([(3, 20)] if args.quick else [(3, 20), (5, 60), (10, 100)])
