@@ -72,7 +72,7 @@ def test_corpus_equals_one_process_failure_reported_and_resume(local_ray, corpus
     model, model_path, videos = corpus
     out = tmp_path / "out"
     s = recognise(model_path, [videos], out, batch_size=2, progress=False)
-    assert (s["recordings"], s["ok"], s["failed"], s["skipped"]) == (5, 4, 1, 0)
+    assert (s["recordings"], s["ok"], s["failed"], s["skipped"]) == (5, 4, 1, 0), s["results"]
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["ok"] == 4 and on_disk["model_sha256"] == s["model_sha256"]
     by_name = {r["name"]: r for r in on_disk["results"]}
@@ -85,7 +85,7 @@ def test_corpus_equals_one_process_failure_reported_and_resume(local_ray, corpus
             np.testing.assert_allclose(z["posterior"], want_post, rtol=0, atol=1e-10)
             assert abs(float(z["log_likelihood"]) - want_ll) <= 1e-9 * max(1.0, abs(want_ll))
         line = json.loads((out / f"{name}.json").read_text())
-        assert line["frames"] == len(want_post) and line["status"] == "ok"
+        assert line["frames"] == len(want_post) and line["status"] == "ok", line
         best = want_post.argmax(1)  # the segments: the runs of the most probable XH, covering every frame
         segs = line["segments"]
         assert segs[0]["start"] == 0 and segs[-1]["stop"] == len(best)
@@ -93,13 +93,13 @@ def test_corpus_equals_one_process_failure_reported_and_resume(local_ray, corpus
         assert all((best[g["start"]:g["stop"]] == g["high_state"]).all() for g in segs)
         assert all(a["high_state"] != b["high_state"] for a, b in zip(segs, segs[1:]))
         assert all(g["action"] == ("first" if g["high_state"] == 0 else f"XH{g['high_state']}") for g in segs)
-        assert line["timings"]["read_seconds"] > 0 and line["timings"]["filter_seconds"] > 0
+        assert line["timings"]["read_seconds"] > 0 and line["timings"]["filter_seconds"] > 0, line["timings"]
 
     # resume: everything done is skipped; a recording whose summary is gone is redone, alone
     stamp = {n: (out / f"{n}.npz").stat().st_mtime_ns for n in ("v0", "v1", "f")}
     (out / "v2.json").unlink()
     s2 = recognise(model_path, [videos], out, batch_size=2, progress=False)
-    assert (s2["ok"], s2["skipped"], s2["failed"]) == (1, 3, 1)
+    assert (s2["ok"], s2["skipped"], s2["failed"]) == (1, 3, 1), s2["results"]
     assert {r["name"]: r["status"] for r in s2["results"]} == {"broken": "failed", "f": "skipped", "v0": "skipped",
                                                                 "v1": "skipped", "v2": "ok"}
     assert {n: (out / f"{n}.npz").stat().st_mtime_ns for n in stamp} == stamp

@@ -175,9 +175,7 @@ class KeyedStream:
             return like.new_zeros(0, self.num_high)
         if frames is None:
             raise TypeError(f"step: frames (K, D) = ({K}, {self.dim}) are needed for the {K} id(s)")
-        em = self.emission
-        y = check_frame(frames, self.dim, K, like, scaling=(em.loc, em.scale))  # (K, D)
-        logb = em.log_prob(y)  # (K, L)
+        logb = self._log_prob(frames, K)  # (K, L)
         fresh = [k for k, s in enumerate(slots) if self._frames[s] == 0]
         going = [k for k, s in enumerate(slots) if self._frames[s] > 0]
         for rows, first in ((going, False), (fresh, True)):
@@ -202,11 +200,9 @@ class KeyedStream:
         """The step of the planned streams (checked by the step that planned it): the kernel's step on
         their messages, in place when they are every slot in order."""
         ids, at, full, slots = plan
-        em = self.emission
         if frames is None:
             raise TypeError(f"step: frames (K, D) = ({len(ids)}, {self.dim}) are needed for the {len(ids)} id(s)")
-        y = check_frame(frames, self.dim, len(ids), self._loglik, scaling=(em.loc, em.scale))
-        logb = em.log_prob(y)
+        logb = self._log_prob(frames, len(ids))
         if full:
             self._alpha, logc = self.kernel.step(self._alpha, logb)
             self._loglik = self._loglik + logc
@@ -218,6 +214,15 @@ class KeyedStream:
             self._frames[s] += 1
         post = self._alpha if full else self._alpha.index_select(2, at)
         return post.sum(1).transpose(0, 1)
+
+    def _log_prob(self, frames, K: int) -> Tensor:
+        """(K, D) frames -> (K, L) emission log-densities; a frame that is not plainly the model's (dtype,
+        device, shape, range) is checked in full first (:func:`.checks.check_frame`: refused or passed)."""
+        em = self.emission
+        logb = em.frame_log_prob(frames, (K, self.dim)) if isinstance(frames, Tensor) else None
+        if logb is None:
+            logb = em.log_prob(check_frame(frames, self.dim, K, self._loglik, scaling=(em.loc, em.scale)))
+        return logb
 
     # ------------------------------------------------------------------ slots
     def _slots(self, ids, where: str) -> list[int]:
