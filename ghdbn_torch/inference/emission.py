@@ -174,7 +174,8 @@ class GaussianEmission:
         if self.order is not None:
             return self.log_prob(y)
         d = d.to(quad.dtype)
-        maha = torch.addmm(const, (d[:, :, None] * d[:, None, :]).view(-1, D * D), quad).addmm_(d, lin)
+        dd = d.T * d if d.shape[0] == 1 else d[:, :, None] * d[:, None, :]  # (1, D) -> (D, D): the outer product
+        maha = torch.addmm(const, dd.reshape(-1, D * D), quad).addmm_(d, lin)
         return torch.sub(self.log_norm, maha.clamp_(0.0, self._big), alpha=0.5)
 
     def log_prob(self, y: Tensor, chunk: int = 1 << 16) -> Tensor:

@@ -125,7 +125,7 @@ class FlatKernel:
         B = logb.shape[0]
         alpha = pred * (torch.exp(logb.T - m) if B == 1 else _scaled_exp(logb.T - m))
         c = alpha.sum((0, 1))
-        if c.numel() and not float(c.amin()) > 0:  # every likely node underflowed somewhere
+        if c.numel() and not float(c if B == 1 else c.amin()) > 0:  # every likely node underflowed somewhere
             return _emit_log_space(pred, logb, alpha, c, m)
         F.threshold_(alpha.div_(c), torch.finfo(alpha.dtype).tiny, 0.0)  # subnormals to zero, as forward_filter
         return alpha, torch.log(c).add_(m)
@@ -195,16 +195,17 @@ def _block_csr(blocks: Tensor) -> Tensor:
 @contextmanager
 def _subnormals_flushed(device: torch.device):
     """On CPU, this thread computes with subnormal numbers flushed to zero (FTZ/DAZ) inside the block and
-    as before after it (the state before is read by a probe: 1e-40 · 1 is 0 only with flushing on)."""
+    as before after it (the state before is read by a probe: 1e-40 · 1 is 0 only with flushing on). Yields
+    whether this thread flushes inside the block."""
     if device.type != "cpu":
-        yield
+        yield False
         return
     before = bool(torch.tensor([1e-40], dtype=torch.float32).mul_(1.0)[0] == 0)
     if before or not torch.set_flush_denormal(True):
-        yield
+        yield before
         return
     try:
-        yield
+        yield True
     finally:
         torch.set_flush_denormal(False)
 
@@ -217,12 +218,13 @@ def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, 
     after): subnormal operands, such as the products of small messages, slow every arithmetic
     instruction many times over, and their mass is far below rounding.
     """
-    with _subnormals_flushed(obs.device):
-        return _forward_filter(kernel, emission, obs, lengths, time_chunk, progress, alphas)
+    with _subnormals_flushed(obs.device) as flushed:
+        return _forward_filter(kernel, emission, obs, lengths, time_chunk, progress, alphas, flushed)
 
 
 def _forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths: Tensor | None,
-                    time_chunk: int = 256, progress=None, alphas: list | None = None) -> tuple[Tensor, Tensor]:
+                    time_chunk: int = 256, progress=None, alphas: list | None = None,
+                    flushed: bool = False) -> tuple[Tensor, Tensor]:
     """Filter a batch: obs (B, T, D), lengths (B,) or None -> P(XH_t | y_1:t) (B, T, H), log p (B,).
 
     Positions at or past a stream's length hold zeros and do not change its log-likelihood. The
@@ -256,7 +258,7 @@ def _forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor,
         before = alpha
         one = B == 1 and kernel.route(1) == "flat" and not any(partial[t0:t0 + n])
         if one:  # one stream on the flat route: vectors and a matrix-vector product
-            alpha = _one_stream_chunk(kernel, alpha, b, a, c)
+            alpha = _one_stream_chunk(kernel, alpha, b, a, c, flushed)
         for k in range(0 if one else n):
             pred = kernel.start[:, :, None] if alpha is None else kernel.predict(alpha)
             if B > 1 and alpha is not None:
@@ -291,7 +293,8 @@ def _forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor,
     return post.permute(2, 0, 1), logc.sum(0)
 
 
-def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Tensor, c: Tensor) -> Tensor:
+def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Tensor, c: Tensor,
+                      flushed: bool) -> Tensor:
     """:func:`forward_filter`'s frame loop for B = 1 on the flat route, the messages as (K,) vectors: one
     matrix-vector product, the product with the emission, the sum and the division a frame.
 
@@ -299,6 +302,7 @@ def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Te
         alpha: (H, L, 1) the message before the chunk, or None at the first frame.
         b: (n, L, 1) the chunk's rescaled emissions.
         a, c: (n, H, L, 1) and (n, 1), written: the chunk's messages and normalisers.
+        flushed: whether this thread flushes subnormals already (else the messages' are set to zero).
 
     Returns:
         The chunk's last message, (H, L, 1).
@@ -312,7 +316,9 @@ def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Te
     for k in range(n):
         new = torch.mul(kernel.start.view(-1) if prev is None else torch.mv(flat, prev), bk[k], out=rows[k])
         total = new.sum()
-        F.threshold_(new.div_(total), tiny, 0.0)  # subnormal to zero
+        new.div_(total)
+        if not flushed:
+            F.threshold_(new, tiny, 0.0)  # subnormal to zero
         sums.append(total)
         prev = new
     c.view(n).copy_(torch.stack(sums))
@@ -408,8 +414,8 @@ class StreamingFilter:
             self.alpha, logc = self.kernel.step(self.alpha, logb)
         self._loglik = self._loglik + logc
         self.t += 1
-        post = self.alpha.sum(1).transpose(0, 1)
-        return post[0] if self.batch_size is None else post
+        post = self.alpha.sum(1)  # (H, B)
+        return post[:, 0] if self.batch_size is None else post.T
 
 
 class FixedLagStream(StreamingFilter):
