@@ -185,22 +185,54 @@ def provenance(doc: dict, path: str) -> str:
 @renderer("filter")
 def _filter(doc: dict) -> str:
     f = doc["figures"]
-    rows = [[str(r["H"]), str(r["L"]), f"{r['K']:,}", f"{r['B']:,}", _sig(r["ours_fps"]),
-             _sig(r["pomegranate_fps"]), _ratio(r["ours_fps"], r["pomegranate_fps"]),
-             _sig(r["hmmlearn_fps"]), _ratio(r["ours_fps"], r["hmmlearn_fps"])] for r in f["rows"]]
-    lr = f["learning"]
+    peers = f["peers"]
+    names = {"pom_dense_full": "pomegranate Dense, full", "pom_dense_diag": "pomegranate Dense, diag",
+             "pom_sparse": "pomegranate Sparse", "hmmlearn": "hmmlearn", "dynamax": "dynamax"}
+    rows, worst = [], None
+    for r in f["rows"]:
+        vals = [(p, r.get(f"{p}_fps")) for p in peers if r.get(f"{p}_fps") is not None]
+        best = max(vals, key=lambda pv: pv[1], default=None)
+        rows.append([str(r["H"]), str(r["L"]), f"{r['K']:,}", f"{r['B']:,}", _sig(r["ours_fps"])]
+                    + [_sig(r.get(f"{p}_fps")) for p in peers]
+                    + [_ratio(r["ours_fps"], best and best[1]) + (f" ({names[best[0]]})" if best else "")])
+        if best and (worst is None or r["ours_fps"] / best[1] < worst[0]):
+            worst = (r["ours_fps"] / best[1], names[best[0]], r["K"], r["B"])
+    met = sum(1 for r in f["rows"] if all(r["ours_fps"] >= f["targets"]["ratio_every_peer"] * r[f"{p}_fps"]
+                                          for p in peers if r.get(f"{p}_fps") is not None))
+    steps = [[f"{s['K']:,}", _sig(s["ours_us"]), _sig(s["ours_general_us"]), _sig(s.get("dynamax_us")),
+              _sig(s.get("pom_dense_full_us")), _sig(s.get("hmmlearn_us"))] for s in f["steps"]]
+    goal_us = f["targets"]["live_step_us"]
+    step_met = [s for s in f["steps"] if s["ours_us"] < goal_us]
+    errors = "; ".join(f"{k}: {v}" for k, v in (f.get("peer_errors") or {}).items())
+    lr = f.get("learning")
     return "\n".join([
-        f"Exact filter, frames/s (B·T / s, emissions included; T = {f['T']}, {f['dtype']}, "
-        f"{_n(f['threads'], 'torch thread')}, best of {f['repeats']}), beside pomegranate's `DenseHMM.forward` "
-        "(on the same threads) and hmmlearn's forward pass (in C, one sequence after another) on the same flattened "
-        "model (— : not run at that size):",
+        f"Exact filter, frames per CPU second (B·T / process CPU s, emissions included; T = {f['T']}, {f['dtype']}, "
+        f"{_n(f['threads'], 'thread')} for torch and JAX, best of {f['repeats']}) on flat models learned from "
+        "synthetic demonstrations, beside every peer on the same flattened model, all from one run (— : not run "
+        f"at that size). The machine was **{f['verdict']}** (load average {f['load_start'][0]:.2f} at the start, "
+        f"{f['load_end'][0]:.2f} at the end, 1 min)" + (": CPU time keeps the figures of one run comparable, but "
+                                                          "a quiet rerun's are the final ones." if f["verdict"] !=
+                                                          "quiet" else "."),
         "",
-        _table(["H", "L", "K = H·L", "B", "ours", "pomegranate", "ours / pomegranate", "hmmlearn",
-                "ours / hmmlearn"], rows),
+        _table(["H", "L", "K", "B", "ours"] + [names[p] for p in peers] + ["ours / best peer"], rows),
         "",
-        f"Learning, one demonstration at a time ({lr['timed_demos']} timed, after the map reached its cap): "
-        f"{_sig(lr['fps'])} frames/s with L = {lr['num_low']} XL states, H = {lr['num_high']} XH "
-        f"({_ratio(lr['fps'], 25.0)} the paper's 25 fps).",
+        f"Goal ≥ {f['targets']['ratio_every_peer']:.0f}× every peer: met in {met} of {len(f['rows'])} rows (each "
+        "against the peers run at its size)"
+        + (f"; the lowest ratio {worst[0]:.2f}× ({worst[1]}, K = {worst[2]:,}, B = {worst[3]:,})." if worst else "."),
+        "",
+        "Live `stream().step(y)`, CPU µs a frame at B = 1 (validation, emission, transition, normalisation), beside "
+        "our general path (full `check_frame`, `log_prob`, CSR kernel: the stream before the fused step), dynamax's "
+        "`hmm_filter` on one frame from the carried prediction (jitted) and pomegranate's and hmmlearn's forward "
+        "pass on a one-frame sequence (no carried state: a lower bound on theirs):",
+        "",
+        _table(["K", "ours", "our general path", "dynamax step", "pomegranate, 1 frame", "hmmlearn, 1 frame"], steps),
+        "",
+        f"Goal under {goal_us:.0f} µs a frame: met at {len(step_met)} of {len(f['steps'])} sizes."
+        + (f" Peers not run: {errors}." if errors else "")
+        + ("" if not lr else
+           f" Learning, one demonstration at a time ({lr['timed_demos']} timed, after the map reached its cap): "
+           f"{_sig(lr['fps'])} frames/s with L = {lr['num_low']} XL states, H = {lr['num_high']} XH "
+           f"({_ratio(lr['fps'], 25.0)} the paper's 25 fps)."),
     ])
 
 
