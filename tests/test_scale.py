@@ -1,22 +1,50 @@
 """Recognition of a corpus on Ray (:mod:`ghdbn_torch.scale`): a small folder of rendered videos and a features
 file, recognised on a local Ray with 2 CPUs, equal to ``model.filter`` on the same features in this process
 (float64, to 1e-10: a padded batch is not bitwise a batch of one); a corrupt video reported and skipped;
-a rerun that skips the recordings already done. Skipped when Ray (the ``scale`` extra) is absent."""
+a rerun that skips the recordings already done. Skipped when Ray (the ``scale`` extra) or OpenCV (``vision``)
+is absent; the message naming the extra runs everywhere."""
 from __future__ import annotations
 
+import importlib
 import json
 import os
+import sys
 
 import numpy as np
 import pytest
 import torch
 
-ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'ghdbn-torch[scale]')")
-pytest.importorskip("cv2", reason="OpenCV (the 'vision' extra) renders and tracks the videos")
+from ghdbn_torch import GHDBN
 
-from ghdbn_torch import GHDBN  # noqa: E402
-from ghdbn_torch.scenes import RenderOptions, generate_episode, render_episode  # noqa: E402
-from ghdbn_torch.vision import Track, track_features, track_video  # noqa: E402
+
+def _optional(name: str):
+    try:
+        return importlib.import_module(name)
+    except ImportError:
+        return None
+
+
+ray, cv2 = _optional("ray"), _optional("cv2")
+needs_ray = pytest.mark.skipif(ray is None or cv2 is None,
+                               reason="needs Ray (pip install 'ghdbn-torch[scale]') and OpenCV (the 'vision' extra)")
+if cv2 is not None:
+    from ghdbn_torch.scenes import RenderOptions, generate_episode, render_episode
+    from ghdbn_torch.vision import Track, track_features, track_video
+
+
+def test_without_ray_the_error_names_the_extra(monkeypatch, tmp_path, capsys, learned3):
+    from ghdbn_torch.cli import main
+    from ghdbn_torch.scale import require_ray
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed: importing it raises ImportError
+    with pytest.raises(ImportError, match=r"pip install 'ghdbn-torch\[scale\]'"):
+        require_ray()
+    learned3[0].save(tmp_path / "m.safetensors")
+    np.save(tmp_path / "f.npy", learned3[1][0][1].numpy())
+    assert main(["recognise", str(tmp_path / "m.safetensors"), str(tmp_path / "f.npy"), "--out",
+                 str(tmp_path / "out"), "--quiet"]) == 2  # bad usage: a missing extra
+    assert "ghdbn-torch[scale]" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()  # refused before any work
 
 ACTIVITIES = [["approach", "dislocate"], ["approach", "hit"], ["approach"]]
 
@@ -66,6 +94,7 @@ def _reference(model, path):
     return model.filter(x).numpy(), float(model.log_likelihood(x))
 
 
+@needs_ray
 def test_corpus_equals_one_process_failure_reported_and_resume(local_ray, corpus, tmp_path):
     from ghdbn_torch.scale.recognise import recognise
 
@@ -107,6 +136,7 @@ def test_corpus_equals_one_process_failure_reported_and_resume(local_ray, corpus
         np.testing.assert_allclose(z["posterior"], _reference(model, videos / "v2.mp4")[0], rtol=0, atol=1e-10)
 
 
+@needs_ray
 def test_cli_reports_the_failure_and_a_changed_model_redoes_everything(local_ray, corpus, tmp_path, capsys):
     from ghdbn_torch.cli import main
 
@@ -129,6 +159,7 @@ def test_cli_reports_the_failure_and_a_changed_model_redoes_everything(local_ray
     assert main(["recognise", str(model_path), str(tmp_path / "missing.npy"), "--out", str(out), "--quiet"]) == 2
 
 
+@needs_ray
 def test_stream_server_equals_local_streams_with_concurrent_pushes(local_ray, corpus):
     """The Ray actor holding a KeyedStream: pushes in flight together are stepped together, each stream's
     posteriors those of a local stream set fed the same frames; a bad push fails alone."""

@@ -189,6 +189,7 @@ def recognise(model_path, inputs, out, *, address: str | None = None, gpus: int 
         raise ValueError(f"actors must be None or an int >= 1, got {actors!r}")
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    ray = require_ray()  # before any work: a missing extra says so first
     from ..models.ghdbn import GHDBN
 
     model_path = Path(model_path)
@@ -202,8 +203,6 @@ def recognise(model_path, inputs, out, *, address: str | None = None, gpus: int 
     recs = find_recordings(inputs)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-
-    ray = require_ray()
     started_here = not ray.is_initialized()
     if started_here:
         if address is not None:
