@@ -129,6 +129,17 @@ class GaussianEmission:
                 (r * r).sum(-1).to(dtype),  # (L_g,) ‖C⁻¹ m_l‖²
             ))
         self.order = torch.argsort(torch.cat([idx for idx, _ in groups])) if len(groups) > 1 else None
+        # every group's two products as one, for a live frame: features [vec(d_g d_gᵀ) for g, d_g for g] of
+        # width G (D² + D) times a block matrix whose columns are the nodes in their own order
+        G = len(self.parts)
+        stack = torch.zeros(G * (D * D + D), L, dtype=dtype, device=dev)
+        const = torch.zeros(L, dtype=dtype, device=dev)
+        for g, ((idx, _), (_, quad, lin, c)) in enumerate(zip(groups, self.parts)):
+            stack[g * D * D:(g + 1) * D * D, idx] = quad
+            stack[G * D * D + g * D:G * D * D + (g + 1) * D, idx] = lin
+            const[idx] = c
+        self._refs = torch.stack([ref for ref, _, _, _ in self.parts])  # (G, D) float64, user units
+        self._stack, self._stack_const = stack, const
         self._big = torch.finfo(dtype).max / 4  # an overflowing distance stops here: results stay finite
         # a frame is within max_standardised of loc when ‖z − c_0‖∞ is this far at most (c_0 the first reference;
         # the margin keeps the bound on the safe side of the rounding of z − c_0)
@@ -167,15 +178,20 @@ class GaussianEmission:
             return None
         D = self.means.shape[1]
         y = y.reshape(-1, D).to(torch.float64)
-        ref, quad, lin, const = self.parts[0]
-        d = (y - ref) * self._inv_scale  # z − c_0
-        if not float(d.abs().amax()) <= self._frame_reach:  # also NaN and infinities
-            return None
-        if self.order is not None:
-            return self.log_prob(y)
-        d = d.to(quad.dtype)
-        dd = d.T * d if d.shape[0] == 1 else d[:, :, None] * d[:, None, :]  # (1, D) -> (D, D): the outer product
-        maha = torch.addmm(const, dd.reshape(-1, D * D), quad).addmm_(d, lin)
+        if self.order is None:  # one group
+            d = (y - self._refs) * self._inv_scale  # z − c_0
+            if not float(d.abs().amax()) <= self._frame_reach:  # also NaN and infinities
+                return None
+            d = d.to(self._stack.dtype)
+            dd = d.T * d if d.shape[0] == 1 else d[:, :, None] * d[:, None, :]  # the outer product
+            feats = torch.cat([dd.reshape(-1, D * D), d], 1)
+        else:
+            d = (y[:, None, :] - self._refs) * self._inv_scale  # (N, G, D): z − c_g
+            if not float(d[:, 0].abs().amax()) <= self._frame_reach:
+                return None
+            d = d.to(self._stack.dtype)
+            feats = torch.cat([(d[..., :, None] * d[..., None, :]).flatten(1), d.flatten(1)], 1)
+        maha = torch.addmm(self._stack_const, feats, self._stack)
         return torch.sub(self.log_norm, maha.clamp_(0.0, self._big), alpha=0.5)
 
     def log_prob(self, y: Tensor, chunk: int = 1 << 16) -> Tensor:
