@@ -21,7 +21,7 @@ covariances (the diagonal one is a cheaper, different model: its speed is the po
 another, so timed once per model on a few sequences) and dynamax's ``hmm_filter`` (JAX on CPU, ``jit`` of
 ``vmap`` over the batch, the Gaussian log-densities computed inside the same jitted call, compile excluded).
 A peer whose dense K² work per frame times B·T is beyond ``--max-dense``, or whose rate at the previous B
-puts its timing beyond ``--budget`` seconds, is not run at that B (null).
+puts its timing beyond ``--budget`` seconds (its best rate at a smaller B), is not run at that B (null).
 
 **Live step**, CPU µs a frame at B = 1: ours is ``model.stream().step(y)`` (validation, emission, transition and
 normalisation of one frame); beside it our general path (the full ``check_frame``, ``log_prob`` and the CSR
@@ -183,7 +183,7 @@ def batch_rows(model, H, L, batches, T, repeats, max_dense, peers, gen, budget: 
     K = H * L
     rows = []
     hml_fps = None
-    last: dict[str, float] = {}  # each peer's rate at the previous B: a lower bound on its rate at this one
+    last: dict[str, float] = {}  # each peer's best rate at a smaller B: about a lower bound on its rate here
     for B in batches:
         x = model.sample(T, gen, num_sequences=B).obs.contiguous()  # (B, T, 3), the model's dtype
         sec, wall = timed(lambda x=x: model.filter(x), repeats)
@@ -200,7 +200,8 @@ def batch_rows(model, H, L, batches, T, repeats, max_dense, peers, gen, budget: 
                     hml_fps = peer_fps(name, peer, model.sample(T, gen, num_sequences=nb).obs, repeats)
                 fps = hml_fps
             elif dense_work(K, B, T) <= max_dense and (repeats + 1) * B * T / last.get(name, float("inf")) <= budget:
-                fps = last[name] = peer_fps(name, peer, x, repeats)
+                fps = peer_fps(name, peer, x, repeats)
+                last[name] = max(fps, last.get(name, 0.0))  # one slow timing must not rule a peer out later
             row[f"{name}_fps"] = fps
         rows.append(row)
         vals = [row[f"{n}_fps"] for n in PEERS]
