@@ -477,6 +477,7 @@ def _imitation(doc: dict) -> str:
     ])
 
 
+@renderer("robustness_map_first")
 @renderer("robustness_occupancy")
 @renderer("robustness")
 def _robustness(doc: dict) -> str:

@@ -23,6 +23,11 @@ Sources (:mod:`ghdbn_torch.experiments.sources`), each run over held-out seeds:
   one ``.npz`` of features a recording), read back with ``load_recorded`` and learned in the data
   set's own order, as ``ghdbn experiment recognition --data`` would; seeds 100-109.
 
+``--model`` takes GHDBN settings, and ``"structure": "map-first"`` decides each demonstration's XH on
+the map all the training demonstrations make (:func:`ghdbn_torch.experiments.protocol.learn_demos`;
+needs the protocol's default fixed scaling), e.g. ``--model '{"growth": "occupancy", "structure":
+"map-first"}' --out benchmarks/results/robustness_map_first.json``.
+
 Per source: the fraction of runs with the exact structure, the mean adjusted Rand index, the mean
 diagonal (training-only naming) with its std and minimum, the tuned baseline beside it, and one
 row per run (seed, drawn settings, XH, ARI, mean diagonal, baseline). BLAS/OpenMP threads are set
