@@ -4,12 +4,13 @@ Run: python benchmarks/imitation.py [--seeds-2d 100 101 102] [--trials-2d 100] [
      [--trials-nao 50] [--out FILE]
 
 The imitation settings (``ImitationConfig``'s defaults, ``SKILL_MODEL``, ``learn_skill``'s) were
-chosen and first measured on seed 0 (the README's ``ghdbn imitate ... --seed 0`` runs; the tests
-use seeds 0-7; the skill's structure decision, ``learn_skill(structure="map-first")``, was chosen
+chosen and first measured on seed 0 (the README's ``ghdbn imitate ... --seed 0`` runs; the tests use
+seeds 0-7; the skill's structure decision, ``learn_skill(structure="map-first")``, was chosen
 looking at the demonstrations of seeds 0-9), so this reports seeds 100 and up. Each seed is one
 ``ghdbn imitate`` run, called through the CLI's ``main`` (the same parsing, defaults and
-``run_experiment`` as on the command line) into a temporary folder, and read back from the ``results.json`` it writes: the seed draws
-the 10 demonstrated activities the skill is learned from and the random scenes it is imitated in.
+``run_experiment`` as on the command line) into a temporary folder, and read back from the
+``results.json`` it writes: the seed draws the 10 demonstrated activities the skill is learned from
+and the random scenes it is imitated in.
 
 Figures, per scene (``2d``, ``nao``) and seed: successes out of trials, the success and
 right-order rates, the XL state filter that ran (as the filters describe themselves), the
