@@ -34,9 +34,15 @@ def _report(*args, cwd=ROOT):
 
 
 def _filter_figures(ours: float, pom: float, hml: float) -> dict:
-    return {"threads": 2, "T": 100, "repeats": 3, "dtype": "float32",
+    peers = ["pom_dense_full", "pom_dense_diag", "pom_sparse", "hmmlearn", "dynamax"]
+    return {"threads": 1, "T": 100, "repeats": 3, "dtype": "float32", "peers": peers, "verdict": "quiet",
+            "load_start": [0.1, 0.1, 0.1], "load_end": [1.0, 0.5, 0.2],
             "rows": [{"H": 5, "L": 60, "K": 300, "B": 64, "ours_fps": ours, "hmmlearn_fps": hml,
-                      "pomegranate_fps": pom}],
+                      "pom_dense_full_fps": pom, "pom_dense_diag_fps": None, "pom_sparse_fps": None,
+                      "dynamax_fps": None}],
+            "steps": [{"K": 300, "ours_us": 30.0, "ours_general_us": 60.0, "dynamax_us": None,
+                       "pom_dense_full_us": 900.0, "hmmlearn_us": 800.0}],
+            "targets": {"ratio_every_peer": 5.0, "live_step_us": 20.0}, "peer_errors": {},
             "learning": {"fps": 2000.0, "num_low": 100, "num_high": 3, "demos": 30, "timed_demos": 24}}
 
 
@@ -107,7 +113,7 @@ def test_render_check_stale_and_idempotent(bench, tmp_path):
     assert _report("--readme", readme, "--results", res).returncode == 0
     first = readme.read_text(encoding="utf-8")
     # 3 significant figures, and the ratios by hand: 123456.7 / 12345.67 = 10.0, / 987.6 = 125
-    assert "| 5 | 60 | 300 | 64 | 123,000 | 12,300 | 10× | 988 | 125× |" in first
+    assert "| 5 | 60 | 300 | 64 | 123,000 | 12,300 | — | — | 988 | — | 10× (pomegranate Dense, full) |" in first
     assert "2,000 frames/s" in first and "80× the paper's 25 fps" in first
     assert "`python " in first and "cores" in first and "load average" in first
     assert first.startswith("# Title\n\nSome text.\n\n") and first.endswith("\n\nThe end.\n")
