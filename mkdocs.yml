@@ -28,6 +28,7 @@ markdown_extensions:
 hooks:
   - docs/hooks/notebooks.py
   - docs/hooks/cli_help.py
+  - docs/hooks/readme_results.py
 
 plugins:
   - search
@@ -78,6 +79,7 @@ nav:
       - Scaling (Ray, GPUs): scaling.md
       - Figures and results: guide/figures.md
   - Tutorials: []
+  - Results: results.md
   - API reference:
       - Overview: api/index.md
       - ghdbn_torch (GHDBN): api/ghdbn.md
