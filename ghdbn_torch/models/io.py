@@ -22,7 +22,7 @@ hold the key. It does not hide the model (nothing is encrypted) and a key cannot
 a file. Either way loading never unpickles, so a file cannot run code; and whatever the digest
 says, :func:`load_model` checks every invariant of the model (finite buffers, probabilities in
 [0, 1], rows that sum to 1, positive definite covariances, a symmetric ITM graph, consistent
-shapes, configuration types; :func:`model_problems`) and refuses a file that breaks one, naming it.
+shapes, configuration types; :func:`.invariants.model_problems`) and refuses a file that breaks one, naming it.
 
 **Writing** goes to a temporary file in the target's folder, named ``<target name>.<random>.tmp``,
 which is flushed to disk (``os.fsync``), given the user's umask permissions (``0o666 & ~umask``),
@@ -42,19 +42,17 @@ from __future__ import annotations
 import hashlib
 import hmac
 import json
-import math
 import os
 import tempfile
 from pathlib import Path
 
-import numpy as np
 import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
 from . import names as xh_names
-from .growth import EVIDENCE_BUFFERS
-from .structure import BUFFER_DIMS, buffer_shape
+from .invariants import config_problems as _config_problems
+from .invariants import model_problems, row_problems  # noqa: F401 (row_problems: part of this module's API)
 from .structure import FLOAT64_BUFFERS as _FLOAT64
 
 __all__ = ["save_model", "load_model", "file_info", "model_problems", "FORMAT", "FORMAT_VERSION"]
@@ -67,20 +65,6 @@ _V3_FIELDS = {"format", "format_version", "config", "dtype", _SHA, _HMAC}
 _FIELDS = {"3": _V3_FIELDS, "4": _V3_FIELDS | {_NAMES}}  # the header fields each digested version may hold
 _DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch.float32,
            "float64": torch.float64}
-_PROBABILITIES = ("high_init", "high_trans", "end_high", "low_init", "low_trans", "end_low")
-_ROWS = ("high_init", "high_trans", "low_init", "low_trans")  # each row a distribution over its last dim
-_COUNTS = ("high_count", "low_init_count", "low_trans_count", "end_low_count", "cov_count", *EVIDENCE_BUFFERS,
-           "feature_count", "feature_m2", "feature_diff_count", "feature_diff_sq")
-# configuration key -> the JSON kinds it may hold ("number": int or float, not bool, not NaN)
-_CONFIG_KINDS = {
-    "obs_dim": ("int",), "scaling": ("str",), "feature_mean": ("numbers", "null"), "feature_std": ("numbers", "null"),
-    "e_max": ("number",), "itm_epsilon": ("number",), "max_nodes": ("int",), "eta": ("number",),
-    "eta_schedule": ("str",), "voting": ("bool",), "covariance": ("str",), "init_variance": ("number",),
-    "min_variance": ("number",), "growth": ("str",), "growth_threshold": ("number",), "chi2_alpha": ("number",),
-    "merge_threshold": ("number", "null"), "merge_max_gain": ("number",), "new_edge_prob": ("number",),
-    "prob_floor": ("number",), "end_floor": ("number",), "fit_passes": ("int",), "inference": ("str",),
-    "num_particles": ("int",), "max_high_states": ("int", "null"),
-}  # a setting not listed here is the constructor's to accept or refuse
 
 
 # ---------------------------------------------------------------------- digests
@@ -369,30 +353,6 @@ def _parse_config(meta: dict, where: str) -> dict:
     return config
 
 
-def _kind_ok(value, kind: str) -> bool:
-    def number(v):
-        return isinstance(v, (int, float)) and not isinstance(v, bool) and not (isinstance(v, float) and math.isnan(v))
-
-    return {"int": lambda v: isinstance(v, int) and not isinstance(v, bool),
-            "number": number,
-            "numbers": lambda v: isinstance(v, list) and all(number(x) for x in v),
-            "str": lambda v: isinstance(v, str),
-            "bool": lambda v: isinstance(v, bool),
-            "null": lambda v: v is None}[kind](value)
-
-
-def _config_problems(config: dict) -> list[str]:
-    """What is wrong with the types of a configuration (its values are the constructor's to check)."""
-    problems = []
-    for name, value in config.items():
-        kinds = _CONFIG_KINDS.get(name, ())
-        if kinds and not any(_kind_ok(value, k) for k in kinds):
-            want = " or ".join({"numbers": "a list of numbers", "null": "null", "number": "a number (not NaN)",
-                                "int": "an int", "str": "a string", "bool": "a bool"}[k] for k in kinds)
-            problems.append(f"config setting {name!r} is {json.dumps(value)[:60]}, expected {want}")
-    return problems
-
-
 def _tensor_problems(tensors: dict, dtype: torch.dtype) -> list[str]:
     """The file's tensors against the dtypes the model holds them in (load_state_dict would cast silently),
     and its boolean bytes (a bool tensor read from bytes other than 0 and 1 is not a bool)."""
@@ -420,105 +380,3 @@ def _from_version_1(tensors: dict, config: dict) -> tuple[dict, dict]:
                    feature_count=torch.zeros((), **f64), feature_m2=torch.zeros(D, **f64),
                    feature_diff_count=torch.zeros((), **f64), feature_diff_sq=torch.zeros(D, **f64))
     return tensors, dict(config, scaling="none")
-
-
-# ---------------------------------------------------------------------- invariants
-def _row_tolerance(dtype: torch.dtype, n: int) -> float:
-    """How far from 1 a row of n probabilities normalised in ``dtype`` may sum (rounding of n terms)."""
-    return 8.0 * torch.finfo(dtype).eps * (n + 8)
-
-
-def row_problems(buffers: dict, H: int) -> list[str]:
-    """The probability rows (``high_init``, ``high_trans``, ``low_init``, ``low_trans`` in ``buffers``) that do
-    not sum to 1 within the dtype's rounding tolerance, as messages; none when H = 0."""
-    problems = []
-    for name in _ROWS if H else ():
-        sums = buffers[name].to(torch.float64).sum(-1)
-        worst = int((sums - 1).abs().reshape(-1).argmax())
-        if abs(float(sums.reshape(-1)[worst]) - 1) > _row_tolerance(buffers[name].dtype, buffers[name].shape[-1]):
-            row = tuple(int(i) for i in np.unravel_index(worst, tuple(sums.shape)))
-            problems.append(f"{name} has rows that do not sum to 1 (row {row or '(the only one)'} sums to "
-                            f"{float(sums.reshape(-1)[worst]):.9g})")
-    return problems
-
-
-def model_problems(model) -> list[str]:
-    """Every invariant of a GHDBN that ``model`` breaks, as messages naming it (empty: none).
-
-    Checked: shapes consistent with H = ``num_high_states``, L = ``num_low_states`` and D = ``obs_dim``;
-    dtypes (the model's, float64 for the scaling, bool for the ITM graph); every float buffer finite;
-    the CPTs probabilities in [0, 1], with the rows of ``high_init``, ``high_trans``, ``low_init`` and
-    ``low_trans`` summing to 1 (to a rounding tolerance of the dtype) and ``low_trans`` zero off the
-    ITM's edges and self loops; counts non-negative; the covariances symmetric and positive definite
-    (Cholesky, in float64 as the emission factorises them); the ITM adjacency symmetric without self
-    loops; ``feature_scale`` > 0, and the scaling as the configuration says for ``"none"`` and ``"fixed"``;
-    the configuration's settings of the right JSON types (its values are the constructor's to check).
-    """
-    H, L, D = model.num_high_states, model.num_low_states, model.obs_dim
-    buffers = dict(model.named_buffers())
-    want = {name: buffer_shape(name, H, L, D) for name in BUFFER_DIMS if name not in EVIDENCE_BUFFERS}
-    want.update({"itm.nodes": (L, D), "itm.adjacency": (L, L)})
-    want.update({name: buffer_shape(name, H, L, D) for name in EVIDENCE_BUFFERS})  # the growth evidence
-    problems = [f"{name} has shape {tuple(buffers[name].shape)}, expected {shape} (H={H}, L={L}, D={D})"
-                for name, shape in want.items() if name in buffers and tuple(buffers[name].shape) != shape]
-    problems += [f"{name} is missing" for name in want if name not in buffers]
-    if problems:
-        return problems
-    dtype = buffers["scaled_covariances"].dtype
-    for name, t in buffers.items():
-        expected = torch.float64 if name in _FLOAT64 else torch.bool if name == "itm.adjacency" else dtype
-        if t.dtype != expected:
-            problems.append(f"{name} has dtype {t.dtype}, expected {expected}")
-        elif t.is_floating_point() and not bool(torch.isfinite(t).all()):
-            problems.append(f"{name} is not finite ({int((~torch.isfinite(t)).sum())} NaN or infinite entries)")
-    if problems:
-        return problems
-    b = {name: t.detach().cpu() for name, t in buffers.items()}
-    for name in _PROBABILITIES:
-        t = b[name]
-        if t.numel() and not bool(((t >= 0) & (t <= 1)).all()):
-            problems.append(f"{name} holds probabilities outside [0, 1] (from {float(t.min()):g} "
-                            f"to {float(t.max()):g})")
-    problems += row_problems(b, H)
-    allowed = b["itm.adjacency"] | torch.eye(L, dtype=torch.bool)
-    if H and L and bool((b["low_trans"][:, ~allowed] != 0).any()):
-        problems.append("low_trans gives probability to XL moves off the ITM's edges and self loops")
-    for name in _COUNTS:
-        if name in b and b[name].numel() and float(b[name].min()) < 0:
-            problems.append(f"{name} holds negative counts (down to {float(b[name].min()):g})")
-    covs = b["scaled_covariances"]
-    if L:
-        asym = (covs - covs.transpose(-1, -2)).abs().amax((-1, -2))
-        size = covs.abs().amax((-1, -2))
-        sym_bad = asym > 1e3 * torch.finfo(dtype).eps * size
-        if bool(sym_bad.any()):
-            problems.append(f"scaled_covariances[{int(sym_bad.nonzero()[0])}] is not symmetric "
-                            f"(|Σ − Σᵀ| up to {float(asym.max()):g})")
-        else:
-            info = torch.linalg.cholesky_ex(covs.to(torch.float64)).info
-            if bool((info > 0).any()):
-                problems.append(f"scaled_covariances[{int((info > 0).nonzero()[0])}] is not positive definite "
-                                "(its Cholesky factorisation fails)")
-    adj = b["itm.adjacency"]
-    if L and not torch.equal(adj, adj.T):
-        problems.append("itm.adjacency is not symmetric")
-    if L and bool(adj.diagonal().any()):
-        problems.append("itm.adjacency has self loops (its diagonal must be False)")
-    if not bool((b["feature_scale"] > 0).all()):
-        problems.append(f"feature_scale is not positive ({b['feature_scale'].tolist()})")
-    problems += _scaling_problems(model.config, b["feature_loc"], b["feature_scale"])
-    return problems + _config_problems(model.config)
-
-
-def _scaling_problems(config: dict, loc: torch.Tensor, scale: torch.Tensor) -> list[str]:
-    """The scaling buffers against what the configuration says they are."""
-    kind = config.get("scaling")
-    if kind == "none" and not (bool((loc == 0).all()) and bool((scale == 1).all())):
-        return ["scaling is 'none' but feature_loc/feature_scale are not 0/1"]
-    if kind == "fixed":
-        mean, std = config.get("feature_mean"), config.get("feature_std")
-        given = [torch.tensor(v, dtype=torch.float64) if isinstance(v, list) else None for v in (mean, std)]
-        if any(g is None or g.shape != loc.shape or not torch.equal(g, t) for g, t in zip(given, (loc, scale))):
-            return ["scaling is 'fixed' but feature_loc/feature_scale differ from the config's feature_mean/"
-                    "feature_std"]
-    return []
