@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from ghdbn_torch import GHDBN
-from ghdbn_torch.inference.exact import smooth
+from ghdbn_torch.inference.exact import forward_filter, smooth
 from ghdbn_torch.models import cpt
 from ghdbn_torch.synthetic import synthetic_action, synthetic_activity
 
@@ -85,7 +85,7 @@ def test_kernel_modes_agree(tiny, mode):
 
     g = torch.Generator().manual_seed(2)
     y = synthetic_activity([0, 1, 0], g, dim=2, length=20, dtype=torch.float64)[0][None]
-    post, ll = forward_filter(tiny.kernel(mode), tiny.emission(), y, None)
+    post, ll, _ = forward_filter(tiny.kernel(mode), tiny.emission(), y, None)
     assert torch.allclose(post[0], tiny.filter(y[0]), atol=1e-10)
     assert torch.allclose(ll[0], tiny.log_likelihood(y[0]), rtol=1e-10)
 
@@ -342,7 +342,7 @@ def test_every_route_equals_brute_force(tiny, mode):
     g = torch.Generator().manual_seed(3)
     y = synthetic_action(1, g, dim=2, length=4, dtype=torch.float64)
     post, ll = brute_force_filter(tiny, y)
-    got, got_ll = forward_filter(kernel, tiny.emission(), y[None].expand(3, -1, -1), None, time_chunk=2)
+    got, got_ll, _ = forward_filter(kernel, tiny.emission(), y[None].expand(3, -1, -1), None, time_chunk=2)
     assert torch.allclose(got, post.expand(3, -1, -1), atol=1e-10)
     assert torch.allclose(got_ll, ll.expand(3), rtol=1e-10)
 
@@ -361,7 +361,8 @@ def test_auto_route_by_batch_and_all_routes_agree(learned3):
     x = (synthetic_activity([1, 2, 0], g, dim=3, dtype=torch.float64)[0] - mu) / sd
     ref, ref_ll = log_space_filter(model, x)
     for B in (small, 5, big):
-        post, ll = forward_filter(kernel, model.emission(), x[None].expand(B, -1, -1).contiguous(), None, time_chunk=50)
+        xb = x[None].expand(B, -1, -1).contiguous()
+        post, ll, _ = forward_filter(kernel, model.emission(), xb, None, time_chunk=50)
         assert torch.allclose(post, ref.expand(B, -1, -1), atol=1e-9)
         assert torch.allclose(ll, ref_ll.expand(B), rtol=1e-9)
     f = model.stream(2)
@@ -394,7 +395,7 @@ def test_chunked_filter_redoes_underflowed_frames_in_log_space(dtype):
     post = model.filter(x, lengths=lengths)  # the default chunk is longer than T: see the small one below
     from ghdbn_torch.inference.exact import forward_filter
 
-    small, small_ll = forward_filter(model.kernel(), em, x, lengths, time_chunk=8)
+    small, small_ll, _ = forward_filter(model.kernel(), em, x, lengths, time_chunk=8)
     assert torch.allclose(small, post, atol=1e-6 if dtype == torch.float32 else 1e-12)
     tol = dict(atol=1e-4, rtol=1e-4) if dtype == torch.float32 else dict(atol=1e-9, rtol=1e-9)
     for i in range(3):
@@ -452,3 +453,24 @@ def test_filter_leaves_the_thread_s_subnormal_mode_as_it_was(learned3):
         finally:
             torch.set_flush_denormal(False)
     assert not flushing()
+
+
+def test_forward_pass_keeps_the_messages_it_is_asked_for(tiny):
+    """forward_filter's ForwardPass: the joint messages summed over XL are the XH posterior (an independent
+    recomputation of what ``high`` holds), their sum over XH is the ``keep="low"`` marginal, each frame's
+    message sums to 1, and the posterior and log-likelihood do not depend on what is kept."""
+    g = torch.Generator().manual_seed(5)
+    y = torch.randn(3, 7, tiny.obs_dim, generator=g, dtype=tiny._like().dtype)
+    lengths = torch.tensor([7, 4, 1])
+    plain = forward_filter(tiny.kernel(), tiny.emission(), y, lengths)
+    joint = forward_filter(tiny.kernel(), tiny.emission(), y, lengths, time_chunk=3, keep="joint")
+    low = forward_filter(tiny.kernel(), tiny.emission(), y, lengths, keep="low")
+    assert plain.messages is None and joint.messages.shape == (7, tiny.num_high_states, tiny.num_low_states, 3)
+    assert torch.equal(plain.high, low.high) and torch.equal(plain.log_likelihood, low.log_likelihood)
+    torch.testing.assert_close(joint.high, plain.high)
+    live = (torch.arange(7)[:, None] < lengths[None, :])  # (T, B)
+    torch.testing.assert_close(joint.messages.sum(2).permute(2, 0, 1) * live.T[..., None], plain.high)
+    torch.testing.assert_close(joint.messages.sum(1), low.messages)
+    torch.testing.assert_close(low.messages.sum(1), torch.ones(7, 3, dtype=y.dtype))
+    with pytest.raises(ValueError, match="keep must be"):
+        forward_filter(tiny.kernel(), tiny.emission(), y, lengths, keep="high")

@@ -71,7 +71,7 @@ def test_filter_and_likelihood_match_tables_compiled_by_hand():
     emission = GaussianEmission(model.itm.nodes, model.scaled_covariances, model.feature_loc, model.feature_scale)
     for mode in ("dense", "sparse"):
         kernel = FlatKernel(model.high_init, step, model.low_init, model.low_trans, model.end_low, mode=mode)
-        post, ll = forward_filter(kernel, emission, x, None)
+        post, ll, _ = forward_filter(kernel, emission, x, None)
         assert torch.allclose(model.filter(x), post, atol=1e-10)
         assert torch.allclose(model.log_likelihood(x), ll, atol=1e-8)
     flat = model.flatten()

@@ -27,7 +27,7 @@ adds back): c_t scales with it and α, ξ do not.
 * :func:`chain_filter`: a whole demonstration under fixed parameters, by :func:`chain_predict`'s product.
 
 Readers: :func:`~ghdbn_torch.inference.online_em.em_pass` (the two-slice steps),
-:func:`~ghdbn_torch.inference.exact.sequence_log_likelihood` (:func:`chain_filter`) and the imitation's
+:func:`sequence_log_likelihood` (:func:`chain_filter`) and the imitation's
 ``ActionFilter`` (:func:`chain_predict`, then its own emission update, floored for imagined futures).
 """
 from __future__ import annotations
@@ -37,7 +37,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["ChainFilterResult", "chain_filter", "chain_predict", "chain_start", "chain_step", "stay_matrix"]
+__all__ = ["ChainFilterResult", "chain_filter", "chain_predict", "chain_start", "chain_step", "sequence_log_likelihood",
+           "stay_matrix"]
 
 
 class ChainFilterResult(NamedTuple):
@@ -114,3 +115,21 @@ def chain_filter(init: Tensor, trans: Tensor, end: Tensor, logb: Tensor) -> Chai
     cs.append((alpha[:, 0] * end).sum(-1)[:, None, None])
     log_likelihood = torch.log(torch.cat(cs, 1).clamp_min(tiny)).sum((1, 2)) + m.sum()
     return ChainFilterResult(torch.cat(alphas, 1), log_likelihood)
+
+
+def sequence_log_likelihood(low_init: Tensor, low_trans: Tensor, end_low: Tensor, logb: Tensor) -> Tensor:
+    """log p(y_1:T, EL_1:T-1 = 0, EL_T = 1 | XH = m) for M candidate submodels at once.
+
+    A complete demonstration is one run of one XH's low-level sequence: it starts from π_m, moves
+    by A_m without ending for T − 1 steps and ends at T: :func:`chain_filter`'s log-likelihood.
+
+    Args:
+        low_init: (M, L) π.
+        low_trans: (M, L, L) A.
+        end_low: (M, L) e.
+        logb: (T, L) emission log-probs of the demonstration.
+
+    Returns:
+        (M,) log-likelihoods.
+    """
+    return chain_filter(low_init, low_trans, end_low, logb).log_likelihood

@@ -21,12 +21,13 @@ from __future__ import annotations
 import math
 import warnings
 from contextlib import contextmanager
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .chain import chain_filter
+from .chain import sequence_log_likelihood  # noqa: F401 (re-exported: its home was here)
 from .checks import check_frame
 from .emission import GaussianEmission
 
@@ -210,21 +211,40 @@ def _subnormals_flushed(device: torch.device):
         torch.set_flush_denormal(False)
 
 
+class ForwardPass(NamedTuple):
+    """What :func:`forward_filter` returns.
+
+    Attributes:
+        high: P(XH_t | y_1:t), (B, T, H); zero past a stream's length.
+        log_likelihood: log p(y_1:T) of each stream, (B,).
+        messages: the scaled forward messages P(XH_t, XL_t | y_1:t) as (T, H, L, B) with ``keep="joint"``,
+            their XL marginals P(XL_t | y_1:t) as (T, L, B) with ``keep="low"``, else None. Frames past a
+            stream's length repeat its last message.
+    """
+
+    high: Tensor
+    log_likelihood: Tensor
+    messages: Tensor | None
+
+
 def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths: Tensor | None,
-                   time_chunk: int = 256, progress=None, alphas: list | None = None) -> tuple[Tensor, Tensor]:
-    """Filter a batch: obs (B, T, D), lengths (B,) or None -> P(XH_t | y_1:t) (B, T, H), log p (B,).
+                   time_chunk: int = 256, progress=None, keep: str | None = None) -> ForwardPass:
+    """Filter a batch: obs (B, T, D), lengths (B,) or None -> :class:`ForwardPass` (P(XH_t | y_1:t) (B, T, H),
+    log p (B,), and the messages if ``keep`` is ``"joint"`` or ``"low"``).
 
     Runs :func:`_forward_filter` with subnormal numbers flushed to zero on this thread (CPU; restored
     after): subnormal operands, such as the products of small messages, slow every arithmetic
     instruction many times over, and their mass is far below rounding.
     """
+    if keep not in (None, "joint", "low"):
+        raise ValueError(f"keep must be None, 'joint' or 'low', got {keep!r}")
     with _subnormals_flushed(obs.device) as flushed:
-        return _forward_filter(kernel, emission, obs, lengths, time_chunk, progress, alphas, flushed)
+        return _forward_filter(kernel, emission, obs, lengths, time_chunk, progress, keep, flushed)
 
 
 def _forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths: Tensor | None,
-                    time_chunk: int = 256, progress=None, alphas: list | None = None,
-                    flushed: bool = False) -> tuple[Tensor, Tensor]:
+                    time_chunk: int = 256, progress=None, keep: str | None = None,
+                    flushed: bool = False) -> ForwardPass:
     """Filter a batch: obs (B, T, D), lengths (B,) or None -> P(XH_t | y_1:t) (B, T, H), log p (B,).
 
     Positions at or past a stream's length hold zeros and do not change its log-likelihood. The
@@ -235,9 +255,9 @@ def _forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor,
     zero: their mass, under 1e-38 of the total in float32, is far below rounding, and
     subnormal operands slow every product on CPU many times over, the matrix products most.
     Whether a frame's every likely node underflowed (its sum not positive) is read once per chunk; from
-    the first such frame the chunk is redone frame by frame, that frame's streams in log space. If
-    ``alphas`` is a list, the scaled messages P(XH_t, XL_t | y_1:t) (H, L, B) of every frame are appended
-    to it (for :func:`smooth`).
+    the first such frame the chunk is redone frame by frame, that frame's streams in log space. With ``keep``,
+    each chunk's messages (or their XL marginals) are kept and joined at the end (for :func:`smooth` and
+    the XL posteriors of ``GHDBN.filter(full=True)``).
     """
     B, T, _ = obs.shape
     H, L = kernel.H, kernel.L
@@ -245,6 +265,7 @@ def _forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor,
     post = obs.new_zeros(T, H, B)
     logc = obs.new_zeros(T, B)
     alpha = None
+    kept: list[Tensor] = []
     live_all = None if lengths is None else torch.arange(T, device=obs.device)[:, None] < lengths[None, :]  # (T, B)
     partial = [False] * T if lengths is None else (~live_all.all(1)).tolist()  # frames some stream is past
     for t0 in range(0, T, time_chunk):
@@ -283,14 +304,16 @@ def _forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor,
                 alpha = frames[k]
         post[t0:t0 + n] = a.sum(2)
         logc[t0:t0 + n] = torch.log(c).add_(m)
-        if alphas is not None:
-            alphas.extend(frames)
+        if keep is not None:
+            kept.append(a if keep == "joint" else a.sum(1))
         if progress is not None:
             progress.update(n)
     if live_all is not None:
         logc = logc * live_all
         post = post * live_all[:, None, :]
-    return post.permute(2, 0, 1), logc.sum(0)
+    messages = None if keep is None else torch.cat(kept) if kept else obs.new_zeros(
+        (0, H, L, B) if keep == "joint" else (0, L, B))
+    return ForwardPass(post.permute(2, 0, 1), logc.sum(0), messages)
 
 
 def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Tensor, c: Tensor,
@@ -348,9 +371,7 @@ def smooth(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths:
     """
     B, T, _ = obs.shape
     H, L = kernel.H, kernel.L
-    alphas: list[Tensor] = []
-    forward_filter(kernel, emission, obs, lengths, alphas=alphas)
-    alpha = torch.stack(alphas, 2)  # (H, L, T, B)
+    alpha = forward_filter(kernel, emission, obs, lengths, keep="joint").messages.permute(1, 2, 0, 3)  # (H, L, T, B)
     n = torch.full((B,), T, device=obs.device) if lengths is None else lengths
     logb = emission.log_prob(obs)  # (B, T, L)
     b = torch.exp(logb - logb.max(-1, keepdim=True).values).permute(2, 1, 0)  # (L, T, B)
@@ -468,21 +489,3 @@ class FixedLagStream(StreamingFilter):
             shape = (0, self.kernel.H) if self.batch_size is None else (0, self.batch_size, self.kernel.H)
             return self.emission.means.new_zeros(shape)
         return torch.stack(rows)
-
-
-def sequence_log_likelihood(low_init: Tensor, low_trans: Tensor, end_low: Tensor, logb: Tensor) -> Tensor:
-    """log p(y_1:T, EL_1:T-1 = 0, EL_T = 1 | XH = m) for M candidate submodels at once.
-
-    A complete demonstration is one run of one XH's low-level sequence: it starts from π_m, moves
-    by A_m without ending for T − 1 steps and ends at T: :func:`.chain.chain_filter`'s log-likelihood.
-
-    Args:
-        low_init: (M, L) π.
-        low_trans: (M, L, L) A.
-        end_low: (M, L) e.
-        logb: (T, L) emission log-probs of the demonstration.
-
-    Returns:
-        (M,) log-likelihoods.
-    """
-    return chain_filter(low_init, low_trans, end_low, logb).log_likelihood

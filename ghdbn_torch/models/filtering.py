@@ -27,18 +27,6 @@ from ..results import FilterResult
 __all__ = ["filter_posteriors", "log_likelihood", "open_stream", "smooth"]
 
 
-class _LowMarginals(list):
-    """The ``alphas`` list :func:`~ghdbn_torch.inference.exact.forward_filter` adds each frame's scaled message
-    α_t (H, L, B) to (``append`` or ``extend``), keeping only its XL marginal Σ_h α_t (L, B): O(T·L·B) memory
-    instead of O(T·H·L·B)."""
-
-    def append(self, alpha: Tensor) -> None:
-        super().append(alpha.sum(0))
-
-    def extend(self, alphas) -> None:
-        super().extend(alpha.sum(0) for alpha in alphas)
-
-
 def _past_length(x: Tensor, lengths: Tensor | None) -> Tensor | None:
     """(B, T, 1) float mask of the frames inside each sequence's length, or None (all)."""
     if lengths is None:
@@ -47,9 +35,8 @@ def _past_length(x: Tensor, lengths: Tensor | None) -> Tensor | None:
 
 
 def _exact_full(p, x: Tensor, lengths: Tensor | None) -> FilterResult:
-    lows = _LowMarginals()
-    post, ll = forward_filter(p.kernel(), p.emission(), x, lengths, alphas=lows)
-    low = torch.stack(lows).permute(2, 0, 1) if lows else x.new_zeros(x.shape[0], 0, p.num_low_states)
+    post, ll, low = forward_filter(p.kernel(), p.emission(), x, lengths, keep="low")
+    low = low.permute(2, 0, 1)  # (B, T, L)
     mask = _past_length(x, lengths)
     return FilterResult(post, low if mask is None else low * mask, ll)
 
@@ -99,7 +86,7 @@ def filter_posteriors(model, obs, lengths, *, method: str, num_particles: int, g
             res = _particle_full(p, x, lengths, method == "rbpf", num_particles, generator, kwargs)
         return FilterResult(*(v[0] for v in res)) if single else res
     if method == "exact":
-        post, _ = forward_filter(p.kernel(), p.emission(), x, lengths)
+        post = forward_filter(p.kernel(), p.emission(), x, lengths).high
     else:
         from ..inference import particles
 
@@ -120,7 +107,7 @@ def log_likelihood(model, obs, lengths) -> Tensor:
     """:meth:`GHDBN.log_likelihood`'s work: log p(y_1:T), () or (B,)."""
     x, lengths, single = model._prepare(obs, lengths)
     p = model.params()
-    _, ll = forward_filter(p.kernel(), p.emission(), x, lengths)
+    ll = forward_filter(p.kernel(), p.emission(), x, lengths).log_likelihood
     return ll[0] if single else ll
 
 
