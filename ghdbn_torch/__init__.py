@@ -14,5 +14,7 @@ from ._extras import MissingExtraError  # noqa: E402
 from ._threads import single_thread  # noqa: E402
 from .models.ghdbn import GHDBN, LearnReport  # noqa: E402
 from .models.itm import ITM  # noqa: E402
+from .results import Decoded, FilterResult, Sampled  # noqa: E402
 
-__all__ = ["GHDBN", "LearnReport", "ITM", "MissingExtraError", "single_thread", "__version__"]
+__all__ = ["GHDBN", "LearnReport", "FilterResult", "Decoded", "Sampled", "ITM", "MissingExtraError", "single_thread",
+           "__version__"]
