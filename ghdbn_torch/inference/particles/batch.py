@@ -74,11 +74,15 @@ def particle_filter(model, obs: Tensor, lengths: Tensor | None = None, *, rao_bl
     H = f.tables.H
     post, pending = [], []
     step = max(1, min(time_chunk, f._prepare_frames))
+    # every stream is live before the shortest length: one read of it here, not a check of the live
+    # mask on the host at every frame
+    all_live = T if lengths is None else int(lengths.min()) if B else 0
     with _intra_op_threads(threads):
         for t0 in range(0, T, step):
             frames = f._prepare(f.tables.emission.log_prob(obs[:, t0:t0 + step]))  # (B, t, L) -> t frames
             for k, frame in enumerate(frames):
-                f._advance(frame, None if lengths is None else t0 + k < lengths, T - t0 - k, pending)
+                t = t0 + k  # from all_live on, some stream has ended: the mask is known not to be all True
+                f._advance(frame, None if t < all_live else t < lengths, T - t, pending, partial=True)
                 if len(pending) >= f._flush_frames:
                     post.append(_flush(f, pending))
         if pending:

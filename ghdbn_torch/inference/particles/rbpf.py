@@ -136,19 +136,16 @@ def _next(f: ParticleFilterStream, frame: Frame, draws: FrameDraws) -> Step:
     estimate = MixtureEstimate(log_w_prev, log_w, options, f.state.particles)
     # the option ∝ (w^0, w^{h'}), k > 0 a switch to h' = k − 1
     k = torch.searchsorted(cum, u_option * Z, right=True)  # (B·N, 1): #{j : cum_j ≤ u Z}
-    alpha = stay / cum[:, :1].clamp_min(f._tiny)  # α: the stay prediction normalised, or the restart
-    new_high = f.state.particles
-    top = int(k.max())  # 0: no particle switched
-    if top > H:  # rounding: u · Z reached Z; take the last option of non-zero weight
-        nz = (options > 0) * torch.arange(1, H + 2, device=k.device)
-        k = torch.where(k > H, (nz.max(-1, keepdim=True).values - 1).clamp_min(0), k)  # all-zero row: stay
-    if top:  # the particles that switched, only those
-        k = k.view(-1)
-        switched = k.nonzero().view(-1)
-        to_high = torch.index_select(k, 0, switched) - 1
-        new_high = new_high.index_copy(0, switched, to_high)
-        restart_rows = to_high if B == 1 else to_high + (switched // N) * H
-        alpha.index_copy_(0, switched, torch.index_select(frame.restart, 0, restart_rows))
+    # decided on the device for every particle, with no read of the largest k on the host (a sync per
+    # frame on CUDA): k = H + 1 (rounding: u · Z reached Z) becomes the last option of non-zero weight
+    # (an all-zero row: stay); k > 0 a switch to h' = k − 1, whose α is the restart π_{h'} b normalised
+    last = ((options > 0) * f._option_numbers).max(-1, keepdim=True).values - 1
+    k = torch.where(k > H, last.clamp_min(0), k).view(-1)
+    switched = k > 0
+    to_high = (k - 1).clamp_min(0)
+    new_high = torch.where(switched, to_high, f.state.particles)
+    restart = torch.index_select(frame.restart, 0, to_high if B == 1 else to_high + f._restart_base)
+    alpha = torch.where(switched[:, None], restart, stay / cum[:, :1].clamp_min(f._tiny))  # or the stay, normalised
     if draws.points_block is not None and not weights.norm_max * weights.norm_max * f._ess_limit > 1.0:  # no resampling
         return Step(ParticleState(new_high, alpha, weights.log), estimate, inc)
     log_w, (new_high, alpha) = f._maybe_resample(weights, draws, [new_high, alpha])

@@ -115,6 +115,9 @@ class ParticleFilterStream:
             out = like.new_empty(B * N * H, L + 1 + H)
             self._gemm_out = (out, out.view(B * N, -1))
         self._tiny = torch.finfo(like.dtype).tiny
+        if self.rao_blackwellised:  # the RBPF's option numbers 1..1 + H and each particle's first restart row
+            self._option_numbers = torch.arange(1, H + 2, device=dev)
+            self._restart_base = (torch.arange(B * N, device=dev) // N) * H if B > 1 else None
         self._uniforms = FrameUniforms(generator, like, B, N, self.kind, RESAMPLE_POINTS_FROM.get(resampling),
                                        _UNIFORM_ELEMENTS, _MAX_AHEAD)
         if self.rao_blackwellised:
@@ -182,12 +185,13 @@ class ParticleFilterStream:
         return prepare_frames(self.tables, logb, self.kind, self._single_gemm)
 
     def _advance(self, frame: Frame, live: Tensor | None, ahead: int | None = None,
-                 pending: list[Pending] | None = None) -> Tensor | None:
+                 pending: list[Pending] | None = None, partial: bool = False) -> Tensor | None:
         """One frame from its tables; returns (B, H). ``ahead``: frames still to come, if known (no
         uniforms are drawn for frames past them). With a list ``pending``, the estimate and the
-        log-likelihood increment are appended to it for :func:`.estimates.estimate_block` instead."""
+        log-likelihood increment are appended to it for :func:`.estimates.estimate_block` instead.
+        ``partial``: the caller knows that a ``live`` given is not all True (no read of it here)."""
         state, estimate, inc = self._step(self, frame, self._uniforms.next(ahead))
-        if live is not None and not bool(live.all()):
+        if live is not None and (partial or not bool(live.all())):  # a caller's mask: one read per frame
             old = self.state
             inc = increment(inc)
             each = live[:, None].expand(self.B, self.num_particles).reshape(-1)
@@ -240,12 +244,9 @@ class ParticleFilterStream:
             flat = (ancestors(weights.linear, points) if anc is None else anc).view(-1)
         else:
             need = weights.norm * weights.norm * self._ess_limit > 1.0
-            if anc is None:
-                idx = need.nonzero().flatten()
-                anc = torch.arange(N, device=weights.log.device).expand(B, N).clone()
-                anc[idx] = ancestors(weights.linear[idx], points[idx])
-            else:
-                anc = torch.where(need[:, None], anc, torch.arange(N, device=anc.device))
+            if anc is None:  # every stream's ancestors (row by row, as for those alone), kept where needed
+                anc = ancestors(weights.linear, points)  # no host read of which streams resample
+            anc = torch.where(need[:, None], anc, torch.arange(N, device=anc.device))
             flat = (self._rows * N + anc).reshape(-1)
         out = [torch.index_select(x, 0, flat) for x in tensors]
         if need is None:
