@@ -145,3 +145,32 @@ def test_draws_never_pick_a_zero_weight_option(model64):
     k = invert(c[:, None, :].expand(3, 5, 5), u.expand(3, 5))
     assert k[0].tolist() == [1, 1, 1, 3, 3] and k[1].tolist() == [0] * 5
     assert set(k[2].tolist()) <= {0, 1, 2}
+
+
+@pytest.mark.parametrize("kind", ["bootstrap", "optimal", "rbpf"])
+def test_one_host_read_per_frame(model64, monkeypatch, kind):
+    """Issue 16: the frame loop reads the device once per frame (the weights' largest norm: the degenerate
+    policy and the no-resampling shortcut), not the live mask, the largest option, the switched particles
+    or the resampling streams; counted on every Tensor -> Python conversion, resampling at most frames."""
+    model, _ = model64
+    tables = P.ParticleTables.from_model(model)
+    T, lengths = 30, torch.tensor([30, 12, 20])
+    x = model.means[torch.randint(0, tables.L, (3, T), generator=torch.Generator().manual_seed(0))]
+    kw = dict(num_particles=50, rao_blackwellised=kind == "rbpf", proposal="optimal" if kind == "rbpf" else kind,
+              ess_threshold=1.0)
+    P.particle_filter(tables, x, lengths, generator=torch.Generator().manual_seed(1), **kw)  # tables compiled
+    reads = []
+
+    def counting(name, method):
+        def counted(self, *a, **k):
+            reads.append(name)
+            return method(self, *a, **k)
+        return counted
+
+    for name in ("__bool__", "__int__", "__float__", "__index__", "item", "tolist", "nonzero"):
+        monkeypatch.setattr(torch.Tensor, name, counting(name, getattr(torch.Tensor, name)))
+    out = P.particle_filter(tables, x, lengths, generator=torch.Generator().manual_seed(1), **kw)
+    monkeypatch.undo()
+    assert reads.count("__float__") == T - (kind == "rbpf") and "nonzero" not in reads  # the RBPF's frame 1: none
+    assert len(reads) <= T + 2  # + the shortest length, read once; + the RBPF's first frame (Z > 0)
+    assert bool((out.filtered_high_probs[1, 12:] == 0).all()) and bool((out.filtered_high_probs[1, :12] > 0).any())
