@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .chain import chain_start, chain_step
+from .chain import chain_start
 from .particles.low import LowParticles
 
 __all__ = ["EMSettings", "LowParams", "ParticleTwoSlice", "em_pass", "em_pass_active", "active_states",
@@ -145,9 +145,14 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
     # tensor and one rate computation serve both (written back after the loop)
     adaptive = s.schedule == "adaptive"
     counts = torch.stack([p.trans_count, p.end_count]) + s.prior_count  # (2, M, L), c + c_0
+    # the exact ξ_t is chain_step's arithmetic, op for op, written into one buffer reused by every frame
+    # (the same numbers as chain_step's fresh tensors, without allocating three (M, L, L) tensors a frame)
+    xi_buf = torch.empty_like(p.trans) if engine is None else None
     for t in range(1, T):
         if engine is None:
-            xi, c = chain_step(alpha, p.trans, p.end, rows[t])
+            xi = torch.mul((alpha * torch.rsub(p.end, 1))[:, :, None], p.trans, out=xi_buf).mul_(rows[t])
+            c = xi.sum((1, 2)).clamp_(min=tiny)
+            xi.div_(c[:, None, None])
             cs.append(c)
         else:
             xi, lc = engine.step(p.trans, p.end, logb[t])
@@ -162,7 +167,9 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
         # (2, M, L): the rates of A's rows and of e, as _rate gives them
         r = torch.reciprocal(counts).clamp_(min=s.eta) if adaptive else torch.full_like(counts, s.eta)
         keep_a, keep_e = torch.rsub(r * gamma, 1).unbind(0)  # 1 − r γ
-        p.trans.mul_(keep_a[:, :, None]).add_(xi * r[0][:, :, None])  # A ← A (1 − r γ) + r ξ
+        # A ← A (1 − r γ) + r ξ; ξ is not read again, so r ξ is formed in its own storage when it is ours
+        r_xi = xi.mul_(r[0][:, :, None]) if xi is xi_buf or s.voting else xi * r[0][:, :, None]
+        p.trans.mul_(keep_a[:, :, None]).add_(r_xi)
         if decay is not None:
             decay.mul_(keep_a)
         p.end.mul_(keep_e)
