@@ -43,13 +43,13 @@ import hashlib
 import hmac
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
+from .._files import atomic_write
 from . import names as xh_names
 from .invariants import config_problems as _config_problems
 from .invariants import model_problems, row_problems  # noqa: F401 (row_problems: part of this module's API)
@@ -167,54 +167,9 @@ def save_model(model, path, *, key=None) -> None:
     if key is not None:
         meta[_HMAC] = _content_digest(meta, tensors, key)
     meta[_SHA] = _content_digest(meta, tensors)
-    _write_atomic(path, tensors, meta)
+    atomic_write(path, lambda tmp: save_file(tensors, tmp, metadata=meta))
 
 
-def _umask() -> int:
-    """The process's umask (read by setting it and putting it back at once)."""
-    old = os.umask(0o022)
-    os.umask(old)
-    return old
-
-
-def _write_atomic(path: Path, tensors: dict, meta: dict) -> None:
-    """safetensors file -> temporary file beside ``path``, fsync, umask permissions, rename, fsync the folder."""
-    folder = path.parent
-    folder.mkdir(parents=True, exist_ok=True)
-    mode = 0o666 & ~_umask()
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=folder)
-    try:
-        os.close(fd)
-        save_file(tensors, tmp, metadata=meta)
-        with open(tmp, "rb+") as f:
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, mode)  # after writing: a umask such as 0o222 leaves no write permission
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    _fsync_folder(folder)
-
-
-def _fsync_folder(folder: Path) -> None:
-    """Make the rename durable: fsync the folder, where the OS lets a folder be opened (not on Windows)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # some file systems refuse fsync on a folder
-        pass
-    finally:
-        os.close(fd)
-
-
-# ---------------------------------------------------------------------- loading
 def _read(path: Path) -> tuple[dict[str, str], dict[str, torch.Tensor]]:
     """The metadata and tensors of a safetensors file; anything safetensors cannot parse is a ValueError."""
     try:

@@ -18,11 +18,11 @@ from __future__ import annotations
 import hashlib
 import math
 import os
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from .._extras import MissingExtraError, missing_message
+from .._files import atomic_write
 
 __all__ = [
     "default_cache_dir",
@@ -150,13 +150,6 @@ def primitive_urdf_path(cache_dir: str | os.PathLike | None = None) -> Path:
     path = folder / f"nao_primitives_{digest}.urdf"
     if path.is_file():
         return path
-    folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".nao_", suffix=".urdf")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(mesh_free_urdf_text(source))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    text = mesh_free_urdf_text(source)
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
     return path

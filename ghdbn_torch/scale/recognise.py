@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._files import atomic_write
 from . import require_ray
 from .inputs import KINDS, find_recordings, read_features
 
@@ -129,21 +130,11 @@ def _read_task(path: str, kind: str, dim: int, num_objects: int):
     return info, feats
 
 
-def _write_atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def _write_json(path: Path, obj) -> None:
     def write(tmp):
         with open(tmp, "w") as f:
             json.dump(obj, f, indent=1)
-    _write_atomic(path, write)
+    atomic_write(path, write)
 
 
 def _done(out: Path, rec, digest: str) -> dict | None:
@@ -333,7 +324,7 @@ def _write_recording(out: Path, rec, info: dict, res: dict, digest: str, names: 
         with open(tmp, "wb") as f:
             np.savez(f, posterior=post, log_likelihood=np.float64(res["log_likelihood"]),
                      actions=np.asarray(names))
-    _write_atomic(out / f"{rec.name}.npz", write_npz)
+    atomic_write(out / f"{rec.name}.npz", write_npz)
     segs = segments(post, names)
     line = {"name": rec.name, "input": rec.path, "status": "ok", "frames": info["frames"], "fps": info["fps"],
             "log_likelihood": res["log_likelihood"], "segments": segs,

@@ -16,15 +16,14 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from .._extras import MissingExtraError
+from .._files import atomic_write
 from ..cli import EXIT_FAILED, EXIT_OK, EXIT_USAGE, check_out_dir, check_out_file, positive_int
 from .features import IMITATION_NAMES, RECOGNITION_NAMES, track_features
 from .track import track_video
@@ -60,11 +59,10 @@ def _names(kind: str) -> tuple[str, ...]:
 def write_features(out: Path, fmt: str, track, feats: torch.Tensor, kind: str) -> None:
     """Write one video's features (and, in CSV and ``.pt``, its tracked positions) to ``out`` atomically."""
     names = _names(kind)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out.parent)
-    try:
+
+    def write(tmp: str) -> None:
         if fmt == "csv":
-            with os.fdopen(fd, "w", newline="", encoding="utf-8") as f:
+            with open(tmp, "w", newline="", encoding="utf-8") as f:
                 w = csv.writer(f)
                 w.writerow(["frame", "hand_x", "hand_y", "object_x", "object_y", "target_x", "target_y",
                             "hand_visible", "object_visible", "target_visible", *names])
@@ -73,27 +71,15 @@ def write_features(out: Path, fmt: str, track, feats: torch.Tensor, kind: str) -
                                 int(track.hand_visible[t]), int(track.object_visible[t]),
                                 int(track.target_visible[t]), *(f"{v:.6g}" for v in feats[t].tolist())])
         else:
-            with os.fdopen(fd, "wb") as f:
+            with open(tmp, "wb") as f:
                 if fmt == "npy":
                     np.save(f, feats.numpy())
                 else:
                     torch.save({"features": feats, "names": list(names), "fps": track.fps,
                                 "hand": torch.as_tensor(track.hand), "object": torch.as_tensor(track.object),
                                 "target": torch.as_tensor(track.target)}, f)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0o600; an output gets the user's umask
-        os.replace(tmp, out)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
-
-def _umask() -> int:
-    old = os.umask(0o022)
-    os.umask(old)
-    return old
+    atomic_write(out, write)
 
 
 def _extract(video: Path, out: Path, fmt: str, args, progress: bool) -> int:
