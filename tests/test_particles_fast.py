@@ -149,9 +149,12 @@ def test_draws_never_pick_a_zero_weight_option(model64):
 
 @pytest.mark.parametrize("kind", ["bootstrap", "optimal", "rbpf"])
 def test_one_host_read_per_frame(model64, monkeypatch, kind):
-    """Issue 16: the frame loop reads the device once per frame (the weights' largest norm: the degenerate
-    policy and the no-resampling shortcut), not the live mask, the largest option, the switched particles
-    or the resampling streams; counted on every Tensor -> Python conversion, resampling at most frames."""
+    """Issue 16: off the CPU (forced here) the frame loop reads the device once per frame (the weights'
+    largest norm: the degenerate policy and the no-resampling shortcut), not the live mask, the largest
+    option, the switched particles or the resampling streams; counted on every Tensor -> Python
+    conversion, resampling at most frames."""
+    from ghdbn_torch.inference.particles import stream
+    monkeypatch.setattr(stream, "sync_free", lambda device: True)
     model, _ = model64
     tables = P.ParticleTables.from_model(model)
     T, lengths = 30, torch.tensor([30, 12, 20])
@@ -159,18 +162,51 @@ def test_one_host_read_per_frame(model64, monkeypatch, kind):
     kw = dict(num_particles=50, rao_blackwellised=kind == "rbpf", proposal="optimal" if kind == "rbpf" else kind,
               ess_threshold=1.0)
     P.particle_filter(tables, x, lengths, generator=torch.Generator().manual_seed(1), **kw)  # tables compiled
-    reads = []
+    reads, names = [], ("__bool__", "__int__", "__float__", "__index__", "item", "tolist", "nonzero")
+    methods = {name: getattr(torch.Tensor, name) for name in names}
 
-    def counting(name, method):
+    def counting(name):
         def counted(self, *a, **k):
             reads.append(name)
-            return method(self, *a, **k)
+            return methods[name](self, *a, **k)
         return counted
 
-    for name in ("__bool__", "__int__", "__float__", "__index__", "item", "tolist", "nonzero"):
-        monkeypatch.setattr(torch.Tensor, name, counting(name, getattr(torch.Tensor, name)))
+    for name in names:
+        monkeypatch.setattr(torch.Tensor, name, counting(name))
     out = P.particle_filter(tables, x, lengths, generator=torch.Generator().manual_seed(1), **kw)
-    monkeypatch.undo()
+    for name in names:
+        monkeypatch.setattr(torch.Tensor, name, methods[name])
     assert reads.count("__float__") == T - (kind == "rbpf") and "nonzero" not in reads  # the RBPF's frame 1: none
     assert len(reads) <= T + 2  # + the shortest length, read once; + the RBPF's first frame (Z > 0)
     assert bool((out.filtered_high_probs[1, 12:] == 0).all()) and bool((out.filtered_high_probs[1, :12] > 0).any())
+
+
+@pytest.mark.parametrize("kind", ["bootstrap", "optimal", "rbpf", "rbpf-grouped"])
+@pytest.mark.parametrize("resampling", ["systematic", "multinomial"])
+def test_the_sync_free_path_gives_the_same_bits(model64, monkeypatch, kind, resampling):
+    """The CPU's paths (the resampling streams and the RBPF's switched particles found on the host) and the
+    sync-free ones (every stream and particle, torch.where) agree to the bit, batch and stream forms."""
+    from ghdbn_torch.inference.particles import stream
+    model, x = model64
+    x = torch.cat([x, x.flip(1), x + 0.5])  # 6 streams
+    x[4, 15] += 6.0  # a far frame: switches, resampling
+    lengths = torch.tensor([30, 9, 30, 17, 30, 1])
+    if kind == "rbpf-grouped":
+        monkeypatch.setattr(rbpf, "_GEMM_MAX_ROWS", 0)
+    kw = dict(num_particles=64, rao_blackwellised=kind.startswith("rbpf"), resampling=resampling,
+              proposal="bootstrap" if kind == "bootstrap" else "optimal")
+    runs = []
+    for free in (False, True):
+        monkeypatch.setattr(stream, "sync_free", lambda device, free=free: free)
+        for ess in (0.5, 1.0):
+            g = torch.Generator().manual_seed(2)
+            r = P.particle_filter(model, x, lengths, generator=g, ess_threshold=ess, **kw)
+            f = P.ParticleFilterStream(model, 6, 64, torch.Generator().manual_seed(2), ess_threshold=ess,
+                                       **{k: v for k, v in kw.items() if k != "num_particles"})
+            assert f._sync_free is free
+            post = torch.stack([f.step(y) for y in x.unbind(1)])
+            runs.append((r.filtered_high_probs, r.log_likelihood, post, f.log_likelihood, f.num_resamples,
+                         f.state.particles, f.log_weights))
+    for cpu, free in zip(runs[:2], runs[2:]):
+        assert all(torch.equal(a, b) for a, b in zip(cpu, free))
+    assert int(runs[1][4].min()) > 0  # resampled, every stream

@@ -32,6 +32,14 @@ _UNIFORM_ELEMENTS = 1 << 17
 _MAX_AHEAD = 64
 
 
+def sync_free(device: torch.device) -> bool:
+    """Whether the filters avoid data-dependent host reads on ``device`` by doing the work for every
+    particle or stream (torch.where) instead of for those that need it (nonzero, a max read): yes off
+    the CPU, where such a read waits for the device's queue; no on the CPU, where it is a read of memory
+    and the subset is cheaper. The two give the same bits (tests/test_particles_fast.py)."""
+    return device.type != "cpu"
+
+
 class ParticleFilterStream:
     """SMC or RBPF over B live streams, one :meth:`step` per frame.
 
@@ -115,6 +123,7 @@ class ParticleFilterStream:
             out = like.new_empty(B * N * H, L + 1 + H)
             self._gemm_out = (out, out.view(B * N, -1))
         self._tiny = torch.finfo(like.dtype).tiny
+        self._sync_free = sync_free(dev)
         if self.rao_blackwellised:  # the RBPF's option numbers 1..1 + H and each particle's first restart row
             self._option_numbers = torch.arange(1, H + 2, device=dev)
             self._restart_base = (torch.arange(B * N, device=dev) // N) * H if B > 1 else None
@@ -244,9 +253,13 @@ class ParticleFilterStream:
             flat = (ancestors(weights.linear, points) if anc is None else anc).view(-1)
         else:
             need = weights.norm * weights.norm * self._ess_limit > 1.0
-            if anc is None:  # every stream's ancestors (row by row, as for those alone), kept where needed
-                anc = ancestors(weights.linear, points)  # no host read of which streams resample
-            anc = torch.where(need[:, None], anc, torch.arange(N, device=anc.device))
+            if anc is None and not self._sync_free:  # the streams that resample, found on the host
+                idx = need.nonzero().flatten()
+                anc = torch.arange(N, device=weights.log.device).expand(B, N).clone()
+                anc[idx] = ancestors(weights.linear[idx], points[idx])
+            else:  # every stream's ancestors (row by row: the same as those alone), kept where needed
+                anc = ancestors(weights.linear, points) if anc is None else anc
+                anc = torch.where(need[:, None], anc, torch.arange(N, device=anc.device))
             flat = (self._rows * N + anc).reshape(-1)
         out = [torch.index_select(x, 0, flat) for x in tensors]
         if need is None:

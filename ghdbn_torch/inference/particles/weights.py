@@ -102,7 +102,12 @@ def increment(inc: Increment) -> Tensor:
 def normalise(log_weights: Tensor, single: bool) -> Weights:
     """Normalise unnormalised log-weights (B, N) (``single``: B = 1). Their logsumexp, the increment, is
     left to :func:`increment`; a stream whose weights are all zero gets NaN (``norm_max`` is then NaN:
-    the caller applies the degenerate policy and :func:`reset`)."""
+    the caller applies the degenerate policy and :func:`reset`).
+
+    ``norm_max`` is the filters' one read of the device per frame (on CUDA a sync), kept on purpose: the
+    degenerate policy acts on the host at the frame it happens (raise, or warn and recover, which redraws
+    the stream and changes every later frame), and the same number tells that no stream resamples, which
+    then costs nothing (no ancestors, no gather)."""
     log = torch.log_softmax(log_weights, -1)
     w = torch.exp(log)
     norm = torch.linalg.vector_norm(w, dim=-1)  # ‖w‖² = Σ w² = 1 / ESS
