@@ -136,36 +136,42 @@ def _next(f: ParticleFilterStream, frame: Frame, draws: FrameDraws) -> Step:
     estimate = MixtureEstimate(log_w_prev, log_w, options, f.state.particles)
     # the option ∝ (w^0, w^{h'}), k > 0 a switch to h' = k − 1
     k = torch.searchsorted(cum, u_option * Z, right=True)  # (B·N, 1): #{j : cum_j ≤ u Z}
-    if not f._sync_free:  # CPU: the switched particles alone, found on the host (the same bits)
-        return _switch_some(f, weights, draws, frame, k, stay, cum, estimate, inc)
-    # decided on the device for every particle, with no read of the largest k on the host (a sync per
-    # frame on CUDA): k = H + 1 (rounding: u · Z reached Z) becomes the last option of non-zero weight
-    # (an all-zero row: stay); k > 0 a switch to h' = k − 1, whose α is the restart π_{h'} b normalised
-    last = ((options > 0) * f._option_numbers).max(-1, keepdim=True).values - 1
-    k = torch.where(k > H, last.clamp_min(0), k).view(-1)
-    switched = k > 0
-    to_high = (k - 1).clamp_min(0)
-    new_high = torch.where(switched, to_high, f.state.particles)
-    restart = torch.index_select(frame.restart, 0, to_high if B == 1 else to_high + f._restart_base)
-    alpha = torch.where(switched[:, None], restart, stay / cum[:, :1].clamp_min(f._tiny))  # or the stay, normalised
+    switch = _switch_all if f._sync_free else _switch_some  # the same bits either way
+    new_high, alpha = switch(f, frame, k, options, stay / cum[:, :1].clamp_min(f._tiny))
     if draws.points_block is not None and not weights.norm_max * weights.norm_max * f._ess_limit > 1.0:  # no resampling
         return Step(ParticleState(new_high, alpha, weights.log), estimate, inc)
     log_w, (new_high, alpha) = f._maybe_resample(weights, draws, [new_high, alpha])
     return Step(ParticleState(new_high, alpha, log_w), estimate, inc)
 
 
-def _switch_some(f: ParticleFilterStream, weights, draws: FrameDraws, frame: Frame, k: Tensor, stay: Tensor,
-                 cum: Tensor, estimate: MixtureEstimate, inc) -> Step:
-    """The end of :func:`_next` on the CPU: the largest option read on the host, the particles that
+def _last_option(f: ParticleFilterStream, options: Tensor) -> Tensor:
+    """(B·N, 1): the last option of non-zero weight of each particle (0, stay, for an all-zero row), the
+    option taken when rounding lets u · Z reach Z (k = H + 1)."""
+    return (((options > 0) * f._option_numbers).max(-1, keepdim=True).values - 1).clamp_min(0)
+
+
+def _switch_all(f: ParticleFilterStream, frame: Frame, k: Tensor, options: Tensor,
+                stay: Tensor) -> tuple[Tensor, Tensor]:
+    """(XH, α) of every particle after option k (k > 0: a switch to h' = k − 1, α the restart π_{h'} b
+    normalised; else the stay prediction ``stay``), decided on the device for every particle, with no read
+    of the largest k on the host (a sync per frame on CUDA)."""
+    k = torch.where(k > f.tables.H, _last_option(f, options), k).view(-1)
+    switched = k > 0
+    to_high = (k - 1).clamp_min(0)
+    new_high = torch.where(switched, to_high, f.state.particles)
+    restart = torch.index_select(frame.restart, 0, to_high if f.B == 1 else to_high + f._restart_base)
+    return new_high, torch.where(switched[:, None], restart, stay)
+
+
+def _switch_some(f: ParticleFilterStream, frame: Frame, k: Tensor, options: Tensor,
+                 stay: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`_switch_all`'s result on the CPU: the largest option read on the host, the particles that
     switched found by nonzero() and handled alone (cheaper there than every particle's restart row)."""
     H, B, N = f.tables.H, f.B, f.num_particles
-    alpha = stay / cum[:, :1].clamp_min(f._tiny)  # α: the stay prediction normalised, or the restart
-    new_high = f.state.particles
+    alpha, new_high = stay, f.state.particles
     top = int(k.max())  # 0: no particle switched
-    if top > H:  # rounding: u · Z reached Z; take the last option of non-zero weight
-        options = estimate.options
-        nz = (options > 0) * torch.arange(1, H + 2, device=k.device)
-        k = torch.where(k > H, (nz.max(-1, keepdim=True).values - 1).clamp_min(0), k)  # all-zero row: stay
+    if top > H:  # rounding: u · Z reached Z
+        k = torch.where(k > H, _last_option(f, options), k)
     if top:  # the particles that switched, only those
         k = k.view(-1)
         switched = k.nonzero().view(-1)
@@ -173,7 +179,4 @@ def _switch_some(f: ParticleFilterStream, weights, draws: FrameDraws, frame: Fra
         new_high = new_high.index_copy(0, switched, to_high)
         restart_rows = to_high if B == 1 else to_high + (switched // N) * H
         alpha.index_copy_(0, switched, torch.index_select(frame.restart, 0, restart_rows))
-    if draws.points_block is not None and not weights.norm_max * weights.norm_max * f._ess_limit > 1.0:  # no resampling
-        return Step(ParticleState(new_high, alpha, weights.log), estimate, inc)
-    log_w, (new_high, alpha) = f._maybe_resample(weights, draws, [new_high, alpha])
-    return Step(ParticleState(new_high, alpha, log_w), estimate, inc)
+    return new_high, alpha
