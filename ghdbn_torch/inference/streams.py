@@ -36,7 +36,44 @@ from .emission import GaussianEmission
 __all__ = ["KeyedParticleStream", "KeyedStream", "keyed_stream"]
 
 
-class KeyedStream:
+class _ById:
+    """What the keyed streams share: ``_open`` maps each open stream's id to what holds it (a slot of
+    :class:`KeyedStream`, a filter of :class:`KeyedParticleStream`), in the order they were added."""
+
+    _open: dict
+
+    @property
+    def ids(self) -> list:
+        """The open streams' ids, in the order they were added."""
+        return list(self._open)
+
+    def __len__(self) -> int:
+        return len(self._open)
+
+    def __contains__(self, stream_id) -> bool:
+        try:
+            return stream_id in self._open
+        except TypeError:  # unhashable: never an id
+            return False
+
+    def _refuse_open(self, ids) -> None:
+        """``add``'s check: ids well formed and none of them open."""
+        _check_ids(ids, "add")
+        known = [i for i in ids if i in self._open]
+        if known:
+            raise ValueError(f"add: stream id(s) {known!r} are already open; reset() restarts a stream, "
+                             "drop() closes one")
+
+    def _refuse_unknown(self, ids, where: str) -> None:
+        """The check of every call naming open streams: ids well formed and each one open."""
+        _check_ids(ids, where)
+        unknown = [i for i in ids if i not in self._open]
+        if unknown:
+            raise ValueError(f"{where}: unknown stream id(s) {unknown!r}; open ones: {_few(self.ids)} "
+                             "(add() opens a stream)")
+
+
+class KeyedStream(_ById):
     """The exact filter over live streams named by id: add, drop, reset, and masked steps.
 
     Args:
@@ -61,26 +98,12 @@ class KeyedStream:
         self._alpha = like.new_zeros(kernel.H, kernel.L, capacity)  # (H, L, C) scaled messages
         self._loglik = like.new_zeros(capacity)  # (C,) log p(y_1:t) of each slot
         self._frames = [0] * capacity  # frames seen by each slot (0: its next frame is its first)
-        self._slot: dict[Hashable, int] = {}
+        self._open: dict[Hashable, int] = {}  # id -> its slot
         self._free = list(range(capacity - 1, -1, -1))  # free slots, the lowest last (popped first)
         self._plan = None  # (ids, slots tensor, every slot in order, slots) of the last step, while it holds
         self.add(*ids)
 
     # ------------------------------------------------------------------ the set of streams
-    @property
-    def ids(self) -> list:
-        """The open streams' ids, in the order they were added."""
-        return list(self._slot)
-
-    def __len__(self) -> int:
-        return len(self._slot)
-
-    def __contains__(self, stream_id) -> bool:
-        try:
-            return stream_id in self._slot
-        except TypeError:  # unhashable: never an id
-            return False
-
     @property
     def capacity(self) -> int:
         """C, the slots allocated."""
@@ -89,17 +112,13 @@ class KeyedStream:
     def add(self, *ids: Hashable) -> None:
         """Open one stream per id; each one's next frame is its first. All or none: an id already open
         (or given twice, or unhashable) raises ValueError/TypeError and opens nothing."""
-        _check_ids(ids, "add")
-        known = [i for i in ids if i in self._slot]
-        if known:
-            raise ValueError(f"add: stream id(s) {known!r} are already open; reset() restarts a stream, "
-                             "drop() closes one")
+        self._refuse_open(ids)
         if len(ids) > len(self._free):
-            self._grow(len(self._slot) + len(ids))
+            self._grow(len(self._open) + len(ids))
         self._plan = None
         for i in ids:
             s = self._free.pop()
-            self._slot[i] = s
+            self._open[i] = s
             self._frames[s] = 0
             self._loglik[s] = 0.0
 
@@ -108,7 +127,7 @@ class KeyedStream:
         slots = self._slots(ids, "drop")
         self._plan = None
         for i, s in zip(ids, slots):
-            del self._slot[i]
+            del self._open[i]
             self._frames[s] = 0
             self._loglik[s] = 0.0
             self._free.append(s)
@@ -226,12 +245,8 @@ class KeyedStream:
 
     # ------------------------------------------------------------------ slots
     def _slots(self, ids, where: str) -> list[int]:
-        _check_ids(ids, where)
-        unknown = [i for i in ids if i not in self._slot]
-        if unknown:
-            raise ValueError(f"{where}: unknown stream id(s) {unknown!r}; open ones: {_few(self.ids)} "
-                             "(add() opens a stream)")
-        return [self._slot[i] for i in ids]
+        self._refuse_unknown(ids, where)
+        return [self._open[i] for i in ids]
 
     def _grow(self, need: int) -> None:
         """Allocate slots for ``need`` open streams at least (doubling)."""
@@ -275,7 +290,7 @@ def _few(ids: list, n: int = 8) -> str:
     return repr(ids) if len(ids) <= n else repr(ids[:n])[:-1] + f", ... ({len(ids)} in all)]"
 
 
-class KeyedParticleStream:
+class KeyedParticleStream(_ById):
     """The particle filters (SMC or RBPF) over live streams named by id: add, drop, reset, and steps of some.
 
     One :class:`~.particles.ParticleFilterStream` of a single stream per id, each with its own generator,
@@ -318,63 +333,45 @@ class KeyedParticleStream:
 
         self._make = make
         ParticleFilterStream(self.tables, None, num_particles, None, rao_blackwellised, **options)  # checks them
-        self._streams: dict[Hashable, object] = {}
+        self._open: dict[Hashable, object] = {}  # id -> its filter
         self._last: dict[Hashable, Tensor] = {}
         self.add(*ids)
-
-    @property
-    def ids(self) -> list:
-        """The open streams' ids, in the order they were added."""
-        return list(self._streams)
-
-    def __len__(self) -> int:
-        return len(self._streams)
-
-    def __contains__(self, stream_id) -> bool:
-        try:
-            return stream_id in self._streams
-        except TypeError:
-            return False
 
     def add(self, *ids: Hashable) -> None:
         """Open one stream per id (its generator from ``generators(id)``). All or none, as
         :meth:`KeyedStream.add`."""
-        _check_ids(ids, "add")
-        known = [i for i in ids if i in self._streams]
-        if known:
-            raise ValueError(f"add: stream id(s) {known!r} are already open; reset() restarts a stream, "
-                             "drop() closes one")
+        self._refuse_open(ids)
         made = {i: self._make(i) for i in ids}  # a generator that fails fails before anything opens
-        self._streams.update(made)
+        self._open.update(made)
 
     def drop(self, *ids: Hashable) -> None:
         """Close the streams ``ids``. All or none: an unknown id raises ValueError."""
-        self._known(ids, "drop")
+        self._refuse_unknown(ids, "drop")
         for i in ids:
-            del self._streams[i]
+            del self._open[i]
             self._last.pop(i, None)
 
     def reset(self, *ids: Hashable) -> None:
         """Start the streams ``ids`` again, each with a new generator from ``generators(id)``."""
-        self._known(ids, "reset")
+        self._refuse_unknown(ids, "reset")
         fresh = {i: self._make(i) for i in ids}
-        self._streams.update(fresh)
+        self._open.update(fresh)
         for i in ids:
             self._last.pop(i, None)
 
     def frames_seen(self, stream_id: Hashable) -> int:
         """Frames the stream has taken since it was added or last reset."""
-        self._known((stream_id,), "frames_seen")
-        return self._streams[stream_id].t
+        self._refuse_unknown((stream_id,), "frames_seen")
+        return self._open[stream_id].t
 
     def log_likelihood(self, stream_id: Hashable) -> Tensor:
         """The estimate of log p(y_1:t) of the stream so far, a () tensor."""
-        self._known((stream_id,), "log_likelihood")
-        return self._streams[stream_id].log_likelihood
+        self._refuse_unknown((stream_id,), "log_likelihood")
+        return self._open[stream_id].log_likelihood
 
     def posterior(self, stream_id: Hashable) -> Tensor:
         """The estimate of P(XH_t | y_1:t) (H,) after the stream's last frame; ValueError before its first."""
-        self._known((stream_id,), "posterior")
+        self._refuse_unknown((stream_id,), "posterior")
         if stream_id not in self._last:
             raise ValueError(f"posterior: stream {stream_id!r} has taken no frame since it was added or reset")
         return self._last[stream_id]
@@ -386,24 +383,18 @@ class KeyedParticleStream:
         if isinstance(ids, (str, bytes)) or not isinstance(ids, Iterable):
             raise TypeError(f"step: ids must be a sequence of stream ids, got {type(ids).__name__} {ids!r}")
         ids = tuple(ids)
-        self._known(ids, "step")
+        self._refuse_unknown(ids, "step")
         em = self.tables.emission
         if not ids:
             return em.means.new_zeros(0, self.num_high)
         y = check_frame(frames, self.dim, len(ids), em.means, scaling=(em.loc, em.scale))
         rows = []
         for k, i in enumerate(ids):
-            post = self._streams[i].step(y[k])
+            post = self._open[i].step(y[k])
             self._last[i] = post
             rows.append(post)
         return torch.stack(rows)
 
-    def _known(self, ids, where: str) -> None:
-        _check_ids(ids, where)
-        unknown = [i for i in ids if i not in self._streams]
-        if unknown:
-            raise ValueError(f"{where}: unknown stream id(s) {unknown!r}; open ones: {_few(self.ids)} "
-                             "(add() opens a stream)")
 
 
 def keyed_stream(params, dim: int, ids=(), *, method: str = "exact", capacity: int = 8, num_particles: int = 1000,
