@@ -25,6 +25,7 @@ EXTRAS: dict[str, tuple[str, str]] = {
     "scipy": ("scipy", "experiments"),
     "threadpoolctl": ("threadpoolctl", "experiments"),
     "ray": ("ray", "scale"),
+    "numba": ("numba", "fast"),
 }
 
 
