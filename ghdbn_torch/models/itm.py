@@ -25,8 +25,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor, nn
+
+from .. import _numba
 
 __all__ = ["ITM", "ItmEvent", "ADD_NODE", "REMOVE_NODE", "ADD_EDGE", "REMOVE_EDGE", "cap_warning"]
 
@@ -216,6 +219,8 @@ class ITM(nn.Module):
         ε > 0 every input moves a node and the loop runs frame by frame.
         """
         x = x.to(self.nodes)
+        if _numba.enabled() and self.nodes.device.type == "cpu" and self.nodes.dtype in (torch.float32, torch.float64):
+            return self._update_many_compiled(x)
         events: list[ItmEvent] = []
         t, T = 0, x.shape[0]
         window = 16  # inputs tested at once; doubles while none fires, so both dense and rare events are cheap
@@ -234,6 +239,22 @@ class ITM(nn.Module):
             t += first + 1
             window = 16
         return events
+
+    def _update_many_compiled(self, x: Tensor) -> list[ItmEvent]:
+        """:meth:`update_many` by the numba kernel of :mod:`._itm_kernels`: the same rules in the same arithmetic,
+        over the whole of ``x`` in one call (the differences it can have, on exact ties only, are listed there)."""
+        from . import _itm_kernels as k
+
+        np_dtype = np.float32 if self.nodes.dtype == torch.float32 else np.float64
+        e2, h2 = self.e_max ** 2, (0.5 * self.e_max) ** 2
+        nodes, adj, ev, refused = k.itm_run(x.detach().contiguous().numpy(), self.nodes.contiguous().numpy(),
+                                            self.adjacency.contiguous().numpy(), np_dtype(self.epsilon), e2,
+                                            np_dtype(e2), h2, np_dtype(h2), self.max_nodes)
+        self.frames_without_node += int(refused)
+        if ev.shape[0] or self.epsilon > 0:  # a map that nothing changed keeps its tensors
+            self.nodes = torch.from_numpy(nodes)
+            self.adjacency = torch.from_numpy(adj)
+        return [ItmEvent(k.KINDS[kind], a, b) for kind, a, b in ev.tolist()]
 
     def _first_active(self, x: Tensor) -> tuple[int | None, int]:
         """Index of the first row of ``x`` for which some ITM rule fires on the current map (ε = 0),
