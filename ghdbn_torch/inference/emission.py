@@ -112,16 +112,20 @@ class GaussianEmission:
         self._loc, self._inv_scale, self._scale, self._prec = loc, 1.0 / scale, scale, prec
         self.loc, self.scale = loc, scale
         self.means = (loc + scale * mu).to(dtype)
-        self.log_norm = (-torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1) - 0.5 * D * math.log(2 * math.pi)
-                         - torch.log(scale).sum()).to(dtype)
+        log_norm = (-torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1) - 0.5 * D * math.log(2 * math.pi)
+                    - torch.log(scale).sum())
+        self.log_norm = log_norm.to(dtype)
         reach = max(0.5 * (math.sqrt(MAX_ERROR / torch.finfo(dtype).eps) - _NEAR), 1.0)
         groups = _groups(mu, cinv, reach) if L else [(torch.arange(0, device=dev), 0)]
         self.groups = len(groups)
         self.parts = []
-        for idx, c in groups:
+        node_group = torch.zeros(L, dtype=torch.long, device=dev)
+        lin64, const64 = torch.zeros(L, D, **f64), torch.zeros(L, **f64)
+        for g, (idx, c) in enumerate(groups):
             m = mu[idx] - mu[c] if L else mu  # (L_g, D)
             p = prec[idx]
             r = (cinv[idx] @ m[:, :, None])[:, :, 0]  # C⁻¹ m
+            node_group[idx], lin64[idx], const64[idx] = g, -2.0 * (p @ m[:, :, None])[:, :, 0], (r * r).sum(-1)
             self.parts.append((
                 loc + scale * (mu[c] if L else torch.zeros(D, **f64)),  # c_g in the user's units, float64
                 p.reshape(-1, D * D).T.to(dtype).contiguous(),  # (D², L_g) vec(P_l)
@@ -139,12 +143,25 @@ class GaussianEmission:
             stack[G * D * D + g * D:G * D * D + (g + 1) * D, idx] = lin
             const[idx] = c
         self._refs = torch.stack([ref for ref, _, _, _ in self.parts])  # (G, D) float64, user units
+        # the same expansion per node in float64, for the compiled live step (:func:`._scan.live_step`)
+        self._node_tables = (node_group, prec, lin64, const64, log_norm)
         self._stack, self._stack_const = stack, const
         self._big = torch.finfo(dtype).max / 4  # an overflowing distance stops here: results stay finite
         # a frame is within max_standardised of loc when ‖z − c_0‖∞ is this far at most (c_0 the first reference;
         # the margin keeps the bound on the safe side of the rounding of z − c_0)
         c0 = float(((self.parts[0][0] - loc) / scale).abs().max()) if D else 0.0
         self._frame_reach = max_standardised(dtype) * (1 - 1e-9) - c0
+
+    def compiled_tables(self) -> tuple:
+        """The expansion as contiguous float64 numpy arrays for the compiled live step (CPU only), built once:
+        (refs (G, D), 1/scale (D,), group of each node (L,) int64, P_l (L, D, D), −2 P_l m_l (L, D),
+        ‖C⁻¹ m_l‖² (L,), log_norm (L,), the clamp of a distance, the largest ‖z − c_0‖∞ of a frame)."""
+        if getattr(self, "_compiled", None) is None:
+            group, prec, lin, const, log_norm = self._node_tables
+            arrays = [self._refs, self._inv_scale, group, prec, lin, const, log_norm]
+            self._compiled = tuple(a.detach().contiguous().numpy() for a in arrays) + (
+                float(self._big), float(self._frame_reach))
+        return self._compiled
 
     @property
     def precision(self) -> Tensor:

@@ -19,6 +19,7 @@ and the log-normalisers add up to log p(y_1:t).
 from __future__ import annotations
 
 import math
+import os
 import warnings
 from contextlib import contextmanager
 from typing import NamedTuple
@@ -37,6 +38,35 @@ __all__ = ["FixedLagStream", "FlatKernel", "forward_filter", "smooth", "Streamin
 _FLAT_WORK = 1 << 18  # auto: the one-matmul transition while K² B, its multiply-adds, is at most this
 _FLAT_MAX_K = 1024  # ... and K is at most this (the K × K matrix is compiled once, K² entries)
 _DIV_MAX_B = 16  # above, normalise by a reciprocal's product: a (B,) divisor broadcast over (H, L, B) is slow on CPU
+_TORCH_ONLY = "GHDBN_TORCH_FILTER"  # set to 1: never the compiled scan (its tests compare the two routes)
+_scan_module: list = []  # [the compiled loops (module ._scan), or None where numba cannot be imported], once tried
+
+
+def compiled_scan():
+    """The compiled CPU loops (:mod:`._scan`, numba), or None: numba not installed (the ``[fast]`` extra) or
+    not importable, or the environment variable ``GHDBN_TORCH_FILTER`` set to anything but ``""``/``"0"``.
+    numba is imported on the first call only."""
+    if os.environ.get(_TORCH_ONLY, "0") not in ("", "0"):
+        return None
+    if not _scan_module:
+        try:
+            from . import _scan
+        except ImportError:  # numba absent (or broken): the torch path
+            _scan = None
+        _scan_module.append(_scan)
+    return _scan_module[0]
+
+
+def _compiled_route(kernel: FlatKernel, *tensors: Tensor):
+    """The compiled loops where they apply, else None: an ``"auto"`` kernel (an explicit mode asks for that
+    torch route), tensors on the CPU in float32 or float64 with no autograd graph to build, numba importable."""
+    if not kernel.auto:
+        return None
+    grad = torch.is_grad_enabled()
+    for t in tensors:
+        if t.device.type != "cpu" or t.dtype not in (torch.float32, torch.float64) or (grad and t.requires_grad):
+            return None
+    return compiled_scan()
 
 
 class FlatKernel:
@@ -97,6 +127,22 @@ class FlatKernel:
             flat.view(H, L, H, L).diagonal(dim1=0, dim2=2).add_(self.stay_t.permute(1, 2, 0))  # + the stay blocks
             self._flat_t = flat
         return self._flat_t
+
+    def compiled_tables(self) -> tuple:
+        """The tables of the compiled loops (:mod:`._scan`), contiguous float64 numpy arrays built once (CPU
+        only): P(XH_1, XL_1) (H, L); the stay blocks (1 − e) A transposed as CSR rows (h', l') (row pointers,
+        the column l within the block, the values); π (H, L); B (H, H); e (H, L)."""
+        if getattr(self, "_compiled", None) is None:
+            H, L = self.H, self.L
+            stay_t = self.stay_t.detach().to(torch.float64)
+            h, r, c = torch.nonzero(stay_t > 0, as_tuple=True)  # row-major: sorted by row h·L + r
+            indptr = torch.zeros(H * L + 1, dtype=torch.long)
+            indptr[1:] = torch.cumsum(torch.bincount(h * L + r, minlength=H * L), 0)
+            arrays = [self.start, indptr, c, stay_t[h, r, c], self.low_init[:, :, 0], self.high_step,
+                      self.end_row[:, 0]]
+            self._compiled = tuple(a.detach().to(torch.float64 if a.is_floating_point() else torch.long)
+                                   .contiguous().numpy() for a in arrays)
+        return self._compiled
 
     def route(self, batch: int) -> str:
         """The route :meth:`predict` takes for ``batch`` streams: ``"flat"``, ``"dense"`` or ``"sparse"``."""
@@ -238,6 +284,9 @@ def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, 
     """
     if keep not in (None, "joint", "low"):
         raise ValueError(f"keep must be None, 'joint' or 'low', got {keep!r}")
+    scan = _compiled_route(kernel, obs, emission.means)
+    if scan is not None:
+        return _compiled_filter(scan, kernel, emission, obs, lengths, time_chunk, progress, keep)
     with _subnormals_flushed(obs.device) as flushed:
         return _forward_filter(kernel, emission, obs, lengths, time_chunk, progress, keep, flushed)
 
@@ -314,6 +363,31 @@ def _forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor,
     messages = None if keep is None else torch.cat(kept) if kept else obs.new_zeros(
         (0, H, L, B) if keep == "joint" else (0, L, B))
     return ForwardPass(post.permute(2, 0, 1), logc.sum(0), messages)
+
+
+def _compiled_filter(scan, kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths: Tensor | None,
+                     time_chunk: int, progress, keep: str | None) -> ForwardPass:
+    """:func:`forward_filter` by the compiled loops (:func:`._scan.scan`): each chunk's emissions in one batched
+    call, then one call for the chunk's frames of every stream, the messages carried in float64 between chunks."""
+    import numpy as np
+
+    B, T, _ = obs.shape
+    H, L = kernel.H, kernel.L
+    tables = kernel.compiled_tables()
+    dtype = obs.dtype
+    post = torch.zeros(B, T, H, dtype=dtype)
+    kept = torch.zeros((T, H, L, B) if keep == "joint" else (T, 1, L, B) if keep == "low" else (0, 0, 0, 0),
+                       dtype=dtype)
+    n = np.full(B, T, dtype=np.int64) if lengths is None else lengths.detach().to(torch.long).contiguous().numpy()
+    alpha, loglik = np.zeros((B, H, L)), np.zeros(B)
+    post_np, kept_np, mode = post.numpy(), kept.numpy(), {None: 0, "joint": 1, "low": 2}[keep]
+    for t0 in range(0, T, time_chunk):
+        logb = emission.log_prob(obs[:, t0:t0 + time_chunk].detach()).contiguous()  # (B, n, L)
+        scan.scan(logb.numpy(), t0, n, alpha, loglik, post_np, kept_np, mode, *tables)
+        if progress is not None:
+            progress.update(logb.shape[1])
+    messages = None if keep is None else kept if keep == "joint" else kept[:, 0]
+    return ForwardPass(post, torch.from_numpy(loglik).to(dtype), messages)
 
 
 def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Tensor, c: Tensor,
@@ -397,46 +471,99 @@ def smooth(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths:
 class StreamingFilter:
     """Exact filter for a live feed: one call of :meth:`step` per frame.
 
+    On the CPU, with numba installed (the ``[fast]`` extra) and an ``"auto"`` kernel, a step is one call of the
+    compiled :func:`._scan.live_step`: the frame's range check, its Gaussian densities, the transition and the
+    normalisation, on float64 messages held in place; a frame that is not plainly one of the model's (another
+    dtype or shape, a value that may lie too far) is checked in full first and stepped from its densities.
+    Elsewhere a step is the torch kernel's (:meth:`FlatKernel.step`). The two give the same numbers to
+    rounding (``tests/test_kernels.py``).
+
     Args:
         kernel: the compiled flat transition.
         emission: the compiled Gaussians.
         batch_size: None for one stream (``step`` takes (D,), returns (H,)), else B streams.
 
     Attributes:
-        log_likelihood: log p(y_1:t) so far, shape () or (B,).
         t: frames seen.
     """
 
     def __init__(self, kernel: FlatKernel, emission: GaussianEmission, batch_size: int | None, dim: int):
         self.kernel, self.emission = kernel, emission
         self.batch_size, self.dim = batch_size, dim
-        self.alpha: Tensor | None = None
         self.t = 0
         b = 1 if batch_size is None else batch_size
         self._shape = (dim,) if batch_size is None else (batch_size, dim)
-        self._loglik = emission.means.new_zeros(b)
+        like = emission.means
+        self._scan = _compiled_route(kernel, like)
+        self._alpha: Tensor | None = None
+        self._loglik = like.new_zeros(b)
+        if self._scan is not None:  # the compiled step's state and outputs, in place
+            import numpy as np
+
+            self._tables = kernel.compiled_tables()
+            self._em_tables = emission.compiled_tables()
+            self._a = np.zeros((b, kernel.H, kernel.L))  # float64 messages, (B, H, L)
+            self._ll = np.zeros(b)
+            self._post = like.new_zeros((kernel.H,) if batch_size is None else (b, kernel.H))
+            self._post_np = self._post.numpy().reshape(b, kernel.H)
+            self._logb_np = np.zeros((b, kernel.L))
+
+    @property
+    def alpha(self) -> Tensor | None:
+        """The scaled forward message P(XH_t, XL_t | y_1:t) (H, L, B) after the last frame; None before the first."""
+        if self._scan is None or self.t == 0:
+            return self._alpha
+        return torch.from_numpy(self._a).permute(1, 2, 0).to(self.emission.means.dtype, copy=True)
 
     @property
     def log_likelihood(self) -> Tensor:
         """log p(y_1:t) of the frames stepped so far: () for one stream, (B,) for a batch."""
-        return self._loglik[0] if self.batch_size is None else self._loglik
+        ll = self._loglik if self._scan is None else torch.from_numpy(self._ll).to(self._loglik.dtype, copy=True)
+        return ll[0] if self.batch_size is None else ll
 
     @torch.no_grad()
     def step(self, y: Tensor) -> Tensor:
         """Take one frame, (D,) or (B, D); return P(XH_t | y_1:t), (H,) or (B, H). Runs without autograd."""
         em = self.emission
+        if self._scan is not None:
+            return self._compiled_step(y)
         logb = em.frame_log_prob(y, self._shape) if isinstance(y, Tensor) else None
         if logb is None:  # not plainly a frame of the model's: the full check refuses it or passes it
             logb = em.log_prob(check_frame(y, self.dim, self.batch_size, em.means, scaling=(em.loc, em.scale)))
         self._logb = logb
-        if self.alpha is None:
-            self.alpha, logc = self.kernel.init(logb)
+        if self._alpha is None:
+            self._alpha, logc = self.kernel.init(logb)
         else:
-            self.alpha, logc = self.kernel.step(self.alpha, logb)
+            self._alpha, logc = self.kernel.step(self._alpha, logb)
         self._loglik = self._loglik + logc
         self.t += 1
-        post = self.alpha.sum(1)  # (H, B)
+        post = self._alpha.sum(1)  # (H, B)
         return post[:, 0] if self.batch_size is None else post.T
+
+    def _compiled_step(self, y) -> Tensor:
+        """:meth:`step` by the compiled loops: one call for a plain frame (its range checked inside)."""
+        import numpy as np
+
+        first = self.t == 0
+        done = False
+        if (isinstance(y, Tensor) and y.dtype == self._post.dtype and y.shape == self._shape
+                and y.device.type == "cpu"):
+            frame = np.ascontiguousarray(y.detach().numpy().reshape(-1, self.dim))
+            done = self._scan.live_step(frame, first, self._a, self._ll, self._post_np, self._logb_np,
+                                        *self._em_tables, *self._tables)
+        if not done:  # not plainly a frame of the model's: the full check refuses it or passes it
+            em = self.emission
+            logb = em.log_prob(check_frame(y, self.dim, self.batch_size, em.means, scaling=(em.loc, em.scale)))
+            self._logb_np[:] = logb.numpy()
+            self._scan.live_step_logb(self._logb_np, first, self._a, self._ll, self._post_np, *self._tables)
+        self.t += 1
+        return self._post.clone()
+
+    def _last_log_prob(self) -> Tensor:
+        """(B, L) the last frame's emission log-densities."""
+        if self._scan is None:
+            return self._logb
+        return torch.from_numpy(self._logb_np).to(self.emission.means.dtype, copy=True)
 
 
 class FixedLagStream(StreamingFilter):
@@ -470,7 +597,7 @@ class FixedLagStream(StreamingFilter):
     def step(self, y: Tensor) -> Tensor | None:
         """Take one frame, (D,) or (B, D); return P(XH_{t-lag} | y_1:t), or None while t <= lag."""
         super().step(y)
-        logb = self._logb
+        logb = self._last_log_prob()
         self._alphas.append(self.alpha)
         self._b.append(torch.exp(logb - logb.max(-1, keepdim=True).values).transpose(0, 1))
         if len(self._alphas) <= self.lag:

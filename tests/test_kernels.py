@@ -1,0 +1,212 @@
+"""The compiled exact filter (numba, ``ghdbn_torch/inference/_scan.py``) against the torch path it replaces on the CPU.
+
+References: the torch path of :func:`~ghdbn_torch.inference.exact.forward_filter` and of the live stream
+(forced by ``GHDBN_TORCH_FILTER=1``), which ``tests/test_filter.py`` checks against brute force, hmmlearn and the
+log-space recursion; a Python in which numba cannot be imported (the fallback must give the same numbers).
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+import torch
+
+from ghdbn_torch.inference import exact
+from ghdbn_torch.inference.exact import forward_filter
+from ghdbn_torch.synthetic import random_ghdbn
+
+ROOT = Path(__file__).resolve().parents[1]
+compiled = pytest.mark.skipif(exact.compiled_scan() is None, reason="numba (the [fast] extra) is not installed")
+
+
+def both_routes(monkeypatch, fn):
+    """fn() by the compiled loops, then by the torch path."""
+    monkeypatch.delenv("GHDBN_TORCH_FILTER", raising=False)
+    fast = fn()
+    monkeypatch.setenv("GHDBN_TORCH_FILTER", "1")
+    slow = fn()
+    monkeypatch.delenv("GHDBN_TORCH_FILTER")
+    return fast, slow
+
+
+def close(a: torch.Tensor, b: torch.Tensor, tol: float) -> None:
+    assert a.shape == b.shape and a.dtype == b.dtype
+    err = float((a.double() - b.double()).abs().max()) if a.numel() else 0.0
+    scale = max(1.0, float(b.double().abs().max())) if b.numel() else 1.0
+    assert err <= tol * scale, (err, scale)
+
+
+@compiled
+@pytest.mark.parametrize("seed", range(8))
+def test_scan_equals_the_torch_path_on_random_models_lengths_and_batches(monkeypatch, seed):
+    g = torch.Generator().manual_seed(seed)
+    H, L = int(torch.randint(1, 6, (1,), generator=g)), int(torch.randint(2, 30, (1,), generator=g))
+    B, T = int(torch.randint(1, 9, (1,), generator=g)), int(torch.randint(1, 60, (1,), generator=g))
+    model = random_ghdbn(H, L, seed=seed, dtype=torch.float64)
+    kernel, em = model.kernel(), model.emission()
+    assert kernel.auto
+    x = model.sample(T, g, num_sequences=B).obs
+    lengths = torch.randint(0, T + 1, (B,), generator=g) if seed % 2 else None
+    for keep in (None, "joint", "low"):
+        for chunk in (256, 7):
+            fast, slow = both_routes(monkeypatch,
+                                     lambda c=chunk, k=keep: forward_filter(kernel, em, x, lengths, c, keep=k))
+            close(fast.high, slow.high, 1e-12)
+            close(fast.log_likelihood, slow.log_likelihood, 1e-12)
+            if keep is None:
+                assert fast.messages is None and slow.messages is None
+            else:
+                close(fast.messages, slow.messages, 1e-12)
+    # the public calls route the same way
+    fast, slow = both_routes(monkeypatch, lambda: (model.filter(x, lengths=lengths), model.log_likelihood(
+        x, lengths=lengths), model.filter(x, lengths=lengths, full=True).low, model.smooth(x, lengths=lengths)))
+    for a, b in zip(fast, slow):
+        close(a, b, 1e-12)
+
+
+@compiled
+def test_scan_in_float32_is_the_torch_path_to_its_rounding(monkeypatch):
+    model = random_ghdbn(4, 25, seed=3, dtype=torch.float32)
+    g = torch.Generator().manual_seed(1)
+    x = model.sample(200, g, num_sequences=3).obs
+    lengths = torch.tensor([200, 150, 1])
+    fast, slow = both_routes(monkeypatch, lambda: forward_filter(model.kernel(), model.emission(), x, lengths,
+                                                                 keep="low"))
+    assert fast.high.dtype == torch.float32 and fast.log_likelihood.dtype == torch.float32
+    close(fast.high, slow.high, 1e-4)
+    close(fast.messages, slow.messages, 1e-4)
+    close(fast.log_likelihood, slow.log_likelihood, 1e-5)
+
+
+@compiled
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_scan_on_long_underflow_prone_sequences(monkeypatch, dtype):
+    """Thousands of frames, far outliers, and frames whose every predicted node's density underflows (only node
+    0 predicted at the start, a frame far from it): both routes redo those in log space and agree."""
+    model = random_ghdbn(3, 12, seed=4, dtype=dtype)
+    model.low_init = torch.zeros_like(model.low_init)
+    model.low_init[:, 0] = 1.0
+    em = model.emission()
+    g = torch.Generator().manual_seed(7)
+    x = model.sample(3000, g, num_sequences=2).obs.clone()
+    near, far = em.means[0], em.means[(em.means - em.means[0]).norm(dim=-1).argmax()]
+    x[:, 0] = near + 30 * (far - near)
+    x[0, 1000::400] = near + 40 * (far - near)
+    x[1, 17] = 1e4
+    lengths = torch.tensor([3000, 2222])
+    fast, slow = both_routes(monkeypatch, lambda: forward_filter(model.kernel(), em, x, lengths, keep="joint"))
+    tol = 1e-12 if dtype == torch.float64 else 1e-4
+    assert bool(torch.isfinite(fast.high).all()) and bool(torch.isfinite(fast.log_likelihood).all())
+    close(fast.high, slow.high, tol)
+    close(fast.messages, slow.messages, tol)
+    close(fast.log_likelihood, slow.log_likelihood, tol)
+
+
+@compiled
+@pytest.mark.parametrize("batch", [None, 3])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_the_live_step_equals_the_torch_stream(monkeypatch, batch, dtype):
+    """The compiled step (the frame's densities scored inside it) and the torch step, frame by frame: the
+    posterior, the log-likelihood, the messages; a frame of another dtype goes through the full check; a
+    refused frame changes nothing; the fixed-lag stream built on the step agrees too."""
+    model = random_ghdbn(3, 15, seed=2, dtype=dtype)
+    g = torch.Generator().manual_seed(3)
+    ys = model.sample(40, g, num_sequences=batch or 1).obs.transpose(0, 1)  # (T, B, D)
+    ys = ys[:, 0] if batch is None else ys
+
+    def run():
+        f, lagged = model.stream(batch), model.stream(batch, lag=3)
+        rows, lls, alphas, lag_rows = [], [], [], []
+        for t, y in enumerate(ys):
+            if t == 5:
+                bad = y.clone()
+                bad.view(-1)[0] = float("nan")
+                with pytest.raises(ValueError, match="NaN"):
+                    f.step(bad)
+            rows.append(f.step(y.double() if t % 7 == 3 else y))  # the other dtype: checked, then stepped
+            lls.append(f.log_likelihood)
+            alphas.append(f.alpha)
+            out = lagged.step(y)
+            if out is not None:
+                lag_rows.append(out)
+        lag_rows.append(lagged.flush())
+        return torch.stack(rows), torch.stack(lls), torch.stack(alphas), torch.cat(
+            [r.reshape(-1, *r.shape[-(1 if batch is None else 2):]) for r in lag_rows]), f.t
+
+    fast, slow = both_routes(monkeypatch, run)
+    tol = 1e-12 if dtype == torch.float64 else 2e-5
+    for a, b in zip(fast[:4], slow[:4]):
+        close(a, b, tol)
+    assert fast[4] == slow[4] == len(ys)
+    close(fast[0][-1], model.filter(ys if batch is None else ys.transpose(0, 1))[..., -1, :], tol)
+
+
+@compiled
+def test_the_stream_uses_the_compiled_step_and_the_filter_the_scan(monkeypatch):
+    model = random_ghdbn(2, 5, seed=0, dtype=torch.float64)
+    calls = []
+    scan = exact.compiled_scan()
+    for name in ("scan", "live_step"):
+        real = getattr(scan, name)
+        monkeypatch.setattr(scan, name, lambda *a, real=real, name=name: calls.append(name) or real(*a))
+    f = model.stream()
+    f.step(torch.zeros(3, dtype=torch.float64))
+    model.filter(torch.zeros(4, 3, dtype=torch.float64))
+    assert calls == ["live_step", "scan"]
+    assert model.stream(method="exact")._scan is scan
+    assert exact.StreamingFilter(model.kernel("sparse"), model.emission(), None, 3)._scan is None  # a chosen route
+    monkeypatch.setenv("GHDBN_TORCH_FILTER", "1")
+    assert exact.compiled_scan() is None and model.stream()._scan is None
+
+
+FALLBACK = """
+    import json, sys, torch
+    from ghdbn_torch.inference import exact
+    from ghdbn_torch.synthetic import random_ghdbn
+    assert "numba" not in sys.modules  # import ghdbn_torch does not import it
+    model = random_ghdbn(3, 10, seed=5, dtype=torch.float64)
+    x = model.sample(30, torch.Generator().manual_seed(2), num_sequences=2).obs
+    post, ll = model.filter(x, lengths=torch.tensor([30, 11])), model.log_likelihood(x)
+    f = model.stream()
+    rows = torch.stack([f.step(y) for y in x[0]])
+    print(json.dumps({"compiled": exact.compiled_scan() is not None, "numba": "numba" in sys.modules,
+                      "post": post.tolist(), "ll": ll.tolist(), "rows": rows.tolist(),
+                      "stream_ll": float(f.log_likelihood)}))
+"""
+
+
+def run_python(code: str, block_numba: bool) -> dict:
+    head = textwrap.dedent("""
+        import importlib.abc, sys
+        class Blocker(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] == "numba":
+                    raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        sys.meta_path.insert(0, Blocker())
+    """) if block_numba else ""
+    r = subprocess.run([sys.executable, "-c", head + textwrap.dedent(code)], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300, check=False)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_without_numba_the_torch_path_runs_and_gives_the_same_numbers():
+    """numba blocked (as if the [fast] extra were not installed): the filter and the stream run by torch, and
+    equal what this Python computes (by the compiled loops where numba is here)."""
+    off = run_python(FALLBACK, block_numba=True)
+    assert off["compiled"] is False and off["numba"] is False
+    model = random_ghdbn(3, 10, seed=5, dtype=torch.float64)
+    x = model.sample(30, torch.Generator().manual_seed(2), num_sequences=2).obs
+    here = exact.compiled_scan() is not None
+    post, ll = model.filter(x, lengths=torch.tensor([30, 11])), model.log_likelihood(x)
+    f = model.stream()
+    rows = torch.stack([f.step(y) for y in x[0]])
+    close(torch.tensor(off["post"], dtype=torch.float64), post, 1e-12)
+    close(torch.tensor(off["ll"], dtype=torch.float64), ll, 1e-12)
+    close(torch.tensor(off["rows"], dtype=torch.float64), rows, 1e-12)
+    assert abs(off["stream_ll"] - float(f.log_likelihood)) <= 1e-12 * abs(float(f.log_likelihood))
+    assert (model.stream()._scan is not None) == here
