@@ -159,7 +159,10 @@ def test_the_stream_uses_the_compiled_step_and_the_filter_the_scan(monkeypatch):
     assert calls == ["live_step", "scan"]
     assert model.stream(method="exact")._scan is scan
     assert exact.StreamingFilter(model.kernel("sparse"), model.emission(), None, 3)._scan is None  # a chosen route
-    monkeypatch.setenv("GHDBN_TORCH_FILTER", "1")
+    monkeypatch.setenv("GHDBN_TORCH_NUMBA", "0")  # every compiled kernel of the package off
+    assert exact.compiled_scan() is None and model.stream()._scan is None
+    monkeypatch.delenv("GHDBN_TORCH_NUMBA")
+    monkeypatch.setenv("GHDBN_TORCH_FILTER", "1")  # the filter's alone
     assert exact.compiled_scan() is None and model.stream()._scan is None
 
 
@@ -167,27 +170,22 @@ FALLBACK = """
     import json, sys, torch
     from ghdbn_torch.inference import exact
     from ghdbn_torch.synthetic import random_ghdbn
-    assert "numba" not in sys.modules  # import ghdbn_torch does not import it
+    assert sys.modules.get("numba") is None  # import ghdbn_torch does not import it
     model = random_ghdbn(3, 10, seed=5, dtype=torch.float64)
     x = model.sample(30, torch.Generator().manual_seed(2), num_sequences=2).obs
     post, ll = model.filter(x, lengths=torch.tensor([30, 11])), model.log_likelihood(x)
     f = model.stream()
     rows = torch.stack([f.step(y) for y in x[0]])
-    print(json.dumps({"compiled": exact.compiled_scan() is not None, "numba": "numba" in sys.modules,
+    print(json.dumps({"compiled": exact.compiled_scan() is not None, "numba": sys.modules.get("numba") is not None,
                       "post": post.tolist(), "ll": ll.tolist(), "rows": rows.tolist(),
                       "stream_ll": float(f.log_likelihood)}))
 """
 
 
 def run_python(code: str, block_numba: bool) -> dict:
-    head = textwrap.dedent("""
-        import importlib.abc, sys
-        class Blocker(importlib.abc.MetaPathFinder):
-            def find_spec(self, name, path=None, target=None):
-                if name.split(".")[0] == "numba":
-                    raise ModuleNotFoundError(f"No module named {name!r}", name=name)
-        sys.meta_path.insert(0, Blocker())
-    """) if block_numba else ""
+    # None in sys.modules: ``import numba`` raises ModuleNotFoundError and importlib.util.find_spec gives None,
+    # as for a package that is not installed
+    head = 'import sys; sys.modules["numba"] = None\n' if block_numba else ""
     r = subprocess.run([sys.executable, "-c", head + textwrap.dedent(code)], cwd=ROOT, capture_output=True, text=True,
                        timeout=300, check=False)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -210,3 +208,17 @@ def test_without_numba_the_torch_path_runs_and_gives_the_same_numbers():
     close(torch.tensor(off["rows"], dtype=torch.float64), rows, 1e-12)
     assert abs(off["stream_ll"] - float(f.log_likelihood)) <= 1e-12 * abs(float(f.log_likelihood))
     assert (model.stream()._scan is not None) == here
+
+
+def test_numba_is_imported_by_the_first_filter_not_by_the_package():
+    got = run_python("""
+        import json, sys, torch
+        import ghdbn_torch
+        from ghdbn_torch.inference import exact
+        from ghdbn_torch.synthetic import random_ghdbn
+        before = "numba" in sys.modules
+        random_ghdbn(2, 4, seed=0, dtype=torch.float64).filter(torch.zeros(5, 3, dtype=torch.float64))
+        after = "numba" in sys.modules
+        print(json.dumps({"before": before, "after": after, "compiled": exact.compiled_scan() is not None}))
+    """, block_numba=False)
+    assert got["before"] is False and got["after"] is got["compiled"]

@@ -28,6 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from .. import _numba
 from .chain import sequence_log_likelihood  # noqa: F401 (re-exported: its home was here)
 from .checks import check_frame
 from .emission import GaussianEmission
@@ -44,9 +45,10 @@ _scan_module: list = []  # [the compiled loops (module ._scan), or None where nu
 
 def compiled_scan():
     """The compiled CPU loops (:mod:`._scan`, numba), or None: numba not installed (the ``[fast]`` extra) or
-    not importable, or the environment variable ``GHDBN_TORCH_FILTER`` set to anything but ``""``/``"0"``.
-    numba is imported on the first call only."""
-    if os.environ.get(_TORCH_ONLY, "0") not in ("", "0"):
+    not importable, the compiled kernels switched off (:func:`ghdbn_torch._numba.enabled`: ``GHDBN_TORCH_NUMBA=0``
+    or ``set_enabled(False)``), or the environment variable ``GHDBN_TORCH_FILTER`` set to anything but ``""``/``"0"``
+    (the filter's alone). numba is imported on the first call only."""
+    if os.environ.get(_TORCH_ONLY, "0") not in ("", "0") or not _numba.enabled():
         return None
     if not _scan_module:
         try:
