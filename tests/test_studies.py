@@ -49,3 +49,59 @@ def test_model_defaults_reads_the_signature():
     assert studies.model_defaults("eta", "growth") == {"eta": built["eta"], "growth": built["growth"]}
     with pytest.raises(KeyError):
         studies.model_defaults("no_such_setting")
+
+
+# ---------------------------------------------------------------------------------------------- ceiling study
+def test_oracle_assignment_numbers_actions_by_first_appearance():
+    assert studies.oracle_assignment(["hit", "approach", "hit", "dislocate", "approach"]) == [0, 1, 0, 2, 1]
+    assert studies.oracle_assignment([3, 3, 1, 0, 1]) == [0, 0, 1, 2, 1]
+    assert studies.oracle_assignment([]) == []
+
+
+def test_the_oracle_structure_learns_as_labelled_learning_by_hand():
+    """learn_demos with a given structure (the oracle's, demonstrations interleaved) learns the same model as
+    GHDBN.learn(demo, high_state=k) called by hand, every buffer equal; run_protocol with it gets the exact
+    structure and names each XH after its own action; a given structure that skips an XH is refused."""
+    import numpy as np
+    import torch
+
+    from ghdbn_torch.experiments.protocol import Split, learn_demos, run_protocol
+    from ghdbn_torch.synthetic import synthetic_action
+
+    g = torch.Generator().manual_seed(3)
+    kinds = [2, 0, 2, 1, 0, 1]
+    train = [synthetic_action(k, g, length=50) for k in kinds]
+    oracle = studies.oracle_assignment(kinds)
+    kw = {"scaling": "none", "growth": "occupancy"}
+    got = learn_demos(train, {**kw, "structure": oracle})
+    by_hand = GHDBN(obs_dim=train[0].shape[1], **kw)
+    first: dict = {}
+    for k, x in zip(kinds, train):
+        by_hand.learn(x, high_state=first.setdefault(k, len(first)))
+    assert got.assignment == oracle == [0, 1, 0, 2, 1, 2]
+    mine, ref = got.model.state_dict(), by_hand.state_dict()
+    assert mine.keys() == ref.keys() and all(torch.equal(mine[k], ref[k]) for k in ref)
+
+    parts = [synthetic_action(k, g, length=40) for k in (0, 1, 2, 0)]
+    split = Split(actions=("a", "b", "c"), train=train, train_labels=kinds, tests=[torch.cat(parts)],
+                  test_labels=[np.concatenate([np.full(40, k) for k in (0, 1, 2, 0)])])
+    r = run_protocol(split, {"growth": "occupancy", "structure": oracle}, baseline=False)
+    assert r["structure"]["exact"] and r["mapping"] == ["c", "a", "b"]
+    for bad in ([0, 2, 0, 1, 0, 1], [0, 1]):
+        with pytest.raises(ValueError, match="one XH per demonstration"):
+            learn_demos(train, {**kw, "structure": bad})
+
+
+def test_frame_accuracy_is_the_fraction_of_scored_frames_right():
+    """Against a direct count over the scored frames (class 3 unscored), on a random posterior."""
+    import numpy as np
+
+    from ghdbn_torch.experiments.metrics import score
+
+    rng = np.random.default_rng(0)
+    labels = rng.choice(4, size=500, p=[0.5, 0.3, 0.15, 0.05])
+    post = rng.random((500, 3)) + 0.8 * np.eye(3)[np.minimum(labels, 2)]
+    res = score(post, labels, [0, 1, 2], ["a", "b", "c", "idle"], mapping=[0, 1, 2])
+    keep = labels < 3
+    assert studies.frame_accuracy(res) == pytest.approx(float(np.mean(post.argmax(1)[keep] == labels[keep])))
+    assert studies.frame_accuracy(res) != pytest.approx(res["mean_diagonal"])  # unequal class sizes weigh in

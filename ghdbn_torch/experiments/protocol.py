@@ -109,7 +109,10 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             ``"online"`` (default: the growth test decides demonstration by demonstration) or
             ``"map-first"`` (the XH of each demonstration decided on the map all of them make,
             :func:`~ghdbn_torch.models.learning.map_first_structure`, then given to learning; the
-            first epoch only; needs a scaling that stays put).
+            first epoch only; needs a scaling that stays put), or a given XH per demonstration
+            (a sequence of ints, each at most one above the largest before it, e.g.
+            :func:`~ghdbn_torch.experiments.studies.oracle_assignment`: the supervised structure of
+            a ceiling study; the first epoch only).
         epochs: passes over the demonstrations.
         labels: the true action of each demonstration, recorded in the log beside what the model
             did (never passed to the model).
@@ -119,10 +122,16 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     """
     kwargs = dict(model_kwargs or {})
     structure = kwargs.pop("structure", "online")
-    if structure not in ("online", "map-first"):
-        raise ValueError(f"structure must be 'online' or 'map-first', got {structure!r}")
-    model = GHDBN(obs_dim=int(train[0].shape[1]), **kwargs)
     decided = None
+    if not isinstance(structure, str):  # a given XH per demonstration
+        decided = [int(h) for h in structure]
+        if len(decided) != len(train) or any(h < 0 or h > max(decided[:i], default=-1) + 1
+                                             for i, h in enumerate(decided)):
+            raise ValueError(f"a given structure needs one XH per demonstration ({len(train)}), each at most one "
+                             f"above the largest before it, got {decided}")
+    elif structure not in ("online", "map-first"):
+        raise ValueError(f"structure must be 'online', 'map-first' or one XH per demonstration, got {structure!r}")
+    model = GHDBN(obs_dim=int(train[0].shape[1]), **kwargs)
     if structure == "map-first":
         from ..models.learning import map_first_structure
 

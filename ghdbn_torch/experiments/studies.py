@@ -10,6 +10,11 @@
 * :func:`idle_study` — Fig. 5's caption: idle frames read as dislocate; "it would suffice to
   train a dummy state corresponding to the no-motion condition". Learns the idle demos too (last)
   and scores all four classes.
+
+For the per-source ceiling study (``benchmarks/ceiling_sources.py``): :func:`oracle_assignment`, the
+supervised structure (each demonstration in its true action's XH, labels used: an oracle), given to
+:func:`~ghdbn_torch.experiments.protocol.learn_demos` as ``model_kwargs["structure"]``; and
+:func:`frame_accuracy`, the fraction of scored frames a score's confusion gets right.
 """
 from __future__ import annotations
 
@@ -23,7 +28,7 @@ from ..models.ghdbn import GHDBN
 from .data import VideoSet
 from .recognition import RecognitionConfig, recognise
 
-__all__ = ["eta_sweep", "idle_study", "model_defaults", "order_study"]
+__all__ = ["eta_sweep", "frame_accuracy", "idle_study", "model_defaults", "oracle_assignment", "order_study"]
 
 ETAS = (0.01, 0.05, 0.1, 0.2, 0.5)
 
@@ -100,3 +105,28 @@ def idle_study(data: VideoSet, config: RecognitionConfig) -> dict:
                      "mapping": res4["mapping"], "notes": res4["notes"],
                      "mean_diagonal_actions_only": res3["mean_diagonal"],
                      "num_high_states": res4["num_high_states"]}}
+
+
+def oracle_assignment(train_labels) -> list[int]:
+    """The supervised structure: each demonstration's XH is its true action's, the XH numbered in the
+    order their actions first appear (so each is at most one above the largest before it).
+
+    An oracle (the training labels decide the structure): for ceiling studies only, never for a
+    recognition figure. ``learn_demos(train, {**kwargs, "structure": oracle_assignment(labels)})``
+    learns with it.
+
+    Args:
+        train_labels: the action of each demonstration, in learning order (any hashable values).
+    """
+    first: dict = {}
+    return [first.setdefault(a, len(first)) for a in train_labels]
+
+
+def frame_accuracy(res: dict) -> float:
+    """The fraction of scored frames classified right, from a :func:`.metrics.score` result: the
+    diagonal of its confusion (columns are actions, each summing to 1) weighted by the frames of each
+    action, so long actions count more than in the mean diagonal."""
+    diag = np.diag(np.asarray(res["confusion"], dtype=float))
+    frames = np.asarray(list(res["frames"].values()), dtype=float)
+    keep = frames > 0
+    return float((diag[keep] * frames[keep]).sum() / frames[keep].sum())
