@@ -37,6 +37,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from .. import _numba
+
 __all__ = ["ChainFilterResult", "chain_filter", "chain_predict", "chain_start", "chain_step", "sequence_log_likelihood",
            "stay_matrix"]
 
@@ -130,6 +132,15 @@ def sequence_log_likelihood(low_init: Tensor, low_trans: Tensor, end_low: Tensor
         logb: (T, L) emission log-probs of the demonstration.
 
     Returns:
-        (M,) log-likelihoods.
+        (M,) log-likelihoods (with numba, on CPU tensors, by one compiled call, :mod:`._em_kernels`: equal to
+        :func:`chain_filter`'s to rounding).
     """
+    tensors = (low_init, low_trans, end_low, logb)
+    if _numba.enabled() and logb.dtype in (torch.float32, torch.float64) and logb.shape[0] and all(
+            t.device.type == "cpu" and t.dtype == logb.dtype and t.is_contiguous() and not t.requires_grad
+            for t in tensors):
+        from . import _em_kernels
+
+        tiny = logb.numpy().dtype.type(torch.finfo(logb.dtype).tiny)
+        return torch.from_numpy(_em_kernels.chain_log_likelihood(*(t.numpy() for t in tensors), tiny))
     return chain_filter(low_init, low_trans, end_low, logb).log_likelihood

@@ -26,15 +26,21 @@ learned from, EL_T = 1 last. Under ``"adaptive"`` a row's initial values act as 
 (its rate is 1/(c + c_0)), so a row that starts at its Dirichlet prior mean follows the posterior
 mean of its soft counts until its rate reaches η; for a fully observed chain the score would be
 that prior's marginal likelihood (:mod:`ghdbn_torch.models.growth` builds on this).
+
+With numba (the ``[fast]`` extra; :mod:`ghdbn_torch._numba`) the exact pass on CPU tensors runs as one
+compiled call per demonstration (:mod:`._em_kernels`): the same arithmetic element for element, its
+sums in a plain order, so its results agree with the torch code's to rounding, not bit for bit.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
+from .. import _numba
 from .chain import chain_start
 from .particles.low import LowParticles
 
@@ -124,6 +130,8 @@ def em_pass(p: LowParams, logb: Tensor, s: EMSettings, decay: Tensor | None = No
             when frame t arrived, plus log P(EL_T = 1 | y_1:T): the demonstration's code length
             while it is being learned, an honest score even for a candidate fitted to it alone.
     """
+    if engine is None and _compiled(p, logb, decay):
+        return _em_pass_compiled(p, logb, s, None, decay)
     T, L = logb.shape
     m = logb.max(-1, keepdim=True).values  # (T, 1)
     b = torch.exp(logb - m)
@@ -213,6 +221,8 @@ def em_pass_active(p: LowParams, logb: Tensor, s: EMSettings, active: Tensor,
     entries towards inactive states, exactly as the full update would do (those entries' own
     posterior is zero). ``engine``: see :func:`em_pass`.
     """
+    if engine is None and active.numel() and _compiled(p, logb, None):
+        return _em_pass_compiled(p, logb, s, active, None)
     M, L = p.init.shape
     sub = LowParams(p.init[:, active], p.trans[:, active][:, :, active], p.end[:, active], p.init_count.clone(),
                     p.trans_count[:, active], p.end_count[:, active])
@@ -232,6 +242,33 @@ def em_pass_active(p: LowParams, logb: Tensor, s: EMSettings, active: Tensor,
     filtered = logb.new_zeros(M, logb.shape[0], L)
     filtered[:, :, active] = f
     return filtered, ll
+
+
+def _compiled(p: LowParams, logb: Tensor, decay: Tensor | None) -> bool:
+    """The numba kernel can run the pass: numba on, every tensor a contiguous CPU float32/float64 one of one dtype."""
+    if not _numba.enabled():
+        return False
+    tensors = [p.init, p.trans, p.end, p.init_count, p.trans_count, p.end_count, logb] + ([decay] if decay is not None
+                                                                                             else [])
+    dtype = logb.dtype
+    return dtype in (torch.float32, torch.float64) and logb.shape[0] > 0 and all(
+        t.device.type == "cpu" and t.dtype == dtype and t.is_contiguous() and not t.requires_grad for t in tensors)
+
+
+def _em_pass_compiled(p: LowParams, logb: Tensor, s: EMSettings, active: Tensor | None,
+                      decay: Tensor | None) -> tuple[Tensor, Tensor]:
+    """:func:`em_pass` (``active`` None) or :func:`em_pass_active` by the kernel of :mod:`._em_kernels`, in place."""
+    from . import _em_kernels
+
+    M, L = p.init.shape
+    np_dtype = logb.numpy().dtype
+    consts = np.array([1.0, s.eta, s.prior_count, torch.finfo(logb.dtype).tiny], dtype=np_dtype)
+    act = np.arange(L, dtype=np.int64) if active is None else active.to(torch.int64).contiguous().numpy()
+    dec = decay.numpy() if decay is not None else np.ones((M, act.shape[0]), dtype=np_dtype)
+    filtered, ll = _em_kernels.em_run(p.init.numpy(), p.trans.numpy(), p.end.numpy(), p.init_count.numpy(),
+                                      p.trans_count.numpy(), p.end_count.numpy(), logb.numpy(), act, dec, consts,
+                                      s.schedule == "adaptive", bool(s.voting), active is None)
+    return torch.from_numpy(filtered), torch.from_numpy(ll)
 
 
 def covariance_pass(y: Tensor, weights: Tensor, means: Tensor, covariances: Tensor, cov_count: Tensor,

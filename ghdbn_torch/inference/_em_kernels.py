@@ -1,0 +1,250 @@
+"""EM(η)'s pass and the chain filter's likelihood compiled with numba: one call per demonstration.
+
+Imported only when :func:`ghdbn_torch._numba.enabled` (numba installed); :mod:`.online_em` and :mod:`.chain`
+keep the torch code, which runs without numba and is what these kernels are tested against. The
+arithmetic is that code's, in the tensors' dtype, element for element; only the sums (the normaliser
+c_t, the two marginals of ξ_t, the chain's row-vector products and the log-likelihood's sum over frames)
+are taken in a plain left-to-right order where ATen blocks and vectorises them, so the results agree
+with torch's to rounding (about 1e-15 relative in float64, tests/test_online_em_kernel.py), not bit for bit.
+
+Constants enter as a small array in the tensors' dtype (``consts``), so that float32 stays float32.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = ["em_run", "chain_log_likelihood"]
+
+
+@numba.njit(cache=True)
+def _rate(count, eta, c0, adaptive, one):
+    if not adaptive:
+        return eta
+    return max(one / (count + c0), eta)
+
+
+@numba.njit(cache=True)
+def em_run(init, trans, end, init_count, trans_count, end_count, logb, act, decay, consts, adaptive, voting, full):
+    """EM(η) over one demonstration for M candidates, in place, on the XL states ``act`` (S,) alone.
+
+    init (M, L), trans (M, L, L), end (M, L), init_count (M,), trans_count (M, L), end_count (M, L) are
+    updated as :func:`~.online_em.em_pass_active` updates them (``full=False``: the inactive entries of π
+    shrink by the first frame's rate, the inactive columns of active rows of A by the pass's decay), or as
+    :func:`~.online_em.em_pass` does (``full=True``, ``act`` every state, ``decay`` (M, L) multiplied in place).
+    ``logb`` (T, L); ``consts`` = (1, η, c_0, tiny) in the dtype. Returns filtered (M, T, L) and the
+    prequential scores (M,).
+    """
+    one, eta, c0, tiny = consts[0], consts[1], consts[2], consts[3]
+    zero = one - one
+    M, L = init.shape
+    T = logb.shape[0]
+    S = act.shape[0]
+    mx = np.empty(T, logb.dtype)
+    b = np.empty((T, S), logb.dtype)
+    for t in range(T):
+        m = logb[t, act[0]]
+        for j in range(1, S):
+            v = logb[t, act[j]]
+            if v > m:
+                m = v
+        mx[t] = m
+        for j in range(S):
+            b[t, j] = math.exp(logb[t, act[j]] - m)
+    msum = zero
+    for t in range(1, T):
+        msum += mx[t]
+    filtered = np.zeros((M, T, L), logb.dtype)
+    ll = np.empty(M, logb.dtype)
+    alpha = np.empty(S, logb.dtype)
+    nxt = np.empty(S, logb.dtype)
+    gamma = np.empty(S, logb.dtype)
+    w = np.empty(S, logb.dtype)
+    ca = np.empty(S, logb.dtype)  # c + c_0 of A's rows
+    ce = np.empty(S, logb.dtype)  # c + c_0 of e
+    xi = np.empty((S, S), logb.dtype)
+    for k in range(M):
+        # frame 1: the prior π
+        c = zero
+        for j in range(S):
+            alpha[j] = init[k, act[j]] * b[0, j]
+            c += alpha[j]
+        c = max(c, tiny)
+        for j in range(S):
+            alpha[j] = alpha[j] / c
+            filtered[k, 0, act[j]] = alpha[j]
+        score = math.log(c) + mx[0]
+        for j in range(S):
+            w[j] = alpha[j]
+        if voting:
+            best = 0
+            for j in range(1, S):
+                if alpha[j] > alpha[best]:
+                    best = j
+            for j in range(S):
+                w[j] = zero
+            w[best] = one
+        init_count[k] += one
+        r0 = _rate(init_count[k], eta, c0, adaptive, one)
+        for j in range(S):
+            q = act[j]
+            w[j] = init[k, q] + r0 * (w[j] - init[k, q])
+        if not full:  # the inactive entries of π shrink by the rate the first frame pulled the active ones with
+            keep0 = one - r0
+            for col in range(L):
+                init[k, col] = init[k, col] * keep0
+        for j in range(S):
+            init[k, act[j]] = w[j]
+        for j in range(S):
+            ca[j] = trans_count[k, act[j]] + c0
+            ce[j] = end_count[k, act[j]] + c0
+        logc = zero
+        for t in range(1, T):
+            c = zero
+            for i in range(S):
+                f = alpha[i] * (one - end[k, act[i]])
+                for j in range(S):
+                    v = f * trans[k, act[i], act[j]] * b[t, j]
+                    xi[i, j] = v
+                    c += v
+            c = max(c, tiny)
+            logc += math.log(c)
+            for j in range(S):
+                nxt[j] = zero
+            for i in range(S):
+                g = zero
+                for j in range(S):
+                    v = xi[i, j] / c
+                    xi[i, j] = v
+                    g += v
+                    nxt[j] += v
+                gamma[i] = g
+            for j in range(S):
+                alpha[j] = nxt[j]
+                filtered[k, t, act[j]] = nxt[j]
+            if voting:
+                bi, bj = 0, 0
+                for i in range(S):
+                    for j in range(S):
+                        if xi[i, j] > xi[bi, bj]:
+                            bi, bj = i, j
+                for i in range(S):
+                    gamma[i] = zero
+                    for j in range(S):
+                        xi[i, j] = zero
+                xi[bi, bj] = one
+                gamma[bi] = one
+            for i in range(S):
+                ca[i] += gamma[i]
+                ce[i] += gamma[i]
+                if adaptive:
+                    ra = max(one / ca[i], eta)
+                    re = max(one / ce[i], eta)
+                else:
+                    ra = eta
+                    re = eta
+                keep_a = one - ra * gamma[i]
+                keep_e = one - re * gamma[i]
+                q = act[i]
+                for j in range(S):
+                    trans[k, q, act[j]] = trans[k, q, act[j]] * keep_a + xi[i, j] * ra
+                decay[k, i] = decay[k, i] * keep_a
+                end[k, q] = end[k, q] * keep_e
+        for i in range(S):
+            trans_count[k, act[i]] = ca[i] - c0
+            end_count[k, act[i]] = ce[i] - c0
+        if not full:  # active rows lose, to the pass's decay, the mass towards inactive states
+            for i in range(S):
+                q = act[i]
+                d = decay[k, i]
+                for j in range(S):
+                    xi[0, j] = trans[k, q, act[j]]
+                for col in range(L):
+                    trans[k, q, col] = trans[k, q, col] * d
+                for j in range(S):
+                    trans[k, q, act[j]] = xi[0, j]
+        # the demonstration is complete: EL_T = 1
+        z = zero
+        for j in range(S):
+            g = alpha[j] * end[k, act[j]]
+            w[j] = g
+            z += g
+        z = max(z, tiny)
+        ll[k] = score + math.log(z) + logc + msum
+        for j in range(S):
+            w[j] = w[j] / z
+        if voting:
+            best = 0
+            for j in range(1, S):
+                if w[j] > w[best]:
+                    best = j
+            for j in range(S):
+                w[j] = zero
+            w[best] = one
+        for j in range(S):
+            q = act[j]
+            end_count[k, q] += w[j]
+            re = _rate(end_count[k, q], eta, c0, adaptive, one)
+            end[k, q] = end[k, q] + re * w[j] * (one - end[k, q])
+    return filtered, ll
+
+
+@numba.njit(cache=True)
+def chain_log_likelihood(init, trans, end, logb, tiny):
+    """:func:`~.chain.chain_filter`'s log-likelihood (M,): init (M, L), trans (M, L, L), end (M, L), logb (T, L)."""
+    M, L = init.shape
+    T = logb.shape[0]
+    one = tiny / tiny
+    zero = tiny - tiny
+    mx = np.empty(T, logb.dtype)
+    b = np.empty((T, L), logb.dtype)
+    msum = zero
+    for t in range(T):
+        m = logb[t, 0]
+        for j in range(1, L):
+            if logb[t, j] > m:
+                m = logb[t, j]
+        mx[t] = m
+        msum += m
+        for j in range(L):
+            b[t, j] = math.exp(logb[t, j] - m)
+    stay = np.empty((L, L), logb.dtype)
+    alpha = np.empty(L, logb.dtype)
+    nxt = np.empty(L, logb.dtype)
+    out = np.empty(M, logb.dtype)
+    for k in range(M):
+        for i in range(L):
+            f = one - end[k, i]
+            for j in range(L):
+                stay[i, j] = f * trans[k, i, j]
+        c = zero
+        for j in range(L):
+            alpha[j] = init[k, j] * b[0, j]
+            c += alpha[j]
+        c = max(c, tiny)
+        total = math.log(c)
+        for j in range(L):
+            alpha[j] = alpha[j] / c
+        for t in range(1, T):
+            for j in range(L):
+                nxt[j] = zero
+            for i in range(L):
+                a = alpha[i]
+                for j in range(L):
+                    nxt[j] += a * stay[i, j]
+            c = zero
+            for j in range(L):
+                v = nxt[j] * b[t, j]
+                alpha[j] = v
+                c += v
+            c = max(c, tiny)
+            total += math.log(c)
+            for j in range(L):
+                alpha[j] = alpha[j] / c
+        e = zero
+        for j in range(L):
+            e += alpha[j] * end[k, j]
+        out[k] = total + math.log(max(e, tiny)) + msum
+    return out
