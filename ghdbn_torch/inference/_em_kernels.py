@@ -27,6 +27,27 @@ def _rate(count, eta, c0, adaptive, one):
 
 
 @numba.njit(cache=True)
+def _pattern(trans, k, act, ptr, cols, vals):
+    """The nonzero entries of candidate k's A on the states ``act``, row by row (CSR: ptr, cols, vals), plus (0, 0).
+
+    A's zeros stay zero through EM(η) (ξ_t ∝ A), so the pass runs on this pattern alone; its sums skip
+    only exact zeros, so they equal the dense loops'. Entry (0, 0) is kept for Voting-EM's vote on a frame
+    that no path explains (every ξ_t zero: the vote goes to the first entry, as argmax gives it)."""
+    S = act.shape[0]
+    nz = 0
+    for i in range(S):
+        ptr[i] = nz
+        for j in range(S):
+            v = trans[k, act[i], act[j]]
+            if v != 0 or (i == 0 and j == 0):
+                cols[nz] = j
+                vals[nz] = v
+                nz += 1
+    ptr[S] = nz
+    return nz
+
+
+@numba.njit(cache=True)
 def em_run(init, trans, end, init_count, trans_count, end_count, logb, act, decay, consts, adaptive, voting, full):
     """EM(η) over one demonstration for M candidates, in place, on the XL states ``act`` (S,) alone.
 
@@ -62,10 +83,15 @@ def em_run(init, trans, end, init_count, trans_count, end_count, logb, act, deca
     nxt = np.empty(S, logb.dtype)
     gamma = np.empty(S, logb.dtype)
     w = np.empty(S, logb.dtype)
+    ek = np.empty(S, logb.dtype)  # e on the states act
     ca = np.empty(S, logb.dtype)  # c + c_0 of A's rows
     ce = np.empty(S, logb.dtype)  # c + c_0 of e
-    xi = np.empty((S, S), logb.dtype)
+    ptr = np.empty(S + 1, np.int64)
+    cols = np.empty(S * S, np.int64)
+    tv = np.empty(S * S, logb.dtype)  # A on the pattern
+    xv = np.empty(S * S, logb.dtype)  # ξ_t on the pattern
     for k in range(M):
+        nz = _pattern(trans, k, act, ptr, cols, tv)
         # frame 1: the prior π
         c = zero
         for j in range(S):
@@ -100,41 +126,46 @@ def em_run(init, trans, end, init_count, trans_count, end_count, logb, act, deca
         for j in range(S):
             ca[j] = trans_count[k, act[j]] + c0
             ce[j] = end_count[k, act[j]] + c0
+            ek[j] = end[k, act[j]]
         logc = zero
         for t in range(1, T):
             c = zero
-            for i in range(S):
-                f = alpha[i] * (one - end[k, act[i]])
-                for j in range(S):
-                    v = f * trans[k, act[i], act[j]] * b[t, j]
-                    xi[i, j] = v
-                    c += v
+            for i in range(S):  # each row's sum, then their sum: short dependency chains
+                f = alpha[i] * (one - ek[i])
+                rs = zero
+                for e in range(ptr[i], ptr[i + 1]):
+                    v = f * tv[e] * b[t, cols[e]]
+                    xv[e] = v
+                    rs += v
+                c += rs
             c = max(c, tiny)
             logc += math.log(c)
             for j in range(S):
                 nxt[j] = zero
             for i in range(S):
                 g = zero
-                for j in range(S):
-                    v = xi[i, j] / c
-                    xi[i, j] = v
+                for e in range(ptr[i], ptr[i + 1]):
+                    v = xv[e] / c
+                    xv[e] = v
                     g += v
-                    nxt[j] += v
+                    nxt[cols[e]] += v
                 gamma[i] = g
             for j in range(S):
                 alpha[j] = nxt[j]
                 filtered[k, t, act[j]] = nxt[j]
-            if voting:
-                bi, bj = 0, 0
-                for i in range(S):
-                    for j in range(S):
-                        if xi[i, j] > xi[bi, bj]:
-                            bi, bj = i, j
+            if voting:  # the first largest entry of ξ_t in row-major order; (0, 0) when all are 0 (as argmax)
+                be = 0
+                for e in range(nz):
+                    if xv[e] > xv[be]:
+                        be = e
+                bi = 0
+                while ptr[bi + 1] <= be:
+                    bi += 1
                 for i in range(S):
                     gamma[i] = zero
-                    for j in range(S):
-                        xi[i, j] = zero
-                xi[bi, bj] = one
+                for e in range(nz):
+                    xv[e] = zero
+                xv[be] = one
                 gamma[bi] = one
             for i in range(S):
                 ca[i] += gamma[i]
@@ -147,24 +178,22 @@ def em_run(init, trans, end, init_count, trans_count, end_count, logb, act, deca
                     re = eta
                 keep_a = one - ra * gamma[i]
                 keep_e = one - re * gamma[i]
-                q = act[i]
-                for j in range(S):
-                    trans[k, q, act[j]] = trans[k, q, act[j]] * keep_a + xi[i, j] * ra
+                for e in range(ptr[i], ptr[i + 1]):
+                    tv[e] = tv[e] * keep_a + xv[e] * ra
                 decay[k, i] = decay[k, i] * keep_a
-                end[k, q] = end[k, q] * keep_e
+                ek[i] = ek[i] * keep_e
         for i in range(S):
             trans_count[k, act[i]] = ca[i] - c0
             end_count[k, act[i]] = ce[i] - c0
-        if not full:  # active rows lose, to the pass's decay, the mass towards inactive states
-            for i in range(S):
-                q = act[i]
+            end[k, act[i]] = ek[i]
+        for i in range(S):
+            q = act[i]
+            if not full:  # active rows lose, to the pass's decay, the mass towards inactive states
                 d = decay[k, i]
-                for j in range(S):
-                    xi[0, j] = trans[k, q, act[j]]
                 for col in range(L):
                     trans[k, q, col] = trans[k, q, col] * d
-                for j in range(S):
-                    trans[k, q, act[j]] = xi[0, j]
+            for e in range(ptr[i], ptr[i + 1]):
+                trans[k, q, act[cols[e]]] = tv[e]
         # the demonstration is complete: EL_T = 1
         z = zero
         for j in range(S):
@@ -210,15 +239,19 @@ def chain_log_likelihood(init, trans, end, logb, tiny):
         msum += m
         for j in range(L):
             b[t, j] = math.exp(logb[t, j] - m)
-    stay = np.empty((L, L), logb.dtype)
+    ptr = np.empty(L + 1, np.int64)
+    cols = np.empty(L * L, np.int64)
+    stay = np.empty(L * L, logb.dtype)  # (1 − e) A on A's pattern
+    every = np.arange(L)
     alpha = np.empty(L, logb.dtype)
     nxt = np.empty(L, logb.dtype)
     out = np.empty(M, logb.dtype)
     for k in range(M):
+        _pattern(trans, k, every, ptr, cols, stay)
         for i in range(L):
             f = one - end[k, i]
-            for j in range(L):
-                stay[i, j] = f * trans[k, i, j]
+            for e in range(ptr[i], ptr[i + 1]):
+                stay[e] = f * stay[e]
         c = zero
         for j in range(L):
             alpha[j] = init[k, j] * b[0, j]
@@ -232,8 +265,8 @@ def chain_log_likelihood(init, trans, end, logb, tiny):
                 nxt[j] = zero
             for i in range(L):
                 a = alpha[i]
-                for j in range(L):
-                    nxt[j] += a * stay[i, j]
+                for e in range(ptr[i], ptr[i + 1]):
+                    nxt[cols[e]] += a * stay[e]
             c = zero
             for j in range(L):
                 v = nxt[j] * b[t, j]
