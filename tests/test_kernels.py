@@ -222,3 +222,38 @@ def test_numba_is_imported_by_the_first_filter_not_by_the_package():
         print(json.dumps({"before": before, "after": after, "compiled": exact.compiled_scan() is not None}))
     """, block_numba=False)
     assert got["before"] is False and got["after"] is got["compiled"]
+
+
+@compiled
+def test_many_streams_in_vector_groups_and_the_auto_route_by_batch(monkeypatch):
+    """B = 43 (five full groups of streams and a partial one) forced onto the compiled loops equals the torch path,
+    lengths, kept messages and underflowing frames included; auto takes torch's batched products there."""
+    model = random_ghdbn(3, 9, seed=8, dtype=torch.float64)
+    model.low_init = torch.zeros_like(model.low_init)
+    model.low_init[:, 0] = 1.0
+    em = model.emission()
+    g = torch.Generator().manual_seed(9)
+    B = exact._COMPILED_MAX_B + 11
+    x = model.sample(30, g, num_sequences=B).obs.clone()
+    x[3, 0] = em.means[0] + 30 * (em.means[(em.means - em.means[0]).norm(dim=-1).argmax()] - em.means[0])
+    lengths = torch.randint(0, 31, (B,), generator=g)
+    calls = []
+    scan = exact.compiled_scan()
+    for name in ("scan", "scan_lanes"):
+        real = getattr(scan, name)
+        monkeypatch.setattr(scan, name, lambda *a, real=real, name=name: calls.append(name) or real(*a))
+    for keep in (None, "joint", "low"):
+        run = lambda k=keep: forward_filter(model.kernel(), em, x, lengths, 11, keep=k)  # noqa: E731
+        monkeypatch.setenv("GHDBN_TORCH_FILTER", "compiled")
+        fast = run()
+        monkeypatch.setenv("GHDBN_TORCH_FILTER", "1")
+        slow = run()
+        for a, b in zip(fast, slow):
+            if a is not None:
+                close(a, b, 1e-12)
+    assert calls == ["scan_lanes"] * 9  # three chunks, three keeps
+    monkeypatch.delenv("GHDBN_TORCH_FILTER")
+    calls.clear()
+    model.filter(x[:exact._COMPILED_MAX_B])
+    model.filter(x)
+    assert calls == ["scan_lanes"]  # the second, beyond the compiled loops' batch sizes, ran by torch

@@ -25,9 +25,11 @@ from numba import njit
 
 _TINY = float(np.finfo(np.float64).tiny)
 _LO = math.log(_TINY) + 1.0  # exp(d) of a rescaled log-density d below this is set to zero (no subnormals)
+_CONTRACT = {"contract"}  # a·b + c as one fused multiply-add (no other fast-math: the same NaN and rounding rules)
+LANES = 8  # streams per group in :func:`scan_lanes`: one AVX-512 vector of float64
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_CONTRACT, inline="always")
 def _predict(alpha, pred, ends, switch, indptr, indices, values, pi, bmat, end):  # pragma: no cover - compiled
     """pred (H, L) = the one-step prediction from alpha (H, L): the stay blocks (CSR rows) plus the rank-H switch."""
     H, L = alpha.shape
@@ -51,7 +53,7 @@ def _predict(alpha, pred, ends, switch, indptr, indices, values, pi, bmat, end):
             pred[h2, i2] = acc + pi[h2, i2] * sw
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_CONTRACT, inline="always")
 def _update(alpha, first, logb, e, pred, ends, switch, start, indptr, indices, values, pi, bmat,
             end):  # pragma: no cover - compiled
     """One frame: alpha (H, L) float64, the last message (unused when ``first``), becomes this frame's; logb (L,)
@@ -78,9 +80,10 @@ def _update(alpha, first, logb, e, pred, ends, switch, start, indptr, indices, v
             alpha[h, i] = a
             c += a
     if c > 0.0:
+        inv = 1.0 / c
         for h in range(H):
             for i in range(L):
-                a = alpha[h, i] / c
+                a = alpha[h, i] * inv
                 alpha[h, i] = a if a >= _TINY else 0.0
         return math.log(c) + m
     # every likely node underflowed: this frame in log space, the densities shifted by their max first
@@ -104,7 +107,7 @@ def _update(alpha, first, logb, e, pred, ends, switch, start, indptr, indices, v
     return m + top + math.log(total)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_CONTRACT)
 def scan(logb, t0, lengths, alpha, loglik, post, kept, keep, start, indptr, indices, values, pi, bmat,
          end):  # pragma: no cover - compiled
     """Frames t0 .. t0 + n − 1 of B sequences, one stream after another.
@@ -155,7 +158,144 @@ def scan(logb, t0, lengths, alpha, loglik, post, kept, keep, start, indptr, indi
                     kept[t, 0, i, b] = s
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_CONTRACT)
+def scan_lanes(logb, t0, lengths, alpha, loglik, post, kept, keep, start, indptr, indices, values, pi, bmat,
+               end):  # pragma: no cover - compiled
+    """:func:`scan` with the streams in groups of ``LANES``, the innermost loop over a group's streams (one vector
+    operation for all of them): the same arithmetic in the same order per stream, so the same bits.
+
+    Args:
+        alpha: (G, H, L, LANES) float64, G = ceil(B / LANES), the groups' messages, updated in place.
+        loglik: (G·LANES,) float64, updated in place (the lanes past B are padding).
+        logb, t0, lengths, post, kept, keep and the tables: as :func:`scan`.
+    """
+    B, n, L = logb.shape
+    H = start.shape[0]
+    W = LANES
+    e = np.empty((L, W))
+    pred = np.empty((H, L, W))
+    ends = np.empty((H, W))
+    switch = np.empty((H, W))
+    m = np.empty(W)
+    c = np.empty(W)
+    inv = np.empty(W)
+    live = np.empty(W, dtype=np.bool_)
+    ok = np.empty(W, dtype=np.bool_)
+    row = np.empty(L)
+    one = np.empty((H, L))
+    for g in range(alpha.shape[0]):
+        a = alpha[g]
+        b0 = g * W
+        for k in range(n):
+            t = t0 + k
+            for w in range(W):
+                b = b0 + w
+                live[w] = b < B and t < lengths[b]
+            if t > 0 and keep == 0 and not live.any():
+                continue
+            for w in range(W):  # the frame's densities, rescaled by their max
+                b = b0 + w
+                mw = -np.inf
+                if b < B:
+                    for i in range(L):
+                        v = np.float64(logb[b, k, i])
+                        if v > mw:
+                            mw = v
+                    for i in range(L):
+                        d = np.float64(logb[b, k, i]) - mw
+                        e[i, w] = math.exp(d) if d > _LO else 0.0
+                else:
+                    mw = 0.0
+                    for i in range(L):
+                        e[i, w] = 1.0
+                m[w] = mw
+            if t == 0:
+                for h in range(H):
+                    for i in range(L):
+                        for w in range(W):
+                            pred[h, i, w] = start[h, i]
+            else:
+                for h in range(H):
+                    for w in range(W):
+                        ends[h, w] = 0.0
+                    for i in range(L):
+                        for w in range(W):
+                            ends[h, w] += a[h, i, w] * end[h, i]
+                for h2 in range(H):
+                    for w in range(W):
+                        switch[h2, w] = 0.0
+                    for h in range(H):
+                        for w in range(W):
+                            switch[h2, w] += bmat[h, h2] * ends[h, w]
+                for h2 in range(H):
+                    for i2 in range(L):
+                        r = h2 * L + i2
+                        for w in range(W):
+                            pred[h2, i2, w] = 0.0
+                        for q in range(indptr[r], indptr[r + 1]):
+                            v, j = values[q], indices[q]
+                            for w in range(W):
+                                pred[h2, i2, w] += v * a[h2, j, w]
+                        p = pi[h2, i2]
+                        for w in range(W):
+                            pred[h2, i2, w] += p * switch[h2, w]
+            for w in range(W):
+                c[w] = 0.0
+            for h in range(H):
+                for i in range(L):
+                    for w in range(W):
+                        pred[h, i, w] *= e[i, w]
+                        c[w] += pred[h, i, w]
+            for w in range(W):
+                inv[w] = 1.0 / c[w] if c[w] > 0.0 else 0.0
+                if t == 0:
+                    live[w] = True  # frame 0's message is formed for every stream (its posterior only if live)
+                ok[w] = live[w] and c[w] > 0.0
+            for h in range(H):
+                for i in range(L):
+                    for w in range(W):
+                        x = pred[h, i, w] * inv[w]
+                        x = x if x >= _TINY else 0.0
+                        a[h, i, w] = x if ok[w] else a[h, i, w]
+            for w in range(W):
+                b = b0 + w
+                if b >= B:
+                    continue
+                lc = 0.0
+                if live[w] and not c[w] > 0.0:  # every likely node underflowed: this stream's frame in log space
+                    for i in range(L):
+                        row[i] = logb[b, k, i]
+                    if t > 0:
+                        for h in range(H):
+                            for i in range(L):
+                                one[h, i] = a[h, i, w]
+                    lc = _update(one, t == 0, row, e[:, 0].copy(), pred[:, :, 0].copy(), ends[:, 0].copy(),
+                                 switch[:, 0].copy(), start, indptr, indices, values, pi, bmat, end)
+                    for h in range(H):
+                        for i in range(L):
+                            a[h, i, w] = one[h, i]
+                elif live[w]:
+                    lc = math.log(c[w]) + m[w]
+                if t < lengths[b]:
+                    loglik[b] += lc
+                    for h in range(H):
+                        s = 0.0
+                        for i in range(L):
+                            s += a[h, i, w]
+                        post[b, t, h] = s
+                if keep == 1:
+                    for h in range(H):
+                        for i in range(L):
+                            kept[t, h, i, b] = a[h, i, w]
+                elif keep == 2:
+                    for i in range(L):
+                        s = 0.0
+                        for h in range(H):
+                            s += a[h, i, w]
+                        kept[t, 0, i, b] = s
+
+
+@njit(cache=True, nogil=True, fastmath=_CONTRACT)
 def _finish(alpha, loglik, post, b, lc):  # pragma: no cover - compiled
     """After a live frame of stream b: its log-likelihood and its posterior row."""
     H, L = alpha.shape[1], alpha.shape[2]
@@ -167,7 +307,7 @@ def _finish(alpha, loglik, post, b, lc):  # pragma: no cover - compiled
         post[b, h] = s
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_CONTRACT)
 def live_step(y, first, alpha, loglik, post, logb, refs, inv_scale, group, quad, lin, const, log_norm, big, reach,
               start, indptr, indices, values, pi, bmat, end):  # pragma: no cover - compiled
     """One live frame of B streams, its Gaussian densities scored here: y (B, D) in the user's units.
@@ -211,7 +351,7 @@ def live_step(y, first, alpha, loglik, post, logb, refs, inv_scale, group, quad,
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=_CONTRACT)
 def live_step_logb(logb, first, alpha, loglik, post, start, indptr, indices, values, pi, bmat,
                    end):  # pragma: no cover - compiled
     """One live frame of B streams from its log-densities logb (B, L) (a frame the full check passed)."""

@@ -153,14 +153,15 @@ class GaussianEmission:
         self._frame_reach = max_standardised(dtype) * (1 - 1e-9) - c0
 
     def compiled_tables(self) -> tuple:
-        """The expansion as contiguous float64 numpy arrays for the compiled live step (CPU only), built once:
-        (refs (G, D), 1/scale (D,), group of each node (L,) int64, P_l (L, D, D), −2 P_l m_l (L, D),
-        ‖C⁻¹ m_l‖² (L,), log_norm (L,), the clamp of a distance, the largest ‖z − c_0‖∞ of a frame)."""
+        """The expansion as contiguous numpy arrays for the compiled live step (CPU only), built once: (refs (G, D),
+        1/scale (D,), the group of each node (L,) uint64, P_l (L, D, D), −2 P_l m_l (L, D), ‖C⁻¹ m_l‖² (L,),
+        log_norm (L,), all float64 but the groups; the clamp of a distance; the largest ‖z − c_0‖∞ of a frame)."""
         if getattr(self, "_compiled", None) is None:
             group, prec, lin, const, log_norm = self._node_tables
-            arrays = [self._refs, self._inv_scale, group, prec, lin, const, log_norm]
-            self._compiled = tuple(a.detach().contiguous().numpy() for a in arrays) + (
-                float(self._big), float(self._frame_reach))
+            arrays = [a.detach().contiguous().numpy() for a in (self._refs, self._inv_scale, group, prec, lin, const,
+                                                                  log_norm)]
+            arrays[2] = arrays[2].astype("uint64")  # unsigned: no wrap-around test where it indexes
+            self._compiled = (*arrays, float(self._big), float(self._frame_reach))
         return self._compiled
 
     @property

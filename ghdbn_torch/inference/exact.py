@@ -39,7 +39,9 @@ __all__ = ["FixedLagStream", "FlatKernel", "forward_filter", "smooth", "Streamin
 _FLAT_WORK = 1 << 18  # auto: the one-matmul transition while K² B, its multiply-adds, is at most this
 _FLAT_MAX_K = 1024  # ... and K is at most this (the K × K matrix is compiled once, K² entries)
 _DIV_MAX_B = 16  # above, normalise by a reciprocal's product: a (B,) divisor broadcast over (H, L, B) is slow on CPU
-_TORCH_ONLY = "GHDBN_TORCH_FILTER"  # set to 1: never the compiled scan (its tests compare the two routes)
+_LANES_MIN_B = 8  # the compiled scan takes the streams in vector groups (:func:`._scan.scan_lanes`) from this B
+_COMPILED_MAX_B = 32  # auto: the compiled loops up to this B; beyond, torch's batched products are as fast or faster
+_ROUTE = "GHDBN_TORCH_FILTER"  # "1": the torch path always; "compiled": the compiled loops at every B; else auto
 _scan_module: list = []  # [the compiled loops (module ._scan), or None where numba cannot be imported], once tried
 
 
@@ -47,8 +49,9 @@ def compiled_scan():
     """The compiled CPU loops (:mod:`._scan`, numba), or None: numba not installed (the ``[fast]`` extra) or
     not importable, the compiled kernels switched off (:func:`ghdbn_torch._numba.enabled`: ``GHDBN_TORCH_NUMBA=0``
     or ``set_enabled(False)``), or the environment variable ``GHDBN_TORCH_FILTER`` set to anything but ``""``/``"0"``
-    (the filter's alone). numba is imported on the first call only."""
-    if os.environ.get(_TORCH_ONLY, "0") not in ("", "0") or not _numba.enabled():
+    (the filter's alone; ``"compiled"`` takes the compiled loops at every batch size). numba is imported on the
+    first call only."""
+    if os.environ.get(_ROUTE, "0") not in ("", "0", "compiled") or not _numba.enabled():
         return None
     if not _scan_module:
         try:
@@ -59,10 +62,11 @@ def compiled_scan():
     return _scan_module[0]
 
 
-def _compiled_route(kernel: FlatKernel, *tensors: Tensor):
+def _compiled_route(kernel: FlatKernel, batch: int, *tensors: Tensor):
     """The compiled loops where they apply, else None: an ``"auto"`` kernel (an explicit mode asks for that
-    torch route), tensors on the CPU in float32 or float64 with no autograd graph to build, numba importable."""
-    if not kernel.auto:
+    torch route), at most ``_COMPILED_MAX_B`` streams (any number with ``GHDBN_TORCH_FILTER=compiled``), tensors
+    on the CPU in float32 or float64 with no autograd graph to build, numba importable."""
+    if not kernel.auto or (batch > _COMPILED_MAX_B and os.environ.get(_ROUTE) != "compiled"):
         return None
     grad = torch.is_grad_enabled()
     for t in tensors:
@@ -133,8 +137,10 @@ class FlatKernel:
     def compiled_tables(self) -> tuple:
         """The tables of the compiled loops (:mod:`._scan`), contiguous float64 numpy arrays built once (CPU
         only): P(XH_1, XL_1) (H, L); the stay blocks (1 − e) A transposed as CSR rows (h', l') (row pointers,
-        the column l within the block, the values); π (H, L); B (H, H); e (H, L)."""
+        the column l within the block, both unsigned, the values); π (H, L); B (H, H); e (H, L)."""
         if getattr(self, "_compiled", None) is None:
+            import numpy as np
+
             H, L = self.H, self.L
             stay_t = self.stay_t.detach().to(torch.float64)
             h, r, c = torch.nonzero(stay_t > 0, as_tuple=True)  # row-major: sorted by row h·L + r
@@ -142,8 +148,8 @@ class FlatKernel:
             indptr[1:] = torch.cumsum(torch.bincount(h * L + r, minlength=H * L), 0)
             arrays = [self.start, indptr, c, stay_t[h, r, c], self.low_init[:, :, 0], self.high_step,
                       self.end_row[:, 0]]
-            self._compiled = tuple(a.detach().to(torch.float64 if a.is_floating_point() else torch.long)
-                                   .contiguous().numpy() for a in arrays)
+            self._compiled = tuple(a.detach().to(torch.float64).contiguous().numpy() if a.is_floating_point()
+                                   else a.numpy().astype(np.uint64) for a in arrays)  # unsigned: no wrap-around
         return self._compiled
 
     def route(self, batch: int) -> str:
@@ -286,7 +292,7 @@ def forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, 
     """
     if keep not in (None, "joint", "low"):
         raise ValueError(f"keep must be None, 'joint' or 'low', got {keep!r}")
-    scan = _compiled_route(kernel, obs, emission.means)
+    scan = _compiled_route(kernel, obs.shape[0], obs, emission.means)
     if scan is not None:
         return _compiled_filter(scan, kernel, emission, obs, lengths, time_chunk, progress, keep)
     with _subnormals_flushed(obs.device) as flushed:
@@ -381,15 +387,19 @@ def _compiled_filter(scan, kernel: FlatKernel, emission: GaussianEmission, obs: 
     kept = torch.zeros((T, H, L, B) if keep == "joint" else (T, 1, L, B) if keep == "low" else (0, 0, 0, 0),
                        dtype=dtype)
     n = np.full(B, T, dtype=np.int64) if lengths is None else lengths.detach().to(torch.long).contiguous().numpy()
-    alpha, loglik = np.zeros((B, H, L)), np.zeros(B)
     post_np, kept_np, mode = post.numpy(), kept.numpy(), {None: 0, "joint": 1, "low": 2}[keep]
+    W = scan.LANES
+    lanes = B >= _LANES_MIN_B  # groups of W streams, one vector operation per group
+    alpha = np.zeros((-(-B // W), H, L, W) if lanes else (B, H, L))
+    loglik = np.zeros(alpha.shape[0] * W if lanes else B)
+    run = scan.scan_lanes if lanes else scan.scan
     for t0 in range(0, T, time_chunk):
         logb = emission.log_prob(obs[:, t0:t0 + time_chunk].detach()).contiguous()  # (B, n, L)
-        scan.scan(logb.numpy(), t0, n, alpha, loglik, post_np, kept_np, mode, *tables)
+        run(logb.numpy(), t0, n, alpha, loglik, post_np, kept_np, mode, *tables)
         if progress is not None:
             progress.update(logb.shape[1])
     messages = None if keep is None else kept if keep == "joint" else kept[:, 0]
-    return ForwardPass(post, torch.from_numpy(loglik).to(dtype), messages)
+    return ForwardPass(post, torch.from_numpy(loglik[:B]).to(dtype), messages)
 
 
 def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Tensor, c: Tensor,
@@ -496,7 +506,7 @@ class StreamingFilter:
         b = 1 if batch_size is None else batch_size
         self._shape = (dim,) if batch_size is None else (batch_size, dim)
         like = emission.means
-        self._scan = _compiled_route(kernel, like)
+        self._scan = _compiled_route(kernel, b, like)
         self._alpha: Tensor | None = None
         self._loglik = like.new_zeros(b)
         if self._scan is not None:  # the compiled step's state and outputs, in place
@@ -523,12 +533,16 @@ class StreamingFilter:
         ll = self._loglik if self._scan is None else torch.from_numpy(self._ll).to(self._loglik.dtype, copy=True)
         return ll[0] if self.batch_size is None else ll
 
-    @torch.no_grad()
     def step(self, y: Tensor) -> Tensor:
         """Take one frame, (D,) or (B, D); return P(XH_t | y_1:t), (H,) or (B, H). Runs without autograd."""
-        em = self.emission
         if self._scan is not None:
             return self._compiled_step(y)
+        return self._torch_step(y)
+
+    @torch.no_grad()
+    def _torch_step(self, y: Tensor) -> Tensor:
+        """:meth:`step` by the torch kernel."""
+        em = self.emission
         logb = em.frame_log_prob(y, self._shape) if isinstance(y, Tensor) else None
         if logb is None:  # not plainly a frame of the model's: the full check refuses it or passes it
             logb = em.log_prob(check_frame(y, self.dim, self.batch_size, em.means, scaling=(em.loc, em.scale)))
@@ -544,18 +558,20 @@ class StreamingFilter:
 
     def _compiled_step(self, y) -> Tensor:
         """:meth:`step` by the compiled loops: one call for a plain frame (its range checked inside)."""
-        import numpy as np
-
         first = self.t == 0
         done = False
-        if (isinstance(y, Tensor) and y.dtype == self._post.dtype and y.shape == self._shape
-                and y.device.type == "cpu"):
-            frame = np.ascontiguousarray(y.detach().numpy().reshape(-1, self.dim))
+        if isinstance(y, Tensor) and y.dtype == self._post.dtype and y.is_cpu and y.shape == self._shape:
+            frame = (y.detach() if y.requires_grad else y).numpy()
+            if frame.ndim == 1:
+                frame = frame.reshape(1, -1)
+            if not frame.flags.c_contiguous:
+                frame = frame.copy()
             done = self._scan.live_step(frame, first, self._a, self._ll, self._post_np, self._logb_np,
                                         *self._em_tables, *self._tables)
         if not done:  # not plainly a frame of the model's: the full check refuses it or passes it
             em = self.emission
-            logb = em.log_prob(check_frame(y, self.dim, self.batch_size, em.means, scaling=(em.loc, em.scale)))
+            with torch.no_grad():
+                logb = em.log_prob(check_frame(y, self.dim, self.batch_size, em.means, scaling=(em.loc, em.scale)))
             self._logb_np[:] = logb.numpy()
             self._scan.live_step_logb(self._logb_np, first, self._a, self._ll, self._post_np, *self._tables)
         self.t += 1
