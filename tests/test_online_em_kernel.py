@@ -180,3 +180,28 @@ def test_torch_path_when_switched_off(path, monkeypatch):
     _, ll = em_pass(q, logb, EMSettings(eta=0.0, schedule="fixed"))  # η = 0: the parameters stay; the score is the
     assert torch.allclose(ll, chain_filter(p.init, p.trans, p.end, logb).log_likelihood, rtol=1e-12)  # likelihood
     em_pass_active(q, logb, EMSettings(eta=0.1), active_states(logb))
+
+
+@needs_numba
+@pytest.mark.parametrize("sched,voting", [("adaptive", False), ("fixed", False), ("adaptive", True)])
+def test_covariance_pass_matches_torch(path, sched, voting):
+    g = torch.Generator().manual_seed(4)
+    T, L, D = 40, 7, 3
+    y = torch.randn(T, D, generator=g, dtype=F64)
+    weights = torch.softmax(3 * torch.randn(T, L, generator=g, dtype=F64), -1)
+    weights[:, -2:] = 0.0  # two nodes the demonstration never visits
+    means = torch.randn(L, D, generator=g, dtype=F64)
+    a = torch.randn(L, D, D, generator=g, dtype=F64)
+    covs0, count0 = a @ a.transpose(-1, -2) + 0.1 * torch.eye(D, dtype=F64), 2 * torch.rand(L, generator=g, dtype=F64)
+    s = online_em.EMSettings(eta=0.05, schedule=sched, voting=voting, min_variance=1e-2)
+
+    def run():
+        covs, count = covs0.clone(), count0.clone()
+        online_em.covariance_pass(y, weights, means, covs, count, s)
+        return covs, count
+
+    (ca, na), (cb, nb) = both(path, run)
+    assert rel(cb, ca) < 1e-12 and rel(nb, na) < 1e-12
+    assert torch.equal(cb[-2:], covs0[-2:]) and torch.equal(nb[-2:], count0[-2:])  # unvisited nodes untouched
+    assert not torch.equal(cb[0], covs0[0])
+    assert float(torch.linalg.eigvalsh(cb).min()) >= 1e-2 * (1 - online_em.PD_TOL)

@@ -281,3 +281,74 @@ def chain_log_likelihood(init, trans, end, logb, tiny):
             e += alpha[j] * end[k, j]
         out[k] = total + math.log(max(e, tiny)) + msum
     return out
+
+
+@numba.njit(cache=True)
+def covariance_run(y, weights, means, covariances, cov_count, eta, c0, floor, adaptive, voting):
+    """:func:`~.online_em.covariance_pass`'s closed form in float64, before the eigenvalue floor.
+
+    y (T, D), weights (T, L), means (L, D), covariances (L, D, D), cov_count (L,), any float dtype. Returns the
+    nodes with posterior mass (S,), their symmetrised new covariances (S, D, D) and counts (S,), float64.
+    """
+    T, L = weights.shape
+    D = y.shape[1]
+    w = np.zeros((T, L))
+    for t in range(T):
+        if voting:
+            best = 0
+            for j in range(1, L):
+                if weights[t, j] > weights[t, best]:
+                    best = j
+            w[t, best] = 1.0
+        else:
+            for j in range(L):
+                w[t, j] = weights[t, j]
+    S = 0
+    act = np.empty(L, np.int64)
+    for j in range(L):
+        for t in range(T):
+            if w[t, j] > 0:
+                act[S] = j
+                S += 1
+                break
+    out = np.empty((S, D, D))
+    counts = np.empty(S)
+    a = np.empty(T)
+    after = np.empty(T)
+    diff = np.empty(D)
+    for k in range(S):
+        j = act[k]
+        run = 0.0
+        for t in range(T):  # the count after each frame, the frame's step a_t
+            run += w[t, j]
+            count = np.float64(cov_count[j]) + run
+            r = max(1.0 / (count + c0), eta) if adaptive else eta
+            a[t] = r * w[t, j]
+            counts[k] = count
+        prod = 1.0
+        for t in range(T - 1, -1, -1):  # Π_{s>t} (1 − a_s)
+            after[t] = prod
+            prod *= 1.0 - a[t]
+        total = 0.0
+        for d in range(D):
+            for e in range(D):
+                out[k, d, e] = prod * np.float64(covariances[j, d, e])
+        for t in range(T):
+            coef = a[t] * after[t]
+            if coef == 0:
+                continue
+            total += coef
+            for d in range(D):
+                diff[d] = np.float64(y[t, d]) - np.float64(means[j, d])
+            for d in range(D):
+                cd = coef * diff[d]
+                for e in range(D):
+                    out[k, d, e] += cd * diff[e]
+        for d in range(D):
+            out[k, d, d] += total * floor
+        for d in range(D):
+            for e in range(d + 1, D):
+                v = 0.5 * (out[k, d, e] + out[k, e, d])
+                out[k, d, e] = v
+                out[k, e, d] = v
+    return act[:S].copy(), out, counts

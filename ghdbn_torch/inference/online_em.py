@@ -291,6 +291,17 @@ def covariance_pass(y: Tensor, weights: Tensor, means: Tensor, covariances: Tens
         cov_count: (L,) posterior mass seen by each node, updated in place.
         s: settings.
     """
+    if _numba.enabled() and all(t.device.type == "cpu" and not t.requires_grad
+                                for t in (y, weights, means, covariances, cov_count)):
+        from . import _em_kernels
+
+        act, new, counts = _em_kernels.covariance_run(*(t.detach().contiguous().numpy() for t in (
+            y, weights, means, covariances, cov_count)), float(s.eta), float(s.prior_count), float(s.min_variance),
+            s.schedule == "adaptive", bool(s.voting))
+        active = torch.from_numpy(act)
+        covariances[active] = floor_covariances(torch.from_numpy(new), s.min_variance, covariances.dtype)
+        cov_count[active] = torch.from_numpy(counts).to(cov_count.dtype)
+        return
     if s.voting:
         weights = _vote(weights, 1)
     f64 = torch.float64
