@@ -8,15 +8,44 @@ colour, lighting drift and sensor noise are tolerated without tuning. Each colou
 external contours of its mask: their moments give area and centroid, and holes (an object lying
 inside the target, or drawn over the hand) are filled, so a shape with something on top of it
 keeps its own centroid. Centroids are then refined on luminance (see ``_refine``).
+
+**Windows.** Given the places where the tracker expects its entities (``near``), a frame is
+segmented only inside windows, with the same masks, contours and centroids as the whole frame
+wherever a window holds a blob:
+
+1. *search*: one pixel in ``search_step`` along each axis (the centre of each block) is tested for
+   saturation and value, whatever its hue; every connected group of such samples opens a window over
+   its samples grown by ``search_step`` (the blob's edge lies before the next sample) plus ``guard``
+   (below). So a blob of any colour whose body holds a grid sample, a disk of radius above about
+   ``0.71 * search_step`` pixels, is found wherever it is: one coming into view, re-entering, or
+   far from its prediction (a struck object) is never silently missed;
+2. *predictions*: each ``near`` box is a window too, so a sliver too thin for the grid (a disk
+   almost hidden under the hand) is still segmented where the tracker expects it;
+3. windows that overlap are merged; they are aligned to ``scale`` pixels, so that the shrunk
+   window is exactly that part of the shrunk frame (``INTER_AREA`` by a whole factor averages
+   blocks of ``scale`` x ``scale`` pixels);
+4. *growing*: a contour that comes within ``guard`` shrunk pixels of a window's edge (one that
+   is not the frame's edge) may be a blob cut by the window: the window grows over it by
+   ``guard`` on every side and is segmented again, until no contour is near an edge. A blob is
+   then never cut, and its luminance refinement (which reads the other colours' masks up to
+   4 pixels around it) reads only segmented pixels;
+5. every ``recalibrate_every``-th frame, when the saturation threshold is set again, the whole
+   frame is segmented instead, and also when the windows would be many (more than
+   ``max_windows``) or cover more than ``max_window_fraction`` of the frame.
+
+A blob the whole frame would find is then missed only if it is too small for the grid and far
+from every prediction: a speck of noise, or a sliver of something the tracker has not seen yet.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
-from .._extras import lazy_module
+from .. import _numba
+from .._extras import lazy_module, require
 
 cv2 = lazy_module("cv2", "reading and writing videos")  # the [vision] extra; imported on first use
 
@@ -41,6 +70,10 @@ class SegmentConfig:
         min_contrast: least table-to-blob luminance difference for that refinement.
         scale: colour is segmented on the frame shrunk this many times (codecs keep colour at half
             resolution anyway); centroids are refined at full resolution.
+        search_step: spacing (px) of the grid that finds blobs anywhere when segmenting in windows.
+        guard: a contour closer than this (shrunk pixels) to a window's inner edge grows the window.
+        max_windows: more windows than this and the whole frame is segmented instead...
+        max_window_fraction: ...or when the windows cover more than this fraction of the frame.
     """
 
     red_hue: tuple[tuple[int, int], ...] = ((0, 14), (160, 179))
@@ -55,6 +88,10 @@ class SegmentConfig:
     refine: bool = True
     min_contrast: float = 25.0
     scale: int = 2
+    search_step: int = 4
+    guard: int = 4
+    max_windows: int = 8
+    max_window_fraction: float = 0.5
 
 
 @dataclass
@@ -72,73 +109,104 @@ class Blob:
         return np.array([self.x, self.y])
 
 
-def _refine(contour, frame: np.ndarray, scale: int, others: np.ndarray | None, min_contrast: float):
+def _refine(cv, contour, frame: np.ndarray, scale: int, others, min_contrast: float):
     """Luminance-weighted centroid and area of a blob, or ``None`` when contrast is too low.
 
     Video codecs keep colour at half resolution, so a colour mask's edge (and its centroid) can be
     off by up to a pixel; luminance is kept at full resolution. Within the filled contour (found
     on the frame shrunk ``scale`` times) grown by two pixels, each full-resolution pixel weighs
     ``clip((bg - Y) / (bg - fg), 0, 1)``, ``bg`` the mean luminance of the ring around it, ``fg``
-    the mean inside; pixels of ``others`` (other colours' masks, shrunk), grown by a pixel, are
-    left out of both. Returns ``(centroid_x, centroid_y)``.
+    the mean inside; pixels of ``others`` (the two other colours' masks, shrunk), grown by a pixel,
+    are left out of both. ``cv`` is the cv2 module. Returns ``(centroid_x, centroid_y)``.
     """
-    x, y, w, h = cv2.boundingRect(contour)
+    x, y, w, h = cv.boundingRect(contour)
     H, W = frame.shape[:2]
     pad = 4
     x0, y0 = max(x * scale - pad, 0), max(y * scale - pad, 0)
     x1, y1 = min((x + w) * scale + pad, W), min((y + h) * scale + pad, H)
-    roi = cv2.cvtColor(frame[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY)
+    roi = cv.cvtColor(frame[y0:y1, x0:x1], cv.COLOR_BGR2GRAY)
     filled = np.zeros(roi.shape, np.uint8)
     c = contour * scale + (scale // 2) if scale > 1 else contour
-    cv2.drawContours(filled, [c], -1, 255, -1, offset=(-x0, -y0))
-    inner = cv2.erode(filled, None, iterations=scale)
-    grown = cv2.dilate(filled, None, iterations=2 + scale // 2)
-    if not inner.any() or grown.all():
-        return None
-    ring = cv2.bitwise_not(grown)
-    other = None
+    cv.drawContours(filled, [c], -1, 255, -1, offset=(-x0, -y0))
+    big = None
     if others is not None:
-        sub = others[y0 // scale:(y1 + scale - 1) // scale, x0 // scale:(x1 + scale - 1) // scale]
-        if sub.any():
-            big = np.repeat(np.repeat(sub, scale, 0), scale, 1) if scale > 1 else sub
-            oy, ox = y0 - (y0 // scale) * scale, x0 - (x0 // scale) * scale
-            other = cv2.dilate(np.ascontiguousarray(big[oy:oy + roi.shape[0], ox:ox + roi.shape[1]]), None)
-            ring = cv2.bitwise_and(ring, cv2.bitwise_not(other))
-    if not ring.any():
+        sy, sx = slice(y0 // scale, (y1 + scale - 1) // scale), slice(x0 // scale, (x1 + scale - 1) // scale)
+        sub = cv.bitwise_or(others[0][sy, sx], others[1][sy, sx])
+        if cv.countNonZero(sub):
+            if scale > 1:
+                oy, ox = y0 - (y0 // scale) * scale, x0 - (x0 // scale) * scale
+                sub = cv.resize(sub, None, fx=scale, fy=scale, interpolation=cv.INTER_NEAREST)
+                sub = sub[oy:oy + roi.shape[0], ox:ox + roi.shape[1]]
+            big = np.zeros(roi.shape, np.uint8)  # a frame of odd size: its last row or column has no colour
+            big[:sub.shape[0], :sub.shape[1]] = sub
+    kernels = _compiled()
+    if kernels is not None:
+        found, cx, cy = kernels.refine(roi, filled, filled if big is None else big, big is not None, scale,
+                                       float(min_contrast))
+        return (x0 + cx, y0 + cy) if found else None
+    inner = cv.erode(filled, None, iterations=scale)
+    grown = cv.dilate(filled, None, iterations=2 + scale // 2)
+    if not cv.countNonZero(inner) or cv.countNonZero(grown) == grown.size:
         return None
-    bg = cv2.mean(roi, mask=ring)[0]
-    fg = cv2.mean(roi, mask=inner)[0]
+    keep = grown
+    ring = cv.bitwise_not(grown)
+    if big is not None:
+        free = cv.bitwise_not(cv.dilate(big, None))
+        ring = cv.bitwise_and(ring, free)
+        keep = cv.bitwise_and(grown, free)
+    if not cv.countNonZero(ring):
+        return None
+    bg = cv.mean(roi, mask=ring)[0]
+    fg = cv.mean(roi, mask=inner)[0]
     if bg - fg < min_contrast:
         return None
     weight = (np.float32(bg) - roi.astype(np.float32)) * np.float32(1.0 / (bg - fg))
     np.clip(weight, 0.0, 1.0, out=weight)
-    weight[grown == 0] = 0.0
-    if other is not None:
-        weight[other > 0] = 0.0
-    m = cv2.moments(weight)
+    weight[keep == 0] = 0.0
+    m = cv.moments(weight)
     if m["m00"] <= 0:
         return None
     return x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]
 
 
-def _blobs(mask: np.ndarray, min_area: float, keep: int, frame: np.ndarray | None = None, scale: int = 1,
-           others: np.ndarray | None = None, min_contrast: float = 25.0) -> list[Blob]:
-    """The ``keep`` largest external-contour blobs of ``mask`` (a frame shrunk ``scale`` times)
-    with area >= ``min_area`` (full-resolution pixels), centroids refined on the full-resolution
-    ``frame`` when given (see :func:`_refine`)."""
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    found = []
+_kernel_module: list = []  # [the compiled loop (module ._kernels), or None where numba cannot be imported], once tried
+
+
+def _compiled():
+    """The compiled refinement (:mod:`._kernels`, numba) or None: numba absent or switched off
+    (:func:`ghdbn_torch._numba.enabled`); numba is imported on the first call only."""
+    if not _numba.enabled():
+        return None
+    if not _kernel_module:
+        try:
+            from . import _kernels
+        except ImportError:  # numba absent (or broken): the OpenCV path
+            _kernels = None
+        _kernel_module.append(_kernels)
+    return _kernel_module[0]
+
+
+def _contours(cv, mask: np.ndarray, scale: int, offset=(0, 0)) -> list:
+    """External contours of ``mask`` (points offset by ``offset``) with their area (full-resolution
+    pixels: contour polygons run through boundary pixel centres, so half a pixel of rim is added)
+    and moments: ``[(area, contour, moments), ...]``."""
+    contours, _ = cv.findContours(mask, cv.RETR_EXTERNAL, cv.CHAIN_APPROX_SIMPLE, offset=offset)
+    out = []
     for c in contours:
-        m = cv2.moments(c)
-        # contour polygons run through boundary pixel centres: add half a pixel of rim to the area
-        area = (m["m00"] + 0.5 * cv2.arcLength(c, True) + 1.0) * scale**2
-        if area < min_area:
-            continue
-        found.append((area, c, m))
-    found.sort(key=lambda item: -item[0])
+        m = cv.moments(c)
+        out.append(((m["m00"] + 0.5 * cv.arcLength(c, True) + 1.0) * scale**2, c, m))
+    return out
+
+
+def _pick(cv, found: list, min_area: float, keep: int, frame: np.ndarray | None = None, scale: int = 1,
+          others=None, min_contrast: float = 25.0) -> list[Blob]:
+    """The ``keep`` largest of ``found`` (:func:`_contours` of a frame shrunk ``scale`` times) with
+    area >= ``min_area``, centroids refined on the full-resolution ``frame`` when given (see
+    :func:`_refine`)."""
+    found = sorted((f for f in found if f[0] >= min_area), key=lambda item: -item[0])
     out = []
     for area, c, m in found[:keep]:
-        fine = _refine(c, frame, scale, others, min_contrast) if frame is not None else None
+        fine = _refine(cv, c, frame, scale, others, min_contrast) if frame is not None else None
         if fine is not None:
             out.append(Blob(area, *fine))
         elif m["m00"] > 0:
@@ -158,49 +226,197 @@ class ColourMasks(NamedTuple):
     green: np.ndarray
 
 
+def _merge(boxes: list) -> list:
+    """Unions of the overlapping ``[x0, y0, x1, y1]`` boxes (half-open), until none overlap."""
+    boxes = [list(b) for b in boxes]
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(boxes)):
+            a = boxes[i]
+            for j in range(i + 1, len(boxes)):
+                b = boxes[j]
+                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+                    boxes[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
+                    del boxes[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return boxes
+
+
 class Segmenter:
-    """Finds the hand, object and target blobs of BGR frames."""
+    """Finds the hand, object and target blobs of BGR frames.
+
+    Counters (since construction): ``frames``, ``whole_frames`` (segmented whole rather than in
+    windows), ``windows`` (windows segmented) and ``grown`` (windows grown over a cut contour).
+    """
 
     def __init__(self, config: SegmentConfig | None = None):
         self.config = config or SegmentConfig()
         self.saturation = None
         self._frames = 0
+        self._cv = None
+        self._bounds = None
+        self._shape = None
+        self.whole_frames = self.windows = self.grown = 0
+
+    @property
+    def frames(self) -> int:
+        """Frames segmented so far."""
+        return self._frames
 
     def _calibrate(self, hsv: np.ndarray):
         c = self.config
         s = hsv[::2, ::2, 1]
         table = float(np.percentile(s, 95))
         self.saturation = int(np.clip(table + c.saturation_margin, c.min_saturation, c.max_saturation))
+        s, v = self.saturation, c.min_value
+        (r0, r1), (r2, r3) = c.red_hue
+        self._bounds = (((r0, s, v), (r1, 255, 255)), ((r2, s, v), (r3, 255, 255)),
+                        ((c.blue_hue[0], s, v), (c.blue_hue[1], 255, 255)),
+                        ((c.green_hue[0], s, v), (c.green_hue[1], 255, 255)))
+        self._vivid = ((0, s, v), (255, 255, 255))  # saturated and not dark: any colour, for the search grid
+        self._hues = np.array([r0, r1, r2, r3, *c.blue_hue, *c.green_hue], np.int64)  # for the compiled masks
+
+    def _colour(self, hsv: np.ndarray) -> ColourMasks:
+        """The three masks of an HSV image (one conversion, read by every mask)."""
+        cv = self._cv
+        (r0, r1), (r2, r3), (b0, b1), (g0, g1) = self._bounds
+        red = cv.inRange(hsv, r0, r1)
+        cv.bitwise_or(red, cv.inRange(hsv, r2, r3), dst=red)
+        return ColourMasks(red, cv.inRange(hsv, b0, b1), cv.inRange(hsv, g0, g1))
 
     def masks(self, frame: np.ndarray) -> ColourMasks:
         """Binary masks of red, blue and green, uint8, on the frame shrunk ``config.scale`` times: ColourMasks."""
         c = self.config
+        cv = self._cv or self._bind()
         if c.scale > 1:
             h, w = frame.shape[:2]
-            frame = cv2.resize(frame, (w // c.scale, h // c.scale), interpolation=cv2.INTER_AREA)
-        hsv = cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
+            frame = cv.resize(frame, (w // c.scale, h // c.scale), interpolation=cv.INTER_AREA)
+        hsv = cv.cvtColor(frame, cv.COLOR_BGR2HSV)
         if self.saturation is None or self._frames % c.recalibrate_every == 0:
             self._calibrate(hsv)
         self._frames += 1
-        s, v = self.saturation, c.min_value
-        (r0, r1), (r2, r3) = c.red_hue
-        red = cv2.inRange(hsv, (r0, s, v), (r1, 255, 255))
-        red |= cv2.inRange(hsv, (r2, s, v), (r3, 255, 255))
-        blue = cv2.inRange(hsv, (c.blue_hue[0], s, v), (c.blue_hue[1], 255, 255))
-        green = cv2.inRange(hsv, (c.green_hue[0], s, v), (c.green_hue[1], 255, 255))
-        return ColourMasks(red, blue, green)
+        return self._colour(hsv)
 
-    def __call__(self, frame: np.ndarray, num_objects: int = 1):
+    def _bind(self):
+        self._cv = require("cv2", "reading and writing videos")
+        return self._cv
+
+    def __call__(self, frame: np.ndarray, num_objects: int = 1, near=None):
         """Blobs of one frame: ``(hand, objects, target)``, each the largest of its colour (the
-        ``num_objects`` largest blue ones), ``None`` or fewer when nothing plausible is seen."""
+        ``num_objects`` largest blue ones), ``None`` or fewer when nothing plausible is seen.
+
+        ``near``: boxes ``(x0, y0, x1, y1)`` (full-resolution pixels) where entities are expected:
+        the frame is then segmented in windows (see the module docstring); ``None`` for the whole frame.
+        """
         c = self.config
-        red, blue, green = self.masks(frame)
+        cv = self._cv or self._bind()
+        sc = c.scale
+        H, W = frame.shape[:2]
+        whole = (near is None or self.saturation is None or self._frames % c.recalibrate_every == 0
+                 or H % sc or W % sc)
+        boxes = None if whole else self._windows(frame, near)
+        if boxes is None:
+            self.whole_frames += 1
+            red, blue, green = self.masks(frame)
+            found = [_contours(cv, m, sc) for m in (red, blue, green)]
+        else:
+            self._frames += 1
+            (red, blue, green), found = self._segment_windows(frame, boxes)
         full = frame if c.refine else None
-        a, k, sc = c.min_area, c.min_contrast, c.scale
-        hand = _blobs(red, a, 1, full, sc, cv2.bitwise_or(blue, green), k)
-        objects = _blobs(blue, a, num_objects, full, sc, cv2.bitwise_or(red, green), k)
-        target = _blobs(green, a, 1, full, sc, cv2.bitwise_or(red, blue), k)
+        a, k = c.min_area, c.min_contrast
+        hand = _pick(cv, found[0], a, 1, full, sc, (blue, green), k)
+        objects = _pick(cv, found[1], a, num_objects, full, sc, (red, green), k)
+        target = _pick(cv, found[2], a, 1, full, sc, (red, blue), k)
         return (hand[0] if hand else None), objects, (target[0] if target else None)
+
+    def _windows(self, frame: np.ndarray, near) -> list | None:
+        """The windows of a frame (full-resolution ``[x0, y0, x1, y1]``, aligned to ``scale``), or
+        ``None`` when the whole frame is cheaper (see the module docstring)."""
+        c, cv = self.config, self._cv
+        sc, st = c.scale, c.search_step
+        H, W = frame.shape[:2]
+        o = st // 2
+        # the pixels (o + st i, o + st j): nearest-exact sampling picks each st x st block's centre
+        gw, gh = W // st, H // st
+        kernels = _compiled() if frame.dtype == np.uint8 else None
+        if kernels is not None:
+            coloured = kernels.vivid_grid(frame, st, self.saturation, c.min_value, kernels.SDIV, kernels.HDIV)
+        else:
+            grid = cv.resize(frame[:gh * st, :gw * st], (gw, gh), interpolation=cv.INTER_NEAREST_EXACT)
+            coloured = cv.inRange(cv.cvtColor(grid, cv.COLOR_BGR2HSV), self._vivid[0], self._vivid[1])
+        contours, _ = cv.findContours(coloured, cv.RETR_EXTERNAL, cv.CHAIN_APPROX_SIMPLE)
+        grow = st + c.guard * sc
+        boxes = []
+        for cont in contours:
+            x, y, w, h = cv.boundingRect(cont)
+            boxes.append((o + x * st - grow, o + y * st - grow, o + (x + w - 1) * st + 1 + grow,
+                          o + (y + h - 1) * st + 1 + grow))
+        boxes.extend(near)
+        return self._fit(boxes, W, H)
+
+    def _fit(self, boxes, W: int, H: int) -> list | None:
+        """``boxes`` aligned to ``scale``, clipped to the frame and merged; ``None`` if too many or too large."""
+        c = self.config
+        sc = c.scale
+        aligned = []
+        for x0, y0, x1, y1 in boxes:
+            x0, y0 = max(math.floor(x0 / sc) * sc, 0), max(math.floor(y0 / sc) * sc, 0)
+            x1, y1 = min(math.ceil(x1 / sc) * sc, W), min(math.ceil(y1 / sc) * sc, H)
+            if x1 > x0 and y1 > y0:
+                aligned.append((x0, y0, x1, y1))
+        boxes = _merge(aligned)
+        area = sum((b[2] - b[0]) * (b[3] - b[1]) for b in boxes)
+        if len(boxes) > c.max_windows or area > c.max_window_fraction * W * H:
+            return None
+        return boxes
+
+    def _segment_windows(self, frame: np.ndarray, boxes: list):
+        """Masks (the frame's shape, shrunk; zero outside the windows) and each colour's contours,
+        windows grown until no contour is near an inner edge."""
+        c, cv = self.config, self._cv
+        sc, g = c.scale, c.guard
+        H, W = frame.shape[:2]
+        h, w = H // sc, W // sc
+        if self._shape != (h, w):
+            self._shape = (h, w)
+            self._masks = ColourMasks(*(np.zeros((h, w), np.uint8) for _ in range(3)))
+        masks = self._masks
+        kernels = _compiled() if sc in (1, 2) and frame.dtype == np.uint8 else None
+        while True:
+            for m in masks:
+                m.fill(0)
+            if kernels is not None:  # every window's masks in one call, the same pixels as OpenCV's
+                kernels.window_masks(frame, np.array(boxes, np.int64), sc, self._hues, self.saturation, c.min_value,
+                                     *masks, kernels.SDIV, kernels.HDIV)
+            done, grown = [], []
+            for x0, y0, x1, y1 in boxes:
+                sx0, sy0, sx1, sy1 = x0 // sc, y0 // sc, x1 // sc, y1 // sc
+                if kernels is None:
+                    crop = frame[y0:y1, x0:x1]
+                    if sc > 1:
+                        crop = cv.resize(crop, ((x1 - x0) // sc, (y1 - y0) // sc), interpolation=cv.INTER_AREA)
+                    for buf, m in zip(masks, self._colour(cv.cvtColor(crop, cv.COLOR_BGR2HSV))):
+                        buf[sy0:sy1, sx0:sx1] = m
+                found = [_contours(cv, buf[sy0:sy1, sx0:sx1], sc, (sx0, sy0)) for buf in masks]
+                self.windows += 1
+                done.append(found)
+                for f in found:
+                    for _, cont, _ in f:
+                        bx, by, bw, bh = cv.boundingRect(cont)
+                        if ((bx - g < sx0 and sx0 > 0) or (by - g < sy0 and sy0 > 0)
+                                or (bx + bw + g > sx1 and sx1 < w) or (by + bh + g > sy1 and sy1 < h)):
+                            grown.append((sc * (bx - 2 * g), sc * (by - 2 * g), sc * (bx + bw + 2 * g),
+                                          sc * (by + bh + 2 * g)))
+            if not grown:
+                break
+            self.grown += len(grown)  # rare: segment every window again, grown and merged
+            boxes = self._fit(boxes + grown, W, H) or [(0, 0, w * sc, h * sc)]
+        found = [[f for win in done for f in win[k]] for k in range(3)]
+        return masks, found
 
 
 def _lens_area(d: np.ndarray, big: float, small: float) -> np.ndarray:

@@ -16,6 +16,7 @@ Coordinates: x right, y down, origin top-left, pixel centres at integers.
 """
 from __future__ import annotations
 
+import math
 import os
 import warnings
 from typing import NamedTuple
@@ -52,6 +53,9 @@ class TrackerConfig:
             than this (px).
         carry_speed: hand speed (px / frame) above which a hidden object is taken to be carried...
         carry_centring: ...and its offset from the hand's centre shrinks by this factor a frame.
+        windows: segment each frame in windows around the entities' predictions and wherever a
+            coarse grid sees colour (see :mod:`.segment`), rather than whole; the same blobs.
+        window_margin: a prediction's window spans the entity's radius plus this (px) each side.
     """
 
     segment: SegmentConfig = field(default_factory=SegmentConfig)
@@ -66,6 +70,8 @@ class TrackerConfig:
     carry_speed: float = 0.5
     min_overlap: float = 2.0
     carry_centring: float = 0.8
+    windows: bool = True
+    window_margin: float = 8.0
 
 
 @dataclass
@@ -124,54 +130,61 @@ def _kalman(accel: float, meas_std: float) -> cv2.KalmanFilter:
 
 
 class _Entity:
-    """One tracked thing: its Kalman filter, usual blob area and bookkeeping."""
+    """One tracked thing: its Kalman filter, usual blob area and bookkeeping. ``position`` (the filtered
+    centre, float64) is kept beside the filter, so that reading it costs no conversion."""
 
     def __init__(self, accel: float, cfg: TrackerConfig):
         self.cfg = cfg
         self.kf = _kalman(accel, cfg.measurement_std)
         self.started = False
-        self.area = None  # usual (unoccluded) blob area
+        self._area = None  # usual (unoccluded) blob area
+        self.radius = float("nan")
         self.rejects = 0
         self.last = None  # estimate at the previous frame
         self.seen = True  # measured whole at the previous frame
+        self.position = np.zeros(2)
+        self._std = cfg.measurement_std  # the measurement noise the filter holds
+
+    @property
+    def area(self) -> float | None:
+        return self._area
+
+    @area.setter
+    def area(self, value: float | None):
+        self._area = value
+        self.radius = math.sqrt(value / math.pi) if value else float("nan")
 
     def reset(self, z, std: float):
         """Restart the filter at ``z`` with zero velocity (after an occlusion)."""
         self.kf.statePre = np.array([[z[0]], [z[1]], [0], [0]], np.float32)
         self.kf.errorCovPre = np.diag([std**2, std**2, 4.0, 4.0]).astype(np.float32)
 
-    @property
-    def radius(self) -> float:
-        return float(np.sqrt(self.area / np.pi)) if self.area else float("nan")
-
-    @property
-    def position(self) -> np.ndarray:
-        return self.kf.statePost[:2, 0].astype(np.float64)
-
     def learn_area(self, area: float):
-        if self.area is None or area > self.area:
-            self.area = area if self.area is None else 0.5 * (self.area + area)
-        elif area >= self.cfg.partial_area * self.area:
-            self.area += 0.05 * (area - self.area)
+        if self._area is None or area > self._area:
+            self.area = area if self._area is None else 0.5 * (self._area + area)
+        elif area >= self.cfg.partial_area * self._area:
+            self.area = self._area + 0.05 * (area - self._area)
 
     def is_partial(self, area: float) -> bool:
-        return self.area is not None and area < self.cfg.partial_area * self.area
+        return self._area is not None and area < self.cfg.partial_area * self._area
 
     def predict(self) -> np.ndarray:
-        if self.started:
-            self.kf.predict()
-        return self.kf.statePre[:2, 0].astype(np.float64)
+        x = self.kf.predict() if self.started else self.kf.statePre
+        return x[:2, 0].astype(np.float64)
 
     def correct(self, z, std: float) -> bool:
         """Fuse measurement ``z`` (2,), returns False if gated out."""
-        z = np.asarray(z, dtype=np.float32).reshape(2, 1)
+        z = np.array([[z[0]], [z[1]]], dtype=np.float32)
         if not self.started:
             self.kf.statePost = np.array([[z[0, 0]], [z[1, 0]], [0], [0]], np.float32)
             self.kf.errorCovPost = np.diag([std**2, std**2, 25.0, 25.0]).astype(np.float32)
             self.kf.statePre = self.kf.statePost.copy()
+            self.position = z[:, 0].astype(np.float64)
             self.started = True
             return True
-        if np.hypot(*(z[:, 0] - self.kf.statePre[:2, 0])) > self.cfg.gate and self.rejects < self.cfg.max_rejects:
+        pre = self.kf.statePre
+        if (math.hypot(z[0, 0] - pre[0, 0], z[1, 0] - pre[1, 0]) > self.cfg.gate
+                and self.rejects < self.cfg.max_rejects):
             self.rejects += 1
             self.hold()
             return False
@@ -179,8 +192,10 @@ class _Entity:
             self.kf.statePre = np.array([[z[0, 0]], [z[1, 0]], [0], [0]], np.float32)
             self.kf.errorCovPre = np.diag([std**2, std**2, 25.0, 25.0]).astype(np.float32)
         self.rejects = 0
-        self.kf.measurementNoiseCov = (std**2 * np.eye(2)).astype(np.float32)
-        self.kf.correct(z)
+        if std != self._std:
+            self.kf.measurementNoiseCov = (std**2 * np.eye(2)).astype(np.float32)
+            self._std = std
+        self.position = self.kf.correct(z)[:2, 0].astype(np.float64)
         return True
 
     def hold(self, damping: float | None = None):
@@ -188,9 +203,11 @@ class _Entity:
         if not self.started:
             return
         d = self.cfg.damping if damping is None else damping
-        self.kf.statePost = self.kf.statePre.copy()
-        self.kf.statePost[2:] *= d
+        post = self.kf.statePre.copy()
+        post[2:] *= d
+        self.kf.statePost = post
         self.kf.errorCovPost = self.kf.errorCovPre.copy()
+        self.position = post[:2, 0].astype(np.float64)
 
 
 class Tracker:
@@ -235,10 +252,17 @@ class Tracker:
             raise ValueError(f"expected a BGR frame (H, W, 3), got shape {frame.shape}")
         self.size = (frame.shape[1], frame.shape[0])
         cfg = self.cfg
-        hand_blob, obj_blobs, target_blob = self.segment(frame, self.K)
-        self.hand.predict()
+        hp = self.hand.predict()
         op = [o.predict() for o in self.objects]
-        self.target.predict()
+        tp = self.target.predict()
+        near = None
+        if cfg.windows:
+            near = []
+            for e, p in zip((self.hand, self.target, *self.objects), (hp, tp, *op)):
+                if e.started:
+                    r = (e.radius if e.area else 12.0) + cfg.window_margin
+                    near.append((p[0] - r, p[1] - r, p[0] + r + 1, p[1] + r + 1))
+        hand_blob, obj_blobs, target_blob = self.segment(frame, self.K, near)
         assigned = self._assign(obj_blobs, op)
         row = np.full(4 + 2 * self.K + 2 + self.K, np.nan)
 

@@ -1,0 +1,208 @@
+"""The tracker's compiled loop (numba, the ``[fast]`` extra): the luminance refinement of a blob's centroid.
+
+This module imports numba at its top and is itself imported only where a blob is first refined with the
+compiled kernels on (:func:`ghdbn_torch._numba.enabled`), never by ``import ghdbn_torch``. The function is
+compiled on its first call (``cache=True``: once per machine).
+
+:func:`refine` is :func:`ghdbn_torch.vision.segment._refine` after the contour is drawn, written out as
+loops, with the same arithmetic: OpenCV's erosion and dilation by a square (``iterations`` of the 3 x 3
+square, pixels outside the image ignored), its masked means (the sum times ``1 / count``), the float32
+weights, and its moments of a float32 image (each row's sums in float64, rows added in order, in tiles of
+32 x 32 pixels as OpenCV adds them).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_TILE = 32  # OpenCV's moments tile
+
+
+@njit(cache=True, nogil=True)
+def _square(src, radius, dilate):  # pragma: no cover - compiled
+    """Erosion (``dilate`` False) or dilation of a 0/255 image by the (2 radius + 1) square, the image's
+    outside ignored: 1 where every (some) pixel of the square's part inside the image is set, else 0.
+    Separable, each pass a running count of set pixels along the line."""
+    h, w = src.shape
+    tmp = np.empty((h, w), np.uint8)
+    out = np.empty((h, w), np.uint8)
+    count = np.empty(max(h, w) + 1, np.int32)
+    need = 1 if dilate else 0  # dilation: at least one set; erosion: as many as the line has pixels
+    for i in range(h):
+        count[0] = 0
+        for j in range(w):
+            count[j + 1] = count[j] + (src[i, j] != 0)
+        for j in range(w):
+            lo, hi = max(0, j - radius), min(w, j + radius + 1)
+            tmp[i, j] = count[hi] - count[lo] >= (need if dilate else hi - lo)
+    for j in range(w):
+        count[0] = 0
+        for i in range(h):
+            count[i + 1] = count[i] + tmp[i, j]
+        for i in range(h):
+            lo, hi = max(0, i - radius), min(h, i + radius + 1)
+            out[i, j] = count[hi] - count[lo] >= (need if dilate else hi - lo)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def refine(roi, filled, other, has_other, scale, min_contrast):  # pragma: no cover - compiled
+    """``(found, x, y)``: the luminance-weighted centroid of a blob within ``roi`` (uint8 luminance),
+    ``filled`` its drawn contour (0/255), ``other`` the other colours' pixels (0/255, read when
+    ``has_other``); ``found`` False where the Python code returns None."""
+    h, w = roi.shape
+    inner = _square(filled, scale, False)
+    grown = _square(filled, 2 + scale // 2, True)
+    n_inner = 0
+    n_grown = 0
+    s_inner = 0
+    for i in range(h):
+        for j in range(w):
+            if inner[i, j]:
+                n_inner += 1
+                s_inner += roi[i, j]
+            if grown[i, j]:
+                n_grown += 1
+    if n_inner == 0 or n_grown == h * w:
+        return False, 0.0, 0.0
+    keep = np.empty((h, w), np.bool_)
+    n_ring = 0
+    s_ring = 0
+    near = _square(other, 1, True) if has_other else other
+    for i in range(h):
+        for j in range(w):
+            free = not (has_other and near[i, j])
+            keep[i, j] = free and grown[i, j] != 0
+            if free and not grown[i, j]:
+                n_ring += 1
+                s_ring += roi[i, j]
+    if n_ring == 0:
+        return False, 0.0, 0.0
+    bg = s_ring * (1.0 / n_ring)
+    fg = s_inner * (1.0 / n_inner)
+    if bg - fg < min_contrast:
+        return False, 0.0, 0.0
+    b32 = np.float32(bg)
+    k32 = np.float32(1.0 / (bg - fg))
+    m00 = 0.0
+    m10 = 0.0
+    m01 = 0.0
+    for ty in range(0, h, _TILE):
+        for tx in range(0, w, _TILE):
+            t0 = 0.0
+            t1 = 0.0
+            t2 = 0.0
+            for i in range(ty, min(ty + _TILE, h)):
+                x0 = 0.0
+                x1 = 0.0
+                for j in range(tx, min(tx + _TILE, w)):
+                    if keep[i, j]:
+                        v = (b32 - np.float32(roi[i, j])) * k32
+                        p = min(max(np.float64(v), 0.0), 1.0)
+                        x0 += p
+                        x1 += (j - tx) * p
+                t0 += x0
+                t1 += x1
+                t2 += (i - ty) * x0
+            m00 += t0
+            m10 += t1 + tx * t0
+            m01 += t2 + ty * t0
+    if m00 <= 0:
+        return False, 0.0, 0.0
+    return True, m10 / m00, m01 / m00
+
+
+_SHIFT = 12  # OpenCV's fixed point for 8-bit HSV
+
+
+def _tables():
+    """OpenCV's division tables for 8-bit BGR -> HSV (hue 0-179): round((255 << 12) / v), round((180 << 12) / (6 d))."""
+    i = np.arange(1, 256, dtype=np.float64)
+    sdiv = np.zeros(256, np.int64)
+    hdiv = np.zeros(256, np.int64)
+    sdiv[1:] = np.round((255 << _SHIFT) / i)  # cvRound: halves to even, as np.round
+    hdiv[1:] = np.round((180 << _SHIFT) / (6.0 * i))
+    return sdiv, hdiv
+
+
+SDIV, HDIV = _tables()
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _hsv(b, g, r, sdiv, hdiv):  # pragma: no cover - compiled
+    """OpenCV's 8-bit BGR -> HSV of one pixel (``cv2.COLOR_BGR2HSV``), integer for integer."""
+    v = max(b, g, r)
+    vmin = min(b, g, r)
+    diff = v - vmin
+    s = (diff * sdiv[v] + (1 << (_SHIFT - 1))) >> _SHIFT
+    if v == r:
+        h = g - b
+    elif v == g:
+        h = b - r + 2 * diff
+    else:
+        h = r - g + 4 * diff
+    h = (h * hdiv[diff] + (1 << (_SHIFT - 1))) >> _SHIFT
+    if h < 0:
+        h += 180
+    return min(h, 255), s, v
+
+
+@njit(cache=True, nogil=True)
+def hsv_image(bgr, sdiv, hdiv):  # pragma: no cover - compiled
+    """``cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)`` of a uint8 (h, w, 3) image (for the tests)."""
+    h, w = bgr.shape[:2]
+    out = np.empty((h, w, 3), np.uint8)
+    for i in range(h):
+        for j in range(w):
+            hh, s, v = _hsv(np.int64(bgr[i, j, 0]), np.int64(bgr[i, j, 1]), np.int64(bgr[i, j, 2]), sdiv, hdiv)
+            out[i, j, 0] = hh
+            out[i, j, 1] = s
+            out[i, j, 2] = v
+    return out
+
+
+@njit(cache=True, nogil=True)
+def window_masks(frame, boxes, scale, hues, min_s, min_v, red, blue, green, sdiv, hdiv):  # pragma: no cover
+    """The colour masks of each window, written into ``red``, ``blue``, ``green`` (the frame shrunk ``scale``
+    times, 1 or 2): the window's pixels shrunk as ``cv2.resize(..., INTER_AREA)`` (a 2 x 2 block's mean,
+    ``(sum + 2) >> 2``), converted as ``cv2.COLOR_BGR2HSV`` and tested as ``cv2.inRange``: saturation
+    >= ``min_s``, value >= ``min_v`` and the hue within red's two windows, blue's or green's (``hues``:
+    the bounds, inclusive, in that order). ``boxes`` (n, 4): full-resolution ``x0, y0, x1, y1``, multiples
+    of ``scale``."""
+    r0, r1, r2, r3, b0, b1, g0, g1 = hues[0], hues[1], hues[2], hues[3], hues[4], hues[5], hues[6], hues[7]
+    for b in range(boxes.shape[0]):
+        x0, y0, x1, y1 = boxes[b, 0] // scale, boxes[b, 1] // scale, boxes[b, 2] // scale, boxes[b, 3] // scale
+        for i in range(y0, y1):
+            for j in range(x0, x1):
+                if scale == 2:
+                    p, q = 2 * i, 2 * j
+                    bb = (np.int64(frame[p, q, 0]) + frame[p, q + 1, 0] + frame[p + 1, q, 0] + frame[p + 1, q + 1, 0]
+                          + 2) >> 2
+                    gg = (np.int64(frame[p, q, 1]) + frame[p, q + 1, 1] + frame[p + 1, q, 1] + frame[p + 1, q + 1, 1]
+                          + 2) >> 2
+                    rr = (np.int64(frame[p, q, 2]) + frame[p, q + 1, 2] + frame[p + 1, q, 2] + frame[p + 1, q + 1, 2]
+                          + 2) >> 2
+                else:
+                    bb, gg, rr = np.int64(frame[i, j, 0]), np.int64(frame[i, j, 1]), np.int64(frame[i, j, 2])
+                h, s, v = _hsv(bb, gg, rr, sdiv, hdiv)
+                vivid = s >= min_s and v >= min_v
+                red[i, j] = 255 if vivid and (r0 <= h <= r1 or r2 <= h <= r3) else 0
+                blue[i, j] = 255 if vivid and b0 <= h <= b1 else 0
+                green[i, j] = 255 if vivid and g0 <= h <= g1 else 0
+
+
+@njit(cache=True, nogil=True)
+def vivid_grid(frame, step, min_s, min_v, sdiv, hdiv):  # pragma: no cover - compiled
+    """255 where the pixel ``(step // 2 + step i, step // 2 + step j)`` has HSV saturation >= ``min_s`` and
+    value >= ``min_v`` (``cv2.COLOR_BGR2HSV``), else 0: ``(H // step, W // step)``."""
+    gh, gw = frame.shape[0] // step, frame.shape[1] // step
+    o = step // 2
+    out = np.zeros((gh, gw), np.uint8)
+    for i in range(gh):
+        for j in range(gw):
+            p, q = o + step * i, o + step * j
+            b, g, r = np.int64(frame[p, q, 0]), np.int64(frame[p, q, 1]), np.int64(frame[p, q, 2])
+            v = max(b, g, r)
+            if v >= min_v and ((v - min(b, g, r)) * sdiv[v] + (1 << (_SHIFT - 1))) >> _SHIFT >= min_s:
+                out[i, j] = 255
+    return out
