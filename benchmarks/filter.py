@@ -15,8 +15,12 @@ model flattened to one HMM over K = H·L states (:meth:`GHDBN.flatten`).
 
 **Batch filtering**, frames per CPU second (B·T / s of process CPU time, emissions included, best of
 ``repeats``; the wall-clock rate is kept beside ours): ours is the public
-``model.filter(x)``; the peers are pomegranate's ``DenseHMM.forward`` with full and with diagonal
-covariances (the diagonal one is a cheaper, different model: its speed is the point) and ``SparseHMM.forward``
+``model.filter(x)`` (on the CPU with numba, the compiled scan up to B = 32, torch's batched products beyond), and
+beside it the same call with each route forced (``ours_compiled``, ``ours_torch``: ``GHDBN_TORCH_FILTER`` set to
+``compiled`` or ``1``); numba's compile time is measured apart, in a fresh Python with an empty cache and then
+with the cache it wrote, and never lands in a timing (each timing's warm-up call compiles); the peers are
+pomegranate's ``DenseHMM.forward`` with full and with diagonal covariances (the diagonal one is a cheaper,
+different model: its speed is the point) and ``SparseHMM.forward``
 (edges where the flat transition is non-zero), hmmlearn's ``GaussianHMM.score`` (C, one sequence after
 another, so timed once per model on a few sequences) and dynamax's ``hmm_filter`` (JAX on CPU, ``jit`` of
 ``vmap`` over the batch, the Gaussian log-densities computed inside the same jitted call, compile excluded).
@@ -24,7 +28,8 @@ A peer whose dense K² work per frame times B·T is beyond ``--max-dense``, or w
 puts its timing beyond ``--budget`` seconds (its best rate at a smaller B), is not run at that B (null).
 
 **Live step**, CPU µs a frame at B = 1: ours is ``model.stream().step(y)`` (validation, emission, transition and
-normalisation of one frame); beside it our general path (the full ``check_frame``, ``log_prob`` and the CSR
+normalisation of one frame: one call of the compiled step where numba is installed), the same stream on the
+torch path (``ours_torch``); beside them our general path (the full ``check_frame``, ``log_prob`` and the CSR
 kernel's step, as the stream ran before the fused step), dynamax's ``hmm_filter`` on one frame from the
 carried prediction (jitted: a true streaming step), and pomegranate's and hmmlearn's forward pass on a
 one-frame sequence (they have no carried-state step, so this is a lower bound on theirs).
@@ -48,10 +53,13 @@ import torch
 from _results import write_results  # benchmarks/ is on sys.path when run as a script
 
 from ghdbn_torch import GHDBN, single_thread
+from ghdbn_torch.inference import exact
 from ghdbn_torch.inference.checks import check_frame
 from ghdbn_torch.synthetic import synthetic_action
 
 PEERS = ("pom_dense_full", "pom_dense_diag", "pom_sparse", "hmmlearn", "dynamax")
+#: our routes timed beside the public call's own choice: the value of GHDBN_TORCH_FILTER that forces each
+ROUTES = {"compiled": "compiled", "torch": "1"}
 STEP_PEERS = ("ours_general", "dynamax", "pom_dense_full", "hmmlearn")
 MAX_SPARSE_EDGES = 200_000
 
@@ -82,6 +90,57 @@ def keep_threads():
         yield
     finally:
         torch.set_num_threads(n)
+
+
+@contextmanager
+def filter_route(setting: str):
+    """Inside the block, the exact filter's route forced by ``GHDBN_TORCH_FILTER`` (a stream keeps the route it
+    was opened with)."""
+    before = os.environ.get(exact._ROUTE)
+    os.environ[exact._ROUTE] = setting
+    try:
+        yield
+    finally:
+        if before is None:
+            del os.environ[exact._ROUTE]
+        else:
+            os.environ[exact._ROUTE] = before
+
+
+COMPILE_PROBE = """
+import json, sys, time, torch
+t0 = time.perf_counter()
+from ghdbn_torch.inference import exact
+from ghdbn_torch.synthetic import random_ghdbn
+out = {"numba": exact.compiled_scan() is not None, "import_s": time.perf_counter() - t0}
+for dtype in (torch.float32, torch.float64):
+    m = random_ghdbn(2, 6, seed=0, dtype=dtype)
+    x = m.sample(20, torch.Generator().manual_seed(0), num_sequences=8).obs
+    t = time.perf_counter()
+    m.filter(x[:1]), m.filter(x), m.stream().step(x[0, 0])
+    out[str(dtype).split(".")[1] + "_s"] = time.perf_counter() - t
+print(json.dumps(out))
+"""
+
+
+def compile_seconds() -> dict | None:
+    """Wall seconds of the compiled loops' first calls in a fresh Python (numba's import, then per dtype a filter at
+    B = 1 and 8 and a live step): ``cold`` with an empty numba cache (``NUMBA_CACHE_DIR``), then ``cached`` with the
+    cache that run wrote. None where numba is not installed."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    if exact.compiled_scan() is None:
+        return None
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        for key in ("cold", "cached"):
+            r = subprocess.run([sys.executable, "-c", COMPILE_PROBE], capture_output=True, text=True, check=True,
+                               env={**os.environ, "NUMBA_CACHE_DIR": cache, exact._ROUTE: "0"}, timeout=600)
+            out[key] = json.loads(r.stdout.strip().splitlines()[-1])
+    return out
 
 
 def learned_model(H: int, L: int) -> GHDBN:
@@ -190,6 +249,10 @@ def batch_rows(model, H, L, batches, T, repeats, max_dense, peers, gen, budget: 
         share = sec / wall
         row = {"H": H, "L": L, "K": K, "B": B, "T": T, "ours_fps": B * T / sec, "ours_wall_fps": B * T / wall,
                "ours_cpu_share": share, "load": load()}
+        for route, setting in ROUTES.items():  # the same public call with its route forced
+            with filter_route(setting):
+                row[f"ours_{route}_fps"] = (B * T / timed(lambda x=x: model.filter(x), repeats)[0]
+                                            if route == "torch" or exact.compiled_scan() is not None else None)
         for name in PEERS:
             peer, fps = peers.get(name), None
             if peer is None or isinstance(peer, str):
@@ -206,7 +269,9 @@ def batch_rows(model, H, L, batches, T, repeats, max_dense, peers, gen, budget: 
         rows.append(row)
         vals = [row[f"{n}_fps"] for n in PEERS]
         best = max((v for v in vals if v is not None), default=None)
+        ours = [row[f"ours_{r}_fps"] for r in ROUTES]
         print(f"{H:>3} {L:>4} {K:>5} {B:>5} {row['ours_fps']:>11,.0f} "
+              + " ".join(f"{v:>11,.0f}" if v is not None else f"{'—':>11}" for v in ours) + " "
               + " ".join(f"{v:>11,.0f}" if v is not None else f"{'—':>11}" for v in vals)
               + (f" {row['ours_fps'] / best:>8.1f}x" if best else f" {'—':>9}")
               + f"  share {share:.2f} load {row['load'][0]:.2f}", flush=True)
@@ -227,6 +292,8 @@ def step_row(model, flat, H, L, frames, peers, gen) -> dict:
         return sec / frames * 1e6, sec / wall
 
     row["ours_us"], row["ours_cpu_share"] = per_frame(lambda: model.stream().step)
+    with filter_route(ROUTES["torch"]):
+        row["ours_torch_us"], _ = per_frame(lambda: model.stream().step)
     kernel, em = model.kernel("sparse"), model.emission()
 
     def general():
@@ -272,7 +339,9 @@ def step_row(model, flat, H, L, frames, peers, gen) -> dict:
     else:
         row["hmmlearn_us"] = None
     row["load"] = load()
-    print(f"{H:>3} {L:>4} {H * L:>5}  live step µs/frame: ours {row['ours_us']:.1f} (share {row['ours_cpu_share']:.2f})"
+    print(f"{H:>3} {L:>4} {H * L:>5}  live step µs/frame: ours {row['ours_us']:.1f} "
+          f"(share {row['ours_cpu_share']:.2f}),"
+          f" ours by torch {row['ours_torch_us']:.1f}"
           + "".join(f", {n} {row[f'{n}_us']:.1f}" if row[f"{n}_us"] is not None else f", {n} —"
                     for n in STEP_PEERS), flush=True)
     return row
@@ -366,7 +435,13 @@ def main() -> None:
     verdict = "quiet" if load_start[0] < 0.25 * cores else "busy"
     print(f"torch {torch.__version__}, {args.threads} thread(s), {cores} cores, T = {T}, float32, best of "
           f"{repeats}; load {load_start} at the start: {verdict}")
-    print(f"{'H':>3} {'L':>4} {'K':>5} {'B':>5} {'ours':>11} " + " ".join(f"{n:>11}" for n in PEERS)
+    compile_s = compile_seconds()
+    if compile_s is not None:
+        print("numba's first calls (import, then per dtype a filter at B = 1 and 8 and a live step), s: "
+              + "; ".join(f"{k} " + ", ".join(f"{n} {v:.2f}" for n, v in d.items() if n.endswith("_s"))
+                          for k, d in compile_s.items()))
+    print(f"{'H':>3} {'L':>4} {'K':>5} {'B':>5} {'ours':>11} " + " ".join(f"{'ours_' + r:>11}" for r in ROUTES) + " "
+          + " ".join(f"{n:>11}" for n in PEERS)
           + f" {'ours/best':>9}   (frames/s)")
     rows, steps, errors = [], [], {}
     for H, L in sizes:
@@ -401,7 +476,8 @@ def main() -> None:
         "threads": args.threads, "T": T, "repeats": repeats, "dtype": "float32", "quick": args.quick,
         "peers": list(PEERS), "step_peers": list(STEP_PEERS), "max_dense": args.max_dense, "budget_s": args.budget,
         "load_start": load_start, "load_end": load_end, "verdict": verdict,
-        "rows": rows, "steps": steps, "peer_errors": errors, "learning": learning,
+        "rows": rows, "steps": steps, "peer_errors": errors, "learning": learning, "routes": list(ROUTES),
+        "compiled_available": exact.compiled_scan() is not None, "compile_s": compile_s,
         "targets": {"ratio_every_peer": 5.0, "live_step_us": 20.0},
     }, out=args.out)
 

@@ -6,14 +6,15 @@ Notation: B = batch, T = time, H = XH states, L = XL states, D = features, G = g
 This module imports numba at its top and is itself imported only where a filter first runs on the CPU
 (:func:`ghdbn_torch.inference.exact.compiled_scan`), never by ``import ghdbn_torch``. Every function is
 compiled on its first call (``cache=True``: once per machine, the compiled code kept beside this file or in
-numba's cache folder), for the dtypes it meets: float32 or float64 observations and results.
+numba's cache folder), for float64 arrays alone (the callers convert a float32 model's densities and frames, exactly,
+and round the results once): one compilation serves every model.
 
 The recursion is :class:`~ghdbn_torch.inference.exact.FlatKernel`'s, written out per stream as loops: the
 prediction is the block-diagonal stay (one CSR row per (h', l'), its columns the l of the same block) plus
 the rank-H switch π_h'[l'] Σ_h B[h, h'] Σ_l α(h, l) e[h, l], the product with the frame's emission rescaled by
 its largest density, the sum and the division; a frame whose every likely node underflowed (sum 0) is
 redone in log space, as :func:`~ghdbn_torch.inference.exact._emit_log_space` does. The messages and every
-sum are float64 whatever the observations' dtype (a float32 model's results are rounded once, at the end).
+sum are float64 whatever the model's dtype.
 Messages below float64's smallest normal number are set to zero, so no subnormal operand slows a product.
 """
 from __future__ import annotations
@@ -29,7 +30,7 @@ _CONTRACT = {"contract"}  # a·b + c as one fused multiply-add (no other fast-ma
 LANES = 8  # streams per group in :func:`scan_lanes`: one AVX-512 vector of float64
 
 
-@njit(cache=True, nogil=True, fastmath=_CONTRACT, inline="always")
+@njit(cache=True, nogil=True, fastmath=_CONTRACT)
 def _predict(alpha, pred, ends, switch, indptr, indices, values, pi, bmat, end):  # pragma: no cover - compiled
     """pred (H, L) = the one-step prediction from alpha (H, L): the stay blocks (CSR rows) plus the rank-H switch."""
     H, L = alpha.shape
@@ -53,7 +54,7 @@ def _predict(alpha, pred, ends, switch, indptr, indices, values, pi, bmat, end):
             pred[h2, i2] = acc + pi[h2, i2] * sw
 
 
-@njit(cache=True, nogil=True, fastmath=_CONTRACT, inline="always")
+@njit(cache=True, nogil=True, fastmath=_CONTRACT)
 def _update(alpha, first, logb, e, pred, ends, switch, start, indptr, indices, values, pi, bmat,
             end):  # pragma: no cover - compiled
     """One frame: alpha (H, L) float64, the last message (unused when ``first``), becomes this frame's; logb (L,)

@@ -382,10 +382,9 @@ def _compiled_filter(scan, kernel: FlatKernel, emission: GaussianEmission, obs: 
     B, T, _ = obs.shape
     H, L = kernel.H, kernel.L
     tables = kernel.compiled_tables()
-    dtype = obs.dtype
-    post = torch.zeros(B, T, H, dtype=dtype)
-    kept = torch.zeros((T, H, L, B) if keep == "joint" else (T, 1, L, B) if keep == "low" else (0, 0, 0, 0),
-                       dtype=dtype)
+    dtype, f64 = obs.dtype, torch.float64  # the loops are compiled once, for float64: the results rounded at the end
+    post = torch.zeros(B, T, H, dtype=f64)
+    kept = torch.zeros((T, H, L, B) if keep == "joint" else (T, 1, L, B) if keep == "low" else (0, 0, 0, 0), dtype=f64)
     n = np.full(B, T, dtype=np.int64) if lengths is None else lengths.detach().to(torch.long).contiguous().numpy()
     post_np, kept_np, mode = post.numpy(), kept.numpy(), {None: 0, "joint": 1, "low": 2}[keep]
     W = scan.LANES
@@ -394,12 +393,12 @@ def _compiled_filter(scan, kernel: FlatKernel, emission: GaussianEmission, obs: 
     loglik = np.zeros(alpha.shape[0] * W if lanes else B)
     run = scan.scan_lanes if lanes else scan.scan
     for t0 in range(0, T, time_chunk):
-        logb = emission.log_prob(obs[:, t0:t0 + time_chunk].detach()).contiguous()  # (B, n, L)
+        logb = emission.log_prob(obs[:, t0:t0 + time_chunk].detach()).to(f64).contiguous()  # (B, n, L)
         run(logb.numpy(), t0, n, alpha, loglik, post_np, kept_np, mode, *tables)
         if progress is not None:
             progress.update(logb.shape[1])
-    messages = None if keep is None else kept if keep == "joint" else kept[:, 0]
-    return ForwardPass(post, torch.from_numpy(loglik[:B]).to(dtype), messages)
+    messages = None if keep is None else (kept if keep == "joint" else kept[:, 0]).to(dtype)
+    return ForwardPass(post.to(dtype), torch.from_numpy(loglik[:B]).to(dtype), messages)
 
 
 def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Tensor, c: Tensor,
@@ -516,8 +515,8 @@ class StreamingFilter:
             self._em_tables = emission.compiled_tables()
             self._a = np.zeros((b, kernel.H, kernel.L))  # float64 messages, (B, H, L)
             self._ll = np.zeros(b)
-            self._post = like.new_zeros((kernel.H,) if batch_size is None else (b, kernel.H))
-            self._post_np = self._post.numpy().reshape(b, kernel.H)
+            self._post = torch.zeros((kernel.H,) if batch_size is None else (b, kernel.H), dtype=torch.float64)
+            self._post_np = self._post.numpy().reshape(b, kernel.H)  # the loops are compiled for float64 alone
             self._logb_np = np.zeros((b, kernel.L))
 
     @property
@@ -560,12 +559,13 @@ class StreamingFilter:
         """:meth:`step` by the compiled loops: one call for a plain frame (its range checked inside)."""
         first = self.t == 0
         done = False
-        if isinstance(y, Tensor) and y.dtype == self._post.dtype and y.is_cpu and y.shape == self._shape:
+        dtype = self._loglik.dtype
+        if isinstance(y, Tensor) and y.dtype == dtype and y.is_cpu and y.shape == self._shape:
             frame = (y.detach() if y.requires_grad else y).numpy()
             if frame.ndim == 1:
                 frame = frame.reshape(1, -1)
-            if not frame.flags.c_contiguous:
-                frame = frame.copy()
+            if frame.dtype != "float64" or not frame.flags.c_contiguous:
+                frame = frame.astype("float64")  # exact
             done = self._scan.live_step(frame, first, self._a, self._ll, self._post_np, self._logb_np,
                                         *self._em_tables, *self._tables)
         if not done:  # not plainly a frame of the model's: the full check refuses it or passes it
@@ -575,7 +575,7 @@ class StreamingFilter:
             self._logb_np[:] = logb.numpy()
             self._scan.live_step_logb(self._logb_np, first, self._a, self._ll, self._post_np, *self._tables)
         self.t += 1
-        return self._post.clone()
+        return self._post.to(dtype, copy=True)
 
     def _last_log_prob(self) -> Tensor:
         """(B, L) the last frame's emission log-densities."""
