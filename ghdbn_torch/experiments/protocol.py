@@ -109,7 +109,9 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             ``"online"`` (default: the growth test decides demonstration by demonstration) or
             ``"map-first"`` (the XH of each demonstration decided on the map all of them make,
             :func:`~ghdbn_torch.models.learning.map_first_structure`, then given to learning; the
-            first epoch only; needs a scaling that stays put), or a given XH per demonstration
+            first epoch only; needs a scaling that stays put), ``"map-first-revised"`` (the same, the
+            decisions then revised on the evidence of all the demonstrations together, ``revise=True``;
+            ``growth="occupancy"``), or a given XH per demonstration
             (a sequence of ints, each at most one above the largest before it, e.g.
             :func:`~ghdbn_torch.experiments.studies.oracle_assignment`: the supervised structure of
             a ceiling study; the first epoch only).
@@ -129,13 +131,15 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
                                              for i, h in enumerate(decided)):
             raise ValueError(f"a given structure needs one XH per demonstration ({len(train)}), each at most one "
                              f"above the largest before it, got {decided}")
-    elif structure not in ("online", "map-first"):
-        raise ValueError(f"structure must be 'online', 'map-first' or one XH per demonstration, got {structure!r}")
+    elif structure not in ("online", "map-first", "map-first-revised"):
+        raise ValueError("structure must be 'online', 'map-first', 'map-first-revised' or one XH per demonstration, "
+                         f"got {structure!r}")
     model = GHDBN(obs_dim=int(train[0].shape[1]), **kwargs)
-    if structure == "map-first":
+    if structure in ("map-first", "map-first-revised"):
         from ..models.learning import map_first_structure
 
-        decided = map_first_structure(GHDBN(obs_dim=model.obs_dim, **kwargs), list(train))
+        decided = map_first_structure(GHDBN(obs_dim=model.obs_dim, **kwargs), list(train),
+                                      revise=structure == "map-first-revised")
     log, assignment = [], []
     for epoch in range(epochs):
         assignment = []

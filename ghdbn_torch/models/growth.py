@@ -1,7 +1,7 @@
 """When a demonstration deserves a new XH state (paper II-B and its footnote 4), and when two merge.
 
 After a demonstration y_1:T, the best existing XH, b = argmax_h ℓ_h with ℓ_h = log p(y | XH = h),
-is compared with a model that represents y itself. Six criteria decide that y is a complex
+is compared with a model that represents y itself. Seven criteria decide that y is a complex
 action not yet modelled; all compare per frame, so one threshold serves short and long demos:
 
 * ``"prequential"``: no threshold. ℓ_h and ℓ_new are prequential (predictive, MDL) scores,
@@ -16,6 +16,9 @@ action not yet modelled; all compare per frame, so one threshold serves short an
   Dirichlet prior per XH and a Chinese-restaurant prior over XH (:mod:`.occupancy`); y grows a new
   XH iff that is the most probable assignment. It ignores the transitions, where a few
   demonstrations say little, and uses the node usage, where they say much.
+* ``"markov"``: no threshold. As ``"occupancy"``, with the demonstration's XL path scored as a Markov
+  chain (Dirichlet rows centred on the XH's occupancy, self-transitions included, :mod:`.occupancy`):
+  dwelling on a node is a run of self-moves, not many independent frames.
 * ``"adapt"`` (default): ℓ_new is y's log-likelihood under b once b has taken its EM(η) pass
   over y. The ratio measures how much b had to change to explain y: a repeat of b's action moves
   it little, an action b never saw (its rows for y's behaviours still at the prior) a lot. It
@@ -63,12 +66,13 @@ __all__ = ["EVIDENCE_BUFFERS", "GROWTH_CRITERIA", "TRANSITION_EVIDENCE", "chi2_q
 
 # the evidence buffers of a GHDBN (H leading), with the dims that index XL
 EVIDENCE_BUFFERS: dict[str, tuple[int, ...]] = {"evidence_init": (1,), "evidence_trans": (1, 2),
-                                                "evidence_end": (1,), "evidence_occupancy": (1,)}
+                                                "evidence_end": (1,), "evidence_occupancy": (1,),
+                                                "evidence_moves": (1, 2)}
 # the prequential criterion's counts, in :func:`evidence_params`'s order; ``evidence_occupancy`` is the
 # ``"occupancy"`` criterion's (:mod:`.occupancy`), kept under every criterion
 TRANSITION_EVIDENCE = ("evidence_init", "evidence_trans", "evidence_end")
 
-GROWTH_CRITERIA = ("adapt", "lrt", "bic", "chi2", "prequential", "occupancy")
+GROWTH_CRITERIA = ("adapt", "lrt", "bic", "chi2", "prequential", "occupancy", "markov")
 
 
 def chi2_quantile(q: float, df: float) -> float:
@@ -108,11 +112,12 @@ def should_grow(criterion: str, ll_new: float, ll_best: float, T: int, k: int, t
 
     For ``"prequential"`` ``ll_new`` and ``ll_best`` are prequential scores (the fresh XH's and
     the best existing XH's) and the statistic, (ll_new − ll_best) / T, is compared with 0;
-    ``threshold``, ``k`` and ``alpha`` are not used. ``"occupancy"`` is the same with the log
-    posterior weights of :func:`~ghdbn_torch.models.occupancy.occupancy_scores`.
+    ``threshold``, ``k`` and ``alpha`` are not used. ``"occupancy"`` and ``"markov"`` are the same with
+    the log posterior weights of :func:`~ghdbn_torch.models.occupancy.occupancy_scores` and
+    :func:`~ghdbn_torch.models.occupancy.markov_scores`.
     """
     gain = ll_new - ll_best
-    if criterion in ("prequential", "occupancy"):
+    if criterion in ("prequential", "occupancy", "markov"):
         stat = gain / T
         return stat > 0, stat
     if criterion in ("adapt", "lrt"):

@@ -34,7 +34,7 @@ from ..inference.online_em import (EMSettings, LowParams, ParticleTwoSlice, acti
 from . import structure
 from .growth import TRANSITION_EVIDENCE, evidence_params, free_parameters, renumber_after_merges, should_grow
 from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE
-from .occupancy import demo_counts, occupancy_scores
+from .occupancy import demo_counts, demo_moves, markov_scores, occupancy_scores, revise_assignment
 from .params import LOW_BUFFERS, low_params, write_low
 
 __all__ = ["Decision", "Demo", "LearnReport", "PassResult", "Scores", "commit_step", "covariance_step", "em_step",
@@ -108,12 +108,14 @@ class Demo(NamedTuple):
         log_emission: (T, L) log N(z_t | node l).
         active: the XL states it can occupy (:func:`~ghdbn_torch.inference.online_em.active_states`).
         occupancy: (L,) its soft counts of each XL state (:func:`.occupancy.demo_counts`).
+        moves: (L, L) its soft two-slice counts (:func:`.occupancy.demo_moves`), for ``growth="markov"``; else None.
     """
 
     z: Tensor
     log_emission: Tensor
     active: Tensor
     occupancy: Tensor
+    moves: Tensor | None = None
 
 
 class PassResult(NamedTuple):
@@ -193,7 +195,7 @@ def lay_map(model, demos: list[Tensor]) -> dict[str, int]:
     return counts
 
 
-def map_first_structure(scratch, demos: list[Tensor]) -> list[int]:
+def map_first_structure(scratch, demos: list[Tensor], revise: bool = False) -> list[int]:
     """The XH of every demonstration, decided on the map they all make: ``scratch``, an empty GHDBN, lays
     its map over all of them (:func:`lay_map`), then learns them in order with its own growth criterion;
     returns each one's XH as learning ends (renumbered through any merge), numbered by first appearance.
@@ -202,16 +204,32 @@ def map_first_structure(scratch, demos: list[Tensor]) -> list[int]:
     ``high_state=`` to have that structure with the parameters online learning gives them (its map
     growing as the demonstrations come), or use ``scratch`` itself.
 
+    With ``revise`` (``growth="occupancy"`` only), the decisions are then revised on the evidence of all
+    the demonstrations together (:func:`.occupancy.revise_assignment`): each demonstration's soft counts
+    are taken again on the map and covariances as learning left them, and the partition is moved uphill in
+    the occupancy model's joint evidence, so a demonstration given a new XH before the others of its action
+    were seen (or joined to the wrong one) can move.
+
     Args:
         scratch: an empty GHDBN with a scaling that stays put (``"none"`` or ``"fixed"``); it is changed.
         demos: (T, D) demonstrations in the user's units, in the order they will be learned.
+        revise: revise the decisions afterwards, as above.
     """
+    if revise and scratch.config["growth"] != "occupancy":
+        raise ValueError(f"revise=True revises on the occupancy evidence; needs growth='occupancy', got "
+                         f"growth={scratch.config['growth']!r}")
     lay_map(scratch, [scratch.standardise(y) for y in demos])
     final: list[int] = []
     for y in demos:
         r = scratch.learn(y)
         before = r.num_high_states + len(r.merged)
         final = [renumber_after_merges(h, r.merged, before) for h in final] + [r.high_state]
+    if revise:
+        em = GaussianEmission(scratch.itm.nodes, scratch.scaled_covariances)
+        counts = torch.stack([demo_counts(em.log_prob(scratch.standardise(y).to(scratch.itm.nodes.dtype)))
+                              for y in demos])
+        c = scratch.config
+        final = revise_assignment(counts, final, c["occupancy_concentration"], c["crp_concentration"])
     order: dict[int, int] = {}
     return [order.setdefault(h, len(order)) for h in final]
 
@@ -223,7 +241,8 @@ def itm_step(model, z: Tensor, counts: dict[str, int]) -> Demo:
     if model.num_low_states < 2:
         raise ValueError("the first demonstration must hold at least two distinct frames to seed the ITM")
     logb = GaussianEmission(model.itm.nodes, model.scaled_covariances).log_prob(z)  # (T, L), standardised frames
-    return Demo(z, logb, active_states(logb), demo_counts(logb))
+    moves = demo_moves(logb) if model.config["growth"] == "markov" else None
+    return Demo(z, logb, active_states(logb), demo_counts(logb), moves)
 
 
 def evidence_step(counts: list[Tensor], allowed: Tensor, prior_count: float, end0: float,
@@ -263,7 +282,8 @@ def score_step(before: LowParams, stacked: LowParams, floor, demo: Demo) -> Scor
 
 
 def growth_step(config: dict, scores: Scores, run: PassResult, demo: Demo, allowed: Tensor,
-                evidence_occupancy: Tensor, high_count: Tensor, forced: int | None) -> Decision:
+                evidence_occupancy: Tensor, high_count: Tensor, forced: int | None,
+                evidence_moves: Tensor | None = None) -> Decision:
     """Step 4: grow, or name the best existing XH (the growth test of ``config["growth"]``), then the cap of
     ``max_high_states`` and a hand assignment ``forced`` (the test's verdict is reported, not followed)."""
     H, T = scores.static.shape[0], demo.z.shape[0]
@@ -282,6 +302,12 @@ def growth_step(config: dict, scores: Scores, run: PassResult, demo: Demo, allow
         if criterion == "occupancy":  # node usage: a new XH against every existing one
             w = occupancy_scores(demo.occupancy, evidence_occupancy, high_count, config["occupancy_concentration"],
                                  config["crp_concentration"])
+            best = int(w[:H].argmax())
+            ll_new, ll_best = float(w[H]), float(w[best])
+        if criterion == "markov":  # node usage and moves between nodes
+            w = markov_scores(torch.softmax(demo.log_emission[0].double(), -1), demo.moves, evidence_occupancy,
+                              evidence_moves, high_count, config["occupancy_concentration"],
+                              config["crp_concentration"])
             best = int(w[:H].argmax())
             ll_new, ll_best = float(w[H]), float(w[best])
         grow, stat = should_grow(criterion, ll_new, ll_best, T, k, config["growth_threshold"], config["chi2_alpha"])
@@ -330,6 +356,8 @@ def commit_step(model, decision: Decision, run: PassResult, scores: Scores, demo
         structure.write_evidence(model, h, run.evidence, H if decision.grow else h)
     model.high_count[h] += 1.0
     model.evidence_occupancy[h] += demo.occupancy.to(model.evidence_occupancy)
+    if demo.moves is not None:
+        model.evidence_moves[h] += demo.moves.to(model.evidence_moves)
     structure.refresh_high_init(model)
     return h, filtered
 
@@ -393,7 +421,7 @@ def learn_standardised(model, z: Tensor, generator: torch.Generator | None, forc
     report = LearnReport(high_state=-1, created=False, frames=T, scores=(scores.static / T).tolist(),
                          fresh_score=float(preq[H]) / T, fitted_score=scores.fitted / T)
     decision = growth_step(c, scores, run, demo, model.allowed, model.evidence_occupancy, model.high_count,
-                           forced)  # 4
+                           forced, model.evidence_moves)  # 4
     report.statistic, report.growth_capped = decision.statistic, decision.capped
     if H:
         report.adapted_score = float(scores.adapted[decision.best]) / T

@@ -42,6 +42,27 @@ over the recorded sources.
 demonstration are ignored by this decision (not by the model, whose rows still learn them), so the
 evidence is over-confident on long, slow demonstrations. The counts are soft, so Γ of non-integer
 arguments is used; the formula is the same.
+
+**The ``"markov"`` criterion** scores the order as well: the demonstration's XL path as a Markov chain
+with a Dirichlet row per XL state, self-transitions included, so dwelling on a node for many frames
+is one entry and a run of self-moves (whose probability the row learns), not many independent draws.
+Its soft two-slice counts are M = Σ_t r_{t−1} r_tᵀ (the shared nodes' responsibilities, no
+transitions), and XH h keeps N_h, the summed M of its demonstrations. Row k of XH h has the prior
+Dir(α θ̄_h), centred on the XH's occupancy θ̄_h = (α/L + n_h) / (α + Σn_h) (a fresh XH: uniform), so a
+row an XH has never left is predicted by where the XH goes. The evidence is
+
+    log p(path | h) = log DM(r_1 | α/L + n_h) + Σ_k log DM(M_k | α θ̄_h + N_h,k),
+
+the first frame's state under the occupancy evidence, then each row's Pólya probability (exact for a
+hard path given θ̄_h: the product of the sequential predictives (α θ̄_h(l) + moves k→l so far) /
+(α + moves out of k so far)); the CRP prior and the decision are as above. θ̄_h is plugged in (an
+empirical-Bayes centre), not integrated.
+
+**Revisable decisions** (:func:`revise_assignment`, used by
+:func:`~ghdbn_torch.models.learning.map_first_structure` with ``revise=True``): the sequential MAP
+steps decide each demonstration on the ones before it. Once all are learned, the partition is moved
+uphill in the joint evidence of all of them (:func:`partition_log_evidence`, the same model: CRP prior
+times each block's Pólya evidence) by single reassignments and merges.
 """
 from __future__ import annotations
 
@@ -50,9 +71,11 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["OCCUPANCY_BUFFER", "demo_counts", "log_polya", "occupancy_scores"]
+__all__ = ["MOVES_BUFFER", "OCCUPANCY_BUFFER", "demo_counts", "demo_moves", "log_polya", "markov_scores",
+           "occupancy_scores", "partition_log_evidence", "revise_assignment"]
 
 OCCUPANCY_BUFFER = "evidence_occupancy"  # (H, L) the summed soft counts n_h of each XH's demonstrations
+MOVES_BUFFER = "evidence_moves"  # (H, L, L) the summed soft two-slice counts N_h of each XH's demonstrations
 
 
 def demo_counts(logb: Tensor) -> Tensor:
@@ -89,3 +112,112 @@ def occupancy_scores(counts: Tensor, evidence: Tensor, sizes: Tensor, concentrat
     log_size = torch.cat([sizes.double().clamp_min(1e-300).log(),
                           torch.tensor([math.log(crp_concentration)], dtype=torch.float64, device=c.device)])
     return log_size + log_polya(c.expand_as(prior), prior)
+
+
+
+def demo_moves(logb: Tensor) -> Tensor:
+    """M = Σ_{t≥2} ξ_t: (L, L) float64 soft two-slice counts from (T, L) emission log-densities.
+
+    ξ_t(k, l) = r_{t−1}(k) r_t(l), the two-slice posterior of the shared nodes alone (no transitions).
+    """
+    r = torch.softmax(logb.double(), dim=-1)
+    return r[:-1].T @ r[1:]
+
+
+def markov_scores(first: Tensor, moves: Tensor, evidence: Tensor, moves_evidence: Tensor, sizes: Tensor,
+                  concentration: float, crp_concentration: float) -> Tensor:
+    """Log posterior weights (up to one constant) of each existing XH and of a new one under the Markov-chain
+    evidence, (H + 1,): ``first`` (L,) r_1, ``moves`` (L, L) M (:func:`demo_moves`), ``evidence`` (H, L) n_h,
+    ``moves_evidence`` (H, L, L) N_h, ``sizes`` (H,) m_h, α and γ; float64, the new XH's last."""
+    L = first.shape[-1]
+    a0 = torch.full((L,), concentration / L, dtype=torch.float64, device=first.device)
+    n = torch.cat([evidence.double().clamp_min(0.0), a0.new_zeros(1, L)], 0)  # (H + 1, L), the fresh XH's none
+    N = torch.cat([moves_evidence.double().clamp_min(0.0), a0.new_zeros(1, L, L)], 0)
+    occ = a0 + n
+    centre = occ / occ.sum(-1, keepdim=True)  # θ̄_h
+    log_first = log_polya(first.double().expand_as(occ), occ)
+    rows = concentration * centre[:, None, :] + N  # (H + 1, L, L): row k's Dirichlet
+    log_rows = log_polya(moves.double().expand_as(rows), rows).sum(-1)
+    log_size = torch.cat([sizes.double().clamp_min(1e-300).log(),
+                          torch.tensor([math.log(crp_concentration)], dtype=torch.float64, device=first.device)])
+    return log_size + log_first + log_rows
+
+
+def partition_log_evidence(counts: Tensor, assignment: list[int], concentration: float,
+                           crp_concentration: float) -> float:
+    """log p(z, c_1..N) of a whole partition z of N demonstrations under the model of the module docstring.
+
+    The Chinese-restaurant (Ewens) prior of the partition, K log γ + Σ_k log Γ(m_k) + log Γ(γ) − log Γ(γ + N),
+    times each block's Pólya evidence of all its frames, log DM(Σ_{i∈k} c_i | α/L): what the sequential
+    decisions approximate one demonstration at a time. ``counts`` (N, L), ``assignment`` N block labels.
+    """
+    c = counts.double()
+    N, L = c.shape
+    if len(assignment) != N:
+        raise ValueError(f"{len(assignment)} labels for {N} demonstrations")
+    a0 = torch.full((L,), concentration / L, dtype=torch.float64, device=c.device)
+    g = crp_concentration
+    total = math.lgamma(g) - math.lgamma(g + N)
+    for k in sorted(set(assignment)):
+        idx = [i for i, z in enumerate(assignment) if z == k]
+        total += math.log(g) + math.lgamma(len(idx)) + float(log_polya(c[idx].sum(0), a0))
+    return total
+
+
+def revise_assignment(counts: Tensor, assignment: list[int], concentration: float, crp_concentration: float,
+                      births: bool = False, max_sweeps: int = 100) -> list[int]:
+    """Revisable decisions: the partition the sequential decisions reached, moved uphill in
+    :func:`partition_log_evidence` until no move raises it (iterated conditional modes, with merges).
+
+    Each sweep takes every demonstration out in turn and puts it back where its collapsed conditional,
+    p(z_i = k | z_−i, c) ∝ m_k,−i DM(c_i | α/L + n_k,−i) and γ DM(c_i | α/L) for a new block (exactly
+    :func:`occupancy_scores` on the others' counts), is largest (its own block on a tie); then merges the
+    pair of blocks whose merge raises the evidence most, if any does. Every move raises p(z, c), so it ends.
+    Hughes, Stephenson & Sudderth (NIPS 2015) keep per-sequence statistics for the same purpose: a decision
+    taken on one demonstration, before the later ones were seen, can be undone on the evidence of all.
+
+    With ``births=False`` (the default) a demonstration moves only into a block that others hold (or
+    stays where it is): the births are the sequential decisions', the revision reassigns and merges.
+    ``births=True`` also lets it open a block of its own; on the tuning seeds of the robustness suite
+    that split further on the sources that already over-split (the evidence taken on the learned
+    covariances is sharper, and frames are counted as exchangeable).
+
+    Returns the labels renumbered by first appearance.
+    """
+    c = counts.double()
+    N = c.shape[0]
+    z = list(assignment)
+    if len(z) != N:
+        raise ValueError(f"{len(z)} labels for {N} demonstrations")
+    for _ in range(max_sweeps):
+        changed = False
+        for i in range(N):
+            others = [j for j in range(N) if j != i]
+            blocks = sorted({z[j] for j in others})
+            if not blocks:
+                break
+            sums = torch.stack([c[[j for j in others if z[j] == k]].sum(0) for k in blocks])
+            sizes = torch.tensor([sum(1 for j in others if z[j] == k) for k in blocks], dtype=torch.float64)
+            w = occupancy_scores(c[i], sums, sizes, concentration, crp_concentration)
+            own = blocks.index(z[i]) if z[i] in blocks else len(blocks)
+            if not births and own < len(blocks):
+                w = w[:-1]
+            best = int(w.argmax())
+            if float(w[best]) > float(w[own]) + 1e-9:
+                z[i] = blocks[best] if best < len(blocks) else max(z) + 1
+                changed = True
+        now = partition_log_evidence(c, z, concentration, crp_concentration)
+        merged, gain = None, 1e-9
+        blocks = sorted(set(z))
+        for x in range(len(blocks)):
+            for y in range(x + 1, len(blocks)):
+                cand = [blocks[x] if v == blocks[y] else v for v in z]
+                d = partition_log_evidence(c, cand, concentration, crp_concentration) - now
+                if d > gain:
+                    merged, gain = cand, d
+        if merged is not None:
+            z, changed = merged, True
+        if not changed:
+            break
+    order: dict[int, int] = {}
+    return [order.setdefault(v, len(order)) for v in z]
