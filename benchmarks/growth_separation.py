@@ -14,9 +14,10 @@ at its default), two runs over the same single-action demonstrations:
   high_state=...)``: the first demonstration of an action makes a new XH, the others join it), and
   the criterion's statistic is recorded: for the first demonstration of every action after the
   first ("new") and for every other one ("repeat"). A criterion separates a source when its new
-  and repeat statistics fall on either side of its own threshold (0 for ``"prequential"`` and
-  ``"bic"``, ``growth_threshold`` for ``"adapt"`` and ``"lrt"``; ``"chi2"``'s threshold depends
-  on each demonstration's free parameters and is not reported, so it gets no separation figures).
+  and repeat statistics fall on either side of its own threshold (0 for ``"prequential"``,
+  ``"occupancy"``, ``"markov"`` and ``"bic"``, ``growth_threshold`` for ``"adapt"`` and ``"lrt"``;
+  ``"chi2"``'s threshold depends on each demonstration's free parameters and is not reported, so it
+  gets no separation figures).
   The oracle run also counts the repeats whose own action's XH explains them best (the largest
   ``LearnReport.scores``): a ceiling of any likelihood-based assignment on that source.
 
@@ -155,7 +156,7 @@ def one(task: tuple) -> dict:
     return out
 
 
-THRESHOLD = {"prequential": 0.0, "bic": 0.0, "adapt": 0.25, "lrt": 0.25}
+THRESHOLD = {"prequential": 0.0, "bic": 0.0, "occupancy": 0.0, "markov": 0.0, "adapt": 0.25, "lrt": 0.25}
 
 
 def summary(rows: list[dict], criterion: str) -> dict:

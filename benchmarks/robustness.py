@@ -26,7 +26,8 @@ Sources (:mod:`ghdbn_torch.experiments.sources`), each run over held-out seeds:
 ``--model`` takes GHDBN settings, and ``"structure": "map-first"`` decides each demonstration's XH on
 the map all the training demonstrations make (:func:`ghdbn_torch.experiments.protocol.learn_demos`;
 needs the protocol's default fixed scaling), e.g. ``--model '{"growth": "occupancy", "structure":
-"map-first"}' --out benchmarks/results/robustness_map_first.json``.
+"map-first"}' --out benchmarks/results/robustness_map_first.json``; ``"map-first-revised"`` then revises
+those decisions on the evidence of all of them (:func:`ghdbn_torch.models.occupancy.revise_assignment`).
 
 Per source: the fraction of runs with the exact structure, the mean adjusted Rand index, the mean
 diagonal (training-only naming) with its std and minimum, the tuned baseline beside it, and one
