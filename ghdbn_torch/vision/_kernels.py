@@ -46,37 +46,42 @@ def _square(src, radius, dilate):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def refine(roi, filled, other, has_other, scale, min_contrast):  # pragma: no cover - compiled
-    """``(found, x, y)``: the luminance-weighted centroid of a blob within ``roi`` (uint8 luminance),
-    ``filled`` its drawn contour (0/255), ``other`` the other colours' pixels (0/255, read when
-    ``has_other``); ``found`` False where the Python code returns None."""
-    h, w = roi.shape
+def refine(grey, x0, y0, filled, others1, others2, scale, min_contrast):  # pragma: no cover - compiled
+    """``(found, x, y)``: the luminance-weighted centroid of a blob (frame coordinates), ``found`` False where
+    the Python code returns None. ``grey``: the luminance (``cv2.COLOR_BGR2GRAY``) of the frame's pixels
+    from ``(x0, y0)``, ``filled`` the drawn contour there (0/255); ``others1``, ``others2``: the other
+    colours' masks, the frame shrunk ``scale`` times."""
+    h, w = filled.shape
     inner = _square(filled, scale, False)
     grown = _square(filled, 2 + scale // 2, True)
+    mh, mw = others1.shape
+    other = np.zeros((h, w), np.uint8)
+    for i in range(h):
+        si = (y0 + i) // scale
+        if si >= mh:
+            continue
+        for j in range(w):
+            sj = (x0 + j) // scale
+            if sj < mw and (others1[si, sj] or others2[si, sj]):
+                other[i, j] = 255
+    near = _square(other, 1, True)
     n_inner = 0
     n_grown = 0
+    n_ring = 0
     s_inner = 0
+    s_ring = 0
     for i in range(h):
         for j in range(w):
+            y = np.int64(grey[i, j])
             if inner[i, j]:
                 n_inner += 1
-                s_inner += roi[i, j]
+                s_inner += y
             if grown[i, j]:
                 n_grown += 1
-    if n_inner == 0 or n_grown == h * w:
-        return False, 0.0, 0.0
-    keep = np.empty((h, w), np.bool_)
-    n_ring = 0
-    s_ring = 0
-    near = _square(other, 1, True) if has_other else other
-    for i in range(h):
-        for j in range(w):
-            free = not (has_other and near[i, j])
-            keep[i, j] = free and grown[i, j] != 0
-            if free and not grown[i, j]:
+            elif not near[i, j]:
                 n_ring += 1
-                s_ring += roi[i, j]
-    if n_ring == 0:
+                s_ring += y
+    if n_inner == 0 or n_grown == h * w or n_ring == 0:
         return False, 0.0, 0.0
     bg = s_ring * (1.0 / n_ring)
     fg = s_inner * (1.0 / n_inner)
@@ -93,23 +98,23 @@ def refine(roi, filled, other, has_other, scale, min_contrast):  # pragma: no co
             t1 = 0.0
             t2 = 0.0
             for i in range(ty, min(ty + _TILE, h)):
-                x0 = 0.0
-                x1 = 0.0
+                x0_ = 0.0
+                x1_ = 0.0
                 for j in range(tx, min(tx + _TILE, w)):
-                    if keep[i, j]:
-                        v = (b32 - np.float32(roi[i, j])) * k32
-                        p = min(max(np.float64(v), 0.0), 1.0)
-                        x0 += p
-                        x1 += (j - tx) * p
-                t0 += x0
-                t1 += x1
-                t2 += (i - ty) * x0
+                    if grown[i, j] and not near[i, j]:
+                        v = (b32 - np.float32(grey[i, j])) * k32
+                        q = min(max(np.float64(v), 0.0), 1.0)
+                        x0_ += q
+                        x1_ += (j - tx) * q
+                t0 += x0_
+                t1 += x1_
+                t2 += (i - ty) * x0_
             m00 += t0
             m10 += t1 + tx * t0
             m01 += t2 + ty * t0
     if m00 <= 0:
         return False, 0.0, 0.0
-    return True, m10 / m00, m01 / m00
+    return True, x0 + m10 / m00, y0 + m01 / m00
 
 
 _SHIFT = 12  # OpenCV's fixed point for 8-bit HSV

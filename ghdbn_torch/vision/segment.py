@@ -109,7 +109,7 @@ class Blob:
         return np.array([self.x, self.y])
 
 
-def _refine(cv, contour, frame: np.ndarray, scale: int, others, min_contrast: float):
+def _refine(cv, kernels, contour, box, frame: np.ndarray, scale: int, others, min_contrast: float):
     """Luminance-weighted centroid and area of a blob, or ``None`` when contrast is too low.
 
     Video codecs keep colour at half resolution, so a colour mask's edge (and its centroid) can be
@@ -117,9 +117,10 @@ def _refine(cv, contour, frame: np.ndarray, scale: int, others, min_contrast: fl
     on the frame shrunk ``scale`` times) grown by two pixels, each full-resolution pixel weighs
     ``clip((bg - Y) / (bg - fg), 0, 1)``, ``bg`` the mean luminance of the ring around it, ``fg``
     the mean inside; pixels of ``others`` (the two other colours' masks, shrunk), grown by a pixel,
-    are left out of both. ``cv`` is the cv2 module. Returns ``(centroid_x, centroid_y)``.
+    are left out of both. ``cv`` is the cv2 module, ``kernels`` the compiled loops or None (see
+    :func:`_compiled`); ``box`` the contour's bounding box. Returns ``(centroid_x, centroid_y)``.
     """
-    x, y, w, h = cv.boundingRect(contour)
+    x, y, w, h = box
     H, W = frame.shape[:2]
     pad = 4
     x0, y0 = max(x * scale - pad, 0), max(y * scale - pad, 0)
@@ -128,22 +129,19 @@ def _refine(cv, contour, frame: np.ndarray, scale: int, others, min_contrast: fl
     filled = np.zeros(roi.shape, np.uint8)
     c = contour * scale + (scale // 2) if scale > 1 else contour
     cv.drawContours(filled, [c], -1, 255, -1, offset=(-x0, -y0))
-    big = None
-    if others is not None:
-        sy, sx = slice(y0 // scale, (y1 + scale - 1) // scale), slice(x0 // scale, (x1 + scale - 1) // scale)
-        sub = cv.bitwise_or(others[0][sy, sx], others[1][sy, sx])
-        if cv.countNonZero(sub):
-            if scale > 1:
-                oy, ox = y0 - (y0 // scale) * scale, x0 - (x0 // scale) * scale
-                sub = cv.resize(sub, None, fx=scale, fy=scale, interpolation=cv.INTER_NEAREST)
-                sub = sub[oy:oy + roi.shape[0], ox:ox + roi.shape[1]]
-            big = np.zeros(roi.shape, np.uint8)  # a frame of odd size: its last row or column has no colour
-            big[:sub.shape[0], :sub.shape[1]] = sub
-    kernels = _compiled()
     if kernels is not None:
-        found, cx, cy = kernels.refine(roi, filled, filled if big is None else big, big is not None, scale,
-                                       float(min_contrast))
-        return (x0 + cx, y0 + cy) if found else None
+        found, cx, cy = kernels.refine(roi, x0, y0, filled, others[0], others[1], scale, float(min_contrast))
+        return (cx, cy) if found else None
+    big = None
+    sy, sx = slice(y0 // scale, (y1 + scale - 1) // scale), slice(x0 // scale, (x1 + scale - 1) // scale)
+    sub = cv.bitwise_or(others[0][sy, sx], others[1][sy, sx])
+    if cv.countNonZero(sub):
+        if scale > 1:
+            oy, ox = y0 - (y0 // scale) * scale, x0 - (x0 // scale) * scale
+            sub = cv.resize(sub, None, fx=scale, fy=scale, interpolation=cv.INTER_NEAREST)
+            sub = sub[oy:oy + roi.shape[0], ox:ox + roi.shape[1]]
+        big = np.zeros(roi.shape, np.uint8)  # a frame of odd size: its last row or column has no colour
+        big[:sub.shape[0], :sub.shape[1]] = sub
     inner = cv.erode(filled, None, iterations=scale)
     grown = cv.dilate(filled, None, iterations=2 + scale // 2)
     if not cv.countNonZero(inner) or cv.countNonZero(grown) == grown.size:
@@ -186,27 +184,27 @@ def _compiled():
     return _kernel_module[0]
 
 
-def _contours(cv, mask: np.ndarray, scale: int, offset=(0, 0)) -> list:
-    """External contours of ``mask`` (points offset by ``offset``) with their area (full-resolution
-    pixels: contour polygons run through boundary pixel centres, so half a pixel of rim is added)
-    and moments: ``[(area, contour, moments), ...]``."""
-    contours, _ = cv.findContours(mask, cv.RETR_EXTERNAL, cv.CHAIN_APPROX_SIMPLE, offset=offset)
+def _contours(cv, mask: np.ndarray, scale: int) -> list:
+    """External contours of ``mask`` with their area (full-resolution pixels: contour polygons run
+    through boundary pixel centres, so half a pixel of rim is added), moments and bounding box:
+    ``[(area, contour, moments, (x, y, w, h)), ...]``."""
+    contours, _ = cv.findContours(mask, cv.RETR_EXTERNAL, cv.CHAIN_APPROX_SIMPLE)
     out = []
     for c in contours:
         m = cv.moments(c)
-        out.append(((m["m00"] + 0.5 * cv.arcLength(c, True) + 1.0) * scale**2, c, m))
+        out.append(((m["m00"] + 0.5 * cv.arcLength(c, True) + 1.0) * scale**2, c, m, cv.boundingRect(c)))
     return out
 
 
-def _pick(cv, found: list, min_area: float, keep: int, frame: np.ndarray | None = None, scale: int = 1,
+def _pick(cv, kernels, found: list, min_area: float, keep: int, frame: np.ndarray | None = None, scale: int = 1,
           others=None, min_contrast: float = 25.0) -> list[Blob]:
     """The ``keep`` largest of ``found`` (:func:`_contours` of a frame shrunk ``scale`` times) with
     area >= ``min_area``, centroids refined on the full-resolution ``frame`` when given (see
     :func:`_refine`)."""
     found = sorted((f for f in found if f[0] >= min_area), key=lambda item: -item[0])
     out = []
-    for area, c, m in found[:keep]:
-        fine = _refine(cv, c, frame, scale, others, min_contrast) if frame is not None else None
+    for area, c, m, box in found[:keep]:
+        fine = _refine(cv, kernels, c, box, frame, scale, others, min_contrast) if frame is not None else None
         if fine is not None:
             out.append(Blob(area, *fine))
         elif m["m00"] > 0:
@@ -328,9 +326,10 @@ class Segmenter:
             (red, blue, green), found = self._segment_windows(frame, boxes)
         full = frame if c.refine else None
         a, k = c.min_area, c.min_contrast
-        hand = _pick(cv, found[0], a, 1, full, sc, (blue, green), k)
-        objects = _pick(cv, found[1], a, num_objects, full, sc, (red, green), k)
-        target = _pick(cv, found[2], a, 1, full, sc, (red, blue), k)
+        kernels = _compiled() if frame.dtype == np.uint8 else None
+        hand = _pick(cv, kernels, found[0], a, 1, full, sc, (blue, green), k)
+        objects = _pick(cv, kernels, found[1], a, num_objects, full, sc, (red, green), k)
+        target = _pick(cv, kernels, found[2], a, 1, full, sc, (red, blue), k)
         return (hand[0] if hand else None), objects, (target[0] if target else None)
 
     def _windows(self, frame: np.ndarray, near) -> list | None:
@@ -392,30 +391,29 @@ class Segmenter:
             if kernels is not None:  # every window's masks in one call, the same pixels as OpenCV's
                 kernels.window_masks(frame, np.array(boxes, np.int64), sc, self._hues, self.saturation, c.min_value,
                                      *masks, kernels.SDIV, kernels.HDIV)
-            done, grown = [], []
             for x0, y0, x1, y1 in boxes:
-                sx0, sy0, sx1, sy1 = x0 // sc, y0 // sc, x1 // sc, y1 // sc
                 if kernels is None:
                     crop = frame[y0:y1, x0:x1]
                     if sc > 1:
                         crop = cv.resize(crop, ((x1 - x0) // sc, (y1 - y0) // sc), interpolation=cv.INTER_AREA)
                     for buf, m in zip(masks, self._colour(cv.cvtColor(crop, cv.COLOR_BGR2HSV))):
-                        buf[sy0:sy1, sx0:sx1] = m
-                found = [_contours(cv, buf[sy0:sy1, sx0:sx1], sc, (sx0, sy0)) for buf in masks]
-                self.windows += 1
-                done.append(found)
-                for f in found:
-                    for _, cont, _ in f:
-                        bx, by, bw, bh = cv.boundingRect(cont)
-                        if ((bx - g < sx0 and sx0 > 0) or (by - g < sy0 and sy0 > 0)
-                                or (bx + bw + g > sx1 and sx1 < w) or (by + bh + g > sy1 and sy1 < h)):
-                            grown.append((sc * (bx - 2 * g), sc * (by - 2 * g), sc * (bx + bw + 2 * g),
-                                          sc * (by + bh + 2 * g)))
+                        buf[y0 // sc:y1 // sc, x0 // sc:x1 // sc] = m
+            self.windows += len(boxes)
+            # contours of the whole (mostly empty) masks: in the whole frame's order
+            found = [_contours(cv, m, sc) for m in masks]
+            wins = [(x0 // sc, y0 // sc, x1 // sc, y1 // sc) for x0, y0, x1, y1 in boxes]
+            grown = []
+            for f in found:
+                for item in f:
+                    bx, by, bw, bh = item[3]
+                    ex0, ey0, ex1, ey1 = max(bx - g, 0), max(by - g, 0), min(bx + bw + g, w), min(by + bh + g, h)
+                    if not any(a <= ex0 and b <= ey0 and ex1 <= c_ and ey1 <= d for a, b, c_, d in wins):
+                        grown.append((sc * (bx - 2 * g), sc * (by - 2 * g), sc * (bx + bw + 2 * g),
+                                      sc * (by + bh + 2 * g)))
             if not grown:
                 break
             self.grown += len(grown)  # rare: segment every window again, grown and merged
             boxes = self._fit(boxes + grown, W, H) or [(0, 0, w * sc, h * sc)]
-        found = [[f for win in done for f in win[k]] for k in range(3)]
         return masks, found
 
 
