@@ -242,9 +242,16 @@ class PlaneFeatureMap:
     The state of each stream at frame t: hand ``h_t`` and ``h_t-1``, object ``o``, target ``g``,
     whether the object is held (then it moves with the hand, at a fixed offset, and contact is 1),
     which element is the goal of the action (``aim_object``), and the normalising distance
-    ``scale`` (the hand-goal distance when the action began). For a next hand position ``x``::
+    ``scale`` (the goal's distance when the action began). For a next hand position ``x``::
 
-        F(x) = standardise(imitation_features([h_t, x], [o_t, o_t+1], goal_t+1, scale)[-1])
+        F(x) = standardise(imitation_features([p_t, p_t+1], [o_t, o_t+1], goal_t+1, scale)[-1])
+
+    The point ``p`` the features measure against the goal is the hand, or, while the hand holds the
+    object, the carried object (``p = h + offset``, moving with the hand): an action that carries
+    the object is done when the *object* is at its aim. In the demonstrations the two coincide (the
+    generator's hand holds the object within ``grasp_offset``, 2 px, of its centre), so the learned
+    features mean the same; in the imitation the hand may close anywhere within the contact
+    distance (21 px), and measuring the hand would put the object up to that far beside the target.
 
     Args:
         standardiser: the stored feature statistics.
@@ -277,7 +284,8 @@ class PlaneFeatureMap:
         if contact is None:
             contact = torch.where(held, torch.ones_like(scale),
                                   torch.sigmoid((self.contact_radius - (obj_next - nxt).norm(dim=-1)) / self.softness))
-        track = torch.stack([hand, nxt], -2)  # (B, 2, 2)
+        carried = torch.where(held[:, None], offset, torch.zeros_like(offset))  # p = h + offset while held
+        track = torch.stack([hand + carried, nxt + carried], -2)  # (B, 2, 2)
         objs = torch.stack([obj, obj_next], -2)
         raw = imitation_features(track, objs, goal[:, None, :].expand(-1, 2, -1), contact[:, None].expand(-1, 2),
                                  fps=self.fps, scale=1.0, still_speed=STILL_SPEED)[:, -1]

@@ -12,17 +12,30 @@ pairing is the log-likelihood of the scene as it is now under h's prior (an acti
 contact does not explain an empty hand), plus the mean log predictive likelihood per frame of its
 imagined future, plus the log-probability that action h ends within it (an approach aimed at the
 target never touches the object, so it never reaches the contact state where approach ends). The
-best pairing wins.
+best pairing wins. Two rules keep the comparison meaningful (both found on the tuning seeds 0-9):
+
+* while the hand holds the object, the object is no aim: the grasp fixes its offset from the hand,
+  so no motion brings the hand nearer to it. Scored anyway, such a pairing's imagined features stay
+  put on a node of the carrying action, which explains them well frame after frame, and it beat
+  the dislocate toward the target whenever that one had not ended within the horizon; the hand then
+  carried the object about until the step cap.
+* futures are imagined as long as the action may run (``horizon_factor`` = ``max_steps_factor``,
+  twice the longest demonstration), not one demonstration's length: the imitating hand moves more
+  slowly than the demonstrator's, and with the shorter horizon an approach to a far object had not
+  ended yet while one to a nearer target (on the way) had, so the ending term chose the target, and
+  the activity was spent on two approaches.
 
 **Execution** (:meth:`Imitator.perform`), Fig. 4: the scene's features relative to the chosen aim
 (scale: the hand-aim distance now) are projected onto the ITM by the XL filter of the chosen XH,
 started from its prior; then, each frame: the predicted XL distribution (the transition of the
 chosen XH) gives one control per XL state toward its node, weighted by its probability; their sum
-is the desired feature motion; the Jacobian of the differentiable feature map (autograd) turns it
-into hand motion by damped least squares; the hand moves, the new features are observed and
-filtered. The action ends when it has more likely than not ended under the model (P(EL fired) ≥
-``end_probability``). At its end the hand closes if it touches the object, or opens if it holds it.
-:meth:`Imitator.run` repeats inference and execution for as many actions as a demonstration held.
+is the desired feature motion (the features measure the hand against the aim, or, while it holds
+the object, the carried object: :class:`~.control.PlaneFeatureMap`); the Jacobian of the
+differentiable feature map (autograd) turns it into hand motion by damped least squares; the hand
+moves, the new features are observed and filtered. The action ends when it has more likely than not
+ended under the model (P(EL fired) ≥ ``end_probability``). At its end the hand closes if it touches
+the object, or opens if it holds it. :meth:`Imitator.run` repeats inference and execution for as
+many actions as a demonstration held.
 
 While acting, XL is estimated by the state filter ``ImitationConfig.state_filter``: by default
 ``"particle"`` (the paper's: particles drawn from the chosen XH's transition CPT), or ``"exact"``
@@ -61,7 +74,8 @@ class ImitationConfig:
         damping: λ of the damped least squares, in standardised features per scale unit.
         end_probability: the action ends once P(EL has fired) reaches this.
         max_steps_factor: an action is cut off after this many times the longest demonstration.
-        horizon_factor: imagined futures run this many times the longest demonstration.
+        horizon_factor: imagined futures run this many times the longest demonstration (by default
+            as long as the action may run, ``max_steps_factor``; see the module docstring).
         prune: pairings whose present log-likelihood is this many nats below the best one's are
             not imagined.
         state_filter: how the loop estimates XL while it acts: ``"particle"`` (the paper: a
@@ -78,7 +92,7 @@ class ImitationConfig:
     damping: float = 0.3
     end_probability: float = 0.5
     max_steps_factor: float = 2.0
-    horizon_factor: float = 1.0
+    horizon_factor: float = 2.0
     prune: float = 20.0
     state_filter: str = "particle"
     num_particles: int = 1000
@@ -150,6 +164,11 @@ class Run:
         return [a.pairing.aim for a in self.actions]
 
 
+def _point(hand: Tensor, held: Tensor, offset: Tensor) -> Tensor:
+    """``(B, 2)`` the point an action brings to its goal: the hand, or the object it holds."""
+    return hand + torch.where(held[:, None], offset, torch.zeros_like(offset))
+
+
 def _t(x, like: Tensor) -> Tensor:
     return torch.as_tensor(np.asarray(x), dtype=like.dtype, device=like.device)
 
@@ -214,7 +233,7 @@ class Imitator:
         B, C = hand.shape[0], self._steps.shape[0]
         obj, target, held, offset, aim_object = state
         goal = torch.where(aim_object[:, None], obj, target)
-        e1 = goal - hand
+        e1 = goal - _point(hand, held, offset)
         e1 = e1 / e1.norm(dim=-1, keepdim=True).clamp_min(1e-9)
         e2 = torch.stack([-e1[:, 1], e1[:, 0]], -1)
         local = self._steps * max_step  # (C, 2) in (along, across) the hand-goal line
@@ -249,7 +268,10 @@ class Imitator:
     def infer(self, env) -> Pairing:
         """Choose the next (XH, aim) by imagining each pairing's future; see the module docstring.
 
-        Pairings whose present scores ``prune`` nats below the best are not imagined (score −inf).
+        Pairings whose present scores ``prune`` nats below the best are not imagined (score −inf),
+        nor, while the hand holds the object, the pairings aimed at the object: a held object keeps
+        its offset from the hand, so no motion brings the hand nearer to it (the distance feature's
+        Jacobian is zero) and an action aimed at it is no action at all (see the module docstring).
         """
         fmap = self.feature_map(env)
         H = self.model.num_high_states
@@ -264,8 +286,9 @@ class Imitator:
             hand, obj, target = rep(env.hand), rep(env.obj), rep(env.target)
             held = torch.full((n,), bool(env.held), device=like.device)
             goal = torch.where(aim_object[idx, None], obj, target)
-            scale = (goal - hand).norm(dim=-1).clamp_min(1.0)
-            state = (obj, target, held, rep(env.offset), aim_object[idx])
+            offset = rep(env.offset)
+            scale = (goal - _point(hand, held, offset)).norm(dim=-1).clamp_min(1.0)
+            state = (obj, target, held, offset, aim_object[idx])
             y = fmap(hand, hand, *state, scale, contact=self._contact0(env, n))
             filt = ActionFilter(self.model, high[idx])
             filt.update(y)
@@ -273,6 +296,8 @@ class Imitator:
 
         everyone = torch.arange(B, device=like.device)
         present = scene(everyone)[-1].log_likelihood  # log p(y_1 | XH = h): the scene now, under h's prior
+        reachable = ~aim_object if env.held else torch.ones_like(aim_object)  # a held object is no aim
+        present = torch.where(reachable, present, torch.full_like(present, -float("inf")))
         keep = everyone[present >= present.max() - self.config.prune]
         hand, state, scale, y, filt = scene(keep)
         n = keep.shape[0]
@@ -310,8 +335,8 @@ class Imitator:
         like = self._like
         hand, prev = _t(env.hand, like)[None], _t(env.prev_hand, like)[None]
         obj, target = _t(env.obj, like)[None], _t(env.target, like)[None]
-        no = torch.zeros(1, dtype=torch.bool, device=like.device)
-        state = (obj, target, no, torch.zeros_like(obj), torch.full_like(no, aim_object))
+        held = torch.full((1,), bool(env.held), device=like.device)
+        state = (obj, target, held, _t(env.offset, like)[None], torch.full_like(held, aim_object))
         return fmap(prev, hand, *state, scale, contact=self._contact0(env, 1))
 
     @torch.no_grad()
@@ -321,7 +346,8 @@ class Imitator:
         like = self._like
         aim_object = pairing.aim == "object"
         goal = env.obj if aim_object else env.target
-        scale = _t([max(float(np.linalg.norm(goal - env.hand)), 1.0)], like)
+        point = env.hand + env.offset if env.held else env.hand  # what is brought to the goal (see PlaneFeatureMap)
+        scale = _t([max(float(np.linalg.norm(goal - point)), 1.0)], like)
         env.prev_hand = env.hand.copy()  # a new action starts from rest
         if self.config.state_filter == "particle":
             filt = ParticleActionFilter(self.model, torch.tensor([pairing.high], device=like.device),
