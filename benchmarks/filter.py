@@ -15,7 +15,8 @@ model flattened to one HMM over K = H·L states (:meth:`GHDBN.flatten`).
 
 **Batch filtering**, frames per CPU second (B·T / s of process CPU time, emissions included, best of
 ``repeats``; the wall-clock rate is kept beside ours): ours is the public
-``model.filter(x)`` (on the CPU with numba, the compiled scan up to B = 32, torch's batched products beyond), and
+``model.filter(x)`` (on the CPU with numba, the compiled scan up to B = 32 and where K·B > 2¹⁷, torch's batched
+products between), and
 beside it the same call with each route forced (``ours_compiled``, ``ours_torch``: ``GHDBN_TORCH_FILTER`` set to
 ``compiled`` or ``1``); numba's compile time is measured apart, in a fresh Python with an empty cache and then
 with the cache it wrote, and never lands in a timing (each timing's warm-up call compiles); the peers are

@@ -31,6 +31,31 @@ LANES = 8  # streams per group in :func:`scan_lanes`: one AVX-512 vector of floa
 
 
 @njit(cache=True, nogil=True, fastmath=_CONTRACT)
+def _emit(y, dg, logb, refs, inv_scale, group, quad, lin, const, log_norm, big):  # pragma: no cover - compiled
+    """logb (L,) = log N(y | node l) for one frame y (D,) in the user's units: :class:`~ghdbn_torch.inference.
+    emission.GaussianEmission`'s expansion about each group's reference, in float64. With d = (y − c_g) / scale,
+    (z − μ_l)ᵀ P_l (z − μ_l) = dᵀ P_l d + dᵀ lin_l + const_l, clamped to [0, big] (NaN to big, as ``log_prob``);
+    log N = log_norm_l − ½ of it. dg (G, D) is scratch."""
+    G, D = dg.shape
+    for g in range(G):
+        for j in range(D):
+            dg[g, j] = (y[j] - refs[g, j]) * inv_scale[j]
+    for i in range(log_norm.shape[0]):
+        g = group[i]
+        q = const[i]
+        for j in range(D):
+            s = lin[i, j]
+            for k in range(D):
+                s += quad[i, j, k] * dg[g, k]
+            q += dg[g, j] * s
+        if not q <= big:  # also NaN
+            q = big
+        elif q < 0.0:
+            q = 0.0
+        logb[i] = log_norm[i] - 0.5 * q
+
+
+@njit(cache=True, nogil=True, fastmath=_CONTRACT)
 def _predict(alpha, pred, ends, switch, indptr, indices, values, pi, bmat, end):  # pragma: no cover - compiled
     """pred (H, L) = the one-step prediction from alpha (H, L): the stay blocks (CSR rows) plus the rank-H switch."""
     H, L = alpha.shape
@@ -109,12 +134,12 @@ def _update(alpha, first, logb, e, pred, ends, switch, start, indptr, indices, v
 
 
 @njit(cache=True, nogil=True, fastmath=_CONTRACT)
-def scan(logb, t0, lengths, alpha, loglik, post, kept, keep, start, indptr, indices, values, pi, bmat,
-         end):  # pragma: no cover - compiled
+def scan(obs, t0, lengths, alpha, loglik, post, kept, keep, refs, inv_scale, group, quad, lin, const, log_norm, big,
+         start, indptr, indices, values, pi, bmat, end):  # pragma: no cover - compiled
     """Frames t0 .. t0 + n − 1 of B sequences, one stream after another.
 
     Args:
-        logb: (B, n, L) the frames' emission log-densities.
+        obs: (B, n, D) the frames, in the user's units (their densities are :func:`_emit`'s).
         t0: the first frame's index (0: the first frame of every sequence).
         lengths: (B,) int64, each sequence's length; frames at or past it leave its message, log-likelihood
             and posterior (zero) alone, except frame 0, whose message is still formed (as the torch path).
@@ -124,10 +149,13 @@ def scan(logb, t0, lengths, alpha, loglik, post, kept, keep, start, indptr, indi
         kept: with ``keep`` 1, (T, H, L, B) the messages; with 2, (T, 1, L, B) their XL marginals; written at
             the same frames, past a length the last message again.
         keep: 0, 1 or 2.
+        refs .. big: the emission's tables (see :func:`_emit`).
         start, indptr, indices, values, pi, bmat, end: the flat kernel's float64 tables (see :func:`_predict`).
     """
-    B, n, L = logb.shape
-    H = start.shape[0]
+    B, n, D = obs.shape
+    H, L = start.shape
+    logb = np.empty(L)
+    dg = np.empty((refs.shape[0], D))
     e = np.empty(L)
     pred = np.empty((H, L))
     ends = np.empty(H)
@@ -138,7 +166,8 @@ def scan(logb, t0, lengths, alpha, loglik, post, kept, keep, start, indptr, indi
         for k in range(n):
             t = t0 + k
             if t < nb or t == 0:
-                lc = _update(a, t == 0, logb[b, k], e, pred, ends, switch, start, indptr, indices, values, pi,
+                _emit(obs[b, k], dg, logb, refs, inv_scale, group, quad, lin, const, log_norm, big)
+                lc = _update(a, t == 0, logb, e, pred, ends, switch, start, indptr, indices, values, pi,
                              bmat, end)
                 if t < nb:
                     loglik[b] += lc
@@ -160,19 +189,21 @@ def scan(logb, t0, lengths, alpha, loglik, post, kept, keep, start, indptr, indi
 
 
 @njit(cache=True, nogil=True, fastmath=_CONTRACT)
-def scan_lanes(logb, t0, lengths, alpha, loglik, post, kept, keep, start, indptr, indices, values, pi, bmat,
-               end):  # pragma: no cover - compiled
+def scan_lanes(obs, t0, lengths, alpha, loglik, post, kept, keep, refs, inv_scale, group, quad, lin, const, log_norm,
+               big, start, indptr, indices, values, pi, bmat, end):  # pragma: no cover - compiled
     """:func:`scan` with the streams in groups of ``LANES``, the innermost loop over a group's streams (one vector
     operation for all of them): the same arithmetic in the same order per stream, so the same bits.
 
     Args:
         alpha: (G, H, L, LANES) float64, G = ceil(B / LANES), the groups' messages, updated in place.
         loglik: (G·LANES,) float64, updated in place (the lanes past B are padding).
-        logb, t0, lengths, post, kept, keep and the tables: as :func:`scan`.
+        obs, t0, lengths, post, kept, keep and the tables: as :func:`scan`.
     """
-    B, n, L = logb.shape
-    H = start.shape[0]
+    B, n, D = obs.shape
+    H, L = start.shape
     W = LANES
+    logb = np.empty((W, L))
+    dg = np.empty((refs.shape[0], D))
     e = np.empty((L, W))
     pred = np.empty((H, L, W))
     ends = np.empty((H, W))
@@ -197,13 +228,14 @@ def scan_lanes(logb, t0, lengths, alpha, loglik, post, kept, keep, start, indptr
             for w in range(W):  # the frame's densities, rescaled by their max
                 b = b0 + w
                 mw = -np.inf
-                if b < B:
+                if b < B and (live[w] or t == 0):
+                    _emit(obs[b, k], dg, logb[w], refs, inv_scale, group, quad, lin, const, log_norm, big)
                     for i in range(L):
-                        v = np.float64(logb[b, k, i])
+                        v = logb[w, i]
                         if v > mw:
                             mw = v
                     for i in range(L):
-                        d = np.float64(logb[b, k, i]) - mw
+                        d = logb[w, i] - mw
                         e[i, w] = math.exp(d) if d > _LO else 0.0
                 else:
                     mw = 0.0
@@ -265,7 +297,7 @@ def scan_lanes(logb, t0, lengths, alpha, loglik, post, kept, keep, start, indptr
                 lc = 0.0
                 if live[w] and not c[w] > 0.0:  # every likely node underflowed: this stream's frame in log space
                     for i in range(L):
-                        row[i] = logb[b, k, i]
+                        row[i] = logb[w, i]
                     if t > 0:
                         for h in range(H):
                             for i in range(L):
@@ -313,9 +345,7 @@ def live_step(y, first, alpha, loglik, post, logb, refs, inv_scale, group, quad,
               start, indptr, indices, values, pi, bmat, end):  # pragma: no cover - compiled
     """One live frame of B streams, its Gaussian densities scored here: y (B, D) in the user's units.
 
-    The emission is :class:`~ghdbn_torch.inference.emission.GaussianEmission`'s expansion about each group's
-    reference, in float64: with d = (y − c_g) / scale, (z − μ_l)ᵀ P_l (z − μ_l) = dᵀ P_l d + dᵀ lin_l + const_l,
-    clamped to [0, big]; log N = log_norm_l − ½ of it. Returns False, having changed nothing, where a frame
+    The densities are :func:`_emit`'s. Returns False, having changed nothing, where a frame
     is not finite or may lie beyond ``reach`` (‖z − c_0‖∞ > reach): the caller checks it in full. Else the
     messages alpha (B, H, L), loglik (B,), post (B, H) and logb (B, L) are written and it returns True.
     """
@@ -333,19 +363,7 @@ def live_step(y, first, alpha, loglik, post, logb, refs, inv_scale, group, quad,
     ends = np.empty(H)
     switch = np.empty(H)
     for b in range(B):
-        for g in range(G):
-            for j in range(D):
-                dg[g, j] = (np.float64(y[b, j]) - refs[g, j]) * inv_scale[j]
-        for i in range(L):
-            g = group[i]
-            q = const[i]
-            for j in range(D):
-                s = lin[i, j]
-                for k in range(D):
-                    s += quad[i, j, k] * dg[g, k]
-                q += dg[g, j] * s
-            q = min(max(q, 0.0), big)
-            logb[b, i] = log_norm[i] - 0.5 * q
+        _emit(y[b], dg, logb[b], refs, inv_scale, group, quad, lin, const, log_norm, big)
         lc = _update(alpha[b], first, logb[b], e, pred, ends, switch, start, indptr, indices, values, pi, bmat,
                      end)
         _finish(alpha, loglik, post, b, lc)

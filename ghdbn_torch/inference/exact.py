@@ -15,6 +15,13 @@ O(B (H L)²). Where K² B is small (K = H L), the cost of a step is the launch o
 arithmetic: there the whole flat transition is one K × K matrix and a step one product
 (:meth:`FlatKernel.route`). Messages are kept scaled (sum one per stream), in the layout (H, L, B),
 and the log-normalisers add up to log p(y_1:t).
+
+**The compiled route.** On the CPU, with numba installed (the ``[fast]`` extra), :func:`forward_filter` and the
+live :class:`StreamingFilter` run the same recursion as compiled loops (:mod:`._scan`): a whole chunk of frames of
+every stream in one call, the Gaussian densities scored inside it, the messages in float64. At small B that removes
+the launch of each frame's kernels, which is the whole cost there. Where torch's batched products are as fast
+(32 < B and K·B ≤ 2¹⁷), off the CPU, under autograd, for a kernel built with an explicit ``mode``, without numba or
+with ``GHDBN_TORCH_FILTER=1``, the torch path runs; the two agree to rounding (``tests/test_kernels.py``).
 """
 from __future__ import annotations
 
@@ -40,7 +47,10 @@ _FLAT_WORK = 1 << 18  # auto: the one-matmul transition while K² B, its multipl
 _FLAT_MAX_K = 1024  # ... and K is at most this (the K × K matrix is compiled once, K² entries)
 _DIV_MAX_B = 16  # above, normalise by a reciprocal's product: a (B,) divisor broadcast over (H, L, B) is slow on CPU
 _LANES_MIN_B = 8  # the compiled scan takes the streams in vector groups (:func:`._scan.scan_lanes`) from this B
-_COMPILED_MAX_B = 32  # auto: the compiled loops up to this B; beyond, torch's batched products are as fast or faster
+# auto: the compiled loops up to B = 32, and beyond where K·B > 2¹⁷ (torch's (K, B) messages then outgrow the cache);
+# between, torch's batched products are as fast or faster (benchmarks/filter.py, ours_compiled beside ours_torch)
+_COMPILED_MAX_B = 32
+_COMPILED_MIN_WORK = 1 << 17
 _ROUTE = "GHDBN_TORCH_FILTER"  # "1": the torch path always; "compiled": the compiled loops at every B; else auto
 _scan_module: list = []  # [the compiled loops (module ._scan), or None where numba cannot be imported], once tried
 
@@ -64,9 +74,12 @@ def compiled_scan():
 
 def _compiled_route(kernel: FlatKernel, batch: int, *tensors: Tensor):
     """The compiled loops where they apply, else None: an ``"auto"`` kernel (an explicit mode asks for that
-    torch route), at most ``_COMPILED_MAX_B`` streams (any number with ``GHDBN_TORCH_FILTER=compiled``), tensors
+    torch route), at most 32 streams or K·B above 2¹⁷ (any batch with ``GHDBN_TORCH_FILTER=compiled``), tensors
     on the CPU in float32 or float64 with no autograd graph to build, numba importable."""
-    if not kernel.auto or (batch > _COMPILED_MAX_B and os.environ.get(_ROUTE) != "compiled"):
+    if not kernel.auto:
+        return None
+    if (_COMPILED_MAX_B < batch and kernel.H * kernel.L * batch <= _COMPILED_MIN_WORK
+            and os.environ.get(_ROUTE) != "compiled"):
         return None
     grad = torch.is_grad_enabled()
     for t in tensors:
@@ -375,8 +388,9 @@ def _forward_filter(kernel: FlatKernel, emission: GaussianEmission, obs: Tensor,
 
 def _compiled_filter(scan, kernel: FlatKernel, emission: GaussianEmission, obs: Tensor, lengths: Tensor | None,
                      time_chunk: int, progress, keep: str | None) -> ForwardPass:
-    """:func:`forward_filter` by the compiled loops (:func:`._scan.scan`): each chunk's emissions in one batched
-    call, then one call for the chunk's frames of every stream, the messages carried in float64 between chunks."""
+    """:func:`forward_filter` by the compiled loops (:func:`._scan.scan`, :func:`._scan.scan_lanes`): one call for a
+    chunk's frames of every stream, their Gaussian densities scored inside it, the messages carried in float64
+    between chunks."""
     import numpy as np
 
     B, T, _ = obs.shape
@@ -392,11 +406,12 @@ def _compiled_filter(scan, kernel: FlatKernel, emission: GaussianEmission, obs: 
     alpha = np.zeros((-(-B // W), H, L, W) if lanes else (B, H, L))
     loglik = np.zeros(alpha.shape[0] * W if lanes else B)
     run = scan.scan_lanes if lanes else scan.scan
+    em_tables = emission.compiled_tables()[:-1]  # the range was the caller's to check (GHDBN._prepare)
     for t0 in range(0, T, time_chunk):
-        logb = emission.log_prob(obs[:, t0:t0 + time_chunk].detach()).to(f64).contiguous()  # (B, n, L)
-        run(logb.numpy(), t0, n, alpha, loglik, post_np, kept_np, mode, *tables)
+        y = obs[:, t0:t0 + time_chunk].detach().to(f64).contiguous()  # (B, n, D): exact
+        run(y.numpy(), t0, n, alpha, loglik, post_np, kept_np, mode, *em_tables, *tables)
         if progress is not None:
-            progress.update(logb.shape[1])
+            progress.update(y.shape[1])
     messages = None if keep is None else (kept if keep == "joint" else kept[:, 0]).to(dtype)
     return ForwardPass(post.to(dtype), torch.from_numpy(loglik[:B]).to(dtype), messages)
 
