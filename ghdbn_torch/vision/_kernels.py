@@ -22,26 +22,33 @@ _TILE = 32  # OpenCV's moments tile
 def _square(src, radius, dilate):  # pragma: no cover - compiled
     """Erosion (``dilate`` False) or dilation of a 0/255 image by the (2 radius + 1) square, the image's
     outside ignored: 1 where every (some) pixel of the square's part inside the image is set, else 0.
-    Separable, each pass a running count of set pixels along the line."""
+    Separable: a running count of set pixels along each row, then down each column (row by row)."""
     h, w = src.shape
     tmp = np.empty((h, w), np.uint8)
     out = np.empty((h, w), np.uint8)
-    count = np.empty(max(h, w) + 1, np.int32)
-    need = 1 if dilate else 0  # dilation: at least one set; erosion: as many as the line has pixels
+    count = np.empty(w + 1, np.int32)
     for i in range(h):
         count[0] = 0
         for j in range(w):
             count[j + 1] = count[j] + (src[i, j] != 0)
         for j in range(w):
             lo, hi = max(0, j - radius), min(w, j + radius + 1)
-            tmp[i, j] = count[hi] - count[lo] >= (need if dilate else hi - lo)
-    for j in range(w):
-        count[0] = 0
-        for i in range(h):
-            count[i + 1] = count[i] + tmp[i, j]
-        for i in range(h):
-            lo, hi = max(0, i - radius), min(h, i + radius + 1)
-            out[i, j] = count[hi] - count[lo] >= (need if dilate else hi - lo)
+            n = count[hi] - count[lo]
+            tmp[i, j] = (n > 0) if dilate else (n == hi - lo)
+    col = np.zeros(w, np.int32)  # set pixels of tmp in rows [i - radius, i + radius] of each column
+    for i in range(min(radius, h)):
+        for j in range(w):
+            col[j] += tmp[i, j]
+    for i in range(h):
+        if i + radius < h:
+            for j in range(w):
+                col[j] += tmp[i + radius, j]
+        if i - radius - 1 >= 0:
+            for j in range(w):
+                col[j] -= tmp[i - radius - 1, j]
+        span = min(h, i + radius + 1) - max(0, i - radius)
+        for j in range(w):
+            out[i, j] = (col[j] > 0) if dilate else (col[j] == span)
     return out
 
 
@@ -56,6 +63,7 @@ def refine(grey, x0, y0, filled, others1, others2, scale, min_contrast):  # prag
     grown = _square(filled, 2 + scale // 2, True)
     mh, mw = others1.shape
     other = np.zeros((h, w), np.uint8)
+    seen = False
     for i in range(h):
         si = (y0 + i) // scale
         if si >= mh:
@@ -64,7 +72,8 @@ def refine(grey, x0, y0, filled, others1, others2, scale, min_contrast):  # prag
             sj = (x0 + j) // scale
             if sj < mw and (others1[si, sj] or others2[si, sj]):
                 other[i, j] = 255
-    near = _square(other, 1, True)
+                seen = True
+    near = _square(other, 1, True) if seen else other
     n_inner = 0
     n_grown = 0
     n_ring = 0

@@ -225,23 +225,25 @@ class ColourMasks(NamedTuple):
 
 
 def _merge(boxes: list) -> list:
-    """Unions of the overlapping ``[x0, y0, x1, y1]`` boxes (half-open), until none overlap."""
-    boxes = [list(b) for b in boxes]
-    merged = True
-    while merged:
-        merged = False
-        for i in range(len(boxes)):
-            a = boxes[i]
-            for j in range(i + 1, len(boxes)):
-                b = boxes[j]
-                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
-                    boxes[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
-                    del boxes[j]
-                    merged = True
-                    break
-            if merged:
-                break
-    return boxes
+    """Unions of the overlapping ``(x0, y0, x1, y1)`` boxes (half-open), until none overlap."""
+    while True:
+        out, rest = [], list(boxes)
+        while rest:
+            x0, y0, x1, y1 = rest.pop()
+            grew = True
+            while grew:
+                grew, keep = False, []
+                for b in rest:
+                    if x0 < b[2] and b[0] < x1 and y0 < b[3] and b[1] < y1:
+                        x0, y0, x1, y1 = min(x0, b[0]), min(y0, b[1]), max(x1, b[2]), max(y1, b[3])
+                        grew = True
+                    else:
+                        keep.append(b)
+                rest = keep
+            out.append((x0, y0, x1, y1))
+        if len(out) == len(boxes):  # a box that grew may overlap one closed before it: again
+            return out
+        boxes = out
 
 
 class Segmenter:
@@ -316,23 +318,23 @@ class Segmenter:
         H, W = frame.shape[:2]
         whole = (near is None or self.saturation is None or self._frames % c.recalibrate_every == 0
                  or H % sc or W % sc)
-        boxes = None if whole else self._windows(frame, near)
+        kernels = _compiled() if frame.dtype == np.uint8 else None
+        boxes = None if whole else self._windows(frame, near, kernels)
         if boxes is None:
             self.whole_frames += 1
             red, blue, green = self.masks(frame)
             found = [_contours(cv, m, sc) for m in (red, blue, green)]
         else:
             self._frames += 1
-            (red, blue, green), found = self._segment_windows(frame, boxes)
+            (red, blue, green), found = self._segment_windows(frame, boxes, kernels)
         full = frame if c.refine else None
         a, k = c.min_area, c.min_contrast
-        kernels = _compiled() if frame.dtype == np.uint8 else None
         hand = _pick(cv, kernels, found[0], a, 1, full, sc, (blue, green), k)
         objects = _pick(cv, kernels, found[1], a, num_objects, full, sc, (red, green), k)
         target = _pick(cv, kernels, found[2], a, 1, full, sc, (red, blue), k)
         return (hand[0] if hand else None), objects, (target[0] if target else None)
 
-    def _windows(self, frame: np.ndarray, near) -> list | None:
+    def _windows(self, frame: np.ndarray, near, kernels=None) -> list | None:
         """The windows of a frame (full-resolution ``[x0, y0, x1, y1]``, aligned to ``scale``), or
         ``None`` when the whole frame is cheaper (see the module docstring)."""
         c, cv = self.config, self._cv
@@ -341,7 +343,6 @@ class Segmenter:
         o = st // 2
         # the pixels (o + st i, o + st j): nearest-exact sampling picks each st x st block's centre
         gw, gh = W // st, H // st
-        kernels = _compiled() if frame.dtype == np.uint8 else None
         if kernels is not None:
             coloured = kernels.vivid_grid(frame, st, self.saturation, c.min_value, kernels.SDIV, kernels.HDIV)
         else:
@@ -373,7 +374,7 @@ class Segmenter:
             return None
         return boxes
 
-    def _segment_windows(self, frame: np.ndarray, boxes: list):
+    def _segment_windows(self, frame: np.ndarray, boxes: list, kernels=None):
         """Masks (the frame's shape, shrunk; zero outside the windows) and each colour's contours,
         windows grown until no contour is near an inner edge."""
         c, cv = self.config, self._cv
@@ -384,7 +385,7 @@ class Segmenter:
             self._shape = (h, w)
             self._masks = ColourMasks(*(np.zeros((h, w), np.uint8) for _ in range(3)))
         masks = self._masks
-        kernels = _compiled() if sc in (1, 2) and frame.dtype == np.uint8 else None
+        kernels = kernels if sc in (1, 2) else None
         while True:
             for m in masks:
                 m.fill(0)

@@ -228,7 +228,7 @@ class Tracker:
         self.hand = _Entity(self.cfg.hand_accel, self.cfg)
         self.objects = [_Entity(self.cfg.hand_accel, self.cfg) for _ in range(num_objects)]
         self.target = _Entity(self.cfg.target_accel, self.cfg)
-        self.rows: list[np.ndarray] = []
+        self.rows: list[list[float]] = []
         self.size = None
 
     def _assign(self, blobs: list[Blob], predicted: list[np.ndarray]) -> list[Blob | None]:
@@ -240,7 +240,8 @@ class Tracker:
             if not free:
                 break
             if self.objects[k].started:
-                j = int(np.argmin([np.hypot(*(b.centre - predicted[k])) for b in free]))
+                px, py = predicted[k]
+                j = int(np.argmin([math.hypot(b.x - px, b.y - py) for b in free]))
             else:
                 j = 0
             out[k] = free.pop(j)
@@ -261,10 +262,10 @@ class Tracker:
             for e, p in zip((self.hand, self.target, *self.objects), (hp, tp, *op)):
                 if e.started:
                     r = (e.radius if e.area else 12.0) + cfg.window_margin
-                    near.append((p[0] - r, p[1] - r, p[0] + r + 1, p[1] + r + 1))
+                    x, y = float(p[0]), float(p[1])
+                    near.append((x - r, y - r, x + r + 1, y + r + 1))
         hand_blob, obj_blobs, target_blob = self.segment(frame, self.K, near)
         assigned = self._assign(obj_blobs, op)
-        row = np.full(4 + 2 * self.K + 2 + self.K, np.nan)
 
         # hand first: it is the usual occluder; a hand bitten by an object on top is inferred
         hand_seen = False
@@ -287,11 +288,12 @@ class Tracker:
         for ent, blob in zip(self.objects, assigned):
             seen = False
             near_hand = (h is not None and ent.started and self.hand.area and ent.area
-                         and np.hypot(*(ent.position - h)) < self.hand.radius + ent.radius + 2.0)
+                         and math.hypot(ent.position[0] - h[0], ent.position[1] - h[1])
+                         < self.hand.radius + ent.radius + 2.0)
             if blob is not None:
                 z, std = blob.centre, cfg.measurement_std
                 touching = h is not None and self.hand.area and (
-                    np.hypot(*(blob.centre - h)) < self.hand.radius + (ent.radius if ent.area else 0))
+                    math.hypot(blob.x - h[0], blob.y - h[1]) < self.hand.radius + (ent.radius if ent.area else 0))
                 inferred = None
                 if ent.is_partial(blob.area) and touching and hand_seen:
                     inferred = self._infer(blob, ent, h, self.hand.radius)
@@ -329,14 +331,10 @@ class Tracker:
             if e.started:
                 e.last = e.position
 
-        def pos(e):
-            return e.position if e.started else (np.nan, np.nan)
-
-        row[0:2] = pos(self.hand)
-        for k, e in enumerate(self.objects):
-            row[2 + 2 * k:4 + 2 * k] = pos(e)
-        row[2 + 2 * self.K:4 + 2 * self.K] = pos(self.target)
-        row[4 + 2 * self.K:] = [hand_seen, *obj_seen, target_seen]
+        row = []  # positions (NaN before an entity is first seen), then what was measured whole
+        for e in (self.hand, *self.objects, self.target):
+            row.extend(e.position.tolist() if e.started else (math.nan, math.nan))
+        row.extend((float(hand_seen), *map(float, obj_seen), float(target_seen)))
         self.rows.append(row)
 
     def _nearest_full_object(self, blob: Blob, assigned):
