@@ -3,12 +3,14 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import types
 import warnings
 
 import pytest
 import torch
 
 from ghdbn_torch import GHDBN, _numba, single_thread
+from ghdbn_torch.inference import chain, online_em
 from ghdbn_torch.models.itm import ITM
 from ghdbn_torch.synthetic import synthetic_action
 
@@ -92,7 +94,12 @@ def learn_all(compiled: bool, path, n: int = 8, **kw):
 @needs_numba
 @pytest.mark.parametrize("kw", [dict(e_max=0.25, max_nodes=100), dict(dtype=torch.float64), dict(max_nodes=12),
                                 dict(itm_epsilon=0.05, eta_schedule="fixed")], ids=["L100", "f64", "cap", "eps"])
-def test_learned_model_identical(path, kw):
+def test_learned_model_identical(path, kw, monkeypatch):
+    """The ITM kernel alone (the EM kernels, which agree to rounding only, kept off): every learned tensor and
+    every report field the same bits."""
+    off = types.SimpleNamespace(enabled=lambda: False)
+    monkeypatch.setattr(online_em, "_numba", off)
+    monkeypatch.setattr(chain, "_numba", off)
     a, ra = learn_all(False, path, **kw)
     b, rb = learn_all(True, path, **kw)
     sa, sb = a.state_dict(), b.state_dict()

@@ -91,18 +91,30 @@ def _has_edge(A, i, L):
 
 
 @numba.njit(cache=True)
-def _diff_dot(u, v, w, buf, D):
-    """Σ_d (u_d − w_d)(v_d − w_d), torch's order."""
+def _diff_dot(P, i, Q, j, R, r, buf, D):
+    """Σ_d (P[i, d] − R[r, d])(Q[j, d] − R[r, d]), torch's order (rows by index: no array views in the loop)."""
+    if D <= 4:  # four partial sums of one term each: a plain left-to-right sum
+        acc = (P[i, 0] - R[r, 0]) * (Q[j, 0] - R[r, 0])
+        for d in range(1, D):
+            acc += (P[i, d] - R[r, d]) * (Q[j, d] - R[r, d])
+        return acc
     for d in range(D):
-        buf[d] = (u[d] - w[d]) * (v[d] - w[d])
+        buf[d] = (P[i, d] - R[r, d]) * (Q[j, d] - R[r, d])
     return _sum4(buf, D)
 
 
 @numba.njit(cache=True)
-def _sq(u, v, buf, D):
-    """Σ_d (u_d − v_d)², torch's order."""
+def _sq(P, i, Q, j, buf, D):
+    """Σ_d (P[i, d] − Q[j, d])², torch's order."""
+    if D <= 4:
+        t = P[i, 0] - Q[j, 0]
+        acc = t * t
+        for d in range(1, D):
+            t = P[i, d] - Q[j, d]
+            acc += t * t
+        return acc
     for d in range(D):
-        t = u[d] - v[d]
+        t = P[i, d] - Q[j, d]
         buf[d] = t * t
     return _sum4(buf, D)
 
@@ -127,32 +139,45 @@ def itm_run(x, nodes, adjacency, eps, e2, e2_cmp, h2, h2_cmp, max_nodes):
     refused = 0
     d2 = np.zeros(size, nodes.dtype)
     buf = np.zeros(D + 1, nodes.dtype)
-    wn = np.zeros(D, nodes.dtype)
-    ws = np.zeros(D, nodes.dtype)
+    zero = buf[D]
+    V = np.zeros((2, D), nodes.dtype)  # w_n, w_s as they were after rule 2
     removed = np.zeros(size, np.int64)
     nbrs = np.zeros(size, np.int64)
-    for t in range(T):
-        xt = x[t]
-        if L == 0:  # the first node
-            W[0] = xt
+    start = 0
+    while start < T and L < 2:  # an empty map takes its first node, a one-node map its second
+        if L == 0:
+            W[0] = x[start]
             ev, ne = _event(ev, ne, K_ADD_NODE, 0, -1)
             L = 1
-            continue
-        if L == 1:  # the second, unless it coincides with the first
+        else:
             same = True
             for d in range(D):
-                if xt[d] != W[0, d]:
+                if x[start, d] != W[0, d]:
                     same = False
-            if not same:
-                W[1] = xt
+            if not same:  # unless it coincides with the first
+                W[1] = x[start]
                 ev, ne = _event(ev, ne, K_ADD_NODE, 1, 0)
                 L = 2
                 ev, ne = _set_edge(A, ev, ne, 1, 0, True)
-            continue
+        start += 1
+    for t in range(start, T):  # L >= 2 from here on: no rule takes the map under two nodes
+        xt = x[t]
         # the nearest n and second-nearest s
         n, s = -1, -1
-        for i in range(L):
-            d2[i] = _sq(xt, W[i], buf, D)
+        for i in range(L):  # _sq written out: numba does not inline a function called from several places
+            a0, a1, a2, a3 = zero, zero, zero, zero
+            for d in range(D):
+                u = x[t, d] - W[i, d]
+                k = d & 3
+                if k == 0:
+                    a0 += u * u
+                elif k == 1:
+                    a1 += u * u
+                elif k == 2:
+                    a2 += u * u
+                else:
+                    a3 += u * u
+            d2[i] = ((a0 + a1) + a2) + a3
             if n < 0 or d2[i] < d2[n]:
                 s = n
                 n = i
@@ -162,13 +187,13 @@ def itm_run(x, nodes, adjacency, eps, e2, e2_cmp, h2, h2_cmp, max_nodes):
             active = not A[n, s]
             if not active:
                 for m in range(L):
-                    if A[n, m] and m != s and _diff_dot(W[n], W[m], W[s], buf, D) < 0:
+                    if A[n, m] and m != s and _diff_dot(W, n, W, m, W, s, buf, D) < 0:
                         active = True
                         break
-            far = _diff_dot(W[n], W[s], xt, buf, D) > 0 and d2[n] > e2_cmp
+            far = _diff_dot(W, n, W, s, x, t, buf, D) > 0 and d2[n] > e2_cmp
             if far and L < max_nodes:
                 active = True
-            if _sq(W[n], W[s], buf, D) < h2_cmp and L > 2:
+            if _sq(W, n, W, s, buf, D) < h2_cmp and L > 2:
                 active = True
             if not active:
                 if far and L >= max_nodes:
@@ -181,12 +206,12 @@ def itm_run(x, nodes, adjacency, eps, e2, e2_cmp, h2, h2_cmp, max_nodes):
         if eps > 0:
             for d in range(D):
                 W[n, d] += eps * (xt[d] - W[n, d])
-        wn[:] = W[n]
-        ws[:] = W[s]
+        V[0] = W[n]
+        V[1] = W[s]
         # (3) edge cleaning
         nr = 0
         for m in range(L):
-            if A[n, m] and m != s and _diff_dot(wn, W[m], ws, buf, D) < 0:
+            if A[n, m] and m != s and _diff_dot(V, 0, W, m, V, 1, buf, D) < 0:
                 removed[nr] = m
                 nr += 1
         for k in range(nr):
@@ -202,7 +227,7 @@ def itm_run(x, nodes, adjacency, eps, e2, e2_cmp, h2, h2_cmp, max_nodes):
                 if m < s:
                     s -= 1
         # (4) node insertion
-        if _diff_dot(wn, ws, xt, buf, D) > 0 and np.float64(_sq(xt, wn, buf, D)) > e2:
+        if _diff_dot(V, 0, V, 1, x, t, buf, D) > 0 and np.float64(_sq(x, t, V, 0, buf, D)) > e2:
             if L < max_nodes:
                 W[L] = xt
                 ev, ne = _event(ev, ne, K_ADD_NODE, L, n)
@@ -211,7 +236,7 @@ def itm_run(x, nodes, adjacency, eps, e2, e2_cmp, h2, h2_cmp, max_nodes):
             else:
                 refused += 1
         # (5) a second node crowding the winner merges into it
-        if np.float64(_sq(wn, ws, buf, D)) < h2 and L > 2:
+        if np.float64(_sq(V, 0, V, 1, buf, D)) < h2 and L > 2:
             nn = 0
             for j in range(L):
                 if A[s, j]:
@@ -238,7 +263,7 @@ def itm_run(x, nodes, adjacency, eps, e2, e2_cmp, h2, h2_cmp, max_nodes):
                 best = -1
                 for j in range(L):
                     if j != n:
-                        d2[j] = _sq(W[j], W[n], buf, D)
+                        d2[j] = _sq(W, j, W, n, buf, D)
                         if best < 0 or d2[j] < d2[best]:
                             best = j
                 ev, ne = _set_edge(A, ev, ne, n, best, True)
