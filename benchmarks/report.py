@@ -312,19 +312,48 @@ def _pyro_elbo(doc: dict) -> str:
 @renderer("vision")
 def _vision(doc: dict) -> str:
     f = doc["figures"]
-    e = f["hand_error_px"]
+    if "whole_fps" not in f:  # a results file from before the windows (one tracking figure)
+        e = f["hand_error_px"]
+        return "\n".join([
+            f"Tracking {f['frames']:,} frames of {f['width']}×{f['height']} video ({f['fourcc']}; {f['degradation']}), "
+            f"{f['cores']} core, cv2 threads {f['cv2_threads']}, best of {f['repeat']}:",
+            "",
+            _table(["", "frames/s"], [
+                ["`track_video` (decode + segmentation + Kalman)",
+                 f"{_sig(f['track_fps'])} ({_ratio(f['track_fps'], 25.0)} the paper's 25 fps)"],
+                ["decode only (`cv2.VideoCapture`)", _sig(f["decode_fps"])],
+            ]),
+            "",
+            f"Tracking alone: {f['tracking_ms_per_frame']:.2f} ms/frame; hand error mean {e['mean']:.2f} px, "
+            f"max {e['max']:.2f} px.",
+        ])
+    rows = []
+    for key, label in (("decode", "decode only (`cv2.VideoCapture`)"),
+                       ("track", "decode + track, in windows (`track_video`, the default)"),
+                       ("whole", "decode + track, whole frames (`TrackerConfig(windows=False)`)")):
+        wall, cpu = f[f"{key}_fps"], f[f"{key}_fps_cpu"]
+        rows.append([label, _sig(wall), _sig(cpu), f"{wall / f['decode_fps']:.2f}", f"{cpu / f['decode_fps_cpu']:.2f}"])
+    err = f["errors_px"]
+    errs = "; ".join(f"{path}: " + ", ".join(f"{k} {e[k]['mean']:.2f} / {e[k]['max']:.2f}"
+                                             for k in ("hand", "object", "target"))
+                     for path, e in (("in windows", err["windows"]), ("whole frames", err["whole"])))
+    cores = doc.get("machine", {}).get("cpu_count", "?")
     return "\n".join([
         f"Tracking {f['frames']:,} frames of {f['width']}×{f['height']} video ({f['fourcc']}; {f['degradation']}), "
-        f"{f['cores']} core, cv2 threads {f['cv2_threads']}, best of {f['repeat']}:",
+        f"{f['cores']} core, cv2 threads {f['cv2_threads']}, compiled kernels {'on' if f['compiled'] else 'off'}; "
+        f"the three interleaved, best of {f['repeat']}, by the wall clock and by the process's CPU time. The "
+        f"machine was **{f['verdict']}** (load average {f['load_start'][0]:.2f} at the start, "
+        f"{f['load_end'][0]:.2f} at the end, {cores} cores; a busy machine's figures shared them with other "
+        f"work). Goal: tracking at ≥ 0.5 × decode-only.",
         "",
-        _table(["", "frames/s"], [
-            ["`track_video` (decode + segmentation + Kalman)",
-             f"{_sig(f['track_fps'])} ({_ratio(f['track_fps'], 25.0)} the paper's 25 fps)"],
-            ["decode only (`cv2.VideoCapture`)", _sig(f["decode_fps"])],
-        ]),
+        _table(["", "frames/s (wall)", "frames/s (CPU)", "× decode (wall)", "× decode (CPU)"], rows),
         "",
-        f"Tracking alone: {f['tracking_ms_per_frame']:.2f} ms/frame; hand error mean {e['mean']:.2f} px, "
-        f"max {e['max']:.2f} px.",
+        f"Tracking alone: {f['tracking_ms_per_frame_cpu']:.3f} ms/frame of CPU. Error mean / max (px) against "
+        f"the generator's truth (object and target where nothing hides them) {errs}. The two paths' tracks "
+        f"differ by at most "
+        f"{f['windows_vs_whole_px']:.3g} px ({f['windows_per_frame']:.2f} windows a frame, "
+        f"{f['whole_frames']:,} frames segmented whole at the saturation recalibrations, "
+        f"{f['windows_grown']:,} windows grown over a cut blob).",
     ])
 
 
