@@ -1,11 +1,13 @@
-"""EM(η)'s pass and the chain filter's likelihood compiled with numba: one call per demonstration.
+"""EM(η)'s passes and the chain filter's likelihood compiled with numba: one call per demonstration.
 
 Imported only when :func:`ghdbn_torch._numba.enabled` (numba installed); :mod:`.online_em` and :mod:`.chain`
 keep the torch code, which runs without numba and is what these kernels are tested against. The
 arithmetic is that code's, in the tensors' dtype, element for element; only the sums (the normaliser
-c_t, the two marginals of ξ_t, the chain's row-vector products and the log-likelihood's sum over frames)
-are taken in a plain left-to-right order where ATen blocks and vectorises them, so the results agree
-with torch's to rounding (about 1e-15 relative in float64, tests/test_online_em_kernel.py), not bit for bit.
+c_t, summed row by row, the two marginals of ξ_t, the chain's row-vector products, the log-likelihood's sum
+over frames and the covariances' scatter) are taken in an order of their own where ATen blocks and
+vectorises them, so the results agree with torch's to rounding (about 1e-15 relative in float64,
+tests/test_online_em_kernel.py), not bit for bit. The passes run on the non-zero pattern of A (its zeros
+stay zero under EM(η)), which skips exact zeros only.
 
 Constants enter as a small array in the tensors' dtype (``consts``), so that float32 stays float32.
 """
