@@ -235,13 +235,14 @@ class Tracker:
         """Greedy nearest-prediction assignment of blue blobs to objects (unstarted ones last)."""
         out: list[Blob | None] = [None] * self.K
         free = list(blobs)
-        order = sorted(range(self.K), key=lambda k: not self.objects[k].started)
+        order = range(self.K) if self.K == 1 else sorted(range(self.K), key=lambda k: not self.objects[k].started)
         for k in order:
             if not free:
                 break
-            if self.objects[k].started:
+            if self.objects[k].started and len(free) > 1:
                 px, py = predicted[k]
-                j = int(np.argmin([math.hypot(b.x - px, b.y - py) for b in free]))
+                d = [math.hypot(b.x - px, b.y - py) for b in free]
+                j = d.index(min(d))  # the first nearest, as np.argmin
             else:
                 j = 0
             out[k] = free.pop(j)
