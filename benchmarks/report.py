@@ -236,6 +236,40 @@ def _filter(doc: dict) -> str:
     ])
 
 
+@renderer("learning")
+def _learning(doc: dict) -> str:
+    f = doc["figures"]
+    rows = [[str(r["L"]), str(r["num_high"]), _sig(r["torch_fps"]), _sig(r["compiled_fps"]),
+             _ratio(r["compiled_fps"], r["torch_fps"]), f"{_sig(r['torch_wall_fps'])} → {_sig(r['compiled_wall_fps'])}",
+             "same" if r["structure_same"] else "**different**", f"{r['max_rel_diff']:.0e}"] for r in f["rows"]]
+    tune = [[s, f"{t['structure_same']} of {t['runs']}", f"{t['map_identical']} of {t['runs']}",
+             f"{t['max_rel_diff']:.0e}"] for s, t in f["tuning"].items()]
+    flips = [f"{s} seed {x['seed']}" for s, t in f["tuning"].items() for x in t["flips"]]
+    goal = next((r for r in f["rows"] if r["L"] == f["target_L"]), None)
+    return "\n".join([
+        f"Learning, frames per CPU second (one demonstration at a time, {f['timed_demos']} timed after the map reached "
+        f"its cap; float32, 1 thread, best of {f['repeats']}), the torch path beside the compiled one (numba, the "
+        f"`[fast]` extra), alternating in one run. The machine was **{f['verdict']}** (load average "
+        f"{f['load_start'][0]:.2f} at the start, {f['load_end'][0]:.2f} at the end, 1 min); the first compiled "
+        f"learning of the process (kernels loaded from numba's cache or compiled) took {f['compile_s']:.1f} s, not "
+        "counted.",
+        "",
+        _table(["L", "H", "torch", "compiled", "speed-up", "wall frames/s", "structure", "largest rel. diff"], rows),
+        "",
+        (f"Goal ≥ {f['target_fps']:,} frames/s at L = {f['target_L']}: "
+         + ("met" if goal["compiled_fps"] >= f["target_fps"] else "missed") + f" ({_sig(goal['compiled_fps'])})."
+         if goal else ""),
+        "",
+        f"Both paths on the robustness suite's tuning runs (seeds {_seeds(f['tuning_seeds'])}, float32): the same "
+        "structure (each demonstration's XH, H, L, the map), the same map bit for bit, and the largest difference "
+        "of a learned tensor relative to its largest entry (the fused EM sums round differently):",
+        "",
+        _table(["source", "structure the same", "map identical", "largest rel. diff"], tune),
+        "",
+        "Decisions that flipped: " + (", ".join(flips) if flips else "none") + ".",
+    ])
+
+
 @renderer("particles")
 def _particles(doc: dict) -> str:
     f = doc["figures"]
