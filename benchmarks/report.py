@@ -188,19 +188,28 @@ def _filter(doc: dict) -> str:
     peers = f["peers"]
     names = {"pom_dense_full": "pomegranate Dense, full", "pom_dense_diag": "pomegranate Dense, diag",
              "pom_sparse": "pomegranate Sparse", "hmmlearn": "hmmlearn", "dynamax": "dynamax"}
+    routes = f.get("routes") or []  # our routes forced, beside the public call's own choice
     rows, worst = [], None
     for r in f["rows"]:
         vals = [(p, r.get(f"{p}_fps")) for p in peers if r.get(f"{p}_fps") is not None]
         best = max(vals, key=lambda pv: pv[1], default=None)
         rows.append([str(r["H"]), str(r["L"]), f"{r['K']:,}", f"{r['B']:,}", _sig(r["ours_fps"])]
+                    + [_sig(r.get(f"ours_{q}_fps")) for q in routes]
                     + [_sig(r.get(f"{p}_fps")) for p in peers]
                     + [_ratio(r["ours_fps"], best and best[1]) + (f" ({names[best[0]]})" if best else "")])
         if best and (worst is None or r["ours_fps"] / best[1] < worst[0]):
             worst = (r["ours_fps"] / best[1], names[best[0]], r["K"], r["B"])
     met = sum(1 for r in f["rows"] if all(r["ours_fps"] >= f["targets"]["ratio_every_peer"] * r[f"{p}_fps"]
                                           for p in peers if r.get(f"{p}_fps") is not None))
-    steps = [[f"{s['K']:,}", _sig(s["ours_us"]), _sig(s["ours_general_us"]), _sig(s.get("dynamax_us")),
-              _sig(s.get("pom_dense_full_us")), _sig(s.get("hmmlearn_us"))] for s in f["steps"]]
+    torch_step = any("ours_torch_us" in s for s in f["steps"])
+    steps = [[f"{s['K']:,}", _sig(s["ours_us"])] + ([_sig(s.get("ours_torch_us"))] if torch_step else [])
+             + [_sig(s["ours_general_us"]), _sig(s.get("dynamax_us")), _sig(s.get("pom_dense_full_us")),
+                _sig(s.get("hmmlearn_us"))] for s in f["steps"]]
+    cs = f.get("compile_s")
+    compile_note = "" if not cs else (
+        " numba's first calls in a fresh Python (its import, a filter at B = 1 and 8 and a live step, per dtype): "
+        + "; ".join(f"{k} cache {sum(v for n, v in d.items() if n.endswith('_s')):.1f} s" for k, d in cs.items())
+        + " (wall time; never inside a timing above).")
     goal_us = f["targets"]["live_step_us"]
     step_met = [s for s in f["steps"] if s["ours_us"] < goal_us]
     errors = "; ".join(f"{k}: {v}" for k, v in (f.get("peer_errors") or {}).items())
@@ -214,18 +223,23 @@ def _filter(doc: dict) -> str:
                                                           "a quiet rerun's are the final ones." if f["verdict"] !=
                                                           "quiet" else "."),
         "",
-        _table(["H", "L", "K", "B", "ours"] + [names[p] for p in peers] + ["ours / best peer"], rows),
+        _table(["H", "L", "K", "B", "ours"] + [f"ours, {q} route" for q in routes] + [names[p] for p in peers]
+               + ["ours / best peer"], rows),
         "",
         f"Goal ≥ {f['targets']['ratio_every_peer']:.0f}× every peer: met in {met} of {len(f['rows'])} rows (each "
         "against the peers run at its size)"
-        + (f"; the lowest ratio {worst[0]:.2f}× ({worst[1]}, K = {worst[2]:,}, B = {worst[3]:,})." if worst else "."),
+        + (f"; the lowest ratio {worst[0]:.2f}× ({worst[1]}, K = {worst[2]:,}, B = {worst[3]:,})." if worst else ".")
+        + ("" if not routes else " `ours` is the public `model.filter(x)`, which picks its route; beside it the same "
+           "call with each route forced (`GHDBN_TORCH_FILTER`): the compiled scan (numba) and torch's batched "
+           "products.") + compile_note,
         "",
         "Live `stream().step(y)`, CPU µs a frame at B = 1 (validation, emission, transition, normalisation), beside "
         "our general path (full `check_frame`, `log_prob`, CSR kernel: the stream before the fused step), dynamax's "
         "`hmm_filter` on one frame from the carried prediction (jitted) and pomegranate's and hmmlearn's forward "
         "pass on a one-frame sequence (no carried state: a lower bound on theirs):",
         "",
-        _table(["K", "ours", "our general path", "dynamax step", "pomegranate, 1 frame", "hmmlearn, 1 frame"], steps),
+        _table(["K", "ours"] + (["ours, torch route"] if torch_step else [])
+               + ["our general path", "dynamax step", "pomegranate, 1 frame", "hmmlearn, 1 frame"], steps),
         "",
         f"Goal under {goal_us:.0f} µs a frame: met at {len(step_met)} of {len(f['steps'])} sizes."
         + (f" Peers not run: {errors}." if errors else "")
@@ -233,40 +247,6 @@ def _filter(doc: dict) -> str:
            f" Learning, one demonstration at a time ({lr['timed_demos']} timed, after the map reached its cap): "
            f"{_sig(lr['fps'])} frames/s with L = {lr['num_low']} XL states, H = {lr['num_high']} XH "
            f"({_ratio(lr['fps'], 25.0)} the paper's 25 fps)."),
-    ])
-
-
-@renderer("learning")
-def _learning(doc: dict) -> str:
-    f = doc["figures"]
-    rows = [[str(r["L"]), str(r["num_high"]), _sig(r["torch_fps"]), _sig(r["compiled_fps"]),
-             _ratio(r["compiled_fps"], r["torch_fps"]), f"{_sig(r['torch_wall_fps'])} → {_sig(r['compiled_wall_fps'])}",
-             "same" if r["structure_same"] else "**different**", f"{r['max_rel_diff']:.0e}"] for r in f["rows"]]
-    tune = [[s, f"{t['structure_same']} of {t['runs']}", f"{t['map_identical']} of {t['runs']}",
-             f"{t['max_rel_diff']:.0e}"] for s, t in f["tuning"].items()]
-    flips = [f"{s} seed {x['seed']}" for s, t in f["tuning"].items() for x in t["flips"]]
-    goal = next((r for r in f["rows"] if r["L"] == f["target_L"]), None)
-    return "\n".join([
-        f"Learning, frames per CPU second (one demonstration at a time, {f['timed_demos']} timed after the map reached "
-        f"its cap; float32, 1 thread, best of {f['repeats']}), the torch path beside the compiled one (numba, the "
-        f"`[fast]` extra), alternating in one run. The machine was **{f['verdict']}** (load average "
-        f"{f['load_start'][0]:.2f} at the start, {f['load_end'][0]:.2f} at the end, 1 min); the first compiled "
-        f"learning of the process (kernels loaded from numba's cache or compiled) took {f['compile_s']:.1f} s, not "
-        "counted.",
-        "",
-        _table(["L", "H", "torch", "compiled", "speed-up", "wall frames/s", "structure", "largest rel. diff"], rows),
-        "",
-        (f"Goal ≥ {f['target_fps']:,} frames/s at L = {f['target_L']}: "
-         + ("met" if goal["compiled_fps"] >= f["target_fps"] else "missed") + f" ({_sig(goal['compiled_fps'])})."
-         if goal else ""),
-        "",
-        f"Both paths on the robustness suite's tuning runs (seeds {_seeds(f['tuning_seeds'])}, float32): the same "
-        "structure (each demonstration's XH, H, L, the map), the same map bit for bit, and the largest difference "
-        "of a learned tensor relative to its largest entry (the fused EM sums round differently):",
-        "",
-        _table(["source", "structure the same", "map identical", "largest rel. diff"], tune),
-        "",
-        "Decisions that flipped: " + (", ".join(flips) if flips else "none") + ".",
     ])
 
 
@@ -346,48 +326,19 @@ def _pyro_elbo(doc: dict) -> str:
 @renderer("vision")
 def _vision(doc: dict) -> str:
     f = doc["figures"]
-    if "whole_fps" not in f:  # a results file from before the windows (one tracking figure)
-        e = f["hand_error_px"]
-        return "\n".join([
-            f"Tracking {f['frames']:,} frames of {f['width']}×{f['height']} video ({f['fourcc']}; {f['degradation']}), "
-            f"{f['cores']} core, cv2 threads {f['cv2_threads']}, best of {f['repeat']}:",
-            "",
-            _table(["", "frames/s"], [
-                ["`track_video` (decode + segmentation + Kalman)",
-                 f"{_sig(f['track_fps'])} ({_ratio(f['track_fps'], 25.0)} the paper's 25 fps)"],
-                ["decode only (`cv2.VideoCapture`)", _sig(f["decode_fps"])],
-            ]),
-            "",
-            f"Tracking alone: {f['tracking_ms_per_frame']:.2f} ms/frame; hand error mean {e['mean']:.2f} px, "
-            f"max {e['max']:.2f} px.",
-        ])
-    rows = []
-    for key, label in (("decode", "decode only (`cv2.VideoCapture`)"),
-                       ("track", "decode + track, in windows (`track_video`, the default)"),
-                       ("whole", "decode + track, whole frames (`TrackerConfig(windows=False)`)")):
-        wall, cpu = f[f"{key}_fps"], f[f"{key}_fps_cpu"]
-        rows.append([label, _sig(wall), _sig(cpu), f"{wall / f['decode_fps']:.2f}", f"{cpu / f['decode_fps_cpu']:.2f}"])
-    err = f["errors_px"]
-    errs = "; ".join(f"{path}: " + ", ".join(f"{k} {e[k]['mean']:.2f} / {e[k]['max']:.2f}"
-                                             for k in ("hand", "object", "target"))
-                     for path, e in (("in windows", err["windows"]), ("whole frames", err["whole"])))
-    cores = doc.get("machine", {}).get("cpu_count", "?")
+    e = f["hand_error_px"]
     return "\n".join([
         f"Tracking {f['frames']:,} frames of {f['width']}×{f['height']} video ({f['fourcc']}; {f['degradation']}), "
-        f"{f['cores']} core, cv2 threads {f['cv2_threads']}, compiled kernels {'on' if f['compiled'] else 'off'}; "
-        f"the three interleaved, best of {f['repeat']}, by the wall clock and by the process's CPU time. The "
-        f"machine was **{f['verdict']}** (load average {f['load_start'][0]:.2f} at the start, "
-        f"{f['load_end'][0]:.2f} at the end, {cores} cores; a busy machine's figures shared them with other "
-        f"work). Goal: tracking at ≥ 0.5 × decode-only.",
+        f"{f['cores']} core, cv2 threads {f['cv2_threads']}, best of {f['repeat']}:",
         "",
-        _table(["", "frames/s (wall)", "frames/s (CPU)", "× decode (wall)", "× decode (CPU)"], rows),
+        _table(["", "frames/s"], [
+            ["`track_video` (decode + segmentation + Kalman)",
+             f"{_sig(f['track_fps'])} ({_ratio(f['track_fps'], 25.0)} the paper's 25 fps)"],
+            ["decode only (`cv2.VideoCapture`)", _sig(f["decode_fps"])],
+        ]),
         "",
-        f"Tracking alone: {f['tracking_ms_per_frame_cpu']:.3f} ms/frame of CPU. Error mean / max (px) against "
-        f"the generator's truth (object and target where nothing hides them) {errs}. The two paths' tracks "
-        f"differ by at most "
-        f"{f['windows_vs_whole_px']:.3g} px ({f['windows_per_frame']:.2f} windows a frame, "
-        f"{f['whole_frames']:,} frames segmented whole at the saturation recalibrations, "
-        f"{f['windows_grown']:,} windows grown over a cut blob).",
+        f"Tracking alone: {f['tracking_ms_per_frame']:.2f} ms/frame; hand error mean {e['mean']:.2f} px, "
+        f"max {e['max']:.2f} px.",
     ])
 
 
