@@ -250,6 +250,40 @@ def _filter(doc: dict) -> str:
     ])
 
 
+@renderer("learning")
+def _learning(doc: dict) -> str:
+    f = doc["figures"]
+    rows = [[str(r["L"]), str(r["num_high"]), _sig(r["torch_fps"]), _sig(r["compiled_fps"]),
+             _ratio(r["compiled_fps"], r["torch_fps"]), f"{_sig(r['torch_wall_fps'])} → {_sig(r['compiled_wall_fps'])}",
+             "same" if r["structure_same"] else "**different**", f"{r['max_rel_diff']:.0e}"] for r in f["rows"]]
+    tune = [[s, f"{t['structure_same']} of {t['runs']}", f"{t['map_identical']} of {t['runs']}",
+             f"{t['max_rel_diff']:.0e}"] for s, t in f["tuning"].items()]
+    flips = [f"{s} seed {x['seed']}" for s, t in f["tuning"].items() for x in t["flips"]]
+    goal = next((r for r in f["rows"] if r["L"] == f["target_L"]), None)
+    return "\n".join([
+        f"Learning, frames per CPU second (one demonstration at a time, {f['timed_demos']} timed after the map reached "
+        f"its cap; float32, 1 thread, best of {f['repeats']}), the torch path beside the compiled one (numba, the "
+        f"`[fast]` extra), alternating in one run. The machine was **{f['verdict']}** (load average "
+        f"{f['load_start'][0]:.2f} at the start, {f['load_end'][0]:.2f} at the end, 1 min); the first compiled "
+        f"learning of the process (kernels loaded from numba's cache or compiled) took {f['compile_s']:.1f} s, not "
+        "counted.",
+        "",
+        _table(["L", "H", "torch", "compiled", "speed-up", "wall frames/s", "structure", "largest rel. diff"], rows),
+        "",
+        (f"Goal ≥ {f['target_fps']:,} frames/s at L = {f['target_L']}: "
+         + ("met" if goal["compiled_fps"] >= f["target_fps"] else "missed") + f" ({_sig(goal['compiled_fps'])})."
+         if goal else ""),
+        "",
+        f"Both paths on the robustness suite's tuning runs (seeds {_seeds(f['tuning_seeds'])}, float32): the same "
+        "structure (each demonstration's XH, H, L, the map), the same map bit for bit, and the largest difference "
+        "of a learned tensor relative to its largest entry (the fused EM sums round differently):",
+        "",
+        _table(["source", "structure the same", "map identical", "largest rel. diff"], tune),
+        "",
+        "Decisions that flipped: " + (", ".join(flips) if flips else "none") + ".",
+    ])
+
+
 @renderer("particles")
 def _particles(doc: dict) -> str:
     f = doc["figures"]
@@ -326,19 +360,48 @@ def _pyro_elbo(doc: dict) -> str:
 @renderer("vision")
 def _vision(doc: dict) -> str:
     f = doc["figures"]
-    e = f["hand_error_px"]
+    if "whole_fps" not in f:  # a results file from before the windows (one tracking figure)
+        e = f["hand_error_px"]
+        return "\n".join([
+            f"Tracking {f['frames']:,} frames of {f['width']}×{f['height']} video ({f['fourcc']}; {f['degradation']}), "
+            f"{f['cores']} core, cv2 threads {f['cv2_threads']}, best of {f['repeat']}:",
+            "",
+            _table(["", "frames/s"], [
+                ["`track_video` (decode + segmentation + Kalman)",
+                 f"{_sig(f['track_fps'])} ({_ratio(f['track_fps'], 25.0)} the paper's 25 fps)"],
+                ["decode only (`cv2.VideoCapture`)", _sig(f["decode_fps"])],
+            ]),
+            "",
+            f"Tracking alone: {f['tracking_ms_per_frame']:.2f} ms/frame; hand error mean {e['mean']:.2f} px, "
+            f"max {e['max']:.2f} px.",
+        ])
+    rows = []
+    for key, label in (("decode", "decode only (`cv2.VideoCapture`)"),
+                       ("track", "decode + track, in windows (`track_video`, the default)"),
+                       ("whole", "decode + track, whole frames (`TrackerConfig(windows=False)`)")):
+        wall, cpu = f[f"{key}_fps"], f[f"{key}_fps_cpu"]
+        rows.append([label, _sig(wall), _sig(cpu), f"{wall / f['decode_fps']:.2f}", f"{cpu / f['decode_fps_cpu']:.2f}"])
+    err = f["errors_px"]
+    errs = "; ".join(f"{path}: " + ", ".join(f"{k} {e[k]['mean']:.2f} / {e[k]['max']:.2f}"
+                                             for k in ("hand", "object", "target"))
+                     for path, e in (("in windows", err["windows"]), ("whole frames", err["whole"])))
+    cores = doc.get("machine", {}).get("cpu_count", "?")
     return "\n".join([
         f"Tracking {f['frames']:,} frames of {f['width']}×{f['height']} video ({f['fourcc']}; {f['degradation']}), "
-        f"{f['cores']} core, cv2 threads {f['cv2_threads']}, best of {f['repeat']}:",
+        f"{f['cores']} core, cv2 threads {f['cv2_threads']}, compiled kernels {'on' if f['compiled'] else 'off'}; "
+        f"the three interleaved, best of {f['repeat']}, by the wall clock and by the process's CPU time. The "
+        f"machine was **{f['verdict']}** (load average {f['load_start'][0]:.2f} at the start, "
+        f"{f['load_end'][0]:.2f} at the end, {cores} cores; a busy machine's figures shared them with other "
+        f"work). Goal: tracking at ≥ 0.5 × decode-only.",
         "",
-        _table(["", "frames/s"], [
-            ["`track_video` (decode + segmentation + Kalman)",
-             f"{_sig(f['track_fps'])} ({_ratio(f['track_fps'], 25.0)} the paper's 25 fps)"],
-            ["decode only (`cv2.VideoCapture`)", _sig(f["decode_fps"])],
-        ]),
+        _table(["", "frames/s (wall)", "frames/s (CPU)", "× decode (wall)", "× decode (CPU)"], rows),
         "",
-        f"Tracking alone: {f['tracking_ms_per_frame']:.2f} ms/frame; hand error mean {e['mean']:.2f} px, "
-        f"max {e['max']:.2f} px.",
+        f"Tracking alone: {f['tracking_ms_per_frame_cpu']:.3f} ms/frame of CPU. Error mean / max (px) against "
+        f"the generator's truth (object and target where nothing hides them) {errs}. The two paths' tracks "
+        f"differ by at most "
+        f"{f['windows_vs_whole_px']:.3g} px ({f['windows_per_frame']:.2f} windows a frame, "
+        f"{f['whole_frames']:,} frames segmented whole at the saturation recalibrations, "
+        f"{f['windows_grown']:,} windows grown over a cut blob).",
     ])
 
 
