@@ -554,6 +554,9 @@ def _imitation(doc: dict) -> str:
     ])
 
 
+@renderer("robustness_tuning_map_first_revised")
+@renderer("robustness_tuning_map_first")
+@renderer("robustness_map_first_revised")
 @renderer("robustness_map_first")
 @renderer("robustness_occupancy")
 @renderer("robustness")
@@ -564,7 +567,8 @@ def _robustness(doc: dict) -> str:
         ari = src.get("adjusted_rand")
         rows.append([f"`{name}`", f"{src['runs']} ({_seeds(src['seeds'])})", _stat(src.get("mean_diagonal")),
                      _stat(src.get("baseline")), _stat(src.get("mean_diagonal_oracle_naming")),
-                     f"{src['runs_at_or_above_baseline']}/{src['runs']}",
+                     "—" if src.get("runs_at_or_above_baseline") is None
+                     else f"{src['runs_at_or_above_baseline']}/{src['runs']}",
                      _pct(src.get("exact_fraction"), 0), "—" if ari is None else f"{ari:.2f}",
                      _counts(src["num_xh"]["counts"])])
     p = f.get("protocol", {})
