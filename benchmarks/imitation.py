@@ -2,6 +2,8 @@
 
 Run: python benchmarks/imitation.py [--seeds-2d 100 101 102] [--trials-2d 100] [--seeds-nao 100]
      [--trials-nao 50] [--out FILE]
+Tuning: python benchmarks/imitation.py --tuning --seeds-2d 0 1 2 --trials-2d 20 --seeds-nao --out FILE
+     (seeds 0-9 allowed, an ``--out`` other than the reported file required)
 
 The imitation settings (``ImitationConfig``'s defaults, ``SKILL_MODEL``, ``learn_skill``'s) were
 chosen and first measured on seed 0 (the README's ``ghdbn imitate ... --seed 0`` runs; the tests use
@@ -97,12 +99,20 @@ def main() -> None:
     ap.add_argument("--seeds-nao", type=int, nargs="*", default=[100])
     ap.add_argument("--trials-nao", type=int, default=50)
     ap.add_argument("--out", help="results file (default benchmarks/results/imitation.json)")
+    ap.add_argument("--tuning", action="store_true",
+                    help="run tuning seeds (0-9) to study failures; needs an --out that is not the reported file")
     args = ap.parse_args()
-    for s in args.seeds_2d + args.seeds_nao:
+    if args.tuning:
+        reported = (Path(__file__).parent / "results" / "imitation.json").resolve()
+        if args.out is None or Path(args.out).resolve() == reported:
+            ap.error("--tuning needs --out FILE other than benchmarks/results/imitation.json (the reported file)")
+        if any(s not in TUNING_SEEDS for s in args.seeds_2d + args.seeds_nao):
+            ap.error(f"--tuning runs tuning seeds only ({TUNING_SEEDS})")
+    for s in ([] if args.tuning else args.seeds_2d + args.seeds_nao):
         if s in TUNING_SEEDS:
             ap.error(f"seed {s} is one the imitation settings were chosen on ({TUNING_SEEDS}); report others")
     t0 = time.perf_counter()
-    figures = {"tuning_seeds": list(TUNING_SEEDS),
+    figures = {"tuning_seeds": list(TUNING_SEEDS), "tuning_run": bool(args.tuning),
                "2d": scene_figures("2d", args.seeds_2d, args.trials_2d)}
     if args.seeds_nao:
         figures["nao"] = scene_figures("nao", args.seeds_nao, args.trials_nao)
