@@ -70,7 +70,8 @@ class SegmentConfig:
         min_contrast: least table-to-blob luminance difference for that refinement.
         scale: colour is segmented on the frame shrunk this many times (codecs keep colour at half
             resolution anyway); centroids are refined at full resolution.
-        search_step: spacing (px) of the grid that finds blobs anywhere when segmenting in windows.
+        search_step: spacing (px) of the grid that finds blobs anywhere when segmenting in windows:
+            any disk of radius above about 0.71 times it (5.7 px; the scenes' objects have 8) is found.
         guard: a contour closer than this (shrunk pixels) to a window's inner edge grows the window.
         max_windows: more windows than this and the whole frame is segmented instead...
         max_window_fraction: ...or when the windows cover more than this fraction of the frame.
@@ -88,7 +89,7 @@ class SegmentConfig:
     refine: bool = True
     min_contrast: float = 25.0
     scale: int = 2
-    search_step: int = 4
+    search_step: int = 8
     guard: int = 4
     max_windows: int = 8
     max_window_fraction: float = 0.5
