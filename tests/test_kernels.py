@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from ghdbn_torch.inference import exact
+from ghdbn_torch.inference import _flat_kernel, exact
 from ghdbn_torch.inference.exact import forward_filter
 from ghdbn_torch.synthetic import random_ghdbn
 
@@ -257,6 +257,6 @@ def test_many_streams_in_vector_groups_and_the_auto_route_by_batch(monkeypatch):
     model.filter(x[:exact._COMPILED_MAX_B])
     model.filter(x)
     assert calls == ["scan_lanes"]  # the second, beyond the compiled loops' batch sizes, ran by torch
-    monkeypatch.setattr(exact, "_COMPILED_MIN_WORK", 27 * B - 1)  # K·B above it: the compiled loops again
+    monkeypatch.setattr(_flat_kernel, "_COMPILED_MIN_WORK", 27 * B - 1)  # K·B above it: the compiled loops again
     model.filter(x)
     assert calls == ["scan_lanes"] * 2

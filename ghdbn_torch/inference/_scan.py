@@ -4,7 +4,7 @@ the live stream's step with the frame's Gaussian densities scored inside it.
 Notation: B = batch, T = time, H = XH states, L = XL states, D = features, G = groups of the emission's expansion.
 
 This module imports numba at its top and is itself imported only where a filter first runs on the CPU
-(:func:`ghdbn_torch.inference.exact.compiled_scan`), never by ``import ghdbn_torch``. Every function is
+(:func:`ghdbn_torch.inference._flat_kernel.compiled_scan`), never by ``import ghdbn_torch``. Every function is
 compiled on its first call (``cache=True``: once per machine, the compiled code kept beside this file or in
 numba's cache folder), for float64 arrays alone (the callers convert a float32 model's densities and frames, exactly,
 and round the results once): one compilation serves every model.
@@ -13,7 +13,7 @@ The recursion is :class:`~ghdbn_torch.inference.exact.FlatKernel`'s, written out
 prediction is the block-diagonal stay (one CSR row per (h', l'), its columns the l of the same block) plus
 the rank-H switch π_h'[l'] Σ_h B[h, h'] Σ_l α(h, l) e[h, l], the product with the frame's emission rescaled by
 its largest density, the sum and the division; a frame whose every likely node underflowed (sum 0) is
-redone in log space, as :func:`~ghdbn_torch.inference.exact._emit_log_space` does. The messages and every
+redone in log space, as :func:`~ghdbn_torch.inference._flat_kernel._emit_log_space` does. The messages and every
 sum are float64 whatever the model's dtype.
 Messages below float64's smallest normal number are set to zero, so no subnormal operand slows a product.
 """

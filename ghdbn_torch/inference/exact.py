@@ -25,9 +25,6 @@ with ``GHDBN_TORCH_FILTER=1``, the torch path runs; the two agree to rounding (`
 """
 from __future__ import annotations
 
-import math
-import os
-import warnings
 from contextlib import contextmanager
 from typing import NamedTuple
 
@@ -35,7 +32,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .. import _numba
+# the kernel and the route choice (compiled loops or torch) live in ._flat_kernel; compiled_scan, _ROUTE and
+# _COMPILED_MAX_B are re-exported: their home was here, and tests and benchmarks/filter.py read them from here
+from ._flat_kernel import _COMPILED_MAX_B, _ROUTE, FlatKernel, _compiled_route, _scaled_exp  # noqa: F401
+from ._flat_kernel import compiled_scan  # noqa: F401
 from .chain import sequence_log_likelihood  # noqa: F401 (re-exported: its home was here)
 from .checks import check_frame
 from .emission import GaussianEmission
@@ -43,221 +43,8 @@ from .emission import GaussianEmission
 __all__ = ["FixedLagStream", "FlatKernel", "forward_filter", "smooth", "StreamingFilter", "sequence_log_likelihood"]
 
 
-_FLAT_WORK = 1 << 18  # auto: the one-matmul transition while K² B, its multiply-adds, is at most this
-_FLAT_MAX_K = 1024  # ... and K is at most this (the K × K matrix is compiled once, K² entries)
 _DIV_MAX_B = 16  # above, normalise by a reciprocal's product: a (B,) divisor broadcast over (H, L, B) is slow on CPU
 _LANES_MIN_B = 8  # the compiled scan takes the streams in vector groups (:func:`._scan.scan_lanes`) from this B
-# auto: the compiled loops up to B = 32, and beyond where K·B > 2¹⁷ (torch's (K, B) messages then outgrow the cache);
-# between, torch's batched products are as fast or faster (benchmarks/filter.py, ours_compiled beside ours_torch)
-_COMPILED_MAX_B = 32
-_COMPILED_MIN_WORK = 1 << 17
-_ROUTE = "GHDBN_TORCH_FILTER"  # "1": the torch path always; "compiled": the compiled loops at every B; else auto
-_scan_module: list = []  # [the compiled loops (module ._scan), or None where numba cannot be imported], once tried
-
-
-def compiled_scan():
-    """The compiled CPU loops (:mod:`._scan`, numba), or None: numba not installed (the ``[fast]`` extra) or
-    not importable, the compiled kernels switched off (:func:`ghdbn_torch._numba.enabled`: ``GHDBN_TORCH_NUMBA=0``
-    or ``set_enabled(False)``), or the environment variable ``GHDBN_TORCH_FILTER`` set to anything but ``""``/``"0"``
-    (the filter's alone; ``"compiled"`` takes the compiled loops at every batch size). numba is imported on the
-    first call only."""
-    if os.environ.get(_ROUTE, "0") not in ("", "0", "compiled") or not _numba.enabled():
-        return None
-    if not _scan_module:
-        try:
-            from . import _scan
-        except ImportError:  # numba absent (or broken): the torch path
-            _scan = None
-        _scan_module.append(_scan)
-    return _scan_module[0]
-
-
-def _compiled_route(kernel: FlatKernel, batch: int, *tensors: Tensor):
-    """The compiled loops where they apply, else None: an ``"auto"`` kernel (an explicit mode asks for that
-    torch route), at most 32 streams or K·B above 2¹⁷ (any batch with ``GHDBN_TORCH_FILTER=compiled``), tensors
-    on the CPU in float32 or float64 with no autograd graph to build, numba importable."""
-    if not kernel.auto:
-        return None
-    if (_COMPILED_MAX_B < batch and kernel.H * kernel.L * batch <= _COMPILED_MIN_WORK
-            and os.environ.get(_ROUTE) != "compiled"):
-        return None
-    grad = torch.is_grad_enabled()
-    for t in tensors:
-        if t.device.type != "cpu" or t.dtype not in (torch.float32, torch.float64) or (grad and t.requires_grad):
-            return None
-    return compiled_scan()
-
-
-class FlatKernel:
-    """The flat transition compiled once from the CPTs; :meth:`step` is the per-frame hot path.
-
-    Three routes compute the same prediction: ``"flat"``, one (K, K) @ (K, B) product with the whole flat
-    transition (block-diagonal stay plus the rank-H switch) compiled into one matrix, K = H·L; ``"dense"``,
-    batched L × L blocks, then the rank-H switch through P(h, EL = 1) and B; ``"sparse"``, the same with the
-    blocks as one CSR matrix. At B = 1 and small K a step is a handful of kernel launches whatever the
-    arithmetic, so fewer, larger products win; at large K·B the structured routes do less work.
-
-    Args:
-        high_init: (H,) P(XH_1).
-        high_step: (H, H) B, the XH transition taken when EL fires.
-        low_init: (H, L) π_h.
-        low_trans: (H, L, L) A_h, zero off the allowed transitions.
-        end_low: (H, L) e[h, l].
-        mode: ``"flat"``, ``"dense"``, ``"sparse"`` or ``"auto"``: per call, ``"flat"`` while K² B ≤ 2¹⁸
-            (and K ≤ 1024), else ``"sparse"`` when under a quarter of the block entries are allowed, else
-            ``"dense"``.
-
-    Attributes:
-        mode: the route for large batches (``"flat"``, ``"dense"`` or ``"sparse"``); :meth:`route` gives a
-            batch's.
-    """
-
-    def __init__(self, high_init: Tensor, high_step: Tensor, low_init: Tensor, low_trans: Tensor,
-                 end_low: Tensor, mode: str = "auto"):
-        if mode not in ("auto", "flat", "sparse", "dense"):
-            raise ValueError(f"mode must be 'auto', 'flat', 'sparse' or 'dense', got {mode!r}")
-        H, L = low_init.shape
-        self.H, self.L = H, L
-        stay = (1 - end_low)[:, :, None] * low_trans  # (H, L, L): l -> l' without ending
-        self._stay, self._stay_csr = stay, None  # for the backward pass, compiled when first used
-        self.start = high_init[:, None] * low_init  # (H, L)
-        self.high_step = high_step
-        self.low_init = low_init[:, :, None]  # (H, L, 1)
-        self.end_row = end_low[:, None, :].contiguous()  # (H, 1, L), for P(EL = 1) as a product
-        self.high_step_t = high_step.transpose(0, 1).contiguous()  # (H', H)
-        self.auto = mode == "auto"
-        if mode == "auto":
-            nnz = int((low_trans[0] > 0).sum()) if H else 0
-            mode = "sparse" if nnz < 0.25 * L * L else "dense"
-        self.mode = mode
-        self.stay_t = stay.transpose(1, 2).contiguous()  # (H, L', L)
-        self.stay_csr = _block_csr(self.stay_t) if mode == "sparse" else None  # rows (h, l'), cols (h, l)
-        self._flat_t = None
-
-    @property
-    def flat_t(self) -> Tensor:
-        """(K, K) the whole flat transition, transposed: P(h', l' | h, l) at [(h', l'), (h, l)]; built on first use."""
-        if self._flat_t is None:
-            H, L = self.H, self.L
-            ends = torch.zeros(H, H, L, dtype=self.start.dtype, device=self.start.device)
-            ends[torch.arange(H), torch.arange(H)] = self.end_row[:, 0]  # (H, K): P(EL = 1) of (h, l) at [h, (h, l)]
-            switch = (self.low_init * self.high_step_t[:, None, :]).reshape(H * L, H)  # π_h'[l'] B[h, h']
-            flat = switch @ ends.reshape(H, H * L)  # the rank-H switch
-            flat.view(H, L, H, L).diagonal(dim1=0, dim2=2).add_(self.stay_t.permute(1, 2, 0))  # + the stay blocks
-            self._flat_t = flat
-        return self._flat_t
-
-    def compiled_tables(self) -> tuple:
-        """The tables of the compiled loops (:mod:`._scan`), contiguous float64 numpy arrays built once (CPU
-        only): P(XH_1, XL_1) (H, L); the stay blocks (1 − e) A transposed as CSR rows (h', l') (row pointers,
-        the column l within the block, both unsigned, the values); π (H, L); B (H, H); e (H, L)."""
-        if getattr(self, "_compiled", None) is None:
-            import numpy as np
-
-            H, L = self.H, self.L
-            stay_t = self.stay_t.detach().to(torch.float64)
-            h, r, c = torch.nonzero(stay_t > 0, as_tuple=True)  # row-major: sorted by row h·L + r
-            indptr = torch.zeros(H * L + 1, dtype=torch.long)
-            indptr[1:] = torch.cumsum(torch.bincount(h * L + r, minlength=H * L), 0)
-            arrays = [self.start, indptr, c, stay_t[h, r, c], self.low_init[:, :, 0], self.high_step,
-                      self.end_row[:, 0]]
-            self._compiled = tuple(a.detach().to(torch.float64).contiguous().numpy() if a.is_floating_point()
-                                   else a.numpy().astype(np.uint64) for a in arrays)  # unsigned: no wrap-around
-        return self._compiled
-
-    def route(self, batch: int) -> str:
-        """The route :meth:`predict` takes for ``batch`` streams: ``"flat"``, ``"dense"`` or ``"sparse"``."""
-        K = self.H * self.L
-        if self.auto and K <= _FLAT_MAX_K and K * K * batch <= _FLAT_WORK:
-            return "flat"
-        return self.mode
-
-    def backward(self, v: Tensor) -> Tensor:
-        """The transposed step: v (H, L, N) = b_{t+1} ⊙ β_{t+1} -> β_t (H, L, N), unnormalised.
-
-        β_t(h, l) = (1 − e[h, l]) Σ_l' A_h[l, l'] v(h, l') + e[h, l] Σ_h' B[h, h'] Σ_l' π_h'[l'] v(h', l').
-        """
-        if self.mode == "sparse":
-            if self._stay_csr is None:
-                self._stay_csr = _block_csr(self._stay)
-            stay = (self._stay_csr @ v.reshape(self.H * self.L, -1)).reshape(v.shape)
-        else:
-            stay = torch.bmm(self._stay, v)
-        enter = (self.low_init * v).sum(1)  # (H', N): Σ_l' π_h'[l'] v(h', l')
-        switch = self.high_step @ enter  # (H, N)
-        return stay.addcmul_(self.end_row.transpose(1, 2), switch[:, None, :])
-
-    def _emit(self, pred: Tensor, logb: Tensor) -> tuple[Tensor, Tensor]:
-        """Multiply by the emission (B, L) and rescale; returns α (H, L, B) and log c (B,)."""
-        m = logb.amax(-1)  # (B,)
-        B = logb.shape[0]
-        alpha = pred * (torch.exp(logb.T - m) if B == 1 else _scaled_exp(logb.T - m))
-        c = alpha.sum((0, 1))
-        if c.numel() and not float(c if B == 1 else c.amin()) > 0:  # every likely node underflowed somewhere
-            return _emit_log_space(pred, logb, alpha, c, m)
-        F.threshold_(alpha.div_(c), torch.finfo(alpha.dtype).tiny, 0.0)  # subnormals to zero, as forward_filter
-        return alpha, torch.log(c).add_(m)
-
-    def init(self, logb: Tensor) -> tuple[Tensor, Tensor]:
-        """First frame: (B, L) emission log-probs -> α_1 (H, L, B), log p(y_1) (B,)."""
-        return self._emit(self.start[:, :, None], logb)
-
-    def predict(self, alpha: Tensor) -> Tensor:
-        """One-step prediction P(h', l' | y_1:t) (H, L, B) from α_t (H, L, B)."""
-        H, L, B = alpha.shape
-        route = self.route(B)
-        if route == "flat":
-            return (self.flat_t @ alpha.reshape(H * L, B)).view(H, L, B)
-        if route == "dense":
-            stay = torch.bmm(self.stay_t, alpha)
-        else:
-            stay = (self.stay_csr @ alpha.reshape(H * L, B)).view(H, L, B)
-        ends = torch.bmm(self.end_row, alpha).view(H, B)  # P(h, EL_t = 1 | y_1:t)
-        return stay.addcmul_(self.low_init, (self.high_step_t @ ends)[:, None, :])  # + π_h'[l'] Σ_h B[h, h'] ends
-
-    def step(self, alpha: Tensor, logb: Tensor) -> tuple[Tensor, Tensor]:
-        """α_{t-1} (H, L, B), emission log-probs (B, L) -> α_t (H, L, B), log p(y_t | y_1:t-1) (B,)."""
-        return self._emit(self.predict(alpha), logb)
-
-
-def _scaled_exp(d: Tensor) -> Tensor:
-    """exp(d) for d <= 0, zero where it would be below the dtype's smallest normal number (in place on d).
-
-    exp's subnormal results are many times slower to compute on CPU, and slow every product they enter."""
-    lo = math.log(torch.finfo(d.dtype).tiny) + 1.0
-    return F.threshold_(torch.exp_(d.clamp_(min=lo)), math.exp(lo) * 1.5, 0.0)
-
-
-def _emit_log_space(pred: Tensor, logb: Tensor, alpha: Tensor, c: Tensor, m: Tensor) -> tuple[Tensor, Tensor]:
-    """:meth:`FlatKernel._emit` for the streams whose every likely node underflowed (``c`` not > 0): those
-    redone in log space; ``alpha`` (H, L, B) = pred · exp(logb − m), unnormalised, m (B,) the emission's max.
-
-    The log-densities are shifted by their max before log(pred) is added (logb − m is exact near the max,
-    and log(pred) + logb would round at logb's magnitude, far frames' being large)."""
-    bad = ~(c > 0)
-    B = logb.shape[0]
-    alpha = alpha.expand(-1, -1, B).clone()
-    logp = torch.log(pred.expand(-1, -1, B)[:, :, bad]) + (logb[bad] - m[bad, None]).T[None]  # (H, L, n)
-    top = logp.reshape(-1, logp.shape[-1]).amax(0)
-    w = torch.exp(logp - top)
-    total = w.sum((0, 1))
-    alpha[:, :, bad] = w / total
-    c, m = c.clone(), m.clone()
-    c[bad] = 1.0
-    m[bad] += top + torch.log(total)
-    return alpha / c, torch.log(c) + m
-
-
-def _block_csr(blocks: Tensor) -> Tensor:
-    """The block-diagonal matrix of ``blocks`` (H, L, L) as one (H·L, H·L) CSR tensor (its non-zeros)."""
-    H, L, _ = blocks.shape
-    h, r, c = torch.nonzero(blocks > 0, as_tuple=True)
-    rows, cols, vals = h * L + r, h * L + c, blocks[h, r, c]
-    crow = torch.zeros(H * L + 1, dtype=torch.long, device=blocks.device)
-    crow[1:] = torch.cumsum(torch.bincount(rows, minlength=H * L), 0)
-    with warnings.catch_warnings():  # CSR support is marked beta; the indices are built valid above
-        warnings.simplefilter("ignore", UserWarning)
-        return torch.sparse_csr_tensor(crow, cols, vals, size=(H * L, H * L), check_invariants=False)
 
 
 @contextmanager
