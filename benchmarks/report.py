@@ -586,6 +586,35 @@ def _robustness(doc: dict) -> str:
     ])
 
 
+@renderer("ceiling_sources")
+def _ceiling_sources(doc: dict) -> str:
+    f = doc["figures"]
+    srcs = {k: v for k, v in f["sources"].items() if v.get("runs")}
+    names = list(dict.fromkeys(r for v in srcs.values() for r in v["rows"]))
+
+    def cell(st: dict | None) -> str:
+        if st is None:
+            return "—"
+        fa = "" if st.get("frame_accuracy") is None else f" / {_pct(st['frame_accuracy'])}"
+        d = "" if st.get("minus_baseline") is None else f" ({100 * st['minus_baseline']:+.1f})".replace("-", "−")
+        return f"{_pct(st['mean_diagonal'])}{fa}{d}"
+
+    rows = [[name, next(v["rows"][name]["labels"] for v in srcs.values() if name in v["rows"]),
+             *(cell(v["rows"].get(name)) for v in srcs.values())] for name in names]
+    p = f.get("protocol", {})
+    model = ", ".join(f"{k}={v!r}" for k, v in (p.get("model") or {}).items()) or "GHDBN defaults"
+    return "\n".join([
+        f"GHDBN settings: {model}. Per source, over the runs (seeds) listed: mean diagonal / frame accuracy of the "
+        "scored test frames, and in brackets the paired difference to the tuned baseline of the same runs (the "
+        "baseline refitted on the same demonstrations for the 10-demonstration row), in points; online unless the row "
+        "says offline (the baseline filters online). The labels column says which labels each row uses: only the "
+        "first row is a recognition figure, the others are oracles or supervised references:",
+        "",
+        _table(["row", "labels used", *(f"`{k}` ({v['runs']}: {_seeds(v['seeds'])})" for k, v in srcs.items())],
+               rows),
+    ])
+
+
 @renderer("soak")
 def _soak(doc: dict) -> str:
     f = doc["figures"]
