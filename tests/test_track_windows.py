@@ -196,3 +196,26 @@ def test_fallback_gives_the_compiled_tracks(tmp_path):
         _numba.set_enabled(previous)
     _same(compiled, opencv, tol=0.0)
     _same(compiled, opencv_whole, tol=0.0)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_odd_frame_with_colours_at_its_last_row_and_column(compiled):
+    """A 321 x 241 frame: the shrunk masks lack the last row and column, which the refinement of a blob
+    beside another colour there must allow for (it raised in OpenCV's bitwise_and before)."""
+    if compiled and not _numba.enabled():
+        pytest.skip("numba (the [fast] extra) not installed")
+    frames = []
+    for _ in range(4):
+        f = np.full((241, 321, 3), 220, np.uint8)
+        cv2.circle(f, (300, 225), 12, (40, 40, 205), -1)  # the hand, touching the object
+        cv2.circle(f, (318, 238), 8, (200, 95, 30), -1)  # the object, cut by the last row and column
+        cv2.rectangle(f, (20, 20), (42, 42), (60, 165, 55), -1)
+        frames.append(f)
+    previous = _numba.set_enabled(compiled)
+    try:
+        tr, s = _track(frames, True)
+    finally:
+        _numba.set_enabled(previous)
+    assert s.whole_frames == len(frames)  # odd sizes are segmented whole
+    np.testing.assert_allclose(tr.hand[-1], [300, 225], atol=0.3)  # a disk's centre, by hand
+    np.testing.assert_allclose(tr.target[-1], [31, 31], atol=0.3)
