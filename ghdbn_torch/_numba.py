@@ -11,12 +11,14 @@ Without numba, or with the environment variable ``GHDBN_TORCH_NUMBA=0``, or afte
 """
 from __future__ import annotations
 
+import importlib
 import importlib.util
 import os
 
-__all__ = ["enabled", "set_enabled"]
+__all__ = ["enabled", "kernels", "set_enabled"]
 
 _state: dict[str, bool | None] = {"found": None, "forced": None}
+_modules: dict = {}  # kernel module name -> the module, or None where it could not be imported (tried once)
 
 
 def enabled() -> bool:
@@ -40,3 +42,17 @@ def set_enabled(value: bool | None) -> bool | None:
         raise ImportError("the compiled kernels need numba: pip install 'ghdbn-torch[fast]'")
     previous, _state["forced"] = _state["forced"], value
     return previous
+
+
+def kernels(name: str):
+    """The kernel module ``name`` (e.g. ``"ghdbn_torch.vision._kernels"``), imported on the first call, or
+    None: the compiled kernels are off (:func:`enabled`) or the module cannot be imported (numba absent or
+    broken), in which case the caller runs its torch or OpenCV code. The import is tried once per process."""
+    if not enabled():
+        return None
+    if name not in _modules:
+        try:
+            _modules[name] = importlib.import_module(name)
+        except ImportError:
+            _modules[name] = None
+    return _modules[name]

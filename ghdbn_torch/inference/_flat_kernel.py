@@ -29,7 +29,6 @@ _FLAT_MAX_K = 1024  # ... and K is at most this (the K × K matrix is compiled o
 _COMPILED_MAX_B = 32
 _COMPILED_MIN_WORK = 1 << 17
 _ROUTE = "GHDBN_TORCH_FILTER"  # "1": the torch path always; "compiled": the compiled loops at every B; else auto
-_scan_module: list = []  # [the compiled loops (module ._scan), or None where numba cannot be imported], once tried
 
 
 def compiled_scan():
@@ -38,15 +37,9 @@ def compiled_scan():
     or ``set_enabled(False)``), or the environment variable ``GHDBN_TORCH_FILTER`` set to anything but ``""``/``"0"``
     (the filter's alone; ``"compiled"`` takes the compiled loops at every batch size). numba is imported on the
     first call only."""
-    if os.environ.get(_ROUTE, "0") not in ("", "0", "compiled") or not _numba.enabled():
+    if os.environ.get(_ROUTE, "0") not in ("", "0", "compiled"):
         return None
-    if not _scan_module:
-        try:
-            from . import _scan
-        except ImportError:  # numba absent (or broken): the torch path
-            _scan = None
-        _scan_module.append(_scan)
-    return _scan_module[0]
+    return _numba.kernels(__package__ + "._scan")
 
 
 def _compiled_route(kernel: FlatKernel, batch: int, *tensors: Tensor):

@@ -168,21 +168,10 @@ def _refine(cv, kernels, contour, box, frame: np.ndarray, scale: int, others, mi
     return x0 + m["m10"] / m["m00"], y0 + m["m01"] / m["m00"]
 
 
-_kernel_module: list = []  # [the compiled loop (module ._kernels), or None where numba cannot be imported], once tried
-
-
 def _compiled():
     """The compiled refinement (:mod:`._kernels`, numba) or None: numba absent or switched off
     (:func:`ghdbn_torch._numba.enabled`); numba is imported on the first call only."""
-    if not _numba.enabled():
-        return None
-    if not _kernel_module:
-        try:
-            from . import _kernels
-        except ImportError:  # numba absent (or broken): the OpenCV path
-            _kernels = None
-        _kernel_module.append(_kernels)
-    return _kernel_module[0]
+    return _numba.kernels(__package__ + "._kernels")
 
 
 def _contours(cv, mask: np.ndarray, scale: int) -> list:
