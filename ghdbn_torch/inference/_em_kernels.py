@@ -29,6 +29,16 @@ def _rate(count, eta, c0, adaptive, one):
 
 
 @numba.njit(cache=True)
+def _first_max(v, n):
+    """The index of the first largest of v[0:n] (torch's argmax on the voting rows); 0 where n is 0."""
+    best = 0
+    for j in range(1, n):
+        if v[j] > v[best]:
+            best = j
+    return best
+
+
+@numba.njit(cache=True)
 def _pattern(trans, k, act, ptr, cols, vals):
     """The nonzero entries of candidate k's A on the states ``act``, row by row (CSR: ptr, cols, vals), plus (0, 0).
 
@@ -107,10 +117,7 @@ def em_run(init, trans, end, init_count, trans_count, end_count, logb, act, deca
         for j in range(S):
             w[j] = alpha[j]
         if voting:
-            best = 0
-            for j in range(1, S):
-                if alpha[j] > alpha[best]:
-                    best = j
+            best = _first_max(alpha, S)
             for j in range(S):
                 w[j] = zero
             w[best] = one
@@ -207,10 +214,7 @@ def em_run(init, trans, end, init_count, trans_count, end_count, logb, act, deca
         for j in range(S):
             w[j] = w[j] / z
         if voting:
-            best = 0
-            for j in range(1, S):
-                if w[j] > w[best]:
-                    best = j
+            best = _first_max(w, S)
             for j in range(S):
                 w[j] = zero
             w[best] = one
@@ -297,11 +301,7 @@ def covariance_run(y, weights, means, covariances, cov_count, eta, c0, floor, ad
     w = np.zeros((T, L))
     for t in range(T):
         if voting:
-            best = 0
-            for j in range(1, L):
-                if weights[t, j] > weights[t, best]:
-                    best = j
-            w[t, best] = 1.0
+            w[t, _first_max(weights[t], L)] = 1.0
         else:
             for j in range(L):
                 w[t, j] = weights[t, j]
