@@ -1,0 +1,280 @@
+"""Which demonstrations share an XH, decided on a fixed map: candidate evidences and the partition search.
+
+:func:`~ghdbn_torch.models.learning.map_first_structure` lays the ITM map over every training
+demonstration and then decides each one's XH. This module scores whole partitions of the
+demonstrations under several Bayesian models on that map, so that the models can be compared with
+each other (``benchmarks/structure.py``) before one is wired into learning. Every model is a
+Chinese-restaurant (Ewens) prior over partitions, with γ = ``crp_concentration``, times a product
+over blocks of a block's marginal likelihood E(block) of what its demonstrations show:
+
+* ``"occupancy"``: the Pólya evidence of the soft node-usage counts, Dir(α/L) per XH
+  (:mod:`.occupancy`, the same function).
+* ``"nodes"``: ``"occupancy"`` times, at every node l, a Normal-inverse-Wishart marginal likelihood
+  of the frames the block's demonstrations put there (softly: frame t counts r_t(l)). The XH's own
+  Gaussian at node l has the prior NIW(μ_l, κ, κ Σ_l, κ + D + 1), centred on the shared node
+  (E[Σ] = Σ_l, the mean's prior weight κ pseudo-frames, the covariance's as many beyond the minimum
+  for a finite mean): two actions that use the same nodes with a different spread or shape differ here.
+* ``"gaussian"``: one NIW Gaussian per XH over all its frames (no nodes), prior NIW(m, κ, κ S, κ + D + 1)
+  centred on all the training frames' mean m and covariance S (label-free: the shared map's data).
+
+The soft statistics of a demonstration at node l are W = Σ_t r_t(l), Σ_t r_t(l) z_t and
+Σ_t r_t(l) z_t z_tᵀ, in the model's standardised units; with weights the NIW evidence is the usual
+closed form (Murphy, "Conjugate Bayesian analysis of the Gaussian distribution", 2007, eq. 266) with
+Γ_D of non-integer arguments,
+
+    log E = −(W D/2) log π + log Γ_D(ν_n/2) − log Γ_D(ν_0/2) + (ν_0/2) log|Ψ_0| − (ν_n/2) log|Ψ_n|
+            + (D/2) log(κ_0/κ_n),
+
+κ_n = κ_0 + W, ν_n = ν_0 + W, Ψ_n = Ψ_0 + Σ w z zᵀ + κ_0 μ_0 μ_0ᵀ − κ_n μ_n μ_nᵀ, μ_n = (κ_0 μ_0 + Σ w z)/κ_n.
+The map's units cancel between partitions (the Jacobian of a change of units is the same for all),
+so no model depends on the features' units or offset.
+
+**Frames are not exchangeable.** Each frame counted as an independent draw makes a long, slow
+demonstration look like much evidence. ``weighting`` chooses how much one demonstration counts:
+``"frames"`` (every frame once), ``"ar1"`` (its statistics divided by its own integrated
+autocorrelation time τ = (1 + ρ)/(1 − ρ), ρ its features' mean lag-1 autocorrelation: an effective
+sample size, :func:`autocorrelation_time`) or ``"demo"`` (divided by its length T: each demonstration
+weighs one pseudo-frame, with its own mean and second moments).
+
+The partition search: :func:`set_partitions` enumerates all of them (Bell(9) = 21147), and
+:func:`local_search` moves a partition uphill by single reassignments (births optional) and merges;
+:func:`sequential` is the online MAP decision, one demonstration at a time, given the others before it.
+"""
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from .occupancy import log_polya
+
+__all__ = ["EVIDENCES", "WEIGHTINGS", "BlockEvidence", "DemoStats", "autocorrelation_time", "demo_stats",
+           "local_search", "log_mvgamma", "niw_log_evidence", "partition_score", "responsibilities", "sequential",
+           "set_partitions"]
+
+EVIDENCES = ("occupancy", "nodes", "gaussian")
+WEIGHTINGS = ("frames", "ar1", "demo")
+
+
+@dataclass(frozen=True)
+class DemoStats:
+    """One demonstration's soft statistics on a map: ``w`` (L,) Σ_t r_t, ``s1`` (L, D) Σ_t r_t(l) z_t,
+    ``s2`` (L, D, D) Σ_t r_t(l) z_t z_tᵀ (float64), its ``frames`` T and autocorrelation time ``tau``."""
+
+    w: Tensor
+    s1: Tensor
+    s2: Tensor
+    frames: int
+    tau: float
+
+
+def responsibilities(z: Tensor, nodes: Tensor, covariances: Tensor) -> Tensor:
+    """r_t(l) = p(XL_t = l | z_t) under the nodes' Gaussians alone, equal node weights: (T, L) float64."""
+    z, mu, cov = z.double(), nodes.double(), covariances.double()
+    chol = torch.linalg.cholesky(cov)  # (L, D, D)
+    d = (z[None, :, :] - mu[:, None, :]).transpose(-1, -2)  # (L, D, T)
+    m = torch.linalg.solve_triangular(chol, d, upper=False)
+    logb = -0.5 * (m * m).sum(1) - torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)[:, None]
+    return torch.softmax(logb.T, dim=-1)
+
+
+def autocorrelation_time(z: Tensor) -> float:
+    """τ = (1 + ρ)/(1 − ρ) with ρ ∈ [0, 0.999] the mean over features of the lag-1 autocorrelation of the
+    demonstration about its own mean (the integrated autocorrelation time of an AR(1) process); 1 for T < 3."""
+    x = z.double()
+    if x.shape[0] < 3:
+        return 1.0
+    x = x - x.mean(0)
+    var = (x * x).sum(0)
+    keep = var > 0
+    if not bool(keep.any()):
+        return 1.0
+    rho = float(((x[1:] * x[:-1]).sum(0)[keep] / var[keep]).mean().clamp(0.0, 0.999))
+    return (1.0 + rho) / (1.0 - rho)
+
+
+def demo_stats(z: Tensor, nodes: Tensor, covariances: Tensor) -> DemoStats:
+    """The soft statistics of a (T, D) demonstration in standardised units on a map (nodes (L, D), their
+    covariances (L, D, D))."""
+    if z.dim() != 2 or z.shape[1] != nodes.shape[1]:
+        raise ValueError(f"demo_stats needs (T, {nodes.shape[1]}) frames, got shape {tuple(z.shape)}")
+    x = z.double()
+    r = responsibilities(x, nodes, covariances)
+    return DemoStats(r.sum(0), r.T @ x, torch.einsum("tl,td,te->lde", r, x, x), int(x.shape[0]),
+                     autocorrelation_time(x))
+
+
+def log_mvgamma(x: Tensor, D: int) -> Tensor:
+    """log Γ_D(x) = D(D − 1)/4 log π + Σ_{j=1..D} log Γ(x + (1 − j)/2), elementwise."""
+    j = torch.arange(D, dtype=torch.float64, device=x.device)
+    return D * (D - 1) / 4.0 * math.log(math.pi) + torch.lgamma(x[..., None] - j / 2.0).sum(-1)
+
+
+def niw_log_evidence(w: Tensor, s1: Tensor, s2: Tensor, mu0: Tensor, kappa0: float, psi0: Tensor,
+                     nu0: float) -> Tensor:
+    """The NIW marginal likelihood of weighted points (module docstring), batched over leading dims.
+
+    Args:
+        w: (...,) total weight W ≥ 0. s1: (..., D) Σ w z. s2: (..., D, D) Σ w z zᵀ.
+        mu0: (..., D) or (D,) prior mean; kappa0 its weight; psi0: (..., D, D) or (D, D) scale; nu0 > D − 1.
+    """
+    D = s1.shape[-1]
+    kn = kappa0 + w
+    nun = nu0 + w
+    mun = (kappa0 * mu0 + s1) / kn[..., None]
+    psin = psi0 + s2 + kappa0 * mu0[..., :, None] * mu0[..., None, :] - kn[..., None, None] * mun[..., :, None] * mun[
+        ..., None, :]
+    nu0_t = torch.as_tensor(nu0, dtype=torch.float64, device=w.device).expand_as(w)
+    return (-0.5 * w * D * math.log(math.pi) + log_mvgamma(nun / 2.0, D) - log_mvgamma(nu0_t / 2.0, D)
+            + 0.5 * nu0 * torch.logdet(psi0) - 0.5 * nun * torch.logdet(psin) + 0.5 * D * (math.log(kappa0) - kn.log()))
+
+
+class BlockEvidence:
+    """E(block) of one evidence model over N demonstrations' statistics, cached by block (a bitmask).
+
+    Args:
+        stats: the demonstrations' :class:`DemoStats` on one map.
+        nodes, covariances: the map's (L, D) means and (L, D, D) covariances (standardised units).
+        evidence: one of :data:`EVIDENCES`. weighting: one of :data:`WEIGHTINGS`.
+        concentration: α of the occupancy part. kappa: κ, the NIW priors' weight in pseudo-frames.
+    """
+
+    def __init__(self, stats: list[DemoStats], nodes: Tensor, covariances: Tensor, evidence: str = "occupancy",
+                 weighting: str = "frames", concentration: float = 10.0, kappa: float = 1.0):
+        if evidence not in EVIDENCES:
+            raise ValueError(f"evidence must be one of {EVIDENCES}, got {evidence!r}")
+        if weighting not in WEIGHTINGS:
+            raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {weighting!r}")
+        f = torch.tensor([1.0 if weighting == "frames" else 1.0 / s.tau if weighting == "ar1" else 1.0 / s.frames
+                          for s in stats], dtype=torch.float64)
+        self.w = torch.stack([s.w for s in stats]) * f[:, None]
+        self.s1 = torch.stack([s.s1 for s in stats]) * f[:, None, None]
+        self.s2 = torch.stack([s.s2 for s in stats]) * f[:, None, None, None]
+        self.evidence, self.kappa, self.n = evidence, float(kappa), len(stats)
+        L, D = nodes.shape
+        self.a0 = torch.full((L,), concentration / L, dtype=torch.float64)
+        self.mu0, self.psi0 = nodes.double(), kappa * covariances.double()
+        if evidence == "gaussian":
+            raw_w = sum(s.w.sum() for s in stats)
+            m = sum(s.s1.sum(0) for s in stats) / raw_w
+            S = sum(s.s2.sum(0) for s in stats) / raw_w - torch.outer(m, m)
+            self.mu0, self.psi0 = m, kappa * (S + 1e-9 * torch.eye(D, dtype=torch.float64))
+        self.nu0 = kappa + D + 1.0
+        self._cache: dict[int, float] = {}
+
+    def __call__(self, mask: int) -> float:
+        """E(block) of the demonstrations whose bits are set in ``mask``."""
+        got = self._cache.get(mask)
+        if got is None:
+            idx = [i for i in range(self.n) if mask >> i & 1]
+            w, s1, s2 = self.w[idx].sum(0), self.s1[idx].sum(0), self.s2[idx].sum(0)
+            if self.evidence == "gaussian":
+                got = float(niw_log_evidence(w.sum(), s1.sum(0), s2.sum(0), self.mu0, self.kappa, self.psi0,
+                                             self.nu0))
+            else:
+                got = float(log_polya(w, self.a0))
+                if self.evidence == "nodes":
+                    got += float(niw_log_evidence(w, s1, s2, self.mu0, self.kappa, self.psi0, self.nu0).sum())
+            self._cache[mask] = got
+        return got
+
+
+def _blocks(z: list[int]) -> list[int]:
+    out: dict[int, int] = {}
+    for i, k in enumerate(z):
+        out[k] = out.get(k, 0) | (1 << i)
+    return list(out.values())
+
+
+def partition_score(z: list[int], block: Callable[[int], float], crp_concentration: float) -> float:
+    """log p(z, data): the Ewens prior K log γ + Σ_k log Γ(m_k) + log Γ(γ) − log Γ(γ + N) plus Σ_k E(block k)."""
+    g, N = crp_concentration, len(z)
+    total = math.lgamma(g) - math.lgamma(g + N)
+    for b in _blocks(z):
+        total += math.log(g) + math.lgamma(bin(b).count("1")) + block(b)
+    return total
+
+
+def set_partitions(n: int) -> Iterator[list[int]]:
+    """Every partition of n items as a restricted growth string (labels by first appearance)."""
+    z = [0] * n
+
+    def rec(i: int, top: int) -> Iterator[list[int]]:
+        if i == n:
+            yield list(z)
+            return
+        for k in range(top + 2):
+            z[i] = k
+            yield from rec(i + 1, max(top, k))
+
+    if n:
+        yield from rec(1, 0)
+
+
+def _canonical(z: list[int]) -> list[int]:
+    order: dict[int, int] = {}
+    return [order.setdefault(v, len(order)) for v in z]
+
+
+def local_search(z0: list[int], block: Callable[[int], float], crp_concentration: float, births: bool = True,
+                 max_sweeps: int = 100) -> list[int]:
+    """``z0`` moved uphill in :func:`partition_score`: each demonstration in turn to the block (or, with
+    ``births``, a block of its own) that scores best, then the best merge of two blocks if any raises the
+    score, until no move does (as :func:`~.occupancy.revise_assignment`, for any block evidence)."""
+    z = list(z0)
+    N = len(z)
+    now = partition_score(z, block, crp_concentration)
+    for _ in range(max_sweeps):
+        changed = False
+        for i in range(N):
+            labels = sorted(set(z))
+            cands = list(labels) + ([max(labels) + 1] if births else [])
+            best, best_score = z[i], now
+            for k in cands:
+                if k == z[i]:
+                    continue
+                trial = list(z)
+                trial[i] = k
+                s = partition_score(trial, block, crp_concentration)
+                if s > best_score + 1e-9:
+                    best, best_score = k, s
+            if best != z[i]:
+                z[i], now, changed = best, best_score, True
+        labels = sorted(set(z))
+        merged, gain = None, 1e-9
+        for x in range(len(labels)):
+            for y in range(x + 1, len(labels)):
+                cand = [labels[x] if v == labels[y] else v for v in z]
+                d = partition_score(cand, block, crp_concentration) - now
+                if d > gain:
+                    merged, gain = cand, d
+        if merged is not None:
+            z, now, changed = merged, now + gain, True
+        if not changed:
+            break
+    return _canonical(z)
+
+
+def sequential(n: int, block: Callable[[int], float], crp_concentration: float) -> list[int]:
+    """The online MAP decisions: demonstration i joins the block k of the ones before it that maximises
+    log m_k + E(k ∪ i) − E(k), or opens one (log γ + E(i)) when that is larger."""
+    z: list[int] = []
+    for i in range(n):
+        bit = 1 << i
+        best, best_score = len(set(z)), math.log(crp_concentration) + block(bit)
+        for k, b in enumerate(_blocks(z)):
+            s = math.log(bin(b).count("1")) + block(b | bit) - block(b)
+            if s > best_score:
+                best, best_score = k, s
+        z.append(best)
+    return _canonical(z)
+
+
+def random_partition(n: int, rng: random.Random) -> list[int]:
+    """A random partition of n items: each into one of ⌈√n⌉ + 1 labels, uniformly."""
+    k = int(math.isqrt(n)) + 1
+    return _canonical([rng.randrange(k) for _ in range(n)])
