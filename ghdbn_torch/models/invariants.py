@@ -12,7 +12,7 @@ import math
 import numpy as np
 import torch
 
-from .growth import EVIDENCE_BUFFERS
+from .growth import EVIDENCE_BUFFERS, FEATURE_EVIDENCE
 from .structure import BUFFER_DIMS, buffer_shape
 from .structure import FLOAT64_BUFFERS as _FLOAT64
 
@@ -20,7 +20,8 @@ __all__ = ["model_problems", "row_problems", "config_problems"]
 
 _PROBABILITIES = ("high_init", "high_trans", "end_high", "low_init", "low_trans", "end_low")
 _ROWS = ("high_init", "high_trans", "low_init", "low_trans")  # each row a distribution over its last dim
-_COUNTS = ("high_count", "low_init_count", "low_trans_count", "end_low_count", "cov_count", *EVIDENCE_BUFFERS,
+_COUNTS = ("high_count", "low_init_count", "low_trans_count", "end_low_count", "cov_count",
+           *(n for n in EVIDENCE_BUFFERS if n not in FEATURE_EVIDENCE),  # the spread moments may be negative
            "feature_count", "feature_m2", "feature_diff_count", "feature_diff_sq")
 # configuration key -> the JSON kinds it may hold ("number": int or float, not bool, not NaN)
 _CONFIG_KINDS = {

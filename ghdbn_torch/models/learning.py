@@ -36,6 +36,7 @@ from .growth import TRANSITION_EVIDENCE, evidence_params, free_parameters, renum
 from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE
 from .occupancy import demo_counts, demo_moves, markov_scores, occupancy_scores, revise_assignment
 from .params import LOW_BUFFERS, low_params, write_low
+from .structure_evidence import BlockEvidence, demo_spread, demo_stats, local_search, spread_scores
 
 __all__ = ["Decision", "Demo", "LearnReport", "PassResult", "Scores", "commit_step", "covariance_step", "em_step",
            "evidence_step", "growth_step", "itm_step", "lay_map", "learn_standardised", "map_first_structure",
@@ -109,6 +110,8 @@ class Demo(NamedTuple):
         active: the XL states it can occupy (:func:`~ghdbn_torch.inference.online_em.active_states`).
         occupancy: (L,) its soft counts of each XL state (:func:`.occupancy.demo_counts`).
         moves: (L, L) its soft two-slice counts (:func:`.occupancy.demo_moves`), for ``growth="markov"``; else None.
+        spread: its soft moments at each node, (L, D) and (L, D, D) (:func:`.structure_evidence.demo_spread`), for
+            ``growth="spread"``; else None.
     """
 
     z: Tensor
@@ -116,6 +119,7 @@ class Demo(NamedTuple):
     active: Tensor
     occupancy: Tensor
     moves: Tensor | None = None
+    spread: tuple[Tensor, Tensor] | None = None
 
 
 class PassResult(NamedTuple):
@@ -204,19 +208,21 @@ def map_first_structure(scratch, demos: list[Tensor], revise: bool = False) -> l
     ``high_state=`` to have that structure with the parameters online learning gives them (its map
     growing as the demonstrations come), or use ``scratch`` itself.
 
-    With ``revise`` (``growth="occupancy"`` only), the decisions are then revised on the evidence of all
-    the demonstrations together (:func:`.occupancy.revise_assignment`): each demonstration's soft counts
+    With ``revise`` (``growth="occupancy"`` or ``"spread"``), the decisions are then revised on the evidence of
+    all the demonstrations together (:func:`.occupancy.revise_assignment`): each demonstration's soft counts
     are taken again on the map and covariances as learning left them, and the partition is moved uphill in
     the occupancy model's joint evidence, so a demonstration given a new XH before the others of its action
-    were seen (or joined to the wrong one) can move.
+    were seen (or joined to the wrong one) can move. ``"spread"`` revises the same way on its own joint
+    evidence (:class:`.structure_evidence.BlockEvidence` ``"nodes"``, :func:`.structure_evidence.local_search`
+    without births).
 
     Args:
         scratch: an empty GHDBN with a scaling that stays put (``"none"`` or ``"fixed"``); it is changed.
         demos: (T, D) demonstrations in the user's units, in the order they will be learned.
         revise: revise the decisions afterwards, as above.
     """
-    if revise and scratch.config["growth"] != "occupancy":
-        raise ValueError(f"revise=True revises on the occupancy evidence; needs growth='occupancy', got "
+    if revise and scratch.config["growth"] not in ("occupancy", "spread"):
+        raise ValueError(f"revise=True revises on the occupancy evidence; needs growth='occupancy' or 'spread', got "
                          f"growth={scratch.config['growth']!r}")
     lay_map(scratch, [scratch.standardise(y) for y in demos])
     final: list[int] = []
@@ -224,11 +230,18 @@ def map_first_structure(scratch, demos: list[Tensor], revise: bool = False) -> l
         r = scratch.learn(y)
         before = r.num_high_states + len(r.merged)
         final = [renumber_after_merges(h, r.merged, before) for h in final] + [r.high_state]
-    if revise:
+    c = scratch.config
+    if revise and c["growth"] == "spread":
+        nodes, covs = scratch.itm.nodes.double(), scratch.scaled_covariances.double()
+        stats = [demo_stats(scratch.standardise(y).double(), nodes, covs) for y in demos]
+        block = BlockEvidence(stats, nodes, covs, "nodes", "frames", c["occupancy_concentration"])
+        order0: dict[int, int] = {}
+        final = local_search([order0.setdefault(h, len(order0)) for h in final], block, c["crp_concentration"],
+                             births=False)
+    elif revise:
         em = GaussianEmission(scratch.itm.nodes, scratch.scaled_covariances)
         counts = torch.stack([demo_counts(em.log_prob(scratch.standardise(y).to(scratch.itm.nodes.dtype)))
                               for y in demos])
-        c = scratch.config
         final = revise_assignment(counts, final, c["occupancy_concentration"], c["crp_concentration"])
     order: dict[int, int] = {}
     return [order.setdefault(h, len(order)) for h in final]
@@ -242,7 +255,8 @@ def itm_step(model, z: Tensor, counts: dict[str, int]) -> Demo:
         raise ValueError("the first demonstration must hold at least two distinct frames to seed the ITM")
     logb = GaussianEmission(model.itm.nodes, model.scaled_covariances).log_prob(z)  # (T, L), standardised frames
     moves = demo_moves(logb) if model.config["growth"] == "markov" else None
-    return Demo(z, logb, active_states(logb), demo_counts(logb), moves)
+    spread = demo_spread(logb, z) if model.config["growth"] == "spread" else None
+    return Demo(z, logb, active_states(logb), demo_counts(logb), moves, spread)
 
 
 def evidence_step(counts: list[Tensor], allowed: Tensor, prior_count: float, end0: float,
@@ -283,9 +297,12 @@ def score_step(before: LowParams, stacked: LowParams, floor, demo: Demo) -> Scor
 
 def growth_step(config: dict, scores: Scores, run: PassResult, demo: Demo, allowed: Tensor,
                 evidence_occupancy: Tensor, high_count: Tensor, forced: int | None,
-                evidence_moves: Tensor | None = None) -> Decision:
+                evidence_moves: Tensor | None = None, spread_evidence: tuple[Tensor, Tensor] | None = None,
+                spread_map: tuple[Tensor, Tensor] | None = None) -> Decision:
     """Step 4: grow, or name the best existing XH (the growth test of ``config["growth"]``), then the cap of
-    ``max_high_states`` and a hand assignment ``forced`` (the test's verdict is reported, not followed)."""
+    ``max_high_states`` and a hand assignment ``forced`` (the test's verdict is reported, not followed).
+    ``growth="spread"`` reads each XH's moments (``spread_evidence``) and the map's nodes and covariances
+    (``spread_map``)."""
     H, T = scores.static.shape[0], demo.z.shape[0]
     best = -1
     if H == 0:
@@ -308,6 +325,11 @@ def growth_step(config: dict, scores: Scores, run: PassResult, demo: Demo, allow
             w = markov_scores(torch.softmax(demo.log_emission[0].double(), -1), demo.moves, evidence_occupancy,
                               evidence_moves, high_count, config["occupancy_concentration"],
                               config["crp_concentration"])
+            best = int(w[:H].argmax())
+            ll_new, ll_best = float(w[H]), float(w[best])
+        if criterion == "spread":  # node usage and the frames' spread at each node
+            w = spread_scores(demo.occupancy, *demo.spread, evidence_occupancy, *spread_evidence, high_count,
+                              *spread_map, config["occupancy_concentration"], config["crp_concentration"])
             best = int(w[:H].argmax())
             ll_new, ll_best = float(w[H]), float(w[best])
         grow, stat = should_grow(criterion, ll_new, ll_best, T, k, config["growth_threshold"], config["chi2_alpha"])
@@ -358,6 +380,9 @@ def commit_step(model, decision: Decision, run: PassResult, scores: Scores, demo
     model.evidence_occupancy[h] += demo.occupancy.to(model.evidence_occupancy)
     if demo.moves is not None:
         model.evidence_moves[h] += demo.moves.to(model.evidence_moves)
+    if demo.spread is not None:
+        model.evidence_spread_mean[h] += demo.spread[0].to(model.evidence_spread_mean)
+        model.evidence_spread_scatter[h] += demo.spread[1].to(model.evidence_spread_scatter)
     structure.refresh_high_init(model)
     return h, filtered
 
@@ -421,7 +446,8 @@ def learn_standardised(model, z: Tensor, generator: torch.Generator | None, forc
     report = LearnReport(high_state=-1, created=False, frames=T, scores=(scores.static / T).tolist(),
                          fresh_score=float(preq[H]) / T, fitted_score=scores.fitted / T)
     decision = growth_step(c, scores, run, demo, model.allowed, model.evidence_occupancy, model.high_count,
-                           forced, model.evidence_moves)  # 4
+                           forced, model.evidence_moves, (model.evidence_spread_mean, model.evidence_spread_scatter),
+                           (model.itm.nodes, model.scaled_covariances))  # 4
     report.statistic, report.growth_capped = decision.statistic, decision.capped
     if H:
         report.adapted_score = float(scores.adapted[decision.best]) / T

@@ -13,7 +13,7 @@ from ..inference.online_em import LowParams, floor_covariances
 from . import cpt
 from . import names as xh_names
 from . import scaling as fscale
-from .growth import EVIDENCE_BUFFERS, TRANSITION_EVIDENCE, evidence_after_event, evidence_counts
+from .growth import EVIDENCE_BUFFERS, FEATURE_EVIDENCE, TRANSITION_EVIDENCE, evidence_after_event, evidence_counts
 from .params import LOW_BUFFERS, append_low, low_params, write_low
 from .validation import as_index, check_device, check_dtype
 
@@ -30,7 +30,7 @@ BUFFER_DIMS: dict[str, str] = {
     "high_init": "H", "high_trans": "HH", "end_high": "H", "high_count": "H", "low_init": "HL", "low_trans": "HLL",
     "end_low": "HL", "low_init_count": "H", "low_trans_count": "HL", "end_low_count": "HL",
     "scaled_covariances": "LDD", "cov_count": "L",
-    **{name: "H" + "L" * len(dims) for name, dims in EVIDENCE_BUFFERS.items()},  # the growth evidence
+    **{name: FEATURE_EVIDENCE.get(name, "H" + "L" * len(dims)) for name, dims in EVIDENCE_BUFFERS.items()},
     "feature_loc": "D", "feature_scale": "D", "feature_count": "", "feature_m2": "D", "feature_diff_count": "",
     "feature_diff_sq": "D",
 }
@@ -64,7 +64,22 @@ def rescale(model, loc: Tensor, scale: Tensor) -> None:
             covs = fscale.floor_eigenvalues(covs, c["min_variance"])
             covs = floor_covariances(covs.to(torch.float64), c["min_variance"], covs.dtype)
         model.itm.nodes, model.scaled_covariances = nodes, covs
+        _reexpress_spread(model, r, b)
     model.feature_loc, model.feature_scale = loc.clone(), scale.clone()
+
+
+def _reexpress_spread(model, r: Tensor, b: Tensor) -> None:
+    """The ``"spread"`` evidence's moments (Σ w z, Σ w z zᵀ at each node, w = ``evidence_occupancy``) in the new
+    standardised units z' = r ⊙ z + b."""
+    w = model.evidence_occupancy.to(torch.float64)[..., None]
+    m, s = model.evidence_spread_mean.to(torch.float64), model.evidence_spread_scatter.to(torch.float64)
+    if m.shape[:2] != w.shape[:2] or not m.numel():
+        return
+    rm = m * r
+    s2 = (s * r[:, None] * r[None, :] + rm[..., :, None] * b[None, :] + b[:, None] * rm[..., None, :]
+          + w[..., None] * b[:, None] * b[None, :])
+    model.evidence_spread_mean = (rm + w * b).to(model.evidence_spread_mean.dtype)
+    model.evidence_spread_scatter = s2.to(model.evidence_spread_scatter.dtype)
 
 
 def fix_scaling(model, loc: Tensor, scale: Tensor) -> None:
@@ -178,7 +193,8 @@ def append_high(model, p: LowParams) -> int:
     model.high_init = cpt.append_index(model.high_init, (0,), 0.0)
     for name in EVIDENCE_BUFFERS:  # no evidence yet (the prequential criterion writes it)
         t = getattr(model, name)
-        setattr(model, name, torch.cat([t, t.new_zeros((1,) + tuple(model.low_trans.shape[1:t.ndim]))], 0))
+        setattr(model, name, torch.cat([t, t.new_zeros(buffer_shape(name, 1, model.low_trans.shape[-1],
+                                                                    model.obs_dim))], 0))
     xh_names.appended(model)  # unnamed
     return H
 
@@ -196,8 +212,8 @@ def write_evidence(model, h: int, p: LowParams, w: int) -> None:
 def sync_evidence(model) -> None:
     """Evidence buffers whose shape is not (H, L[, L]) (CPTs set by hand, not learned) become empty counts."""
     H, L = model.low_trans.shape[0], model.low_trans.shape[-1]
-    for name, dims in EVIDENCE_BUFFERS.items():
-        shape = (H,) + (L,) * len(dims)
+    for name in EVIDENCE_BUFFERS:
+        shape = buffer_shape(name, H, L, model.obs_dim)
         if tuple(getattr(model, name).shape) != shape:
             setattr(model, name, model.low_trans.new_zeros(shape))
 
@@ -245,9 +261,10 @@ def resize_for_load(model, state_dict: dict, prefix: str) -> None:
     """Before ``load_state_dict``: give every buffer (the ITM's included) the shape it has in ``state_dict``,
     and files from before the evidence buffers empty evidence."""
     trans = state_dict.get(prefix + "low_trans")
-    for name, dims in EVIDENCE_BUFFERS.items():  # files from before the evidence: none kept yet
+    for name in EVIDENCE_BUFFERS:  # files from before the evidence: none kept yet
         if trans is not None and prefix + name not in state_dict:
-            state_dict[prefix + name] = trans.new_zeros(tuple(trans.shape[:len(dims) + 1]))
+            state_dict[prefix + name] = trans.new_zeros(buffer_shape(name, trans.shape[0], trans.shape[-1],
+                                                                     model.obs_dim))
     for name in list(model._buffers):
         key = prefix + name
         if key in state_dict and state_dict[key].shape != model._buffers[name].shape:

@@ -52,12 +52,15 @@ from torch import Tensor
 
 from .occupancy import log_polya
 
-__all__ = ["EVIDENCES", "WEIGHTINGS", "BlockEvidence", "DemoStats", "autocorrelation_time", "demo_stats",
-           "local_search", "log_mvgamma", "niw_log_evidence", "partition_score", "responsibilities", "sequential",
-           "set_partitions"]
+__all__ = ["EVIDENCES", "SPREAD_PRIOR_WEIGHT", "WEIGHTINGS", "BlockEvidence", "DemoStats", "autocorrelation_time",
+           "demo_spread", "demo_stats", "local_search", "log_mvgamma", "niw_log_evidence", "partition_score",
+           "responsibilities", "sequential", "set_partitions", "spread_scores"]
 
 EVIDENCES = ("occupancy", "nodes", "gaussian")
 WEIGHTINGS = ("frames", "ar1", "demo")
+#: κ of ``growth="spread"``: the per-(XH, node) NIW prior's weight in pseudo-frames (chosen on tuning seeds 0-9
+#: of ``benchmarks/structure.py`` among 1, 3, 10, 30 and 100; the same on every data set)
+SPREAD_PRIOR_WEIGHT = 30.0
 
 
 @dataclass(frozen=True)
@@ -144,7 +147,7 @@ class BlockEvidence:
     """
 
     def __init__(self, stats: list[DemoStats], nodes: Tensor, covariances: Tensor, evidence: str = "occupancy",
-                 weighting: str = "frames", concentration: float = 10.0, kappa: float = 1.0):
+                 weighting: str = "frames", concentration: float = 10.0, kappa: float = SPREAD_PRIOR_WEIGHT):
         if evidence not in EVIDENCES:
             raise ValueError(f"evidence must be one of {EVIDENCES}, got {evidence!r}")
         if weighting not in WEIGHTINGS:
@@ -278,3 +281,39 @@ def random_partition(n: int, rng: random.Random) -> list[int]:
     """A random partition of n items: each into one of ⌈√n⌉ + 1 labels, uniformly."""
     k = int(math.isqrt(n)) + 1
     return _canonical([rng.randrange(k) for _ in range(n)])
+
+
+def demo_spread(logb: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
+    """A demonstration's soft first and second moments at each node, float64: Σ_t r_t(l) z_t (L, D) and
+    Σ_t r_t(l) z_t z_tᵀ (L, D, D), r_t the shared nodes' responsibilities from (T, L) emission log-densities."""
+    r, x = torch.softmax(logb.double(), dim=-1), z.double()
+    return r.T @ x, torch.einsum("tl,td,te->lde", r, x, x)
+
+
+def spread_scores(counts: Tensor, mean: Tensor, scatter: Tensor, evidence: Tensor, evidence_mean: Tensor,
+                  evidence_scatter: Tensor, sizes: Tensor, nodes: Tensor, covariances: Tensor, concentration: float,
+                  crp_concentration: float, kappa: float = SPREAD_PRIOR_WEIGHT) -> Tensor:
+    """Log posterior weights (up to one constant) of each existing XH and of a new one under ``"nodes"`` (module
+    docstring), (H + 1,) float64, the new XH's last: log m_h + E(n_h + c) − E(n_h), and log γ + E(c).
+
+    Args:
+        counts, mean, scatter: the demonstration's (L,), (L, D), (L, D, D) soft statistics (:func:`demo_spread`).
+        evidence, evidence_mean, evidence_scatter: (H, L), (H, L, D), (H, L, D, D) each XH's summed statistics.
+        sizes: (H,) demonstrations per XH. nodes, covariances: the map (L, D), (L, D, D), standardised units.
+        concentration: α; crp_concentration: γ; kappa: κ.
+    """
+    f64 = dict(dtype=torch.float64, device=counts.device)
+    L, D = nodes.shape
+    a0 = torch.full((L,), concentration / L, **f64)
+    w0 = torch.cat([evidence.to(**f64).clamp_min(0.0), counts.new_zeros(1, L).to(**f64)], 0)  # (H + 1, L)
+    m0 = torch.cat([evidence_mean.to(**f64), torch.zeros(1, L, D, **f64)], 0)
+    s0 = torch.cat([evidence_scatter.to(**f64), torch.zeros(1, L, D, D, **f64)], 0)
+    c, m, s = counts.to(**f64), mean.to(**f64), scatter.to(**f64)
+    mu0, psi0, nu0 = nodes.to(**f64), kappa * covariances.to(**f64), kappa + D + 1.0
+
+    def niw(w, s1, s2):
+        return niw_log_evidence(w, s1, s2, mu0, kappa, psi0, nu0).sum(-1)
+
+    gain = log_polya(c.expand_as(w0), a0 + w0) + niw(w0 + c, m0 + m, s0 + s) - niw(w0, m0, s0)
+    log_size = torch.cat([sizes.to(**f64).clamp_min(1e-300).log(), torch.tensor([math.log(crp_concentration)], **f64)])
+    return log_size + gain

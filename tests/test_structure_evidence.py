@@ -1,0 +1,258 @@
+"""The structure evidences of :mod:`ghdbn_torch.models.structure_evidence` and the ``"spread"`` growth criterion:
+NIW evidence against numeric integration and the sequential Student-t predictives, the partition search against
+brute force and the occupancy revision, and the criterion in the model (decision, buffers, units)."""
+from __future__ import annotations
+
+import copy
+import math
+import random
+
+import numpy as np
+import pytest
+import torch
+from conftest import standardised_demos
+from scipy import integrate
+from scipy.special import gammaln
+
+from ghdbn_torch import GHDBN
+from ghdbn_torch.inference.emission import GaussianEmission
+from ghdbn_torch.models import structure_evidence as E
+from ghdbn_torch.models.occupancy import revise_assignment
+
+
+def _stats(points: list[np.ndarray]):
+    x = torch.tensor(np.array(points), dtype=torch.float64)
+    return torch.tensor(float(len(points)), dtype=torch.float64), x.sum(0), x.T @ x
+
+
+def test_niw_evidence_of_three_points_is_the_integral_over_mean_and_variance():
+    """D = 1: the NIW is Normal-inverse-gamma; p(x_1..3) integrated numerically over (μ, σ²)."""
+    x = np.array([0.3, -0.4, 1.1])
+    mu0, k0, psi0, nu0 = 0.2, 2.0, 1.5, 3.0
+
+    def integrand(mu, log_var):
+        var = math.exp(log_var)
+        prior_var = psi0 ** (nu0 / 2) / (2 ** (nu0 / 2) * math.gamma(nu0 / 2)) * var ** (-nu0 / 2 - 1) * math.exp(
+            -psi0 / (2 * var))  # IW(ν0, ψ0) in D = 1: inverse-gamma(ν0/2, ψ0/2)
+        prior_mu = math.exp(-k0 * (mu - mu0) ** 2 / (2 * var)) / math.sqrt(2 * math.pi * var / k0)
+        lik = np.prod(np.exp(-(x - mu) ** 2 / (2 * var)) / np.sqrt(2 * math.pi * var))
+        return lik * prior_mu * prior_var * var  # d var = var d log var
+
+    want, _ = integrate.dblquad(integrand, -8, 8, -3 * 1.0, 3.5, epsabs=1e-13)  # log σ² outer, μ inner
+    w, s1, s2 = _stats([np.array([v]) for v in x])
+    got = E.niw_log_evidence(w, s1, s2, torch.tensor([mu0], dtype=torch.float64), k0,
+                             torch.tensor([[psi0]], dtype=torch.float64), nu0)
+    assert float(got) == pytest.approx(math.log(want), abs=2e-4)
+
+
+def _student_t_logpdf(x, mu, scale, nu):
+    D = len(x)
+    d = x - mu
+    _, logdet = np.linalg.slogdet(scale)
+    q = d @ np.linalg.solve(scale, d)
+    return (gammaln((nu + D) / 2) - gammaln(nu / 2) - D / 2 * math.log(nu * math.pi) - 0.5 * logdet
+            - (nu + D) / 2 * math.log1p(q / nu))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_niw_evidence_is_the_product_of_the_sequential_predictives(seed):
+    """D = 3, 6 points: the joint equals Π_t t_{ν_n − D + 1}(x_t | μ_n, Ψ_n (κ_n + 1)/(κ_n (ν_n − D + 1))), updated
+    point by point (numpy, the textbook updates)."""
+    rng = np.random.default_rng(seed)
+    D = 3
+    xs = rng.normal(size=(6, D))
+    mu, k, nu = rng.normal(size=D), 1.7, D + 2.5
+    a = rng.normal(size=(D, D))
+    psi = a @ a.T + D * np.eye(D)
+    want, m, kk, nn, pp = 0.0, mu.copy(), k, nu, psi.copy()
+    for x in xs:
+        dof = nn - D + 1
+        want += _student_t_logpdf(x, m, pp * (kk + 1) / (kk * dof), dof)
+        pp = pp + kk / (kk + 1) * np.outer(x - m, x - m)
+        m, kk, nn = (kk * m + x) / (kk + 1), kk + 1, nn + 1
+    w, s1, s2 = _stats(list(xs))
+    got = E.niw_log_evidence(w, s1, s2, torch.tensor(mu), k, torch.tensor(psi), nu)
+    assert float(got) == pytest.approx(want, abs=1e-9)
+
+
+def test_weights_count_as_repeated_points_and_nothing_weighs_nothing():
+    x = np.array([[0.5, -1.0], [2.0, 0.3]])
+    mu, psi = torch.zeros(2, dtype=torch.float64), torch.eye(2, dtype=torch.float64)
+    w, s1, s2 = _stats([x[0], x[0], x[1]])
+    soft_w = torch.tensor(3.0, dtype=torch.float64)
+    t = torch.tensor(x)
+    wt = torch.tensor([2.0, 1.0], dtype=torch.float64)
+    soft = E.niw_log_evidence(soft_w, (wt[:, None] * t).sum(0), torch.einsum("t,td,te->de", wt, t, t), mu, 1.0, psi,
+                              4.0)
+    assert float(soft) == pytest.approx(float(E.niw_log_evidence(w, s1, s2, mu, 1.0, psi, 4.0)), abs=1e-12)
+    zero = E.niw_log_evidence(torch.tensor(0.0, dtype=torch.float64), torch.zeros(2, dtype=torch.float64),
+                              torch.zeros(2, 2, dtype=torch.float64), mu, 1.0, psi, 4.0)
+    assert float(zero) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_set_partitions_are_every_partition_once():
+    bell = [1, 1, 2, 5, 15, 52, 203, 877]
+    for n in range(1, 8):
+        parts = list(E.set_partitions(n))
+        assert len(parts) == bell[n]
+        assert len({tuple(p) for p in parts}) == bell[n]
+        assert all(p == E._canonical(p) for p in parts)
+
+
+def _toy(seed: int, N: int = 6, L: int = 5, D: int = 2):
+    g = torch.Generator().manual_seed(seed)
+    nodes = torch.randn(L, D, generator=g, dtype=torch.float64) * 2
+    covs = torch.eye(D, dtype=torch.float64).expand(L, D, D) * 0.5
+    demos = [torch.randn(20, D, generator=g, dtype=torch.float64) * 0.8 + nodes[i % 3] for i in range(N)]
+    return [E.demo_stats(z, nodes, covs) for z in demos], nodes, covs, demos
+
+
+@pytest.mark.parametrize("evidence", E.EVIDENCES)
+def test_search_finds_the_brute_force_best_and_scores_are_the_seating_order(evidence):
+    stats, nodes, covs, _ = _toy(3)
+    block = E.BlockEvidence(stats, nodes, covs, evidence, "frames", 10.0, 3.0)
+    scores = {tuple(z): E.partition_score(z, block, 1.0) for z in E.set_partitions(len(stats))}
+    best = max(scores.values())
+    found = max(scores[tuple(E.local_search(z, block, 1.0))] for z in ([0] * 6, list(range(6)), [0, 1, 2] * 2))
+    assert found <= best + 1e-9
+    rng = random.Random(0)
+    for _ in range(5):  # every local optimum: no single move or merge raises it
+        z = E.local_search(E.random_partition(6, rng), block, 1.0)
+        assert E.local_search(z, block, 1.0) == z
+    z = [0, 1, 0, 2, 1, 0]  # the joint = the sequential seating: Π m_k/(γ + i) (γ for new) × E(k ∪ i)/E(k)
+    total, seen = 0.0, {}
+    for i, k in enumerate(z):
+        b = seen.get(k, 0)
+        m = bin(b).count("1")
+        total += math.log((m if m else 1.0) / (1.0 + i)) + block(b | 1 << i) - (block(b) if b else 0.0)
+        seen[k] = b | 1 << i
+    assert E.partition_score(z, block, 1.0) == pytest.approx(total, abs=1e-9)
+
+
+def test_occupancy_local_search_without_births_is_the_occupancy_revision():
+    stats, nodes, covs, _ = _toy(5, N=8)
+    counts = torch.stack([s.w for s in stats])
+    block = E.BlockEvidence(stats, nodes, covs, "occupancy", "frames", 10.0)
+    rng = random.Random(1)
+    for _ in range(4):
+        z0 = E.random_partition(8, rng)
+        assert E.local_search(z0, block, 1.0, births=False) == revise_assignment(counts, z0, 10.0, 1.0)
+
+
+def test_weightings_scale_each_demo_by_its_own_length_or_autocorrelation():
+    stats, nodes, covs, demos = _toy(2, N=3)
+    x = demos[0]
+    xc = x - x.mean(0)
+    rho = float(((xc[1:] * xc[:-1]).sum(0) / (xc * xc).sum(0)).mean().clamp(0.0, 0.999))
+    assert stats[0].tau == pytest.approx((1 + rho) / (1 - rho))
+    t = torch.linspace(0, 1, 200, dtype=torch.float64)[:, None]
+    assert E.autocorrelation_time(torch.cat([t, t ** 2], 1)) > 50  # a smooth ramp: frames are far from independent
+    for wt, f in (("ar1", 1 / stats[1].tau), ("demo", 1 / stats[1].frames)):
+        b = E.BlockEvidence(stats, nodes, covs, "occupancy", wt)
+        assert torch.allclose(b.w[1], stats[1].w * f)
+    with pytest.raises(ValueError, match="evidence must be one of"):
+        E.BlockEvidence(stats, nodes, covs, "bogus")
+    with pytest.raises(ValueError, match="weighting must be one of"):
+        E.BlockEvidence(stats, nodes, covs, "nodes", "bogus")
+
+
+def test_spread_scores_are_the_block_evidence_gains():
+    """score_h − log m_h = E(block_h ∪ demo) − E(block_h) under "nodes", a new XH's log γ + E(demo)."""
+    stats, nodes, covs, demos = _toy(7, N=5)
+    block = E.BlockEvidence(stats, nodes, covs, "nodes", "frames", 10.0, E.SPREAD_PRIOR_WEIGHT)
+    groups = [[0, 2], [1, 3]]
+    ev = torch.stack([sum(stats[i].w for i in g) for g in groups])
+    m = torch.stack([sum(stats[i].s1 for i in g) for g in groups])
+    s = torch.stack([sum(stats[i].s2 for i in g) for g in groups])
+    logb = GaussianEmission(nodes, covs).log_prob(demos[4])
+    c = torch.softmax(logb, -1).sum(0)
+    dm, ds = E.demo_spread(logb, demos[4])
+    assert torch.allclose(dm, stats[4].s1) and torch.allclose(ds, stats[4].s2)
+    w = E.spread_scores(c, dm, ds, ev, m, s, torch.tensor([2.0, 2.0]), nodes, covs, 10.0, 0.5)
+    for h, g in enumerate(groups):
+        mask = sum(1 << i for i in g)
+        assert float(w[h]) == pytest.approx(math.log(2) + block(mask | 1 << 4) - block(mask), abs=1e-7)
+    assert float(w[2]) == pytest.approx(math.log(0.5) + block(1 << 4), abs=1e-7)
+
+
+# ------------------------------------------------------------------------------------- the criterion in GHDBN
+def test_spread_criterion_in_the_model_is_the_comparison_it_reports(tmp_path):
+    demos, _ = standardised_demos(3, reps=3, seed=11, noise=0.1)
+    model = GHDBN(3, growth="spread", scaling="none", dtype=torch.float64)
+    checked = 0
+    for _, d in demos:
+        d = d.double()
+        H = model.num_high_states
+        if H >= 2 and not copy.deepcopy(model).itm.update_many(d):  # no ITM event: the same nodes score it
+            logb = GaussianEmission(model.itm.nodes, model.scaled_covariances).log_prob(d)
+            w = E.spread_scores(torch.softmax(logb, -1).sum(0), *E.demo_spread(logb, d), model.evidence_occupancy,
+                                model.evidence_spread_mean, model.evidence_spread_scatter, model.high_count,
+                                model.itm.nodes, model.scaled_covariances, 10.0, 1.0)
+            r = model.learn(d)
+            want = float(w[H] - w[:H].max()) / len(d)
+            assert r.statistic == pytest.approx(want, abs=1e-9)
+            assert r.created == (want > 0)
+            checked += 1
+        else:
+            r = model.learn(d)
+    assert checked >= 2
+    L, D = model.num_low_states, 3
+    assert model.evidence_spread_mean.shape == (model.num_high_states, L, D)
+    assert model.evidence_spread_scatter.shape == (model.num_high_states, L, D, D)
+    path = tmp_path / "m.safetensors"
+    model.save(path)
+    back = GHDBN.load(path)
+    assert torch.equal(back.evidence_spread_scatter, model.evidence_spread_scatter)
+    if model.num_high_states >= 2:
+        total = model.evidence_spread_scatter[0] + model.evidence_spread_scatter[1]
+        model.merge_high(0, 1)
+        assert torch.allclose(model.evidence_spread_scatter[0], total)
+
+
+def test_spread_moments_follow_a_change_of_scaling():
+    """After set_scaling the stored moments are those of the same frames in the new standardised units."""
+    demos, _ = standardised_demos(2, reps=2, seed=3, noise=0.1)
+    model = GHDBN(2, growth="spread", scaling="none", dtype=torch.float64)
+    for _, d in demos:
+        model.learn(d.double())
+    w, m, s = (model.evidence_occupancy.clone(), model.evidence_spread_mean.clone(),
+               model.evidence_spread_scatter.clone())
+    loc, scale = torch.tensor([0.5, -2.0], dtype=torch.float64), torch.tensor([2.0, 0.25], dtype=torch.float64)
+    model.set_scaling(loc, scale)  # z' = (z − loc) / scale: r = 1/scale, b = −loc/scale
+    r, b = 1 / scale, -loc / scale
+    want_m = m * r + w[..., None] * b
+    want_s = (s * r[:, None] * r[None, :] + (m * r)[..., :, None] * b + b[:, None] * (m * r)[..., None, :]
+              + w[..., None, None] * torch.outer(b, b))
+    assert torch.allclose(model.evidence_spread_mean, want_m, atol=1e-9)
+    assert torch.allclose(model.evidence_spread_scatter, want_s, atol=1e-9)
+
+
+def test_spread_gives_the_same_structure_in_any_units():
+    """Raw features ×1e4 + 1e3 in float32 with the model's own scaling: the same XH sequence and map size."""
+    demos, _ = standardised_demos(3, reps=3, seed=4)
+    model = GHDBN(3, growth="spread", scaling="none")
+    ref = [model.learn(d).high_state for _, d in demos]
+    assert len(set(ref)) == 3
+    own = GHDBN(3, growth="spread")  # its own online scaling, on the standardised and on the raw features
+    assert [own.learn(d).high_state for _, d in demos] == ref
+    model = GHDBN(3, growth="spread")
+    assert [model.learn(d * 1e4 + 1e3).high_state for _, d in demos] == ref
+    assert model.num_low_states == own.num_low_states
+
+
+def test_map_first_revised_with_spread_is_the_local_search_on_the_learned_map():
+    from ghdbn_torch.experiments.protocol import learn_demos
+
+    demos, _ = standardised_demos(2, reps=3, seed=6, noise=0.1)
+    train = [d for _, d in demos]
+    kw = {"growth": "spread", "scaling": "fixed", "feature_mean": [0.0, 0.0], "feature_std": [1.0, 1.0]}
+    got = learn_demos(train, {**kw, "structure": "map-first-revised"}).assignment
+    scratch = GHDBN(2, **kw)
+    from ghdbn_torch.models.learning import map_first_structure
+
+    seq = map_first_structure(scratch, train)
+    nodes, covs = scratch.itm.nodes.double(), scratch.scaled_covariances.double()
+    block = E.BlockEvidence([E.demo_stats(z.double(), nodes, covs) for z in train], nodes, covs, "nodes")
+    want = E.local_search(seq, block, 1.0, births=False)
+    assert E._canonical(got) == want
+    assert len(set(want)) == 3
