@@ -1,7 +1,8 @@
 """Segmenting in windows (around the Kalman predictions and wherever the coarse grid sees colour) gives the
 tracks of the whole frame, on rendered videos where the ground truth is the generator's: objects hidden and
 carried, struck fast, a hand and an object that leave the table and come back; and the compiled kernels
-reproduce OpenCV's pixels (every one of the 2^24 colours for HSV)."""
+reproduce OpenCV's pixels (every one of the 2^24 colours for HSV). The compiled blobs themselves are checked
+against OpenCV's contours in test_track_kernels.py."""
 import cv2
 import numpy as np
 import pytest
@@ -184,7 +185,10 @@ def test_compiled_refinement_is_opencvs():
     assert checked > 200
 
 
-def test_fallback_gives_the_compiled_tracks(tmp_path):
+def test_fallback_gives_the_compiled_tracks_within_a_fraction_of_a_pixel(tmp_path):
+    """The OpenCV path (numba off) finds the same pixels; its blobs' areas (contour polygons plus a rim, not
+    pixel counts) and its centroids of blobs too faint to refine (polygon, not pixel, centroids) differ, so the
+    tracks differ by a fraction of a pixel; the Kalman filter is the same code."""
     ep = generate_episode(["approach", "dislocate", "hit"], seed=1)
     frames = _frames(render_episode(ep, tmp_path / "v.mp4", RenderOptions(seed=1, **DEGRADED)))
     compiled, _ = _track(frames, True)
@@ -194,8 +198,13 @@ def test_fallback_gives_the_compiled_tracks(tmp_path):
         opencv_whole, _ = _track(frames, False)
     finally:
         _numba.set_enabled(previous)
-    _same(compiled, opencv, tol=0.0)
-    _same(compiled, opencv_whole, tol=0.0)
+    _same(opencv, opencv_whole, tol=0.0)
+    _same(compiled, opencv, tol=0.5)
+    d = np.abs(compiled.objects - opencv.objects)
+    assert d.mean() < 0.05 and (d.max() > 0) == _numba.enabled()  # close, but found differently
+    for tr in (compiled, opencv):
+        e = np.linalg.norm(tr.hand - ep.hand, axis=1)
+        assert e.mean() < 1.0 and e.max() < 5.0
 
 
 @pytest.mark.parametrize("compiled", [True, False])

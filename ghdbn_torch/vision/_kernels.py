@@ -63,13 +63,16 @@ def refine(grey, x0, y0, filled, others1, others2, scale, min_contrast):  # prag
     grown = _square(filled, 2 + scale // 2, True)
     mh, mw = others1.shape
     other = np.zeros((h, w), np.uint8)
+    cols = np.empty(w, np.int64)  # the shrunk column of each pixel's
+    for j in range(w):
+        cols[j] = (x0 + j) // scale
     seen = False
     for i in range(h):
         si = (y0 + i) // scale
         if si >= mh:
             continue
         for j in range(w):
-            sj = (x0 + j) // scale
+            sj = cols[j]
             if sj < mw and (others1[si, sj] or others2[si, sj]):
                 other[i, j] = 255
                 seen = True
@@ -198,11 +201,16 @@ def window_masks(frame, boxes, scale, hues, min_s, min_v, red, blue, green, sdiv
                           + 2) >> 2
                 else:
                     bb, gg, rr = np.int64(frame[i, j, 0]), np.int64(frame[i, j, 1]), np.int64(frame[i, j, 2])
+                v = max(bb, gg, rr)  # dull or dark (the table, mostly): no colour, whatever the hue
+                if v < min_v or ((v - min(bb, gg, rr)) * sdiv[v] + (1 << (_SHIFT - 1))) >> _SHIFT < min_s:
+                    red[i, j] = 0
+                    blue[i, j] = 0
+                    green[i, j] = 0
+                    continue
                 h, s, v = _hsv(bb, gg, rr, sdiv, hdiv)
-                vivid = s >= min_s and v >= min_v
-                red[i, j] = 255 if vivid and (r0 <= h <= r1 or r2 <= h <= r3) else 0
-                blue[i, j] = 255 if vivid and b0 <= h <= b1 else 0
-                green[i, j] = 255 if vivid and g0 <= h <= g1 else 0
+                red[i, j] = 255 if r0 <= h <= r1 or r2 <= h <= r3 else 0
+                blue[i, j] = 255 if b0 <= h <= b1 else 0
+                green[i, j] = 255 if g0 <= h <= g1 else 0
 
 
 @njit(cache=True, nogil=True)

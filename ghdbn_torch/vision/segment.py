@@ -35,6 +35,12 @@ wherever a window holds a blob:
 
 A blob the whole frame would find is then missed only if it is too small for the grid and far
 from every prediction: a speck of noise, or a sliver of something the tracker has not seen yet.
+
+**Compiled.** With the compiled kernels on (numba, :func:`ghdbn_torch._numba.enabled`) and ``scale`` 1 or 2,
+a frame is segmented in one call (:mod:`._frame_kernels`): the same windows and masks, and blobs found as
+filled connected components, which are the pixels of the filled external contours; a blob's area is their
+count (the contour polygon plus half a pixel of rim is a little larger where the outline runs diagonally)
+and its unrefined centroid their mean. The refined centroids are those of the OpenCV code.
 """
 from __future__ import annotations
 
@@ -206,6 +212,9 @@ def _pick(cv, kernels, found: list, min_area: float, keep: int, frame: np.ndarra
     return out
 
 
+_NO_BOXES = np.zeros((0, 4))
+
+
 class ColourMasks(NamedTuple):
     """:meth:`Segmenter.masks`' result: binary uint8 masks of the ``red`` (hand), ``blue`` and ``green`` pixels."""
 
@@ -250,6 +259,8 @@ class Segmenter:
         self._cv = None
         self._bounds = None
         self._shape = None
+        self._work = self._kernels = None
+        self._keep = (0, -1, 0)
         self.whole_frames = self.windows = self.grown = 0
 
     @property
@@ -308,7 +319,11 @@ class Segmenter:
         H, W = frame.shape[:2]
         whole = (near is None or self.saturation is None or self._frames % c.recalibrate_every == 0
                  or H % sc or W % sc)
-        kernels = _compiled() if frame.dtype == np.uint8 else None
+        if self._kernels is None:  # looked up once (numba imported on the first frame)
+            self._kernels = (_compiled(), _numba.kernels(__package__ + "._frame_kernels"))
+        kernels, fk = self._kernels if frame.dtype == np.uint8 else (None, None)
+        if fk is not None and sc in (1, 2) and not (H % sc or W % sc):
+            return self._compiled_frame(fk, frame, num_objects, near, whole)
         boxes = None if whole else self._windows(frame, near, kernels)
         if boxes is None:
             self.whole_frames += 1
@@ -323,6 +338,39 @@ class Segmenter:
         objects = _pick(cv, kernels, found[1], a, num_objects, full, sc, (red, green), k)
         target = _pick(cv, kernels, found[2], a, 1, full, sc, (red, blue), k)
         return (hand[0] if hand else None), objects, (target[0] if target else None)
+
+    def _compiled_frame(self, fk, frame: np.ndarray, num_objects: int, near, whole: bool):
+        """:meth:`__call__` in one compiled call (``fk``: :mod:`._frame_kernels`): the same windows and
+        masks; blobs found as filled connected components rather than OpenCV contours (see that module)."""
+        c = self.config
+        sc = c.scale
+        H, W = frame.shape[:2]
+        if self.saturation is None or self._frames % c.recalibrate_every == 0:  # the table's saturation
+            cv = self._cv
+            small = cv.resize(frame, (W // sc, H // sc), interpolation=cv.INTER_AREA) if sc > 1 else frame
+            self._calibrate(cv.cvtColor(small, cv.COLOR_BGR2HSV))
+        self._frames += 1
+        h, w = H // sc, W // sc
+        if self._work is None or self._work[0].shape[1:] != (h, w) or self._keep[1] != num_objects:
+            n = 3 * h * w + 16  # work buffers, kept between frames (at most a run a pixel)
+            self._work = (np.zeros((3, h, w), np.uint8), np.empty((n, 5), np.int32), np.empty(n, np.int32),
+                          np.empty(n, np.int32), np.empty((n, fk.STATS)), np.empty((64, 4)),
+                          np.empty((64, 4), np.int64), np.empty((3, max(num_objects, 1), 3)))
+            self._keep = np.array([1, num_objects, 1], np.int64)
+            self._consts = (sc, c.search_step, c.guard)
+        near = np.array(near, np.float64).reshape(-1, 4) if near and not whole else _NO_BOXES
+        counts, windows, grown, whole = fk.segment_frame(
+            frame, near, bool(whole), *self._consts, self._hues, self.saturation, c.min_value, c.max_windows,
+            float(c.max_window_fraction), float(c.min_area), self._keep, bool(c.refine), float(c.min_contrast),
+            *self._work)
+        if whole:
+            self.whole_frames += 1
+        else:
+            self.windows += windows
+        self.grown += grown
+        out = self._work[-1].tolist()
+        n0, n1, n2 = counts
+        return (Blob(*out[0][0]) if n0 else None), [Blob(*b) for b in out[1][:n1]], (Blob(*out[2][0]) if n2 else None)
 
     def _windows(self, frame: np.ndarray, near, kernels=None) -> list | None:
         """The windows of a frame (full-resolution ``[x0, y0, x1, y1]``, aligned to ``scale``), or

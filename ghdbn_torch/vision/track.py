@@ -1,7 +1,7 @@
 """Track the hand, objects and target of a tabletop video (paper IV-A's observation step).
 
 Each frame is colour-segmented (:mod:`.segment`); each entity has a constant-velocity Kalman
-filter (``cv2.KalmanFilter``, state ``(x, y, vx, vy)`` in pixels and pixels per frame) that smooths
+filter (:mod:`._entity`, state ``(x, y, vx, vy)`` in pixels and pixels per frame) that smooths
 its measured centroid and bridges frames where it is hidden. Occlusion reasoning, for disks:
 
 * a blob whose area falls below ``partial_area`` of the entity's usual area while it touches
@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .._extras import lazy_module
+from ._entity import Entity
 from .segment import Blob, SegmentConfig, Segmenter, occluded_distance
 
 cv2 = lazy_module("cv2", "reading and writing videos")  # the [vision] extra; imported on first use
@@ -119,97 +120,6 @@ class Track:
         return len(self.hand)
 
 
-def _kalman(accel: float, meas_std: float) -> cv2.KalmanFilter:
-    kf = cv2.KalmanFilter(4, 2)
-    kf.transitionMatrix = np.array([[1, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]], np.float32)
-    kf.measurementMatrix = np.array([[1, 0, 0, 0], [0, 1, 0, 0]], np.float32)
-    g = np.array([[0.5, 0], [0, 0.5], [1, 0], [0, 1]], np.float32)  # white acceleration
-    kf.processNoiseCov = (accel**2 * g @ g.T + 1e-6 * np.eye(4)).astype(np.float32)
-    kf.measurementNoiseCov = (meas_std**2 * np.eye(2)).astype(np.float32)
-    return kf
-
-
-class _Entity:
-    """One tracked thing: its Kalman filter, usual blob area and bookkeeping. ``position`` (the filtered
-    centre, float64) is kept beside the filter, so that reading it costs no conversion."""
-
-    def __init__(self, accel: float, cfg: TrackerConfig):
-        self.cfg = cfg
-        self.kf = _kalman(accel, cfg.measurement_std)
-        self.started = False
-        self._area = None  # usual (unoccluded) blob area
-        self.radius = float("nan")
-        self.rejects = 0
-        self.last = None  # estimate at the previous frame
-        self.seen = True  # measured whole at the previous frame
-        self.position = np.zeros(2)
-        self._std = cfg.measurement_std  # the measurement noise the filter holds
-
-    @property
-    def area(self) -> float | None:
-        return self._area
-
-    @area.setter
-    def area(self, value: float | None):
-        self._area = value
-        self.radius = math.sqrt(value / math.pi) if value else float("nan")
-
-    def reset(self, z, std: float):
-        """Restart the filter at ``z`` with zero velocity (after an occlusion)."""
-        self.kf.statePre = np.array([[z[0]], [z[1]], [0], [0]], np.float32)
-        self.kf.errorCovPre = np.diag([std**2, std**2, 4.0, 4.0]).astype(np.float32)
-
-    def learn_area(self, area: float):
-        if self._area is None or area > self._area:
-            self.area = area if self._area is None else 0.5 * (self._area + area)
-        elif area >= self.cfg.partial_area * self._area:
-            self.area = self._area + 0.05 * (area - self._area)
-
-    def is_partial(self, area: float) -> bool:
-        return self._area is not None and area < self.cfg.partial_area * self._area
-
-    def predict(self) -> np.ndarray:
-        x = self.kf.predict() if self.started else self.kf.statePre
-        return x[:2, 0].astype(np.float64)
-
-    def correct(self, z, std: float) -> bool:
-        """Fuse measurement ``z`` (2,), returns False if gated out."""
-        z = np.array([[z[0]], [z[1]]], dtype=np.float32)
-        if not self.started:
-            self.kf.statePost = np.array([[z[0, 0]], [z[1, 0]], [0], [0]], np.float32)
-            self.kf.errorCovPost = np.diag([std**2, std**2, 25.0, 25.0]).astype(np.float32)
-            self.kf.statePre = self.kf.statePost.copy()
-            self.position = z[:, 0].astype(np.float64)
-            self.started = True
-            return True
-        pre = self.kf.statePre
-        if (math.hypot(z[0, 0] - pre[0, 0], z[1, 0] - pre[1, 0]) > self.cfg.gate
-                and self.rejects < self.cfg.max_rejects):
-            self.rejects += 1
-            self.hold()
-            return False
-        if self.rejects >= self.cfg.max_rejects:  # re-acquire
-            self.kf.statePre = np.array([[z[0, 0]], [z[1, 0]], [0], [0]], np.float32)
-            self.kf.errorCovPre = np.diag([std**2, std**2, 25.0, 25.0]).astype(np.float32)
-        self.rejects = 0
-        if std != self._std:
-            self.kf.measurementNoiseCov = (std**2 * np.eye(2)).astype(np.float32)
-            self._std = std
-        self.position = self.kf.correct(z)[:2, 0].astype(np.float64)
-        return True
-
-    def hold(self, damping: float | None = None):
-        """No measurement: keep the prediction, velocity damped."""
-        if not self.started:
-            return
-        d = self.cfg.damping if damping is None else damping
-        post = self.kf.statePre.copy()
-        post[2:] *= d
-        self.kf.statePost = post
-        self.kf.errorCovPost = self.kf.errorCovPre.copy()
-        self.position = post[:2, 0].astype(np.float64)
-
-
 class Tracker:
     """Frame-by-frame tracker; :func:`track_video` drives it over a file.
 
@@ -225,9 +135,9 @@ class Tracker:
         self.cfg = config or TrackerConfig()
         self.segment = Segmenter(self.cfg.segment)
         self.K, self.fps = num_objects, fps
-        self.hand = _Entity(self.cfg.hand_accel, self.cfg)
-        self.objects = [_Entity(self.cfg.hand_accel, self.cfg) for _ in range(num_objects)]
-        self.target = _Entity(self.cfg.target_accel, self.cfg)
+        self.hand = Entity(self.cfg.hand_accel, self.cfg)
+        self.objects = [Entity(self.cfg.hand_accel, self.cfg) for _ in range(num_objects)]
+        self.target = Entity(self.cfg.target_accel, self.cfg)
         self.rows: list[list[float]] = []
         self.size = None
 
@@ -254,16 +164,16 @@ class Tracker:
             raise ValueError(f"expected a BGR frame (H, W, 3), got shape {frame.shape}")
         self.size = (frame.shape[1], frame.shape[0])
         cfg = self.cfg
-        hp = self.hand.predict()
+        hand, target = self.hand, self.target
+        hp = hand.predict()
         op = [o.predict() for o in self.objects]
-        tp = self.target.predict()
+        tp = target.predict()
         near = None
         if cfg.windows:
             near = []
-            for e, p in zip((self.hand, self.target, *self.objects), (hp, tp, *op)):
+            for e, (x, y) in zip((hand, target, *self.objects), (hp, tp, *op)):
                 if e.started:
                     r = (e.radius if e.area else 12.0) + cfg.window_margin
-                    x, y = float(p[0]), float(p[1])
                     near.append((x - r, y - r, x + r + 1, y + r + 1))
         hand_blob, obj_blobs, target_blob = self.segment(frame, self.K, near)
         assigned = self._assign(obj_blobs, op)
@@ -271,70 +181,70 @@ class Tracker:
         # hand first: it is the usual occluder; a hand bitten by an object on top is inferred
         hand_seen = False
         if hand_blob is not None:
-            z, std = hand_blob.centre, cfg.measurement_std
-            occ = self._nearest_full_object(hand_blob, assigned) if self.hand.is_partial(hand_blob.area) else None
-            inferred = self._infer(hand_blob, self.hand, occ[0], occ[1]) if occ is not None else None
+            z, std = (hand_blob.x, hand_blob.y), cfg.measurement_std
+            occ = self._nearest_full_object(hand_blob, assigned) if hand.is_partial(hand_blob.area) else None
+            inferred = self._infer(hand_blob, hand, occ[0], occ[1]) if occ is not None else None
             if inferred is not None:
                 z, std = inferred, cfg.inferred_std
             else:
-                self.hand.learn_area(hand_blob.area)
+                hand.learn_area(hand_blob.area)
                 hand_seen = True
-            if not self.hand.correct(z, std):
+            if not hand.correct(float(z[0]), float(z[1]), std):
                 hand_seen = False
         else:
-            self.hand.hold()
-        h = self.hand.position if self.hand.started else None
+            hand.hold()
+        h = hand.position if hand.started else None
+        hand_r = hand.radius
 
         obj_seen = []
         for ent, blob in zip(self.objects, assigned):
             seen = False
-            near_hand = (h is not None and ent.started and self.hand.area and ent.area
-                         and math.hypot(ent.position[0] - h[0], ent.position[1] - h[1])
-                         < self.hand.radius + ent.radius + 2.0)
+            near_hand = (h is not None and ent.started and hand.area and ent.area
+                         and math.hypot(ent.position[0] - h[0], ent.position[1] - h[1]) < hand_r + ent.radius + 2.0)
             if blob is not None:
-                z, std = blob.centre, cfg.measurement_std
-                touching = h is not None and self.hand.area and (
-                    math.hypot(blob.x - h[0], blob.y - h[1]) < self.hand.radius + (ent.radius if ent.area else 0))
+                z, std = (blob.x, blob.y), cfg.measurement_std
+                touching = h is not None and hand.area and (
+                    math.hypot(blob.x - h[0], blob.y - h[1]) < hand_r + (ent.radius if ent.area else 0))
                 inferred = None
                 if ent.is_partial(blob.area) and touching and hand_seen:
-                    inferred = self._infer(blob, ent, h, self.hand.radius)
+                    inferred = self._infer(blob, ent, h, hand_r)
                 if inferred is not None:
                     z, std = inferred, cfg.inferred_std
                 else:
                     ent.learn_area(blob.area)
                     seen = True
                     if not ent.seen and ent.started:  # back in full view: trust it afresh
-                        ent.reset(z, std)
-                if not ent.correct(z, std):
+                        ent.reset(z[0], z[1], std)
+                if not ent.correct(float(z[0]), float(z[1]), std):
                     seen = False
             elif near_hand:  # hidden under the hand: keep it within the hand's cover
-                reach = max(self.hand.radius - ent.radius, 0.0)
-                off = ent.last - h
-                if np.hypot(*self.hand.kf.statePost[2:, 0]) > cfg.carry_speed:
-                    off *= cfg.carry_centring  # carried: a grasp holds it under the hand's centre
-                n = np.hypot(*off)
-                z = h + (off * min(1.0, reach / n) if n > 0 else off)
-                ent.correct(z, cfg.inferred_std)
-                ent.kf.statePost[2:] = self.hand.kf.statePost[2:]
+                reach = max(hand_r - ent.radius, 0.0)
+                ox, oy = ent.last[0] - h[0], ent.last[1] - h[1]
+                if math.hypot(*hand.velocity) > cfg.carry_speed:
+                    ox, oy = ox * cfg.carry_centring, oy * cfg.carry_centring  # carried: held under the centre
+                n = math.hypot(ox, oy)
+                f = min(1.0, reach / n) if n > 0 else 1.0
+                ent.correct(h[0] + ox * f, h[1] + oy * f, cfg.inferred_std)
+                ent.velocity = hand.velocity
             else:
                 ent.hold()
             obj_seen.append(seen)
             ent.seen = seen
 
         target_seen = False
-        if target_blob is not None and not self.target.is_partial(target_blob.area):
-            self.target.learn_area(target_blob.area)
-            target_seen = self.target.correct(target_blob.centre, cfg.measurement_std)
+        if target_blob is not None and not target.is_partial(target_blob.area):
+            target.learn_area(target_blob.area)
+            target_seen = target.correct(target_blob.x, target_blob.y, cfg.measurement_std)
         else:
-            self.target.hold(damping=0.0)
+            target.hold(damping=0.0)
 
         for e in self.objects:
             if e.started:
                 e.last = e.position
 
         row = []  # positions (NaN before an entity is first seen), then what was measured whole
-        for e in (self.hand, *self.objects, self.target):
-            row.extend(e.position.tolist() if e.started else (math.nan, math.nan))
+        for e in (hand, *self.objects, target):
+            row.extend(e.position if e.started else (math.nan, math.nan))
         row.extend((float(hand_seen), *map(float, obj_seen), float(target_seen)))
         self.rows.append(row)
 
@@ -348,7 +258,7 @@ class Tracker:
                 best = (b.centre, ent.radius, d)
         return None if best is None else best[:2]
 
-    def _infer(self, blob: Blob, ent: _Entity, occluder, occluder_radius: float) -> np.ndarray | None:
+    def _infer(self, blob: Blob, ent: Entity, occluder, occluder_radius: float) -> np.ndarray | None:
         """Centre of a disk partly hidden under an occluder, from its visible part, or ``None``
         when the blob cannot be such a part (the visible part's centroid always lies beyond the
         hidden centre, seen from the occluder; a blob closer in is on top, not underneath)."""
