@@ -114,7 +114,12 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             ``growth="occupancy"``), or a given XH per demonstration
             (a sequence of ints, each at most one above the largest before it, e.g.
             :func:`~ghdbn_torch.experiments.studies.oracle_assignment`: the supervised structure of
-            a ceiling study; the first epoch only).
+            a ceiling study; the first epoch only); and optionally ``"specialise"``: None (default) or the
+            ``strength`` (pseudo-frames, a number) of :func:`~ghdbn_torch.models.specialise.specialise`, or a dict
+            of its keywords (``{"strength": 8, "responsibilities": "nodes"}``), or ``"auto"`` (the strength
+            chosen by cross-validation over ``train``, each fold learned again with these settings): the
+            learned model is then replaced by its specialisation on ``train`` with learning's own
+            ``assignment`` (no label).
         epochs: passes over the demonstrations.
         labels: the true action of each demonstration, recorded in the log beside what the model
             did (never passed to the model).
@@ -124,6 +129,9 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     """
     kwargs = dict(model_kwargs or {})
     structure = kwargs.pop("structure", "online")
+    special = kwargs.pop("specialise", None)
+    if special is not None and not isinstance(special, dict):
+        special = {"strength": special}
     decided = None
     if not isinstance(structure, str):  # a given XH per demonstration
         decided = [int(h) for h in structure]
@@ -151,6 +159,13 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
                         "high_state": r.high_state, "created": r.created, "merged": [list(m) for m in r.merged],
                         "statistic": None if not np.isfinite(r.statistic) else round(r.statistic, 5),
                         "num_high_states": r.num_high_states, "num_low_states": r.num_low_states})
+    if special is not None:
+        from ..models.specialise import specialise
+
+        def relearn(demos: list[torch.Tensor], given: list[int]) -> GHDBN:  # strength "auto": the same learning
+            return learn_demos(demos, {**kwargs, "structure": given}).model
+
+        model = specialise(model, list(train), assignment, learn=relearn, **special)
     return LearnedDemos(model, log, assignment)
 
 
@@ -260,6 +275,7 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
     res["mean_diagonal_oracle_naming"] = score(post, labels, list(scored), list(actions))["mean_diagonal"]
     res["structure"] = structure_report(assignment, [actions[c] for c in train_labels])
     res["num_high_states"], res["num_low_states"] = model.num_high_states, model.num_low_states
+    res["specialised"] = getattr(model, "specialised", None)  # model_kwargs["specialise"]: the strength used
     res["learning"] = log
     res["unscored"] = _unscored_report(post, labels, scored, names, actions)
     res["classes"] = [actions[c] for c in scored]
