@@ -354,7 +354,8 @@ def specialise(model, demos, assignment, strength: float | str = 8.0, *, respons
 
     Returns:
         The specialised GHDBN (H XH, H·L XL states; same dtype, device, scaling, names). Its attribute
-        ``specialised`` (not saved) holds the strength used and, for ``"auto"``, the scores.
+        ``specialised`` (not saved; plain JSON) holds the strength used (``"inf"`` for ``math.inf``), the
+        responsibilities and, for ``"auto"``, the cross-validation scores by strength.
     """
     kind = responsibilities
     scores = None
@@ -366,7 +367,7 @@ def specialise(model, demos, assignment, strength: float | str = 8.0, *, respons
         strength, scores = choose_strength(model, demos, assignment, learn, responsibilities=kind)
     z, hs, k = _check(model, demos, assignment, strength, kind)
     out = _assemble(model, _totals(_demo_statistics(model, z, hs, kind), hs, model.num_high_states), k)
-    out.specialised = {"strength": k, "responsibilities": kind,
+    out.specialised = {"strength": k if math.isfinite(k) else "inf", "responsibilities": kind,
                        "scores": None if scores is None else {str(a): round(b, 6) for a, b in scores.items()}}
     return out
 
