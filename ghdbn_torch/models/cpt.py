@@ -22,7 +22,7 @@ from torch import Tensor
 
 from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ItmEvent
 
-__all__ = ["LOW_TABLES", "apply_event", "normalise", "delete_index", "append_index", "high_transition"]
+__all__ = ["LOW_TABLES", "apply_event", "edge_events_", "normalise", "delete_index", "append_index", "high_transition"]
 
 # Buffers of the GHDBN that carry an XL dimension, with the dims that index XL.
 LOW_TABLES: dict[str, tuple[int, ...]] = {
@@ -83,7 +83,7 @@ def apply_event(tables: dict[str, Tensor], event: ItmEvent, *, new_edge_prob: fl
         cov_init: (D, D) covariance of a new node.
     """
     t = dict(tables)
-    a, b = event.a, event.b
+    a = event.a
     if event.kind == ADD_NODE:
         t["low_init"] = normalise(append_index(t["low_init"], (1,), 0.0))
         trans = append_index(t["low_trans"], (1, 2), 0.0)
@@ -104,16 +104,28 @@ def apply_event(tables: dict[str, Tensor], event: ItmEvent, *, new_edge_prob: fl
         t["low_trans"] = normalise(t["low_trans"])
     elif event.kind in (ADD_EDGE, REMOVE_EDGE):
         trans = t["low_trans"].clone()
-        value = new_edge_prob if event.kind == ADD_EDGE else 0.0
-        trans[:, a, b] = value
-        trans[:, b, a] = value
-        rows = trans[:, [a, b], :]
-        # a row no data has touched keeps the prior, uniform over its allowed moves; a learned
-        # row gives the new edge ``new_edge_prob`` and is renormalised
-        untrained = (t["low_trans_count"][:, [a, b]] == 0)[:, :, None]
-        rows = torch.where(untrained, (rows > 0).to(rows.dtype), rows)
-        trans[:, [a, b], :] = normalise(rows)
+        edge_events_(trans, t["low_trans_count"], [event], new_edge_prob)
         t["low_trans"] = trans
     else:  # pragma: no cover - the ITM emits only the four kinds
         raise ValueError(f"unknown ITM event {event!r}")
     return t
+
+
+def edge_events_(trans: Tensor, trans_count: Tensor, events: list[ItmEvent], new_edge_prob: float) -> None:
+    """:func:`apply_event` for edge events, on A (H, L, L) in place (``trans_count`` (H, L): its rows' counts).
+
+    The events touch pairwise different rows (each event its rows a and b), so taken together they give what
+    they give one after the other: an event writes and renormalises its own two rows only, and each row's sum
+    is its own. A row no data has touched keeps the prior, uniform over its allowed moves; a learned row gives
+    a new edge ``new_edge_prob`` (a removed one 0) and is renormalised.
+    """
+    idx = []
+    for ev in events:
+        value = new_edge_prob if ev.kind == ADD_EDGE else 0.0
+        trans[:, ev.a, ev.b] = value
+        trans[:, ev.b, ev.a] = value
+        idx += [ev.a, ev.b]
+    rows = trans[:, idx, :]
+    untrained = (trans_count[:, idx] == 0)[:, :, None]
+    rows = torch.where(untrained, (rows > 0).to(rows.dtype), rows)
+    trans[:, idx, :] = normalise(rows)

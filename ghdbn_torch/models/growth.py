@@ -176,16 +176,17 @@ def evidence_counts(p: LowParams, allowed: Tensor, prior_count: float,
     return init, trans, end
 
 
-def evidence_after_event(tables: dict[str, Tensor], event: ItmEvent) -> dict[str, Tensor]:
+def evidence_after_event(tables: dict[str, Tensor], event: ItmEvent, in_place: bool = False) -> dict[str, Tensor]:
     """The evidence buffers (:data:`EVIDENCE_BUFFERS`) after one ITM event: a new node has no counts,
-    a removed node takes its counts with it, a removed edge its moves; a new edge starts at zero."""
+    a removed node takes its counts with it, a removed edge its moves; a new edge starts at zero.
+    ``in_place``: a removed edge's moves are zeroed in ``tables["evidence_trans"]`` itself (the caller's copy)."""
     t = dict(tables)
     if event.kind == ADD_NODE:
         t = {k: cpt.append_index(v, EVIDENCE_BUFFERS[k], 0.0) for k, v in t.items()}
     elif event.kind == REMOVE_NODE:
         t = {k: cpt.delete_index(v, EVIDENCE_BUFFERS[k], event.a) for k, v in t.items()}
     elif event.kind == REMOVE_EDGE:
-        trans = t["evidence_trans"].clone()
+        trans = t["evidence_trans"] if in_place else t["evidence_trans"].clone()
         trans[:, event.a, event.b] = 0.0
         trans[:, event.b, event.a] = 0.0
         t["evidence_trans"] = trans

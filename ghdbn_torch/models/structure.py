@@ -15,6 +15,7 @@ from . import names as xh_names
 from . import scaling as fscale
 from .growth import EVIDENCE_BUFFERS, FEATURE_EVIDENCE, TRANSITION_EVIDENCE, evidence_after_event, evidence_counts
 from .params import LOW_BUFFERS, append_low, low_params, write_low
+from .itm import ADD_EDGE, REMOVE_EDGE
 from .validation import as_index, check_device, check_dtype
 
 __all__ = ["BUFFER_DIMS", "FLOAT64_BUFFERS", "append_high", "apply_itm_events", "apply_keeping_scaling",
@@ -149,15 +150,31 @@ def apply_itm_events(model, events, counts: dict[str, int]) -> None:
     tables = {name: getattr(model, _TABLE_BUFFERS.get(name, name)) for name in cpt.LOW_TABLES}
     covs = model.scaled_covariances
     cov_init = c["init_variance"] * torch.eye(model.obs_dim, dtype=covs.dtype, device=covs.device)
-    for ev in events:
-        tables = cpt.apply_event(tables, ev, new_edge_prob=c["new_edge_prob"], end_init=end_prior(c),
-                                 cov_init=cov_init)
+    evidence = {name: getattr(model, name) for name in EVIDENCE_BUFFERS}
+    # edge events change A in place, on a copy of our own: a run of them on pairwise different rows at once
+    # (cpt.edge_events_), the evidence's removed moves one by one; a node event resizes every table (new tensors)
+    own, run = False, []
+    for ev in events + [None]:
+        if run and (ev is None or ev.kind not in (ADD_EDGE, REMOVE_EDGE)
+                    or any(i in (e.a, e.b) for e in run for i in (ev.a, ev.b))):
+            if not own:
+                tables["low_trans"], evidence["evidence_trans"], own = (tables["low_trans"].clone(),
+                                                                        evidence["evidence_trans"].clone(), True)
+            cpt.edge_events_(tables["low_trans"], tables["low_trans_count"], run, c["new_edge_prob"])
+            for e in run:
+                evidence = evidence_after_event(evidence, e, in_place=True)
+            run = []
+        if ev is None:
+            break
         counts[ev.kind] += 1
+        if ev.kind in (ADD_EDGE, REMOVE_EDGE):
+            run.append(ev)
+        else:
+            tables = cpt.apply_event(tables, ev, new_edge_prob=c["new_edge_prob"], end_init=end_prior(c),
+                                     cov_init=cov_init)
+            evidence, own = evidence_after_event(evidence, ev), True
     for name, t in tables.items():
         setattr(model, _TABLE_BUFFERS.get(name, name), t)
-    evidence = {name: getattr(model, name) for name in EVIDENCE_BUFFERS}
-    for ev in events:
-        evidence = evidence_after_event(evidence, ev)
     for name, t in evidence.items():
         setattr(model, name, t)
 

@@ -234,12 +234,20 @@ def check_settings(config: dict) -> dict:
     return config
 
 
+def _finite(t: Tensor) -> bool:
+    """Every entry of ``t`` finite: numpy's test on a CPU tensor (about twenty times faster than torch's on a CPU
+    (H, L, L) table), torch's elsewhere."""
+    if t.device.type == "cpu" and not t.requires_grad:
+        return bool(np.isfinite(t.numpy()).all())
+    return bool(torch.isfinite(t).all())
+
+
 def learned_state_problems(model) -> list[str]:
     """What would make ``model`` (a GHDBN) unusable: its non-finite buffers, probability rows that do not
     sum to one (``high_init``, ``high_trans``, ``low_init``, ``low_trans``), and covariances whose smallest
     eigenvalue (as stored, standardised units) is under ``min_variance`` · (1 − PD_TOL)."""
     problems = [name for name, t in model.state_dict().items() if t.is_floating_point() and t.numel()
-                and not bool(torch.isfinite(t).all())]
+                and not _finite(t)]
     if not problems:  # the rows' check of a model file (:func:`.io.row_problems`), on the model as learned
         from .io import row_problems
 
