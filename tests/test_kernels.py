@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from ghdbn_torch.inference import _flat_kernel, exact
+from ghdbn_torch.inference import exact
 from ghdbn_torch.inference.exact import forward_filter
 from ghdbn_torch.synthetic import random_ghdbn
 
@@ -225,9 +225,9 @@ def test_numba_is_imported_by_the_first_filter_not_by_the_package():
 
 
 @compiled
-def test_many_streams_in_vector_groups_and_the_auto_route_by_batch(monkeypatch):
-    """B = 43 (five full groups of streams and a partial one) forced onto the compiled loops equals the torch path,
-    lengths, kept messages and underflowing frames included; auto takes torch's batched products there."""
+def test_many_streams_in_vector_groups_and_the_auto_route_at_every_batch(monkeypatch):
+    """B = 43 (five full groups of streams and a partial one) on the compiled loops equals the torch path, lengths,
+    kept messages and underflowing frames included; auto takes the compiled loops at every batch size."""
     model = random_ghdbn(3, 9, seed=8, dtype=torch.float64)
     model.low_init = torch.zeros_like(model.low_init)
     model.low_init[:, 0] = 1.0
@@ -254,9 +254,7 @@ def test_many_streams_in_vector_groups_and_the_auto_route_by_batch(monkeypatch):
     assert calls == ["scan_lanes"] * 9  # three chunks, three keeps
     monkeypatch.delenv("GHDBN_TORCH_FILTER")
     calls.clear()
+    model.filter(x[:5])
     model.filter(x[:exact._COMPILED_MAX_B])
-    model.filter(x)
-    assert calls == ["scan_lanes"]  # the second, beyond the compiled loops' batch sizes, ran by torch
-    monkeypatch.setattr(_flat_kernel, "_COMPILED_MIN_WORK", 27 * B - 1)  # K·B above it: the compiled loops again
-    model.filter(x)
-    assert calls == ["scan_lanes"] * 2
+    model.filter(torch.cat([x] * 30))  # B = 1290
+    assert calls == ["scan", "scan_lanes", "scan_lanes"]

@@ -4,8 +4,8 @@
 its docstring gives the recursion: one step of the flat chain, the three torch routes, the compiled route. This module
 holds the kernel (the tables compiled once from the CPTs, the torch step, the tables of the compiled loops) and the
 route choice: which torch route a batch takes (:meth:`FlatKernel.route`), and whether a filter runs the compiled loops
-of :mod:`._scan` or torch (:func:`_compiled_route`: the kernel's mode, the batch size, the tensors' device, dtype and
-autograd, numba, ``GHDBN_TORCH_FILTER``).
+of :mod:`._scan` or torch (:func:`_compiled_route`: the kernel's mode, the tensors' device, dtype and autograd, numba,
+``GHDBN_TORCH_FILTER``), and the compiled check of plain observations (:func:`plain_batch`).
 
 Notation as :mod:`.exact`: B = batch, H = XH states, L = XL states, K = H·L.
 """
@@ -20,36 +20,55 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from .. import _numba
+from .emission import max_standardised
 
 
 _FLAT_WORK = 1 << 18  # auto: the one-matmul transition while K² B, its multiply-adds, is at most this
 _FLAT_MAX_K = 1024  # ... and K is at most this (the K × K matrix is compiled once, K² entries)
-# auto: the compiled loops up to B = 32, and beyond where K·B > 2¹⁷ (torch's (K, B) messages then outgrow the cache);
-# between, torch's batched products are as fast or faster (benchmarks/filter.py, ours_compiled beside ours_torch)
+# auto: the compiled loops at every batch size (one stream, or groups of streams as vector lanes), which are faster
+# than torch's batched products there (benchmarks/filter.py, ours_compiled beside ours_torch); 32 was the largest B
+# they took before the lanes' densities were vectorised, kept for the callers that name it
 _COMPILED_MAX_B = 32
-_COMPILED_MIN_WORK = 1 << 17
-_ROUTE = "GHDBN_TORCH_FILTER"  # "1": the torch path always; "compiled": the compiled loops at every B; else auto
+_ROUTE = "GHDBN_TORCH_FILTER"  # "1": the torch path always; "compiled" or else: auto (the compiled loops)
 
 
 def compiled_scan():
     """The compiled CPU loops (:mod:`._scan`, numba), or None: numba not installed (the ``[fast]`` extra) or
     not importable, the compiled kernels switched off (:func:`ghdbn_torch._numba.enabled`: ``GHDBN_TORCH_NUMBA=0``
     or ``set_enabled(False)``), or the environment variable ``GHDBN_TORCH_FILTER`` set to anything but ``""``/``"0"``
-    (the filter's alone; ``"compiled"`` takes the compiled loops at every batch size). numba is imported on the
-    first call only."""
+    (the filter's alone; ``"compiled"``, the compiled loops at every batch size, is now the default too). numba is
+    imported on the first call only."""
     if os.environ.get(_ROUTE, "0") not in ("", "0", "compiled"):
         return None
     return _numba.kernels(__package__ + "._scan")
 
 
+def plain_batch(obs, lengths, dim: int, like: Tensor, loc: Tensor, scale: Tensor):
+    """:func:`ghdbn_torch.models.validation.check_batch`'s result for plain observations, in one compiled pass, or
+    None: check them in full (which refuses them with its message, or passes them).
+
+    Plain: a contiguous CPU tensor (T, D) or (B, T, D) of ``like``'s dtype (on the CPU), D = ``dim``, not empty,
+    no autograd graph, no ``lengths``, the compiled loops importable (:func:`compiled_scan`), every value finite
+    and within :func:`~ghdbn_torch.inference.emission.max_standardised` of ``loc`` in units of ``scale``, by
+    :func:`._scan.in_range`: the same test value by value as the full check's on the extremes. Returns
+    ``(x (B, T, D), None, single)``."""
+    if (lengths is not None or not isinstance(obs, Tensor) or obs.dtype != like.dtype or obs.ndim not in (2, 3)
+            or obs.device.type != "cpu" or like.device.type != "cpu" or obs.requires_grad
+            or not obs.is_contiguous() or obs.shape[-1] != dim or obs.numel() == 0):
+        return None
+    scan = compiled_scan()
+    if scan is None or not scan.in_range(obs.view(-1, dim).numpy(), loc.numpy(), scale.numpy(),
+                                         max_standardised(obs.dtype)):
+        return None
+    single = obs.ndim == 2
+    return (obs[None] if single else obs), None, single
+
+
 def _compiled_route(kernel: FlatKernel, batch: int, *tensors: Tensor):
     """The compiled loops where they apply, else None: an ``"auto"`` kernel (an explicit mode asks for that
-    torch route), at most 32 streams or K·B above 2¹⁷ (any batch with ``GHDBN_TORCH_FILTER=compiled``), tensors
-    on the CPU in float32 or float64 with no autograd graph to build, numba importable."""
+    torch route), tensors on the CPU in float32 or float64 with no autograd graph to build, numba importable
+    (any ``batch``)."""
     if not kernel.auto:
-        return None
-    if (_COMPILED_MAX_B < batch and kernel.H * kernel.L * batch <= _COMPILED_MIN_WORK
-            and os.environ.get(_ROUTE) != "compiled"):
         return None
     grad = torch.is_grad_enabled()
     for t in tensors:

@@ -1,21 +1,25 @@
 """The exact filter's compiled CPU loops (numba, the ``[fast]`` extra): a whole batch of sequences in one call, and
 the live stream's step with the frame's Gaussian densities scored inside it.
 
-Notation: B = batch, T = time, H = XH states, L = XL states, D = features, G = groups of the emission's expansion.
+Notation: B = batch, T = time, H = XH states, L = XL states, K = H·L, D = features.
 
 This module imports numba at its top and is itself imported only where a filter first runs on the CPU
 (:func:`ghdbn_torch.inference._flat_kernel.compiled_scan`), never by ``import ghdbn_torch``. Every function is
 compiled on its first call (``cache=True``: once per machine, the compiled code kept beside this file or in
-numba's cache folder), for float64 arrays alone (the callers convert a float32 model's densities and frames, exactly,
-and round the results once): one compilation serves every model.
+numba's cache folder), for float64 tables and float32 or float64 frames and outputs; the messages and every sum are
+float64 whatever the model's dtype, the outputs rounded once to it where they are written.
 
-The recursion is :class:`~ghdbn_torch.inference.exact.FlatKernel`'s, written out per stream as loops: the
-prediction is the block-diagonal stay (one CSR row per (h', l'), its columns the l of the same block) plus
-the rank-H switch π_h'[l'] Σ_h B[h, h'] Σ_l α(h, l) e[h, l], the product with the frame's emission rescaled by
-its largest density, the sum and the division; a frame whose every likely node underflowed (sum 0) is
-redone in log space, as :func:`~ghdbn_torch.inference._flat_kernel._emit_log_space` does. The messages and every
-sum are float64 whatever the model's dtype.
-Messages below float64's smallest normal number are set to zero, so no subnormal operand slows a product.
+The recursion is :class:`~ghdbn_torch.inference.exact.FlatKernel`'s, written out as loops: the frame's densities
+(:func:`._scan_math.densities`, whitened), rescaled by their largest and exponentiated
+(:func:`._scan_math.exp_into`); the prediction, the block-diagonal stay (one CSR row per (h', l'), its columns the l
+of the same block) plus the rank-H switch π_h'[l'] Σ_h B[h, h'] Σ_l α(h, l) e[h, l]; the product with the densities,
+the sum and the division. A frame whose every likely node underflowed (sum 0) is redone in log space by
+:func:`_update`, as :func:`~ghdbn_torch.inference._flat_kernel._emit_log_space` does. Messages below float64's
+smallest normal number are set to zero, so no subnormal operand slows a product.
+
+One stream (:func:`scan`, :func:`live_step`) runs with the nodes innermost (vector operations over a block's
+nodes); from B = 8 (:func:`scan_lanes`) the streams go in groups of ``LANES``, the innermost loop over a group's
+streams, every sum over the nodes then one vector operation for the group.
 """
 from __future__ import annotations
 
@@ -24,40 +28,15 @@ import math
 import numpy as np
 from numba import njit
 
-_TINY = float(np.finfo(np.float64).tiny)
-_LO = math.log(_TINY) + 1.0  # exp(d) of a rescaled log-density d below this is set to zero (no subnormals)
-_CONTRACT = {"contract"}  # a·b + c as one fused multiply-add (no other fast-math: the same NaN and rounding rules)
+from ._scan_math import _CONTRACT, _LO, _TINY, densities, densities_lanes, exp_into, predict_one, sums, top, weigh
+
 LANES = 8  # streams per group in :func:`scan_lanes`: one AVX-512 vector of float64
 
 
 @njit(cache=True, nogil=True, fastmath=_CONTRACT)
-def _emit(y, dg, logb, refs, inv_scale, group, quad, lin, const, log_norm, big):  # pragma: no cover - compiled
-    """logb (L,) = log N(y | node l) for one frame y (D,) in the user's units: :class:`~ghdbn_torch.inference.
-    emission.GaussianEmission`'s expansion about each group's reference, in float64. With d = (y − c_g) / scale,
-    (z − μ_l)ᵀ P_l (z − μ_l) = dᵀ P_l d + dᵀ lin_l + const_l, clamped to [0, big] (NaN to big, as ``log_prob``);
-    log N = log_norm_l − ½ of it. dg (G, D) is scratch."""
-    G, D = dg.shape
-    for g in range(G):
-        for j in range(D):
-            dg[g, j] = (y[j] - refs[g, j]) * inv_scale[j]
-    for i in range(log_norm.shape[0]):
-        g = group[i]
-        q = const[i]
-        for j in range(D):
-            s = lin[i, j]
-            for k in range(D):
-                s += quad[i, j, k] * dg[g, k]
-            q += dg[g, j] * s
-        if not q <= big:  # also NaN
-            q = big
-        elif q < 0.0:
-            q = 0.0
-        logb[i] = log_norm[i] - 0.5 * q
-
-
-@njit(cache=True, nogil=True, fastmath=_CONTRACT)
 def _predict(alpha, pred, ends, switch, indptr, indices, values, pi, bmat, end):  # pragma: no cover - compiled
-    """pred (H, L) = the one-step prediction from alpha (H, L): the stay blocks (CSR rows) plus the rank-H switch."""
+    """pred (H, L) = the one-step prediction from alpha (H, L) by the CSR rows, the sums in order (the log-space
+    redo's)."""
     H, L = alpha.shape
     for h in range(H):
         s = 0.0
@@ -82,8 +61,9 @@ def _predict(alpha, pred, ends, switch, indptr, indices, values, pi, bmat, end):
 @njit(cache=True, nogil=True, fastmath=_CONTRACT)
 def _update(alpha, first, logb, e, pred, ends, switch, start, indptr, indices, values, pi, bmat,
             end):  # pragma: no cover - compiled
-    """One frame: alpha (H, L) float64, the last message (unused when ``first``), becomes this frame's; logb (L,)
-    the frame's log-densities. Returns log p(y_t | y_1:t-1) (of y_1 when ``first``)."""
+    """One frame the plain way, the log-space redo where every likely node underflowed: alpha (H, L) float64, the
+    last message (unused when ``first``), becomes this frame's; logb (L,) the frame's log-densities; e (L,), pred
+    (H, L), ends and switch (H,) scratch. Returns log p(y_t | y_1:t-1) (of y_1 when ``first``)."""
     H, L = alpha.shape
     m = -np.inf
     for i in range(L):
@@ -113,69 +93,95 @@ def _update(alpha, first, logb, e, pred, ends, switch, start, indptr, indices, v
                 alpha[h, i] = a if a >= _TINY else 0.0
         return math.log(c) + m
     # every likely node underflowed: this frame in log space, the densities shifted by their max first
-    top = -np.inf
+    top_ = -np.inf
     for h in range(H):
         for i in range(L):
             p = pred[h, i]
             v = math.log(p) + (np.float64(logb[i]) - m) if p > 0.0 else -np.inf
             alpha[h, i] = v
-            if v > top:
-                top = v
-    total = 0.0
+            if v > top_:
+                top_ = v
+    tot = 0.0
     for h in range(H):
         for i in range(L):
-            w = math.exp(alpha[h, i] - top)
+            w = math.exp(alpha[h, i] - top_)
             alpha[h, i] = w
-            total += w
+            tot += w
     for h in range(H):
         for i in range(L):
-            alpha[h, i] = alpha[h, i] / total
-    return m + top + math.log(total)
+            alpha[h, i] = alpha[h, i] / tot
+    return m + top_ + math.log(tot)
+
+
+@njit(cache=True, nogil=True, fastmath=_CONTRACT, inline="always")
+def _step(logb, first, a, e, bits, pred, ends, switch, start, indptr, indices, values, pi, bmat,
+          end):  # pragma: no cover - compiled
+    """One stream's frame from its log-densities logb (L,): a (H, L) float64, the last message (unused when
+    ``first``), becomes this frame's; e, bits (L,), pred (H, L), ends, switch (H,) scratch. Returns
+    log p(y_t | y_1:t-1)."""
+    H, L = pi.shape
+    m = top(logb)
+    for i in range(L):
+        e[i] = logb[i] - m
+    exp_into(e, bits)
+    if first:
+        for h in range(H):
+            for i in range(L):
+                pred[h, i] = start[h, i]
+    else:
+        predict_one(a, pred, ends, indptr, indices, values, pi, bmat, end)
+    c = weigh(pred, e)
+    if c > 0.0:
+        inv = 1.0 / c
+        for h in range(H):
+            for i in range(L):
+                x = pred[h, i] * inv
+                a[h, i] = x if x >= _TINY else 0.0
+        return math.log(c) + m
+    return _update(a, first, logb, e, pred, ends, switch, start, indptr, indices, values, pi, bmat, end)
 
 
 @njit(cache=True, nogil=True, fastmath=_CONTRACT)
-def scan(obs, t0, lengths, alpha, loglik, post, kept, keep, refs, inv_scale, group, quad, lin, const, log_norm, big,
-         start, indptr, indices, values, pi, bmat, end):  # pragma: no cover - compiled
+def scan(obs, t0, n, lengths, alpha, loglik, post, kept, keep, mu, wt, log_norm, big, start, indptr, indices,
+         values, pi, bmat, end):  # pragma: no cover - compiled
     """Frames t0 .. t0 + n − 1 of B sequences, one stream after another.
 
     Args:
-        obs: (B, n, D) the frames, in the user's units (their densities are :func:`_emit`'s).
-        t0: the first frame's index (0: the first frame of every sequence).
+        obs: (B, T, D) the frames, in the user's units, float32 or float64 (their densities are
+            :func:`._scan_math.densities`').
+        t0, n: the first frame's index (0: the first frame of every sequence) and the number of frames.
         lengths: (B,) int64, each sequence's length; frames at or past it leave its message, log-likelihood
             and posterior (zero) alone, except frame 0, whose message is still formed (as the torch path).
         alpha: (B, H, L) float64, each stream's message after frame t0 − 1, updated in place.
         loglik: (B,) float64, log p(y_1:t0), updated in place.
-        post: (B, T, H), written at frames t0 .. t0 + n − 1 inside each length: P(XH_t | y_1:t).
+        post: (B, T, H), the model's dtype, written at frames t0 .. t0 + n − 1 inside each length: P(XH_t | y_1:t).
         kept: with ``keep`` 1, (T, H, L, B) the messages; with 2, (T, 1, L, B) their XL marginals; written at
             the same frames, past a length the last message again.
         keep: 0, 1 or 2.
-        refs .. big: the emission's tables (see :func:`_emit`).
-        start, indptr, indices, values, pi, bmat, end: the flat kernel's float64 tables (see :func:`_predict`).
+        mu, wt, log_norm, big: the emission's tables (:func:`._scan_math.densities`).
+        start, indptr, indices, values, pi, bmat, end: the flat kernel's float64 tables
+            (:meth:`~ghdbn_torch.inference._flat_kernel.FlatKernel.compiled_tables`).
     """
-    B, n, D = obs.shape
+    B = obs.shape[0]
     H, L = start.shape
-    logb = np.empty(L)
-    dg = np.empty((refs.shape[0], D))
-    e = np.empty(L)
-    pred = np.empty((H, L))
-    ends = np.empty(H)
-    switch = np.empty(H)
+    D = mu.shape[0]
+    logb, e, r, bits = np.empty(L), np.empty(L), np.empty(L), np.empty(L, dtype=np.int64)
+    diff = np.empty((D, L))
+    pred, ends, switch, ph = np.empty((H, L)), np.empty(H), np.empty(H), np.empty(H)
     for b in range(B):
         a = alpha[b]
         nb = lengths[b]
         for k in range(n):
             t = t0 + k
             if t < nb or t == 0:
-                _emit(obs[b, k], dg, logb, refs, inv_scale, group, quad, lin, const, log_norm, big)
-                lc = _update(a, t == 0, logb, e, pred, ends, switch, start, indptr, indices, values, pi,
-                             bmat, end)
+                densities(obs[b, t], mu, wt, log_norm, big, diff, r, logb)
+                lc = _step(logb, t == 0, a, e, bits, pred, ends, switch, start, indptr, indices, values,
+                           pi, bmat, end)
                 if t < nb:
                     loglik[b] += lc
+                    sums(a, ph)
                     for h in range(H):
-                        s = 0.0
-                        for i in range(L):
-                            s += a[h, i]
-                        post[b, t, h] = s
+                        post[b, t, h] = ph[h]
             if keep == 1:
                 for h in range(H):
                     for i in range(L):
@@ -189,22 +195,26 @@ def scan(obs, t0, lengths, alpha, loglik, post, kept, keep, refs, inv_scale, gro
 
 
 @njit(cache=True, nogil=True, fastmath=_CONTRACT)
-def scan_lanes(obs, t0, lengths, alpha, loglik, post, kept, keep, refs, inv_scale, group, quad, lin, const, log_norm,
-               big, start, indptr, indices, values, pi, bmat, end):  # pragma: no cover - compiled
+def scan_lanes(obs, t0, n, lengths, alpha, loglik, post, kept, keep, mu, wt, log_norm, big, start, indptr, indices,
+               values, pi, bmat, end):  # pragma: no cover - compiled
     """:func:`scan` with the streams in groups of ``LANES``, the innermost loop over a group's streams (one vector
-    operation for all of them): the same arithmetic in the same order per stream, so the same bits.
+    operation for all of them).
 
     Args:
         alpha: (G, H, L, LANES) float64, G = ceil(B / LANES), the groups' messages, updated in place.
         loglik: (G·LANES,) float64, updated in place (the lanes past B are padding).
-        obs, t0, lengths, post, kept, keep and the tables: as :func:`scan`.
+        obs, t0, n, lengths, post, kept, keep and the tables: as :func:`scan`.
     """
-    B, n, D = obs.shape
+    B = obs.shape[0]
     H, L = start.shape
+    D = mu.shape[0]
     W = LANES
-    logb = np.empty((W, L))
-    dg = np.empty((refs.shape[0], D))
+    yt = np.empty((D, W))
+    diff, rw = np.empty((D, W)), np.empty(W)
+    logb = np.empty((L, W))
     e = np.empty((L, W))
+    flat_e = e.reshape(L * W)
+    bits = np.empty(L * W, dtype=np.int64)
     pred = np.empty((H, L, W))
     ends = np.empty((H, W))
     switch = np.empty((H, W))
@@ -213,8 +223,10 @@ def scan_lanes(obs, t0, lengths, alpha, loglik, post, kept, keep, refs, inv_scal
     inv = np.empty(W)
     live = np.empty(W, dtype=np.bool_)
     ok = np.empty(W, dtype=np.bool_)
-    row = np.empty(L)
-    one = np.empty((H, L))
+    row, e1 = np.empty(L), np.empty(L)
+    one, pred1 = np.empty((H, L)), np.empty((H, L))
+    ends1, switch1 = np.empty(H), np.empty(H)
+    ph = np.empty((H, W))
     for g in range(alpha.shape[0]):
         a = alpha[g]
         b0 = g * W
@@ -225,23 +237,25 @@ def scan_lanes(obs, t0, lengths, alpha, loglik, post, kept, keep, refs, inv_scal
                 live[w] = b < B and t < lengths[b]
             if t > 0 and keep == 0 and not live.any():
                 continue
-            for w in range(W):  # the frame's densities, rescaled by their max
-                b = b0 + w
-                mw = -np.inf
-                if b < B and (live[w] or t == 0):
-                    _emit(obs[b, k], dg, logb[w], refs, inv_scale, group, quad, lin, const, log_norm, big)
-                    for i in range(L):
-                        v = logb[w, i]
-                        if v > mw:
-                            mw = v
-                    for i in range(L):
-                        d = logb[w, i] - mw
-                        e[i, w] = math.exp(d) if d > _LO else 0.0
-                else:
-                    mw = 0.0
+            for w in range(W):  # the frames (padding lanes: the last stream's, their results unused)
+                b = min(b0 + w, B - 1)
+                for j in range(D):
+                    yt[j, w] = obs[b, t, j]
+            densities_lanes(yt, mu, wt, log_norm, big, diff, rw, logb)
+            for w in range(W):
+                m[w] = -np.inf
+            for i in range(L):
+                for w in range(W):
+                    m[w] = max(m[w], logb[i, w])
+            for i in range(L):
+                for w in range(W):
+                    e[i, w] = logb[i, w] - m[w]
+            exp_into(flat_e, bits)  # the frame's densities, rescaled by their max
+            for w in range(W):
+                if not (b0 + w < B and (live[w] or t == 0)):
+                    m[w] = 0.0
                     for i in range(L):
                         e[i, w] = 1.0
-                m[w] = mw
             if t == 0:
                 for h in range(H):
                     for i in range(L):
@@ -292,81 +306,74 @@ def scan_lanes(obs, t0, lengths, alpha, loglik, post, kept, keep, refs, inv_scal
                         a[h, i, w] = x if ok[w] else a[h, i, w]
             for w in range(W):
                 b = b0 + w
-                if b >= B:
-                    continue
-                lc = 0.0
-                if live[w] and not c[w] > 0.0:  # every likely node underflowed: this stream's frame in log space
+                if b < B and live[w] and not c[w] > 0.0:  # every likely node underflowed: this frame in log space
                     for i in range(L):
-                        row[i] = logb[w, i]
+                        row[i] = logb[i, w]
                     if t > 0:
                         for h in range(H):
                             for i in range(L):
                                 one[h, i] = a[h, i, w]
-                    lc = _update(one, t == 0, row, e[:, 0].copy(), pred[:, :, 0].copy(), ends[:, 0].copy(),
-                                 switch[:, 0].copy(), start, indptr, indices, values, pi, bmat, end)
+                    c[w] = _update(one, t == 0, row, e1, pred1, ends1, switch1, start, indptr, indices, values,
+                                   pi, bmat, end)  # the frame's log-normaliser
                     for h in range(H):
                         for i in range(L):
                             a[h, i, w] = one[h, i]
                 elif live[w]:
-                    lc = math.log(c[w]) + m[w]
-                if t < lengths[b]:
-                    loglik[b] += lc
+                    c[w] = math.log(c[w]) + m[w]
+            for h in range(H):  # the XH posteriors, every lane's sum in the order of scan's
+                for w in range(W):
+                    ph[h, w] = 0.0
+                for i in range(L):
+                    for w in range(W):
+                        ph[h, w] += a[h, i, w]
+            for w in range(W):
+                b = b0 + w
+                if b < B and t < lengths[b]:
+                    loglik[b] += c[w]
                     for h in range(H):
-                        s = 0.0
-                        for i in range(L):
-                            s += a[h, i, w]
-                        post[b, t, h] = s
-                if keep == 1:
-                    for h in range(H):
-                        for i in range(L):
-                            kept[t, h, i, b] = a[h, i, w]
-                elif keep == 2:
+                        post[b, t, h] = ph[h, w]
+            if keep == 1:
+                for h in range(H):
                     for i in range(L):
-                        s = 0.0
-                        for h in range(H):
-                            s += a[h, i, w]
-                        kept[t, 0, i, b] = s
+                        for w in range(min(W, B - b0)):
+                            kept[t, h, i, b0 + w] = a[h, i, w]
+            elif keep == 2:
+                for i in range(L):
+                    for w in range(W):
+                        inv[w] = 0.0
+                    for h in range(H):
+                        for w in range(W):
+                            inv[w] += a[h, i, w]
+                    for w in range(min(W, B - b0)):
+                        kept[t, 0, i, b0 + w] = inv[w]
 
 
 @njit(cache=True, nogil=True, fastmath=_CONTRACT)
-def _finish(alpha, loglik, post, b, lc):  # pragma: no cover - compiled
-    """After a live frame of stream b: its log-likelihood and its posterior row."""
-    H, L = alpha.shape[1], alpha.shape[2]
-    loglik[b] += lc
-    for h in range(H):
-        s = 0.0
-        for i in range(L):
-            s += alpha[b, h, i]
-        post[b, h] = s
-
-
-@njit(cache=True, nogil=True, fastmath=_CONTRACT)
-def live_step(y, first, alpha, loglik, post, logb, refs, inv_scale, group, quad, lin, const, log_norm, big, reach,
-              start, indptr, indices, values, pi, bmat, end):  # pragma: no cover - compiled
+def live_step(y, first, alpha, loglik, post, logb, mu, wt, log_norm, big, ref, inv_scale, reach, start,
+              indptr, indices, values, pi, bmat, end):  # pragma: no cover - compiled
     """One live frame of B streams, its Gaussian densities scored here: y (B, D) in the user's units.
 
-    The densities are :func:`_emit`'s. Returns False, having changed nothing, where a frame
-    is not finite or may lie beyond ``reach`` (‖z − c_0‖∞ > reach): the caller checks it in full. Else the
+    Returns False, having changed nothing, where a frame is not finite or may lie beyond ``reach``
+    (‖(y − ref) / scale‖∞ > reach, ref the emission's first reference): the caller checks it in full. Else the
     messages alpha (B, H, L), loglik (B,), post (B, H) and logb (B, L) are written and it returns True.
     """
     B, D = y.shape
-    G, L = refs.shape[0], log_norm.shape[0]
-    H = start.shape[0]
+    H, L = start.shape
     for b in range(B):
         for j in range(D):
-            z = (np.float64(y[b, j]) - refs[0, j]) * inv_scale[j]
+            z = (np.float64(y[b, j]) - ref[j]) * inv_scale[j]
             if not abs(z) <= reach:
                 return False
-    dg = np.empty((G, D))
-    e = np.empty(L)
-    pred = np.empty((H, L))
-    ends = np.empty(H)
-    switch = np.empty(H)
+    e, r, bits = np.empty(L), np.empty(L), np.empty(L, dtype=np.int64)
+    diff = np.empty((D, L))
+    pred, ends, switch, ph = np.empty((H, L)), np.empty(H), np.empty(H), np.empty(H)
     for b in range(B):
-        _emit(y[b], dg, logb[b], refs, inv_scale, group, quad, lin, const, log_norm, big)
-        lc = _update(alpha[b], first, logb[b], e, pred, ends, switch, start, indptr, indices, values, pi, bmat,
-                     end)
-        _finish(alpha, loglik, post, b, lc)
+        densities(y[b], mu, wt, log_norm, big, diff, r, logb[b])
+        loglik[b] += _step(logb[b], first, alpha[b], e, bits, pred, ends, switch, start, indptr,
+                           indices, values, pi, bmat, end)
+        sums(alpha[b], ph)
+        for h in range(H):
+            post[b, h] = ph[h]
     return True
 
 
@@ -376,11 +383,24 @@ def live_step_logb(logb, first, alpha, loglik, post, start, indptr, indices, val
     """One live frame of B streams from its log-densities logb (B, L) (a frame the full check passed)."""
     B, L = logb.shape
     H = start.shape[0]
-    e = np.empty(L)
-    pred = np.empty((H, L))
-    ends = np.empty(H)
-    switch = np.empty(H)
+    e, bits = np.empty(L), np.empty(L, dtype=np.int64)
+    pred, ends, switch, ph = np.empty((H, L)), np.empty(H), np.empty(H), np.empty(H)
     for b in range(B):
-        lc = _update(alpha[b], first, logb[b], e, pred, ends, switch, start, indptr, indices, values, pi, bmat,
-                     end)
-        _finish(alpha, loglik, post, b, lc)
+        loglik[b] += _step(logb[b], first, alpha[b], e, bits, pred, ends, switch, start, indptr,
+                           indices, values, pi, bmat, end)
+        sums(alpha[b], ph)
+        for h in range(H):
+            post[b, h] = ph[h]
+
+
+@njit(cache=True, nogil=True)
+def in_range(x, loc, scale, limit):  # pragma: no cover - compiled
+    """Whether every value of x (N, D) is finite and within ``limit`` of loc in units of scale (D,) float64:
+    |x − loc| / scale <= limit, the test of :func:`~ghdbn_torch.inference.checks.check_range` value by value."""
+    N, D = x.shape
+    bad = 0
+    for i in range(N):
+        for j in range(D):
+            z = abs(np.float64(x[i, j]) - loc[j]) / scale[j]
+            bad += not z <= limit  # NaN and infinities too
+    return bad == 0

@@ -119,13 +119,10 @@ class GaussianEmission:
         groups = _groups(mu, cinv, reach) if L else [(torch.arange(0, device=dev), 0)]
         self.groups = len(groups)
         self.parts = []
-        node_group = torch.zeros(L, dtype=torch.long, device=dev)
-        lin64, const64 = torch.zeros(L, D, **f64), torch.zeros(L, **f64)
-        for g, (idx, c) in enumerate(groups):
+        for idx, c in groups:
             m = mu[idx] - mu[c] if L else mu  # (L_g, D)
             p = prec[idx]
             r = (cinv[idx] @ m[:, :, None])[:, :, 0]  # C⁻¹ m
-            node_group[idx], lin64[idx], const64[idx] = g, -2.0 * (p @ m[:, :, None])[:, :, 0], (r * r).sum(-1)
             self.parts.append((
                 loc + scale * (mu[c] if L else torch.zeros(D, **f64)),  # c_g in the user's units, float64
                 p.reshape(-1, D * D).T.to(dtype).contiguous(),  # (D², L_g) vec(P_l)
@@ -143,8 +140,8 @@ class GaussianEmission:
             stack[G * D * D + g * D:G * D * D + (g + 1) * D, idx] = lin
             const[idx] = c
         self._refs = torch.stack([ref for ref, _, _, _ in self.parts])  # (G, D) float64, user units
-        # the same expansion per node in float64, for the compiled live step (:func:`._scan.live_step`)
-        self._node_tables = (node_group, prec, lin64, const64, log_norm)
+        # the whitened form for the compiled loops (:mod:`._scan`): the means in the user's units and W_l = C_l⁻¹ S⁻¹
+        self._node_tables = (loc + scale * mu, cinv / scale, log_norm)
         self._stack, self._stack_const = stack, const
         self._big = torch.finfo(dtype).max / 4  # an overflowing distance stops here: results stay finite
         # a frame is within max_standardised of loc when ‖z − c_0‖∞ is this far at most (c_0 the first reference;
@@ -153,15 +150,17 @@ class GaussianEmission:
         self._frame_reach = max_standardised(dtype) * (1 - 1e-9) - c0
 
     def compiled_tables(self) -> tuple:
-        """The expansion as contiguous numpy arrays for the compiled live step (CPU only), built once: (refs (G, D),
-        1/scale (D,), the group of each node (L,) uint64, P_l (L, D, D), −2 P_l m_l (L, D), ‖C⁻¹ m_l‖² (L,),
-        log_norm (L,), all float64 but the groups; the clamp of a distance; the largest ‖z − c_0‖∞ of a frame)."""
+        """The whitened Gaussians for the compiled loops (:func:`._scan_math.densities`; CPU only), built once, float64:
+        the means in the user's units, (D, L); W_l = C_l⁻¹ S⁻¹ (lower triangular) row by row, (D(D+1)/2, L), entry
+        W[a, j] at row a(a+1)/2 + j; log_norm (L,); the clamp of a distance; for the live step's range test, the
+        first reference c_0 (D,), 1/scale (D,) and the largest ‖(y − c_0) / scale‖∞ of a frame."""
         if getattr(self, "_compiled", None) is None:
-            group, prec, lin, const, log_norm = self._node_tables
-            arrays = [a.detach().contiguous().numpy() for a in (self._refs, self._inv_scale, group, prec, lin, const,
-                                                                  log_norm)]
-            arrays[2] = arrays[2].astype("uint64")  # unsigned: no wrap-around test where it indexes
-            self._compiled = (*arrays, float(self._big), float(self._frame_reach))
+            means, whiten, log_norm = self._node_tables
+            D = means.shape[1]
+            rows, cols = torch.tril_indices(D, D)  # row by row: (0, 0), (1, 0), (1, 1), ...
+            arrays = [means.T, whiten[:, rows, cols].T, log_norm, self._refs[0], self._inv_scale]
+            arrays = [a.detach().to(torch.float64).contiguous().numpy() for a in arrays]
+            self._compiled = (*arrays[:3], float(self._big), *arrays[3:], float(self._frame_reach))
         return self._compiled
 
     @property

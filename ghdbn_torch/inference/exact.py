@@ -19,15 +19,16 @@ and the log-normalisers add up to log p(y_1:t).
 **The compiled route.** On the CPU, with numba installed (the ``[fast]`` extra), :func:`forward_filter` and the
 live :class:`StreamingFilter` run the same recursion as compiled loops (:mod:`._scan`): a whole chunk of frames of
 every stream in one call, the Gaussian densities scored inside it, the messages in float64. At small B that removes
-the launch of each frame's kernels, which is the whole cost there. Where torch's batched products are as fast
-(32 < B and K·B ≤ 2¹⁷), off the CPU, under autograd, for a kernel built with an explicit ``mode``, without numba or
-with ``GHDBN_TORCH_FILTER=1``, the torch path runs; the two agree to rounding (``tests/test_kernels.py``).
+the launch of each frame's kernels, which is the whole cost there; at large B the streams go in vector groups. Off
+the CPU, under autograd, for a kernel built with an explicit ``mode``, without numba or with
+``GHDBN_TORCH_FILTER=1``, the torch path runs; the two agree to rounding (``tests/test_kernels.py``).
 """
 from __future__ import annotations
 
 from contextlib import contextmanager
 from typing import NamedTuple
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -178,14 +179,12 @@ def _compiled_filter(scan, kernel: FlatKernel, emission: GaussianEmission, obs: 
     """:func:`forward_filter` by the compiled loops (:func:`._scan.scan`, :func:`._scan.scan_lanes`): one call for a
     chunk's frames of every stream, their Gaussian densities scored inside it, the messages carried in float64
     between chunks."""
-    import numpy as np
-
     B, T, _ = obs.shape
     H, L = kernel.H, kernel.L
     tables = kernel.compiled_tables()
-    dtype, f64 = obs.dtype, torch.float64  # the loops are compiled once, for float64: the results rounded at the end
-    post = torch.zeros(B, T, H, dtype=f64)
-    kept = torch.zeros((T, H, L, B) if keep == "joint" else (T, 1, L, B) if keep == "low" else (0, 0, 0, 0), dtype=f64)
+    dtype = obs.dtype  # frames, posteriors and kept messages in the model's dtype: each rounded once where written
+    post = obs.new_zeros(B, T, H) if lengths is not None else obs.new_empty(B, T, H)
+    kept = obs.new_zeros((T, H, L, B) if keep == "joint" else (T, 1, L, B) if keep == "low" else (0, 0, 0, 0))
     n = np.full(B, T, dtype=np.int64) if lengths is None else lengths.detach().to(torch.long).contiguous().numpy()
     post_np, kept_np, mode = post.numpy(), kept.numpy(), {None: 0, "joint": 1, "low": 2}[keep]
     W = scan.LANES
@@ -193,14 +192,18 @@ def _compiled_filter(scan, kernel: FlatKernel, emission: GaussianEmission, obs: 
     alpha = np.zeros((-(-B // W), H, L, W) if lanes else (B, H, L))
     loglik = np.zeros(alpha.shape[0] * W if lanes else B)
     run = scan.scan_lanes if lanes else scan.scan
-    em_tables = emission.compiled_tables()[:-1]  # the range was the caller's to check (GHDBN._prepare)
+    em_tables = emission.compiled_tables()[:4]  # the range was the caller's to check (GHDBN._prepare)
+    y = obs.detach()
+    y = (y if y.is_contiguous() else y.contiguous()).numpy()
     for t0 in range(0, T, time_chunk):
-        y = obs[:, t0:t0 + time_chunk].detach().to(f64).contiguous()  # (B, n, D): exact
-        run(y.numpy(), t0, n, alpha, loglik, post_np, kept_np, mode, *em_tables, *tables)
+        run(y, t0, min(time_chunk, T - t0), n, alpha, loglik, post_np, kept_np, mode, *em_tables, *tables)
         if progress is not None:
-            progress.update(y.shape[1])
-    messages = None if keep is None else (kept if keep == "joint" else kept[:, 0]).to(dtype)
-    return ForwardPass(post.to(dtype), torch.from_numpy(loglik[:B]).to(dtype), messages)
+            progress.update(min(time_chunk, T - t0))
+    messages = None if keep is None else kept if keep == "joint" else kept[:, 0]
+    ll = torch.from_numpy(loglik[:B]) if dtype == torch.float64 else torch.empty(B, dtype=dtype)
+    if dtype != torch.float64:
+        ll.numpy()[:] = loglik[:B]  # rounded once
+    return ForwardPass(post, ll, messages)
 
 
 def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Tensor, c: Tensor,
@@ -311,8 +314,6 @@ class StreamingFilter:
         self._alpha: Tensor | None = None
         self._loglik = like.new_zeros(b)
         if self._scan is not None:  # the compiled step's state and outputs, in place
-            import numpy as np
-
             self._tables = kernel.compiled_tables()
             self._em_tables = emission.compiled_tables()
             self._a = np.zeros((b, kernel.H, kernel.L))  # float64 messages, (B, H, L)
@@ -366,8 +367,8 @@ class StreamingFilter:
             frame = (y.detach() if y.requires_grad else y).numpy()
             if frame.ndim == 1:
                 frame = frame.reshape(1, -1)
-            if frame.dtype != "float64" or not frame.flags.c_contiguous:
-                frame = frame.astype("float64")  # exact
+            if not frame.flags.c_contiguous:
+                frame = np.ascontiguousarray(frame)
             done = self._scan.live_step(frame, first, self._a, self._ll, self._post_np, self._logb_np,
                                         *self._em_tables, *self._tables)
         if not done:  # not plainly a frame of the model's: the full check refuses it or passes it

@@ -32,6 +32,7 @@ import torch
 from torch import Tensor, nn
 
 from ..inference.emission import GaussianEmission
+from ..inference._flat_kernel import plain_batch
 from ..inference.exact import FixedLagStream, FlatKernel, StreamingFilter  # noqa: F401  (the docs name them)
 from ..inference.online_em import EMSettings
 from ..results import Decoded, FilterResult, Sampled
@@ -250,7 +251,10 @@ class GHDBN(nn.Module):
     # ------------------------------------------------------------------ inference
     def _prepare(self, obs, lengths):
         self._require_trained()
-        return check_batch(obs, lengths, self.obs_dim, self._like(), self.feature_loc, self.feature_scale)
+        like, loc, scale = self._like(), self.feature_loc, self.feature_scale
+        # plain CPU frames of the model's dtype: the same checks in one compiled pass (None: checked in full)
+        plain = plain_batch(obs, lengths, self.obs_dim, like, loc, scale)
+        return check_batch(obs, lengths, self.obs_dim, like, loc, scale) if plain is None else plain
 
     @torch.no_grad()
     def filter(self, obs, lengths=None, *, method: str = "exact", num_particles: int = 1000,

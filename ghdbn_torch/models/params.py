@@ -115,7 +115,8 @@ class ModelParams:
     def cached(cls, module) -> ModelParams:
         """``GHDBN.params()``: the bundle kept on ``module`` (``module._params``: its generation, the buffers it
         was copied from, the bundle), rebuilt when ``module._generation`` moved or a buffer was reassigned."""
-        sources = tuple(getattr(module, name) for _, name in PARAM_BUFFERS) + (module.itm.nodes, module.itm.adjacency)
+        buffers, itm = module._buffers, module._modules["itm"]  # the registered buffers (getattr's, without its cost)
+        sources = tuple(buffers[name] for _, name in PARAM_BUFFERS) + (itm._buffers["nodes"], itm._buffers["adjacency"])
         hit = module._params
         if hit is None or hit[0] != module._generation or any(a is not b for a, b in zip(hit[1], sources)):
             hit = module._params = (module._generation, sources, cls.of(module))
