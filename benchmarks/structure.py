@@ -39,8 +39,10 @@ from _results import write_results  # noqa: E402  (benchmarks/ is on sys.path wh
 from robustness import SOURCES, _make, _seeds  # noqa: E402
 
 # (evidence, weighting, kappa): the candidates compared; ("occupancy", "frames") is the current criterion's model
-CANDIDATES = [("occupancy", "frames", 1.0), ("occupancy", "ar1", 1.0), ("nodes", "frames", 1.0),
-              ("nodes", "ar1", 1.0), ("nodes", "demo", 1.0), ("gaussian", "frames", 1.0), ("gaussian", "ar1", 1.0),
+CANDIDATES = [("occupancy", "frames", 1.0), ("occupancy", "ar1", 1.0), ("occupancy", "residual", 1.0),
+              *(("nodes", "frames", k) for k in (1.0, 10.0, 30.0, 100.0)), ("nodes", "ar1", 30.0),
+              ("nodes", "residual", 30.0), ("nodes", "demo", 30.0), ("gaussian", "frames", 1.0),
+              ("gaussian", "frames", 10.0), ("gaussian", "ar1", 1.0), ("gaussian", "residual", 1.0),
               ("gaussian", "demo", 1.0)]
 EXHAUSTIVE_MAX = 9
 
@@ -82,6 +84,7 @@ def run_one(source: str, seed: int, candidates, gamma: float, alpha: float) -> d
     N = len(train)
     out = {"source": source, "seed": seed, "demos": N, "actions": len(set(truth)), "nodes": int(nodes.shape[0]),
            "frames": [s.frames for s in stats], "tau": [round(s.tau, 2) for s in stats],
+           "tau_residual": [round(s.tau_residual, 2) for s in stats],
            "protocol": _score(decided, truth), "candidates": {}}
     rng = random.Random(seed)
     starts = [true_z, [0] * N, list(range(N))] + [E.random_partition(N, rng) for _ in range(4)]

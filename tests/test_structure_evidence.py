@@ -253,6 +253,8 @@ def test_map_first_revised_with_spread_is_the_local_search_on_the_learned_map():
     seq = map_first_structure(scratch, train)
     nodes, covs = scratch.itm.nodes.double(), scratch.scaled_covariances.double()
     block = E.BlockEvidence([E.demo_stats(z.double(), nodes, covs) for z in train], nodes, covs, "nodes")
-    want = E.local_search(seq, block, 1.0, births=False)
+    found = [E.local_search(z, block, 1.0, births=False) for z in (seq, E.sequential(len(train), block, 1.0))]
+    want = max(found, key=lambda z: E.partition_score(z, block, 1.0))
     assert E._canonical(got) == want
+    assert all(E.partition_score(want, block, 1.0) >= E.partition_score(z, block, 1.0) - 1e-9 for z in found)
     assert len(set(want)) == 3

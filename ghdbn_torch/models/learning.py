@@ -36,7 +36,8 @@ from .growth import TRANSITION_EVIDENCE, evidence_params, free_parameters, renum
 from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE
 from .occupancy import demo_counts, demo_moves, markov_scores, occupancy_scores, revise_assignment
 from .params import LOW_BUFFERS, low_params, write_low
-from .structure_evidence import BlockEvidence, demo_spread, demo_stats, local_search, spread_scores
+from .structure_evidence import (BlockEvidence, demo_spread, demo_stats, local_search, partition_score, sequential,
+                                 spread_scores)
 
 __all__ = ["Decision", "Demo", "LearnReport", "PassResult", "Scores", "commit_step", "covariance_step", "em_step",
            "evidence_step", "growth_step", "itm_step", "lay_map", "learn_standardised", "map_first_structure",
@@ -214,7 +215,8 @@ def map_first_structure(scratch, demos: list[Tensor], revise: bool = False) -> l
     the occupancy model's joint evidence, so a demonstration given a new XH before the others of its action
     were seen (or joined to the wrong one) can move. ``"spread"`` revises the same way on its own joint
     evidence (:class:`.structure_evidence.BlockEvidence` ``"nodes"``, :func:`.structure_evidence.local_search`
-    without births).
+    without births) from two starts, the learned decisions and the sequential ones taken again on the final
+    map (:func:`.structure_evidence.sequential`), and keeps the one of higher joint evidence.
 
     Args:
         scratch: an empty GHDBN with a scaling that stays put (``"none"`` or ``"fixed"``); it is changed.
@@ -236,8 +238,10 @@ def map_first_structure(scratch, demos: list[Tensor], revise: bool = False) -> l
         stats = [demo_stats(scratch.standardise(y).double(), nodes, covs) for y in demos]
         block = BlockEvidence(stats, nodes, covs, "nodes", "frames", c["occupancy_concentration"])
         order0: dict[int, int] = {}
-        final = local_search([order0.setdefault(h, len(order0)) for h in final], block, c["crp_concentration"],
-                             births=False)
+        g = c["crp_concentration"]
+        found = [local_search(z, block, g, births=False) for z in
+                 ([order0.setdefault(h, len(order0)) for h in final], sequential(len(demos), block, g))]
+        final = max(found, key=lambda z: partition_score(z, block, g))  # the first on a tie
     elif revise:
         em = GaussianEmission(scratch.itm.nodes, scratch.scaled_covariances)
         counts = torch.stack([demo_counts(em.log_prob(scratch.standardise(y).to(scratch.itm.nodes.dtype)))
@@ -286,10 +290,11 @@ def score_step(before: LowParams, stacked: LowParams, floor, demo: Demo) -> Scor
     """Step 3: one scoring pass: each XH as it stood, each XH adapted, the fresh XH fitted; ``floor`` maps a
     candidate's CPTs to the ones kept (:func:`.structure.floored`)."""
     H = before.init.shape[0]
-    after = [floor(LowParams(*(getattr(stacked, attr)[w] for attr, _ in LOW_BUFFERS))) for w in range(H + 1)]
-    inits = torch.cat([before.init, torch.stack([p.init for p in after])], 0)
-    trans = torch.cat([before.trans, torch.stack([p.trans for p in after])], 0)
-    ends = torch.cat([before.end, torch.stack([p.end for p in after])], 0)
+    kept = floor(LowParams(*(getattr(stacked, attr) for attr, _ in LOW_BUFFERS)))  # all H + 1 at once, row by row
+    after = [LowParams(*(getattr(kept, attr)[w] for attr, _ in LOW_BUFFERS)) for w in range(H + 1)]
+    inits = torch.cat([before.init, kept.init], 0)
+    trans = torch.cat([before.trans, kept.trans], 0)
+    ends = torch.cat([before.end, kept.end], 0)
     act, logb = demo.active, demo.log_emission
     ll = sequence_log_likelihood(inits[:, act], trans[:, act][:, :, act], ends[:, act], logb[:, act])
     return Scores(after, ll[:H], ll[H:2 * H], float(ll[2 * H]))

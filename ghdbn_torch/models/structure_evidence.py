@@ -33,7 +33,9 @@ so no model depends on the features' units or offset.
 demonstration look like much evidence. ``weighting`` chooses how much one demonstration counts:
 ``"frames"`` (every frame once), ``"ar1"`` (its statistics divided by its own integrated
 autocorrelation time τ = (1 + ρ)/(1 − ρ), ρ its features' mean lag-1 autocorrelation: an effective
-sample size, :func:`autocorrelation_time`) or ``"demo"`` (divided by its length T: each demonstration
+sample size, :func:`autocorrelation_time`), ``"residual"`` (the same with ρ of the frames about the soft
+node mean Σ_l r_t(l) μ_l, the correlation of what the node Gaussians see, not of the path between nodes)
+or ``"demo"`` (divided by its length T: each demonstration
 weighs one pseudo-frame, with its own mean and second moments).
 
 The partition search: :func:`set_partitions` enumerates all of them (Bell(9) = 21147), and
@@ -57,7 +59,7 @@ __all__ = ["EVIDENCES", "SPREAD_PRIOR_WEIGHT", "WEIGHTINGS", "BlockEvidence", "D
            "responsibilities", "sequential", "set_partitions", "spread_scores"]
 
 EVIDENCES = ("occupancy", "nodes", "gaussian")
-WEIGHTINGS = ("frames", "ar1", "demo")
+WEIGHTINGS = ("frames", "ar1", "residual", "demo")
 #: κ of ``growth="spread"``: the per-(XH, node) NIW prior's weight in pseudo-frames (chosen on tuning seeds 0-9
 #: of ``benchmarks/structure.py`` among 1, 3, 10, 30 and 100; the same on every data set)
 SPREAD_PRIOR_WEIGHT = 30.0
@@ -73,6 +75,7 @@ class DemoStats:
     s2: Tensor
     frames: int
     tau: float
+    tau_residual: float = 1.0
 
 
 def responsibilities(z: Tensor, nodes: Tensor, covariances: Tensor) -> Tensor:
@@ -107,8 +110,9 @@ def demo_stats(z: Tensor, nodes: Tensor, covariances: Tensor) -> DemoStats:
         raise ValueError(f"demo_stats needs (T, {nodes.shape[1]}) frames, got shape {tuple(z.shape)}")
     x = z.double()
     r = responsibilities(x, nodes, covariances)
+    resid = x - r @ nodes.double()  # the frames about the nodes that hold them
     return DemoStats(r.sum(0), r.T @ x, torch.einsum("tl,td,te->lde", r, x, x), int(x.shape[0]),
-                     autocorrelation_time(x))
+                     autocorrelation_time(x), autocorrelation_time(resid))
 
 
 def log_mvgamma(x: Tensor, D: int) -> Tensor:
@@ -152,8 +156,8 @@ class BlockEvidence:
             raise ValueError(f"evidence must be one of {EVIDENCES}, got {evidence!r}")
         if weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {weighting!r}")
-        f = torch.tensor([1.0 if weighting == "frames" else 1.0 / s.tau if weighting == "ar1" else 1.0 / s.frames
-                          for s in stats], dtype=torch.float64)
+        f = torch.tensor([{"frames": 1.0, "ar1": 1.0 / s.tau, "residual": 1.0 / s.tau_residual,
+                            "demo": 1.0 / s.frames}[weighting] for s in stats], dtype=torch.float64)
         self.w = torch.stack([s.w for s in stats]) * f[:, None]
         self.s1 = torch.stack([s.s1 for s in stats]) * f[:, None, None]
         self.s2 = torch.stack([s.s2 for s in stats]) * f[:, None, None, None]
