@@ -147,7 +147,9 @@ def test_weightings_scale_each_demo_by_its_own_length_or_autocorrelation():
     assert stats[0].tau == pytest.approx((1 + rho) / (1 - rho))
     t = torch.linspace(0, 1, 200, dtype=torch.float64)[:, None]
     assert E.autocorrelation_time(torch.cat([t, t ** 2], 1)) > 50  # a smooth ramp: frames are far from independent
-    for wt, f in (("ar1", 1 / stats[1].tau), ("demo", 1 / stats[1].frames)):
+    r = E.responsibilities(x, nodes, covs)
+    assert stats[0].tau_residual == pytest.approx(E.autocorrelation_time(x - r @ nodes))
+    for wt, f in (("ar1", 1 / stats[1].tau), ("residual", 1 / stats[1].tau_residual), ("demo", 1 / stats[1].frames)):
         b = E.BlockEvidence(stats, nodes, covs, "occupancy", wt)
         assert torch.allclose(b.w[1], stats[1].w * f)
     with pytest.raises(ValueError, match="evidence must be one of"):
@@ -166,6 +168,7 @@ def test_spread_scores_are_the_block_evidence_gains():
     s = torch.stack([sum(stats[i].s2 for i in g) for g in groups])
     logb = GaussianEmission(nodes, covs).log_prob(demos[4])
     c = torch.softmax(logb, -1).sum(0)
+    assert torch.allclose(E.responsibilities(demos[4], nodes, covs), torch.softmax(logb, -1), atol=1e-10)
     dm, ds = E.demo_spread(logb, demos[4])
     assert torch.allclose(dm, stats[4].s1) and torch.allclose(ds, stats[4].s2)
     w = E.spread_scores(c, dm, ds, ev, m, s, torch.tensor([2.0, 2.0]), nodes, covs, 10.0, 0.5)
