@@ -12,7 +12,8 @@ at full resolution for the refinement is that polygon's, scaled: a full-resoluti
 it lies on a segment joining two 8-adjacent pixels of the blob (or on one of them).
 
 Imported only where the compiled kernels are on (:func:`ghdbn_torch._numba.kernels`); compiled on the first
-call (``cache=True``: once per machine).
+call (``cache=True``: once per machine). numba's cache checks a function's own file only: after editing
+:mod:`._kernels` (whose loops this module calls), delete this module's cache files in ``__pycache__``.
 """
 from __future__ import annotations
 
@@ -250,8 +251,8 @@ def _filled(runs, parent, r0, r1, root, x0, y0, h, w, scale):  # pragma: no cove
 
 @njit(cache=True, nogil=True)
 def segment_frame(frame, near, whole, scale, step, guard, hues, min_s, min_v, max_windows, max_fraction,
-                  min_area, keep, do_refine, min_contrast, masks, runs, parent, cid, stats, raw, boxes,
-                  out):  # pragma: no cover - compiled
+                  min_area, keep, do_refine, min_contrast, masks, runs, parent, cid, stats, raw, boxes, out,
+                  counts):  # pragma: no cover - compiled
     """The blobs of one BGR frame (height and width multiples of ``scale``, 1 or 2).
 
     ``near`` (n, 4): the boxes where entities are expected (full-resolution floats); ``whole``: segment the
@@ -261,8 +262,8 @@ def segment_frame(frame, near, whole, scale, step, guard, hues, min_s, min_v, ma
     ``out`` (3, max(keep), 3): each colour's (red, blue, green) blobs, the
     ``keep[c]`` largest with area >= ``min_area`` as ``(area, x, y)``, largest first.
 
-    Returns ``(counts, windows, grown, whole)``: the blobs found per colour, the windows segmented, the
-    windows grown over a cut blob, and whether the frame was segmented whole.
+    ``counts`` (6,) int64 gets the blobs found per colour, the windows segmented, the windows grown over a cut
+    blob, and whether the frame was segmented whole (1, else 0).
     """
     H, W = frame.shape[0], frame.shape[1]
     h, w = H // scale, W // scale
@@ -320,7 +321,7 @@ def segment_frame(frame, near, whole, scale, step, guard, hues, min_s, min_v, ma
         if nb < 0:  # segmented again as one window, the whole frame (no blob is then near an inner edge)
             boxes[0, 0], boxes[0, 1], boxes[0, 2], boxes[0, 3] = 0, 0, w * scale, h * scale
             nb = 1
-    counts = np.zeros(3, np.int64)
+    counts[:] = 0
     used = np.zeros(ncomp, np.bool_)
     off = (scale - 1) / 2.0
     for c in range(3):
@@ -350,5 +351,5 @@ def segment_frame(frame, near, whole, scale, step, guard, hues, min_s, min_v, ma
                     x, y = fx, fy
             out[c, r, 0], out[c, r, 1], out[c, r, 2] = s[1] * scale * scale, x, y
             counts[c] += 1
-    return counts, windows, grown, whole
+    counts[3], counts[4], counts[5] = windows, grown, whole
 

@@ -52,12 +52,145 @@ def _square(src, radius, dilate):  # pragma: no cover - compiled
     return out
 
 
+_PAD = 4  # bits of margin each side of a row packed in a uint64 (the squares' radii are at most 3)
+
+
+@njit(cache=True, nogil=True)
+def _bit_square(rows, w, radius, dilate):  # pragma: no cover - compiled
+    """:func:`_square` of an image packed as uint64 rows (pixel j at bit ``j + _PAD``, ``w + 2 _PAD <= 64``):
+    the same pixels, by shifts (along rows) and ANDs or ORs (down columns), the image's outside ignored."""
+    h = rows.shape[0]
+    body = ((np.uint64(1) << np.uint64(w)) - np.uint64(1)) << np.uint64(_PAD)
+    fill = np.uint64(0) if dilate else ~body  # the outside: unset for a dilation, set for an erosion
+    tmp = np.empty(h, np.uint64)
+    for i in range(h):
+        r = rows[i] | fill
+        acc = r
+        for k in range(1, radius + 1):
+            if dilate:
+                acc |= (r << np.uint64(k)) | (r >> np.uint64(k))
+            else:
+                acc &= (r << np.uint64(k)) & (r >> np.uint64(k))
+        tmp[i] = acc & body
+    out = np.empty(h, np.uint64)
+    for i in range(h):
+        acc = tmp[i]
+        for p in range(max(0, i - radius), min(h, i + radius + 1)):
+            if dilate:
+                acc |= tmp[p]
+            else:
+                acc &= tmp[p]
+        out[i] = acc
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _pack(img):  # pragma: no cover - compiled
+    """The set pixels of a 0/255 image as uint64 rows (pixel j at bit ``j + _PAD``)."""
+    h, w = img.shape
+    out = np.zeros(h, np.uint64)
+    for i in range(h):
+        r = np.uint64(0)
+        for j in range(w):
+            if img[i, j]:
+                r |= np.uint64(1) << np.uint64(j + _PAD)
+        out[i] = r
+    return out
+
+
 @njit(cache=True, nogil=True)
 def refine(grey, x0, y0, filled, others1, others2, scale, min_contrast):  # pragma: no cover - compiled
     """``(found, x, y)``: the luminance-weighted centroid of a blob (frame coordinates), ``found`` False where
     the Python code returns None. ``grey``: the luminance (``cv2.COLOR_BGR2GRAY``) of the frame's pixels
     from ``(x0, y0)``, ``filled`` the drawn contour there (0/255); ``others1``, ``others2``: the other
-    colours' masks, the frame shrunk ``scale`` times."""
+    colours' masks, the frame shrunk ``scale`` times. Rows up to 56 pixels wide are packed in 64-bit words
+    (:func:`_bit_square`), wider ones are eroded and dilated as images (:func:`_refine_wide`): the same pixels."""
+    h, w = filled.shape
+    if w + 2 * _PAD > 64 or scale + 1 > _PAD:
+        return _refine_wide(grey, x0, y0, filled, others1, others2, scale, min_contrast)
+    frows = _pack(filled)
+    inner = _bit_square(frows, w, scale, False)
+    grown = _bit_square(frows, w, 2 + scale // 2, True)
+    mh, mw = others1.shape
+    seen = False  # any other colour within reach, shrunk (the usual answer: no)
+    for si in range(y0 // scale, min((y0 + h - 1) // scale + 1, mh)):
+        for sj in range(x0 // scale, min((x0 + w - 1) // scale + 1, mw)):
+            if others1[si, sj] or others2[si, sj]:
+                seen = True
+    near = np.zeros(h, np.uint64)
+    if seen:
+        orows = np.zeros(h, np.uint64)
+        for i in range(h):
+            si = (y0 + i) // scale
+            if si >= mh:
+                continue
+            for j in range(w):
+                sj = (x0 + j) // scale
+                if sj < mw and (others1[si, sj] or others2[si, sj]):
+                    orows[i] |= np.uint64(1) << np.uint64(j + _PAD)
+        near = _bit_square(orows, w, 1, True)
+    n_inner = 0
+    n_grown = 0
+    n_ring = 0
+    s_inner = 0
+    s_ring = 0
+    one = np.uint64(1)
+    for i in range(h):
+        ri, rg, rn = inner[i] >> np.uint64(_PAD), grown[i] >> np.uint64(_PAD), near[i] >> np.uint64(_PAD)
+        for j in range(w):
+            y = np.int64(grey[i, j])
+            if ri & one:
+                n_inner += 1
+                s_inner += y
+            if rg & one:
+                n_grown += 1
+            elif not rn & one:
+                n_ring += 1
+                s_ring += y
+            ri >>= one
+            rg >>= one
+            rn >>= one
+    if n_inner == 0 or n_grown == h * w or n_ring == 0:
+        return False, 0.0, 0.0
+    bg = s_ring * (1.0 / n_ring)
+    fg = s_inner * (1.0 / n_inner)
+    if bg - fg < min_contrast:
+        return False, 0.0, 0.0
+    b32 = np.float32(bg)
+    k32 = np.float32(1.0 / (bg - fg))
+    m00 = 0.0
+    m10 = 0.0
+    m01 = 0.0
+    for ty in range(0, h, _TILE):
+        for tx in range(0, w, _TILE):
+            t0 = 0.0
+            t1 = 0.0
+            t2 = 0.0
+            for i in range(ty, min(ty + _TILE, h)):
+                x0_ = 0.0
+                x1_ = 0.0
+                keep = (grown[i] & ~near[i]) >> np.uint64(_PAD + tx)
+                for j in range(tx, min(tx + _TILE, w)):
+                    if keep & one:
+                        v = (b32 - np.float32(grey[i, j])) * k32
+                        q = min(max(np.float64(v), 0.0), 1.0)
+                        x0_ += q
+                        x1_ += (j - tx) * q
+                    keep >>= one
+                t0 += x0_
+                t1 += x1_
+                t2 += (i - ty) * x0_
+            m00 += t0
+            m10 += t1 + tx * t0
+            m01 += t2 + ty * t0
+    if m00 <= 0:
+        return False, 0.0, 0.0
+    return True, x0 + m10 / m00, y0 + m01 / m00
+
+
+@njit(cache=True, nogil=True)
+def _refine_wide(grey, x0, y0, filled, others1, others2, scale, min_contrast):  # pragma: no cover - compiled
+    """:func:`refine` of a blob too wide to pack its rows in 64 bits: the squares as images."""
     h, w = filled.shape
     inner = _square(filled, scale, False)
     grown = _square(filled, 2 + scale // 2, True)

@@ -355,21 +355,21 @@ class Segmenter:
             n = 3 * h * w + 16  # work buffers, kept between frames (at most a run a pixel)
             self._work = (np.zeros((3, h, w), np.uint8), np.empty((n, 5), np.int32), np.empty(n, np.int32),
                           np.empty(n, np.int32), np.empty((n, fk.STATS)), np.empty((64, 4)),
-                          np.empty((64, 4), np.int64), np.empty((3, max(num_objects, 1), 3)))
+                          np.empty((64, 4), np.int64), np.empty((3, max(num_objects, 1), 3)), np.zeros(6, np.int64))
             self._keep = np.array([1, num_objects, 1], np.int64)
             self._consts = (sc, c.search_step, c.guard)
         near = np.array(near, np.float64).reshape(-1, 4) if near and not whole else _NO_BOXES
-        counts, windows, grown, whole = fk.segment_frame(
+        fk.segment_frame(
             frame, near, bool(whole), *self._consts, self._hues, self.saturation, c.min_value, c.max_windows,
             float(c.max_window_fraction), float(c.min_area), self._keep, bool(c.refine), float(c.min_contrast),
             *self._work)
+        n0, n1, n2, windows, grown, whole = self._work[-1].tolist()
         if whole:
             self.whole_frames += 1
         else:
             self.windows += windows
         self.grown += grown
-        out = self._work[-1].tolist()
-        n0, n1, n2 = counts
+        out = self._work[-2].tolist()
         return (Blob(*out[0][0]) if n0 else None), [Blob(*b) for b in out[1][:n1]], (Blob(*out[2][0]) if n2 else None)
 
     def _windows(self, frame: np.ndarray, near, kernels=None) -> list | None:
