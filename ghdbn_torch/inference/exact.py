@@ -318,8 +318,8 @@ class StreamingFilter:
             self._em_tables = emission.compiled_tables()
             self._a = np.zeros((b, kernel.H, kernel.L))  # float64 messages, (B, H, L)
             self._ll = np.zeros(b)
-            self._post = torch.zeros((kernel.H,) if batch_size is None else (b, kernel.H), dtype=torch.float64)
-            self._post_np = self._post.numpy().reshape(b, kernel.H)  # the loops are compiled for float64 alone
+            self._post_np = np.zeros((b, kernel.H), dtype=str(like.dtype).replace("torch.", ""))  # the model's dtype
+            self._post_out = self._post_np[0] if batch_size is None else self._post_np  # what a step returns, copied
             self._logb_np = np.zeros((b, kernel.L))
 
     @property
@@ -378,7 +378,7 @@ class StreamingFilter:
             self._logb_np[:] = logb.numpy()
             self._scan.live_step_logb(self._logb_np, first, self._a, self._ll, self._post_np, *self._tables)
         self.t += 1
-        return self._post.to(dtype, copy=True)
+        return torch.from_numpy(self._post_out.copy())
 
     def _last_log_prob(self) -> Tensor:
         """(B, L) the last frame's emission log-densities."""
