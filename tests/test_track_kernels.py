@@ -29,7 +29,8 @@ def _components(fk, mask):
     n = 3 * h * w + 16
     runs, parent, cid = np.empty((n, 5), np.int32), np.empty(n, np.int32), np.empty(n, np.int32)
     stats = np.empty((n, fk.STATS))
-    nr, nc = fk._label(mask, 0, 0, 0, w, h, runs, parent, 0, stats, 0, cid, w)
+    extent = np.array([[0, w - 1]] * h, np.int64)  # every column may be set
+    nr, nc = fk._label(mask, extent, 0, 0, 0, w, h, runs, parent, 0, stats, 0, cid, w)
     out = []
     for k in range(nc):
         f = np.zeros((h, w), np.uint8)
@@ -179,3 +180,29 @@ def test_kalman_filter_is_opencvs():
             np.testing.assert_allclose([[a, b], [b, c]], kf.errorCovPost[::2, ::2], rtol=1e-3, atol=1e-5)
             np.testing.assert_allclose(kf.errorCovPost[1::2, 1::2], kf.errorCovPost[::2, ::2], rtol=1e-3, atol=1e-5)
             assert ent.position == (ent.post[0], ent.post[1]) and not math.isnan(a)
+
+
+@needs_numba
+def test_colour_extents_bound_each_rows_colour():
+    """The first and last set column that the masks' kernel records for each row of two windows (the labelling
+    reads only between them) against the masks themselves; rows of no window are left as they were."""
+    from ghdbn_torch.vision import _kernels
+
+    rng = np.random.default_rng(7)
+    frame = rng.integers(0, 256, (96, 128, 3)).astype(np.uint8)
+    s = seg.Segmenter()
+    s.masks(frame)  # sets the saturation threshold
+    masks = [np.zeros((48, 64), np.uint8) for _ in range(3)]
+    extent = np.full((3, 48, 2), -7, np.int64)
+    boxes = np.array([[0, 10, 40, 50], [60, 20, 128, 80]], np.int64)
+    _kernels.colour_masks(frame, boxes, 2, s._hues, s.saturation, s.config.min_value, *masks, _kernels.SDIV,
+                          _kernels.HDIV, extent)
+    for c, m in enumerate(masks):
+        for i in range(48):
+            if not 5 <= i < 40:
+                assert (extent[c, i] == -7).all()
+                continue
+            cols = np.nonzero(m[i])[0]
+            want = (cols.min(), cols.max()) if len(cols) else (64, -1)
+            assert tuple(extent[c, i]) == want
+    assert (extent[:, 5:40, 1] >= 0).sum() > 50

@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ._kernels import HDIV, SDIV, refine, vivid_grid, window_masks
+from ._kernels import HDIV, SDIV, colour_masks, refine, vivid_grid
 
 __all__ = ["HDIV", "SDIV", "STATS", "grey_image", "segment_frame"]
 
@@ -145,43 +145,56 @@ def _union(parent, a, b):  # pragma: no cover - compiled
         parent[a] = b
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _run(runs, parent, cid, nr, p, prev1, i, j, k, v, outside):  # pragma: no cover - compiled
+    """Append the run ``[j, k)`` of row ``i`` (set pixels when ``v``) and join it to the previous row's runs
+    (from ``p`` to ``prev1``) it touches; returns the new ``(nr, p)``."""
+    runs[nr, 0], runs[nr, 1], runs[nr, 2], runs[nr, 3], runs[nr, 4] = i, j, k, v, outside
+    parent[nr] = nr
+    cid[nr] = -1
+    while p < prev1 and runs[p, 2] < j:  # previous runs that end before this one's diagonal
+        p += 1
+    q = p
+    while q < prev1 and runs[q, 1] <= k:
+        if runs[q, 3] == v and (v or (runs[q, 1] < k and j < runs[q, 2])):
+            _union(parent, q, nr)
+        q += 1
+    return nr + 1, p
+
+
 @njit(cache=True, nogil=True)
-def _label(mask, colour, x0, y0, x1, y1, runs, parent, nr, stats, ncomp, cid, w):  # pragma: no cover
+def _label(mask, extent, colour, x0, y0, x1, y1, runs, parent, nr, stats, ncomp, cid, w):  # pragma: no cover
     """The filled 8-connected components of ``mask`` in the window (shrunk pixels, half-open), from its runs.
 
     Each row's runs of set and unset pixels go to ``runs`` (from ``nr``: row, start, end, set, outside) and
     are joined to the previous row's: set runs when they touch (diagonals too), unset runs when they overlap.
     Unset runs joined to the window's border are outside; the others are holes, joined to the set runs
     beside them (whatever lies in a hole is within the blob's outer contour). Each component's statistics
-    (``STATS``) go to ``stats`` from ``ncomp``; ``w`` is the mask's width. Returns the new ``(nr, ncomp)``,
-    ``nr`` -1 when ``runs`` is full."""
+    (``STATS``) go to ``stats`` from ``ncomp``; ``w`` is the mask's width; ``extent`` (h, 2) the first and
+    last set column of each row (:func:`._kernels.colour_masks`): only the pixels between are read.
+    Returns the new ``(nr, ncomp)``."""
     first = nr
     prev0, prev1 = nr, nr
     for i in range(y0, y1):
         row0 = nr
         p = prev0
-        j = x0
         edge_row = i == y0 or i == y1 - 1
-        while j < x1:
+        lo, hi = max(x0, extent[i, 0]), min(x1, extent[i, 1] + 1)
+        if lo >= hi:  # nothing set in this row of the window
+            lo = hi = x1
+            nr, p = _run(runs, parent, cid, nr, p, prev1, i, x0, x1, False, True)
+        elif lo > x0:  # unset up to the first set pixel
+            nr, p = _run(runs, parent, cid, nr, p, prev1, i, x0, lo, False, True)
+        j = lo
+        while j < hi:
             v = mask[i, j] != 0
             k = j + 1
-            while k < x1 and (mask[i, k] != 0) == v:
+            while k < hi and (mask[i, k] != 0) == v:
                 k += 1
-            if nr >= runs.shape[0]:
-                return -1, ncomp
-            runs[nr, 0], runs[nr, 1], runs[nr, 2], runs[nr, 3] = i, j, k, v
-            runs[nr, 4] = (not v) and (edge_row or j == x0 or k == x1)
-            parent[nr] = nr
-            cid[nr] = -1
-            while p < prev1 and runs[p, 2] < j:  # previous runs that end before this one's diagonal
-                p += 1
-            q = p
-            while q < prev1 and runs[q, 1] <= k:
-                if runs[q, 3] == v and (v or (runs[q, 1] < k and j < runs[q, 2])):
-                    _union(parent, q, nr)
-                q += 1
-            nr += 1
+            nr, p = _run(runs, parent, cid, nr, p, prev1, i, j, k, v, (not v) and (edge_row or j == x0 or k == x1))
             j = k
+        if hi < x1:  # unset after the last set pixel
+            nr, p = _run(runs, parent, cid, nr, p, prev1, i, hi, x1, False, True)
         prev0, prev1 = row0, nr
     for r in range(first, nr):  # outside: any run of the set joins the border
         if runs[r, 4]:
@@ -251,16 +264,16 @@ def _filled(runs, parent, r0, r1, root, x0, y0, h, w, scale):  # pragma: no cove
 
 @njit(cache=True, nogil=True)
 def segment_frame(frame, near, whole, scale, step, guard, hues, min_s, min_v, max_windows, max_fraction,
-                  min_area, keep, do_refine, min_contrast, masks, runs, parent, cid, stats, raw, boxes, out,
-                  counts):  # pragma: no cover - compiled
+                  min_area, keep, do_refine, min_contrast, masks, extent, runs, parent, cid, stats, raw, boxes,
+                  out, counts):  # pragma: no cover - compiled
     """The blobs of one BGR frame (height and width multiples of ``scale``, 1 or 2).
 
     ``near`` (n, 4): the boxes where entities are expected (full-resolution floats); ``whole``: segment the
-    whole frame instead of windows. ``masks`` (3, h, w) uint8, ``runs`` (3 h w, 5) int32, ``parent`` and
-    ``cid`` (3 h w,) int32, ``stats`` (3 h w, STATS) float64, ``raw`` (r, 4) float64, ``boxes`` (r, 4) int64:
-    work buffers (h, w: the frame shrunk ``scale`` times; ``masks`` is written, and read, in the windows only).
-    ``out`` (3, max(keep), 3): each colour's (red, blue, green) blobs, the
-    ``keep[c]`` largest with area >= ``min_area`` as ``(area, x, y)``, largest first.
+    whole frame instead of windows. ``masks`` (3, h, w) uint8, ``extent`` (3, h, 2) int64, ``runs`` (3 h w, 5)
+    int32, ``parent`` and ``cid`` (3 h w,) int32, ``stats`` (3 h w, STATS) float64, ``raw`` (r, 4) float64,
+    ``boxes`` (r, 4) int64: work buffers (h, w: the frame shrunk ``scale`` times; ``masks`` and ``extent`` are
+    written, and read, in the windows only). ``out`` (3, max(keep), 3): each colour's (red, blue, green) blobs,
+    the ``keep[c]`` largest with area >= ``min_area`` as ``(area, x, y)``, largest first.
 
     ``counts`` (6,) int64 gets the blobs found per colour, the windows segmented, the windows grown over a cut
     blob, and whether the frame was segmented whole (1, else 0).
@@ -283,15 +296,15 @@ def segment_frame(frame, near, whole, scale, step, guard, hues, min_s, min_v, ma
     grown = 0
     ranges = np.zeros((3, 2), np.int64)  # each colour's runs
     while True:
-        window_masks(frame, boxes[:nb], scale, hues, min_s, min_v, masks[0], masks[1], masks[2], SDIV, HDIV)
+        colour_masks(frame, boxes[:nb], scale, hues, min_s, min_v, masks[0], masks[1], masks[2], SDIV, HDIV, extent)
         windows += nb
         ncomp = 0
         nr = 0
         for c in range(3):
             ranges[c, 0] = nr
             for b in range(nb):
-                nr, ncomp = _label(masks[c], c, boxes[b, 0] // scale, boxes[b, 1] // scale, boxes[b, 2] // scale,
-                                   boxes[b, 3] // scale, runs, parent, nr, stats, ncomp, cid, w)
+                nr, ncomp = _label(masks[c], extent[c], c, boxes[b, 0] // scale, boxes[b, 1] // scale,
+                                   boxes[b, 2] // scale, boxes[b, 3] // scale, runs, parent, nr, stats, ncomp, cid, w)
             ranges[c, 1] = nr
         if whole:
             break

@@ -319,7 +319,20 @@ def window_masks(frame, boxes, scale, hues, min_s, min_v, red, blue, green, sdiv
     >= ``min_s``, value >= ``min_v`` and the hue within red's two windows, blue's or green's (``hues``:
     the bounds, inclusive, in that order). ``boxes`` (n, 4): full-resolution ``x0, y0, x1, y1``, multiples
     of ``scale``."""
+    extent = np.empty((3, red.shape[0], 2), np.int64)
+    colour_masks(frame, boxes, scale, hues, min_s, min_v, red, blue, green, sdiv, hdiv, extent)
+
+
+@njit(cache=True, nogil=True)
+def colour_masks(frame, boxes, scale, hues, min_s, min_v, red, blue, green, sdiv, hdiv, extent):  # pragma: no cover
+    """:func:`window_masks`, and each colour's first and last set column of each row of the windows in
+    ``extent`` (3, h, 2) (``(w, -1)`` where none; the windows' other rows untouched)."""
     r0, r1, r2, r3, b0, b1, g0, g1 = hues[0], hues[1], hues[2], hues[3], hues[4], hues[5], hues[6], hues[7]
+    wide = red.shape[1]
+    for b in range(boxes.shape[0]):
+        for i in range(boxes[b, 1] // scale, boxes[b, 3] // scale):
+            for c in range(3):
+                extent[c, i, 0], extent[c, i, 1] = wide, -1
     for b in range(boxes.shape[0]):
         x0, y0, x1, y1 = boxes[b, 0] // scale, boxes[b, 1] // scale, boxes[b, 2] // scale, boxes[b, 3] // scale
         for i in range(y0, y1):
@@ -341,9 +354,12 @@ def window_masks(frame, boxes, scale, hues, min_s, min_v, red, blue, green, sdiv
                     green[i, j] = 0
                     continue
                 h, s, v = _hsv(bb, gg, rr, sdiv, hdiv)
-                red[i, j] = 255 if r0 <= h <= r1 or r2 <= h <= r3 else 0
-                blue[i, j] = 255 if b0 <= h <= b1 else 0
-                green[i, j] = 255 if g0 <= h <= g1 else 0
+                for c, inside in enumerate((r0 <= h <= r1 or r2 <= h <= r3, b0 <= h <= b1, g0 <= h <= g1)):
+                    mask = red if c == 0 else (blue if c == 1 else green)
+                    mask[i, j] = 255 if inside else 0
+                    if inside:
+                        extent[c, i, 0] = min(extent[c, i, 0], j)
+                        extent[c, i, 1] = max(extent[c, i, 1], j)
 
 
 @njit(cache=True, nogil=True)
