@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ._kernels import HDIV, SDIV, colour_masks, refine, vivid_grid
+from ._kernels import _PAD, HDIV, SDIV, colour_masks, refine, refine_rows, vivid_grid
 
 __all__ = ["HDIV", "SDIV", "STATS", "grey_image", "segment_frame"]
 
@@ -233,11 +233,11 @@ def _label(mask, extent, colour, x0, y0, x1, y1, runs, parent, nr, stats, ncomp,
 
 
 @njit(cache=True, nogil=True)
-def _filled(runs, parent, r0, r1, root, x0, y0, h, w, scale):  # pragma: no cover - compiled
-    """The component whose root run is ``root`` (its runs among ``runs[r0:r1]``, shrunk ``scale`` = 1 or 2
-    times) drawn at full resolution from ``(x0, y0)``, ``(h, w)`` pixels, 0/255, as OpenCV fills its contour
-    polygon through the boundary pixels' centres."""
-    lx0, ly0 = x0 // scale - 1, y0 // scale - 1  # the component, shrunk, around the window
+def _local(runs, parent, r0, r1, root, x0, y0, h, w, scale):  # pragma: no cover - compiled
+    """The component whose root run is ``root`` (its runs among ``runs[r0:r1]``), shrunk, around the
+    full-resolution ``(h, w)`` pixels from ``(x0, y0)``, a shrunk pixel of margin: ``(mask, x, y)``, the mask's
+    origin in shrunk pixels."""
+    lx0, ly0 = x0 // scale - 1, y0 // scale - 1
     lw, lh = w // scale + 3, h // scale + 3
     local = np.zeros((lh, lw), np.bool_)
     for r in range(r0, r1):
@@ -246,19 +246,45 @@ def _filled(runs, parent, r0, r1, root, x0, y0, h, w, scale):  # pragma: no cove
             if 0 <= i < lh:
                 for j in range(max(runs[r, 1] - lx0, 0), min(runs[r, 2] - lx0, lw)):
                     local[i, j] = True
+    return local, lx0, ly0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _drawn(local, lx0, ly0, fy, fx, scale):  # pragma: no cover - compiled
+    """Whether the full-resolution pixel ``(fy, fx)`` is in the component ``local`` drawn at full resolution:
+    on a segment joining two 8-adjacent pixels of it, or on one (scale 2), or in it (scale 1)."""
+    if scale == 1:
+        return local[fy - ly0, fx - lx0]
+    a0, a1 = (fy - 1) // 2 - ly0, fy // 2 - ly0  # the shrunk rows (one when odd) and columns around it
+    b0, b1 = (fx - 1) // 2 - lx0, fx // 2 - lx0
+    return (local[a0, b0] and local[a1, b1]) or (local[a0, b1] and local[a1, b0])
+
+
+@njit(cache=True, nogil=True)
+def _filled(runs, parent, r0, r1, root, x0, y0, h, w, scale):  # pragma: no cover - compiled
+    """The component whose root run is ``root`` (its runs among ``runs[r0:r1]``, shrunk ``scale`` = 1 or 2
+    times) drawn at full resolution from ``(x0, y0)``, ``(h, w)`` pixels, 0/255, as OpenCV fills its contour
+    polygon through the boundary pixels' centres."""
+    local, lx0, ly0 = _local(runs, parent, r0, r1, root, x0, y0, h, w, scale)
     out = np.zeros((h, w), np.uint8)
     for i in range(h):
-        fy = y0 + i
         for j in range(w):
-            fx = x0 + j
-            if scale == 1:
-                if local[fy - ly0, fx - lx0]:
-                    out[i, j] = 255
-                continue
-            a0, a1 = (fy - 1) // 2 - ly0, fy // 2 - ly0  # the shrunk rows (one when odd) and columns around it
-            b0, b1 = (fx - 1) // 2 - lx0, fx // 2 - lx0
-            if (local[a0, b0] and local[a1, b1]) or (local[a0, b1] and local[a1, b0]):
+            if _drawn(local, lx0, ly0, y0 + i, x0 + j, scale):
                 out[i, j] = 255
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _filled_rows(runs, parent, r0, r1, root, x0, y0, h, w, scale):  # pragma: no cover - compiled
+    """:func:`_filled` packed as uint64 rows (pixel j at bit ``j + _PAD``; ``w + 2 _PAD <= 64``)."""
+    local, lx0, ly0 = _local(runs, parent, r0, r1, root, x0, y0, h, w, scale)
+    out = np.zeros(h, np.uint64)
+    for i in range(h):
+        r = np.uint64(0)
+        for j in range(w):
+            if _drawn(local, lx0, ly0, y0 + i, x0 + j, scale):
+                r |= np.uint64(1) << np.uint64(j + _PAD)
+        out[i] = r
     return out
 
 
@@ -357,9 +383,14 @@ def segment_frame(frame, near, whole, scale, step, guard, hues, min_s, min_v, ma
                 x0, y0 = max(bx * scale - 4, 0), max(by * scale - 4, 0)
                 x1, y1 = min(bx1 * scale + 4, W), min(by1 * scale + 4, H)
                 grey = grey_image(frame[y0:y1, x0:x1])
-                filled = _filled(runs, parent, ranges[c, 0], ranges[c, 1], int(s[9]), x0, y0, y1 - y0, x1 - x0,
-                                 scale)
-                found, fx, fy = refine(grey, x0, y0, filled, masks[o1], masks[o2], scale, min_contrast)
+                r0, r1, root = ranges[c, 0], ranges[c, 1], int(s[9])
+                if x1 - x0 + 2 * _PAD <= 64:
+                    frows = _filled_rows(runs, parent, r0, r1, root, x0, y0, y1 - y0, x1 - x0, scale)
+                    found, fx, fy = refine_rows(grey, x0, y0, frows, x1 - x0, masks[o1], masks[o2], scale,
+                                                min_contrast)
+                else:
+                    filled = _filled(runs, parent, r0, r1, root, x0, y0, y1 - y0, x1 - x0, scale)
+                    found, fx, fy = refine(grey, x0, y0, filled, masks[o1], masks[o2], scale, min_contrast)
                 if found:
                     x, y = fx, fy
             out[c, r, 0], out[c, r, 1], out[c, r, 2] = s[1] * scale * scale, x, y

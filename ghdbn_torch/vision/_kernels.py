@@ -108,7 +108,13 @@ def refine(grey, x0, y0, filled, others1, others2, scale, min_contrast):  # prag
     h, w = filled.shape
     if w + 2 * _PAD > 64 or scale + 1 > _PAD:
         return _refine_wide(grey, x0, y0, filled, others1, others2, scale, min_contrast)
-    frows = _pack(filled)
+    return refine_rows(grey, x0, y0, _pack(filled), w, others1, others2, scale, min_contrast)
+
+
+@njit(cache=True, nogil=True)
+def refine_rows(grey, x0, y0, frows, w, others1, others2, scale, min_contrast):  # pragma: no cover - compiled
+    """:func:`refine` of a blob given as packed rows (``frows``, ``w`` pixels wide, ``w + 2 _PAD <= 64``)."""
+    h = frows.shape[0]
     inner = _bit_square(frows, w, scale, False)
     grown = _bit_square(frows, w, 2 + scale // 2, True)
     mh, mw = others1.shape
