@@ -401,7 +401,9 @@ def _vision(doc: dict) -> str:
         f"differ by at most "
         f"{f['windows_vs_whole_px']:.3g} px ({f['windows_per_frame']:.2f} windows a frame, "
         f"{f['whole_frames']:,} frames segmented whole at the saturation recalibrations, "
-        f"{f['windows_grown']:,} windows grown over a cut blob).",
+        f"{f['windows_grown']:,} windows grown over a cut blob)."
+        + (f" With the compiled kernels off (OpenCV's contours, the fallback) the tracks differ from these by at most "
+           f"{f['compiled_vs_opencv_px']:.3g} px." if f.get("compiled_vs_opencv_px") is not None else ""),
     ])
 
 

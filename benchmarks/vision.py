@@ -8,7 +8,8 @@ segmenting each frame whole
 (``windows=False``, the earlier path). Each is timed by the wall clock and by the process's CPU time (the
 cost whoever else runs). The goal: tracking at >= 0.5 x the decode-only rate (the issue's "within 2x of
 decode-only"). The tracking errors against the generator's ground truth and the largest difference between
-(b) and (c) are printed too.
+(b) and (c) are printed too, and, untimed, those of (b) with the compiled kernels off (``GHDBN_TORCH_NUMBA=0``:
+OpenCV's contours, the fallback), which finds blobs otherwise (see ``ghdbn_torch.vision.segment``).
 
 **Load.** ``os.getloadavg()`` before and after, and a verdict: quiet when the 1-minute load before the run
 was under a quarter of the cores, busy otherwise (a shared machine: a busy run's figures shared the CPUs).
@@ -101,6 +102,13 @@ def main() -> int:
             return run
 
         runs = {"decode": decode, "windows": track(True), "whole": track(False)}
+        opencv = None
+        if _numba.enabled():  # the fallback's tracks (untimed)
+            previous = _numba.set_enabled(False)
+            try:
+                opencv = track(True)()[1]
+            finally:
+                _numba.set_enabled(previous)
         for fn in runs.values():  # warm up: the compiled kernels load (or compile, once per machine)
             fn()
         best = {k: [np.inf, np.inf] for k in runs}
@@ -116,6 +124,8 @@ def main() -> int:
         verdict = "busy"
     fast, whole = out["windows"], out["whole"]
     tracks = {"windows": fast.result(), "whole": whole.result()}
+    if opencv is not None:
+        tracks["opencv"] = opencv.result()
     errors = {}
     free_o, free_t = ~cat.object_overlap, ~cat.target_overlap  # where nothing hides what is measured
     for name, tr in tracks.items():
@@ -124,8 +134,11 @@ def main() -> int:
         et = np.linalg.norm(tr.target - cat.target, axis=1)[free_t]
         errors[name] = {k: {"mean": float(e.mean()), "max": float(e.max())}
                         for k, e in (("hand", eh), ("object", eo), ("target", et))}
-    diff = max(float(np.abs(getattr(tracks["windows"], k) - getattr(tracks["whole"], k)).max())
-               for k in ("hand", "objects", "target"))
+    def largest(a, b):
+        return max(float(np.abs(getattr(a, k) - getattr(b, k)).max()) for k in ("hand", "objects", "target"))
+
+    diff = largest(tracks["windows"], tracks["whole"])
+    vs_opencv = largest(tracks["windows"], tracks["opencv"]) if "opencv" in tracks else None
     fps = {k: {"wall": n / v[0], "cpu": n / v[1]} for k, v in best.items()}
     seg = fast.segment
     print(f"video: {n} frames, 320x240, {args.fourcc}, noise+blur+drift+jpeg; one core, cv2 threads 1, "
@@ -138,13 +151,15 @@ def main() -> int:
         f = fps[k]
         print(f"{labels[k]:34s} {f['wall']:16.0f} {f['cpu']:15.0f} "
               f"{f['wall'] / fps['decode']['wall']:10.2f} {f['cpu'] / fps['decode']['cpu']:10.2f}")
-    for k in ("windows", "whole"):
+    for k in errors:
         e = errors[k]
         print(f"{k:>7s}: error mean/max px: hand {e['hand']['mean']:.2f}/{e['hand']['max']:.2f}, object "
               f"{e['object']['mean']:.2f}/{e['object']['max']:.2f}, target {e['target']['mean']:.2f}/"
               f"{e['target']['max']:.2f}")
     print(f"windows vs whole frames: largest difference {diff:.3g} px; {seg.windows / n:.2f} windows a frame, "
           f"{seg.whole_frames} frames segmented whole, {seg.grown} windows grown")
+    if vs_opencv is not None:
+        print(f"compiled vs OpenCV fallback (numba off): largest difference {vs_opencv:.3g} px")
     write_results("vision", {
         "frames": n, "width": cat.config.width, "height": cat.config.height, "fourcc": args.fourcc,
         "repeat": args.repeat, "episode_seed": seed, "degradation": "noise 4, blur 0.6, lighting drift 0.15, jpeg 60",
@@ -156,7 +171,8 @@ def main() -> int:
         "tracking_ms_per_frame": 1e3 * (best["windows"][0] - best["decode"][0]) / n,
         "tracking_ms_per_frame_cpu": 1e3 * (best["windows"][1] - best["decode"][1]) / n,
         "errors_px": errors, "hand_error_px": errors["windows"]["hand"], "windows_vs_whole_px": diff,
-        "windows_per_frame": seg.windows / n, "whole_frames": seg.whole_frames, "windows_grown": seg.grown,
+        "compiled_vs_opencv_px": vs_opencv, "windows_per_frame": seg.windows / n, "whole_frames": seg.whole_frames,
+        "windows_grown": seg.grown,
     }, out=args.out)
     return 0
 

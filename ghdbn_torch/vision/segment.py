@@ -349,6 +349,7 @@ class Segmenter:
             cv = self._cv
             small = cv.resize(frame, (W // sc, H // sc), interpolation=cv.INTER_AREA) if sc > 1 else frame
             self._calibrate(cv.cvtColor(small, cv.COLOR_BGR2HSV))
+            self._args = None
         self._frames += 1
         h, w = H // sc, W // sc
         if self._work is None or self._work[0].shape[1:] != (h, w) or self._keep[1] != num_objects:
@@ -357,12 +358,13 @@ class Segmenter:
                           np.empty(n, np.int32), np.empty(n, np.int32), np.empty((n, fk.STATS)), np.empty((64, 4)),
                           np.empty((64, 4), np.int64), np.empty((3, max(num_objects, 1), 3)), np.zeros(6, np.int64))
             self._keep = np.array([1, num_objects, 1], np.int64)
-            self._consts = (sc, c.search_step, c.guard)
+            self._args = None
+        if self._args is None:  # the kernel's arguments after the frame's own, until the next calibration
+            self._args = (sc, c.search_step, c.guard, self._hues, self.saturation, c.min_value, c.max_windows,
+                          float(c.max_window_fraction), float(c.min_area), self._keep, bool(c.refine),
+                          float(c.min_contrast), *self._work)
         near = np.array(near, np.float64).reshape(-1, 4) if near and not whole else _NO_BOXES
-        fk.segment_frame(
-            frame, near, bool(whole), *self._consts, self._hues, self.saturation, c.min_value, c.max_windows,
-            float(c.max_window_fraction), float(c.min_area), self._keep, bool(c.refine), float(c.min_contrast),
-            *self._work)
+        fk.segment_frame(frame, near, bool(whole), *self._args)
         n0, n1, n2, windows, grown, whole = self._work[-1].tolist()
         if whole:
             self.whole_frames += 1
