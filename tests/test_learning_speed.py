@@ -55,6 +55,37 @@ def _model(g: torch.Generator, H: int, L: int, D: int = 2) -> GHDBN:
     return m
 
 
+def _edge_rule(tables: dict, ev: ItmEvent, new_edge_prob: float) -> dict:
+    """The reference: apply_event's edge rule as it was written before the fast path, one event, fresh tensors."""
+    t = dict(tables)
+    a, b = ev.a, ev.b
+    trans = t["low_trans"].clone()
+    value = new_edge_prob if ev.kind == ADD_EDGE else 0.0
+    trans[:, a, b] = value
+    trans[:, b, a] = value
+    rows = trans[:, [a, b], :]
+    untrained = (t["low_trans_count"][:, [a, b]] == 0)[:, :, None]
+    rows = torch.where(untrained, (rows > 0).to(rows.dtype), rows)
+    trans[:, [a, b], :] = cpt.normalise(rows)
+    t["low_trans"] = trans
+    return t
+
+
+def test_edge_events_torch_path_equals_the_rule():
+    g = torch.Generator().manual_seed(7)
+    m = _model(g, 4, 10)
+    events = [ItmEvent(ADD_EDGE, 0, 3), ItmEvent(REMOVE_EDGE, 1, 2), ItmEvent(ADD_EDGE, 4, 9)]  # different rows
+    want = {"low_trans": m.low_trans, "low_trans_count": m.low_trans_count}
+    for ev in events:
+        want = _edge_rule(want, ev, 0.05)
+    got = m.low_trans.clone()
+    cpt._edge_events_torch(got, m.low_trans_count, events, 0.05)
+    assert torch.equal(got, want["low_trans"])
+    got = m.low_trans.clone()
+    cpt.edge_events_(got, m.low_trans_count, events, 0.05)  # the numpy path on CPU
+    assert torch.equal(got, want["low_trans"])
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_edge_runs_equal_the_events_one_by_one(seed):
     g = torch.Generator().manual_seed(seed)
@@ -66,8 +97,11 @@ def test_edge_runs_equal_the_events_one_by_one(seed):
     evidence = {name: getattr(m, name).clone() for name in EVIDENCE_BUFFERS}
     cov_init = c["init_variance"] * torch.eye(m.obs_dim)
     for ev in events:  # the reference: every event alone, on fresh tensors
-        tables = cpt.apply_event(tables, ev, new_edge_prob=c["new_edge_prob"], end_init=structure.end_prior(c),
-                                 cov_init=cov_init)
+        if ev.kind in (ADD_EDGE, REMOVE_EDGE):
+            tables = _edge_rule(tables, ev, c["new_edge_prob"])
+        else:
+            tables = cpt.apply_event(tables, ev, new_edge_prob=c["new_edge_prob"], end_init=structure.end_prior(c),
+                                     cov_init=cov_init)
         evidence = evidence_after_event(evidence, ev)
     before = {name: t.clone() for name, t in m.named_buffers()}
     held = {name: t for name, t in m.named_buffers()}

@@ -17,6 +17,7 @@ not touch keep their learned values. Rows whose support changed are renormalised
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -117,15 +118,35 @@ def edge_events_(trans: Tensor, trans_count: Tensor, events: list[ItmEvent], new
     The events touch pairwise different rows (each event its rows a and b), so taken together they give what
     they give one after the other: an event writes and renormalises its own two rows only, and each row's sum
     is its own. A row no data has touched keeps the prior, uniform over its allowed moves; a learned row gives
-    a new edge ``new_edge_prob`` (a removed one 0) and is renormalised.
+    a new edge ``new_edge_prob`` (a removed one 0) and is renormalised. On CPU the indexing runs in numpy on the
+    tensors' memory (a few µs a step instead of torch's tens); the row sums are torch's either way, and the
+    division is IEEE's in both.
     """
-    idx = []
-    for ev in events:
-        value = new_edge_prob if ev.kind == ADD_EDGE else 0.0
-        trans[:, ev.a, ev.b] = value
-        trans[:, ev.b, ev.a] = value
-        idx += [ev.a, ev.b]
-    rows = trans[:, idx, :]
-    untrained = (trans_count[:, idx] == 0)[:, :, None]
+    if trans.device.type != "cpu" or trans.requires_grad:
+        _edge_events_torch(trans, trans_count, events, new_edge_prob)
+        return
+    a, b = np.array([ev.a for ev in events]), np.array([ev.b for ev in events])
+    values = np.array([new_edge_prob if ev.kind == ADD_EDGE else 0.0 for ev in events], dtype=trans.numpy().dtype)
+    t, counts = trans.numpy(), trans_count.numpy()
+    t[:, a, b] = values
+    t[:, b, a] = values
+    idx = np.stack([a, b], 1).reshape(-1)
+    rows = t[:, idx, :]
+    rows = np.where((counts[:, idx] == 0)[:, :, None], (rows > 0).astype(t.dtype), rows)
+    sums = torch.from_numpy(rows).sum(-1, keepdim=True).numpy()  # normalise's sums, torch's
+    t[:, idx, :] = rows / np.where(sums > 0, sums, np.ones_like(sums))
+
+
+def _edge_events_torch(trans: Tensor, trans_count: Tensor, events: list[ItmEvent], new_edge_prob: float) -> None:
+    """:func:`edge_events_` in torch, on any device."""
+    dev = trans.device
+    a, b = torch.tensor([ev.a for ev in events], device=dev), torch.tensor([ev.b for ev in events], device=dev)
+    values = torch.tensor([new_edge_prob if ev.kind == ADD_EDGE else 0.0 for ev in events], dtype=trans.dtype,
+                          device=dev)
+    trans[:, a, b] = values
+    trans[:, b, a] = values
+    idx = torch.stack([a, b], 1).reshape(-1)  # a_1, b_1, a_2, b_2, ...
+    rows = trans.index_select(1, idx)
+    untrained = (trans_count.index_select(1, idx) == 0)[:, :, None]
     rows = torch.where(untrained, (rows > 0).to(rows.dtype), rows)
-    trans[:, idx, :] = normalise(rows)
+    trans.index_copy_(1, idx, normalise(rows))
