@@ -53,7 +53,7 @@ def plain_batch(obs, lengths, dim: int, like: Tensor, loc: Tensor, scale: Tensor
     :func:`._scan.in_range`: the same test value by value as the full check's on the extremes. Returns
     ``(x (B, T, D), None, single)``."""
     if (lengths is not None or not isinstance(obs, Tensor) or obs.dtype != like.dtype or obs.ndim not in (2, 3)
-            or obs.device.type != "cpu" or like.device.type != "cpu" or obs.requires_grad
+            or not obs.is_cpu or not like.is_cpu or obs.requires_grad
             or not obs.is_contiguous() or obs.shape[-1] != dim or obs.numel() == 0):
         return None
     scan = compiled_scan()
@@ -72,7 +72,7 @@ def _compiled_route(kernel: FlatKernel, batch: int, *tensors: Tensor):
         return None
     grad = torch.is_grad_enabled()
     for t in tensors:
-        if t.device.type != "cpu" or t.dtype not in (torch.float32, torch.float64) or (grad and t.requires_grad):
+        if not t.is_cpu or t.dtype not in (torch.float32, torch.float64) or (grad and t.requires_grad):
             return None
     return compiled_scan()
 

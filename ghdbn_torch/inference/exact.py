@@ -45,6 +45,7 @@ __all__ = ["FixedLagStream", "FlatKernel", "forward_filter", "smooth", "Streamin
 
 
 _DIV_MAX_B = 16  # above, normalise by a reciprocal's product: a (B,) divisor broadcast over (H, L, B) is slow on CPU
+_NO_KEPT = {d: torch.zeros(0, 0, 0, 0, dtype=d) for d in (torch.float32, torch.float64)}  # keep=None: nothing kept
 _LANES_MIN_B = 8  # the compiled scan takes the streams in vector groups (:func:`._scan.scan_lanes`) from this B
 
 
@@ -184,7 +185,7 @@ def _compiled_filter(scan, kernel: FlatKernel, emission: GaussianEmission, obs: 
     tables = kernel.compiled_tables()
     dtype = obs.dtype  # frames, posteriors and kept messages in the model's dtype: each rounded once where written
     post = obs.new_zeros(B, T, H) if lengths is not None else obs.new_empty(B, T, H)
-    kept = obs.new_zeros((T, H, L, B) if keep == "joint" else (T, 1, L, B) if keep == "low" else (0, 0, 0, 0))
+    kept = obs.new_zeros((T, H, L, B) if keep == "joint" else (T, 1, L, B)) if keep else _NO_KEPT[dtype]
     n = np.full(B, T, dtype=np.int64) if lengths is None else lengths.detach().to(torch.long).contiguous().numpy()
     post_np, kept_np, mode = post.numpy(), kept.numpy(), {None: 0, "joint": 1, "low": 2}[keep]
     W = scan.LANES
