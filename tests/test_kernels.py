@@ -258,3 +258,44 @@ def test_many_streams_in_vector_groups_and_the_auto_route_at_every_batch(monkeyp
     model.filter(x[:exact._COMPILED_MAX_B])
     model.filter(torch.cat([x] * 30))  # B = 1290
     assert calls == ["scan", "scan_lanes", "scan_lanes"]
+
+
+@compiled
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_the_compiled_check_of_plain_frames_passes_what_the_full_check_passes(dtype):
+    """plain_batch (one compiled pass, GHDBN._prepare's fast path) against check_batch (the full check): where it
+    answers, the same tensors; it answers None for every batch the full check refuses (NaN, infinity, a value just
+    beyond the range, on either side of the limit's rounding) and for what it does not take (lengths, another
+    dtype, a non-contiguous tensor), so the full check then raises its own message."""
+    from ghdbn_torch.inference._flat_kernel import plain_batch
+    from ghdbn_torch.inference.emission import max_standardised
+    from ghdbn_torch.models.validation import check_batch
+
+    model = random_ghdbn(2, 6, seed=1, dtype=dtype)
+    like, loc, scale = model._like(), model.feature_loc, model.feature_scale
+    x = model.sample(20, torch.Generator().manual_seed(0), num_sequences=3).obs
+    for obs in (x, x[0]):
+        got = plain_batch(obs, None, 3, like, loc, scale)
+        want = check_batch(obs, None, 3, like, loc, scale)
+        assert got is not None and got[1] is None and got[2] == want[2] and torch.equal(got[0], want[0])
+    limit = max_standardised(dtype)
+    edge = float(loc[1]) + limit * float(scale[1])  # the largest value taken in feature 1, to rounding
+    for value in (float("nan"), float("inf"), edge * (1 + 1e-6), edge * (1 - 1e-6), -edge * (1 + 1e-6),
+                  torch.nextafter(torch.tensor(edge, dtype=dtype), torch.tensor(float("inf"), dtype=dtype)).item()):
+        bad = x.clone()
+        bad[1, 7, 1] = value
+        got = plain_batch(bad, None, 3, like, loc, scale)
+        try:
+            check_batch(bad, None, 3, like, loc, scale)
+            refused = False
+        except ValueError:
+            refused = True
+        assert (got is None) if refused else (got is not None or not torch.isfinite(bad).all())
+        if refused:
+            with pytest.raises(ValueError):
+                model.filter(bad)
+    assert plain_batch(x, torch.tensor([20, 5, 1]), 3, like, loc, scale) is None
+    assert plain_batch(x.transpose(0, 1), None, 3, like, loc, scale) is None  # not contiguous
+    other = torch.float64 if dtype == torch.float32 else torch.float32
+    assert plain_batch(x.to(other), None, 3, like, loc, scale) is None
+    assert plain_batch(x.numpy(), None, 3, like, loc, scale) is None
