@@ -296,7 +296,8 @@ def segment_frame(frame, near, whole, scale, step, guard, hues, min_s, min_v, ma
 
     ``near`` (n, 4): the boxes where entities are expected (full-resolution floats); ``whole``: segment the
     whole frame instead of windows. ``masks`` (3, h, w) uint8, ``extent`` (3, h, 2) int64, ``runs`` (3 h w, 5)
-    int32, ``parent`` and ``cid`` (3 h w,) int32, ``stats`` (3 h w, STATS) float64, ``raw`` (r, 4) float64,
+    int32, ``parent`` and ``cid`` (3 h w,) int32, ``stats`` (m, STATS) float64 (components past the m-th in
+    raster order are left out), ``raw`` (r, 4) float64,
     ``boxes`` (r, 4) int64: work buffers (h, w: the frame shrunk ``scale`` times; ``masks`` and ``extent`` are
     written, and read, in the windows only). ``out`` (3, max(keep), 3): each colour's (red, blue, green) blobs,
     the ``keep[c]`` largest with area >= ``min_area`` as ``(area, x, y)``, largest first.

@@ -355,7 +355,8 @@ class Segmenter:
         if self._work is None or self._work[0].shape[1:] != (h, w) or self._keep[1] != num_objects:
             n = 3 * h * w + 16  # work buffers, kept between frames (at most a run a pixel)
             self._work = (np.zeros((3, h, w), np.uint8), np.empty((3, h, 2), np.int64), np.empty((n, 5), np.int32),
-                          np.empty(n, np.int32), np.empty(n, np.int32), np.empty((n, fk.STATS)), np.empty((64, 4)),
+                          np.empty(n, np.int32), np.empty(n, np.int32), np.empty((min(n, 1 << 16), fk.STATS)),
+                          np.empty((64, 4)),
                           np.empty((64, 4), np.int64), np.empty((3, max(num_objects, 1), 3)), np.zeros(6, np.int64))
             self._keep = np.array([1, num_objects, 1], np.int64)
             self._args = None
