@@ -206,3 +206,30 @@ def test_colour_extents_bound_each_rows_colour():
             want = (cols.min(), cols.max()) if len(cols) else (64, -1)
             assert tuple(extent[c, i]) == want
     assert (extent[:, 5:40, 1] >= 0).sum() > 50
+
+
+def test_percentile_from_counts_is_numpys():
+    rng = np.random.default_rng(11)
+    for n in (1, 2, 3, 19, 20, 21, 100, 4800, 4801, 77777):
+        values = rng.integers(0, rng.integers(1, 257), n).astype(np.uint8)
+        assert seg._percentile95(np.bincount(values, minlength=256)) == float(np.percentile(values, 95)), n
+
+
+@needs_numba
+@pytest.mark.parametrize("scale", [1, 2])
+def test_compiled_calibration_is_opencvs(scale):
+    """The table's saturation threshold from the compiled histogram against OpenCV's resize, cvtColor and
+    np.percentile, on random frames of every brightness and a plain light table."""
+    fk = _kernels()
+    rng = np.random.default_rng(scale)
+    frames = [rng.integers(0, rng.integers(1, 257), (96, 128, 3)).astype(np.uint8) for _ in range(30)]
+    frames.append(np.full((96, 128, 3), 220, np.uint8))
+    for frame in frames:
+        small = cv2.resize(frame, (128 // scale, 96 // scale), interpolation=cv2.INTER_AREA)
+        hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+        np.testing.assert_array_equal(fk.saturation_histogram(frame, scale, fk.SDIV),
+                                      np.bincount(hsv[::2, ::2, 1].ravel(), minlength=256))
+        want, got = seg.Segmenter(seg.SegmentConfig(scale=scale)), seg.Segmenter(seg.SegmentConfig(scale=scale))
+        want._calibrate(hsv)
+        got._calibrate(None, seg._percentile95(fk.saturation_histogram(frame, scale, fk.SDIV)))
+        assert want.saturation == got.saturation

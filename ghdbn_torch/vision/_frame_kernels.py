@@ -47,6 +47,29 @@ def grey_image(bgr):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def saturation_histogram(frame, scale, sdiv):  # pragma: no cover - compiled
+    """How many of every other pixel (along both axes) of the frame shrunk ``scale`` (1 or 2) times have each
+    saturation 0-255: ``cv2.resize(..., INTER_AREA)`` then ``cv2.COLOR_BGR2HSV``'s ``[::2, ::2, 1]``, counted."""
+    hist = np.zeros(256, np.int64)
+    h, w = frame.shape[0] // scale, frame.shape[1] // scale
+    for i in range(0, h, 2):
+        for j in range(0, w, 2):
+            if scale == 2:
+                p, q = 2 * i, 2 * j
+                b = (np.int64(frame[p, q, 0]) + frame[p, q + 1, 0] + frame[p + 1, q, 0] + frame[p + 1, q + 1, 0]
+                     + 2) >> 2
+                g = (np.int64(frame[p, q, 1]) + frame[p, q + 1, 1] + frame[p + 1, q, 1] + frame[p + 1, q + 1, 1]
+                     + 2) >> 2
+                r = (np.int64(frame[p, q, 2]) + frame[p, q + 1, 2] + frame[p + 1, q, 2] + frame[p + 1, q + 1, 2]
+                     + 2) >> 2
+            else:
+                b, g, r = np.int64(frame[i, j, 0]), np.int64(frame[i, j, 1]), np.int64(frame[i, j, 2])
+            v = max(b, g, r)
+            hist[((v - min(b, g, r)) * sdiv[v] + (1 << 11)) >> 12] += 1
+    return hist
+
+
+@njit(cache=True, nogil=True)
 def _merge(boxes, n):  # pragma: no cover - compiled
     """Unions of the overlapping half-open boxes ``boxes[:n]`` in place, until none overlap; returns their number."""
     changed = True

@@ -215,6 +215,20 @@ def _pick(cv, kernels, found: list, min_area: float, keep: int, frame: np.ndarra
 _NO_BOXES = np.zeros((0, 4))
 
 
+def _percentile95(hist: np.ndarray) -> float:
+    """``np.percentile(values, 95)`` (its default, linear method: the same arithmetic) of the values 0-255
+    counted in ``hist``."""
+    n = int(hist.sum())
+    v = (n - 1) * 0.95
+    lo = math.floor(v)
+    g = v - lo
+    cum = np.cumsum(hist)
+    a = int(np.searchsorted(cum, lo + 1))  # the order statistics lo and lo + 1 (from 0)
+    b = int(np.searchsorted(cum, lo + 2)) if lo + 1 < n else a
+    d = b - a
+    return b - d * (1 - g) if g >= 0.5 else a + d * g
+
+
 class ColourMasks(NamedTuple):
     """:meth:`Segmenter.masks`' result: binary uint8 masks of the ``red`` (hand), ``blue`` and ``green`` pixels."""
 
@@ -268,11 +282,13 @@ class Segmenter:
         """Frames segmented so far."""
         return self._frames
 
-    def _calibrate(self, hsv: np.ndarray):
+    def _calibrate(self, hsv: np.ndarray | None, table: float | None = None):
+        """The saturation threshold from the table: the 95th percentile of the saturation of every other pixel
+        of ``hsv`` (the frame shrunk, in HSV), or ``table``, that percentile computed elsewhere."""
         c = self.config
-        s = hsv[::2, ::2, 1]
-        table = float(np.percentile(s, 95))
-        self.saturation = int(np.clip(table + c.saturation_margin, c.min_saturation, c.max_saturation))
+        if table is None:
+            table = float(np.percentile(hsv[::2, ::2, 1], 95))
+        self.saturation = int(min(max(table + c.saturation_margin, c.min_saturation), c.max_saturation))
         s, v = self.saturation, c.min_value
         (r0, r1), (r2, r3) = c.red_hue
         self._bounds = (((r0, s, v), (r1, 255, 255)), ((r2, s, v), (r3, 255, 255)),
@@ -346,9 +362,7 @@ class Segmenter:
         sc = c.scale
         H, W = frame.shape[:2]
         if self.saturation is None or self._frames % c.recalibrate_every == 0:  # the table's saturation
-            cv = self._cv
-            small = cv.resize(frame, (W // sc, H // sc), interpolation=cv.INTER_AREA) if sc > 1 else frame
-            self._calibrate(cv.cvtColor(small, cv.COLOR_BGR2HSV))
+            self._calibrate(None, _percentile95(fk.saturation_histogram(frame, sc, fk.SDIV)))
             self._args = None
         self._frames += 1
         h, w = H // sc, W // sc
