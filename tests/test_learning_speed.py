@@ -146,3 +146,26 @@ def test_float32_rounding_in_float64_is_float32_arithmetic():
     for got, w in zip(out, want):
         assert np.array_equal(got.astype(np.float32), w)
         assert np.array_equal(got, w.astype(np.float64))  # float64 holding float32 numbers exactly
+
+
+def test_surely_above_agrees_with_the_eigenvalues():
+    from ghdbn_torch.inference.online_em import surely_above
+
+    g = torch.Generator().manual_seed(3)
+    floor = 1e-2
+    q, _ = torch.linalg.qr(torch.randn(4000, 3, 3, generator=g, dtype=torch.float64))
+    # eigenvalues around the floor: far under, just under, at, just over, far over (relative steps 1e-16 .. 1e2)
+    rel = 10.0 ** -torch.randint(0, 17, (4000, 3), generator=g).double()
+    sign = torch.randint(-1, 2, (4000, 3), generator=g).double()
+    lam = (floor * (1 + sign * rel)).clamp_min(1e-6)
+    lam[::7] *= 50.0  # some well above
+    covs = (q * lam[:, None, :]) @ q.transpose(-1, -2)
+    covs = 0.5 * (covs + covs.transpose(-1, -2))
+    low = torch.linalg.eigvalsh(covs).amin(-1)
+    sure = torch.tensor([surely_above(c[None], floor) for c in covs])
+    assert not bool((sure & (low < floor)).any())  # never "sure" where an eigenvalue is under the floor
+    assert bool(sure[low > floor * (1 + 1e-6)].all())  # and sure wherever every eigenvalue is clearly above it
+    assert surely_above(covs[low > floor * 1.01], floor) and not surely_above(covs, floor)  # batches: all or none
+    bad = covs[:3].clone()
+    bad[1, 0, 0] = float("nan")
+    assert not surely_above(bad, floor) and surely_above(covs[:0], floor)

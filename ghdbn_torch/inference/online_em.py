@@ -45,7 +45,7 @@ from .chain import chain_start
 from .particles.low import LowParticles
 
 __all__ = ["EMSettings", "LowParams", "ParticleTwoSlice", "em_pass", "em_pass_active", "active_states",
-           "covariance_pass", "floor_covariances", "PD_TOL"]
+           "covariance_pass", "floor_covariances", "surely_above", "PD_TOL"]
 
 PD_TOL = 1e-3  # a stored covariance's eigenvalues are >= min_variance · (1 − PD_TOL)
 
@@ -322,6 +322,22 @@ def covariance_pass(y: Tensor, weights: Tensor, means: Tensor, covariances: Tens
     cov_count[active] = counts[-1].to(cov_count.dtype)
 
 
+def surely_above(covariances: Tensor, floor: float) -> bool:
+    """True when every matrix of ``covariances`` (N, D, D), float64, has all its eigenvalues ≥ ``floor`` beyond
+    doubt: each C − (floor + δ) I, δ = 1e-9 (max |C| + |floor|), has a Cholesky factor. The factorisation's backward
+    error and LAPACK's eigenvalue error are both under ~10 D ε max |C| ≪ δ, so where this says True every eigenvalue
+    ``torch.linalg.eigvalsh`` gives is ≥ floor too: a test of eigenvalues against a floor may skip them then (a
+    Cholesky of N small matrices costs a fraction of their eigenvalues). False: not sure (non-finite entries
+    included); compute them."""
+    if not covariances.shape[0]:
+        return True
+    if not bool(torch.isfinite(covariances).all()):
+        return False
+    shift = floor + 1e-9 * (covariances.abs().amax((-1, -2), keepdim=True) + abs(floor))
+    eye = torch.eye(covariances.shape[-1], dtype=covariances.dtype, device=covariances.device)
+    return not bool(torch.linalg.cholesky_ex(covariances - shift * eye).info.any())
+
+
 def floor_covariances(covariances: Tensor, floor: float, dtype: torch.dtype) -> Tensor:
     """Covariances (N, D, D), float64, stored in ``dtype`` with every eigenvalue of the stored matrix
     ≥ ``floor`` · (1 − PD_TOL).
@@ -337,6 +353,8 @@ def floor_covariances(covariances: Tensor, floor: float, dtype: torch.dtype) -> 
     f64, D = torch.float64, covariances.shape[-1]
     eps = torch.finfo(dtype).eps
     for attempt in range(4):
+        if surely_above(out.to(f64), floor * (1 - PD_TOL)):  # no eigenvalue under the floor: as stored
+            return out
         low = torch.linalg.eigvalsh(out.to(f64)).amin(-1) < floor * (1 - PD_TOL)
         if not bool(low.any()):
             return out

@@ -42,6 +42,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ..inference.online_em import surely_above
+
 __all__ = ["SCALINGS", "NOISE_FLOOR", "REL_FLOOR", "ABS_FLOOR", "check_scaling", "merge_moments", "online_update",
            "online_scale", "frame_differences", "floored_scale", "affine_change", "reexpress", "floor_eigenvalues"]
 
@@ -141,6 +143,8 @@ def floor_eigenvalues(covariances: Tensor, floor: float) -> Tensor:
         return covariances
     c = covariances.to(torch.float64)
     c = 0.5 * (c + c.transpose(-1, -2))
+    if surely_above(c, floor):  # no eigenvalue under the floor: unchanged (as the test below finds)
+        return covariances
     lam, vec = torch.linalg.eigh(c)
     low = lam.min(-1).values < floor
     if not bool(low.any()):

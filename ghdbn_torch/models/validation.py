@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 
 from ..inference.checks import as_float_tensor, check_frame, check_range
-from ..inference.online_em import PD_TOL
+from ..inference.online_em import PD_TOL, surely_above
 
 __all__ = ["SUPPORTED_DTYPES", "as_float_tensor", "as_index", "check_batch", "check_sequence", "check_lengths",
            "check_frame", "check_filter", "check_lag", "check_learn", "check_range", "check_generator",
@@ -253,9 +253,9 @@ def learned_state_problems(model) -> list[str]:
 
         problems += row_problems(dict(model.named_buffers()), model.num_high_states)
     covs = model.scaled_covariances
-    if covs.shape[0] and "scaled_covariances" not in problems:
+    floor = model.config["min_variance"] * (1 - PD_TOL)
+    if covs.shape[0] and "scaled_covariances" not in problems and not surely_above(covs.to(torch.float64), floor):
         low = torch.linalg.eigvalsh(covs.to(torch.float64)).amin(-1)
-        floor = model.config["min_variance"] * (1 - PD_TOL)
         if bool((low < floor).any()):
             bad = torch.nonzero(low < floor).flatten().tolist()
             problems.append(f"scaled_covariances of node(s) {bad[:5]} with eigenvalues down to {float(low.min()):.3g} "
