@@ -346,6 +346,9 @@ def test_choose_strength_scores_held_out_demonstrations_as_a_direct_count():
     assert best == 4.0 and scores[4.0] > scores[math.inf] + 0.05  # spread tells the actions apart
     special = specialise(model, train, assignment, "auto", learn=learn)
     assert special.specialised["strength"] in (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0, 1024.0)
+    plain = specialise(model, train, assignment, "auto", learn=learn, candidates=(math.inf,))
+    assert plain.num_low_states == model.num_low_states and plain.specialised["strength"] == "inf"
+    assert plain is not model and torch.equal(plain.filter(train[0]), model.filter(train[0]))
     with pytest.raises(ValueError, match="needs learn"):
         specialise(model, train, assignment, "auto")
     with pytest.raises(ValueError, match="candidate strength"):

@@ -57,6 +57,7 @@ online), among :data:`STRENGTHS`, ``math.inf`` (no specialisation) included.
 """
 from __future__ import annotations
 
+import copy
 import math
 
 import torch
@@ -338,7 +339,7 @@ def _assemble(model, totals, k: float):
 
 @torch.no_grad()
 def specialise(model, demos, assignment, strength: float | str = 8.0, *, responsibilities: str = "smoothed",
-               learn=None):
+               learn=None, candidates=STRENGTHS):
     """A new GHDBN whose XL map holds one copy of every node per XH, each fitted to that XH's frames.
 
     Args:
@@ -351,9 +352,11 @@ def specialise(model, demos, assignment, strength: float | str = 8.0, *, respons
         responsibilities: ``"smoothed"`` (XH h's own forward-backward) or ``"nodes"`` (module docstring).
         learn: for ``strength="auto"``, ``learn(demos, structure)`` -> GHDBN, the learning that made ``model``
             with each demonstration's XH given (:func:`choose_strength`).
+        candidates: the strengths ``"auto"`` chooses among.
 
     Returns:
-        The specialised GHDBN (H XH, H·L XL states; same dtype, device, scaling, names). Its attribute
+        The specialised GHDBN (H XH, H·L XL states; same dtype, device, scaling, names); where ``"auto"``
+        chooses ``math.inf``, a copy of ``model`` instead (the same posteriors, without the H·L states). Its attribute
         ``specialised`` (not saved; plain JSON) holds the strength used (``"inf"`` for ``math.inf``), the
         responsibilities and, for ``"auto"``, the cross-validation scores by strength.
     """
@@ -364,9 +367,12 @@ def specialise(model, demos, assignment, strength: float | str = 8.0, *, respons
             raise ValueError(f"strength must be a number > 0 or 'auto', got {strength!r}")
         if not callable(learn):
             raise ValueError("strength='auto' needs learn, a function (demos, structure) -> GHDBN (choose_strength)")
-        strength, scores = choose_strength(model, demos, assignment, learn, responsibilities=kind)
+        strength, scores = choose_strength(model, demos, assignment, learn, candidates, responsibilities=kind)
     z, hs, k = _check(model, demos, assignment, strength, kind)
-    out = _assemble(model, _totals(_demo_statistics(model, z, hs, kind), hs, model.num_high_states), k)
+    if scores is not None and math.isinf(k):  # no specialisation chosen: the input's chain, renamed, is itself
+        out = copy.deepcopy(model)
+    else:
+        out = _assemble(model, _totals(_demo_statistics(model, z, hs, kind), hs, model.num_high_states), k)
     out.specialised = {"strength": k if math.isfinite(k) else "inf", "responsibilities": kind,
                        "scores": None if scores is None else {str(a): round(b, 6) for a, b in scores.items()}}
     return out
