@@ -242,13 +242,31 @@ def _finite(t: Tensor) -> bool:
     return bool(torch.isfinite(t).all())
 
 
+def _rows_surely_fine(model) -> bool:
+    """Every probability row :func:`.invariants.row_problems` checks sums to 1 within half its tolerance, by numpy's
+    float64 sums of CPU tensors (which differ from torch's by ~L ε₆₄, far under the other half): then row_problems
+    finds nothing. False: not sure (or not on CPU); ask row_problems."""
+    from .invariants import _ROWS, _row_tolerance
+
+    if not model.num_high_states:
+        return True
+    for name in _ROWS:
+        t = getattr(model, name)
+        if t.device.type != "cpu" or t.requires_grad or not t.numel():
+            return False
+        dev = np.abs(t.numpy().sum(-1, dtype=np.float64) - 1.0).max()
+        if not dev <= 0.5 * _row_tolerance(t.dtype, t.shape[-1]):
+            return False
+    return True
+
+
 def learned_state_problems(model) -> list[str]:
     """What would make ``model`` (a GHDBN) unusable: its non-finite buffers, probability rows that do not
     sum to one (``high_init``, ``high_trans``, ``low_init``, ``low_trans``), and covariances whose smallest
     eigenvalue (as stored, standardised units) is under ``min_variance`` · (1 − PD_TOL)."""
     problems = [name for name, t in model.state_dict().items() if t.is_floating_point() and t.numel()
                 and not _finite(t)]
-    if not problems:  # the rows' check of a model file (:func:`.io.row_problems`), on the model as learned
+    if not problems and not _rows_surely_fine(model):  # the rows' check of a model file (:func:`.io.row_problems`)
         from .io import row_problems
 
         problems += row_problems(dict(model.named_buffers()), model.num_high_states)
