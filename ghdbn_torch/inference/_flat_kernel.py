@@ -43,6 +43,9 @@ def compiled_scan():
     return _numba.kernels(__package__ + "._scan")
 
 
+_LIMITS: dict = {}  # dtype -> max_standardised(dtype)
+
+
 def plain_batch(obs, lengths, dim: int, like: Tensor, loc: Tensor, scale: Tensor):
     """:func:`ghdbn_torch.models.validation.check_batch`'s result for plain observations, in one compiled pass, or
     None: check them in full (which refuses them with its message, or passes them).
@@ -57,11 +60,13 @@ def plain_batch(obs, lengths, dim: int, like: Tensor, loc: Tensor, scale: Tensor
             or not obs.is_contiguous() or obs.shape[-1] != dim or obs.numel() == 0):
         return None
     scan = compiled_scan()
-    if scan is None or not scan.in_range(obs.view(-1, dim).numpy(), loc.numpy(), scale.numpy(),
-                                         max_standardised(obs.dtype)):
+    limit = _LIMITS.get(obs.dtype)
+    if limit is None:
+        limit = _LIMITS[obs.dtype] = max_standardised(obs.dtype)
+    if scan is None or not scan.in_range(obs.view(-1, dim).numpy(), loc.numpy(), scale.numpy(), limit):
         return None
     single = obs.ndim == 2
-    return (obs[None] if single else obs), None, single
+    return (obs.unsqueeze(0) if single else obs), None, single
 
 
 def _compiled_route(kernel: FlatKernel, batch: int, *tensors: Tensor):

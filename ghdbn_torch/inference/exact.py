@@ -45,7 +45,8 @@ __all__ = ["FixedLagStream", "FlatKernel", "forward_filter", "smooth", "Streamin
 
 
 _DIV_MAX_B = 16  # above, normalise by a reciprocal's product: a (B,) divisor broadcast over (H, L, B) is slow on CPU
-_NO_KEPT = {d: torch.zeros(0, 0, 0, 0, dtype=d) for d in (torch.float32, torch.float64)}  # keep=None: nothing kept
+_NP_DTYPE = {torch.float32: np.dtype(np.float32), torch.float64: np.dtype(np.float64)}
+_NO_KEPT = {d: np.zeros((0, 0, 0, 0), dtype=n) for d, n in _NP_DTYPE.items()}  # keep=None: nothing kept
 _LANES_MIN_B = 8  # the compiled scan takes the streams in vector groups (:func:`._scan.scan_lanes`) from this B
 
 
@@ -184,10 +185,11 @@ def _compiled_filter(scan, kernel: FlatKernel, emission: GaussianEmission, obs: 
     H, L = kernel.H, kernel.L
     tables = kernel.compiled_tables()
     dtype = obs.dtype  # frames, posteriors and kept messages in the model's dtype: each rounded once where written
-    post = obs.new_zeros(B, T, H) if lengths is not None else obs.new_empty(B, T, H)
-    kept = obs.new_zeros((T, H, L, B) if keep == "joint" else (T, 1, L, B)) if keep else _NO_KEPT[dtype]
+    np_dtype = _NP_DTYPE[dtype]
+    post_np = (np.zeros if lengths is not None else np.empty)((B, T, H), dtype=np_dtype)  # zero past the lengths
+    kept_np = np.zeros((T, H, L, B) if keep == "joint" else (T, 1, L, B), dtype=np_dtype) if keep else _NO_KEPT[dtype]
     n = np.full(B, T, dtype=np.int64) if lengths is None else lengths.detach().to(torch.long).contiguous().numpy()
-    post_np, kept_np, mode = post.numpy(), kept.numpy(), {None: 0, "joint": 1, "low": 2}[keep]
+    mode = {None: 0, "joint": 1, "low": 2}[keep]
     W = scan.LANES
     lanes = B >= _LANES_MIN_B  # groups of W streams, one vector operation per group
     alpha = np.zeros((-(-B // W), H, L, W) if lanes else (B, H, L))
@@ -200,11 +202,9 @@ def _compiled_filter(scan, kernel: FlatKernel, emission: GaussianEmission, obs: 
         run(y, t0, min(time_chunk, T - t0), n, alpha, loglik, post_np, kept_np, mode, *em_tables, *tables)
         if progress is not None:
             progress.update(min(time_chunk, T - t0))
-    messages = None if keep is None else kept if keep == "joint" else kept[:, 0]
-    ll = torch.from_numpy(loglik[:B]) if dtype == torch.float64 else torch.empty(B, dtype=dtype)
-    if dtype != torch.float64:
-        ll.numpy()[:] = loglik[:B]  # rounded once
-    return ForwardPass(post, ll, messages)
+    messages = None if keep is None else torch.from_numpy(kept_np if keep == "joint" else kept_np[:, 0])
+    ll = loglik[:B] if np_dtype == loglik.dtype else loglik[:B].astype(np_dtype)  # rounded once
+    return ForwardPass(torch.from_numpy(post_np), torch.from_numpy(ll), messages)
 
 
 def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Tensor, c: Tensor,
