@@ -13,20 +13,19 @@ Options: ``--threads N`` (torch's and JAX's threads, default 1), ``--sizes H:L .
 nodes; the frames filtered are drawn from the model itself (``model.sample``). Every peer gets the same
 model flattened to one HMM over K = H·L states (:meth:`GHDBN.flatten`).
 
-**Batch filtering**, frames per CPU second (B·T / s of process CPU time, emissions included, best of
-``repeats``; the wall-clock rate is kept beside ours): ours is the public
-``model.filter(x)`` (on the CPU with numba, the compiled scan up to B = 32 and where K·B > 2¹⁷, torch's batched
-products between), and
+**Batch filtering**, frames per CPU second (B·T / s of process CPU time, emissions included, best of ``repeats``;
+the wall-clock rate is kept beside ours): ours is the public ``model.filter(x)`` (on the CPU with numba, the
+compiled scan at every B: one stream at a time below B = 8, groups of 8 streams as vector lanes from there), and
 beside it the same call with each route forced (``ours_compiled``, ``ours_torch``: ``GHDBN_TORCH_FILTER`` set to
-``compiled`` or ``1``); numba's compile time is measured apart, in a fresh Python with an empty cache and then
-with the cache it wrote, and never lands in a timing (each timing's warm-up call compiles); the peers are
-pomegranate's ``DenseHMM.forward`` with full and with diagonal covariances (the diagonal one is a cheaper,
-different model: its speed is the point) and ``SparseHMM.forward``
-(edges where the flat transition is non-zero), hmmlearn's ``GaussianHMM.score`` (C, one sequence after
-another, so timed once per model on a few sequences) and dynamax's ``hmm_filter`` (JAX on CPU, ``jit`` of
-``vmap`` over the batch, the Gaussian log-densities computed inside the same jitted call, compile excluded).
-A peer whose dense K² work per frame times B·T is beyond ``--max-dense``, or whose rate at the previous B
-puts its timing beyond ``--budget`` seconds (its best rate at a smaller B), is not run at that B (null).
+``compiled`` or ``1``); numba's compile time is measured apart, in a fresh Python with an empty cache and then with
+the cache it wrote, and never lands in a timing (each timing's warm-up call compiles); the peers are pomegranate's
+``DenseHMM.forward`` with full and with diagonal covariances (the diagonal one is a cheaper, different model: its
+speed is the point) and ``SparseHMM.forward`` (edges where the flat transition is non-zero), hmmlearn's
+``GaussianHMM.score`` (C, one sequence after another, so timed once per model on a few sequences) and dynamax's
+``hmm_filter`` (JAX on CPU, ``jit`` of ``vmap`` over the batch, the Gaussian log-densities computed inside the same
+jitted call, compile excluded). A peer whose dense K² work per frame times B·T is beyond ``--max-dense``, or whose
+rate at the previous B puts its timing beyond ``--budget`` seconds (its best rate at a smaller B), is not run at
+that B (null).
 
 **Live step**, CPU µs a frame at B = 1: ours is ``model.stream().step(y)`` (validation, emission, transition and
 normalisation of one frame: one call of the compiled step where numba is installed), the same stream on the
