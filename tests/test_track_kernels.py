@@ -208,11 +208,13 @@ def test_colour_extents_bound_each_rows_colour():
     assert (extent[:, 5:40, 1] >= 0).sum() > 50
 
 
+@needs_numba
 def test_percentile_from_counts_is_numpys():
+    fk = _kernels()
     rng = np.random.default_rng(11)
     for n in (1, 2, 3, 19, 20, 21, 100, 4800, 4801, 77777):
         values = rng.integers(0, rng.integers(1, 257), n).astype(np.uint8)
-        assert seg._percentile95(np.bincount(values, minlength=256)) == float(np.percentile(values, 95)), n
+        assert fk.percentile95(np.bincount(values, minlength=256)) == float(np.percentile(values, 95)), n
 
 
 @needs_numba
@@ -231,5 +233,5 @@ def test_compiled_calibration_is_opencvs(scale):
                                       np.bincount(hsv[::2, ::2, 1].ravel(), minlength=256))
         want, got = seg.Segmenter(seg.SegmentConfig(scale=scale)), seg.Segmenter(seg.SegmentConfig(scale=scale))
         want._calibrate(hsv)
-        got._calibrate(None, seg._percentile95(fk.saturation_histogram(frame, scale, fk.SDIV)))
+        got._calibrate(None, fk.percentile95(fk.saturation_histogram(frame, scale, fk.SDIV)))
         assert want.saturation == got.saturation

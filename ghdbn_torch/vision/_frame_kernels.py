@@ -24,7 +24,7 @@ from numba import njit
 
 from ._kernels import _PAD, HDIV, SDIV, colour_masks, refine, refine_rows, vivid_grid
 
-__all__ = ["HDIV", "SDIV", "STATS", "grey_image", "segment_frame"]
+__all__ = ["HDIV", "SDIV", "STATS", "grey_image", "percentile95", "saturation_histogram", "segment_frame"]
 
 STATS = 10  # per component: colour, count, sum x, sum y, x min, y min, x max, y max, first pixel, root run
 
@@ -44,6 +44,20 @@ def grey_image(bgr):  # pragma: no cover - compiled
         for j in range(w):
             out[i, j] = _grey(np.int64(bgr[i, j, 0]), np.int64(bgr[i, j, 1]), np.int64(bgr[i, j, 2]))
     return out
+
+
+def percentile95(hist: np.ndarray) -> float:
+    """``np.percentile(values, 95)`` (its default, linear method: the same arithmetic) of the values 0-255
+    counted in ``hist``."""
+    n = int(hist.sum())
+    v = (n - 1) * 0.95
+    lo = math.floor(v)
+    g = v - lo
+    cum = np.cumsum(hist)
+    a = int(np.searchsorted(cum, lo + 1))  # the order statistics lo and lo + 1 (from 0)
+    b = int(np.searchsorted(cum, lo + 2)) if lo + 1 < n else a
+    d = b - a
+    return b - d * (1 - g) if g >= 0.5 else a + d * g
 
 
 @njit(cache=True, nogil=True)

@@ -215,19 +215,6 @@ def _pick(cv, kernels, found: list, min_area: float, keep: int, frame: np.ndarra
 _NO_BOXES = np.zeros((0, 4))
 
 
-def _percentile95(hist: np.ndarray) -> float:
-    """``np.percentile(values, 95)`` (its default, linear method: the same arithmetic) of the values 0-255
-    counted in ``hist``."""
-    n = int(hist.sum())
-    v = (n - 1) * 0.95
-    lo = math.floor(v)
-    g = v - lo
-    cum = np.cumsum(hist)
-    a = int(np.searchsorted(cum, lo + 1))  # the order statistics lo and lo + 1 (from 0)
-    b = int(np.searchsorted(cum, lo + 2)) if lo + 1 < n else a
-    d = b - a
-    return b - d * (1 - g) if g >= 0.5 else a + d * g
-
 
 class ColourMasks(NamedTuple):
     """:meth:`Segmenter.masks`' result: binary uint8 masks of the ``red`` (hand), ``blue`` and ``green`` pixels."""
@@ -362,7 +349,7 @@ class Segmenter:
         sc = c.scale
         H, W = frame.shape[:2]
         if self.saturation is None or self._frames % c.recalibrate_every == 0:  # the table's saturation
-            self._calibrate(None, _percentile95(fk.saturation_histogram(frame, sc, fk.SDIV)))
+            self._calibrate(None, fk.percentile95(fk.saturation_histogram(frame, sc, fk.SDIV)))
             self._args = None
         self._frames += 1
         h, w = H // sc, W // sc
