@@ -125,12 +125,12 @@ def edge_events_(trans: Tensor, trans_count: Tensor, events: list[ItmEvent], new
     if trans.device.type != "cpu" or trans.requires_grad:
         _edge_events_torch(trans, trans_count, events, new_edge_prob)
         return
-    a, b = np.array([ev.a for ev in events]), np.array([ev.b for ev in events])
+    idx = np.array([i for ev in events for i in (ev.a, ev.b)])  # a_1, b_1, a_2, b_2, ...
+    a, b = idx[0::2], idx[1::2]
     values = np.array([new_edge_prob if ev.kind == ADD_EDGE else 0.0 for ev in events], dtype=trans.numpy().dtype)
     t, counts = trans.numpy(), trans_count.numpy()
     t[:, a, b] = values
     t[:, b, a] = values
-    idx = np.stack([a, b], 1).reshape(-1)
     rows = t[:, idx, :]
     rows = np.where((counts[:, idx] == 0)[:, :, None], (rows > 0).astype(t.dtype), rows)
     sums = torch.from_numpy(rows).sum(-1, keepdim=True).numpy()  # normalise's sums, torch's
