@@ -74,7 +74,8 @@ class GHDBN(nn.Module):
             each XH's evidence, soft counts of its demonstrations; see :mod:`.growth`) or
             ``"occupancy"`` (no threshold: the Bayesian evidence of the XL states a demonstration
             uses, :mod:`.occupancy`) or ``"markov"`` (the same, its XL path scored as a Markov chain) or
-            ``"spread"`` (the same, times the frames' spread at each node, :mod:`.structure_evidence`).
+            ``"spread"`` (the same, times the frames' spread at each node, :mod:`.structure_evidence`) or
+            ``"gaussian"`` (one Gaussian per XH over all its frames, :mod:`.structure_evidence`).
         growth_threshold: nats per frame for ``"adapt"`` and ``"lrt"``.
         chi2_alpha: significance level for ``"chi2"``.
         occupancy_concentration: α of ``"occupancy"``: each XH's Dirichlet prior over the XL states

@@ -1,7 +1,7 @@
 """When a demonstration deserves a new XH state (paper II-B and its footnote 4), and when two merge.
 
 After a demonstration y_1:T, the best existing XH, b = argmax_h ℓ_h with ℓ_h = log p(y | XH = h),
-is compared with a model that represents y itself. Eight criteria decide that y is a complex
+is compared with a model that represents y itself. Nine criteria decide that y is a complex
 action not yet modelled; all compare per frame, so one threshold serves short and long demos:
 
 * ``"prequential"``: no threshold. ℓ_h and ℓ_new are prequential (predictive, MDL) scores,
@@ -23,6 +23,10 @@ action not yet modelled; all compare per frame, so one threshold serves short an
   each XH puts at each node, centred on the shared node's Gaussian
   (:func:`~ghdbn_torch.models.structure_evidence.spread_scores`): two actions that use the same nodes
   with a different spread or shape there differ.
+* ``"gaussian"``: no threshold. One Normal-inverse-Wishart Gaussian per XH over all its frames (no nodes), centred
+  on the mean and covariance of every frame at hand, each demonstration weighing T/τ frames, τ the
+  autocorrelation time of its frames about their soft node mean
+  (:func:`~ghdbn_torch.models.structure_evidence.gaussian_scores`, κ = 1 pseudo-frame).
 * ``"adapt"`` (default): ℓ_new is y's log-likelihood under b once b has taken its EM(η) pass
   over y. The ratio measures how much b had to change to explain y: a repeat of b's action moves
   it little, an action b never saw (its rows for y's behaviours still at the prior) a lot. It
@@ -65,22 +69,27 @@ from ..inference.online_em import LowParams
 from . import cpt
 from .itm import ADD_NODE, REMOVE_EDGE, REMOVE_NODE, ItmEvent
 
-__all__ = ["EVIDENCE_BUFFERS", "FEATURE_EVIDENCE", "GROWTH_CRITERIA", "TRANSITION_EVIDENCE", "chi2_quantile",
-           "evidence_after_event", "evidence_counts", "evidence_params", "free_parameters", "high_cap_warning",
-           "should_grow"]
+__all__ = ["EVIDENCE_BUFFERS", "FEATURE_EVIDENCE", "GAUSSIAN_MOMENTS", "GROWTH_CRITERIA", "TRANSITION_EVIDENCE",
+           "chi2_quantile", "evidence_after_event", "evidence_counts", "evidence_params", "free_parameters",
+           "high_cap_warning", "should_grow"]
 
+# ``growth="gaussian"``'s per-XH moments (no XL index): Σ T/τ, Σ z/τ, Σ z zᵀ/τ and the same unweighted
+GAUSSIAN_MOMENTS = ("weight", "mean", "scatter", "frames", "sum", "square")
 # the evidence buffers of a GHDBN (H leading), with the dims that index XL
 EVIDENCE_BUFFERS: dict[str, tuple[int, ...]] = {"evidence_init": (1,), "evidence_trans": (1, 2),
                                                 "evidence_end": (1,), "evidence_occupancy": (1,),
                                                 "evidence_moves": (1, 2), "evidence_spread_mean": (1,),
-                                                "evidence_spread_scatter": (1,)}
-# the evidence buffers that also index the features (the others are (H, L[, L])): their shapes in H, L and D
-FEATURE_EVIDENCE = {"evidence_spread_mean": "HLD", "evidence_spread_scatter": "HLDD"}
+                                                "evidence_spread_scatter": (1,),
+                                                **{f"evidence_gaussian_{n}": () for n in GAUSSIAN_MOMENTS}}
+# the evidence buffers that also index the features (the others are (H[, L[, L]])): their shapes in H, L and D
+FEATURE_EVIDENCE = {"evidence_spread_mean": "HLD", "evidence_spread_scatter": "HLDD",
+                    "evidence_gaussian_mean": "HD", "evidence_gaussian_scatter": "HDD",
+                    "evidence_gaussian_sum": "HD", "evidence_gaussian_square": "HDD"}
 # the prequential criterion's counts, in :func:`evidence_params`'s order; ``evidence_occupancy`` is the
 # ``"occupancy"`` criterion's (:mod:`.occupancy`), kept under every criterion
 TRANSITION_EVIDENCE = ("evidence_init", "evidence_trans", "evidence_end")
 
-GROWTH_CRITERIA = ("adapt", "lrt", "bic", "chi2", "prequential", "occupancy", "markov", "spread")
+GROWTH_CRITERIA = ("adapt", "lrt", "bic", "chi2", "prequential", "occupancy", "markov", "spread", "gaussian")
 
 
 def chi2_quantile(q: float, df: float) -> float:
@@ -120,13 +129,13 @@ def should_grow(criterion: str, ll_new: float, ll_best: float, T: int, k: int, t
 
     For ``"prequential"`` ``ll_new`` and ``ll_best`` are prequential scores (the fresh XH's and
     the best existing XH's) and the statistic, (ll_new − ll_best) / T, is compared with 0;
-    ``threshold``, ``k`` and ``alpha`` are not used. ``"occupancy"``, ``"markov"`` and ``"spread"`` are the
-    same with the log posterior weights of :func:`~ghdbn_torch.models.occupancy.occupancy_scores`,
-    :func:`~ghdbn_torch.models.occupancy.markov_scores` and
-    :func:`~ghdbn_torch.models.structure_evidence.spread_scores`.
+    ``threshold``, ``k`` and ``alpha`` are not used. ``"occupancy"``, ``"markov"``, ``"spread"`` and ``"gaussian"``
+    are the same with the log posterior weights of :func:`~ghdbn_torch.models.occupancy.occupancy_scores`,
+    :func:`~ghdbn_torch.models.occupancy.markov_scores`, :func:`~ghdbn_torch.models.structure_evidence.spread_scores`
+    and :func:`~ghdbn_torch.models.structure_evidence.gaussian_scores`.
     """
     gain = ll_new - ll_best
-    if criterion in ("prequential", "occupancy", "markov", "spread"):
+    if criterion in ("prequential", "occupancy", "markov", "spread", "gaussian"):
         stat = gain / T
         return stat > 0, stat
     if criterion in ("adapt", "lrt"):

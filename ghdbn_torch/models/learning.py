@@ -32,12 +32,13 @@ from ..inference.exact import sequence_log_likelihood
 from ..inference.online_em import (EMSettings, LowParams, ParticleTwoSlice, active_states, covariance_pass,
                                    em_pass_active)
 from . import structure
-from .growth import TRANSITION_EVIDENCE, evidence_params, free_parameters, renumber_after_merges, should_grow
+from .growth import (GAUSSIAN_MOMENTS, TRANSITION_EVIDENCE, evidence_params, free_parameters, renumber_after_merges,
+                     should_grow)
 from .itm import ADD_EDGE, ADD_NODE, REMOVE_EDGE, REMOVE_NODE
 from .occupancy import demo_counts, demo_moves, markov_scores, occupancy_scores, revise_assignment
 from .params import LOW_BUFFERS, low_params, write_low
-from .structure_evidence import (BlockEvidence, demo_spread, demo_stats, local_search, partition_score, sequential,
-                                 spread_scores)
+from .structure_evidence import (GAUSSIAN_PRIOR_WEIGHT, BlockEvidence, demo_gaussian, demo_spread, demo_stats,
+                                 gaussian_scores, local_search, partition_score, sequential, spread_scores)
 
 __all__ = ["Decision", "Demo", "LearnReport", "PassResult", "Scores", "commit_step", "covariance_step", "em_step",
            "evidence_step", "growth_step", "itm_step", "lay_map", "learn_standardised", "map_first_structure",
@@ -113,6 +114,8 @@ class Demo(NamedTuple):
         moves: (L, L) its soft two-slice counts (:func:`.occupancy.demo_moves`), for ``growth="markov"``; else None.
         spread: its soft moments at each node, (L, D) and (L, D, D) (:func:`.structure_evidence.demo_spread`), for
             ``growth="spread"``; else None.
+        gaussian: its weight 1/τ and raw moments (:func:`.structure_evidence.demo_gaussian`), for
+            ``growth="gaussian"``; else None.
     """
 
     z: Tensor
@@ -121,6 +124,7 @@ class Demo(NamedTuple):
     occupancy: Tensor
     moves: Tensor | None = None
     spread: tuple[Tensor, Tensor] | None = None
+    gaussian: tuple[float, Tensor, Tensor] | None = None
 
 
 class PassResult(NamedTuple):
@@ -209,23 +213,24 @@ def map_first_structure(scratch, demos: list[Tensor], revise: bool = False) -> l
     ``high_state=`` to have that structure with the parameters online learning gives them (its map
     growing as the demonstrations come), or use ``scratch`` itself.
 
-    With ``revise`` (``growth="occupancy"`` or ``"spread"``), the decisions are then revised on the evidence of
-    all the demonstrations together (:func:`.occupancy.revise_assignment`): each demonstration's soft counts
+    With ``revise`` (``growth="occupancy"``, ``"spread"`` or ``"gaussian"``), the decisions are then revised on the
+    evidence of all the demonstrations together (:func:`.occupancy.revise_assignment`): each demonstration's soft counts
     are taken again on the map and covariances as learning left them, and the partition is moved uphill in
     the occupancy model's joint evidence, so a demonstration given a new XH before the others of its action
     were seen (or joined to the wrong one) can move. ``"spread"`` revises the same way on its own joint
     evidence (:class:`.structure_evidence.BlockEvidence` ``"nodes"``, :func:`.structure_evidence.local_search`
     without births) from two starts, the learned decisions and the sequential ones taken again on the final
-    map (:func:`.structure_evidence.sequential`), and keeps the one of higher joint evidence.
+    map (:func:`.structure_evidence.sequential`), and keeps the one of higher joint evidence; ``"gaussian"`` the
+    same on its own (``"gaussian"``, ``"residual"`` weighting, κ = 1).
 
     Args:
         scratch: an empty GHDBN with a scaling that stays put (``"none"`` or ``"fixed"``); it is changed.
         demos: (T, D) demonstrations in the user's units, in the order they will be learned.
         revise: revise the decisions afterwards, as above.
     """
-    if revise and scratch.config["growth"] not in ("occupancy", "spread"):
-        raise ValueError(f"revise=True revises on the occupancy evidence; needs growth='occupancy' or 'spread', got "
-                         f"growth={scratch.config['growth']!r}")
+    if revise and scratch.config["growth"] not in ("occupancy", "spread", "gaussian"):
+        raise ValueError(f"revise=True revises on the occupancy evidence; needs growth='occupancy', 'spread' or "
+                         f"'gaussian', got growth={scratch.config['growth']!r}")
     lay_map(scratch, [scratch.standardise(y) for y in demos])
     final: list[int] = []
     for y in demos:
@@ -233,10 +238,12 @@ def map_first_structure(scratch, demos: list[Tensor], revise: bool = False) -> l
         before = r.num_high_states + len(r.merged)
         final = [renumber_after_merges(h, r.merged, before) for h in final] + [r.high_state]
     c = scratch.config
-    if revise and c["growth"] == "spread":
+    if revise and c["growth"] in ("spread", "gaussian"):
         nodes, covs = scratch.itm.nodes.double(), scratch.scaled_covariances.double()
         stats = [demo_stats(scratch.standardise(y).double(), nodes, covs) for y in demos]
-        block = BlockEvidence(stats, nodes, covs, "nodes", "frames", c["occupancy_concentration"])
+        block = (BlockEvidence(stats, nodes, covs, "nodes", "frames", c["occupancy_concentration"])
+                 if c["growth"] == "spread" else
+                 BlockEvidence(stats, nodes, covs, "gaussian", "residual", kappa=GAUSSIAN_PRIOR_WEIGHT))
         order0: dict[int, int] = {}
         g = c["crp_concentration"]
         found = [local_search(z, block, g, births=False) for z in
@@ -260,7 +267,8 @@ def itm_step(model, z: Tensor, counts: dict[str, int]) -> Demo:
     logb = GaussianEmission(model.itm.nodes, model.scaled_covariances).log_prob(z)  # (T, L), standardised frames
     moves = demo_moves(logb) if model.config["growth"] == "markov" else None
     spread = demo_spread(logb, z) if model.config["growth"] == "spread" else None
-    return Demo(z, logb, active_states(logb), demo_counts(logb), moves, spread)
+    gauss = demo_gaussian(logb, z, model.itm.nodes) if model.config["growth"] == "gaussian" else None
+    return Demo(z, logb, active_states(logb), demo_counts(logb), moves, spread, gauss)
 
 
 def evidence_step(counts: list[Tensor], allowed: Tensor, prior_count: float, end0: float,
@@ -303,11 +311,13 @@ def score_step(before: LowParams, stacked: LowParams, floor, demo: Demo) -> Scor
 def growth_step(config: dict, scores: Scores, run: PassResult, demo: Demo, allowed: Tensor,
                 evidence_occupancy: Tensor, high_count: Tensor, forced: int | None,
                 evidence_moves: Tensor | None = None, spread_evidence: tuple[Tensor, Tensor] | None = None,
-                spread_map: tuple[Tensor, Tensor] | None = None) -> Decision:
+                spread_map: tuple[Tensor, Tensor] | None = None,
+                gaussian_evidence: tuple[Tensor, ...] | None = None) -> Decision:
     """Step 4: grow, or name the best existing XH (the growth test of ``config["growth"]``), then the cap of
     ``max_high_states`` and a hand assignment ``forced`` (the test's verdict is reported, not followed).
     ``growth="spread"`` reads each XH's moments (``spread_evidence``) and the map's nodes and covariances
-    (``spread_map``)."""
+    (``spread_map``), ``growth="gaussian"`` each XH's moments (``gaussian_evidence``,
+    :data:`.growth.GAUSSIAN_MOMENTS`)."""
     H, T = scores.static.shape[0], demo.z.shape[0]
     best = -1
     if H == 0:
@@ -335,6 +345,10 @@ def growth_step(config: dict, scores: Scores, run: PassResult, demo: Demo, allow
         if criterion == "spread":  # node usage and the frames' spread at each node
             w = spread_scores(demo.occupancy, *demo.spread, evidence_occupancy, *spread_evidence, high_count,
                               *spread_map, config["occupancy_concentration"], config["crp_concentration"])
+            best = int(w[:H].argmax())
+            ll_new, ll_best = float(w[H]), float(w[best])
+        if criterion == "gaussian":  # one Gaussian per XH over all its frames
+            w = gaussian_scores(demo.gaussian, T, *gaussian_evidence, high_count, config["crp_concentration"])
             best = int(w[:H].argmax())
             ll_new, ll_best = float(w[H]), float(w[best])
         grow, stat = should_grow(criterion, ll_new, ll_best, T, k, config["growth_threshold"], config["chi2_alpha"])
@@ -388,6 +402,10 @@ def commit_step(model, decision: Decision, run: PassResult, scores: Scores, demo
     if demo.spread is not None:
         model.evidence_spread_mean[h] += demo.spread[0].to(model.evidence_spread_mean)
         model.evidence_spread_scatter[h] += demo.spread[1].to(model.evidence_spread_scatter)
+    if demo.gaussian is not None:
+        f, s1, s2 = demo.gaussian
+        for name, v in zip(GAUSSIAN_MOMENTS, (f * T, f * s1, f * s2, float(T), s1, s2)):
+            getattr(model, f"evidence_gaussian_{name}")[h] += v
     structure.refresh_high_init(model)
     return h, filtered
 
@@ -452,7 +470,8 @@ def learn_standardised(model, z: Tensor, generator: torch.Generator | None, forc
                          fresh_score=float(preq[H]) / T, fitted_score=scores.fitted / T)
     decision = growth_step(c, scores, run, demo, model.allowed, model.evidence_occupancy, model.high_count,
                            forced, model.evidence_moves, (model.evidence_spread_mean, model.evidence_spread_scatter),
-                           (model.itm.nodes, model.scaled_covariances))  # 4
+                           (model.itm.nodes, model.scaled_covariances),
+                           tuple(getattr(model, f"evidence_gaussian_{n}") for n in GAUSSIAN_MOMENTS))  # 4
     report.statistic, report.growth_capped = decision.statistic, decision.capped
     if H:
         report.adapted_score = float(scores.adapted[decision.best]) / T

@@ -69,18 +69,29 @@ def rescale(model, loc: Tensor, scale: Tensor) -> None:
     model.feature_loc, model.feature_scale = loc.clone(), scale.clone()
 
 
-def _reexpress_spread(model, r: Tensor, b: Tensor) -> None:
-    """The ``"spread"`` evidence's moments (Σ w z, Σ w z zᵀ at each node, w = ``evidence_occupancy``) in the new
-    standardised units z' = r ⊙ z + b."""
-    w = model.evidence_occupancy.to(torch.float64)[..., None]
-    m, s = model.evidence_spread_mean.to(torch.float64), model.evidence_spread_scatter.to(torch.float64)
-    if m.shape[:2] != w.shape[:2] or not m.numel():
-        return
+def _moments(w: Tensor, m: Tensor, s: Tensor, r: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
+    """Moments Σ w z, Σ w z zᵀ of total weight w (float64) in the new standardised units z' = r ⊙ z + b."""
+    w = w[..., None]
     rm = m * r
     s2 = (s * r[:, None] * r[None, :] + rm[..., :, None] * b[None, :] + b[:, None] * rm[..., None, :]
           + w[..., None] * b[:, None] * b[None, :])
-    model.evidence_spread_mean = (rm + w * b).to(model.evidence_spread_mean.dtype)
-    model.evidence_spread_scatter = s2.to(model.evidence_spread_scatter.dtype)
+    return rm + w * b, s2
+
+
+def _reexpress_spread(model, r: Tensor, b: Tensor) -> None:
+    """The ``"spread"`` evidence's moments (Σ w z, Σ w z zᵀ at each node, w = ``evidence_occupancy``) and the
+    ``"gaussian"`` evidence's (weighted and raw, per XH) in the new standardised units z' = r ⊙ z + b."""
+    f64 = torch.float64
+    sets = [("evidence_occupancy", "evidence_spread_mean", "evidence_spread_scatter"),
+            ("evidence_gaussian_weight", "evidence_gaussian_mean", "evidence_gaussian_scatter"),
+            ("evidence_gaussian_frames", "evidence_gaussian_sum", "evidence_gaussian_square")]
+    for wn, mn, sn in sets:
+        w, m, s = (getattr(model, n) for n in (wn, mn, sn))
+        if m.shape[:w.ndim] != w.shape or not m.numel():
+            continue
+        m2, s2 = _moments(w.to(f64), m.to(f64), s.to(f64), r, b)
+        setattr(model, mn, m2.to(m.dtype))
+        setattr(model, sn, s2.to(s.dtype))
 
 
 def fix_scaling(model, loc: Tensor, scale: Tensor) -> None:

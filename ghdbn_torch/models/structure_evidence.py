@@ -54,15 +54,18 @@ from torch import Tensor
 
 from .occupancy import log_polya
 
-__all__ = ["EVIDENCES", "SPREAD_PRIOR_WEIGHT", "WEIGHTINGS", "BlockEvidence", "DemoStats", "autocorrelation_time",
-           "demo_spread", "demo_stats", "local_search", "log_mvgamma", "niw_log_evidence", "partition_score",
-           "responsibilities", "sequential", "set_partitions", "spread_scores"]
+__all__ = ["EVIDENCES", "GAUSSIAN_PRIOR_WEIGHT", "SPREAD_PRIOR_WEIGHT", "WEIGHTINGS", "BlockEvidence", "DemoStats",
+           "autocorrelation_time", "demo_gaussian", "demo_spread", "demo_stats", "gaussian_scores", "local_search",
+           "log_mvgamma", "niw_log_evidence", "partition_score", "responsibilities", "sequential", "set_partitions",
+           "spread_scores"]
 
 EVIDENCES = ("occupancy", "nodes", "gaussian")
 WEIGHTINGS = ("frames", "ar1", "residual", "demo")
 #: κ of ``growth="spread"``: the per-(XH, node) NIW prior's weight in pseudo-frames (chosen on tuning seeds 0-9
 #: of ``benchmarks/structure.py`` among 1, 3, 10, 30 and 100; the same on every data set)
 SPREAD_PRIOR_WEIGHT = 30.0
+#: κ of ``growth="gaussian"`` (``"gaussian"`` evidence, ``"residual"`` weighting), chosen the same way
+GAUSSIAN_PRIOR_WEIGHT = 1.0
 
 
 @dataclass(frozen=True)
@@ -319,5 +322,45 @@ def spread_scores(counts: Tensor, mean: Tensor, scatter: Tensor, evidence: Tenso
         return niw_log_evidence(w, s1, s2, mu0, kappa, psi0, nu0).sum(-1)
 
     gain = log_polya(c.expand_as(w0), a0 + w0) + niw(w0 + c, m0 + m, s0 + s) - niw(w0, m0, s0)
+    log_size = torch.cat([sizes.to(**f64).clamp_min(1e-300).log(), torch.tensor([math.log(crp_concentration)], **f64)])
+    return log_size + gain
+
+
+def demo_gaussian(logb: Tensor, z: Tensor, nodes: Tensor) -> tuple[float, Tensor, Tensor]:
+    """A demonstration's ``"residual"`` weight 1/τ (τ of its frames about the soft node mean Σ_l r_t(l) μ_l, r_t
+    from the (T, L) emission log-densities ``logb``) and its raw moments Σ_t z_t (D,), Σ_t z_t z_tᵀ (D, D), float64."""
+    r, x = torch.softmax(logb.double(), dim=-1), z.double()
+    return 1.0 / autocorrelation_time(x - r @ nodes.double()), x.sum(0), x.T @ x
+
+
+def gaussian_scores(demo: tuple[float, Tensor, Tensor], frames: int, weight: Tensor, mean: Tensor, scatter: Tensor,
+                    raw_weight: Tensor, raw_mean: Tensor, raw_scatter: Tensor, sizes: Tensor, crp_concentration: float,
+                    kappa: float = GAUSSIAN_PRIOR_WEIGHT) -> Tensor:
+    """Log posterior weights (up to one constant) of each existing XH and of a new one under ``"gaussian"`` with the
+    ``"residual"`` weighting (module docstring), (H + 1,) float64, the new XH's last: log m_h + E(n_h + c) − E(n_h),
+    and log γ + E(c). The prior is centred on the mean and covariance of every frame at hand (the XH's raw moments
+    and the demonstration's), as :class:`BlockEvidence` centres it on all the demonstrations'.
+
+    Args:
+        demo: the demonstration's (1/τ, Σ z, Σ z zᵀ) (:func:`demo_gaussian`); frames: its T.
+        weight, mean, scatter: (H,), (H, D), (H, D, D) each XH's summed weighted statistics Σ_i T_i/τ_i, Σ_i Σ_t z/τ_i,
+            Σ_i Σ_t z zᵀ/τ_i. raw_weight, raw_mean, raw_scatter: the same unweighted (frames, Σ z, Σ z zᵀ).
+        sizes: (H,) demonstrations per XH. crp_concentration: γ; kappa: κ.
+    """
+    f64 = dict(dtype=torch.float64, device=demo[1].device)
+    f, s1, s2 = float(demo[0]), demo[1].to(**f64), demo[2].to(**f64)
+    D = s1.shape[-1]
+    n = raw_weight.to(**f64).sum() + frames
+    m = (raw_mean.to(**f64).sum(0) + s1) / n
+    S = (raw_scatter.to(**f64).sum(0) + s2) / n - torch.outer(m, m)
+    psi0, nu0 = kappa * (S + 1e-9 * torch.eye(D, **f64)), kappa + D + 1.0
+    w0 = torch.cat([weight.to(**f64).clamp_min(0.0), torch.zeros(1, **f64)])
+    m0 = torch.cat([mean.to(**f64), torch.zeros(1, D, **f64)])
+    q0 = torch.cat([scatter.to(**f64), torch.zeros(1, D, D, **f64)])
+
+    def niw(w, a, b):
+        return niw_log_evidence(w, a, b, m, kappa, psi0, nu0)
+
+    gain = niw(w0 + f * frames, m0 + f * s1, q0 + f * s2) - niw(w0, m0, q0)
     log_size = torch.cat([sizes.to(**f64).clamp_min(1e-300).log(), torch.tensor([math.log(crp_concentration)], **f64)])
     return log_size + gain
