@@ -556,6 +556,10 @@ def _imitation(doc: dict) -> str:
     ])
 
 
+@renderer("robustness_tuning_gaussian_map_first_revised")
+@renderer("robustness_tuning_spread_map_first_revised")
+@renderer("robustness_tuning_spread_map_first")
+@renderer("robustness_specialised")
 @renderer("robustness_tuning_map_first_revised")
 @renderer("robustness_tuning_map_first")
 @renderer("robustness_map_first_revised")
@@ -585,6 +589,56 @@ def _robustness(doc: dict) -> str:
         "",
         _table(["source", "runs (seeds)", "ours", "tuned baseline", "oracle naming (upper bound)", "ours ≥ baseline",
                 "exact structure", "ARI", "XH grown (×runs)"], rows),
+    ])
+
+
+@renderer("robustness_specialised_oracle")
+def _specialise_oracle(doc: dict) -> str:
+    f = doc["figures"]
+    srcs = {k: v for k, v in f["sources"].items() if v.get("rows")}
+    names = list(dict.fromkeys(r for v in srcs.values() for r in v["rows"]))
+
+    def cell(st: dict | None) -> str:
+        if st is None:
+            return "—"
+        better = "" if st.get("runs_better") is None else f" (better in {st['runs_better']}/{st['runs']})"
+        return f"{_pct(st['mean_diagonal'])}{better}"
+
+    rows = [[name] + [cell(v["rows"].get(name)) for v in srcs.values()] for name in names]
+    p = f["protocol"]
+    return "\n".join([
+        f"Mean diagonal over seeds {_seeds(next(iter(srcs.values()))['seeds'])} (tuning seeds, no baseline), "
+        f"specialise={p.get('specialise')!r}; the structure learned ({p['model'].get('structure')}) or given by the "
+        "training labels (oracle); in brackets, the runs the specialised model scores higher than the same run "
+        "without it:",
+        "",
+        _table(["row"] + [f"`{k}`" for k in srcs], rows),
+    ])
+
+
+@renderer("structure")
+def _structure(doc: dict) -> str:
+    f = doc["figures"]
+    srcs = {k: v for k, v in f["sources"].items() if v.get("runs")}
+    cands = f["setup"]["candidates"]
+
+    def cell(st: dict | None) -> str:
+        if st is None:
+            return "—"
+        return (f"{_pct(st['seq_exact'], 0)} / {st['seq_ari']:.2f} · {_pct(st['map_exact'], 0)} / {st['map_ari']:.2f}"
+                f" · {_pct(st['truth_best'], 0)}, {st['median_margin']:+.1f}")
+
+    rows = [["the protocol (occupancy, map-first-revised)"]
+            + [f"{_pct(v['protocol']['exact'], 0)} / {v['protocol']['ari']:.2f}" for v in srcs.values()]]
+    rows += [[f"`{c}`"] + [cell(v.get(c)) for v in srcs.values()] for c in cands]
+    return "\n".join([
+        f"Seeds {_seeds(f['setup']['seeds'])} (tuning seeds), each candidate evidence (model / weighting / prior "
+        "weight κ) on the map-first map. Each cell: the sequential decisions revised, exact structure / ARI · the "
+        "evidence's most probable partition (searched exhaustively up to "
+        f"{f['setup']['exhaustive_max']} demonstrations), exact / ARI · how often the true partition scores "
+        "highest, and the median margin of the truth over the best partition found, in nats:",
+        "",
+        _table(["evidence"] + [f"`{k}`" for k in srcs], rows),
     ])
 
 
