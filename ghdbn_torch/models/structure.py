@@ -82,10 +82,11 @@ def _reexpress_spread(model, r: Tensor, b: Tensor) -> None:
     """The ``"spread"`` evidence's moments (Σ w z, Σ w z zᵀ at each node, w = ``evidence_occupancy``) and the
     ``"gaussian"`` evidence's (weighted and raw, per XH) in the new standardised units z' = r ⊙ z + b."""
     f64 = torch.float64
-    sets = [("evidence_occupancy", "evidence_spread_mean", "evidence_spread_scatter"),
-            ("evidence_gaussian_weight", "evidence_gaussian_mean", "evidence_gaussian_scatter"),
-            ("evidence_gaussian_frames", "evidence_gaussian_sum", "evidence_gaussian_square")]
-    for wn, mn, sn in sets:
+    sets = {"spread": [("evidence_occupancy", "evidence_spread_mean", "evidence_spread_scatter")],
+            "gaussian": [("evidence_gaussian_weight", "evidence_gaussian_mean", "evidence_gaussian_scatter"),
+                         ("evidence_gaussian_frames", "evidence_gaussian_sum", "evidence_gaussian_square")]}
+    # only the criterion in use keeps its moments (the others stay zero, and re-expressing them would not)
+    for wn, mn, sn in sets.get(model.config["growth"], []):
         w, m, s = (getattr(model, n) for n in (wn, mn, sn))
         if m.shape[:w.ndim] != w.shape or not m.numel():
             continue
