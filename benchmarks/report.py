@@ -556,6 +556,8 @@ def _imitation(doc: dict) -> str:
     ])
 
 
+@renderer("robustness_gaussian_specialised")
+@renderer("robustness_spread_specialised")
 @renderer("robustness_tuning_gaussian_map_first_revised")
 @renderer("robustness_tuning_spread_map_first_revised")
 @renderer("robustness_tuning_spread_map_first")
