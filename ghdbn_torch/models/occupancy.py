@@ -71,8 +71,8 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["MOVES_BUFFER", "OCCUPANCY_BUFFER", "demo_counts", "demo_moves", "log_polya", "markov_scores",
-           "occupancy_scores", "partition_log_evidence", "revise_assignment"]
+__all__ = ["MOVES_BUFFER", "OCCUPANCY_BUFFER", "crp_log_prior", "demo_counts", "demo_moves", "log_polya",
+           "markov_scores", "occupancy_scores", "partition_log_evidence", "revise_assignment"]
 
 OCCUPANCY_BUFFER = "evidence_occupancy"  # (H, L) the summed soft counts n_h of each XH's demonstrations
 MOVES_BUFFER = "evidence_moves"  # (H, L, L) the summed soft two-slice counts N_h of each XH's demonstrations
@@ -88,6 +88,13 @@ def log_polya(counts: Tensor, prior: Tensor) -> Tensor:
     a_sum, c_sum = prior.sum(-1), counts.sum(-1)
     return (torch.lgamma(a_sum) - torch.lgamma(a_sum + c_sum)
             + (torch.lgamma(prior + counts) - torch.lgamma(prior)).sum(-1))
+
+
+def crp_log_prior(sizes: Tensor, crp_concentration: float) -> Tensor:
+    """The Chinese-restaurant prior of a demonstration's XH, (H + 1,) float64 up to one constant: log m_h for each
+    existing XH (``sizes`` (H,), demonstrations per XH), log γ for a new one (the last)."""
+    s = sizes.double()
+    return torch.cat([s.clamp_min(1e-300).log(), s.new_tensor([math.log(crp_concentration)])])
 
 
 def occupancy_scores(counts: Tensor, evidence: Tensor, sizes: Tensor, concentration: float,
@@ -109,9 +116,7 @@ def occupancy_scores(counts: Tensor, evidence: Tensor, sizes: Tensor, concentrat
     a0 = torch.full((L,), concentration / L, dtype=torch.float64, device=c.device)
     n = evidence.double().clamp_min(0.0)
     prior = torch.cat([a0 + n, a0[None]], 0)  # (H + 1, L)
-    log_size = torch.cat([sizes.double().clamp_min(1e-300).log(),
-                          torch.tensor([math.log(crp_concentration)], dtype=torch.float64, device=c.device)])
-    return log_size + log_polya(c.expand_as(prior), prior)
+    return crp_log_prior(sizes, crp_concentration) + log_polya(c.expand_as(prior), prior)
 
 
 
@@ -138,9 +143,7 @@ def markov_scores(first: Tensor, moves: Tensor, evidence: Tensor, moves_evidence
     log_first = log_polya(first.double().expand_as(occ), occ)
     rows = concentration * centre[:, None, :] + N  # (H + 1, L, L): row k's Dirichlet
     log_rows = log_polya(moves.double().expand_as(rows), rows).sum(-1)
-    log_size = torch.cat([sizes.double().clamp_min(1e-300).log(),
-                          torch.tensor([math.log(crp_concentration)], dtype=torch.float64, device=first.device)])
-    return log_size + log_first + log_rows
+    return crp_log_prior(sizes, crp_concentration) + log_first + log_rows
 
 
 def partition_log_evidence(counts: Tensor, assignment: list[int], concentration: float,

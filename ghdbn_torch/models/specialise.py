@@ -63,6 +63,7 @@ import math
 import torch
 from torch import Tensor
 
+from ..inference.chain import chain_filter, stay_matrix
 from ..inference.emission import GaussianEmission
 from ..inference.online_em import floor_covariances
 from .growth import EVIDENCE_BUFFERS
@@ -120,20 +121,15 @@ def conjugate_update(means: Tensor, covariances: Tensor, frames: Tensor, weights
 
 def _smoothed(init: Tensor, trans: Tensor, end: Tensor, logb: Tensor) -> Tensor:
     """P(XL_t | y_1:T) (T, L) of one low-level chain over a complete demonstration (EL_t = 0 for t < T,
-    EL_T = 1), by scaled forward-backward in float64; a frame no path explains gets its row of b."""
+    EL_T = 1), float64: :func:`~ghdbn_torch.inference.chain.chain_filter`'s forward messages times a scaled
+    backward pass; a frame no path explains gets its row of b."""
     tiny = torch.finfo(torch.float64).tiny
-    stay = (1 - end)[:, None] * trans  # (L, L): l -> l' without ending
+    stay = stay_matrix(trans[None], end[None])[0]  # (L, L): l -> l' without ending
+    alpha = chain_filter(init[None], trans[None], end[None], logb).filtered[0]  # (T, L)
     b = torch.exp(logb - logb.max(-1, keepdim=True).values)  # (T, L), each row's largest 1
-    T = b.shape[0]
-    alpha = torch.empty_like(b)
-    a = init * b[0]
-    alpha[0] = a / a.sum().clamp_min(tiny)
-    for t in range(1, T):
-        a = (alpha[t - 1] @ stay) * b[t]
-        alpha[t] = a / a.sum().clamp_min(tiny)
     beta = torch.empty_like(b)
     beta[-1] = end / end.max().clamp_min(tiny)
-    for t in range(T - 2, -1, -1):
+    for t in range(b.shape[0] - 2, -1, -1):
         v = stay @ (b[t + 1] * beta[t + 1])
         beta[t] = v / v.max().clamp_min(tiny)
     post = alpha * beta

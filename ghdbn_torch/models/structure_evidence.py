@@ -52,7 +52,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .occupancy import log_polya
+from ..inference.emission import GaussianEmission
+from .occupancy import crp_log_prior, log_polya
 
 __all__ = ["EVIDENCES", "GAUSSIAN_PRIOR_WEIGHT", "SPREAD_PRIOR_WEIGHT", "WEIGHTINGS", "BlockEvidence", "DemoStats",
            "autocorrelation_time", "demo_gaussian", "demo_spread", "demo_stats", "gaussian_scores", "local_search",
@@ -83,12 +84,7 @@ class DemoStats:
 
 def responsibilities(z: Tensor, nodes: Tensor, covariances: Tensor) -> Tensor:
     """r_t(l) = p(XL_t = l | z_t) under the nodes' Gaussians alone, equal node weights: (T, L) float64."""
-    z, mu, cov = z.double(), nodes.double(), covariances.double()
-    chol = torch.linalg.cholesky(cov)  # (L, D, D)
-    d = (z[None, :, :] - mu[:, None, :]).transpose(-1, -2)  # (L, D, T)
-    m = torch.linalg.solve_triangular(chol, d, upper=False)
-    logb = -0.5 * (m * m).sum(1) - torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)[:, None]
-    return torch.softmax(logb.T, dim=-1)
+    return torch.softmax(GaussianEmission(nodes.double(), covariances.double()).log_prob(z.double()), dim=-1)
 
 
 def autocorrelation_time(z: Tensor) -> float:
@@ -322,8 +318,7 @@ def spread_scores(counts: Tensor, mean: Tensor, scatter: Tensor, evidence: Tenso
         return niw_log_evidence(w, s1, s2, mu0, kappa, psi0, nu0).sum(-1)
 
     gain = log_polya(c.expand_as(w0), a0 + w0) + niw(w0 + c, m0 + m, s0 + s) - niw(w0, m0, s0)
-    log_size = torch.cat([sizes.to(**f64).clamp_min(1e-300).log(), torch.tensor([math.log(crp_concentration)], **f64)])
-    return log_size + gain
+    return crp_log_prior(sizes, crp_concentration).to(gain.device) + gain
 
 
 def demo_gaussian(logb: Tensor, z: Tensor, nodes: Tensor) -> tuple[float, Tensor, Tensor]:
@@ -362,5 +357,4 @@ def gaussian_scores(demo: tuple[float, Tensor, Tensor], frames: int, weight: Ten
         return niw_log_evidence(w, a, b, m, kappa, psi0, nu0)
 
     gain = niw(w0 + f * frames, m0 + f * s1, q0 + f * s2) - niw(w0, m0, q0)
-    log_size = torch.cat([sizes.to(**f64).clamp_min(1e-300).log(), torch.tensor([math.log(crp_concentration)], **f64)])
-    return log_size + gain
+    return crp_log_prior(sizes, crp_concentration).to(gain.device) + gain
