@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ._kernels import _PAD, HDIV, SDIV, colour_masks, refine, refine_rows, vivid_grid
+from ._kernels import _PAD, HDIV, SDIV, colour_masks, refine, refine_rows, shrunk_pixel, vivid_grid
 
 __all__ = ["HDIV", "SDIV", "STATS", "grey_image", "percentile95", "saturation_histogram", "segment_frame"]
 
@@ -68,16 +68,7 @@ def saturation_histogram(frame, scale, sdiv):  # pragma: no cover - compiled
     h, w = frame.shape[0] // scale, frame.shape[1] // scale
     for i in range(0, h, 2):
         for j in range(0, w, 2):
-            if scale == 2:
-                p, q = 2 * i, 2 * j
-                b = (np.int64(frame[p, q, 0]) + frame[p, q + 1, 0] + frame[p + 1, q, 0] + frame[p + 1, q + 1, 0]
-                     + 2) >> 2
-                g = (np.int64(frame[p, q, 1]) + frame[p, q + 1, 1] + frame[p + 1, q, 1] + frame[p + 1, q + 1, 1]
-                     + 2) >> 2
-                r = (np.int64(frame[p, q, 2]) + frame[p, q + 1, 2] + frame[p + 1, q, 2] + frame[p + 1, q + 1, 2]
-                     + 2) >> 2
-            else:
-                b, g, r = np.int64(frame[i, j, 0]), np.int64(frame[i, j, 1]), np.int64(frame[i, j, 2])
+            b, g, r = shrunk_pixel(frame, i, j, scale)
             v = max(b, g, r)
             hist[((v - min(b, g, r)) * sdiv[v] + (1 << 11)) >> 12] += 1
     return hist

@@ -141,6 +141,7 @@ def refine_rows(grey, x0, y0, frows, w, others1, others2, scale, min_contrast): 
     s_inner = 0
     s_ring = 0
     one = np.uint64(1)
+    keep = np.zeros((h, w), np.bool_)  # the pixels weighed: grown, not near another colour
     for i in range(h):
         ri, rg, rn = inner[i] >> np.uint64(_PAD), grown[i] >> np.uint64(_PAD), near[i] >> np.uint64(_PAD)
         for j in range(w):
@@ -150,48 +151,14 @@ def refine_rows(grey, x0, y0, frows, w, others1, others2, scale, min_contrast): 
                 s_inner += y
             if rg & one:
                 n_grown += 1
+                keep[i, j] = not rn & one
             elif not rn & one:
                 n_ring += 1
                 s_ring += y
             ri >>= one
             rg >>= one
             rn >>= one
-    if n_inner == 0 or n_grown == h * w or n_ring == 0:
-        return False, 0.0, 0.0
-    bg = s_ring * (1.0 / n_ring)
-    fg = s_inner * (1.0 / n_inner)
-    if bg - fg < min_contrast:
-        return False, 0.0, 0.0
-    b32 = np.float32(bg)
-    k32 = np.float32(1.0 / (bg - fg))
-    m00 = 0.0
-    m10 = 0.0
-    m01 = 0.0
-    for ty in range(0, h, _TILE):
-        for tx in range(0, w, _TILE):
-            t0 = 0.0
-            t1 = 0.0
-            t2 = 0.0
-            for i in range(ty, min(ty + _TILE, h)):
-                x0_ = 0.0
-                x1_ = 0.0
-                keep = (grown[i] & ~near[i]) >> np.uint64(_PAD + tx)
-                for j in range(tx, min(tx + _TILE, w)):
-                    if keep & one:
-                        v = (b32 - np.float32(grey[i, j])) * k32
-                        q = min(max(np.float64(v), 0.0), 1.0)
-                        x0_ += q
-                        x1_ += (j - tx) * q
-                    keep >>= one
-                t0 += x0_
-                t1 += x1_
-                t2 += (i - ty) * x0_
-            m00 += t0
-            m10 += t1 + tx * t0
-            m01 += t2 + ty * t0
-    if m00 <= 0:
-        return False, 0.0, 0.0
-    return True, x0 + m10 / m00, y0 + m01 / m00
+    return _weighted_centroid(grey, keep, x0, y0, n_inner, n_grown, n_ring, s_inner, s_ring, min_contrast)
 
 
 @njit(cache=True, nogil=True)
@@ -221,6 +188,7 @@ def _refine_wide(grey, x0, y0, filled, others1, others2, scale, min_contrast):  
     n_ring = 0
     s_inner = 0
     s_ring = 0
+    keep = np.zeros((h, w), np.bool_)
     for i in range(h):
         for j in range(w):
             y = np.int64(grey[i, j])
@@ -229,9 +197,21 @@ def _refine_wide(grey, x0, y0, filled, others1, others2, scale, min_contrast):  
                 s_inner += y
             if grown[i, j]:
                 n_grown += 1
+                keep[i, j] = not near[i, j]
             elif not near[i, j]:
                 n_ring += 1
                 s_ring += y
+    return _weighted_centroid(grey, keep, x0, y0, n_inner, n_grown, n_ring, s_inner, s_ring, min_contrast)
+
+
+@njit(cache=True, nogil=True)
+def _weighted_centroid(grey, keep, x0, y0, n_inner, n_grown, n_ring, s_inner, s_ring,
+                       min_contrast):  # pragma: no cover - compiled
+    """:func:`refine`'s answer from the blob's counts and luminance sums (inner part, grown part, ring around it) and
+    ``keep`` (h, w), the pixels weighed: none where the blob has no inner part, no ring or too little contrast; else
+    the centroid of the pixels' darkness between the ring's and the inner part's mean luminance, clipped to [0, 1]
+    (OpenCV's moments: float32 weights, float64 sums over 32-pixel tiles)."""
+    h, w = keep.shape
     if n_inner == 0 or n_grown == h * w or n_ring == 0:
         return False, 0.0, 0.0
     bg = s_ring * (1.0 / n_ring)
@@ -252,7 +232,7 @@ def _refine_wide(grey, x0, y0, filled, others1, others2, scale, min_contrast):  
                 x0_ = 0.0
                 x1_ = 0.0
                 for j in range(tx, min(tx + _TILE, w)):
-                    if grown[i, j] and not near[i, j]:
+                    if keep[i, j]:
                         v = (b32 - np.float32(grey[i, j])) * k32
                         q = min(max(np.float64(v), 0.0), 1.0)
                         x0_ += q
@@ -282,6 +262,19 @@ def _tables():
 
 
 SDIV, HDIV = _tables()
+
+
+@njit(cache=True, nogil=True, inline="always")
+def shrunk_pixel(frame, i, j, scale):  # pragma: no cover - compiled
+    """(b, g, r) int64 of pixel (i, j) of the frame shrunk ``scale`` (1 or 2) times: ``cv2.resize(...,
+    INTER_AREA)``'s rounded mean of the 2 × 2 block at scale 2, the pixel itself at 1."""
+    if scale == 2:
+        p, q = 2 * i, 2 * j
+        b = (np.int64(frame[p, q, 0]) + frame[p, q + 1, 0] + frame[p + 1, q, 0] + frame[p + 1, q + 1, 0] + 2) >> 2
+        g = (np.int64(frame[p, q, 1]) + frame[p, q + 1, 1] + frame[p + 1, q, 1] + frame[p + 1, q + 1, 1] + 2) >> 2
+        r = (np.int64(frame[p, q, 2]) + frame[p, q + 1, 2] + frame[p + 1, q, 2] + frame[p + 1, q + 1, 2] + 2) >> 2
+        return b, g, r
+    return np.int64(frame[i, j, 0]), np.int64(frame[i, j, 1]), np.int64(frame[i, j, 2])
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -343,16 +336,7 @@ def colour_masks(frame, boxes, scale, hues, min_s, min_v, red, blue, green, sdiv
         x0, y0, x1, y1 = boxes[b, 0] // scale, boxes[b, 1] // scale, boxes[b, 2] // scale, boxes[b, 3] // scale
         for i in range(y0, y1):
             for j in range(x0, x1):
-                if scale == 2:
-                    p, q = 2 * i, 2 * j
-                    bb = (np.int64(frame[p, q, 0]) + frame[p, q + 1, 0] + frame[p + 1, q, 0] + frame[p + 1, q + 1, 0]
-                          + 2) >> 2
-                    gg = (np.int64(frame[p, q, 1]) + frame[p, q + 1, 1] + frame[p + 1, q, 1] + frame[p + 1, q + 1, 1]
-                          + 2) >> 2
-                    rr = (np.int64(frame[p, q, 2]) + frame[p, q + 1, 2] + frame[p + 1, q, 2] + frame[p + 1, q + 1, 2]
-                          + 2) >> 2
-                else:
-                    bb, gg, rr = np.int64(frame[i, j, 0]), np.int64(frame[i, j, 1]), np.int64(frame[i, j, 2])
+                bb, gg, rr = shrunk_pixel(frame, i, j, scale)
                 v = max(bb, gg, rr)  # dull or dark (the table, mostly): no colour, whatever the hue
                 if v < min_v or ((v - min(bb, gg, rr)) * sdiv[v] + (1 << (_SHIFT - 1))) >> _SHIFT < min_s:
                     red[i, j] = 0
