@@ -594,11 +594,17 @@ def _robustness(doc: dict) -> str:
     ])
 
 
+def _row_grid(f: dict, present: str) -> tuple[dict, list[str]]:
+    """The sources of a results file's figures that have ``present`` (non-empty), and the names of their rows in
+    first-seen order: a table of one row per name and one column per source."""
+    srcs = {k: v for k, v in f["sources"].items() if v.get(present)}
+    return srcs, list(dict.fromkeys(r for v in srcs.values() for r in v["rows"]))
+
+
 @renderer("robustness_specialised_oracle")
 def _specialise_oracle(doc: dict) -> str:
     f = doc["figures"]
-    srcs = {k: v for k, v in f["sources"].items() if v.get("rows")}
-    names = list(dict.fromkeys(r for v in srcs.values() for r in v["rows"]))
+    srcs, names = _row_grid(f, "rows")
 
     def cell(st: dict | None) -> str:
         if st is None:
@@ -647,8 +653,7 @@ def _structure(doc: dict) -> str:
 @renderer("ceiling_sources")
 def _ceiling_sources(doc: dict) -> str:
     f = doc["figures"]
-    srcs = {k: v for k, v in f["sources"].items() if v.get("runs")}
-    names = list(dict.fromkeys(r for v in srcs.values() for r in v["rows"]))
+    srcs, names = _row_grid(f, "runs")
 
     def cell(st: dict | None) -> str:
         if st is None:
