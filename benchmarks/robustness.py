@@ -13,7 +13,7 @@ Sources (:mod:`ghdbn_torch.experiments.sources`), each run over held-out seeds:
   pause lengths, hit style, hand and object sizes, 2-5 demonstrations per action, learning order),
   features from the noisy positions; seeds 100-119.
 * ``tabletop-videos``: the same scenes rendered (drawn sensor noise, blur, lighting drift) and
-  tracked; seeds 100-104 only (rendering and tracking take most of a run).
+  tracked; seeds 100-109 (rendering and tracking take most of a run).
 * ``aeon-basicmotions``, ``aeon-gunpoint``: recordings shipped in aeon's wheel, read from the
   installed files (6-D smart-watch IMU: standing, running, walking, badminton; 1-D hand
   position: gun-draw and point, classes "1" and "2"); 3 TRAIN recordings a class are the
@@ -58,8 +58,8 @@ from tqdm import tqdm  # noqa: E402
 SOURCES: dict[str, dict] = {
     "tabletop-tracks": {"seeds": list(range(100, 120)), "cost": 1.0,
                         "about": "scene generator, every setting drawn from the seed; noisy true positions"},
-    "tabletop-videos": {"seeds": list(range(100, 105)), "cost": 6.0,
-                        "about": "the same scenes rendered with drawn degradations and tracked; 5 seeds "
+    "tabletop-videos": {"seeds": list(range(100, 110)), "cost": 6.0,
+                        "about": "the same scenes rendered with drawn degradations and tracked; 10 seeds "
                                  "(rendering and tracking dominate a run)"},
     "aeon-basicmotions": {"seeds": list(range(100, 110)), "cost": 3.0,
                           "about": "aeon BasicMotions: 6-D smart-watch IMU, 4 activities; 3 TRAIN recordings a "
@@ -139,7 +139,7 @@ def run_one(source: str, seed: int, quick: bool, baseline: bool, scaling: str, m
         "num_actions": st["num_actions"], "exact": st["exact"], "adjusted_rand": st["adjusted_rand"],
         "assignment": [h for _, h in st["assignment"]], "mapping": r["mapping"],
         "mean_diagonal": r["mean_diagonal"], "mean_diagonal_oracle_naming": r["mean_diagonal_oracle_naming"],
-        "specialised": r.get("specialised"),
+        "specialised": r.get("specialised"), "growth_selected": r.get("growth_selected"),
         "baseline": b.get("mean_diagonal"), "baseline_settings": b.get("settings", b.get("skipped")),
         "train_frames": r["timings"]["train_frames"], "test_frames": r["timings"]["test_frames"],
         "time_s": {"make": round(t1 - t0, 2), "protocol": round(t2 - t1, 2),
