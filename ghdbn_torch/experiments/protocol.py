@@ -119,7 +119,12 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             of its keywords (``{"strength": 8, "responsibilities": "nodes"}``), or ``"auto"`` (the strength
             chosen by cross-validation over ``train``, each fold learned again with these settings): the
             learned model is then replaced by its specialisation on ``train`` with learning's own
-            ``assignment`` (no label).
+            ``assignment`` (no label); and ``"growth"`` may be ``"auto"`` or a list of criteria: the criterion
+            is then chosen by :func:`~ghdbn_torch.models.select.choose_growth` among
+            :data:`~ghdbn_torch.models.select.CANDIDATES` (or the list), each fold of ``train`` learned with these
+            settings (``"growth_folds"``, default 3, folds; ``"growth_score"``, default ``"log_likelihood"``), and
+            learning goes on with it; the model's attribute ``growth_selected`` (plain JSON) holds the choice and
+            the scores.
         epochs: passes over the demonstrations.
         labels: the true action of each demonstration, recorded in the log beside what the model
             did (never passed to the model).
@@ -142,6 +147,9 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     elif structure not in ("online", "map-first", "map-first-revised"):
         raise ValueError("structure must be 'online', 'map-first', 'map-first-revised' or one XH per demonstration, "
                          f"got {structure!r}")
+    selected = None
+    if kwargs.get("growth") == "auto" or isinstance(kwargs.get("growth"), (list, tuple)):
+        kwargs, selected = _select_growth(train, kwargs, structure, epochs)
     model = GHDBN(obs_dim=int(train[0].shape[1]), **kwargs)
     if structure in ("map-first", "map-first-revised"):
         from ..models.learning import map_first_structure
@@ -166,7 +174,36 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             return learn_demos(demos, {**kwargs, "structure": given}).model
 
         model = specialise(model, list(train), assignment, learn=relearn, **special)
+    if selected is not None:
+        model.growth_selected = selected
     return LearnedDemos(model, log, assignment)
+
+
+def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: int) -> tuple[dict, dict]:
+    """``growth="auto"`` (or a list of criteria) of :func:`learn_demos`: the settings with the criterion chosen by
+    :func:`~ghdbn_torch.models.select.choose_growth` over ``train``, and the record of the choice."""
+    from ..models.growth import GROWTH_CRITERIA
+    from ..models.select import CANDIDATES, check_candidates, choose_growth
+
+    kwargs = dict(kwargs)
+    growth = kwargs.pop("growth")
+    folds, by = kwargs.pop("growth_folds", 3), kwargs.pop("growth_score", "log_likelihood")
+    if not isinstance(structure, str):
+        raise ValueError("growth='auto' chooses the criterion that decides the structure; a given structure leaves "
+                         "it nothing to decide (use structure='online', 'map-first' or 'map-first-revised')")
+    allowed = ("occupancy", "spread", "gaussian") if structure == "map-first-revised" else GROWTH_CRITERIA
+    candidates = CANDIDATES if growth == "auto" else check_candidates(growth, allowed)
+    GHDBN(obs_dim=int(train[0].shape[1]), **kwargs, growth=candidates[0])  # the other settings checked first
+
+    def learn(demos: list[torch.Tensor], criterion: str) -> GHDBN:
+        return learn_demos(demos, {**kwargs, "growth": criterion, "structure": structure}, epochs).model
+
+    best, scores, details = choose_growth(train, learn, candidates, folds=folds, score=by)
+    record = {"growth": best, "score": by, "folds": folds, "candidates": list(candidates),
+              "scores": {k: round(v, 6) for k, v in scores.items()},
+              "details": {k: {a: (round(b, 6) if isinstance(b, float) else b) for a, b in d.items()}
+                          for k, d in details.items()}}
+    return {**kwargs, "growth": best}, record
 
 
 def name_states(model: GHDBN, assignment: list[int], train_labels: list[int], train: list[torch.Tensor],
@@ -276,6 +313,7 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
     res["structure"] = structure_report(assignment, [actions[c] for c in train_labels])
     res["num_high_states"], res["num_low_states"] = model.num_high_states, model.num_low_states
     res["specialised"] = getattr(model, "specialised", None)  # model_kwargs["specialise"]: the strength used
+    res["growth_selected"] = getattr(model, "growth_selected", None)  # model_kwargs["growth"] = "auto": the choice
     res["learning"] = log
     res["unscored"] = _unscored_report(post, labels, scored, names, actions)
     res["classes"] = [actions[c] for c in scored]

@@ -1,0 +1,141 @@
+"""The growth criterion chosen per data set, without labels, by how well held-out training demonstrations are predicted.
+
+Notation: N = training demonstrations, T_i = frames of demonstration i, H = XH states.
+
+**Why.** The growth criteria of :mod:`.growth` (``"occupancy"``, ``"spread"``, ``"gaussian"``, ...) are each
+Bayesian evidences under a different model of what tells one action from another (which XL nodes a demonstration
+visits; how widely its frames spread at each node; one Gaussian over all its frames). None is right on every data
+source: a criterion whose model misses what separates two actions merges them, one that sees differences within an
+action splits it. :func:`choose_growth` lets the data choose among them.
+
+**The score.** The demonstrations are dealt round the ``folds`` folds in order (demonstration i to fold i mod folds,
+:func:`~ghdbn_torch.models.specialise._folds` with one class: no assignment, no label). For each fold and each
+candidate criterion, a model is learned from the other demonstrations with that criterion, by the caller's own
+learning (``learn(demos, criterion)``: e.g. :func:`~ghdbn_torch.experiments.protocol.learn_demos` with its
+``structure``), and every held-out demonstration is filtered through it as a test activity would be
+(:meth:`~ghdbn_torch.models.ghdbn.GHDBN.filter`, ``full=True``): it meets a map and a structure it did not help make.
+Two held-out figures are kept per candidate:
+
+* ``"log_likelihood"`` (the score used by default): the mean, over held-out demonstrations, of log p(y_1:T_i) / T_i
+  under the fold's model, a prequential (predictive) score: a structure that merges two actions whose XL paths
+  differ pays for the averaged transitions on every frame of both, one that splits an action pays for XH that each
+  saw fewer of its demonstrations. Per frame, so that every demonstration counts once whatever its length (the
+  folds deal demonstrations, and a long recording should not outvote the others); the figure is in nats per frame.
+* ``"decisiveness"``: the mean, over held-out demonstrations and their frames, of max_h P(XH_t = h | y_1:t): how
+  firmly the online filter settles on one XH through a demonstration of a single action. It is kept as a
+  diagnostic; note that a model with one XH scores 1 on it, so by itself it rewards an over-merge.
+
+The candidate of the highest score is chosen, the first listed among equals (within 1e-12). Learning is
+deterministic, so the choice is too. The costs: ``folds × len(candidates)`` learnings on (folds − 1)/folds of the
+demonstrations, then the caller's one with the chosen criterion.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .growth import GROWTH_CRITERIA
+from .specialise import _folds
+
+__all__ = ["CANDIDATES", "SCORES", "choose_growth", "check_candidates"]
+
+#: the criteria ``growth="auto"`` chooses among (each works with ``structure="map-first-revised"``)
+CANDIDATES = ("occupancy", "spread", "gaussian")
+#: the held-out scores :func:`choose_growth` can rank by
+SCORES = ("log_likelihood", "decisiveness")
+
+
+def check_candidates(candidates, allowed=GROWTH_CRITERIA) -> tuple[str, ...]:
+    """The candidate criteria as a tuple of distinct names from ``allowed``; ValueError/TypeError otherwise."""
+    if isinstance(candidates, str) or not hasattr(candidates, "__iter__"):
+        raise TypeError(f"candidates must be a list or tuple of growth criteria, got {type(candidates).__name__} "
+                        f"{candidates!r}")
+    out = tuple(candidates)
+    if not out:
+        raise ValueError("choose_growth needs at least one candidate growth criterion, got none")
+    bad = [c for c in out if not isinstance(c, str) or c not in allowed]
+    if bad:
+        raise ValueError(f"every candidate must be one of {tuple(allowed)}, got {bad}")
+    if len(set(out)) != len(out):
+        raise ValueError(f"the candidates must be distinct, got {list(out)}")
+    return out
+
+
+def _check(demos, learn, candidates, folds, score) -> tuple[list, tuple[str, ...]]:
+    if isinstance(demos, torch.Tensor) or not hasattr(demos, "__len__"):
+        raise TypeError(f"demos must be a list of (T, D) demonstrations, got {type(demos).__name__}")
+    demos = list(demos)
+    bad = [i for i, d in enumerate(demos) if not isinstance(d, torch.Tensor) or d.ndim != 2 or len(d) == 0]
+    if bad:
+        raise ValueError(f"every demonstration must be a non-empty (T, D) tensor; demos{bad[:3]} are not")
+    if len({int(d.shape[1]) for d in demos}) > 1:
+        raise ValueError(f"the demonstrations must share one D, got {sorted({int(d.shape[1]) for d in demos})}")
+    if not callable(learn):
+        raise TypeError(f"learn must be a function (demos, criterion) -> GHDBN, got {type(learn).__name__}")
+    ks = check_candidates(candidates)
+    if isinstance(folds, bool) or not isinstance(folds, int) or folds < 2:
+        raise ValueError(f"folds must be an int >= 2, got {folds!r}")
+    if len(demos) < folds:
+        raise ValueError(f"choose_growth needs at least one demonstration per fold: {folds} folds, "
+                         f"{len(demos)} demonstrations")
+    if score not in SCORES:
+        raise ValueError(f"score must be one of {SCORES}, got {score!r}")
+    return demos, ks
+
+
+def fold_of(num_demos: int, folds: int) -> list[int]:
+    """The fold of each demonstration: demonstration i to fold i mod ``folds`` (in order, no label)."""
+    return _folds([0] * num_demos, folds)
+
+
+@torch.no_grad()
+def held_out_scores(model, demos) -> tuple[list[float], list[float]]:
+    """Per demonstration, log p(y_1:T) / T and the mean over frames of max_h P(XH_t = h | y_1:t) under ``model``."""
+    ll, dec = [], []
+    for y in demos:
+        r = model.filter(y, full=True)
+        ll.append(float(r.log_likelihood) / len(y))
+        dec.append(float(r.high.double().max(-1).values.mean()))
+    return ll, dec
+
+
+@torch.no_grad()
+def choose_growth(demos, learn, candidates=CANDIDATES, *, folds: int = 3,
+                  score: str = "log_likelihood") -> tuple[str, dict[str, float], dict[str, dict]]:
+    """The growth criterion under which held-out training demonstrations are predicted best (module docstring).
+
+    Args:
+        demos: the N training demonstrations, each (T_i, D), in the units ``learn`` takes, in learning order.
+        learn: ``learn(demos, criterion)`` -> a learned GHDBN: the caller's learning with ``growth=criterion``
+            (the same settings and ``structure`` it will use on all the demonstrations).
+        candidates: the criteria to choose among (names of :data:`~ghdbn_torch.models.growth.GROWTH_CRITERIA`).
+        folds: k ≥ 2 folds, at most N; demonstration i is held out in fold i mod k.
+        score: ``"log_likelihood"`` (held-out nats per frame, the default) or ``"decisiveness"``.
+
+    Returns:
+        ``(best, scores, details)``: the chosen criterion; the score of each candidate; and per candidate
+        ``{"log_likelihood", "decisiveness"`` (both means over held-out demonstrations), ``"num_high_states"``
+        (the XH of each fold's model)``}``. Every argument is checked before anything is learned.
+    """
+    demos, ks = _check(demos, learn, candidates, folds, score)
+    fold = fold_of(len(demos), folds)
+    ll = {k: [] for k in ks}
+    dec = {k: [] for k in ks}
+    sizes = {k: [] for k in ks}
+    for f in range(folds):
+        train = [d for d, g in zip(demos, fold) if g != f]
+        held = [d for d, g in zip(demos, fold) if g == f]
+        for k in ks:
+            model = learn(train, k)
+            a, b = held_out_scores(model, held)
+            ll[k] += a
+            dec[k] += b
+            sizes[k].append(int(model.num_high_states))
+    details = {k: {"log_likelihood": sum(ll[k]) / len(ll[k]), "decisiveness": sum(dec[k]) / len(dec[k]),
+                   "num_high_states": sizes[k]} for k in ks}
+    scores = {k: details[k][score] for k in ks}
+    finite = [v for v in scores.values() if not math.isnan(v)]
+    top = max(finite, default=math.nan)
+    best = next((k for k in ks if scores[k] >= top - 1e-12), ks[0])  # all NaN: the first candidate
+    return best, scores, details

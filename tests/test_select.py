@@ -1,0 +1,120 @@
+"""The growth criterion chosen by held-out prediction (:mod:`ghdbn_torch.models.select`) against independent
+references: the folds dealt by hand (i mod k), the score recomputed from fold models learned here and
+:meth:`GHDBN.log_likelihood`, the same choice twice, the protocol's ``growth="auto"`` against learning with the
+chosen criterion given, and bad input refused before anything is learned."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from ghdbn_torch import GHDBN
+from ghdbn_torch.experiments.protocol import learn_demos
+from ghdbn_torch.models.select import CANDIDATES, choose_growth, fold_of
+
+F64 = torch.float64
+SETTINGS = {"dtype": F64, "scaling": "fixed", "feature_mean": [0.0, 0.0], "feature_std": [0.7, 0.7], "e_max": 5.0}
+
+
+def _still_and_shake(seed: int = 2, reps: int = 3) -> list[torch.Tensor]:
+    """Two actions about one point, told apart by their spread: still (sd 0.05) and shake (sd 1), alternating."""
+    g = torch.Generator().manual_seed(seed)
+    return [sd * torch.randn(120, 2, generator=g, dtype=F64) for _ in range(reps) for sd in (0.05, 1.0)]
+
+
+def _learn(demos, criterion):
+    return learn_demos(demos, {**SETTINGS, "growth": criterion}).model
+
+
+@pytest.fixture(scope="module")
+def chosen():
+    demos = _still_and_shake()
+    return demos, choose_growth(demos, _learn)
+
+
+def test_demonstrations_are_dealt_round_robin_in_order():
+    for n, k in ((6, 3), (7, 3), (5, 2), (4, 4)):
+        assert fold_of(n, k) == [i % k for i in range(n)]
+
+
+def test_the_score_is_the_held_out_log_likelihood_per_frame_by_hand(chosen):
+    demos, (best, scores, details) = chosen
+    assert set(scores) == set(CANDIDATES) == set(details)
+    for c in CANDIDATES:
+        per_demo, sizes = [], []
+        for f in range(3):
+            model = _learn([d for i, d in enumerate(demos) if i % 3 != f], c)
+            sizes.append(model.num_high_states)
+            per_demo += [float(model.log_likelihood(d)) / len(d) for i, d in enumerate(demos) if i % 3 == f]
+        assert len(per_demo) == len(demos)
+        assert scores[c] == pytest.approx(sum(per_demo) / len(per_demo), abs=1e-12)
+        assert details[c]["log_likelihood"] == scores[c] and details[c]["num_high_states"] == sizes
+        assert 1 / 4 <= details[c]["decisiveness"] <= 1.0  # a mean of max posteriors over at most 4 XH
+    top = max(scores.values())
+    assert best == next(c for c in CANDIDATES if scores[c] >= top - 1e-12)  # the first of the best
+
+
+def test_the_choice_is_deterministic_and_ties_go_to_the_first_candidate(chosen):
+    demos, first = chosen
+    assert choose_growth(demos, _learn) == first
+    same = lambda ds, c: _learn(ds, "gaussian")  # noqa: E731  every candidate learns the same model: a tie
+    best, scores, _ = choose_growth(demos, same, ("spread", "occupancy", "gaussian"))
+    assert len(set(scores.values())) == 1 and best == "spread"
+    best, scores, _ = choose_growth(demos, _learn, ("gaussian",) + tuple(c for c in CANDIDATES if c != "gaussian"),
+                                    score="decisiveness")
+    assert scores == {c: d["decisiveness"] for c, d in chosen[1][2].items()}
+    assert best == max(scores, key=lambda c: (scores[c], c == "gaussian"))
+
+
+def test_learn_demos_growth_auto_learns_with_the_chosen_criterion(chosen):
+    demos, (best, scores, _) = chosen
+    res = learn_demos(demos, {**SETTINGS, "growth": "auto"})
+    record = res.model.growth_selected
+    assert record["growth"] == best == res.model.config["growth"] and record["candidates"] == list(CANDIDATES)
+    assert record["scores"] == {c: round(v, 6) for c, v in scores.items()}
+    given = learn_demos(demos, {**SETTINGS, "growth": best})
+    assert res.assignment == given.assignment
+    torch.testing.assert_close(res.model.filter(demos[1]), given.model.filter(demos[1]), rtol=0, atol=0)
+    two = learn_demos(demos, {**SETTINGS, "growth": ["occupancy", "spread"], "growth_folds": 2})
+    assert two.model.growth_selected["candidates"] == ["occupancy", "spread"]
+    assert two.model.growth_selected["folds"] == 2 and two.model.config["growth"] in ("occupancy", "spread")
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"candidates": ()}, "at least one candidate"),
+    ({"candidates": ("occupancy", "nope")}, "every candidate must be one of"),
+    ({"candidates": ("spread", "spread")}, "distinct"),
+    ({"candidates": "spread"}, "list or tuple"),
+    ({"folds": 1}, "folds must be an int >= 2"),
+    ({"folds": True}, "folds must be an int >= 2"),
+    ({"folds": 7}, "at least one demonstration per fold"),
+    ({"score": "accuracy"}, "score must be one of"),
+])
+def test_bad_arguments_are_refused_before_anything_is_learned(kwargs, match):
+    calls = []
+    demos = _still_and_shake()
+    with pytest.raises((ValueError, TypeError), match=match):
+        choose_growth(demos, lambda ds, c: calls.append(c), **kwargs)
+    assert calls == []
+    with pytest.raises(TypeError, match="learn must be a function"):
+        choose_growth(demos, None)
+    with pytest.raises(TypeError, match="list of"):
+        choose_growth(torch.cat(demos), _learn)
+    with pytest.raises(ValueError, match="non-empty"):
+        choose_growth(demos[:5] + [torch.zeros(0, 2)], _learn)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"growth": ["nope"]}, "every candidate must be one of"),
+    ({"growth": ["adapt", "spread"], "structure": "map-first-revised"}, "every candidate must be one of"),
+    ({"growth": "auto", "structure": [0, 1, 0, 1, 0, 1]}, "a given structure"),
+    ({"growth": "auto", "growth_folds": 1}, "folds must be"),
+    ({"growth": "auto", "growth_score": "nope"}, "score must be one of"),
+    ({"growth": "auto", "e_max": -1.0}, "e_max"),
+])
+def test_learn_demos_refuses_a_bad_auto_setting_before_learning(monkeypatch, kwargs, match):
+    def no_learning(*a, **k):
+        raise AssertionError("learned before the settings were checked")
+
+    monkeypatch.setattr(GHDBN, "learn", no_learning)
+    with pytest.raises(ValueError, match=match):
+        learn_demos(_still_and_shake(), {**SETTINGS, **kwargs})
