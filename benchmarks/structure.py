@@ -9,8 +9,10 @@ and a GHDBN with the protocol's fixed training scaling and ``growth="occupancy"`
 :func:`~ghdbn_torch.models.learning.map_first_structure` (``revise=True``): its decision is the ``protocol``
 reference row. On the map and covariances it leaves, every demonstration's soft statistics are taken
 (:func:`~ghdbn_torch.models.structure_evidence.demo_stats`), and each candidate evidence (a model of
-:mod:`ghdbn_torch.models.structure_evidence` with a weighting and κ) scores partitions of them. Per
-candidate and run:
+:mod:`ghdbn_torch.models.structure_evidence` with a weighting and κ) scores partitions of them: where the
+demonstrations go (occupancy, nodes, gaussian) or also in which order (markov, markov-centred: the soft node
+path's collapsed Markov chain; hmm, hmm-centred: a variational bound on one HMM per XH on the fixed nodes;
+their κ the transition rows' pseudo-count). Per candidate and run:
 
 * ``truth_best``: the true partition (the training labels, used here only to score, never to decide)
   has the highest evidence among the partitions the search found: all of them when there are at most 9
@@ -43,7 +45,10 @@ CANDIDATES = [("occupancy", "frames", 1.0), ("occupancy", "ar1", 1.0), ("occupan
               *(("nodes", "frames", k) for k in (1.0, 10.0, 30.0, 100.0)), ("nodes", "ar1", 30.0),
               ("nodes", "residual", 30.0), ("nodes", "demo", 30.0), ("gaussian", "frames", 1.0),
               ("gaussian", "frames", 10.0), ("gaussian", "ar1", 1.0), ("gaussian", "residual", 1.0),
-              ("gaussian", "demo", 1.0)]
+              ("gaussian", "demo", 1.0),
+              ("markov", "frames", 1.0), ("markov", "frames", 10.0), ("markov", "residual", 10.0),
+              ("markov-centred", "frames", 1.0), ("markov-centred", "frames", 10.0),
+              ("markov-centred", "residual", 10.0), ("hmm", "frames", 10.0), ("hmm-centred", "frames", 10.0)]
 EXHAUSTIVE_MAX = 9
 
 

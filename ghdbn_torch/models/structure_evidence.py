@@ -16,6 +16,29 @@ over blocks of a block's marginal likelihood E(block) of what its demonstrations
   for a finite mean): two actions that use the same nodes with a different spread or shape differ here.
 * ``"gaussian"``: one NIW Gaussian per XH over all its frames (no nodes), prior NIW(m, κ, κ S, κ + D + 1)
   centred on all the training frames' mean m and covariance S (label-free: the shared map's data).
+* ``"markov"``: the demonstrations' paths over the shared nodes as one Markov chain per XH, collapsed: the
+  first frames' soft states r_1 under π ~ Dir(α/L), and each row k of the soft two-slice counts
+  M = Σ_t r_t r_{t+1}ᵀ (:func:`~.occupancy.demo_moves`, self-moves included) under A_k ~ Dir(κ/L, …, κ/L),
+  log E = log DM(Σ r_1 | α/L) + Σ_k log DM(Σ M_k | κ/L) (the Pólya function of :mod:`.occupancy`). Unlike
+  ``growth="markov"``, whose rows are centred on the XH's own occupancy, the prior here is the same for every
+  block, so E is a marginal likelihood of the block's data alone. For hard paths it is exact: the product of
+  the sequential predictives (κ/L + moves k → l so far)/(κ + moves out of k so far).
+* ``"hmm"``: the block's demonstrations share one hidden Markov model on the fixed map: emissions the shared
+  node Gaussians, π ~ Dir(α/L), rows A_k ~ Dir(κ/L) as in ``"markov"``, the hidden node path summed over by
+  forward-backward instead of taken from the per-frame responsibilities. log E is the variational-Bayes lower
+  bound (MacKay, "Ensemble learning for hidden Markov models", 1997; Beal, PhD thesis, 2003, ch. 3) of
+  :func:`hmm_log_evidence`, a few VB-EM iterations started from ``"markov"``'s posterior: a lower bound on
+  log ∫ p(π) p(A) Π_i p(y_i | π, A) dπ dA, exact when the paths are certain. The emission of frame t at node
+  l is taken as r_t(l), the frame's density at l divided by its sum over the nodes: a factor per frame that
+  every partition shares, so the bound is unchanged by the features' units and offset, not only its
+  differences between partitions.
+* ``"markov-centred"``, ``"hmm-centred"``: the same with each row's prior Dir(κ θ̄) centred on the block's
+  occupancy θ̄ = (α/L + n) / (α + Σn), n its demonstrations' summed soft counts (``growth="markov"``'s model,
+  :func:`~.occupancy.markov_scores`): an empirical-Bayes plug-in, not integrated. With a prior that is the
+  same for every block, a chain over nodes that two actions never share is block-diagonal, and one chain
+  for both explains their paths as well as two do: the moves tell actions apart only where they share a
+  node and leave it differently. Centring the rows on where the block goes charges a merged block for
+  the nodes of the other action.
 
 The soft statistics of a demonstration at node l are W = Σ_t r_t(l), Σ_t r_t(l) z_t and
 Σ_t r_t(l) z_t z_tᵀ, in the model's standardised units; with weights the NIW evidence is the usual
@@ -36,7 +59,9 @@ autocorrelation time τ = (1 + ρ)/(1 − ρ), ρ its features' mean lag-1 autoc
 sample size, :func:`autocorrelation_time`), ``"residual"`` (the same with ρ of the frames about the soft
 node mean Σ_l r_t(l) μ_l, the correlation of what the node Gaussians see, not of the path between nodes)
 or ``"demo"`` (divided by its length T: each demonstration
-weighs one pseudo-frame, with its own mean and second moments).
+weighs one pseudo-frame, with its own mean and second moments). For ``"markov"`` the factor f scales the
+counts; for ``"hmm"`` it tempers each demonstration's likelihood, p(y_i | π, A)^f (its expected counts and
+its log-normaliser are scaled by f, and the bound is on the tempered marginal).
 
 The partition search: :func:`set_partitions` enumerates all of them (Bell(9) = 21147), and
 :func:`local_search` moves a partition uphill by single reassignments (births optional) and merges;
@@ -49,30 +74,36 @@ import random
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from ..inference.emission import GaussianEmission
-from .occupancy import crp_log_prior, log_polya
+from .occupancy import crp_log_prior, demo_moves, log_polya
 
-__all__ = ["EVIDENCES", "GAUSSIAN_PRIOR_WEIGHT", "SPREAD_PRIOR_WEIGHT", "WEIGHTINGS", "BlockEvidence", "DemoStats",
-           "autocorrelation_time", "demo_gaussian", "demo_spread", "demo_stats", "gaussian_scores", "local_search",
-           "log_mvgamma", "niw_log_evidence", "partition_score", "responsibilities", "sequential", "set_partitions",
+__all__ = ["EVIDENCES", "GAUSSIAN_PRIOR_WEIGHT", "HMM_ITERATIONS", "HMM_TOLERANCE", "SPREAD_PRIOR_WEIGHT",
+           "WEIGHTINGS", "BlockEvidence", "DemoStats", "autocorrelation_time", "demo_gaussian", "demo_spread",
+           "demo_stats", "dirichlet_kl", "gaussian_scores", "hmm_log_evidence", "local_search", "log_mvgamma",
+           "niw_log_evidence", "partition_score", "responsibilities", "sequential", "set_partitions",
            "spread_scores"]
 
-EVIDENCES = ("occupancy", "nodes", "gaussian")
+EVIDENCES = ("occupancy", "nodes", "gaussian", "markov", "markov-centred", "hmm", "hmm-centred")
 WEIGHTINGS = ("frames", "ar1", "residual", "demo")
+DYNAMICS = ("markov", "markov-centred", "hmm", "hmm-centred")  # the evidences of the node path's order
 #: κ of ``growth="spread"``: the per-(XH, node) NIW prior's weight in pseudo-frames (chosen on tuning seeds 0-9
 #: of ``benchmarks/structure.py`` among 1, 3, 10, 30 and 100; the same on every data set)
 SPREAD_PRIOR_WEIGHT = 30.0
 #: κ of ``growth="gaussian"`` (``"gaussian"`` evidence, ``"residual"`` weighting), chosen the same way
 GAUSSIAN_PRIOR_WEIGHT = 1.0
+#: the most VB-EM iterations of :func:`hmm_log_evidence` and its stopping rule (a rise of the bound below this, nats)
+HMM_ITERATIONS, HMM_TOLERANCE = 20, 1e-3
 
 
 @dataclass(frozen=True)
 class DemoStats:
     """One demonstration's soft statistics on a map: ``w`` (L,) Σ_t r_t, ``s1`` (L, D) Σ_t r_t(l) z_t,
-    ``s2`` (L, D, D) Σ_t r_t(l) z_t z_tᵀ (float64), its ``frames`` T and autocorrelation time ``tau``."""
+    ``s2`` (L, D, D) Σ_t r_t(l) z_t z_tᵀ (float64), its ``frames`` T, autocorrelation times ``tau`` and
+    ``tau_residual``, and ``resp`` (T, L) the responsibilities r_t themselves (for ``"markov"`` and ``"hmm"``)."""
 
     w: Tensor
     s1: Tensor
@@ -80,6 +111,7 @@ class DemoStats:
     frames: int
     tau: float
     tau_residual: float = 1.0
+    resp: Tensor | None = None
 
 
 def responsibilities(z: Tensor, nodes: Tensor, covariances: Tensor) -> Tensor:
@@ -111,7 +143,7 @@ def demo_stats(z: Tensor, nodes: Tensor, covariances: Tensor) -> DemoStats:
     r = responsibilities(x, nodes, covariances)
     resid = x - r @ nodes.double()  # the frames about the nodes that hold them
     return DemoStats(r.sum(0), r.T @ x, torch.einsum("tl,td,te->lde", r, x, x), int(x.shape[0]),
-                     autocorrelation_time(x), autocorrelation_time(resid))
+                     autocorrelation_time(x), autocorrelation_time(resid), r)
 
 
 def log_mvgamma(x: Tensor, D: int) -> Tensor:
@@ -139,6 +171,92 @@ def niw_log_evidence(w: Tensor, s1: Tensor, s2: Tensor, mu0: Tensor, kappa0: flo
             + 0.5 * nu0 * torch.logdet(psi0) - 0.5 * nun * torch.logdet(psin) + 0.5 * D * (math.log(kappa0) - kn.log()))
 
 
+def dirichlet_kl(a: Tensor, b: Tensor) -> Tensor:
+    """KL(Dir(a) ‖ Dir(b)) over the last dim, batched: log Γ(Σa) − Σ log Γ(a) − log Γ(Σb) + Σ log Γ(b)
+    + Σ (a − b)(ψ(a) − ψ(Σa))."""
+    sa = a.sum(-1)
+    return (torch.lgamma(sa) - torch.lgamma(a).sum(-1) - torch.lgamma(b.sum(-1)) + torch.lgamma(b).sum(-1)
+            + ((a - b) * (torch.digamma(a) - torch.digamma(sa)[..., None])).sum(-1))
+
+
+def _forward_backward(b: Tensor, valid: Tensor, pi: Tensor, A: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Scaled forward-backward of B left-aligned sequences under one chain with non-negative weights π (L,),
+    A (L, L) (sub-normalised in VB: exp E log): ``b`` (B, T, L) emission weights, ``valid`` (B, T) the frames
+    t < T_i. Returns log Z_i (B,) = log Σ_paths π(s_1) Π A(s_t, s_t+1) Π b_t(s_t), the first frames' posteriors
+    (B, L) and each sequence's summed two-slice posteriors (B, L, L), float64. The frame loop runs in numpy
+    over the sequences still going at t (sorted by length), whose small products it does far faster than torch."""
+    lengths = valid.sum(-1).numpy()
+    order = np.argsort(-lengths, kind="stable")
+    bb, Am = b.double().numpy()[order], A.double().numpy()
+    B, T, L = bb.shape
+    going = [int((lengths > t).sum()) for t in range(T)]
+    alphas, cs = np.zeros((B, T, L)), np.ones((B, T))
+    a = pi.double().numpy() * bb[:, 0]
+    for t in range(T):
+        n = going[t]
+        if t:
+            a = (alphas[:n, t - 1] @ Am) * bb[:n, t]
+        c = np.maximum(a.sum(-1), 1e-300)
+        alphas[:n, t], cs[:n, t] = a / c[:, None], c
+    u, beta = np.zeros((B, T, L)), np.ones((B, L))  # u_t = b_t β_t / c_t, zero on padding
+    for t in range(T - 1, 0, -1):
+        n = going[t]
+        u[:n, t] = bb[:n, t] * beta[:n] / cs[:n, t, None]
+        beta[:n] = u[:n, t] @ Am.T
+    xi = Am * np.einsum("btl,btm->blm", alphas[:, :-1], u[:, 1:])
+    back = np.argsort(order)
+    return (torch.from_numpy(np.log(cs).sum(-1)[back]), torch.from_numpy((alphas[:, 0] * beta)[back]),
+            torch.from_numpy(xi[back]))
+
+
+def hmm_log_evidence(b: Tensor, valid: Tensor, weights: Tensor, init_prior: Tensor, row_prior: Tensor,
+                     start: tuple[Tensor, Tensor] | None = None, iterations: int = HMM_ITERATIONS,
+                     tolerance: float = HMM_TOLERANCE) -> float:
+    """The variational-Bayes lower bound on log ∫ p(π) p(A) Π_i p(y_i | π, A)^{f_i} dπ dA of one HMM with fixed
+    emissions shared by B sequences (``"hmm"`` in the module docstring): q(π) q(A) q(paths), VB-EM.
+
+    Each iteration takes π̃ = exp E_q log π, Ã = exp E_q log A, runs forward-backward under them (log Z_i), and
+    scores F = Σ_i f_i log Z_i − KL(q(π) ‖ p(π)) − Σ_k KL(q(A_k) ‖ p(A_k)), a lower bound for any q(π) q(A)
+    (the paths' q optimal given them); then q(π) = Dir(a_0 + Σ f_i γ_i,1), q(A_k) = Dir(B_0,k + Σ f_i ξ_i,k).
+    F rises every iteration; the largest is returned, after ``iterations`` or when it rises by less than
+    ``tolerance`` nats.
+
+    Args:
+        b: (B, T, L) emission weights b_t(l) ≥ 0 (any positive factor per frame), padded after each T_i.
+        valid: (B, T) bool, True on frames t < T_i (each sequence left-aligned, T_i ≥ 1).
+        weights: (B,) f_i > 0, each sequence's tempering. init_prior: (L,) a_0 > 0. row_prior: (L, L) B_0 > 0.
+        start: optional (L,) and (L, L) expected counts Σ f γ_1, Σ f ξ for the first q (default: the priors).
+    """
+    if b.dim() != 3 or valid.shape != b.shape[:2] or weights.shape != b.shape[:1]:
+        raise ValueError(f"hmm_log_evidence needs b (B, T, L), valid (B, T), weights (B,); got {tuple(b.shape)}, "
+                         f"{tuple(valid.shape)}, {tuple(weights.shape)}")
+    L = b.shape[-1]
+    if init_prior.shape != (L,) or row_prior.shape != (L, L):
+        raise ValueError(f"priors must be ({L},) and ({L}, {L}), got {tuple(init_prior.shape)}, "
+                         f"{tuple(row_prior.shape)}")
+    if not (bool((init_prior > 0).all()) and bool((row_prior > 0).all()) and bool((weights > 0).all())):
+        raise ValueError("hmm_log_evidence needs positive priors and weights")
+    if not bool(valid[:, 0].all()) or bool((b < 0).any()):
+        raise ValueError("every sequence needs at least one frame and non-negative emission weights")
+    f = weights.double()
+    qa, qA = init_prior.double(), row_prior.double()
+    if start is not None:
+        qa, qA = qa + start[0].double(), qA + start[1].double()
+    best, last = -math.inf, -math.inf
+    for _ in range(max(int(iterations), 1)):
+        pi = torch.exp(torch.digamma(qa) - torch.digamma(qa.sum()))
+        A = torch.exp(torch.digamma(qA) - torch.digamma(qA.sum(-1, keepdim=True)))
+        logz, g1, xi = _forward_backward(b.double(), valid, pi, A)
+        F = float((f * logz).sum() - dirichlet_kl(qa, init_prior.double()) - dirichlet_kl(qA, row_prior.double()).sum())
+        best = max(best, F)
+        if F - last < tolerance:
+            break
+        last = F
+        qa = init_prior.double() + (f[:, None] * g1).sum(0)
+        qA = row_prior.double() + (f[:, None, None] * xi).sum(0)
+    return best
+
+
 class BlockEvidence:
     """E(block) of one evidence model over N demonstrations' statistics, cached by block (a bitmask).
 
@@ -146,7 +264,8 @@ class BlockEvidence:
         stats: the demonstrations' :class:`DemoStats` on one map.
         nodes, covariances: the map's (L, D) means and (L, D, D) covariances (standardised units).
         evidence: one of :data:`EVIDENCES`. weighting: one of :data:`WEIGHTINGS`.
-        concentration: α of the occupancy part. kappa: κ, the NIW priors' weight in pseudo-frames.
+        concentration: α of the occupancy part (and of ``"markov"``'s and ``"hmm"``'s initial state). kappa: κ, the
+            NIW priors' weight in pseudo-frames (``"markov"``, ``"hmm"``: each transition row's total pseudo-count).
     """
 
     def __init__(self, stats: list[DemoStats], nodes: Tensor, covariances: Tensor, evidence: str = "occupancy",
@@ -170,6 +289,18 @@ class BlockEvidence:
             S = sum(s.s2.sum(0) for s in stats) / raw_w - torch.outer(m, m)
             self.mu0, self.psi0 = m, kappa * (S + 1e-9 * torch.eye(D, dtype=torch.float64))
         self.nu0 = kappa + D + 1.0
+        if evidence in DYNAMICS:
+            if any(s.resp is None for s in stats):
+                raise ValueError(f"evidence {evidence!r} needs each DemoStats' resp (demo_stats gives it)")
+            self.f = f
+            self.first = torch.stack([s.resp[0] for s in stats]) * f[:, None]
+            self.moves = torch.stack([demo_moves(s.resp.clamp_min(1e-300).log()) for s in stats]) * f[:, None, None]
+            self.row0 = torch.full((L, L), kappa / L, dtype=torch.float64)
+            self.lengths = [s.frames for s in stats]
+            self.b = torch.zeros(self.n, max(self.lengths), L, dtype=torch.float64)
+            for i, s in enumerate(stats):
+                self.b[i, :s.frames] = s.resp
+            self.valid = torch.arange(self.b.shape[1])[None, :] < torch.tensor(self.lengths)[:, None]
         self._cache: dict[int, float] = {}
 
     def __call__(self, mask: int) -> float:
@@ -181,6 +312,18 @@ class BlockEvidence:
             if self.evidence == "gaussian":
                 got = float(niw_log_evidence(w.sum(), s1.sum(0), s2.sum(0), self.mu0, self.kappa, self.psi0,
                                              self.nu0))
+            elif self.evidence in DYNAMICS:
+                rows = self.row0
+                if self.evidence.endswith("-centred"):  # rows Dir(κ θ̄), θ̄ the block's occupancy posterior mean
+                    occ = self.a0 + w
+                    rows = self.kappa * (occ / occ.sum()).expand_as(self.row0)
+                first, moves = self.first[idx].sum(0), self.moves[idx].sum(0)
+                if self.evidence.startswith("markov"):
+                    got = float(log_polya(first, self.a0) + log_polya(moves, rows).sum())
+                else:
+                    T = max(self.lengths[i] for i in idx)
+                    got = hmm_log_evidence(self.b[idx, :T], self.valid[idx, :T], self.f[idx], self.a0, rows,
+                                           (first, moves))
             else:
                 got = float(log_polya(w, self.a0))
                 if self.evidence == "nodes":
