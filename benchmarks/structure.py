@@ -50,6 +50,10 @@ CANDIDATES = [("occupancy", "frames", 1.0), ("occupancy", "ar1", 1.0), ("occupan
               ("markov-centred", "frames", 1.0), ("markov-centred", "frames", 10.0),
               ("markov-centred", "residual", 10.0), ("hmm", "frames", 10.0), ("hmm-centred", "frames", 10.0)]
 EXHAUSTIVE_MAX = 9
+#: the sources the ``hmm`` candidates run on (``--hmm-sources``): a VB-EM iteration costs a forward-backward of every
+#: demonstration in the block, L² a frame, and BasicMotions' 150 nodes x 100 frames x 12 demonstrations under local
+#: search come to many minutes a seed
+HMM_SOURCES = ["tabletop-tracks", "tabletop-videos", "aeon-gunpoint", "recorded-japanesevowels"]
 
 
 def _name(c) -> str:
@@ -64,7 +68,8 @@ def _score(z, truth) -> dict:
 
 
 def run_one(source: str, seed: int, candidates, gamma: float, alpha: float) -> dict:
-    """One split: the map-first map and decision, then every candidate's search on its statistics."""
+    """One split: the map-first map and decision, then every candidate's search on its statistics (the ``hmm``
+    candidates' only where ``source`` is in ``HMM_SOURCES``)."""
     import torch
 
     from ghdbn_torch import GHDBN
@@ -95,6 +100,8 @@ def run_one(source: str, seed: int, candidates, gamma: float, alpha: float) -> d
     starts = [true_z, [0] * N, list(range(N))] + [E.random_partition(N, rng) for _ in range(4)]
     for cand in candidates:
         ev, wt, kappa = cand
+        if ev.startswith("hmm") and source not in HMM_SOURCES:
+            continue
         block = E.BlockEvidence(stats, nodes, covs, ev, wt, alpha, kappa)
         seq = E.sequential(N, block, gamma)
         seq_rev = E.local_search(seq, block, gamma, births=False)
@@ -121,7 +128,9 @@ def summarise(rows: list[dict], names: list[str]) -> dict:
            "protocol": {"exact": float(np.mean([r["protocol"]["exact"] for r in rows])),
                         "ari": float(np.mean([r["protocol"]["ari"] for r in rows]))}}
     for n in names:
-        c = [r["candidates"][n] for r in rows]
+        c = [r["candidates"][n] for r in rows if n in r["candidates"]]
+        if not c:
+            continue
         out[n] = {"truth_best": float(np.mean([x["truth_best"] for x in c])),
                   "median_margin": float(np.median([x["margin"] for x in c])),
                   "map_exact": float(np.mean([x["map"]["exact"] for x in c])),
@@ -140,7 +149,7 @@ def table(summary: dict, names: list[str]) -> str:
         p = v["protocol"]
         lines.append(f"{s:<24} {'protocol (map-first rev)':<24} {'':>10} {'':>8} {'':>9} {'':>7} "
                      f"{100 * p['exact']:8.0f}% {p['ari']:7.2f}")
-        for n in names:
+        for n in (n for n in names if n in v):
             c = v[n]
             lines.append(f"{'':<24} {n:<24} {100 * c['truth_best']:9.0f}% {c['median_margin']:8.1f} "
                          f"{100 * c['map_exact']:8.0f}% {c['map_ari']:7.2f} {100 * c['seq_exact']:8.0f}% "
@@ -161,6 +170,8 @@ def main() -> None:
     ap.add_argument("--kappa", type=float, nargs="+", help="κ values for the NIW candidates (default: 1)")
     ap.add_argument("--evidences", nargs="+", help="only these evidences' candidates (default: all)")
     ap.add_argument("--weightings", nargs="+", help="only these weightings' candidates (default: all)")
+    ap.add_argument("--hmm-sources", nargs="*", choices=list(SOURCES), metavar="SOURCE",
+                    help=f"the sources the hmm candidates run on (default: {', '.join(HMM_SOURCES)})")
     ap.add_argument("--out", help="results file (default benchmarks/results/structure.json)")
     args = ap.parse_args()
     sources = list(dict.fromkeys(args.sources + (["tabletop-videos"] if args.videos else [])))
@@ -170,6 +181,8 @@ def main() -> None:
     cands = [c for c in dict.fromkeys(cands) if (not args.evidences or c[0] in args.evidences)
              and (not args.weightings or c[1] in args.weightings)]
     names = [_name(c) for c in cands]
+    if args.hmm_sources is not None:
+        HMM_SOURCES[:] = args.hmm_sources
     seeds = _seeds(args.seeds)
     t0 = time.perf_counter()
     rows: dict[str, list] = {}
@@ -178,7 +191,7 @@ def main() -> None:
         for seed in seeds:
             r = run_one(s, seed, cands, args.crp, args.alpha)
             rows[s].append(r)
-            best = max(names, key=lambda n: (r["candidates"][n]["map"]["ari"]))
+            best = max(r["candidates"], key=lambda n: (r["candidates"][n]["map"]["ari"]))
             print(f"{s:<24} seed {seed}: {r['demos']} demos, L {r['nodes']}, protocol ARI "
                   f"{r['protocol']['ari']:.2f}; best MAP {best} ARI {r['candidates'][best]['map']['ari']:.2f}; "
                   f"{r['time_s']}", flush=True)
@@ -187,7 +200,8 @@ def main() -> None:
     wall = time.perf_counter() - t0
     print(f"wall time {wall / 60:.1f} min")
     figures = {"setup": {"seeds": seeds, "crp_concentration": args.crp, "occupancy_concentration": args.alpha,
-                         "candidates": names, "exhaustive_max": EXHAUSTIVE_MAX, "wall_s": round(wall, 1)},
+                         "candidates": names, "hmm_sources": list(HMM_SOURCES), "exhaustive_max": EXHAUSTIVE_MAX,
+                         "wall_s": round(wall, 1)},
                "sources": {s: {**summary[s], "rows": rows[s]} for s in sources}}
     write_results("structure", figures, out=args.out)
 

@@ -203,7 +203,7 @@ def _forward_backward(b: Tensor, valid: Tensor, pi: Tensor, A: Tensor) -> tuple[
         n = going[t]
         u[:n, t] = bb[:n, t] * beta[:n] / cs[:n, t, None]
         beta[:n] = u[:n, t] @ Am.T
-    xi = Am * np.einsum("btl,btm->blm", alphas[:, :-1], u[:, 1:])
+    xi = Am * (alphas[:, :-1].transpose(0, 2, 1) @ u[:, 1:])  # Σ_t α_t(l) u_t+1(l'), batched BLAS
     back = np.argsort(order)
     return (torch.from_numpy(np.log(cs).sum(-1)[back]), torch.from_numpy((alphas[:, 0] * beta)[back]),
             torch.from_numpy(xi[back]))
