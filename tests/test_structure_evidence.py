@@ -261,3 +261,192 @@ def test_map_first_revised_with_spread_is_the_local_search_on_the_learned_map():
     assert E._canonical(got) == want
     assert all(E.partition_score(want, block, 1.0) >= E.partition_score(z, block, 1.0) - 1e-9 for z in found)
     assert len(set(want)) == 3
+
+
+# ------------------------------------------------------------------------------- dynamics: markov and hmm
+def _hard(paths: list[list[int]], L: int = 3):
+    """Demonstrations sitting exactly on far-apart 1-D nodes: responsibilities one-hot, the paths certain."""
+    nodes = torch.arange(L, dtype=torch.float64)[:, None] * 10.0
+    covs = torch.full((L, 1, 1), 0.01, dtype=torch.float64)
+    return [E.demo_stats(nodes[p], nodes, covs) for p in paths], nodes, covs
+
+
+def _polya_by_hand(seq: list[int], a: list[float]) -> float:
+    """log Γ(Σa) − log Γ(Σa + n) + Σ_l log Γ(a_l + n_l) − log Γ(a_l), math.lgamma on (possibly fractional) counts."""
+    n = [0.0] * len(a)
+    for s, w in seq:
+        n[s] += w
+    return (math.lgamma(sum(a)) - math.lgamma(sum(a) + sum(n))
+            + sum(math.lgamma(x + c) - math.lgamma(x) for x, c in zip(a, n)))
+
+
+@pytest.mark.parametrize("weighting", ["frames", "demo"])
+def test_markov_evidence_of_certain_paths_is_the_closed_form_polya_by_hand(weighting):
+    paths = [[0, 0, 1, 1, 2], [0, 1, 1, 1], [2, 2, 0, 0, 0, 1]]
+    stats, nodes, covs = _hard(paths)
+    alpha, kappa, L = 3.0, 2.0, 3
+    block = E.BlockEvidence(stats, nodes, covs, "markov", weighting, alpha, kappa)
+    for mask in (1, 3, 5, 7):
+        idx = [i for i in range(3) if mask >> i & 1]
+        f = {i: 1.0 if weighting == "frames" else 1.0 / len(paths[i]) for i in idx}
+        want = _polya_by_hand([(paths[i][0], f[i]) for i in idx], [alpha / L] * L)
+        for k in range(L):
+            want += _polya_by_hand([(p[t + 1], f[i]) for i in idx for p in [paths[i]] for t in range(len(p) - 1)
+                                    if p[t] == k], [kappa / L] * L)
+        assert block(mask) == pytest.approx(want, abs=1e-9)
+
+
+def test_markov_evidence_of_a_certain_path_is_the_product_of_its_sequential_predictives():
+    """Integer counts: p(path) = Π (a + seen so far)/(Σa + n so far) over the first states and each row's moves,
+    counted in the order the frames come."""
+    paths = [[1, 1, 0, 2, 2, 2, 1], [1, 0, 0, 2]]
+    stats, nodes, covs = _hard(paths)
+    alpha, kappa, L = 1.5, 4.0, 3
+    want, first, rows = 0.0, [0] * L, [[0] * L for _ in range(L)]
+    for p in paths:
+        want += math.log((alpha / L + first[p[0]]) / (alpha + sum(first)))
+        first[p[0]] += 1
+        for a, b in zip(p[:-1], p[1:]):
+            want += math.log((kappa / L + rows[a][b]) / (kappa + sum(rows[a])))
+            rows[a][b] += 1
+    block = E.BlockEvidence(stats, nodes, covs, "markov", "frames", alpha, kappa)
+    assert block(3) == pytest.approx(want, abs=1e-9)
+
+
+@pytest.mark.parametrize("weighting", ["frames", "demo"])
+def test_hmm_bound_is_the_markov_evidence_when_the_paths_are_certain(weighting):
+    """One-hot emissions: q(paths) is exact after one step, q(π) q(A) the exact (tempered) posterior: a tight bound."""
+    stats, nodes, covs = _hard([[0, 0, 1, 1, 2], [0, 1, 1, 1], [2, 2, 0]])
+    for centred in ("", "-centred"):
+        m = E.BlockEvidence(stats, nodes, covs, "markov" + centred, weighting, 3.0, 2.0)
+        h = E.BlockEvidence(stats, nodes, covs, "hmm" + centred, weighting, 3.0, 2.0)
+        for mask in range(1, 8):
+            assert h(mask) == pytest.approx(m(mask), abs=1e-9)
+
+
+def test_centred_rows_are_centred_on_the_block_occupancy_by_hand():
+    """markov-centred, certain paths: row k ~ Dir(κ θ̄), θ̄_l = (α/L + frames at l) / (α + frames), the block's."""
+    paths = [[0, 0, 1, 1, 2], [0, 1, 1, 1], [2, 2, 0]]
+    stats, nodes, covs = _hard(paths)
+    alpha, kappa, L = 3.0, 2.0, 3
+    block = E.BlockEvidence(stats, nodes, covs, "markov-centred", "frames", alpha, kappa)
+    for mask in (2, 3, 7):
+        idx = [i for i in range(3) if mask >> i & 1]
+        frames = [sum(paths[i].count(node) for i in idx) for node in range(L)]
+        theta = [(alpha / L + n) / (alpha + sum(frames)) for n in frames]
+        want = _polya_by_hand([(paths[i][0], 1.0) for i in idx], [alpha / L] * L)
+        for k in range(L):
+            want += _polya_by_hand([(p[t + 1], 1.0) for i in idx for p in [paths[i]] for t in range(len(p) - 1)
+                                    if p[t] == k], [kappa * x for x in theta])
+        assert block(mask) == pytest.approx(want, abs=1e-9)
+
+
+def _paths_enumerated(seqs: list[torch.Tensor], a0: torch.Tensor, B0: torch.Tensor) -> float:
+    """log ∫ p(π) p(A) Π_i p(y_i | π, A) exactly: Σ over every joint path of Π_t b_t(s_t) × the Pólya of its counts."""
+    import itertools
+
+    from ghdbn_torch.models.occupancy import log_polya
+
+    L, terms = a0.shape[0], []
+    for paths in itertools.product(*[itertools.product(range(L), repeat=len(s)) for s in seqs]):
+        first, rows = torch.zeros(L, dtype=torch.float64), torch.zeros(L, L, dtype=torch.float64)
+        lw = 0.0
+        for s, p in zip(seqs, paths):
+            first[p[0]] += 1
+            lw += sum(math.log(float(s[t, p[t]])) for t in range(len(p)))
+            for t in range(len(p) - 1):
+                rows[p[t], p[t + 1]] += 1
+        terms.append(lw + float(log_polya(first, a0) + log_polya(rows, B0).sum()))
+    return float(torch.logsumexp(torch.tensor(terms, dtype=torch.float64), 0))
+
+
+def _padded(seqs):
+    T, L = max(len(s) for s in seqs), seqs[0].shape[1]
+    b = torch.zeros(len(seqs), T, L, dtype=torch.float64)
+    for i, s in enumerate(seqs):
+        b[i, :len(s)] = s
+    return b, torch.arange(T)[None] < torch.tensor([len(s) for s in seqs])[:, None]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_hmm_bound_is_below_the_exact_marginal_enumerated_and_rises_with_iterations(seed):
+    g = torch.Generator().manual_seed(seed)
+    L = 2
+    seqs = [torch.rand(T, L, generator=g, dtype=torch.float64) ** 3 for T in (4, 2, 3)]
+    a0 = torch.rand(L, generator=g, dtype=torch.float64) + 0.3
+    B0 = torch.rand(L, L, generator=g, dtype=torch.float64) + 0.3
+    exact = _paths_enumerated(seqs, a0, B0)
+    b, valid = _padded(seqs)
+    ones = torch.ones(3, dtype=torch.float64)
+    got = [E.hmm_log_evidence(b, valid, ones, a0, B0, iterations=k, tolerance=-1.0) for k in (1, 2, 5, 40)]
+    assert all(x <= exact + 1e-9 for x in got)
+    assert all(y >= x - 1e-9 for x, y in zip(got, got[1:]))  # VB-EM never lowers the bound
+    assert got[-1] > exact - 3.0  # and it is a bound of the right size, not a trivial one
+    b2 = b.clone()
+    b2[:, :, 0] *= 1e6  # a frame's weights scaled: the bound moves by log of that factor for every frame only
+    b2[:, :, 1] *= 1e6
+    assert E.hmm_log_evidence(b2, valid, ones, a0, B0, iterations=40, tolerance=-1.0) == pytest.approx(
+        got[-1] + 9 * math.log(1e6), abs=1e-6)
+
+
+def test_forward_backward_of_padded_sequences_is_the_sum_over_paths():
+    import itertools
+
+    g = torch.Generator().manual_seed(4)
+    L = 3
+    seqs = [torch.rand(T, L, generator=g, dtype=torch.float64) for T in (2, 4, 1, 3)]
+    pi, A = torch.rand(L, generator=g, dtype=torch.float64), torch.rand(L, L, generator=g, dtype=torch.float64)
+    b, valid = _padded(seqs)
+    logz, first, xi = E._forward_backward(b, valid, pi, A)
+    for i, s in enumerate(seqs):
+        z, G, X = 0.0, torch.zeros(L, dtype=torch.float64), torch.zeros(L, L, dtype=torch.float64)
+        for p in itertools.product(range(L), repeat=len(s)):
+            w = float(pi[p[0]]) * math.prod(float(A[p[t], p[t + 1]]) for t in range(len(p) - 1)) * math.prod(
+                float(s[t, p[t]]) for t in range(len(p)))
+            z += w
+            G[p[0]] += w
+            for t in range(len(p) - 1):
+                X[p[t], p[t + 1]] += w
+        assert float(logz[i]) == pytest.approx(math.log(z), abs=1e-12)
+        assert torch.allclose(first[i], G / z, atol=1e-12) and torch.allclose(xi[i], X / z, atol=1e-12)
+
+
+def test_dirichlet_kl_is_the_monte_carlo_mean_log_ratio():
+    from scipy.stats import dirichlet
+
+    a, b = np.array([0.7, 2.0, 1.3]), np.array([1.0, 0.4, 3.0])
+    x = np.random.default_rng(0).dirichlet(a, size=200_000)
+    want = float(np.mean(dirichlet.logpdf(x.T, a) - dirichlet.logpdf(x.T, b)))
+    assert float(E.dirichlet_kl(torch.tensor(a), torch.tensor(b))) == pytest.approx(want, abs=0.02)
+    assert float(E.dirichlet_kl(torch.tensor(a), torch.tensor(a))) == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("evidence", E.DYNAMICS)
+def test_dynamics_evidences_are_the_same_in_any_units(evidence):
+    """The same demonstrations and map ×1e4 + 1e3: every block's score itself is unchanged (scores read r_t only)."""
+    stats, nodes, covs, demos = _toy(6, N=5)
+    a, c = 1e4, 1e3
+    moved = [E.demo_stats(z * a + c, nodes * a + c, covs * a * a) for z in demos]
+    b1 = E.BlockEvidence(stats, nodes, covs, evidence, "residual", 10.0, 10.0)
+    b2 = E.BlockEvidence(moved, nodes * a + c, covs * a * a, evidence, "residual", 10.0, 10.0)
+    for mask in (1, 6, 13, 31):
+        assert b2(mask) == pytest.approx(b1(mask), abs=1e-6)
+
+
+def test_dynamics_evidences_reject_bad_input():
+    stats, nodes, covs, _ = _toy(1, N=2)
+    bare = [E.DemoStats(s.w, s.s1, s.s2, s.frames, s.tau) for s in stats]
+    with pytest.raises(ValueError, match="needs each DemoStats' resp"):
+        E.BlockEvidence(bare, nodes, covs, "hmm")
+    b, valid = _padded([s.resp for s in stats])
+    L = nodes.shape[0]
+    ok = dict(weights=torch.ones(2, dtype=torch.float64), init_prior=torch.ones(L, dtype=torch.float64),
+              row_prior=torch.ones(L, L, dtype=torch.float64))
+    with pytest.raises(ValueError, match=r"needs b \(B, T, L\)"):
+        E.hmm_log_evidence(b[0], valid, **ok)
+    with pytest.raises(ValueError, match="priors must be"):
+        E.hmm_log_evidence(b, valid, **{**ok, "row_prior": torch.ones(L, dtype=torch.float64)})
+    with pytest.raises(ValueError, match="positive priors and weights"):
+        E.hmm_log_evidence(b, valid, **{**ok, "weights": torch.tensor([1.0, 0.0], dtype=torch.float64)})
+    with pytest.raises(ValueError, match="at least one frame"):
+        E.hmm_log_evidence(b, torch.zeros_like(valid), **ok)

@@ -81,7 +81,7 @@ from torch import Tensor
 from ..inference.emission import GaussianEmission
 from .occupancy import crp_log_prior, demo_moves, log_polya
 
-__all__ = ["EVIDENCES", "GAUSSIAN_PRIOR_WEIGHT", "HMM_ITERATIONS", "HMM_TOLERANCE", "SPREAD_PRIOR_WEIGHT",
+__all__ = ["DYNAMICS", "EVIDENCES", "GAUSSIAN_PRIOR_WEIGHT", "HMM_ITERATIONS", "HMM_TOLERANCE", "SPREAD_PRIOR_WEIGHT",
            "WEIGHTINGS", "BlockEvidence", "DemoStats", "autocorrelation_time", "demo_gaussian", "demo_spread",
            "demo_stats", "dirichlet_kl", "gaussian_scores", "hmm_log_evidence", "local_search", "log_mvgamma",
            "niw_log_evidence", "partition_score", "responsibilities", "sequential", "set_partitions",
