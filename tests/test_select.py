@@ -4,12 +4,13 @@ references: the folds dealt by hand (i mod k), the score recomputed from fold mo
 chosen criterion given, and bad input refused before anything is learned."""
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
 from ghdbn_torch import GHDBN
 from ghdbn_torch.experiments.protocol import learn_demos
-from ghdbn_torch.models.select import CANDIDATES, choose_growth, fold_of
+from ghdbn_torch.models.select import CANDIDATES, choose_growth, demonstration_log_likelihood, fold_of
 
 F64 = torch.float64
 SETTINGS = {"dtype": F64, "scaling": "fixed", "feature_mean": [0.0, 0.0], "feature_std": [0.7, 0.7], "e_max": 5.0}
@@ -36,6 +37,29 @@ def test_demonstrations_are_dealt_round_robin_in_order():
         assert fold_of(n, k) == [i % k for i in range(n)]
 
 
+def test_the_demonstration_likelihood_is_one_xh_run_mixed_by_the_prior_by_hand(chosen):
+    demos, _ = chosen
+    model = _learn(demos, "occupancy")
+    p = model.params()
+    pi, A, e, w = (t.double().numpy() for t in (p.low_init, p.low_trans, p.end_low, p.high_init))
+    mu, cov = p.means.double().numpy(), p.covariances.double().numpy()
+    loc, scale = model.feature_loc.numpy(), model.feature_scale.numpy()
+    for y in (demos[0], demos[3]):
+        z = (y.numpy() - loc) / scale  # Gaussians of standardised frames, with the Jacobian of the scaling
+        d = z[:, None, :] - mu[None]
+        maha = np.einsum("tld,lde,tle->tl", d, np.linalg.inv(cov), d)
+        logb = -0.5 * (maha + np.linalg.slogdet(cov)[1] + z.shape[1] * np.log(2 * np.pi)) - np.log(scale).sum()
+        per_xh = []
+        for h in range(len(w)):  # XH h's chain: starts by pi, stays (1 - e) A, ends at T by e
+            alpha, ll = pi[h] * np.exp(logb[0]), 0.0
+            for t in range(1, len(z)):
+                ll += np.log(alpha.sum())
+                alpha = (alpha / alpha.sum()) @ ((1 - e[h])[:, None] * A[h]) * np.exp(logb[t])
+            per_xh.append(ll + np.log(alpha @ e[h]))
+        want = np.logaddexp.reduce(np.log(w) + np.array(per_xh))
+        assert demonstration_log_likelihood(model, y) == pytest.approx(want, rel=1e-9, abs=1e-6)
+
+
 def test_the_score_is_the_held_out_log_likelihood_per_frame_by_hand(chosen):
     demos, (best, scores, details) = chosen
     assert set(scores) == set(CANDIDATES) == set(details)
@@ -49,6 +73,7 @@ def test_the_score_is_the_held_out_log_likelihood_per_frame_by_hand(chosen):
         assert scores[c] == pytest.approx(sum(per_demo) / len(per_demo), abs=1e-12)
         assert details[c]["log_likelihood"] == scores[c] and details[c]["num_high_states"] == sizes
         assert 1 / 4 <= details[c]["decisiveness"] <= 1.0  # a mean of max posteriors over at most 4 XH
+        assert details[c]["demonstration"] <= details[c]["log_likelihood"] + 1e-9  # no XH switch: a sub-model
     top = max(scores.values())
     assert best == next(c for c in CANDIDATES if scores[c] >= top - 1e-12)  # the first of the best
 

@@ -14,16 +14,28 @@ candidate criterion, a model is learned from the other demonstrations with that 
 learning (``learn(demos, criterion)``: e.g. :func:`~ghdbn_torch.experiments.protocol.learn_demos` with its
 ``structure``), and every held-out demonstration is filtered through it as a test activity would be
 (:meth:`~ghdbn_torch.models.ghdbn.GHDBN.filter`, ``full=True``): it meets a map and a structure it did not help make.
-Two held-out figures are kept per candidate:
+Three held-out figures are kept per candidate:
 
 * ``"log_likelihood"`` (the score used by default): the mean, over held-out demonstrations, of log p(y_1:T_i) / T_i
   under the fold's model, a prequential (predictive) score: a structure that merges two actions whose XL paths
   differ pays for the averaged transitions on every frame of both, one that splits an action pays for XH that each
   saw fewer of its demonstrations. Per frame, so that every demonstration counts once whatever its length (the
   folds deal demonstrations, and a long recording should not outvote the others); the figure is in nats per frame.
+* ``"demonstration"``: the same, each held-out demonstration scored as one complete run of a single XH
+  (:func:`demonstration_log_likelihood`: log Σ_h P(XH = h) p(y_1:T | XH = h), no switch within it), as learning
+  scores a demonstration against each XH: the filter's likelihood lets an over-split model switch XH mid-way.
 * ``"decisiveness"``: the mean, over held-out demonstrations and their frames, of max_h P(XH_t = h | y_1:t): how
-  firmly the online filter settles on one XH through a demonstration of a single action. It is kept as a
-  diagnostic; note that a model with one XH scores 1 on it, so by itself it rewards an over-merge.
+  firmly the online filter settles on one XH through a demonstration of a single action. A model with one XH
+  scores 1 on it, so by itself it rewards an over-merge.
+
+All three are computed and returned whichever ranks. What they measured on the tuning seeds (the robustness suite
+with ``growth="auto"``, ``benchmarks/results/robustness_tuning_select_map_first_revised.json``, each row's
+``growth_selected`` holding every candidate's three scores): the held-out likelihoods of the candidates differ
+little, since the node Gaussians, which all the criteria share, carry most of a frame's likelihood and the XH
+structure moves it only through each XH's π, A and e; and where the demonstrations of one action vary among
+themselves, a structure finer than the actions can predict held-out demonstrations better, so a predictive score
+need not prefer the actions' partition. The choice avoids every criterion's worst failures but does not reach, on
+every source, the best fixed criterion of that source.
 
 The candidate of the highest score is chosen, the first listed among equals (within 1e-12). Learning is
 deterministic, so the choice is too. The costs: ``folds × len(candidates)`` learnings on (folds − 1)/folds of the
@@ -35,15 +47,17 @@ import math
 
 import torch
 
+from ..inference.chain import sequence_log_likelihood
 from .growth import GROWTH_CRITERIA
 from .specialise import _folds
 
-__all__ = ["CANDIDATES", "SCORES", "choose_growth", "check_candidates"]
+__all__ = ["CANDIDATES", "SCORES", "check_candidates", "choose_growth", "demonstration_log_likelihood", "fold_of",
+           "held_out_scores"]
 
 #: the criteria ``growth="auto"`` chooses among (each works with ``structure="map-first-revised"``)
 CANDIDATES = ("occupancy", "spread", "gaussian")
 #: the held-out scores :func:`choose_growth` can rank by
-SCORES = ("log_likelihood", "decisiveness")
+SCORES = ("log_likelihood", "demonstration", "decisiveness")
 
 
 def check_candidates(candidates, allowed=GROWTH_CRITERIA) -> tuple[str, ...]:
@@ -90,14 +104,28 @@ def fold_of(num_demos: int, folds: int) -> list[int]:
 
 
 @torch.no_grad()
-def held_out_scores(model, demos) -> tuple[list[float], list[float]]:
-    """Per demonstration, log p(y_1:T) / T and the mean over frames of max_h P(XH_t = h | y_1:t) under ``model``."""
-    ll, dec = [], []
+def demonstration_log_likelihood(model, y: torch.Tensor) -> float:
+    """log Σ_h P(XH_1 = h) p(y_1:T, EL_1:T−1 = 0, EL_T = 1 | XH = h): ``y`` (T, D), in the user's units, as one
+    complete demonstration of a single action (one XH's low-level run, :mod:`.learning`'s demonstration
+    likelihood, :func:`~ghdbn_torch.inference.chain.sequence_log_likelihood`), mixed over the XH by their prior."""
+    p = model.params()
+    logb = p.emission().log_prob(y.to(p.means.dtype)).contiguous()
+    ll = sequence_log_likelihood(p.low_init.contiguous(), p.low_trans.contiguous(), p.end_low.contiguous(), logb)
+    return float(torch.logsumexp(torch.log(p.high_init.double()) + ll.double(), 0))
+
+
+@torch.no_grad()
+def held_out_scores(model, demos) -> dict[str, list[float]]:
+    """Per demonstration, under ``model``: ``"log_likelihood"`` log p(y_1:T) / T (the filter's, XH free to
+    change), ``"demonstration"`` :func:`demonstration_log_likelihood` / T, and ``"decisiveness"`` the mean over
+    frames of max_h P(XH_t = h | y_1:t)."""
+    out: dict[str, list[float]] = {k: [] for k in SCORES}
     for y in demos:
         r = model.filter(y, full=True)
-        ll.append(float(r.log_likelihood) / len(y))
-        dec.append(float(r.high.double().max(-1).values.mean()))
-    return ll, dec
+        out["log_likelihood"].append(float(r.log_likelihood) / len(y))
+        out["demonstration"].append(demonstration_log_likelihood(model, y) / len(y))
+        out["decisiveness"].append(float(r.high.double().max(-1).values.mean()))
+    return out
 
 
 @torch.no_grad()
@@ -111,29 +139,27 @@ def choose_growth(demos, learn, candidates=CANDIDATES, *, folds: int = 3,
             (the same settings and ``structure`` it will use on all the demonstrations).
         candidates: the criteria to choose among (names of :data:`~ghdbn_torch.models.growth.GROWTH_CRITERIA`).
         folds: k ≥ 2 folds, at most N; demonstration i is held out in fold i mod k.
-        score: ``"log_likelihood"`` (held-out nats per frame, the default) or ``"decisiveness"``.
+        score: which of :data:`SCORES` ranks: ``"log_likelihood"`` (held-out nats per frame, the default),
+            ``"demonstration"`` or ``"decisiveness"`` (module docstring).
 
     Returns:
-        ``(best, scores, details)``: the chosen criterion; the score of each candidate; and per candidate
-        ``{"log_likelihood", "decisiveness"`` (both means over held-out demonstrations), ``"num_high_states"``
-        (the XH of each fold's model)``}``. Every argument is checked before anything is learned.
+        ``(best, scores, details)``: the chosen criterion; the score of each candidate; and per candidate a dict of
+        every score in :data:`SCORES` (means over the held-out demonstrations) and ``"num_high_states"`` (the XH
+        of each fold's model). Every argument is checked before anything is learned.
     """
     demos, ks = _check(demos, learn, candidates, folds, score)
     fold = fold_of(len(demos), folds)
-    ll = {k: [] for k in ks}
-    dec = {k: [] for k in ks}
+    per = {k: {s: [] for s in SCORES} for k in ks}
     sizes = {k: [] for k in ks}
     for f in range(folds):
         train = [d for d, g in zip(demos, fold) if g != f]
         held = [d for d, g in zip(demos, fold) if g == f]
         for k in ks:
             model = learn(train, k)
-            a, b = held_out_scores(model, held)
-            ll[k] += a
-            dec[k] += b
+            for s, v in held_out_scores(model, held).items():
+                per[k][s] += v
             sizes[k].append(int(model.num_high_states))
-    details = {k: {"log_likelihood": sum(ll[k]) / len(ll[k]), "decisiveness": sum(dec[k]) / len(dec[k]),
-                   "num_high_states": sizes[k]} for k in ks}
+    details = {k: {**{s: sum(v) / len(v) for s, v in per[k].items()}, "num_high_states": sizes[k]} for k in ks}
     scores = {k: details[k][score] for k in ks}
     finite = [v for v in scores.values() if not math.isnan(v)]
     top = max(finite, default=math.nan)
