@@ -70,6 +70,9 @@ def test_the_score_is_the_held_out_log_likelihood_per_frame_by_hand(chosen):
             sizes.append(model.num_high_states)
             per_demo += [float(model.log_likelihood(d)) / len(d) for i, d in enumerate(demos) if i % 3 == f]
         assert len(per_demo) == len(demos)
+        in_order = [per_demo[[j for j in range(len(demos)) if j % 3 == i % 3].index(i) + sum(
+            1 for j in range(len(demos)) if j % 3 < i % 3)] for i in range(len(demos))]
+        assert details[c]["per_demonstration"]["log_likelihood"] == pytest.approx(in_order, abs=1e-12)
         assert scores[c] == pytest.approx(sum(per_demo) / len(per_demo), abs=1e-12)
         assert details[c]["log_likelihood"] == scores[c] and details[c]["num_high_states"] == sizes
         assert 1 / 4 <= details[c]["decisiveness"] <= 1.0  # a mean of max posteriors over at most 4 XH

@@ -179,6 +179,15 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     return LearnedDemos(model, log, assignment)
 
 
+def _rounded(v):
+    """Floats (in lists and dicts too) rounded to 6 places, for a plain JSON record."""
+    if isinstance(v, float):
+        return round(v, 6)
+    if isinstance(v, dict):
+        return {k: _rounded(x) for k, x in v.items()}
+    return [_rounded(x) for x in v] if isinstance(v, list) else v
+
+
 def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: int) -> tuple[dict, dict]:
     """``growth="auto"`` (or a list of criteria) of :func:`learn_demos`: the settings with the criterion chosen by
     :func:`~ghdbn_torch.models.select.choose_growth` over ``train``, and the record of the choice."""
@@ -201,8 +210,7 @@ def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: i
     best, scores, details = choose_growth(train, learn, candidates, folds=folds, score=by)
     record = {"growth": best, "score": by, "folds": folds, "candidates": list(candidates),
               "scores": {k: round(v, 6) for k, v in scores.items()},
-              "details": {k: {a: (round(b, 6) if isinstance(b, float) else b) for a, b in d.items()}
-                          for k, d in details.items()}}
+              "details": {k: {a: _rounded(b) for a, b in d.items()} for k, d in details.items()}}
     return {**kwargs, "growth": best}, record
 
 

@@ -144,22 +144,25 @@ def choose_growth(demos, learn, candidates=CANDIDATES, *, folds: int = 3,
 
     Returns:
         ``(best, scores, details)``: the chosen criterion; the score of each candidate; and per candidate a dict of
-        every score in :data:`SCORES` (means over the held-out demonstrations) and ``"num_high_states"`` (the XH
-        of each fold's model). Every argument is checked before anything is learned.
+        every score in :data:`SCORES` (means over the held-out demonstrations), ``"num_high_states"`` (the XH
+        of each fold's model) and ``"per_demonstration"`` (each score of each demonstration, in their order).
+        Every argument is checked before anything is learned.
     """
     demos, ks = _check(demos, learn, candidates, folds, score)
     fold = fold_of(len(demos), folds)
-    per = {k: {s: [] for s in SCORES} for k in ks}
+    per = {k: {s: [math.nan] * len(demos) for s in SCORES} for k in ks}  # per demonstration, in their order
     sizes = {k: [] for k in ks}
     for f in range(folds):
         train = [d for d, g in zip(demos, fold) if g != f]
-        held = [d for d, g in zip(demos, fold) if g == f]
+        held = [i for i, g in enumerate(fold) if g == f]
         for k in ks:
             model = learn(train, k)
-            for s, v in held_out_scores(model, held).items():
-                per[k][s] += v
+            for s, v in held_out_scores(model, [demos[i] for i in held]).items():
+                for i, x in zip(held, v):
+                    per[k][s][i] = x
             sizes[k].append(int(model.num_high_states))
-    details = {k: {**{s: sum(v) / len(v) for s, v in per[k].items()}, "num_high_states": sizes[k]} for k in ks}
+    details = {k: {**{s: sum(v) / len(v) for s, v in per[k].items()}, "num_high_states": sizes[k],
+                   "per_demonstration": per[k]} for k in ks}
     scores = {k: details[k][score] for k in ks}
     finite = [v for v in scores.values() if not math.isnan(v)]
     top = max(finite, default=math.nan)
