@@ -18,8 +18,18 @@ the sum and the division. A frame whose every likely node underflowed (sum 0) is
 smallest normal number are set to zero, so no subnormal operand slows a product.
 
 One stream (:func:`scan`, :func:`live_step`) runs with the nodes innermost (vector operations over a block's
-nodes); from B = 8 (:func:`scan_lanes`) the streams go in groups of ``LANES``, the innermost loop over a group's
-streams, every sum over the nodes then one vector operation for the group.
+nodes); :func:`scan` first scores the densities of a chunk of a stream's frames with the frames innermost (a vector
+operation over the frames for each node, the exp over the whole chunk at once), which leaves the frame loop only the
+transition and the normalisation: at small K that loop, not the arithmetic, was the cost. From B = 8
+(:func:`scan_lanes`) the streams go in groups of ``LANES``, the innermost loop over a group's streams, every sum over
+the nodes then one vector operation for the group. :func:`scan` and the live step give a stream the same numbers,
+bit for bit (the same operations in the same order, value by value); the groups, whose sums run in another order,
+agree with them to rounding.
+
+Written out, not called: :func:`scan`'s frame loop holds the prediction and the normalisation as loops of its own
+rather than a call of an inlined helper (:func:`_step`'s, which the live step keeps): with the helper, the same
+operations took a third longer at K = 60 (the loops over its argument arrays, which numba cannot tell apart from one
+another, are not optimised as those over the scan's own buffers).
 """
 from __future__ import annotations
 
@@ -28,9 +38,12 @@ import math
 import numpy as np
 from numba import njit
 
-from ._scan_math import _CONTRACT, _LO, _TINY, densities, densities_lanes, exp_into, predict_one, sums, top, weigh
+from ._scan_math import (_CONTRACT, _LO, _TINY, densities, densities_lanes, ends_of, exp_into, predict_one, sums,
+                         top, weigh)
 
 LANES = 8  # streams per group in :func:`scan_lanes`: one AVX-512 vector of float64
+CHUNK = 128  # frames of one stream whose densities :func:`scan` scores together
+CHUNK_VALUES = 4096  # ... at most this many (frames x nodes) at once: its buffers stay in the L1 cache
 
 
 @njit(cache=True, nogil=True, fastmath=_CONTRACT)
@@ -141,10 +154,50 @@ def _step(logb, first, a, e, bits, pred, ends, switch, start, indptr, indices, v
     return _update(a, first, logb, e, pred, ends, switch, start, indptr, indices, values, pi, bmat, end)
 
 
+@njit(cache=True, nogil=True, fastmath=_CONTRACT, inline="always")
+def _chunk_densities(obs, b, t, ne, mu, wt, log_norm, big, yt, diff, r, logb):  # pragma: no cover - compiled
+    """logb (L, C) = :func:`._scan_math.densities` of stream b's frames t .. t + ne − 1 (obs (B, T, D)), the frames
+    innermost: the same operations per value, a vector operation over the frames for each node; yt, diff (D, C)
+    and r (C,) scratch."""
+    D, L = mu.shape
+    for j in range(D):
+        for k in range(ne):
+            yt[j, k] = np.float64(obs[b, t + k, j])
+    for i in range(L):
+        for j in range(D):
+            m = mu[j, i]
+            for k in range(ne):
+                diff[j, k] = yt[j, k] - m
+        for k in range(ne):
+            logb[i, k] = 0.0
+        p = 0
+        for a in range(D):
+            c = wt[p, i]
+            for k in range(ne):
+                r[k] = c * diff[0, k]
+            p += 1
+            for j in range(1, a + 1):
+                c = wt[p, i]
+                for k in range(ne):
+                    r[k] += c * diff[j, k]
+                p += 1
+            for k in range(ne):
+                logb[i, k] += r[k] * r[k]
+        ln = log_norm[i]
+        for k in range(ne):
+            q = logb[i, k]
+            logb[i, k] = ln - 0.5 * (q if q <= big else big)  # NaN to big, as densities
+
+
 @njit(cache=True, nogil=True, fastmath=_CONTRACT)
 def scan(obs, t0, n, lengths, alpha, loglik, post, kept, keep, mu, wt, log_norm, big, start, indptr, indices,
          values, pi, bmat, end):  # pragma: no cover - compiled
     """Frames t0 .. t0 + n − 1 of B sequences, one stream after another.
+
+    The densities of up to ``CHUNK`` of a stream's frames are scored first, the frames innermost
+    (:func:`_chunk_densities`), rescaled by each frame's largest and exponentiated in one pass; the loop over the
+    frames then does only the transition, the product with the densities and the normalisation
+    (:func:`_weigh_step`). The same operations, value by value, as :func:`live_step`'s frame by frame.
 
     Args:
         obs: (B, T, D) the frames, in the user's units, float32 or float64 (their densities are
@@ -165,33 +218,86 @@ def scan(obs, t0, n, lengths, alpha, loglik, post, kept, keep, mu, wt, log_norm,
     B = obs.shape[0]
     H, L = start.shape
     D = mu.shape[0]
-    logb, e, r, bits = np.empty(L), np.empty(L), np.empty(L), np.empty(L, dtype=np.int64)
-    diff = np.empty((D, L))
+    C = max(1, min(n, CHUNK, CHUNK_VALUES // max(L, 1)))
+    yt, diff, r = np.empty((D, C)), np.empty((D, C)), np.empty(C)
+    logb, m = np.empty((L, C)), np.empty(C)
+    e, bits = np.empty(C * L), np.empty(C * L, dtype=np.int64)
+    row, e1 = np.empty(L), np.empty(L)
     pred, ends, switch, ph = np.empty((H, L)), np.empty(H), np.empty(H), np.empty(H)
     for b in range(B):
         a = alpha[b]
         nb = lengths[b]
-        for k in range(n):
-            t = t0 + k
-            if t < nb or t == 0:
-                densities(obs[b, t], mu, wt, log_norm, big, diff, r, logb)
-                lc = _step(logb, t == 0, a, e, bits, pred, ends, switch, start, indptr, indices, values,
-                           pi, bmat, end)
-                if t < nb:
-                    loglik[b] += lc
-                    sums(a, ph)
-                    for h in range(H):
-                        post[b, t, h] = ph[h]
-            if keep == 1:
-                for h in range(H):
-                    for i in range(L):
-                        kept[t, h, i, b] = a[h, i]
-            elif keep == 2:
+        if t0 > 0:
+            ends_of(a, end, ends)
+        for c0 in range(0, n, C):
+            tc = t0 + c0
+            cn = min(C, n - c0)
+            ne = max(min(cn, nb - tc), 1 if tc == 0 else 0)  # the frames to filter: inside the length, and frame 0
+            if ne == 0 and keep == 0:
+                break
+            if ne > 0:
+                _chunk_densities(obs, b, tc, ne, mu, wt, log_norm, big, yt, diff, r, logb)
+                for k in range(ne):
+                    m[k] = -np.inf
                 for i in range(L):
-                    s = 0.0
+                    for k in range(ne):
+                        m[k] = max(m[k], logb[i, k])
+                for k in range(ne):
+                    mk = m[k]
+                    for i in range(L):
+                        e[k * L + i] = logb[i, k] - mk
+                exp_into(e[:ne * L], bits[:ne * L])  # every frame's densities, rescaled by their max
+            for k in range(cn):
+                t = tc + k
+                if k < ne:
+                    for i in range(L):
+                        e1[i] = e[k * L + i]
+                    if t == 0:
+                        for h in range(H):
+                            for i in range(L):
+                                pred[h, i] = start[h, i]
+                    else:  # predict_one's prediction, P(EL = 1) carried from the last frame (ends)
+                        for h2 in range(H):
+                            sw = 0.0
+                            for h in range(H):
+                                sw += bmat[h, h2] * ends[h]
+                            o = h2 * L
+                            for i2 in range(L):
+                                acc = 0.0
+                                for z in range(indptr[o + i2], indptr[o + i2 + 1]):
+                                    acc = values[z] * a[h2, indices[z]] + acc
+                                pred[h2, i2] = pi[h2, i2] * sw + acc
+                    c = weigh(pred, e1)
+                    if c > 0.0:
+                        inv = 1.0 / c
+                        for h in range(H):
+                            for i in range(L):
+                                x = pred[h, i] * inv
+                                a[h, i] = x if x >= _TINY else 0.0
+                        ends_of(a, end, ends)
+                    if c > 0.0:
+                        lc = math.log(c) + m[k]
+                    else:  # every likely node underflowed: this frame in log space
+                        for i in range(L):
+                            row[i] = logb[i, k]
+                        lc = _update(a, t == 0, row, e1, pred, ends, switch, start, indptr, indices, values, pi,
+                                     bmat, end)
+                        ends_of(a, end, ends)
+                    if t < nb:
+                        loglik[b] += lc
+                        sums(a, ph)
+                        for h in range(H):
+                            post[b, t, h] = ph[h]
+                if keep == 1:
                     for h in range(H):
-                        s += a[h, i]
-                    kept[t, 0, i, b] = s
+                        for i in range(L):
+                            kept[t, h, i, b] = a[h, i]
+                elif keep == 2:
+                    for i in range(L):
+                        s = 0.0
+                        for h in range(H):
+                            s += a[h, i]
+                        kept[t, 0, i, b] = s
 
 
 @njit(cache=True, nogil=True, fastmath=_CONTRACT)
