@@ -299,3 +299,114 @@ def test_the_compiled_check_of_plain_frames_passes_what_the_full_check_passes(dt
     other = torch.float64 if dtype == torch.float32 else torch.float32
     assert plain_batch(x.to(other), None, 3, like, loc, scale) is None
     assert plain_batch(x.numpy(), None, 3, like, loc, scale) is None
+
+
+# -- the plain fast path of GHDBN.filter (exact.plain_filter) and the route switches' cache ------------------------
+
+
+@compiled
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_plain_filter_is_the_general_path_bit_for_bit_and_defers_what_it_does_not_take(monkeypatch, dtype):
+    """plain_filter (GHDBN.filter's one-call path for plain frames) against the general path (GHDBN._filter: the full
+    check, forward_filter in chunks) and the torch path: equal bit for bit at B = 1 (2-D and 3-D input), 5 and 19
+    (vector groups), T beyond the scan's chunk of densities; None, and the general path's answer or error, for what
+    it does not take (NaN, a value out of range, lengths, another dtype, autograd, torch route forced)."""
+    from ghdbn_torch.inference._scan import CHUNK
+
+    model = random_ghdbn(3, 40, seed=11, dtype=dtype)
+    g = torch.Generator().manual_seed(4)
+    x = model.sample(CHUNK + 77, g, num_sequences=19).obs
+    p = model.params()
+    for obs in (x[0], x[:1], x[:5], x):
+        got = exact.plain_filter(p, obs)
+        want = model._filter(obs, None, "exact", 1000, None, False, {})
+        assert got is not None and got.dtype == dtype and torch.equal(got, want)
+        assert torch.equal(model.filter(obs), want)
+        monkeypatch.setenv("GHDBN_TORCH_FILTER", "1")  # the torch path: plain_filter steps aside
+        assert exact.plain_filter(p, obs) is None
+        close(model.filter(obs), want, 1e-12 if dtype == torch.float64 else 1e-5)
+        monkeypatch.delenv("GHDBN_TORCH_FILTER")
+    bad = x[:2].clone()
+    bad[1, 5, 2] = float("nan")
+    assert exact.plain_filter(p, bad) is None
+    with pytest.raises(ValueError, match="NaN"):
+        model.filter(bad)
+    far = x[:2].clone()
+    far[0, 3, 0] = 1e300 if dtype == torch.float64 else 3e38
+    assert exact.plain_filter(p, far) is None
+    with pytest.raises(ValueError):
+        model.filter(far)
+    other = torch.float64 if dtype == torch.float32 else torch.float32
+    assert exact.plain_filter(p, x[:2].to(other)) is None
+    assert exact.plain_filter(p, x[:2].transpose(0, 1)) is None  # not contiguous
+    assert exact.plain_filter(p, x[:2].clone().requires_grad_()) is None
+    assert exact.plain_filter(p, x[:0]) is None
+    lengths = torch.tensor([CHUNK + 77, 9])
+    close(model.filter(x[:2], lengths=lengths), model._filter(x[:2], lengths, "exact", 1000, None, False, {}), 0.0)
+
+
+def test_plain_filter_without_numba_and_on_an_untrained_model():
+    """numba blocked: the plain call takes the torch path and gives this Python's numbers; an untrained model is
+    refused with the general path's message."""
+    off = run_python("""
+        import json, torch
+        from ghdbn_torch.inference import exact
+        from ghdbn_torch.synthetic import random_ghdbn
+        model = random_ghdbn(2, 9, seed=6, dtype=torch.float64)
+        x = model.sample(40, torch.Generator().manual_seed(1)).obs
+        print(json.dumps({"plain": exact.plain_filter(model.params(), x) is None, "post": model.filter(x).tolist()}))
+    """, block_numba=True)
+    assert off["plain"] is True
+    model = random_ghdbn(2, 9, seed=6, dtype=torch.float64)
+    x = model.sample(40, torch.Generator().manual_seed(1)).obs
+    close(torch.tensor(off["post"], dtype=torch.float64), model.filter(x), 1e-12)
+    from ghdbn_torch import GHDBN
+
+    with pytest.raises(RuntimeError, match="learned nothing"):
+        GHDBN(3, dtype=torch.float64).filter(x)
+
+
+@compiled
+def test_the_chunked_scan_is_the_live_step_bit_for_bit_and_the_torch_path_to_rounding(monkeypatch):
+    """:func:`_scan.scan` scores a chunk of frames' densities at once (fewer frames per chunk as L grows): across
+    chunk boundaries, lengths inside a chunk and the kept messages, it equals the live step frame by frame bit for
+    bit and the torch path to rounding."""
+    from ghdbn_torch.inference._scan import CHUNK_VALUES
+
+    model = random_ghdbn(2, 70, seed=12, dtype=torch.float64)
+    assert CHUNK_VALUES // 70 < 200
+    g = torch.Generator().manual_seed(5)
+    x = model.sample(200, g, num_sequences=3).obs
+    lengths = torch.tensor([200, 130, 58])
+    fast, slow = both_routes(monkeypatch, lambda: forward_filter(model.kernel(), model.emission(), x, lengths, 64,
+                                                                 keep="low"))
+    for a, b in zip(fast, slow):
+        close(a, b, 1e-12)
+    for i in range(3):
+        n = int(lengths[i])
+        f = model.stream()
+        rows = torch.stack([f.step(x[i, t]) for t in range(n)])
+        assert torch.equal(rows, fast.high[i, :n])
+        assert float(f.log_likelihood) == float(fast.log_likelihood[i])
+
+
+def test_the_route_switches_are_read_again_when_they_change(monkeypatch):
+    """compiled_scan keeps its answer with the switches it was made under: setting or clearing GHDBN_TORCH_FILTER or
+    GHDBN_TORCH_NUMBA, or set_enabled, takes effect at the next call, with nothing to refresh."""
+    from ghdbn_torch import _numba
+
+    here = exact.compiled_scan()
+    for name, value in (("GHDBN_TORCH_FILTER", "1"), ("GHDBN_TORCH_NUMBA", "0")):
+        monkeypatch.setenv(name, value)
+        assert exact.compiled_scan() is None
+        monkeypatch.delenv(name)
+        assert exact.compiled_scan() is here
+    monkeypatch.setenv("GHDBN_TORCH_FILTER", "compiled")
+    assert exact.compiled_scan() is here
+    monkeypatch.delenv("GHDBN_TORCH_FILTER")
+    before = _numba.set_enabled(False)
+    try:
+        assert exact.compiled_scan() is None
+    finally:
+        _numba.set_enabled(before)
+    assert exact.compiled_scan() is here

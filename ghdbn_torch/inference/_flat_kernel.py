@@ -32,15 +32,40 @@ _COMPILED_MAX_B = 32
 _ROUTE = "GHDBN_TORCH_FILTER"  # "1": the torch path always; "compiled" or else: auto (the compiled loops)
 
 
+_NUMBA_SWITCH = "GHDBN_TORCH_NUMBA"  # :mod:`ghdbn_torch._numba`'s: "0" switches every compiled kernel off
+# os.environ's own table (what os.environ.__setitem__, putenv and pytest's monkeypatch write), read without the
+# Mapping's per-read encoding and KeyError; the keys in its encoding. None where a Python keeps no such table.
+_ENV_TABLE = getattr(os.environ, "_data", None)
+_ENV_KEYS = {k: os.environ.encodekey(k) for k in (_ROUTE, _NUMBA_SWITCH)} if _ENV_TABLE is not None else {}
+_SCAN_CHOICE: list = [object(), None]  # [the switches it was made under, compiled_scan()'s answer]
+
+
+def _switches() -> tuple:
+    """The settings :func:`compiled_scan` depends on: the two environment variables as stored (raw) and
+    :func:`ghdbn_torch._numba.set_enabled`'s setting."""
+    if _ENV_TABLE is None:
+        env = os.environ.get(_ROUTE), os.environ.get(_NUMBA_SWITCH)
+    else:
+        env = _ENV_TABLE.get(_ENV_KEYS[_ROUTE]), _ENV_TABLE.get(_ENV_KEYS[_NUMBA_SWITCH])
+    return (*env, _numba._state["forced"])
+
+
 def compiled_scan():
     """The compiled CPU loops (:mod:`._scan`, numba), or None: numba not installed (the ``[fast]`` extra) or
     not importable, the compiled kernels switched off (:func:`ghdbn_torch._numba.enabled`: ``GHDBN_TORCH_NUMBA=0``
     or ``set_enabled(False)``), or the environment variable ``GHDBN_TORCH_FILTER`` set to anything but ``""``/``"0"``
     (the filter's alone; ``"compiled"``, the compiled loops at every batch size, is now the default too). numba is
-    imported on the first call only."""
-    if os.environ.get(_ROUTE, "0") not in ("", "0", "compiled"):
-        return None
-    return _numba.kernels(__package__ + "._scan")
+    imported on the first call only.
+
+    The answer is kept with the switches it was made under and made again when one of them changed (setting the
+    variables while the process runs, as the tests and ``benchmarks/filter.py`` do, takes effect at the next call):
+    a call that finds them as they were reads two entries of the environment's own table and nothing else, not
+    the ``os.environ`` mapping's encoding of four reads."""
+    switches = _switches()
+    if switches != _SCAN_CHOICE[0]:
+        on = os.environ.get(_ROUTE, "0") in ("", "0", "compiled")
+        _SCAN_CHOICE[:] = [switches, _numba.kernels(__package__ + "._scan") if on else None]
+    return _SCAN_CHOICE[1]
 
 
 _LIMITS: dict = {}  # dtype -> max_standardised(dtype)

@@ -39,14 +39,15 @@ from ._flat_kernel import _COMPILED_MAX_B, _ROUTE, FlatKernel, _compiled_route, 
 from ._flat_kernel import compiled_scan  # noqa: F401
 from .chain import sequence_log_likelihood  # noqa: F401 (re-exported: its home was here)
 from .checks import check_frame
-from .emission import GaussianEmission
+from .emission import GaussianEmission, max_standardised
 
-__all__ = ["FixedLagStream", "FlatKernel", "forward_filter", "smooth", "StreamingFilter", "sequence_log_likelihood"]
+__all__ = ["FixedLagStream", "FlatKernel", "forward_filter", "plain_filter", "smooth", "StreamingFilter",
+           "sequence_log_likelihood"]
 
 
 _DIV_MAX_B = 16  # above, normalise by a reciprocal's product: a (B,) divisor broadcast over (H, L, B) is slow on CPU
 _NP_DTYPE = {torch.float32: np.dtype(np.float32), torch.float64: np.dtype(np.float64)}
-_NO_KEPT = {d: np.zeros((0, 0, 0, 0), dtype=n) for d, n in _NP_DTYPE.items()}  # keep=None: nothing kept
+_NO_KEPT = {n: np.zeros((0, 0, 0, 0), dtype=n) for n in _NP_DTYPE.values()}  # keep=None: nothing kept
 _LANES_MIN_B = 8  # the compiled scan takes the streams in vector groups (:func:`._scan.scan_lanes`) from this B
 
 
@@ -181,30 +182,104 @@ def _compiled_filter(scan, kernel: FlatKernel, emission: GaussianEmission, obs: 
     """:func:`forward_filter` by the compiled loops (:func:`._scan.scan`, :func:`._scan.scan_lanes`): one call for a
     chunk's frames of every stream, their Gaussian densities scored inside it, the messages carried in float64
     between chunks."""
-    B, T, _ = obs.shape
-    H, L = kernel.H, kernel.L
-    tables = kernel.compiled_tables()
-    dtype = obs.dtype  # frames, posteriors and kept messages in the model's dtype: each rounded once where written
-    np_dtype = _NP_DTYPE[dtype]
-    post_np = (np.zeros if lengths is not None else np.empty)((B, T, H), dtype=np_dtype)  # zero past the lengths
-    kept_np = np.zeros((T, H, L, B) if keep == "joint" else (T, 1, L, B), dtype=np_dtype) if keep else _NO_KEPT[dtype]
-    n = np.full(B, T, dtype=np.int64) if lengths is None else lengths.detach().to(torch.long).contiguous().numpy()
-    mode = {None: 0, "joint": 1, "low": 2}[keep]
-    W = scan.LANES
-    lanes = B >= _LANES_MIN_B  # groups of W streams, one vector operation per group
-    alpha = np.zeros((-(-B // W), H, L, W) if lanes else (B, H, L))
-    loglik = np.zeros(alpha.shape[0] * W if lanes else B)
-    run = scan.scan_lanes if lanes else scan.scan
-    em_tables = emission.compiled_tables()[:4]  # the range was the caller's to check (GHDBN._prepare)
     y = obs.detach()
     y = (y if y.is_contiguous() else y.contiguous()).numpy()
+    n = None if lengths is None else lengths.detach().to(torch.long).contiguous().numpy()
+    post, loglik, kept = _scan_batch(scan, kernel.compiled_tables(), emission.compiled_tables()[:4], kernel.H,
+                                     kernel.L, y, n, keep, time_chunk, progress)
+    B = y.shape[0]
+    ll = loglik[:B] if y.dtype == loglik.dtype else loglik[:B].astype(y.dtype)  # rounded once
+    messages = None if keep is None else torch.from_numpy(kept if keep == "joint" else kept[:, 0])
+    return ForwardPass(torch.from_numpy(post), torch.from_numpy(ll), messages)
+
+
+def _scan_batch(scan, tables: tuple, em_tables: tuple, H: int, L: int, y: np.ndarray, n: np.ndarray | None,
+                keep: str | None, time_chunk: int, progress=None, post: np.ndarray | None = None) -> tuple:
+    """The compiled filter of y (B, T, D), contiguous, float32 or float64 (the model's dtype), each stream's length in
+    n (B,) int64 or None (all T), by one call of :func:`._scan.scan` (B < 8) or :func:`._scan.scan_lanes` per
+    ``time_chunk`` frames: (P(XH_t | y_1:t) (B, T, H), log p float64 (B,) or longer (its first B), the kept messages
+    or None), numpy arrays, the posteriors and messages in y's dtype. ``post``: the array to write the posteriors
+    into, (B, T, H) C-contiguous, or None for a new one. The frames' range was the caller's to check
+    (GHDBN._prepare, :func:`plain_filter`)."""
+    B, T, _ = y.shape
+    np_dtype = y.dtype  # frames, posteriors and kept messages in the model's dtype: each rounded once where written
+    if post is None:
+        post = (np.empty if n is None else np.zeros)((B, T, H), dtype=np_dtype)  # zero past the lengths
+    kept = np.zeros((T, H, L, B) if keep == "joint" else (T, 1, L, B), dtype=np_dtype) if keep else _NO_KEPT[np_dtype]
+    if n is None:
+        n = np.empty(B, dtype=np.int64)
+        n.fill(T)
+    mode = 0 if keep is None else 1 if keep == "joint" else 2
+    W = scan.LANES
+    if B >= _LANES_MIN_B:  # groups of W streams, one vector operation per group
+        alpha, loglik, run = np.zeros((-(-B // W), H, L, W)), np.zeros(-(-B // W) * W), scan.scan_lanes
+    else:
+        alpha, loglik, run = np.zeros((B, H, L)), np.zeros(B), scan.scan
     for t0 in range(0, T, time_chunk):
-        run(y, t0, min(time_chunk, T - t0), n, alpha, loglik, post_np, kept_np, mode, *em_tables, *tables)
+        run(y, t0, min(time_chunk, T - t0), n, alpha, loglik, post, kept, mode, *em_tables, *tables)
         if progress is not None:
             progress.update(min(time_chunk, T - t0))
-    messages = None if keep is None else torch.from_numpy(kept_np if keep == "joint" else kept_np[:, 0])
-    ll = loglik[:B] if np_dtype == loglik.dtype else loglik[:B].astype(np_dtype)  # rounded once
-    return ForwardPass(torch.from_numpy(post_np), torch.from_numpy(ll), messages)
+    return post, loglik, kept if keep else None
+
+
+class _Plain(NamedTuple):
+    """What :func:`plain_filter` reads of a parameter bundle, built once per bundle."""
+
+    dtype: torch.dtype
+    dim: int
+    H: int
+    L: int
+    tables: tuple  # the kernel's (FlatKernel.compiled_tables)
+    em_tables: tuple  # the emission's, the four the scans take
+    loc: np.ndarray  # (D,) float64, the feature scaling, for the range check
+    scale: np.ndarray
+    limit: float  # max_standardised(dtype)
+
+
+def _plain_plan(params) -> _Plain | None:
+    if not params.high_init.is_cpu or params.high_init.dtype not in _NP_DTYPE:
+        return None
+    kernel, emission = params.kernel(), params.emission()
+    return _Plain(params.high_init.dtype, emission.means.shape[1], kernel.H, kernel.L, kernel.compiled_tables(),
+                  emission.compiled_tables()[:4], params.feature_loc.detach().contiguous().numpy(),
+                  params.feature_scale.detach().contiguous().numpy(), max_standardised(params.high_init.dtype))
+
+
+def plain_filter(params, obs) -> Tensor | None:
+    """``GHDBN.filter(obs)`` for plain observations, by the compiled loops in as few steps as possible:
+    P(XH_t | y_1:t), (T, H) for (T, D), (B, T, H) for (B, T, D); or None, where the observations are not plain or
+    the compiled loops do not run (the caller takes the general path, which checks them in full, refusing them with
+    its message, and filters them).
+
+    Plain is :func:`._flat_kernel.plain_batch`'s: a contiguous CPU tensor (T, D) or (B, T, D), not empty, of the
+    model's dtype (float32 or float64; the model on the CPU), no autograd graph, every value finite and within
+    :func:`~.emission.max_standardised` of the features' mean (:func:`._scan.in_range`, the full check's test value by
+    value). What the call skips is only what the general path does for other observations: the same scan, with the
+    same tables, whole sequences in one call (:func:`_scan_batch`), gives the same numbers bit for bit
+    (``tests/test_kernels.py``).
+
+    Args:
+        params: the model's :class:`~ghdbn_torch.models.params.ModelParams` (trained: H >= 1); what is read of it is
+            kept with it (:meth:`~ghdbn_torch.models.params.ModelParams.compiled`).
+        obs: the observations, in the user's units.
+    """
+    if not isinstance(obs, Tensor) or obs.requires_grad or not obs.is_cpu or obs.ndim not in (2, 3):
+        return None
+    scan = compiled_scan()
+    plan = params.compiled("plain filter", lambda: _plain_plan(params))
+    if (scan is None or plan is None or obs.dtype != plan.dtype or obs.shape[-1] != plan.dim
+            or not obs.is_contiguous() or obs.numel() == 0):
+        return None
+    y = obs.numpy()
+    if not scan.in_range(y.reshape(-1, plan.dim), plan.loc, plan.scale, plan.limit):
+        return None
+    out = np.empty((*y.shape[:-1], plan.H), dtype=y.dtype)  # (T, H) or (B, T, H): what is returned, written in place
+    if y.ndim == 2:
+        y, post = y[None], out[None]
+    else:
+        post = out
+    _scan_batch(scan, plan.tables, plan.em_tables, plan.H, plan.L, y, None, None, max(y.shape[1], 1), post=post)
+    return torch.from_numpy(out)
 
 
 def _one_stream_chunk(kernel: FlatKernel, alpha: Tensor | None, b: Tensor, a: Tensor, c: Tensor,

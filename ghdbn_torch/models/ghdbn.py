@@ -34,6 +34,7 @@ from torch import Tensor, nn
 from ..inference.emission import GaussianEmission
 from ..inference._flat_kernel import plain_batch
 from ..inference.exact import FixedLagStream, FlatKernel, StreamingFilter  # noqa: F401  (the docs name them)
+from ..inference.exact import plain_filter
 from ..inference.online_em import EMSettings
 from ..results import Decoded, FilterResult, Sampled
 from . import filtering, structure, verbs
@@ -257,7 +258,6 @@ class GHDBN(nn.Module):
         plain = plain_batch(obs, lengths, self.obs_dim, like, loc, scale)
         return check_batch(obs, lengths, self.obs_dim, like, loc, scale) if plain is None else plain
 
-    @torch.no_grad()
     def filter(self, obs, lengths=None, *, method: str = "exact", num_particles: int = 1000,
                generator: torch.Generator | None = None, full: bool = False, **kwargs) -> Tensor | FilterResult:
         """P(XH_t | y_1:t) for every frame: (T, D) -> (T, H), (B, T, D) -> (B, T, H).
@@ -275,6 +275,16 @@ class GHDBN(nn.Module):
             **kwargs: passed to the particle filter (e.g. ``resampling``, ``ess_threshold``); the
                 exact filter takes none (TypeError).
         """
+        if (lengths is None and method == "exact" and full is False and generator is None and not kwargs
+                and self._buffers["high_init"].shape[0]):  # plain frames: one compiled call (None: the general path)
+            post = plain_filter(self.params(), obs)
+            if post is not None:
+                return post
+        return self._filter(obs, lengths, method, num_particles, generator, full, kwargs)
+
+    @torch.no_grad()
+    def _filter(self, obs, lengths, method: str, num_particles: int, generator, full: bool, kwargs: dict):
+        """:meth:`filter`'s general path: the arguments checked, then :func:`.filtering.filter_posteriors`."""
         check_filter(method, FILTER_METHODS, kwargs, generator)
         if not isinstance(full, bool):
             raise TypeError(f"full must be a bool, got {type(full).__name__} {full!r}")

@@ -13,6 +13,7 @@ fields with the GHDBN buffers that store them (stacked over XH); :func:`low_para
 """
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -40,6 +41,10 @@ PARAM_BUFFERS = (("high_init", "high_init"), ("high_trans", "high_trans"), ("end
                  ("low_init", "low_init"), ("low_trans", "low_trans"), ("end_low", "end_low"),
                  ("covariances", "scaled_covariances"), ("feature_loc", "feature_loc"),
                  ("feature_scale", "feature_scale"))
+
+
+_SOURCES = operator.itemgetter(*(name for _, name in PARAM_BUFFERS))  # a GHDBN's _buffers -> their tuple
+_ITM_SOURCES = operator.itemgetter("nodes", "adjacency")  # the ITM's
 
 
 def low_params(module) -> LowParams:
@@ -115,10 +120,10 @@ class ModelParams:
     def cached(cls, module) -> ModelParams:
         """``GHDBN.params()``: the bundle kept on ``module`` (``module._params``: its generation, the buffers it
         was copied from, the bundle), rebuilt when ``module._generation`` moved or a buffer was reassigned."""
-        buffers, itm = module._buffers, module._modules["itm"]  # the registered buffers (getattr's, without its cost)
-        sources = tuple(buffers[name] for _, name in PARAM_BUFFERS) + (itm._buffers["nodes"], itm._buffers["adjacency"])
+        # the registered buffers (getattr's, without its cost), read and compared by C loops (itemgetter, map)
+        sources = _SOURCES(module._buffers) + _ITM_SOURCES(module._modules["itm"]._buffers)
         hit = module._params
-        if hit is None or hit[0] != module._generation or any(a is not b for a, b in zip(hit[1], sources)):
+        if hit is None or hit[0] != module._generation or not all(map(operator.is_, hit[1], sources)):
             hit = module._params = (module._generation, sources, cls.of(module))
         return hit[2]
 
