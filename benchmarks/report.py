@@ -644,7 +644,11 @@ def _structure(doc: dict) -> str:
         "weight κ) on the map-first map. Each cell: the sequential decisions revised, exact structure / ARI · the "
         "evidence's most probable partition (searched exhaustively up to "
         f"{f['setup']['exhaustive_max']} demonstrations), exact / ARI · how often the true partition scores "
-        "highest, and the median margin of the truth over the best partition found, in nats:",
+        "highest, and the median margin of the truth over the best partition found, in nats"
+        + ("" if not f["setup"].get("hmm_sources") else
+           "; — where a candidate was not run (the `hmm` ones run on " + ", ".join(
+               f"`{s}`" for s in f["setup"]["hmm_sources"] if s in srcs) + " only: a variational bound per block)")
+        + ":",
         "",
         _table(["evidence"] + [f"`{k}`" for k in srcs], rows),
     ])
