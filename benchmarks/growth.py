@@ -1,9 +1,10 @@
 """How reliably the default GHDBN grows one XH per action, over seeds, noise levels and D.
 
-Run: python benchmarks/growth.py [--seeds 6] [--dims 2 3 6 12] [--out FILE]
+Run: python benchmarks/growth.py [--seeds 6] [--dims 2 3 6 12] [--model JSON] [--out FILE]
 
 Per run: the three synthetic actions (ghdbn_torch.synthetic), 4 demonstrations each, in turn,
-standardised by their pooled statistics, learned by ``GHDBN(obs_dim=D)`` with its defaults; then a
+standardised by their pooled statistics, learned by ``GHDBN(obs_dim=D)`` with its defaults (or the
+``--model`` settings over them, e.g. ``'{"growth": "adapt"}'`` to compare criteria); then a
 composite of six actions is filtered and each frame classified by its most probable XH (XH named
 by majority vote over the frames it claims). Prints the XH count (3 is right) and the frame
 accuracy per run. The figures also go to ``benchmarks/results/growth.json`` (``--out``), which
@@ -15,7 +16,8 @@ import argparse
 import time
 
 import torch
-from _results import write_results  # benchmarks/ is on sys.path when run as a script
+from _args import model_settings  # benchmarks/ is on sys.path when run as a script
+from _results import write_results
 
 from ghdbn_torch import GHDBN
 from ghdbn_torch.synthetic import synthetic_action, synthetic_activity
@@ -42,13 +44,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=6)
     ap.add_argument("--dims", type=int, nargs="+", default=[2, 3, 6, 12])
+    ap.add_argument("--model", default="{}", help="JSON GHDBN settings over the defaults (default: none)")
     ap.add_argument("--out", help="results file (default benchmarks/results/growth.json)")
     args = ap.parse_args()
+    settings = model_settings(ap, args)
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     exact, accs, by_dim = 0, [], []
     for dim in args.dims:
-        rows = [run(dim, seed) for seed in range(args.seeds)]
+        rows = [run(dim, seed, **settings) for seed in range(args.seeds)]
         exact += sum(h == 3 for h, _ in rows)
         accs += [a for _, a in rows]
         print(f"D={dim:>2}: " + "  ".join(f"H={h} acc={a:.2f}" for h, a in rows))
@@ -57,7 +61,7 @@ def main() -> None:
     n = len(accs)
     print(f"exactly 3 XH in {exact}/{n} runs; mean frame accuracy {sum(accs) / n:.3f}; "
           f"{time.perf_counter() - t0:.0f} s")
-    write_results("growth", {"true_num_high": 3, "demos_per_action": 4, "noise_by_seed": NOISE,
+    write_results("growth", {"model": settings, "true_num_high": 3, "demos_per_action": 4, "noise_by_seed": NOISE,
                              "runs": n, "exact": exact, "mean_accuracy": sum(accs) / n, "by_dim": by_dim},
                   out=args.out)
 

@@ -178,7 +178,7 @@ def test_report_says_what_grew(learned3):
 
 def test_duplicate_states_merge():
     demos, _ = standardised_demos(3, reps=3, seed=2)
-    model = GHDBN(3, growth_threshold=-1e9, merge_threshold=None)  # force a new XH for every demo
+    model = GHDBN(3, growth="adapt", growth_threshold=-1e9, merge_threshold=None)  # force a new XH for every demo
     for _, d in demos[:6]:
         model.learn(d)
     assert model.num_high_states == 6

@@ -683,7 +683,7 @@ def test_names_follow_merges_by_hand_and_in_learning():
     assert m.high_state_names == ["a", "c"]
     # merges inside learn (settings that merge on seed 4's ninth demonstration, found by search)
     g = torch.Generator().manual_seed(4)
-    m = GHDBN(3, merge_threshold=2.0, growth_threshold=0.05, merge_max_gain=5.0)
+    m = GHDBN(3, growth="adapt", merge_threshold=2.0, growth_threshold=0.05, merge_max_gain=5.0)
     merged = 0
     for i in range(12):
         before, H = m.high_state_names, m.num_high_states

@@ -372,7 +372,8 @@ def test_an_xh_keeps_a_start_distribution_when_its_nodes_go():
     merges the standardised nodes, so the ITM removes one and adds one, and XH 0's start mass ends on none."""
     base = torch.tensor([[1.54, -0.29], [-0.64, 0.28], [-1.72, -1.12], [-1.32, -0.29], [-2.04, -0.69]],
                         dtype=torch.float64)
-    model = GHDBN(2)  # float32, online scaling, every other setting its default
+    model = GHDBN(2, growth="adapt")  # float32, online scaling, the criterion the case was found with (the default
+    # then; under "spread" these three demonstrations share one XH), every other setting its default
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for t, d, value in ((2, 1, 4.4e12), (1, 0, 1.5e12), (3, 0, 1e19)):

@@ -301,7 +301,8 @@ def test_summary_reports_sizes_and_demonstrations(raw):
     H, L = model.num_high_states, model.num_low_states
     assert f"high_states={H}" in lines[0] and f"low_states={L}" in lines[0]
     assert f"from {sum(d.shape[0] for d in demos)} frames" in text  # the online scaling saw every frame
-    assert "growth: adapt (threshold 0.25 nats/frame), merging off" in text
+    assert "growth: spread, merging off" in text  # the default: no threshold to print
+    assert "growth: adapt (threshold 0.25 nats/frame), merging off" in GHDBN(2, growth="adapt").summary()
     xh = [line for line in lines if line.strip().startswith("XH ") and ":" in line and "demos " in line]
     assert len(xh) == H
     for h, line in enumerate(xh):

@@ -71,11 +71,13 @@ class GHDBN(nn.Module):
         covariance: ``"learned"`` (EM(η)) or ``"fixed"`` (kept at ``init_variance``·I).
         init_variance: variance of a new node's Gaussian, in standardised units; default ``(e_max / 2)²``.
         min_variance: floor of the learned covariances (times I), in standardised units.
-        growth: ``"adapt"``, ``"lrt"``, ``"bic"``, ``"chi2"``, ``"prequential"`` (no threshold; it keeps
+        growth: ``"spread"`` (the default; no threshold: the Bayesian evidence of the XL states a demonstration
+            uses times the frames' spread at each node, :mod:`.structure_evidence`; chosen on tuning seeds 0-9
+            of every robustness source and the paper's protocol, ``benchmarks/results/*tuning_online*``), or
+            ``"adapt"``, ``"lrt"``, ``"bic"``, ``"chi2"``, ``"prequential"`` (no threshold; it keeps
             each XH's evidence, soft counts of its demonstrations; see :mod:`.growth`) or
             ``"occupancy"`` (no threshold: the Bayesian evidence of the XL states a demonstration
             uses, :mod:`.occupancy`) or ``"markov"`` (the same, its XL path scored as a Markov chain) or
-            ``"spread"`` (the same, times the frames' spread at each node, :mod:`.structure_evidence`) or
             ``"gaussian"`` (one Gaussian per XH over all its frames, :mod:`.structure_evidence`).
         growth_threshold: nats per frame for ``"adapt"`` and ``"lrt"``.
         chi2_alpha: significance level for ``"chi2"``.
@@ -113,7 +115,7 @@ class GHDBN(nn.Module):
                  e_max: float | None = None, itm_epsilon: float = 0.0,
                  max_nodes: int = 150, eta: float = 1e-3, eta_schedule: str = "adaptive", voting: bool = False,
                  covariance: str = "learned", init_variance: float | None = None, min_variance: float = 1e-2,
-                 growth: str = "adapt", growth_threshold: float = 0.25, chi2_alpha: float = 0.01,
+                 growth: str = "spread", growth_threshold: float = 0.25, chi2_alpha: float = 0.01,
                  occupancy_concentration: float = 10.0, crp_concentration: float = 1.0,
                  merge_threshold: float | None = None, merge_max_gain: float | None = None,
                  new_edge_prob: float = 0.01, prob_floor: float = 0.1,

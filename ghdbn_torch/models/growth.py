@@ -19,7 +19,7 @@ action not yet modelled; all compare per frame, so one threshold serves short an
 * ``"markov"``: no threshold. As ``"occupancy"``, with the demonstration's XL path scored as a Markov
   chain (Dirichlet rows centred on the XH's occupancy, self-transitions included, :mod:`.occupancy`):
   dwelling on a node is a run of self-moves, not many independent frames.
-* ``"spread"``: no threshold. As ``"occupancy"``, times the Normal-inverse-Wishart evidence of the frames
+* ``"spread"`` (default): no threshold. As ``"occupancy"``, times the Normal-inverse-Wishart evidence of the frames
   each XH puts at each node, centred on the shared node's Gaussian
   (:func:`~ghdbn_torch.models.structure_evidence.spread_scores`): two actions that use the same nodes
   with a different spread or shape there differ.
@@ -27,7 +27,7 @@ action not yet modelled; all compare per frame, so one threshold serves short an
   on the mean and covariance of every frame at hand, each demonstration weighing T/τ frames, τ the
   autocorrelation time of its frames about their soft node mean
   (:func:`~ghdbn_torch.models.structure_evidence.gaussian_scores`, κ = 1 pseudo-frame).
-* ``"adapt"`` (default): ℓ_new is y's log-likelihood under b once b has taken its EM(η) pass
+* ``"adapt"`` (the default until growth needed no threshold): ℓ_new is y's log-likelihood under b once b has taken its EM(η) pass
   over y. The ratio measures how much b had to change to explain y: a repeat of b's action moves
   it little, an action b never saw (its rows for y's behaviours still at the prior) a lot. It
   stays reliable with one or two demonstrations per action, where ``"lrt"``'s fresh state, fitted
