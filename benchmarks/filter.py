@@ -6,16 +6,20 @@ Run (from the repository root; the peers need ``pip install -e '.[bench]'``)::
     nice -n 0 python benchmarks/filter.py --quick    # one small model, B = 1 and 64, T = 50: a smoke test
 
 Options: ``--threads N`` (torch's and JAX's threads, default 1), ``--sizes H:L ...``, ``--batches B ...``,
-``--out FILE`` (default ``benchmarks/results/filter.json``, which ``benchmarks/report.py`` renders).
+``--skip compile step learning`` (parts not run), ``--min-timing S`` (short calls timed more often:
+:func:`timed`), ``--out FILE`` (default ``benchmarks/results/filter.json``, which
+``benchmarks/report.py`` renders; a partial run belongs elsewhere, e.g. ``--out /tmp/filter_k60.json``).
 
 **Models.** Each (H, L) is a GHDBN learned with a fixed seed from H synthetic demonstrations
 (:func:`ghdbn_torch.synthetic.synthetic_action`), every demonstration its own XH, the ITM capped at L
 nodes; the frames filtered are drawn from the model itself (``model.sample``). Every peer gets the same
 model flattened to one HMM over K = H·L states (:meth:`GHDBN.flatten`).
 
-**Batch filtering**, frames per CPU second (B·T / s of process CPU time, emissions included, best of ``repeats``;
-the wall-clock rate is kept beside ours): ours is the public ``model.filter(x)`` (on the CPU with numba, the
-compiled scan at every B: one stream at a time below B = 8, groups of 8 streams as vector lanes from there), and
+**Batch filtering**, frames per CPU second (B·T / s of process CPU time, emissions included, best of ``repeats``,
+or of more calls where a call is short: :func:`timed`; the wall-clock rate is kept beside ours): ours is the public
+``model.filter(x)`` (on the CPU with numba, the compiled scan at every B: one stream at a time below B = 8, groups
+of 8 streams as vector lanes from there; plain frames in one compiled call, :func:`~ghdbn_torch.inference.exact.
+plain_filter`), and
 beside it the same call with each route forced (``ours_compiled``, ``ours_torch``: ``GHDBN_TORCH_FILTER`` set to
 ``compiled`` or ``1``); numba's compile time is measured apart, in a fresh Python with an empty cache and then with
 the cache it wrote, and never lands in a timing (each timing's warm-up call compiles); the peers are pomegranate's
@@ -68,14 +72,29 @@ def load() -> list[float]:
     return [round(v, 2) for v in os.getloadavg()]
 
 
+MIN_TIMING = {"s": 0.0}  # --min-timing: a timing's warm-up calls, and its timed ones, last this long at least
+
+
 def timed(fn, repeats: int) -> tuple[float, float]:
-    """(best CPU seconds, best wall seconds) of ``repeats`` calls after a warm-up.
+    """(best CPU seconds, best wall seconds) of ``repeats`` calls after a warm-up, or of more where a call is short.
 
     CPU time (the process's, all its threads) is the cost a call has whoever else runs; on a quiet machine
-    and one thread it equals the wall time, on a busy one the wall time also counts the waits for a core."""
+    and one thread it equals the wall time, on a busy one the wall time also counts the waits for a core.
+    With ``--min-timing S`` (default 0: one warm-up call, best of ``repeats``), a short call (every library's at
+    B = 1: tens to hundreds of µs) is timed more often, the same way for every library: the warm-up calls and the
+    timed ones each last S seconds together at least (at most 1000 calls each). Three samples of a 50 µs call are
+    noise on a shared machine, and a library's first calls after its warm-up run slower than its later ones (a
+    Python function's code is specialised as it runs; JAX's second to fourth calls of a jitted function took 1.3 to
+    4 times its later ones here), so the default reads the fastest libraries' short calls slow."""
+    t0 = time.perf_counter()
     fn()  # warm up
+    first = time.perf_counter() - t0
+    n = max(repeats, min(1000, int(MIN_TIMING["s"] / max(first, 1e-9))))
+    if n > repeats:
+        for _ in range(n):
+            fn()
     cpu, wall = float("inf"), float("inf")
-    for _ in range(repeats):
+    for _ in range(n):
         t0, c0 = time.perf_counter(), time.process_time()
         fn()
         cpu, wall = min(cpu, time.process_time() - c0), min(wall, time.perf_counter() - t0)
@@ -412,6 +431,10 @@ def main() -> None:
     ap.add_argument("--budget", type=float, default=15.0,
                     help="skip a peer whose rate at the previous B puts its timing over this many s (default 15)")
     ap.add_argument("--out", help="results file (default benchmarks/results/filter.json)")
+    ap.add_argument("--min-timing", type=float, default=0.0, metavar="S",
+                    help="time short calls more often: warm-up and timed calls S seconds each at least (default 0)")
+    ap.add_argument("--skip", nargs="+", default=[], choices=("compile", "step", "learning"),
+                    help="parts not run (null in the results): numba's compile times, the live step, learning")
     args = ap.parse_args()
     try:
         given = [tuple(int(v) for v in s.split(":")) for s in args.sizes or []]
@@ -421,6 +444,9 @@ def main() -> None:
     if any(len(hl) != 2 or min(hl) < 1 for hl in given) or min(batches) < 1 or args.threads < 1:
         ap.error(f"expected H:L pairs >= 1, batches >= 1 and threads >= 1, got {args.sizes}, {batches}, "
                  f"{args.threads}")
+    if args.min_timing < 0:
+        ap.error(f"--min-timing must be >= 0, got {args.min_timing}")
+    MIN_TIMING["s"] = args.min_timing
     if args.threads == 1:  # before JAX is imported: XLA's CPU client on one thread, like torch
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false "
                                    "intra_op_parallelism_threads=1").strip()
@@ -434,8 +460,9 @@ def main() -> None:
     load_start = load()
     verdict = "quiet" if load_start[0] < 0.25 * cores else "busy"
     print(f"torch {torch.__version__}, {args.threads} thread(s), {cores} cores, T = {T}, float32, best of "
-          f"{repeats}; load {load_start} at the start: {verdict}")
-    compile_s = compile_seconds()
+          f"{repeats}" + (f" (or of {args.min_timing} s of short calls)" if args.min_timing else "")
+          + f"; load {load_start} at the start: {verdict}")
+    compile_s = None if "compile" in args.skip else compile_seconds()
     if compile_s is not None:
         print("numba's first calls (import, then per dtype a filter at B = 1 and 8 and a live step), s: "
               + "; ".join(f"{k} " + ", ".join(f"{n} {v:.2f}" for n, v in d.items() if n.endswith("_s"))
@@ -455,13 +482,15 @@ def main() -> None:
                 print(f"  {n} not run: {v}")
         gen = torch.Generator().manual_seed(H * 1000 + L + 1)
         rows += batch_rows(model, H, L, batches, T, repeats, args.max_dense, peers, gen, args.budget)
-        steps.append(step_row(model, flat, H, L, 200 if args.quick else 1000, peers, gen))
+        if "step" not in args.skip:
+            steps.append(step_row(model, flat, H, L, 200 if args.quick else 1000, peers, gen))
         agree = agreement(model, peers, gen)
-        steps[-1]["loglik_max_abs_diff"] = agree
+        if steps:
+            steps[-1]["loglik_max_abs_diff"] = agree
         print("  log p(y) beside ours, largest |difference| over 4 x 100 frames: "
               + ", ".join(f"{n} {v:.2g}" for n, v in agree.items()), flush=True)
     learning = None
-    if not args.quick:
+    if not args.quick and "learning" not in args.skip:
         fps, Ll, Hl = learning_fps(100, 30)
         learning = {"fps": fps, "num_low": Ll, "num_high": Hl, "demos": 30, "timed_demos": 24}
         print(f"learning: {fps:,.0f} frames/s with L = {Ll} XL states, H = {Hl} (one demonstration at a time)")
@@ -477,6 +506,7 @@ def main() -> None:
         "peers": list(PEERS), "step_peers": list(STEP_PEERS), "max_dense": args.max_dense, "budget_s": args.budget,
         "load_start": load_start, "load_end": load_end, "verdict": verdict,
         "rows": rows, "steps": steps, "peer_errors": errors, "learning": learning, "routes": list(ROUTES),
+        "skip": args.skip, "min_timing_s": MIN_TIMING["s"],
         "compiled_available": exact.compiled_scan() is not None, "compile_s": compile_s,
         "targets": {"ratio_every_peer": 5.0, "live_step_us": 20.0},
     }, out=args.out)
