@@ -165,7 +165,7 @@ def compile_seconds() -> dict | None:
 def learned_model(H: int, L: int) -> GHDBN:
     """A GHDBN learned from H synthetic demonstrations (seed from H and L), each its own XH, L capped."""
     g = torch.Generator().manual_seed(H * 1000 + L)
-    model = GHDBN(3, max_nodes=L, e_max=0.6 / L ** 0.5, min_variance=1e-4, growth_threshold=-1e9)
+    model = GHDBN(3, max_nodes=L, e_max=0.6 / L ** 0.5, min_variance=1e-4, growth="adapt", growth_threshold=-1e9)
     with single_thread(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # frames beyond e_max once the map is at its cap: expected here
         for k in range(H):
