@@ -86,11 +86,12 @@ def timed(fn, repeats: int) -> tuple[float, float]:
     noise on a shared machine, and a library's first calls after its warm-up run slower than its later ones (a
     Python function's code is specialised as it runs; JAX's second to fourth calls of a jitted function took 1.3 to
     4 times its later ones here), so the default reads the fastest libraries' short calls slow."""
-    t0 = time.perf_counter()
-    fn()  # warm up
-    first = time.perf_counter() - t0
-    n = max(repeats, min(1000, int(MIN_TIMING["s"] / max(first, 1e-9))))
-    if n > repeats:
+    fn()  # warm up (a first call compiles)
+    n = repeats
+    if MIN_TIMING["s"] > 0:  # the number of calls from a call after the first
+        t0 = time.perf_counter()
+        fn()
+        n = max(repeats, min(1000, int(MIN_TIMING["s"] / max(time.perf_counter() - t0, 1e-9))))
         for _ in range(n):
             fn()
     cpu, wall = float("inf"), float("inf")

@@ -21,7 +21,9 @@ live :class:`StreamingFilter` run the same recursion as compiled loops (:mod:`._
 every stream in one call, the Gaussian densities scored inside it, the messages in float64. At small B that removes
 the launch of each frame's kernels, which is the whole cost there; at large B the streams go in vector groups. Off
 the CPU, under autograd, for a kernel built with an explicit ``mode``, without numba or with
-``GHDBN_TORCH_FILTER=1``, the torch path runs; the two agree to rounding (``tests/test_kernels.py``).
+``GHDBN_TORCH_FILTER=1``, the torch path runs; the two agree to rounding (``tests/test_kernels.py``). Plain frames
+(no lengths, nothing kept) take :func:`plain_filter`: the same scan, called once for the whole sequences, with the
+range check and every table read once per parameter bundle, which at B = 1 is most of a call's cost beside the scan.
 """
 from __future__ import annotations
 
@@ -237,6 +239,7 @@ class _Plain(NamedTuple):
 
 
 def _plain_plan(params) -> _Plain | None:
+    """:func:`plain_filter`'s tables of a bundle, or None where its compiled loops cannot run (not on the CPU)."""
     if not params.high_init.is_cpu or params.high_init.dtype not in _NP_DTYPE:
         return None
     kernel, emission = params.kernel(), params.emission()
