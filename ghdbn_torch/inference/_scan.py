@@ -145,48 +145,32 @@ def _step(logb, first, a, e, bits, pred, ends, switch, start, indptr, indices, v
         predict_one(a, pred, ends, indptr, indices, values, pi, bmat, end)
     c = weigh(pred, e)
     if c > 0.0:
-        inv = 1.0 / c
-        for h in range(H):
-            for i in range(L):
-                x = pred[h, i] * inv
-                a[h, i] = x if x >= _TINY else 0.0
+        _normalised_into(a, pred, c)
         return math.log(c) + m
     return _update(a, first, logb, e, pred, ends, switch, start, indptr, indices, values, pi, bmat, end)
 
 
 @njit(cache=True, nogil=True, fastmath=_CONTRACT, inline="always")
 def _chunk_densities(obs, b, t, ne, mu, wt, log_norm, big, yt, diff, r, logb):  # pragma: no cover - compiled
-    """logb (L, C) = :func:`._scan_math.densities` of stream b's frames t .. t + ne − 1 (obs (B, T, D)), the frames
-    innermost: the same operations per value, a vector operation over the frames for each node; yt, diff (D, C)
-    and r (C,) scratch."""
-    D, L = mu.shape
+    """logb[:, :ne] = :func:`._scan_math.densities` of stream b's frames t .. t + ne − 1 (obs (B, T, D)), the frames
+    innermost (:func:`._scan_math.densities_lanes` over the chunk's frames: the same operations per value); yt,
+    diff (D, C) and r (C,) scratch."""
+    D = mu.shape[0]
     for j in range(D):
         for k in range(ne):
             yt[j, k] = np.float64(obs[b, t + k, j])
-    for i in range(L):
-        for j in range(D):
-            m = mu[j, i]
-            for k in range(ne):
-                diff[j, k] = yt[j, k] - m
-        for k in range(ne):
-            logb[i, k] = 0.0
-        p = 0
-        for a in range(D):
-            c = wt[p, i]
-            for k in range(ne):
-                r[k] = c * diff[0, k]
-            p += 1
-            for j in range(1, a + 1):
-                c = wt[p, i]
-                for k in range(ne):
-                    r[k] += c * diff[j, k]
-                p += 1
-            for k in range(ne):
-                logb[i, k] += r[k] * r[k]
-        ln = log_norm[i]
-        for k in range(ne):
-            q = logb[i, k]
-            logb[i, k] = ln - 0.5 * (q if q <= big else big)  # NaN to big, as densities
+    densities_lanes(yt[:, :ne], mu, wt, log_norm, big, diff[:, :ne], r[:ne], logb[:, :ne])
+
+
+@njit(cache=True, nogil=True, fastmath=_CONTRACT, inline="always")
+def _normalised_into(a, pred, c):  # pragma: no cover - compiled
+    """a = pred / c (c > 0), values under _TINY set to 0: a frame's filtered message from its weighed prediction."""
+    H, L = pred.shape
+    inv = 1.0 / c
+    for h in range(H):
+        for i in range(L):
+            x = pred[h, i] * inv
+            a[h, i] = x if x >= _TINY else 0.0
 
 
 @njit(cache=True, nogil=True, fastmath=_CONTRACT)
@@ -269,11 +253,7 @@ def scan(obs, t0, n, lengths, alpha, loglik, post, kept, keep, mu, wt, log_norm,
                                 pred[h2, i2] = pi[h2, i2] * sw + acc
                     c = weigh(pred, e1)
                     if c > 0.0:
-                        inv = 1.0 / c
-                        for h in range(H):
-                            for i in range(L):
-                                x = pred[h, i] * inv
-                                a[h, i] = x if x >= _TINY else 0.0
+                        _normalised_into(a, pred, c)
                         ends_of(a, end, ends)
                     if c > 0.0:
                         lc = math.log(c) + m[k]
