@@ -38,8 +38,8 @@ import math
 import numpy as np
 from numba import njit
 
-from ._scan_math import (_CONTRACT, _LO, _TINY, densities, densities_lanes, ends_of, exp_into, predict_one, sums,
-                         top, weigh)
+from ._scan_math import (_CONTRACT, _LO, _TINY, densities, densities_lanes, ends_of, exp_into, predict_from_ends,
+                         predict_one, sums, top, weigh)
 
 LANES = 8  # streams per group in :func:`scan_lanes`: one AVX-512 vector of float64
 CHUNK = 128  # frames of one stream whose densities :func:`scan` scores together
@@ -241,16 +241,7 @@ def scan(obs, t0, n, lengths, alpha, loglik, post, kept, keep, mu, wt, log_norm,
                             for i in range(L):
                                 pred[h, i] = start[h, i]
                     else:  # predict_one's prediction, P(EL = 1) carried from the last frame (ends)
-                        for h2 in range(H):
-                            sw = 0.0
-                            for h in range(H):
-                                sw += bmat[h, h2] * ends[h]
-                            o = h2 * L
-                            for i2 in range(L):
-                                acc = 0.0
-                                for z in range(indptr[o + i2], indptr[o + i2 + 1]):
-                                    acc = values[z] * a[h2, indices[z]] + acc
-                                pred[h2, i2] = pi[h2, i2] * sw + acc
+                        predict_from_ends(a, pred, ends, indptr, indices, values, pi, bmat)
                     c = weigh(pred, e1)
                     if c > 0.0:
                         _normalised_into(a, pred, c)

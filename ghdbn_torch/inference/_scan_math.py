@@ -177,8 +177,14 @@ def predict_one(a, pred, ends, indptr, indices, values, pi, bmat, end):  # pragm
     """pred (H, L) = the one-step prediction from a (H, L), one stream: the stay blocks by their CSR rows (each
     row's products added in order, as FMAs) plus the rank-H switch, its P(EL = 1) a vector partial sum. (No array
     views inside the loops: each would count references.)"""
-    H, L = pi.shape
     ends_of(a, end, ends)
+    predict_from_ends(a, pred, ends, indptr, indices, values, pi, bmat)
+
+
+@njit(cache=True, nogil=True, fastmath=_CONTRACT, inline="always")
+def predict_from_ends(a, pred, ends, indptr, indices, values, pi, bmat):  # pragma: no cover - compiled
+    """:func:`predict_one` with ends (H,) = P(EL = 1) of each XH already in hand (:func:`ends_of` of a)."""
+    H, L = pi.shape
     for h2 in range(H):
         sw = 0.0
         for h in range(H):
