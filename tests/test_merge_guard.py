@@ -42,7 +42,8 @@ def _owners(demos, **kwargs):
     """The XH each action's demonstrations end up in, by majority, after learning them all."""
     # merging on, as in the paper, in the regime it was measured in (prob_floor 1e-4, eta 0.05, and the
     # features standardised above by all the demonstrations, taken as they are: scaling "none")
-    model = GHDBN(obs_dim=3, **{"growth": "adapt", "merge_threshold": 0.05, "prob_floor": 1e-4, "eta": 0.05, "scaling": "none", **kwargs})
+    model = GHDBN(obs_dim=3, **{"growth": "adapt", "merge_threshold": 0.05, "prob_floor": 1e-4, "eta": 0.05,
+                                "scaling": "none", **kwargs})
     states = []
     for _, d in demos:
         before = model.num_high_states

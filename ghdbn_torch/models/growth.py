@@ -27,9 +27,9 @@ action not yet modelled; all compare per frame, so one threshold serves short an
   on the mean and covariance of every frame at hand, each demonstration weighing T/τ frames, τ the
   autocorrelation time of its frames about their soft node mean
   (:func:`~ghdbn_torch.models.structure_evidence.gaussian_scores`, κ = 1 pseudo-frame).
-* ``"adapt"`` (the default until growth needed no threshold): ℓ_new is y's log-likelihood under b once b has taken its EM(η) pass
-  over y. The ratio measures how much b had to change to explain y: a repeat of b's action moves
-  it little, an action b never saw (its rows for y's behaviours still at the prior) a lot. It
+* ``"adapt"`` (the default until growth needed no threshold): ℓ_new is y's log-likelihood under b once b
+  has taken its EM(η) pass over y. The ratio measures how much b had to change to explain y: a repeat of b's
+  action moves it little, an action b never saw (its rows for y's behaviours still at the prior) a lot. It
   stays reliable with one or two demonstrations per action, where ``"lrt"``'s fresh state, fitted
   to y alone, over-fits y about as much as it beats b on a new action;
 * ``"lrt"``: ℓ_new = log p(y | a fresh XH fitted to y alone), the paper's test; grows when
