@@ -429,25 +429,30 @@ def _growth(doc: dict) -> str:
 
 #: the criteria of the default-growth study, in the order of its table (``robustness_tuning_online_<c>``, ...)
 DEFAULT_STUDY = ("adapt", "spread", "gaussian", "occupancy", "markov", "prequential")
+#: its last row: the default with the protocol's action-specific emissions (no synthetic run)
+DEFAULT_STUDY_SPECIALISED = "spread_specialise_auto"
 
 
 @renderer("default_growth", *(f"{kind}_tuning{'_online' if kind == 'robustness' else ''}_{c}"
-                              for c in DEFAULT_STUDY for kind in ("robustness", "recognition", "growth")))
+                              for c in DEFAULT_STUDY for kind in ("robustness", "recognition", "growth")),
+          f"robustness_tuning_online_{DEFAULT_STUDY_SPECIALISED}", f"recognition_tuning_{DEFAULT_STUDY_SPECIALISED}")
 def _default_growth(*docs: dict) -> str:
     """The tuning-seed study behind ``GHDBN``'s default growth: per criterion (structure learned online, the
     library's own way), every robustness source's ARI / exact / mean diagonal, the paper's protocol and the
-    synthetic generator; one row per criterion, three files a row."""
+    synthetic generator; one row per criterion, three files a row; then the default with ``specialise="auto"``."""
     rows, sources = [], None
-    for i, crit in enumerate(DEFAULT_STUDY):
-        rob, rec, syn = (d["figures"] for d in docs[3 * i:3 * i + 3])
+    groups = [(f"`{c}`", *docs[3 * i:3 * i + 3]) for i, c in enumerate(DEFAULT_STUDY)]
+    groups.append(("`spread` + `specialise: \"auto\"`", *docs[-2:], None))
+    for label, *group in groups:
+        rob, rec, syn = (None if d is None else d["figures"] for d in group)
         sources = sources or list(rob["sources"])
         cells = [(s["adjusted_rand"], s["exact_fraction"], s["mean_diagonal"])
                  for s in (rob["sources"][name] for name in sources)]
         sm = rec["summary"]
         cells.append((sm["adjusted_rand"]["mean"], sm["exact_fraction"], sm["ours"]))
         cells = [f"{ari:.2f} / {_pct(exact, 0)} / {_pct(diag['mean'])}" for ari, exact, diag in cells]
-        cells.append(f"{syn['exact']}/{syn['runs']}")
-        rows.append([f"`{crit}`"] + cells)
+        cells.append("—" if syn is None else f"{syn['exact']}/{syn['runs']}")
+        rows.append([label] + cells)
     return "\n".join([
         "Structure learned online (demonstration by demonstration), tuning seeds 0–9 only, no baseline; each cell: "
         "adjusted Rand index / runs with the exact structure / mean diagonal (naming: train); the paper's protocol "
@@ -587,6 +592,7 @@ def _imitation(doc: dict) -> str:
     ])
 
 
+@renderer("robustness_default_specialised")
 @renderer("robustness_tuning_select_map_first_revised")
 @renderer("robustness_gaussian_specialised")
 @renderer("robustness_spread_specialised")
