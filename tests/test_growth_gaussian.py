@@ -123,19 +123,6 @@ def test_gaussian_moments_follow_a_change_of_scaling():
         assert torch.allclose(getattr(model, s), want_s, atol=1e-9)
 
 
-def test_gaussian_gives_the_same_structure_in_any_units():
-    """Raw features ×1e4 + 1e3 in float32 with the model's own scaling: the same XH sequence and map size."""
-    demos, _ = standardised_demos(3, reps=3, seed=4)
-    model = GHDBN(3, growth="gaussian", scaling="none")
-    ref = [model.learn(d).high_state for _, d in demos]
-    assert len(set(ref)) == 3
-    own = GHDBN(3, growth="gaussian")  # its own online scaling, on the standardised and on the raw features
-    assert [own.learn(d).high_state for _, d in demos] == ref
-    model = GHDBN(3, growth="gaussian")
-    assert [model.learn(d * 1e4 + 1e3).high_state for _, d in demos] == ref
-    assert model.num_low_states == own.num_low_states
-
-
 def test_map_first_revised_with_gaussian_is_the_local_search_on_the_learned_map():
     from ghdbn_torch.experiments.protocol import learn_demos
     from ghdbn_torch.models.learning import map_first_structure

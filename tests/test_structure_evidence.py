@@ -230,15 +230,17 @@ def test_spread_moments_follow_a_change_of_scaling():
     assert torch.allclose(model.evidence_spread_scatter, want_s, atol=1e-9)
 
 
-def test_spread_gives_the_same_structure_in_any_units():
-    """Raw features ×1e4 + 1e3 in float32 with the model's own scaling: the same XH sequence and map size."""
+@pytest.mark.parametrize("growth", ["spread", "gaussian"])
+def test_gaussian_evidence_gives_the_same_structure_in_any_units(growth):
+    """Raw features ×1e4 + 1e3 in float32 with the model's own scaling: the same XH sequence and map size, for both
+    criteria that keep Gaussian moments of the frames (``"spread"`` per (XH, node), ``"gaussian"`` per XH)."""
     demos, _ = standardised_demos(3, reps=3, seed=4)
-    model = GHDBN(3, growth="spread", scaling="none")
+    model = GHDBN(3, growth=growth, scaling="none")
     ref = [model.learn(d).high_state for _, d in demos]
     assert len(set(ref)) == 3
-    own = GHDBN(3, growth="spread")  # its own online scaling, on the standardised and on the raw features
+    own = GHDBN(3, growth=growth)  # its own online scaling, on the standardised and on the raw features
     assert [own.learn(d).high_state for _, d in demos] == ref
-    model = GHDBN(3, growth="spread")
+    model = GHDBN(3, growth=growth)
     assert [model.learn(d * 1e4 + 1e3).high_state for _, d in demos] == ref
     assert model.num_low_states == own.num_low_states
 

@@ -38,8 +38,8 @@ import math
 import numpy as np
 from numba import njit
 
-from ._scan_math import (_CONTRACT, _LO, _TINY, densities, densities_lanes, ends_of, exp_into, predict_from_ends,
-                         predict_one, sums, top, weigh)
+from ._scan_math import (_CONTRACT, _LO, _TINY, column_max, densities, densities_lanes, ends_of, exp_into,
+                         predict_from_ends, predict_one, sums, top, weigh)
 
 LANES = 8  # streams per group in :func:`scan_lanes`: one AVX-512 vector of float64
 CHUNK = 128  # frames of one stream whose densities :func:`scan` scores together
@@ -221,11 +221,7 @@ def scan(obs, t0, n, lengths, alpha, loglik, post, kept, keep, mu, wt, log_norm,
                 break
             if ne > 0:
                 _chunk_densities(obs, b, tc, ne, mu, wt, log_norm, big, yt, diff, r, logb)
-                for k in range(ne):
-                    m[k] = -np.inf
-                for i in range(L):
-                    for k in range(ne):
-                        m[k] = max(m[k], logb[i, k])
+                column_max(logb, ne, m)
                 for k in range(ne):
                     mk = m[k]
                     for i in range(L):
@@ -319,11 +315,7 @@ def scan_lanes(obs, t0, n, lengths, alpha, loglik, post, kept, keep, mu, wt, log
                 for j in range(D):
                     yt[j, w] = obs[b, t, j]
             densities_lanes(yt, mu, wt, log_norm, big, diff, rw, logb)
-            for w in range(W):
-                m[w] = -np.inf
-            for i in range(L):
-                for w in range(W):
-                    m[w] = max(m[w], logb[i, w])
+            column_max(logb, W, m)
             for i in range(L):
                 for w in range(W):
                     e[i, w] = logb[i, w] - m[w]

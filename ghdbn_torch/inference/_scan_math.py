@@ -137,6 +137,16 @@ def total(x):  # pragma: no cover - compiled
     return s
 
 
+@njit(cache=True, nogil=True, fastmath=_CONTRACT, inline="always")
+def column_max(x, n, m):  # pragma: no cover - compiled
+    """m[k] = max_i x[i, k] for the first n columns of x (L, ≥ n): each frame's (or lane's) largest log-density."""
+    for k in range(n):
+        m[k] = -np.inf
+    for i in range(x.shape[0]):
+        for k in range(n):
+            m[k] = max(m[k], x[i, k])
+
+
 @njit(cache=True, nogil=True, fastmath=_SUMS)
 def weigh(pred, e):  # pragma: no cover - compiled
     """pred (H, L) *= e (L,) for every XH, in place; returns the sum (vector partial sums)."""
