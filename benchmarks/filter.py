@@ -15,7 +15,8 @@ Options: ``--threads N`` (torch's and JAX's threads, default 1), ``--sizes H:L .
 nodes; the frames filtered are drawn from the model itself (``model.sample``). Every peer gets the same
 model flattened to one HMM over K = H·L states (:meth:`GHDBN.flatten`).
 
-**Batch filtering**, frames per CPU second (B·T / s of process CPU time, emissions included, best of ``repeats``,
+**Batch filtering**, frames per CPU second (B·T / s of process CPU time, never less than the wall time: :func:`timed`;
+emissions included, best of ``repeats``,
 or of more calls where a call is short: :func:`timed`; the wall-clock rate is kept beside ours): ours is the public
 ``model.filter(x)`` (on the CPU with numba, the compiled scan at every B: one stream at a time below B = 8, groups
 of 8 streams as vector lanes from there; plain frames in one compiled call, :func:`~ghdbn_torch.inference.exact.
@@ -76,10 +77,15 @@ MIN_TIMING = {"s": 0.0}  # --min-timing: a timing's warm-up calls, and its timed
 
 
 def timed(fn, repeats: int) -> tuple[float, float]:
-    """(best CPU seconds, best wall seconds) of ``repeats`` calls after a warm-up, or of more where a call is short.
+    """(best cost seconds, best wall seconds) of ``repeats`` calls after a warm-up, or of more where a call is short.
 
-    CPU time (the process's, all its threads) is the cost a call has whoever else runs; on a quiet machine
-    and one thread it equals the wall time, on a busy one the wall time also counts the waits for a core.
+    A call's cost is its process CPU time (all its threads), and never less than its wall time. CPU time is the cost
+    a call has whoever else runs; on a quiet machine and one thread it equals the wall time, on a busy one the wall
+    time also counts the waits for a core. But a library that runs its work on a worker thread (JAX's XLA runtime)
+    has that thread's CPU time counted late, so a short call's CPU reading can miss most of it: dynamax at K = 60,
+    B = 1 read 0.3 to 1.2 M frames per CPU second from one process to the next, on the same frames, while its wall
+    time read 0.28 to 0.33 M (this benchmark's ``timed``, repeated; the minimum over many calls picks the reading
+    that missed most). The larger of the two is a lower bound on what the call took on one core.
     With ``--min-timing S`` (default 0: one warm-up call, best of ``repeats``), a short call (every library's at
     B = 1: tens to hundreds of µs) is timed more often, the same way for every library: the warm-up calls and the
     timed ones each last S seconds together at least (at most 1000 calls each). Three samples of a 50 µs call are
@@ -98,7 +104,8 @@ def timed(fn, repeats: int) -> tuple[float, float]:
     for _ in range(n):
         t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        cpu, wall = min(cpu, time.process_time() - c0), min(wall, time.perf_counter() - t0)
+        w = time.perf_counter() - t0
+        cpu, wall = min(cpu, max(time.process_time() - c0, w)), min(wall, w)
     return cpu, wall
 
 
@@ -503,7 +510,8 @@ def main() -> None:
     if torch.get_num_threads() != args.threads:
         raise RuntimeError(f"torch threads changed during the run: {args.threads} -> {torch.get_num_threads()}")
     write_results("filter", {
-        "threads": args.threads, "T": T, "repeats": repeats, "dtype": "float32", "quick": args.quick,
+        "threads": args.threads, "T": T, "repeats": repeats, "cost": "max(cpu, wall)", "dtype": "float32",
+        "quick": args.quick,
         "peers": list(PEERS), "step_peers": list(STEP_PEERS), "max_dense": args.max_dense, "budget_s": args.budget,
         "load_start": load_start, "load_end": load_end, "verdict": verdict,
         "rows": rows, "steps": steps, "peer_errors": errors, "learning": learning, "routes": list(ROUTES),

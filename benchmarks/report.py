@@ -215,7 +215,10 @@ def _filter(doc: dict) -> str:
     errors = "; ".join(f"{k}: {v}" for k, v in (f.get("peer_errors") or {}).items())
     lr = f.get("learning")
     return "\n".join([
-        f"Exact filter, frames per CPU second (B·T / process CPU s, emissions included; T = {f['T']}, {f['dtype']}, "
+        "Exact filter, frames per CPU second (B·T / process CPU s"
+        + (", never less than the call's wall time, which a worker thread's late-counted CPU time would undercut"
+           if f.get("cost") == "max(cpu, wall)" else "")
+        + f", emissions included; T = {f['T']}, {f['dtype']}, "
         f"{_n(f['threads'], 'thread')} for torch and JAX, best of {f['repeats']}) on flat models learned from "
         "synthetic demonstrations, beside every peer on the same flattened model, all from one run (— : not run "
         f"at that size). The machine was **{f['verdict']}** (load average {f['load_start'][0]:.2f} at the start, "
