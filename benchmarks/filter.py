@@ -82,10 +82,10 @@ def timed(fn, repeats: int) -> tuple[float, float]:
     A call's cost is its process CPU time (all its threads), and never less than its wall time. CPU time is the cost
     a call has whoever else runs; on a quiet machine and one thread it equals the wall time, on a busy one the wall
     time also counts the waits for a core. But a library that runs its work on a worker thread (JAX's XLA runtime)
-    has that thread's CPU time counted late, so a short call's CPU reading can miss most of it: dynamax at K = 60,
-    B = 1 read 0.3 to 1.2 M frames per CPU second from one process to the next, on the same frames, while its wall
-    time read 0.28 to 0.33 M (this benchmark's ``timed``, repeated; the minimum over many calls picks the reading
-    that missed most). The larger of the two is a lower bound on what the call took on one core.
+    has that thread's CPU time counted late, so a short call's CPU reading can miss most of it, and the minimum over
+    many calls picks the reading that missed most (dynamax at K = 60, B = 1, repeated in one process:
+    ``python benchmarks/timing_check.py``, ``benchmarks/results/timing_check.json``). The larger of the two is a
+    lower bound on what the call took on one core.
     With ``--min-timing S`` (default 0: one warm-up call, best of ``repeats``), a short call (every library's at
     B = 1: tens to hundreds of µs) is timed more often, the same way for every library: the warm-up calls and the
     timed ones each last S seconds together at least (at most 1000 calls each). Three samples of a 50 µs call are
