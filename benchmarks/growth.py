@@ -4,7 +4,8 @@ Run: python benchmarks/growth.py [--seeds 6] [--dims 2 3 6 12] [--model JSON] [-
 
 Per run: the three synthetic actions (ghdbn_torch.synthetic), 4 demonstrations each, in turn,
 standardised by their pooled statistics, learned by ``GHDBN(obs_dim=D)`` with its defaults (or the
-``--model`` settings over them, e.g. ``'{"growth": "adapt"}'`` to compare criteria); then a
+``--model`` settings over them, e.g. ``'{"growth": "adapt"}'`` to compare criteria; with a ``"structure"`` key the
+demonstrations go through the protocol's ``learn_demos`` instead, e.g. ``"map-first-revised"``); then a
 composite of six actions is filtered and each frame classified by its most probable XH (XH named
 by majority vote over the frames it claims). Prints the XH count (3 is right) and the frame
 accuracy per run. The figures also go to ``benchmarks/results/growth.json`` (``--out``), which
@@ -20,6 +21,7 @@ from _args import model_settings  # benchmarks/ is on sys.path when run as a scr
 from _results import write_results
 
 from ghdbn_torch import GHDBN
+from ghdbn_torch.experiments.protocol import learn_demos
 from ghdbn_torch.synthetic import synthetic_action, synthetic_activity
 
 NOISE = [0.1, 0.15, 0.2, 0.25, 0.3, 0.15, 0.2, 0.1]
@@ -31,9 +33,13 @@ def run(dim: int, seed: int, **kwargs) -> tuple[int, float]:
     demos = [synthetic_action(k, g, dim=dim, noise=noise) for _ in range(4) for k in range(3)]
     pooled = torch.cat(demos)
     mu, sd = pooled.mean(0), pooled.std(0)
-    model = GHDBN(dim, **kwargs)
-    for d in demos:
-        model.learn((d - mu) / sd)
+    z = [(d - mu) / sd for d in demos]
+    if "structure" in kwargs:  # decided by the protocol's learning (e.g. "map-first-revised"), not online
+        model = learn_demos(z, {"scaling": "none", **kwargs}).model  # z is standardised already
+    else:
+        model = GHDBN(dim, **kwargs)
+        for d in z:
+            model.learn(d)
     x, labels = synthetic_activity([0, 2, 1, 0, 1, 2], g, dim=dim, noise=noise)
     pred = model.filter((x - mu) / sd).argmax(-1)
     correct = sum(int(torch.bincount(labels[pred == h], minlength=3).max()) for h in pred.unique())

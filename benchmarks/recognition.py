@@ -23,6 +23,7 @@ from _results import write_results  # benchmarks/ is on sys.path when run as a s
 from tqdm import tqdm
 
 from ghdbn_torch.experiments.data import prepare_videos
+from ghdbn_torch.experiments.protocol import protocol_settings
 from ghdbn_torch.experiments.recognition import RecognitionConfig, recognise
 
 HELD_OUT = list(range(100, 120))
@@ -92,7 +93,7 @@ def main() -> None:
         "protocol": "paper IV-A: 24 tracked videos per seed, 9 single-action demos learned in the paper's order "
                     "without labels, 12 composites filtered online",
         "naming": "train", "metric": "mean diagonal (fraction)", "rows": rows, "summary": summary,
-        "model": model, "scaling": args.scaling,
+        "model": model, "settings": protocol_settings(model, args.scaling), "scaling": args.scaling,
     }, out=args.out)
 
 

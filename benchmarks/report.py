@@ -98,6 +98,19 @@ def _ratio(a, b) -> str:
     return f"{_sig(r)}×" if r >= 100 else f"{r:.0f}×" if r >= 10 else f"{r:.1f}×"
 
 
+def _settings_text(protocol: dict) -> str:
+    """A robustness file's model settings in words: those named (``--model``), and, for a file written since the
+    protocol decides the structure itself, what the protocol used where the settings left that to it."""
+    model = protocol.get("model") or "GHDBN defaults"
+    named = ", ".join(f"{k}={v!r}" for k, v in model.items()) if isinstance(model, dict) else model
+    used = protocol.get("settings")
+    if used is None or used == (model if isinstance(model, dict) else {}):
+        return named
+    added = ", ".join(f"{k}={v!r}" for k, v in used.items() if not isinstance(model, dict) or k not in model)
+    return f"{named} (the protocol's structure learning: {added})" if isinstance(model, dict) else \
+        f"the protocol's defaults ({added})"
+
+
 def _pct(x, decimals: int = 1) -> str:
     return "—" if x is None else f"{100 * x:.{decimals}f}%"
 
@@ -621,8 +634,7 @@ def _robustness(doc: dict) -> str:
                      _pct(src.get("exact_fraction"), 0), "—" if ari is None else f"{ari:.2f}",
                      _counts(src["num_xh"]["counts"])])
     p = f.get("protocol", {})
-    model = p.get("model") or "GHDBN defaults"
-    settings = ", ".join(f"{k}={v!r}" for k, v in model.items()) if isinstance(model, dict) else model
+    settings = _settings_text(p)
     return "\n".join([
         f"GHDBN settings: {settings}. Each source, seeds as listed: mean diagonal ± sd over runs and the lowest "
         f"(naming: {p.get('naming')}; "
@@ -710,10 +722,10 @@ def _ceiling_sources(doc: dict) -> str:
     rows = [[name, next(v["rows"][name]["labels"] for v in srcs.values() if name in v["rows"]),
              *(cell(v["rows"].get(name)) for v in srcs.values())] for name in names]
     p = f.get("protocol", {})
-    model = ", ".join(f"{k}={v!r}" for k, v in (p.get("model") or {}).items()) or "GHDBN defaults"
     return "\n".join([
-        f"GHDBN settings: {model}. Per source, over the runs (seeds) listed: mean diagonal / frame accuracy of the "
-        "scored test frames, and in brackets the paired difference to the tuned baseline of the same runs (the "
+        f"GHDBN settings: {_settings_text(p)}. Per source, over the runs (seeds) listed: mean diagonal / frame "
+        "accuracy of the scored test frames, and in brackets the paired difference to the tuned baseline of the same "
+        "runs (the "
         "baseline refitted on the same demonstrations for the 10-demonstration row), in points; online unless the row "
         "says offline (the baseline filters online). The labels column says which labels each row uses: only the "
         "first row is a recognition figure, the others are oracles or supervised references:",

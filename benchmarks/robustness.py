@@ -23,11 +23,15 @@ Sources (:mod:`ghdbn_torch.experiments.sources`), each run over held-out seeds:
   one ``.npz`` of features a recording), read back with ``load_recorded`` and learned in the data
   set's own order, as ``ghdbn experiment recognition --data`` would; seeds 100-109.
 
-``--model`` takes GHDBN settings, and ``"structure": "map-first"`` decides each demonstration's XH on
-the map all the training demonstrations make (:func:`ghdbn_torch.experiments.protocol.learn_demos`;
-needs the protocol's default fixed scaling), e.g. ``--model '{"growth": "occupancy", "structure":
-"map-first"}' --out benchmarks/results/robustness_map_first.json``; ``"map-first-revised"`` then revises
-those decisions on the evidence of all of them (:func:`ghdbn_torch.models.occupancy.revise_assignment`).
+``--model`` takes GHDBN settings. Where it names neither ``"structure"`` nor ``"growth"`` the protocol decides
+the structure on all the training demonstrations (``ghdbn_torch.experiments.protocol.BATCH_STRUCTURE``:
+map-first-revised under the criterion chosen by cross-validation); ``'{"structure": "online"}'`` learns
+demonstration by demonstration instead, as the GHDBN does on a live feed. ``"structure": "map-first"`` decides
+each demonstration's XH on the map all the training demonstrations make
+(:func:`ghdbn_torch.experiments.protocol.learn_demos`; needs the protocol's default fixed scaling), e.g.
+``--model '{"growth": "occupancy", "structure": "map-first"}' --out benchmarks/results/robustness_map_first.json``;
+``"map-first-revised"`` then revises those decisions on the evidence of all of them
+(:func:`ghdbn_torch.models.occupancy.revise_assignment`).
 
 Per source: the fraction of runs with the exact structure, the mean adjusted Rand index, the mean
 diagonal (training-only naming) with its std and minimum, the tuned baseline beside it, and one
@@ -250,7 +254,10 @@ def main() -> None:
     summary = {s: summarise(s, rows[s], plan[s]) for s in plan}
     print(table(summary))
     print(f"wall time {wall / 60:.1f} min with {args.jobs} worker(s)")
+    from ghdbn_torch.experiments.protocol import protocol_settings
+
     figures = {"protocol": {"naming": "train", "scaling": args.scaling, "model": model or "GHDBN defaults",
+                            "settings": protocol_settings(model, args.scaling),
                             "baseline": None if args.no_baseline else ("QUICK_GRID" if args.quick else
                                                                        "the protocol's default grid"),
                             "quick": args.quick, "jobs": args.jobs, "wall_s": round(wall, 1)},

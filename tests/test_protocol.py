@@ -8,7 +8,11 @@ import pytest
 import torch
 
 from ghdbn_torch.experiments.metrics import adjusted_rand, structure_report
-from ghdbn_torch.experiments.protocol import Split, name_states, run_protocol
+from ghdbn_torch import GHDBN
+from ghdbn_torch.experiments.data import standardiser
+from ghdbn_torch.experiments.protocol import (BATCH_STRUCTURE, Split, learn_demos, name_states, protocol_settings,
+                                           run_protocol)
+from ghdbn_torch.models.learning import map_first_structure
 from ghdbn_torch.synthetic import synthetic_action
 
 
@@ -166,3 +170,34 @@ def test_scaling_given_from_training_equals_standardising_first():
     assert c["structure"] == a["structure"] and c["mean_diagonal"] == pytest.approx(a["mean_diagonal"], abs=1e-6)
     with pytest.raises(ValueError, match="scaling must be one of"):
         run_protocol(sp, baseline=False, scaling="raw")
+
+
+def test_protocol_settings_leave_named_choices_alone():
+    """The protocol decides the structure only where the settings name neither a structure nor a criterion, and
+    only with a scaling that stays put."""
+    assert protocol_settings(None) == BATCH_STRUCTURE == protocol_settings({}, "standardise")
+    assert protocol_settings({"specialise": "auto"}) == {**BATCH_STRUCTURE, "specialise": "auto"}
+    for named in ({"growth": "spread"}, {"structure": "online"}, {"structure": "map-first", "growth": "occupancy"}):
+        assert protocol_settings(named) == named
+    assert protocol_settings({}, "model") == {}  # a map laid first cannot follow an online scaling
+
+
+def test_default_structure_is_decided_on_every_demonstration():
+    """run_protocol's default learns what learn_demos learns with BATCH_STRUCTURE named, and its XH are the ones
+    map_first_structure decides on all the demonstrations (revised), an independent call; naming
+    ``"structure": "online"`` learns demonstration by demonstration, as GHDBN.learn in a loop does."""
+    sp = _split(4, per_action=3)
+    r = run_protocol(sp, baseline=False)
+    assert r["settings"] == BATCH_STRUCTURE
+    mean, std = standardiser(sp.train)
+    fixed = {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist()}
+    named = learn_demos(list(sp.train), {**fixed, **BATCH_STRUCTURE})
+    assert [h for _, h in r["structure"]["assignment"]] == named.assignment
+    chosen = named.model.growth_selected["growth"]
+    scratch = GHDBN(obs_dim=sp.train[0].shape[1], **fixed, growth=chosen)
+    assert named.assignment == map_first_structure(scratch, list(sp.train), revise=True)
+    online = run_protocol(sp, {"structure": "online"}, baseline=False)
+    assert online["settings"] == {"structure": "online"}
+    loop = GHDBN(obs_dim=sp.train[0].shape[1], **fixed)
+    hs = [loop.learn(x).high_state for x in sp.train]
+    assert online["num_high_states"] == loop.num_high_states and len(set(hs)) <= loop.num_high_states

@@ -25,8 +25,16 @@ from .baseline import HMMBaseline, hmmlearn_available, tune_baseline
 from .data import standardiser
 from .metrics import score, structure_report
 
-__all__ = ["LearnedDemos", "ProtocolState", "Split", "learn_demos", "name_states", "SCALINGS", "run_baseline_split",
-           "run_protocol"]
+__all__ = ["BATCH_STRUCTURE", "LearnedDemos", "ProtocolState", "Split", "learn_demos", "name_states",
+           "protocol_settings", "SCALINGS", "run_baseline_split", "run_protocol"]
+
+#: the protocol's structure learning where the settings leave it to the protocol (:func:`protocol_settings`): every
+#: training demonstration is at hand before learning starts, so the XH of each is decided on the map all of them
+#: make and revised on the evidence of all of them (``"map-first-revised"``), under the criterion that predicts
+#: held-out training demonstrations best (``growth="auto"``, :func:`~ghdbn_torch.models.select.choose_growth`).
+#: Chosen on tuning seeds 0-9 against the online default (``benchmarks/results/robustness_tuning_*.json``,
+#: ``recognition_tuning_*.json``, ``growth_tuning_*.json``; README "Structure decided on all the demonstrations").
+BATCH_STRUCTURE: dict = {"structure": "map-first-revised", "growth": "auto"}
 
 
 @dataclass
@@ -257,6 +265,21 @@ def _unscored_report(post: np.ndarray, labels: np.ndarray, scored: tuple[int, ..
 SCALINGS = ("train", "model", "standardise")
 
 
+def protocol_settings(model_kwargs: dict | None, scaling: str = "train") -> dict:
+    """The learning settings :func:`run_protocol` uses: ``model_kwargs`` as given, over :data:`BATCH_STRUCTURE`
+    where they name neither ``"structure"`` nor ``"growth"`` and the scaling stays put (``"train"`` or
+    ``"standardise"``; a map laid before learning cannot follow ``"model"``'s online scaling).
+
+    Naming either takes the structure learning out of the protocol's hands: ``{"growth": "spread"}`` learns
+    online with that criterion (the :class:`GHDBN` default, as a live feed does), ``{"structure": "online"}``
+    online with the model's default criterion.
+    """
+    kwargs = dict(model_kwargs or {})
+    if scaling != "model" and "structure" not in kwargs and "growth" not in kwargs:
+        kwargs = {**BATCH_STRUCTURE, **kwargs}
+    return kwargs
+
+
 def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bool = True,
                  scaling: str = "train", seed: int = 0, epochs: int = 1, lags=(),
                  baseline_grid: dict | None = None, keep: bool = False) -> dict:
@@ -264,7 +287,10 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
 
     Args:
         split: the data, in its own units.
-        model_kwargs: :class:`GHDBN` settings.
+        model_kwargs: :class:`GHDBN` settings and :func:`learn_demos`'s keys (``"structure"``,
+            ``"specialise"``), through :func:`protocol_settings`: where they name neither ``"structure"`` nor
+            ``"growth"``, the protocol decides the structure on all the training demonstrations
+            (:data:`BATCH_STRUCTURE`); ``res["settings"]`` records what was used.
         baseline: also run the supervised hmmlearn baseline, its settings chosen on the training
             demonstrations only (:func:`~ghdbn_torch.experiments.baseline.tune_baseline`).
         scaling: how the features are scaled for the model. ``"train"`` (the default): the model
@@ -286,7 +312,8 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
         (each XH named after the test frames it claims: an upper bound, test labels used),
         ``mapping`` (XH -> action name), ``structure`` (:func:`.metrics.structure_report`),
         ``auc``, ``roc``, ``frames``, ``notes``, ``unscored``, ``learning``, ``num_high_states``,
-        ``num_low_states``, ``mean_diagonal_by_lag``, ``scaling``, ``baseline`` and ``timings``.
+        ``num_low_states``, ``mean_diagonal_by_lag``, ``scaling``, ``settings`` (the learning settings used,
+        :func:`protocol_settings`), ``baseline`` and ``timings``.
     """
     if scaling not in SCALINGS:
         raise ValueError(f"scaling must be one of {SCALINGS}, got {scaling!r}")
@@ -296,7 +323,8 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
     mean, std = standardiser(split.train)
     kwargs = {"train": {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist()},
               "model": {}, "standardise": {"scaling": "none"}}[scaling]
-    kwargs = {**kwargs, **(model_kwargs or {})}
+    settings = protocol_settings(model_kwargs, scaling)
+    kwargs = {**kwargs, **settings}
 
     def prep(x: torch.Tensor) -> torch.Tensor:
         return ((x.double() - mean) / std).float() if standardise else x.float()
@@ -320,6 +348,7 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
     res["mean_diagonal_oracle_naming"] = score(post, labels, list(scored), list(actions))["mean_diagonal"]
     res["structure"] = structure_report(assignment, [actions[c] for c in train_labels])
     res["num_high_states"], res["num_low_states"] = model.num_high_states, model.num_low_states
+    res["settings"] = _rounded(settings)
     res["specialised"] = getattr(model, "specialised", None)  # model_kwargs["specialise"]: the strength used
     res["growth_selected"] = getattr(model, "growth_selected", None)  # model_kwargs["growth"] = "auto": the choice
     res["learning"] = log
