@@ -443,6 +443,26 @@ def _growth(doc: dict) -> str:
     ])
 
 
+def _study_rows(groups, mean_column: bool = False) -> tuple[list[str], list[list[str]]]:
+    """A tuning study's table rows: per (label, robustness file, recognition file, synthetic file or None), every
+    robustness source's ARI / exact / mean diagonal, the paper's protocol the same, the synthetic generator's runs
+    with one XH per action, and (``mean_column``) the mean diagonal over the robustness sources and the paper's
+    protocol. Returns the robustness sources (of the first file) and the rows."""
+    rows, sources = [], None
+    for label, *group in groups:
+        rob, rec, syn = (None if d is None else d["figures"] for d in group)
+        sources = sources or list(rob["sources"])
+        cells = [(s["adjusted_rand"], s["exact_fraction"], s["mean_diagonal"])
+                 for s in (rob["sources"][name] for name in sources)]
+        sm = rec["summary"]
+        cells.append((sm["adjusted_rand"]["mean"], sm["exact_fraction"], sm["ours"]))
+        mean = sum(diag["mean"] for _, _, diag in cells) / len(cells)
+        cells = [f"{ari:.2f} / {_pct(exact, 0)} / {_pct(diag['mean'])}" for ari, exact, diag in cells]
+        cells.append("—" if syn is None else f"{syn['exact']}/{syn['runs']}")
+        rows.append([label] + cells + ([_pct(mean)] if mean_column else []))
+    return sources, rows
+
+
 #: the criteria of the default-growth study, in the order of its table (``robustness_tuning_online_<c>``, ...)
 DEFAULT_STUDY = ("adapt", "spread", "gaussian", "occupancy", "markov", "prequential")
 #: its last row: the default with the protocol's action-specific emissions (no synthetic run)
@@ -456,19 +476,9 @@ def _default_growth(*docs: dict) -> str:
     """The tuning-seed study behind ``GHDBN``'s default growth: per criterion (structure learned online, the
     library's own way), every robustness source's ARI / exact / mean diagonal, the paper's protocol and the
     synthetic generator; one row per criterion, three files a row; then the default with ``specialise="auto"``."""
-    rows, sources = [], None
     groups = [(f"`{c}`", *docs[3 * i:3 * i + 3]) for i, c in enumerate(DEFAULT_STUDY)]
     groups.append(("`spread` + `specialise: \"auto\"`", *docs[-2:], None))
-    for label, *group in groups:
-        rob, rec, syn = (None if d is None else d["figures"] for d in group)
-        sources = sources or list(rob["sources"])
-        cells = [(s["adjusted_rand"], s["exact_fraction"], s["mean_diagonal"])
-                 for s in (rob["sources"][name] for name in sources)]
-        sm = rec["summary"]
-        cells.append((sm["adjusted_rand"]["mean"], sm["exact_fraction"], sm["ours"]))
-        cells = [f"{ari:.2f} / {_pct(exact, 0)} / {_pct(diag['mean'])}" for ari, exact, diag in cells]
-        cells.append("—" if syn is None else f"{syn['exact']}/{syn['runs']}")
-        rows.append([label] + cells)
+    sources, rows = _study_rows(groups)
     return "\n".join([
         "Structure learned online (demonstration by demonstration), tuning seeds 0–9 only, no baseline; each cell: "
         "adjusted Rand index / runs with the exact structure / mean diagonal (naming: train); the paper's protocol "
@@ -476,6 +486,32 @@ def _default_growth(*docs: dict) -> str:
         "XH per action, D ∈ {2, 3, 6, 12}):",
         "",
         _table(["growth", *(f"`{s}`" for s in sources), "paper protocol", "synthetic"], rows),
+    ])
+
+
+#: the structure-learning study behind the protocol's default (BATCH_STRUCTURE): (label, robustness tuning file,
+#: recognition tuning file, synthetic file); the first row is the library's online default
+BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_online_spread", "recognition_tuning_spread",
+                "growth_tuning_spread"),
+               *((f"map-first-revised, `{c}`", f"robustness_tuning{r}_map_first_revised", f"recognition_tuning_mfr_{c}",
+                  f"growth_tuning_mfr_{c}")
+                 for c, r in (("occupancy", ""), ("spread", "_spread"), ("gaussian", "_gaussian"),
+                              ("auto", "_select"))))
+
+
+@renderer("batch_structure", *(name for row in BATCH_STUDY for name in row[1:]))
+def _batch_structure(*docs: dict) -> str:
+    """The tuning-seed study behind the protocol's structure learning: online against map-first-revised under each
+    criterion and under the one cross-validation chooses, with the mean diagonal over the six sources."""
+    groups = [(row[0], *docs[3 * i:3 * i + 3]) for i, row in enumerate(BATCH_STUDY)]
+    sources, rows = _study_rows(groups, mean_column=True)
+    return "\n".join([
+        "Tuning seeds 0–9 only, no baseline; each cell: adjusted Rand index / runs with the exact structure / mean "
+        "diagonal (naming: train); the paper's protocol (`benchmarks/recognition.py --seeds 0 … 9`); the synthetic "
+        "generator (`benchmarks/growth.py`: runs with one XH per action, D ∈ {2, 3, 6, 12}); the last column the mean "
+        "diagonal over the five sources and the paper's protocol:",
+        "",
+        _table(["structure", *(f"`{s}`" for s in sources), "paper protocol", "synthetic", "mean diagonal"], rows),
     ])
 
 
