@@ -91,7 +91,8 @@ def run_experiment(config: RecognitionConfig, out, *, data_dir=None, baseline: b
         "classes": classes,
         **{k: res[k] for k in ("naming", "confusion", "mean_diagonal", "mean_diagonal_oracle_naming", "mapping",
                                "structure", "notes", "auc", "frames", "mean_diagonal_by_lag", "num_high_states",
-                               "num_low_states", "idle", "unscored", "learning", "scaling")},
+                               "num_low_states", "idle", "unscored", "learning", "scaling", "settings",
+                               "growth_selected")},
         "num_xh": res["num_high_states"], "num_xl": res["num_low_states"],
         "paper": PAPER_TABLE,
         "tracker_hand_error_px": _nanmean([v.hand_error for v in data.videos]),
@@ -158,6 +159,11 @@ def summary_text(results: dict) -> str:
                  f"({'exact' if st['exact'] else 'not exact'}, adjusted Rand {st['adjusted_rand']:.3f}); "
                  "demonstrations -> XH: " + ", ".join(f"{a} {h}" for a, h in st["assignment"]))
     lines.append(f"XH states: {results['num_xh']} (named {results['mapping']}), XL states: {results['num_xl']}")
+    settings = results.get("settings")
+    if settings is not None:
+        chosen = (results.get("growth_selected") or {}).get("growth")
+        lines.append("learning settings: " + (", ".join(f"{k}={v!r}" for k, v in settings.items()) or "GHDBN defaults")
+                     + (f" (cross-validation chose growth={chosen!r})" if chosen else ""))
     for n in results["notes"]:
         lines.append(f"note: {n}")
     lines.append("ROC AUC: " + ", ".join(f"{k} {v:.3f}" for k, v in results["auc"].items()))
