@@ -16,7 +16,8 @@ import torch
 from ghdbn_torch import GHDBN
 from ghdbn_torch.experiments.protocol import learn_demos
 from ghdbn_torch.models import cpt
-from ghdbn_torch.models.specialise import _folds, choose_strength, conjugate_update, responsibilities, specialise
+from ghdbn_torch.models.specialise import (_chosen, _folds, choose_strength, conjugate_update, responsibilities,
+                                           specialise)
 from ghdbn_torch.synthetic import synthetic_action
 
 from conftest import standardised_demos
@@ -74,9 +75,11 @@ def test_an_infinitely_strong_prior_gives_the_input_models_posteriors(learned):
         assert float((est - exact).abs().mean()) < 0.05, method
 
 
-def _hand_gaussians(model, demos, assignment, k):
+def _hand_gaussians(model, demos, assignment, k, evidence="demonstration"):
     """The specialised (h, l) Gaussians by the textbook NIW update in numpy, with the shared nodes'
-    responsibilities p(l | z_t) computed here too: standardised means (H, L, D) and covariances (H, L, D, D)."""
+    responsibilities p(l | z_t) computed here too: standardised means (H, L, D), the posterior predictive's
+    covariances (H, L, D, D) and the mass n (H, L). With ``evidence="demonstration"`` each demonstration's
+    weights on node l are divided by max(its mass there, 1), so that it counts as one observation at most."""
     loc, scale = model.feature_loc.numpy(), model.feature_scale.numpy()
     mu0 = model.itm.nodes.numpy()
     sig0 = model.scaled_covariances.numpy()
@@ -88,12 +91,21 @@ def _hand_gaussians(model, demos, assignment, k):
         return -0.5 * (np.einsum("td,de,te->t", d, np.linalg.inv(s), d) + np.log(np.linalg.det(s))
                        + D * np.log(2 * np.pi))
 
-    means, covs = np.zeros((H, L, D)), np.zeros((H, L, D, D))
+    means, covs, mass = np.zeros((H, L, D)), np.zeros((H, L, D, D)), np.zeros((H, L))
     for h in range(H):
-        z = np.concatenate([(d.numpy() - loc) / scale for d, a in zip(demos, assignment) if a == h])
-        lp = np.stack([logpdf(z, mu0[j], sig0[j]) for j in range(L)], 1)
-        r = np.exp(lp - lp.max(1, keepdims=True))
-        r /= r.sum(1, keepdims=True)
+        zs, rs = [], []
+        for d, a in zip(demos, assignment):
+            if a != h:
+                continue
+            zi = (d.numpy() - loc) / scale
+            lp = np.stack([logpdf(zi, mu0[j], sig0[j]) for j in range(L)], 1)
+            ri = np.exp(lp - lp.max(1, keepdims=True))
+            ri /= ri.sum(1, keepdims=True)
+            if evidence == "demonstration":
+                ri = ri / np.maximum(ri.sum(0), 1.0)
+            zs.append(zi)
+            rs.append(ri)
+        z, r = np.concatenate(zs), np.concatenate(rs)
         for j in range(L):
             w = r[:, j]
             n = w.sum()
@@ -102,19 +114,25 @@ def _hand_gaussians(model, demos, assignment, k):
             dev = (zbar - mu0[j])[:, None]
             means[h, j] = (k * mu0[j] + n * zbar) / (k + n)
             cov = (k * sig0[j] + scatter + k * n / (k + n) * dev @ dev.T) / (k + n)
+            cov *= (k + n + 1) / (k + n)  # the Student-t predictive: Psi' (kappa' + 1) / (kappa' (nu' - D - 1))
             lam, vec = np.linalg.eigh(cov)
             covs[h, j] = (vec * np.maximum(lam, floor)) @ vec.T
-    return means, covs
+            mass[h, j] = n
+    return means, covs, mass
 
 
-def test_the_flat_hmm_matches_hmmlearn_and_brute_force_with_gaussians_computed_by_hand(tiny):
+@pytest.mark.parametrize("evidence", ["demonstration", "frame"])
+def test_the_flat_hmm_matches_hmmlearn_and_brute_force_with_gaussians_computed_by_hand(tiny, evidence):
     model, demos = tiny
     k = 2.0
-    s = specialise(model, demos, [0, 1], k, responsibilities="nodes")
-    means, covs = _hand_gaussians(model, demos, [0, 1], k)
+    s = specialise(model, demos, [0, 1], k, responsibilities="nodes", evidence=evidence)
+    means, covs, mass = _hand_gaussians(model, demos, [0, 1], k, evidence)
     H, L, D = 2, 3, 2
     np.testing.assert_allclose(s.itm.nodes.numpy(), means.reshape(H * L, D), rtol=0, atol=1e-10)
     np.testing.assert_allclose(s.scaled_covariances.numpy(), covs.reshape(H * L, D, D), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(s.cov_count.numpy(), mass.reshape(H * L), rtol=0, atol=1e-10)
+    if evidence == "demonstration":  # one demonstration an XH: its mass on a node is at most one observation
+        assert mass.max() <= 1.0 + 1e-12 and mass.sum(1).min() > 1.0
     y = synthetic_action(0, torch.Generator().manual_seed(9), dim=2, length=5, dtype=F64)
     ours = float(s.log_likelihood(y))
     assert ours == pytest.approx(s.flatten().to_hmmlearn().score(y.numpy()), abs=1e-8)
@@ -361,3 +379,77 @@ def test_learn_demos_auto_records_the_strength_it_chose():
     assert res.model.num_low_states % 2 == 0 and math.isfinite(res.model.specialised["strength"])
     assert set(res.model.specialised["scores"]) == {str(k) for k in (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0,
                                                                       256.0, 1024.0, math.inf)}
+
+
+def test_a_new_performance_off_the_demonstrations_is_kept_by_its_action_with_demonstration_evidence():
+    """The paper protocol's failure (generator's truth): action A is held still, each of its 3 demonstrations at
+    its own offset, 100 frames each; action B sweeps through the same place in 30. A new performance of A,
+    0.3 off every demonstration, is A's under the shared nodes. Counted frame by frame, A's copy is pinned by
+    300 frames, tight about the three performances, while B's stays broad, and B claims the new performance;
+    counted by demonstrations (the default), both copies weigh 3 observations and A keeps it."""
+    g = torch.Generator().manual_seed(0)
+
+    def still(T, off):
+        return off + 0.03 * torch.randn(T, 2, generator=g, dtype=F64)
+
+    def sweep(T):
+        t = torch.linspace(-1, 1, T, dtype=F64)[:, None]
+        return torch.cat([t, 0 * t], 1) + 0.03 * torch.randn(T, 2, generator=g, dtype=F64)
+
+    offsets = [torch.tensor([0.1 * math.cos(a), 0.1 * math.sin(a)], dtype=F64) for a in (0.0, 2.1, 4.2)]
+    train = [still(100, o) for o in offsets] + [sweep(30) for _ in range(3)]
+    settings = {"dtype": F64, "structure": [0, 0, 0, 1, 1, 1], "scaling": "fixed", "feature_mean": [0.0, 0.0],
+                "feature_std": [0.5, 0.5], "e_max": 5.0}  # a coarse map: A's place one node that B passes
+    res = learn_demos(train, settings)
+    new = still(100, torch.tensor([0.0, -0.3], dtype=F64))
+
+    def share(model):
+        return float((model.filter(new).argmax(-1) == 0).double().mean())
+
+    assert share(res.model) == 1.0
+    assert share(specialise(res.model, train, res.assignment, 16.0, evidence="frame")) < 0.2
+    for k in (1.0, 4.0, 16.0):
+        special = specialise(res.model, train, res.assignment, k)
+        assert special.specialised["evidence"] == "demonstration"
+        assert share(special) > 0.9, k
+        assert float(special.cov_count.max()) <= 3.0 + 1e-9  # at most one observation a demonstration
+
+
+def test_the_one_standard_error_rule_by_hand():
+    ks = (1.0, 4.0, 16.0, math.inf)
+    rng = np.random.default_rng(4)
+    a = rng.uniform(0.4, 0.9, size=(7, 4))  # a_ik: 7 held-out demonstrations
+    a[:, 0] += 0.06  # k = 1 best on average
+    a[:, 1] += 0.055  # k = 4 just behind
+    per_demo = [dict(zip(ks, row.tolist())) for row in a]
+    scores = dict(zip(ks, a.mean(0).tolist()))
+    gain = a[:, 0] - a[:, 3]
+    se = gain.std(ddof=1) / np.sqrt(len(gain))
+    means = a.mean(0)
+    want = max(k for k, m in zip(ks, means) if m >= means.max() - se)
+    assert _chosen(scores, per_demo, "one-standard-error") == want
+    assert _chosen(scores, per_demo, "best") == 1.0 and want > 1.0
+    # one held-out demonstration: no error to measure, the best
+    assert _chosen({1.0: 0.9, math.inf: 0.8}, [{1.0: 0.9, math.inf: 0.8}], "one-standard-error") == 1.0
+    # a gain the same on every demonstration has no error: the best, however small the gain
+    flat = [{1.0: 0.5 + 0.01 * i + 0.001, math.inf: 0.5 + 0.01 * i} for i in range(5)]
+    assert _chosen({1.0: float(np.mean([r[1.0] for r in flat])), math.inf: float(np.mean([r[math.inf] for r in flat]))},
+                   flat, "one-standard-error") == 1.0
+
+
+def test_choose_strength_rules_share_the_scores_and_the_rule_takes_a_stronger_prior():
+    train, settings, _ = _still_and_shake(5, 3)
+    assignment = [0, 1] * 3
+
+    def learn(demos, given):
+        return learn_demos(demos, {**settings, "structure": given}).model
+
+    model = learn(train, assignment)
+    best, s_best = choose_strength(model, train, assignment, learn, candidates=(1.0, 8.0, 64.0, math.inf), rule="best")
+    one, s_one = choose_strength(model, train, assignment, learn, candidates=(1.0, 8.0, 64.0, math.inf))
+    assert s_best == s_one and best == max(k for k, v in s_best.items() if v >= max(s_best.values()) - 1e-12)
+    assert one >= best and s_one[one] <= s_one[best]
+    with pytest.raises(ValueError, match="rule must be one of"):
+        choose_strength(model, train, assignment, learn, rule="largest")
+    with pytest.raises(ValueError, match="evidence must be one of"):
+        specialise(model, train, assignment, 8.0, evidence="frames")

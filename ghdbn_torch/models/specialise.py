@@ -33,12 +33,25 @@ m = μ_l + s / n (the conjugate update with soft counts). The copy takes the pos
     Σ_hl = (k Σ_l + S − s sᵀ / (k + n)) / (k + n),
 
 (the scatter and the mean-shift term added up; the form needs no 1/n, so a copy no frame reached,
-n = 0, is the shared node exactly), its eigenvalues floored at the model's ``min_variance``
-(:func:`~ghdbn_torch.inference.online_em.floor_covariances`). k → ∞ gives the shared node for every copy,
-and then the specialised model's flat chain is the input's with states renamed: the same posteriors.
-``strength=math.inf`` is that limit, taken exactly. A model with ``covariance="fixed"`` keeps its
-covariances (only the means move). The posterior means are used as a point estimate (the model is
-Gaussian), not the Student-t predictive.
+n = 0, is the shared node exactly). The copy's Gaussian is the posterior predictive's moments: the
+predictive is a Student-t with mean μ_hl and covariance Σ_hl (κ' + 1)/κ' = Σ_hl (k + n + 1)/(k + n) (the
+uncertainty of the copy's own mean added to its spread), its eigenvalues floored at the model's
+``min_variance`` (:func:`~ghdbn_torch.inference.online_em.floor_covariances`). k → ∞ gives the shared node
+for every copy, and then the specialised model's flat chain is the input's with states renamed: the same
+posteriors. ``strength=math.inf`` is that limit, taken exactly. A model with ``covariance="fixed"`` keeps its
+covariances (only the means move).
+
+**Evidence: demonstrations, not frames** (``evidence="demonstration"``, the default). The frames of one
+demonstration are not independent draws: a video's consecutive frames, an IMU's samples repeat one
+performance, and a new performance of the action (a test frame) differs from all of them together. Counted
+frame by frame (``evidence="frame"``), 88 frames of three demonstrations on one node pin that copy as 88
+independent observations would, tight about those three performances, while a copy of another XH reached by
+three frames stays near the shared node, broad: a test frame of the first action a little off its three
+performances then gives the other XH the better density, frame after frame, and the filter adds that up as
+independent evidence. So each demonstration is one observation of its XH at node l: its weights r_tl there
+are scaled by 1 / max(n_il, 1) (n_il = Σ_t r_tl over the demonstration), its mean and scatter kept, its
+weight min(n_il, 1) (the design effect of fully dependent frames within a cluster). n is then at most the
+number of the XH's demonstrations, and the copies of XH with as many demonstrations move alike.
 
 **Weights r_tl** (``responsibilities``): ``"smoothed"`` (default), P(XL_t = l | y_1:T, XH = h), by
 forward-backward on XH h's own low-level chain over the whole demonstration (it starts from π_h,
@@ -53,7 +66,12 @@ training frames lose such frames to the broad, unmoved copies of XH that never w
 costs recognition; where actions share nodes but differ in spread, a weak prior is what separates them.
 ``strength="auto"`` therefore chooses k per model by cross-validation over the training demonstrations
 (:func:`choose_strength`: each fold learned again without its demonstrations, which are then recognised
-online), among :data:`STRENGTHS`, ``math.inf`` (no specialisation) included.
+online), among :data:`STRENGTHS`, ``math.inf`` (no specialisation) included, by the one-standard-error rule:
+the strongest prior whose score is within one standard error of the best (the error of the best's paired
+gain over the strongest candidate, across the held-out demonstrations). Held-out training demonstrations are
+nearer the rest of the training set than new performances are (the paper's chained test videos: an action
+there starts where the one before it ended), so their best k overstates what specialisation earns on test
+frames; the rule takes the weakest specialisation the held-out demonstrations cannot tell from the best.
 """
 from __future__ import annotations
 
@@ -71,9 +89,14 @@ from .invariants import model_problems
 from .structure import end_prior, standardised
 from .validation import check_sequence
 
-__all__ = ["RESPONSIBILITIES", "STRENGTHS", "choose_strength", "conjugate_update", "responsibilities", "specialise"]
+__all__ = ["EVIDENCE", "RESPONSIBILITIES", "RULES", "STRENGTHS", "choose_strength", "conjugate_update",
+           "responsibilities", "specialise"]
 
 RESPONSIBILITIES = ("smoothed", "nodes")
+#: what one observation of an XH at a node is (module docstring): a demonstration (default) or a frame
+EVIDENCE = ("demonstration", "frame")
+#: how ``strength="auto"`` chooses from the cross-validation scores (:func:`choose_strength`)
+RULES = ("one-standard-error", "best")
 #: the strengths ``strength="auto"`` chooses among (pseudo-frames)
 STRENGTHS = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0, 1024.0, math.inf)
 
@@ -150,7 +173,7 @@ def responsibilities(model, z: Tensor, h: int, kind: str = "smoothed") -> Tensor
     return _smoothed(p.low_init[h].to(f64), p.low_trans[h].to(f64), p.end_low[h].to(f64), logb)
 
 
-def _check(model, demos, assignment, strength, kind) -> tuple[list[Tensor], list[int], float]:
+def _check(model, demos, assignment, strength, kind, evidence="demonstration") -> tuple[list[Tensor], list[int], float]:
     """The arguments of :func:`specialise`, checked: the demonstrations standardised (float64), the XH per
     demonstration as ints, the strength as a float; ValueError/TypeError saying what came otherwise."""
     H = model.num_high_states
@@ -158,6 +181,8 @@ def _check(model, demos, assignment, strength, kind) -> tuple[list[Tensor], list
         raise ValueError("specialise needs a learned model (num_high_states >= 1), got one that has learned nothing")
     if kind not in RESPONSIBILITIES:
         raise ValueError(f"responsibilities must be one of {RESPONSIBILITIES}, got {kind!r}")
+    if evidence not in EVIDENCE:
+        raise ValueError(f"evidence must be one of {EVIDENCE}, got {evidence!r}")
     if isinstance(strength, bool) or not isinstance(strength, (int, float)):
         raise TypeError(f"strength must be a number (pseudo-frames, > 0), got {type(strength).__name__} {strength!r}")
     strength = float(strength)
@@ -201,10 +226,19 @@ def _blocks(t: Tensor, dims: tuple[int, ...], H: int, L: int, fill: float = 0.0)
     return out
 
 
-def _demo_statistics(model, z: list[Tensor], hs: list[int], kind: str) -> list[tuple[Tensor, Tensor, Tensor]]:
-    """(n, s, S) of each demonstration under its XH's responsibilities, about the shared nodes (float64)."""
+def _demo_statistics(model, z: list[Tensor], hs: list[int], kind: str,
+                     evidence: str = "demonstration") -> list[tuple[Tensor, Tensor, Tensor]]:
+    """(n, s, S) of each demonstration under its XH's responsibilities, about the shared nodes (float64); with
+    ``evidence="demonstration"`` each node's scaled by 1 / max(n_l, 1), so that it weighs one observation at most."""
     mu = model.params().means.to(torch.float64)
-    return [_statistics(mu, zi, _responsibilities(model, zi, h, kind)) for zi, h in zip(z, hs)]
+    out = []
+    for zi, h in zip(z, hs):
+        n, s, S = _statistics(mu, zi, _responsibilities(model, zi, h, kind))
+        if evidence == "demonstration":
+            c = 1.0 / n.clamp_min(1.0)
+            n, s, S = n * c, s * c[:, None], S * c[:, None, None]
+        out.append((n, s, S))
+    return out
 
 
 def _totals(stats, hs: list[int], H: int) -> list[list[Tensor]]:
@@ -217,11 +251,14 @@ def _totals(stats, hs: list[int], H: int) -> list[list[Tensor]]:
 
 
 def _block(model, n: Tensor, s: Tensor, S: Tensor, k: float, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
-    """One XH's copies (L, D), (L, D, D) from its statistics: the NIW posterior means, floored (in ``dtype``); a
-    ``covariance="fixed"`` model keeps its covariances."""
+    """One XH's copies (L, D), (L, D, D) from its statistics: the NIW posterior predictive's mean and covariance,
+    floored (in ``dtype``); a ``covariance="fixed"`` model keeps its covariances."""
     p = model.params()
     mu, sig = p.means.to(torch.float64), p.covariances.to(torch.float64)
-    m, c = _posterior(mu, sig, n.clamp_min(0), s, 0.5 * (S + S.transpose(-1, -2)), k)
+    n = n.clamp_min(0)
+    m, c = _posterior(mu, sig, n, s, 0.5 * (S + S.transpose(-1, -2)), k)
+    if math.isfinite(k):
+        c = c * ((k + n + 1.0) / (k + n))[:, None, None]  # the Student-t predictive's covariance
     if model.config["covariance"] == "fixed":
         c = sig
     return m, floor_covariances(c, model.config["min_variance"], dtype)
@@ -254,28 +291,36 @@ def _folds(hs: list[int], folds: int) -> list[int]:
 
 @torch.no_grad()
 def choose_strength(model, demos, assignment, learn, candidates=STRENGTHS, *, folds: int = 3,
-                    responsibilities: str = "smoothed") -> tuple[float, dict[float, float]]:
+                    responsibilities: str = "smoothed", evidence: str = "demonstration",
+                    rule: str = "one-standard-error") -> tuple[float, dict[float, float]]:
     """The strength under which held-out training demonstrations are recognised best, by cross-validation over
-    demonstrations: ``(best, {strength: score})``, the largest strength of the best score.
+    demonstrations: ``(chosen, {strength: score})``.
 
     The demonstrations are dealt into ``folds`` folds, each XH's spread over them. For each fold a model is
     learned again from the other demonstrations, each given its XH (``learn(demos, structure)`` -> GHDBN: the
     caller's learning with that structure; ``structure`` numbers the XH in order of first appearance), so that
     the held-out demonstrations meet a map they did not make, as test frames do. It is specialised with
     every candidate strength, and each held-out demonstration whose XH the fold's model has is filtered online
-    (:meth:`~ghdbn_torch.models.ghdbn.GHDBN.filter`): the score is the mean, over those demonstrations and
-    their frames, of the posterior of the demonstration's XH. ``assignment`` is learning's own: no label.
-    A leave-one-out on the learned map itself misleads: every training frame lies on or near a node it
-    helped make, so copies fitted tightly to those frames look better there than they do on new frames.
+    (:meth:`~ghdbn_torch.models.ghdbn.GHDBN.filter`): its score a_ik is the mean over its frames of the
+    posterior of its XH, and the score of k the mean of a_ik over the held-out demonstrations. ``assignment``
+    is learning's own: no label. A leave-one-out on the learned map itself misleads: every training frame
+    lies on or near a node it helped make, so copies fitted tightly to those frames look better there than
+    they do on new frames.
+
+    ``rule="one-standard-error"`` (default) chooses the largest strength whose score is at least the best
+    score less one standard error of the best's gain over the largest candidate (``math.inf`` among
+    :data:`STRENGTHS`): the sample deviation of a_ib − a_i,max over the N held-out demonstrations, over √N
+    (module docstring, "How strong"). ``rule="best"`` chooses the largest strength of the best score.
     """
     kind = responsibilities
-    z, hs, _ = _check(model, demos, assignment, 1.0, kind)
+    z, hs, _ = _check(model, demos, assignment, 1.0, kind, evidence)
     ks = _check_candidates(candidates)
+    if rule not in RULES:
+        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
     if isinstance(folds, bool) or not isinstance(folds, int) or folds < 2:
         raise ValueError(f"folds must be an int >= 2, got {folds!r}")
     fold = _folds(hs, folds)
-    total = {k: 0.0 for k in ks}
-    count = 0
+    per_demo: list[dict[float, float]] = []  # a_ik of each held-out demonstration
     for f in range(folds):
         train = [i for i in range(len(hs)) if fold[i] != f]
         index: dict[int, int] = {}
@@ -287,17 +332,30 @@ def choose_strength(model, demos, assignment, learn, candidates=STRENGTHS, *, fo
         structure = [index[hs[i]] for i in train]
         fitted = learn([demos[i] for i in train], structure)
         fz = [_standardised_like(fitted, demos[i]) for i in train]
-        totals = _totals(_demo_statistics(fitted, fz, structure, kind), structure, fitted.num_high_states)
+        totals = _totals(_demo_statistics(fitted, fz, structure, kind, evidence), structure,
+                         fitted.num_high_states)
+        rows = [{} for _ in held]
         for k in ks:
             special = fitted if math.isinf(k) else _assemble(fitted, totals, k)
-            for i in held:
-                total[k] += float(special.filter(demos[i])[:, index[hs[i]]].double().mean())
-        count += len(held)
-    if count == 0:
+            for row, i in zip(rows, held):
+                row[k] = float(special.filter(demos[i])[:, index[hs[i]]].double().mean())
+        per_demo += rows
+    if not per_demo:
         return math.inf, {}
-    scores = {k: v / count for k, v in total.items()}
-    best = max(scores.values())
-    return max(k for k, v in scores.items() if v >= best - 1e-12), scores
+    scores = {k: sum(r[k] for r in per_demo) / len(per_demo) for k in ks}
+    return _chosen(scores, per_demo, rule), scores
+
+
+def _chosen(scores: dict[float, float], per_demo: list[dict[float, float]], rule: str) -> float:
+    """The strength ``rule`` chooses from the scores and each held-out demonstration's a_ik (choose_strength)."""
+    top = max(scores.values())
+    best = max(k for k, v in scores.items() if v >= top - 1e-12)
+    margin = 0.0
+    if rule == "one-standard-error" and len(per_demo) > 1:
+        ref = max(scores)
+        gain = torch.tensor([r[best] - r[ref] for r in per_demo], dtype=torch.float64)
+        margin = float(gain.std(correction=1)) / math.sqrt(len(per_demo))
+    return max(k for k, v in scores.items() if v >= top - margin - 1e-12)
 
 
 def _standardised_like(model, demo) -> Tensor:
@@ -335,7 +393,7 @@ def _assemble(model, totals, k: float):
 
 @torch.no_grad()
 def specialise(model, demos, assignment, strength: float | str = 8.0, *, responsibilities: str = "smoothed",
-               learn=None, candidates=STRENGTHS):
+               evidence: str = "demonstration", learn=None, candidates=STRENGTHS, rule: str = "one-standard-error"):
     """A new GHDBN whose XL map holds one copy of every node per XH, each fitted to that XH's frames.
 
     Args:
@@ -346,15 +404,18 @@ def specialise(model, demos, assignment, strength: float | str = 8.0, *, respons
             the shared nodes, the same model with renamed states), or ``"auto"``: chosen among
             :data:`STRENGTHS` by :func:`choose_strength`, which needs ``learn``.
         responsibilities: ``"smoothed"`` (XH h's own forward-backward) or ``"nodes"`` (module docstring).
+        evidence: ``"demonstration"`` (each demonstration one observation of its XH at a node) or ``"frame"``
+            (each frame one; module docstring).
         learn: for ``strength="auto"``, ``learn(demos, structure)`` -> GHDBN, the learning that made ``model``
             with each demonstration's XH given (:func:`choose_strength`).
         candidates: the strengths ``"auto"`` chooses among.
+        rule: how ``"auto"`` chooses from the scores: ``"one-standard-error"`` or ``"best"`` (:func:`choose_strength`).
 
     Returns:
         The specialised GHDBN (H XH, H·L XL states; same dtype, device, scaling, names); where ``"auto"``
         chooses ``math.inf``, a copy of ``model`` instead (the same posteriors, without the H·L states). Its attribute
         ``specialised`` (not saved; plain JSON) holds the strength used (``"inf"`` for ``math.inf``), the
-        responsibilities and, for ``"auto"``, the cross-validation scores by strength.
+        responsibilities, the evidence and, for ``"auto"``, the cross-validation scores by strength.
     """
     kind = responsibilities
     scores = None
@@ -363,13 +424,14 @@ def specialise(model, demos, assignment, strength: float | str = 8.0, *, respons
             raise ValueError(f"strength must be a number > 0 or 'auto', got {strength!r}")
         if not callable(learn):
             raise ValueError("strength='auto' needs learn, a function (demos, structure) -> GHDBN (choose_strength)")
-        strength, scores = choose_strength(model, demos, assignment, learn, candidates, responsibilities=kind)
-    z, hs, k = _check(model, demos, assignment, strength, kind)
+        strength, scores = choose_strength(model, demos, assignment, learn, candidates, responsibilities=kind,
+                                           evidence=evidence, rule=rule)
+    z, hs, k = _check(model, demos, assignment, strength, kind, evidence)
     if scores is not None and math.isinf(k):  # no specialisation chosen: the input's chain, renamed, is itself
         out = copy.deepcopy(model)
     else:
-        out = _assemble(model, _totals(_demo_statistics(model, z, hs, kind), hs, model.num_high_states), k)
-    out.specialised = {"strength": k if math.isfinite(k) else "inf", "responsibilities": kind,
+        out = _assemble(model, _totals(_demo_statistics(model, z, hs, kind, evidence), hs, model.num_high_states), k)
+    out.specialised = {"strength": k if math.isfinite(k) else "inf", "responsibilities": kind, "evidence": evidence,
                        "scores": None if scores is None else {str(a): round(b, 6) for a, b in scores.items()}}
     return out
 
