@@ -544,32 +544,40 @@ def _recognition_ceiling(doc: dict) -> str:
     ])
 
 
-@renderer("recognition")
-def _recognition(doc: dict) -> str:
-    f = doc["figures"]
-    sm = f["summary"]
-    rows = [["ours, online (no labels; XH named from the training demonstrations)", _stat(sm["ours"])],
-            ["supervised hmmlearn baseline, tuned on the training demonstrations", _stat(sm["baseline"])],
-            ["ours − baseline, per seed", _stat(sm.get("ours_minus_baseline"), points=True)],
-            ["ours, 5 frames late (fixed-lag smoothing)", _stat(sm.get("lag5"))],
-            ["ours, 12 frames late", _stat(sm.get("lag12"))],
-            ["ours, offline (whole video)", _stat(sm.get("offline"))],
-            ["ours, XH named after the test frames they claim (upper bound: test labels used)",
-             _stat(sm.get("oracle_naming"))]]
-    n = len(f["rows"])
+def _structure_found(f: dict) -> str:
+    """One recognition file's structure over its seeds, in words."""
+    sm, n = f["summary"], len(f["rows"])
     exact = sum(bool(r["exact"]) for r in f["rows"])
     ari = sm.get("adjusted_rand") or {}
     counts = sorted(sm["num_xh_counts"].items(), key=lambda kv: int(kv[0]))
     grown = ", ".join(f"{k} in {_n(v, 'seed')}" for k, v in counts)
+    return (f"one XH per action with no XH holding two (exact) in {exact} of {n} seeds; XH grown: {grown}; adjusted "
+            f"Rand index of the demonstrations' XH against their actions {ari.get('mean', float('nan')):.2f} ± "
+            f"{ari.get('std', float('nan')):.2f}")
+
+
+@renderer("recognition", "recognition", "recognition_online")
+def _recognition(doc: dict, online: dict) -> str:
+    """The paper's protocol on the held-out seeds with the protocol's default structure learning, and beside it the
+    same seeds learned online (``--model '{"structure": "online"}'``)."""
+    f, g = doc["figures"], online["figures"]
+    sm, so = f["summary"], g["summary"]
+    keys = [("ours, online (no labels; XH named from the training demonstrations)", "ours"),
+            ("supervised hmmlearn baseline, tuned on the training demonstrations", "baseline"),
+            ("ours − baseline, per seed", "ours_minus_baseline"),
+            ("ours, 5 frames late (fixed-lag smoothing)", "lag5"),
+            ("ours, 12 frames late", "lag12"),
+            ("ours, offline (whole video)", "offline"),
+            ("ours, XH named after the test frames they claim (upper bound: test labels used)", "oracle_naming")]
+    rows = [[label, *(_stat(x.get(k), points=k == "ours_minus_baseline") for x in (sm, so))] for label, k in keys]
     return "\n".join([
         f"Mean diagonal over seeds {_seeds(f['seeds'])} (mean ± sd over seeds, and the lowest seed; "
-        f"naming: {f['naming']}):",
+        f"naming: {f['naming']}); the structure decided on all the training demonstrations (the protocol's default), "
+        f"and learned online, demonstration by demonstration (`--model '{{\"structure\": \"online\"}}'`):",
         "",
-        _table(["recogniser", "mean diagonal"], rows),
+        _table(["recogniser", "protocol default", "learned online"], rows),
         "",
-        f"Structure the model found: one XH per action with no XH holding two (exact) in {exact} of {n} seeds; "
-        f"XH grown: {grown}; adjusted Rand index of the demonstrations' XH "
-        f"against their actions {ari.get('mean', float('nan')):.2f} ± {ari.get('std', float('nan')):.2f}.",
+        f"Structure the model found: {_structure_found(f)}. Learned online: {_structure_found(g)}.",
         *_confusion_beside_paper(sm),
     ])
 
@@ -644,6 +652,7 @@ def _imitation(doc: dict) -> str:
     ])
 
 
+@renderer("robustness_online")
 @renderer("robustness_default_specialised")
 @renderer("robustness_tuning_select_map_first_revised")
 @renderer("robustness_gaussian_specialised")

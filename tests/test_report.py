@@ -218,10 +218,18 @@ def test_evaluation_renderers_by_hand(bench):
                             "ours_minus_baseline": _stats(0.05, 0.04, 0.01, 101), "lag5": None,
                             "oracle_naming": _stats(0.9, 0.0, 0.9, 100), "adjusted_rand": _stats(0.5, 0.5, 0.0, 101),
                             "num_xh_counts": {"4": 1, "3": 1}}})
-    text = report.RENDERERS["recognition"].render(rec)
-    assert "| 85.0% ± 5.0, min 80.0% (seed 101) |" in text and "| 80.0% ± 1.0, min 79.0% (seed 100) |" in text
+    online = _doc({"seeds": [100, 101], "naming": "train", "rows": [{"exact": False}, {"exact": False}],
+                   "summary": {"ours": _stats(0.75, 0.05, 0.7, 100), "baseline": _stats(0.8, 0.01, 0.79, 100),
+                               "ours_minus_baseline": _stats(-0.05, 0.04, -0.09, 100), "lag5": None,
+                               "oracle_naming": None, "adjusted_rand": _stats(0.25, 0.05, 0.2, 100),
+                               "num_xh_counts": {"5": 2}}})
+    text = report.RENDERERS["recognition"].render(rec, online)
+    assert ("| ours, online (no labels; XH named from the training demonstrations) | 85.0% ± 5.0, min 80.0% (seed 101) "
+            "| 75.0% ± 5.0, min 70.0% (seed 100) |") in text and "| 80.0% ± 1.0, min 79.0% (seed 100) |" in text
     assert "upper bound" in text and "exact) in 1 of 2 seeds" in text and "XH grown: 3 in 1 seed, 4 in 1 seed;" in text
-    assert "| ours − baseline, per seed | +5.0 pt ± 4.0, min +1.0 pt (seed 101) |" in text
+    assert ("Learned online: one XH per action with no XH holding two (exact) in 0 of 2 seeds; XH grown: 5 in 2 "
+            "seeds") in text
+    assert "| ours − baseline, per seed | +5.0 pt ± 4.0, min +1.0 pt (seed 101) | −5.0 pt ± 4.0, min −9.0 pt" in text
     assert "0.50 ± 0.50" in text and "seeds 100, 101" in text
     scene = {"seeds": [100, 101], "successes": 150, "trials": 200, "success_rate": 0.75,
              "filter": {"state_filter": "particle", "num_particles": 1000},
@@ -236,5 +244,15 @@ def test_evaluation_renderers_by_hand(bench):
            "baseline": _stats(0.8, 0.05, 0.7, 100), "mean_diagonal_oracle_naming": None, "runs_at_or_above_baseline": 2,
            "exact_fraction": 0.1, "adjusted_rand": 0.456, "num_xh": {"counts": {"10": 1, "3": 9}}}
     text = report.RENDERERS["robustness"].render(_doc({"protocol": {"naming": "train"}, "sources": {"s": src}}))
+    assert "GHDBN settings: GHDBN defaults." in text
+    used = {"structure": "map-first-revised", "growth": "auto"}
+    protocol = {"naming": "train", "model": "GHDBN defaults", "settings": used}
+    text_default = report.RENDERERS["robustness"].render(_doc({"protocol": protocol, "sources": {"s": src}}))
+    assert "GHDBN settings: the protocol's defaults (structure='map-first-revised', growth='auto')." in text_default
+    named = report.RENDERERS["robustness"].render(_doc({"protocol": {"naming": "train", "model": {"specialise": 8},
+                                                                     "settings": {**used, "specialise": 8}},
+                                                        "sources": {"s": src}}))
+    assert ("GHDBN settings: specialise=8 (the protocol's structure learning: structure='map-first-revised', "
+            "growth='auto').") in named
     assert ("| `s` | 10 (100–109) | 60.0% ± 10.0, min 40.0% (seed 104) | 80.0% ± 5.0, min 70.0% (seed 100) | — | 2/10 "
             "| 10% | 0.46 | 3 ×9, 10 ×1 |") in text
