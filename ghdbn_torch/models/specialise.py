@@ -24,10 +24,11 @@ model). Copy (h, l) has the Normal-inverse-Wishart prior centred on the shared n
     μ, Σ ~ NIW(μ_l, κ = k, ν = k + D + 1, Ψ = k Σ_l),
 
 whose means are E[μ] = μ_l and E[Σ] = Ψ / (ν − D − 1) = Σ_l: the prior says "the shared node", weighing
-k pseudo-frames for the mean and as many for the covariance. Given XH h's frames z_t with weights r_tl
-(below), n = Σ r_tl, s = Σ r_tl (z_t − μ_l), S = Σ r_tl (z_t − μ_l)(z_t − μ_l)ᵀ, the posterior is NIW with
-κ' = k + n, ν' = ν + n and Ψ' = Ψ + (scatter about the weighted mean) + k n/(k + n) (m − μ_l)(m − μ_l)ᵀ,
-m = μ_l + s / n (the conjugate update with soft counts). The copy takes the posterior means
+k pseudo-observations (demonstrations or frames, below) for the mean and as many for the covariance.
+Given XH h's frames z_t with weights r_tl (below), n = Σ r_tl, s = Σ r_tl (z_t − μ_l) and
+S = Σ r_tl (z_t − μ_l)(z_t − μ_l)ᵀ, the posterior is NIW with κ' = k + n, ν' = ν + n and
+Ψ' = Ψ + (scatter about the weighted mean) + k n/(k + n) (m − μ_l)(m − μ_l)ᵀ, m = μ_l + s / n (the conjugate
+update with soft counts). The copy takes the posterior means
 
     μ_hl = μ_l + s / (k + n),
     Σ_hl = (k Σ_l + S − s sᵀ / (k + n)) / (k + n),
@@ -44,14 +45,15 @@ covariances (only the means move).
 **Evidence: demonstrations, not frames** (``evidence="demonstration"``, the default). The frames of one
 demonstration are not independent draws: a video's consecutive frames, an IMU's samples repeat one
 performance, and a new performance of the action (a test frame) differs from all of them together. Counted
-frame by frame (``evidence="frame"``), 88 frames of three demonstrations on one node pin that copy as 88
-independent observations would, tight about those three performances, while a copy of another XH reached by
-three frames stays near the shared node, broad: a test frame of the first action a little off its three
-performances then gives the other XH the better density, frame after frame, and the filter adds that up as
-independent evidence. So each demonstration is one observation of its XH at node l: its weights r_tl there
-are scaled by 1 / max(n_il, 1) (n_il = Σ_t r_tl over the demonstration), its mean and scatter kept, its
-weight min(n_il, 1) (the design effect of fully dependent frames within a cluster). n is then at most the
-number of the XH's demonstrations, and the copies of XH with as many demonstrations move alike.
+frame by frame (``evidence="frame"``), the many frames of an XH's few demonstrations that dwell on a node pin
+its copy as that many independent observations would, tight about those few performances, while the copy of
+another XH that passed the node in a few frames stays near the shared node, broad: a test frame of the first
+action a little off its performances then gives the other XH the better density, frame after frame, and the
+filter adds that up as independent evidence. So each demonstration is one observation of its XH at node l: its
+weights r_tl there are scaled by 1 / max(n_il, 1) (n_il = Σ_t r_tl over the demonstration), its mean and
+scatter kept, its weight min(n_il, 1) (the design effect of fully dependent frames within a cluster). n is
+then at most the number of the XH's demonstrations, and the copies of XH with as many demonstrations move
+alike.
 
 **Weights r_tl** (``responsibilities``): ``"smoothed"`` (default), P(XL_t = l | y_1:T, XH = h), by
 forward-backward on XH h's own low-level chain over the whole demonstration (it starts from π_h,
@@ -97,7 +99,7 @@ RESPONSIBILITIES = ("smoothed", "nodes")
 EVIDENCE = ("demonstration", "frame")
 #: how ``strength="auto"`` chooses from the cross-validation scores (:func:`choose_strength`)
 RULES = ("one-standard-error", "best")
-#: the strengths ``strength="auto"`` chooses among (pseudo-frames)
+#: the strengths ``strength="auto"`` chooses among (pseudo-observations: demonstrations or frames, by ``evidence``)
 STRENGTHS = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0, 1024.0, math.inf)
 
 # buffer -> the dims that index XL, for the buffers carried over block by block (H leading where it has H)
@@ -131,7 +133,7 @@ def conjugate_update(means: Tensor, covariances: Tensor, frames: Tensor, weights
         covariances: (L, D, D) prior covariances Σ_l.
         frames: (T, D) the frames, in the units of ``means``.
         weights: (T, L) r_tl ≥ 0, how much frame t counts for Gaussian l.
-        strength: k > 0, the prior's weight in pseudo-frames (``math.inf``: the prior itself).
+        strength: k > 0, the prior's weight in pseudo-observations (``math.inf``: the prior itself).
 
     Returns:
         (μ' (L, D), Σ' (L, D, D), n (L,)) in float64: the posterior means of μ and Σ (not floored) and the
@@ -184,10 +186,11 @@ def _check(model, demos, assignment, strength, kind, evidence="demonstration") -
     if evidence not in EVIDENCE:
         raise ValueError(f"evidence must be one of {EVIDENCE}, got {evidence!r}")
     if isinstance(strength, bool) or not isinstance(strength, (int, float)):
-        raise TypeError(f"strength must be a number (pseudo-frames, > 0), got {type(strength).__name__} {strength!r}")
+        raise TypeError(f"strength must be a number (pseudo-observations, > 0), got {type(strength).__name__} "
+                        f"{strength!r}")
     strength = float(strength)
     if math.isnan(strength) or strength <= 0:
-        raise ValueError(f"strength must be > 0 (pseudo-frames of the shared node's prior; math.inf: the shared "
+        raise ValueError(f"strength must be > 0 (pseudo-observations of the shared node's prior; math.inf: the shared "
                          f"node itself), got {strength!r}")
     if isinstance(demos, Tensor) or not hasattr(demos, "__len__"):
         raise TypeError(f"demos must be a list of (T, D) demonstrations, got {type(demos).__name__}")
@@ -400,7 +403,7 @@ def specialise(model, demos, assignment, strength: float | str = 8.0, *, respons
         model: a learned :class:`~ghdbn_torch.models.ghdbn.GHDBN` (left unchanged).
         demos: the training demonstrations, each (T_i, D), in the user's units (as given to ``learn``).
         assignment: the XH each demonstration belongs to (ints in [0, H)): learning's own, no label.
-        strength: k > 0, the shared node's prior weight in pseudo-frames (``math.inf``: the copies are
+        strength: k > 0, the shared node's prior weight in pseudo-observations (``math.inf``: the copies are
             the shared nodes, the same model with renamed states), or ``"auto"``: chosen among
             :data:`STRENGTHS` by :func:`choose_strength`, which needs ``learn``.
         responsibilities: ``"smoothed"`` (XH h's own forward-backward) or ``"nodes"`` (module docstring).
