@@ -496,14 +496,17 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                *((f"map-first-revised, `{c}`", f"robustness_tuning{r}_map_first_revised", f"recognition_tuning_mfr_{c}",
                   f"growth_tuning_mfr_{c}")
                  for c, r in (("occupancy", ""), ("spread", "_spread"), ("gaussian", "_gaussian"),
-                              ("auto", "_select"))))
+                              ("auto", "_select"))),
+               ("map-first-revised, `auto`, + `specialise: \"auto\"`", "robustness_tuning_batch_specialised",
+                "recognition_tuning_batch_specialised", None))
 
 
-@renderer("batch_structure", *(name for row in BATCH_STUDY for name in row[1:]))
+@renderer("batch_structure", *(name for row in BATCH_STUDY for name in row[1:] if name is not None))
 def _batch_structure(*docs: dict) -> str:
     """The tuning-seed study behind the protocol's structure learning: online against map-first-revised under each
     criterion and under the one cross-validation chooses, with the mean diagonal over the six sources."""
-    groups = [(row[0], *docs[3 * i:3 * i + 3]) for i, row in enumerate(BATCH_STUDY)]
+    it = iter(docs)
+    groups = [(row[0], *(None if name is None else next(it) for name in row[1:])) for row in BATCH_STUDY]
     sources, rows = _study_rows(groups, mean_column=True)
     return "\n".join([
         "Tuning seeds 0–9 only, no baseline; each cell: adjusted Rand index / runs with the exact structure / mean "
@@ -556,12 +559,19 @@ def _structure_found(f: dict) -> str:
             f"{ari.get('std', float('nan')):.2f}")
 
 
-@renderer("recognition", "recognition", "recognition_online")
-def _recognition(doc: dict, online: dict) -> str:
-    """The paper's protocol on the held-out seeds with the protocol's default structure learning, and beside it the
-    same seeds learned online (``--model '{"structure": "online"}'``)."""
-    f, g = doc["figures"], online["figures"]
-    sm, so = f["summary"], g["summary"]
+#: the paper's protocol's columns: (results name, column header, how its structure is described)
+RECOGNITION_COLUMNS = (("recognition", "protocol default", "Structure the model found"),
+                       ("recognition_online", "learned online", "Learned online"),
+                       ("recognition_default_specialised", "protocol default + `specialise: \"auto\"`",
+                        "With specialised emissions (the same structure)"))
+
+
+@renderer("recognition", *(c[0] for c in RECOGNITION_COLUMNS))
+def _recognition(*docs: dict) -> str:
+    """The paper's protocol on the held-out seeds with the protocol's default structure learning, beside it the
+    same seeds learned online (``--model '{"structure": "online"}'``) and the default with specialised emissions."""
+    figs = [d["figures"] for d in docs]
+    f, sm = figs[0], figs[0]["summary"]
     keys = [("ours, online (no labels; XH named from the training demonstrations)", "ours"),
             ("supervised hmmlearn baseline, tuned on the training demonstrations", "baseline"),
             ("ours − baseline, per seed", "ours_minus_baseline"),
@@ -569,15 +579,19 @@ def _recognition(doc: dict, online: dict) -> str:
             ("ours, 12 frames late", "lag12"),
             ("ours, offline (whole video)", "offline"),
             ("ours, XH named after the test frames they claim (upper bound: test labels used)", "oracle_naming")]
-    rows = [[label, *(_stat(x.get(k), points=k == "ours_minus_baseline") for x in (sm, so))] for label, k in keys]
+    rows = [[label, *(_stat(g["summary"].get(k), points=k == "ours_minus_baseline") for g in figs)]
+            for label, k in keys]
+    columns = RECOGNITION_COLUMNS[:len(figs)]
+    found = " ".join(f"{c[2]}: {_structure_found(g)}." for c, g in zip(columns, figs))
     return "\n".join([
         f"Mean diagonal over seeds {_seeds(f['seeds'])} (mean ± sd over seeds, and the lowest seed; "
         f"naming: {f['naming']}); the structure decided on all the training demonstrations (the protocol's default), "
-        f"and learned online, demonstration by demonstration (`--model '{{\"structure\": \"online\"}}'`):",
+        f"learned online, demonstration by demonstration (`--model '{{\"structure\": \"online\"}}'`), and the default "
+        f"with action-specific emissions (`--model '{{\"specialise\": \"auto\"}}'`):",
         "",
-        _table(["recogniser", "protocol default", "learned online"], rows),
+        _table(["recogniser", *(c[1] for c in columns)], rows),
         "",
-        f"Structure the model found: {_structure_found(f)}. Learned online: {_structure_found(g)}.",
+        found,
         *_confusion_beside_paper(sm),
     ])
 
