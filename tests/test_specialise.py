@@ -339,13 +339,18 @@ def test_the_folds_spread_each_xh_over_them():
         assert len(set(mine)) == len(mine)  # no two of one XH in one fold (each has at most 3)
 
 
+def _relearner(settings: dict):
+    """The protocol's learning with a given structure, as ``choose_strength`` calls it."""
+    def learn(demos, given):
+        return learn_demos(demos, {**settings, "structure": given}).model
+    return learn
+
+
 def test_choose_strength_scores_held_out_demonstrations_as_a_direct_count():
     train, settings, _ = _still_and_shake(2, 3)
     assignment = [0, 1] * 3
 
-    def learn(demos, given):
-        return learn_demos(demos, {**settings, "structure": given}).model
-
+    learn = _relearner(settings)
     model = learn(train, assignment)
     best, scores = choose_strength(model, train, assignment, learn, candidates=(4.0, math.inf))
     # k = inf by hand: each fold's model (held-out demos left out) filters them; their XH's mean posterior
@@ -441,9 +446,7 @@ def test_choose_strength_rules_share_the_scores_and_the_rule_takes_a_stronger_pr
     train, settings, _ = _still_and_shake(5, 3)
     assignment = [0, 1] * 3
 
-    def learn(demos, given):
-        return learn_demos(demos, {**settings, "structure": given}).model
-
+    learn = _relearner(settings)
     model = learn(train, assignment)
     best, s_best = choose_strength(model, train, assignment, learn, candidates=(1.0, 8.0, 64.0, math.inf), rule="best")
     one, s_one = choose_strength(model, train, assignment, learn, candidates=(1.0, 8.0, 64.0, math.inf))
