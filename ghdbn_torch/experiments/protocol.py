@@ -33,7 +33,7 @@ __all__ = ["BATCH_STRUCTURE", "LearnedDemos", "ProtocolState", "Split", "learn_d
 #: make and revised on the evidence of all of them (``"map-first-revised"``), under the criterion that predicts
 #: held-out training demonstrations best (``growth="auto"``, :func:`~ghdbn_torch.models.select.choose_growth`).
 #: Chosen on tuning seeds 0-9 against the online default (``benchmarks/results/robustness_tuning_*.json``,
-#: ``recognition_tuning_*.json``, ``growth_tuning_*.json``; README "Structure decided on all the demonstrations").
+#: ``recognition_tuning_*.json``, ``growth_tuning_*.json``; README block ``batch_structure``).
 BATCH_STRUCTURE: dict = {"structure": "map-first-revised", "growth": "auto"}
 
 
