@@ -98,7 +98,10 @@ def register(subparsers) -> None:
     r.add_argument("--smooth", type=positive_int, default=3,
                    help="causal smoothing of tracked positions, frames (default 3)")
     r.add_argument("--epochs", type=positive_int, default=1, help="passes over the demonstrations (default 1)")
-    r.add_argument("--model", default=None, help=f"JSON GHDBN settings over the defaults {DEFAULT_MODEL}")
+    r.add_argument("--model", default=None,
+                   help=f"JSON GHDBN settings over the defaults {DEFAULT_MODEL}; naming neither 'structure' nor "
+                        "'growth' leaves the structure to the protocol (decided on all the training demonstrations: "
+                        "map-first-revised, growth 'auto'); '{\"structure\": \"online\"}' learns them one by one")
     r.add_argument("--no-baseline", action="store_true", help="skip the supervised hmmlearn baseline")
     r.add_argument("--no-studies", action="store_true", help="skip the eta, order and idle studies")
     r.add_argument("--no-figures", action="store_true", help="skip the figures")
