@@ -180,6 +180,20 @@ def test_protocol_settings_leave_named_choices_alone():
     for named in ({"growth": "spread"}, {"structure": "online"}, {"structure": "map-first", "growth": "occupancy"}):
         assert protocol_settings(named) == named
     assert protocol_settings({}, "model") == {}  # a map laid first cannot follow an online scaling
+    # fewer demonstrations than folds: nothing to hold out, the GHDBN's own criterion decides on the whole map
+    assert protocol_settings({}, "train", 2) == {**BATCH_STRUCTURE, "growth": GHDBN(obs_dim=1).config["growth"]}
+    assert protocol_settings({}, "train", 3) == BATCH_STRUCTURE
+
+
+def test_two_demonstrations_are_learned_with_the_protocols_default():
+    """A split with fewer training demonstrations than the cross-validation's folds is learned, not refused: the
+    structure is decided on both, under the model's default criterion, and recorded."""
+    sp = _split(5, per_action=1)
+    two = Split(**{**sp.__dict__, "actions": ("a", "b"), "train": sp.train[:2], "train_labels": [0, 1],
+                   "tests": [sp.tests[0][:100]], "test_labels": [sp.test_labels[0][:100]]})  # actions a, b
+    r = run_protocol(two, baseline=False)
+    assert r["settings"] == {**BATCH_STRUCTURE, "growth": GHDBN(obs_dim=1).config["growth"]}
+    assert r["num_high_states"] == len(set(h for _, h in r["structure"]["assignment"]))
 
 
 def test_default_structure_is_decided_on_every_demonstration():

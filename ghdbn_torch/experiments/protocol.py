@@ -11,6 +11,7 @@ time-series collections all become a :class:`Split`, so one protocol, with one s
 """
 from __future__ import annotations
 
+import inspect
 import time
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -265,18 +266,21 @@ def _unscored_report(post: np.ndarray, labels: np.ndarray, scored: tuple[int, ..
 SCALINGS = ("train", "model", "standardise")
 
 
-def protocol_settings(model_kwargs: dict | None, scaling: str = "train") -> dict:
+def protocol_settings(model_kwargs: dict | None, scaling: str = "train", num_demos: int | None = None) -> dict:
     """The learning settings :func:`run_protocol` uses: ``model_kwargs`` as given, over :data:`BATCH_STRUCTURE`
     where they name neither ``"structure"`` nor ``"growth"`` and the scaling stays put (``"train"`` or
     ``"standardise"``; a map laid before learning cannot follow ``"model"``'s online scaling).
 
     Naming either takes the structure learning out of the protocol's hands: ``{"growth": "spread"}`` learns
     online with that criterion (the :class:`GHDBN` default, as a live feed does), ``{"structure": "online"}``
-    online with the model's default criterion.
+    online with the model's default criterion. With fewer training demonstrations (``num_demos``) than the
+    cross-validation has folds there is nothing to hold out, and the criterion is the :class:`GHDBN` default.
     """
     kwargs = dict(model_kwargs or {})
     if scaling != "model" and "structure" not in kwargs and "growth" not in kwargs:
         kwargs = {**BATCH_STRUCTURE, **kwargs}
+        if num_demos is not None and num_demos < kwargs.get("growth_folds", 3):
+            kwargs["growth"] = inspect.signature(GHDBN).parameters["growth"].default
     return kwargs
 
 
@@ -323,7 +327,7 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
     mean, std = standardiser(split.train)
     kwargs = {"train": {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist()},
               "model": {}, "standardise": {"scaling": "none"}}[scaling]
-    settings = protocol_settings(model_kwargs, scaling)
+    settings = protocol_settings(model_kwargs, scaling, len(split.train))
     kwargs = {**kwargs, **settings}
 
     def prep(x: torch.Tensor) -> torch.Tensor:
