@@ -101,14 +101,14 @@ def _ratio(a, b) -> str:
 def _settings_text(protocol: dict) -> str:
     """A robustness file's model settings in words: those named (``--model``), and, for a file written since the
     protocol decides the structure itself, what the protocol used where the settings left that to it."""
-    model = protocol.get("model") or "GHDBN defaults"
-    named = ", ".join(f"{k}={v!r}" for k, v in model.items()) if isinstance(model, dict) else model
-    used = protocol.get("settings")
-    if used is None or used == (model if isinstance(model, dict) else {}):
-        return named
-    added = ", ".join(f"{k}={v!r}" for k, v in used.items() if not isinstance(model, dict) or k not in model)
-    return f"{named} (the protocol's structure learning: {added})" if isinstance(model, dict) else \
-        f"the protocol's defaults ({added})"
+    model = protocol.get("model")
+    named = model if isinstance(model, dict) else {}
+    used = protocol.get("settings") or named
+    added = ", ".join(f"{k}={v!r}" for k, v in used.items() if k not in named)
+    if not named:
+        return f"the protocol's defaults ({added})" if added else "GHDBN defaults"
+    text = ", ".join(f"{k}={v!r}" for k, v in named.items())
+    return f"{text} (the protocol's structure learning: {added})" if added else text
 
 
 def _pct(x, decimals: int = 1) -> str:
@@ -463,22 +463,33 @@ def _study_rows(groups, mean_column: bool = False) -> tuple[list[str], list[list
     return sources, rows
 
 
-#: the criteria of the default-growth study, in the order of its table (``robustness_tuning_online_<c>``, ...)
-DEFAULT_STUDY = ("adapt", "spread", "gaussian", "occupancy", "markov", "prequential")
-#: its last row: the default with the protocol's action-specific emissions (no synthetic run)
-DEFAULT_STUDY_SPECIALISED = "spread_specialise_auto"
+def _study_groups(study, docs) -> list[tuple]:
+    """(label, robustness doc, recognition doc, synthetic doc or None) per row of a study table: ``study`` rows of
+    (label, results name or None, ...), ``docs`` the files of every name given, in order (as the renderer reads
+    them)."""
+    it = iter(docs)
+    return [(row[0], *(None if name is None else next(it) for name in row[1:])) for row in study]
 
 
-@renderer("default_growth", *(f"{kind}_tuning{'_online' if kind == 'robustness' else ''}_{c}"
-                              for c in DEFAULT_STUDY for kind in ("robustness", "recognition", "growth")),
-          f"robustness_tuning_online_{DEFAULT_STUDY_SPECIALISED}", f"recognition_tuning_{DEFAULT_STUDY_SPECIALISED}")
+def _study_sources(study) -> tuple[str, ...]:
+    """The results names a study table reads, in order."""
+    return tuple(name for row in study for name in row[1:] if name is not None)
+
+
+#: the tuning-seed study behind ``GHDBN``'s default growth: (label, robustness file, recognition file, synthetic
+#: file), one row per criterion learned online, then the default with the protocol's action-specific emissions
+DEFAULT_STUDY = (*((f"`{c}`", f"robustness_tuning_online_{c}", f"recognition_tuning_{c}", f"growth_tuning_{c}")
+                   for c in ("adapt", "spread", "gaussian", "occupancy", "markov", "prequential")),
+                 ("`spread` + `specialise: \"auto\"`", "robustness_tuning_online_spread_specialise_auto",
+                  "recognition_tuning_spread_specialise_auto", None))
+
+
+@renderer("default_growth", *_study_sources(DEFAULT_STUDY))
 def _default_growth(*docs: dict) -> str:
     """The tuning-seed study behind ``GHDBN``'s default growth: per criterion (structure learned online, the
     library's own way), every robustness source's ARI / exact / mean diagonal, the paper's protocol and the
-    synthetic generator; one row per criterion, three files a row; then the default with ``specialise="auto"``."""
-    groups = [(f"`{c}`", *docs[3 * i:3 * i + 3]) for i, c in enumerate(DEFAULT_STUDY)]
-    groups.append(("`spread` + `specialise: \"auto\"`", *docs[-2:], None))
-    sources, rows = _study_rows(groups)
+    synthetic generator; then the default with ``specialise="auto"``."""
+    sources, rows = _study_rows(_study_groups(DEFAULT_STUDY, docs))
     return "\n".join([
         "Structure learned online (demonstration by demonstration), tuning seeds 0–9 only, no baseline; each cell: "
         "adjusted Rand index / runs with the exact structure / mean diagonal (naming: train); the paper's protocol "
@@ -489,8 +500,8 @@ def _default_growth(*docs: dict) -> str:
     ])
 
 
-#: the structure-learning study behind the protocol's default (BATCH_STRUCTURE): (label, robustness tuning file,
-#: recognition tuning file, synthetic file); the first row is the library's online default
+#: the structure-learning study behind the protocol's default (BATCH_STRUCTURE), rows as DEFAULT_STUDY's; the
+#: first row is the library's online default
 BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_online_spread", "recognition_tuning_spread",
                 "growth_tuning_spread"),
                *((f"map-first-revised, `{c}`", f"robustness_tuning{r}_map_first_revised", f"recognition_tuning_mfr_{c}",
@@ -501,13 +512,11 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                 "recognition_tuning_batch_specialised", None))
 
 
-@renderer("batch_structure", *(name for row in BATCH_STUDY for name in row[1:] if name is not None))
+@renderer("batch_structure", *_study_sources(BATCH_STUDY))
 def _batch_structure(*docs: dict) -> str:
     """The tuning-seed study behind the protocol's structure learning: online against map-first-revised under each
     criterion and under the one cross-validation chooses, with the mean diagonal over the six sources."""
-    it = iter(docs)
-    groups = [(row[0], *(None if name is None else next(it) for name in row[1:])) for row in BATCH_STUDY]
-    sources, rows = _study_rows(groups, mean_column=True)
+    sources, rows = _study_rows(_study_groups(BATCH_STUDY, docs), mean_column=True)
     return "\n".join([
         "Tuning seeds 0–9 only, no baseline; each cell: adjusted Rand index / runs with the exact structure / mean "
         "diagonal (naming: train); the paper's protocol (`benchmarks/recognition.py --seeds 0 … 9`); the synthetic "
@@ -784,10 +793,9 @@ def _ceiling_sources(doc: dict) -> str:
     return "\n".join([
         f"GHDBN settings: {_settings_text(p)}. Per source, over the runs (seeds) listed: mean diagonal / frame "
         "accuracy of the scored test frames, and in brackets the paired difference to the tuned baseline of the same "
-        "runs (the "
-        "baseline refitted on the same demonstrations for the 10-demonstration row), in points; online unless the row "
-        "says offline (the baseline filters online). The labels column says which labels each row uses: only the "
-        "first row is a recognition figure, the others are oracles or supervised references:",
+        "runs (the baseline refitted on the same demonstrations for the 10-demonstration row), in points; online "
+        "unless the row says offline (the baseline filters online). The labels column says which labels each row "
+        "uses: only the first row is a recognition figure, the others are oracles or supervised references:",
         "",
         _table(["row", "labels used", *(f"`{k}` ({v['runs']}: {_seeds(v['seeds'])})" for k, v in srcs.items())],
                rows),

@@ -26,8 +26,8 @@ from .baseline import HMMBaseline, hmmlearn_available, tune_baseline
 from .data import standardiser
 from .metrics import score, structure_report
 
-__all__ = ["BATCH_STRUCTURE", "LearnedDemos", "ProtocolState", "Split", "learn_demos", "name_states",
-           "protocol_settings", "SCALINGS", "run_baseline_split", "run_protocol"]
+__all__ = ["BATCH_STRUCTURE", "GROWTH_FOLDS", "LearnedDemos", "ProtocolState", "Split", "learn_demos", "model_defaults",
+           "name_states", "protocol_settings", "SCALINGS", "run_baseline_split", "run_protocol"]
 
 #: the protocol's structure learning where the settings leave it to the protocol (:func:`protocol_settings`): every
 #: training demonstration is at hand before learning starts, so the XH of each is decided on the map all of them
@@ -36,6 +36,14 @@ __all__ = ["BATCH_STRUCTURE", "LearnedDemos", "ProtocolState", "Split", "learn_d
 #: Chosen on tuning seeds 0-9 against the online default (``benchmarks/results/robustness_tuning_*.json``,
 #: ``recognition_tuning_*.json``, ``growth_tuning_*.json``; README block ``batch_structure``).
 BATCH_STRUCTURE: dict = {"structure": "map-first-revised", "growth": "auto"}
+#: the folds of ``growth="auto"``'s cross-validation where the settings give no ``"growth_folds"``
+GROWTH_FOLDS = 3
+
+
+def model_defaults(*names: str) -> dict:
+    """:class:`GHDBN`'s default value of each named keyword argument, read from its signature."""
+    params = inspect.signature(GHDBN.__init__).parameters
+    return {n: params[n].default for n in names}
 
 
 @dataclass
@@ -205,7 +213,7 @@ def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: i
 
     kwargs = dict(kwargs)
     growth = kwargs.pop("growth")
-    folds, by = kwargs.pop("growth_folds", 3), kwargs.pop("growth_score", "log_likelihood")
+    folds, by = kwargs.pop("growth_folds", GROWTH_FOLDS), kwargs.pop("growth_score", "log_likelihood")
     if not isinstance(structure, str):
         raise ValueError("growth='auto' chooses the criterion that decides the structure; a given structure leaves "
                          "it nothing to decide (use structure='online', 'map-first' or 'map-first-revised')")
@@ -218,8 +226,7 @@ def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: i
 
     best, scores, details = choose_growth(train, learn, candidates, folds=folds, score=by)
     record = {"growth": best, "score": by, "folds": folds, "candidates": list(candidates),
-              "scores": {k: round(v, 6) for k, v in scores.items()},
-              "details": {k: {a: _rounded(b) for a, b in d.items()} for k, d in details.items()}}
+              "scores": _rounded(scores), "details": _rounded(details)}
     return {**kwargs, "growth": best}, record
 
 
@@ -279,8 +286,8 @@ def protocol_settings(model_kwargs: dict | None, scaling: str = "train", num_dem
     kwargs = dict(model_kwargs or {})
     if scaling != "model" and "structure" not in kwargs and "growth" not in kwargs:
         kwargs = {**BATCH_STRUCTURE, **kwargs}
-        if num_demos is not None and num_demos < kwargs.get("growth_folds", 3):
-            kwargs["growth"] = inspect.signature(GHDBN).parameters["growth"].default
+        if num_demos is not None and num_demos < kwargs.get("growth_folds", GROWTH_FOLDS):
+            kwargs["growth"] = model_defaults("growth")["growth"]
     return kwargs
 
 

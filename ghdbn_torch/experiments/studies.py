@@ -18,7 +18,6 @@ supervised structure (each demonstration in its true action's XH, labels used: a
 """
 from __future__ import annotations
 
-import inspect
 import itertools
 from dataclasses import replace
 
@@ -26,6 +25,7 @@ import numpy as np
 
 from ..models.ghdbn import GHDBN
 from .data import VideoSet
+from .protocol import model_defaults  # noqa: F401  (re-exported: studies.model_defaults)
 from .recognition import RecognitionConfig, recognise
 
 __all__ = ["eta_sweep", "frame_accuracy", "idle_study", "model_defaults", "oracle_assignment", "order_study"]
@@ -40,12 +40,6 @@ def _summary(res: dict, classes: tuple[str, ...]) -> dict:
     return {"mean_diagonal": res["mean_diagonal"], "diagonal": {c: float(d) for c, d in zip(classes, diag)},
             "last_learned": last, "last_advantage": float(diag[-1] - np.nanmean(others)),
             "num_high_states": res["num_high_states"], "num_low_states": res["num_low_states"]}
-
-
-def model_defaults(*names: str) -> dict:
-    """:class:`GHDBN`'s default value of each named keyword argument, read from its signature."""
-    params = inspect.signature(GHDBN.__init__).parameters
-    return {n: params[n].default for n in names}
 
 
 def eta_sweep(data: VideoSet, config: RecognitionConfig, etas=ETAS) -> list[dict]:
