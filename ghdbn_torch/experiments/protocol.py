@@ -141,7 +141,12 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             :data:`~ghdbn_torch.models.select.CANDIDATES` (or the list), each fold of ``train`` learned with these
             settings (``"growth_folds"``, default 3, folds; ``"growth_score"``, default ``"log_likelihood"``), and
             learning goes on with it; the model's attribute ``growth_selected`` (plain JSON) holds the choice and
-            the scores.
+            the scores; and optionally ``"tune"``: None (default), ``"auto"`` or a list of names of
+            :data:`~ghdbn_torch.models.tune.CANDIDATES`: the recognition settings (ITM map, row smoothing,
+            covariances) are then chosen by :func:`~ghdbn_torch.models.tune.choose_settings` over ``train``, on
+            chains of held-out demonstrations scored by learning's own ``assignment`` (no label), and the model is
+            learned again with them and that assignment as its given structure (one pass); the model's attribute
+            ``tuned`` (plain JSON) holds the choice and the scores. It runs before ``"specialise"``.
         epochs: passes over the demonstrations.
         labels: the true action of each demonstration, recorded in the log beside what the model
             did (never passed to the model).
@@ -152,6 +157,7 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     kwargs = dict(model_kwargs or {})
     structure = kwargs.pop("structure", "online")
     special = kwargs.pop("specialise", None)
+    tune = kwargs.pop("tune", None)
     if special is not None and not isinstance(special, dict):
         special = {"strength": special}
     decided = None
@@ -184,6 +190,8 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
                         "high_state": r.high_state, "created": r.created, "merged": [list(m) for m in r.merged],
                         "statistic": None if not np.isfinite(r.statistic) else round(r.statistic, 5),
                         "num_high_states": r.num_high_states, "num_low_states": r.num_low_states})
+    if tune is not None:
+        model, assignment, tuned = _tune_settings(model, list(train), assignment, kwargs, tune)
     if special is not None:
         from ..models.specialise import specialise
 
@@ -193,7 +201,37 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
         model = specialise(model, list(train), assignment, learn=relearn, **special)
     if selected is not None:
         model.growth_selected = selected
+    if tune is not None:
+        model.tuned = tuned
     return LearnedDemos(model, log, assignment)
+
+
+def _tune_settings(model: GHDBN, train: list[torch.Tensor], assignment: list[int], kwargs: dict,
+                   tune) -> tuple[GHDBN, list[int], dict]:
+    """``tune`` of :func:`learn_demos`: the recognition settings chosen by
+    :func:`~ghdbn_torch.models.tune.choose_settings` on ``train`` with learning's own ``assignment``; the model
+    learned again with the chosen settings and that structure (``model`` itself where the first candidate, the
+    settings as given, is chosen), the XH of each demonstration in it, and the record of the choice."""
+    from ..models.tune import CANDIDATES, candidate_settings, choose_settings
+
+    if tune == "auto":
+        named = CANDIDATES
+    elif isinstance(tune, (list, tuple)) and tune and all(isinstance(n, str) and n in CANDIDATES for n in tune):
+        named = {n: CANDIDATES[n] for n in dict.fromkeys(["default", *tune])}
+    else:
+        raise ValueError(f"tune must be 'auto' or a list of candidate names from {list(CANDIDATES)}, got {tune!r}")
+    cands = {n: candidate_settings(s, model.config["e_max"]) for n, s in named.items()}
+
+    def learn(demos: list[torch.Tensor], given: list[int], settings: dict) -> GHDBN:
+        return learn_demos(demos, {**kwargs, **settings, "structure": given}).model
+
+    chosen, record = choose_settings(train, assignment, learn, cands)
+    record["settings"] = _rounded(cands[chosen])
+    if cands[chosen]:
+        order = list(dict.fromkeys(assignment))  # XH in order of first appearance, as a given structure needs
+        assignment = [order.index(h) for h in assignment]
+        model = learn(train, assignment, cands[chosen])
+    return model, assignment, record
 
 
 def _rounded(v):
@@ -362,6 +400,7 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
     res["settings"] = _rounded(settings)
     res["specialised"] = getattr(model, "specialised", None)  # model_kwargs["specialise"]: the strength used
     res["growth_selected"] = getattr(model, "growth_selected", None)  # model_kwargs["growth"] = "auto": the choice
+    res["tuned"] = getattr(model, "tuned", None)  # model_kwargs["tune"]: the recognition settings chosen
     res["learning"] = log
     res["unscored"] = _unscored_report(post, labels, scored, names, actions)
     res["classes"] = [actions[c] for c in scored]
