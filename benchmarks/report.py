@@ -556,6 +556,41 @@ def _recognition_ceiling(doc: dict) -> str:
     ])
 
 
+@renderer("structure_ceiling")
+def _structure_ceiling(doc: dict) -> str:
+    f = doc["figures"]
+    keys, setup = list(f["setup"]["rows"]), f["setup"]["rows"]
+    srcs = {k: v for k, v in f["sources"].items() if v.get("runs")}
+
+    def cell(src: dict, key: str) -> str:
+        r = src["rows"][key]
+        if r.get("exact_fraction") is None:
+            return "—"
+        xh = f" · {r['num_xh']:.1f} XH" if key.startswith("ghdbn_") and key != "ghdbn_cross" else ""
+        part = "" if r["runs"] == src["runs"] else f" ({r['runs']} runs)"
+        return f"{_pct(r['exact_fraction'], 0)} / {r['adjusted_rand']:.2f}{xh}{part}"
+
+    rows = []
+    for name, src in srcs.items():
+        chose = ", ".join(f"{c} ×{n}" for c, n in src["growth_chosen"].items()) or "—"
+        rows.append([f"`{name}` ({src['runs']}: {_seeds(src['seeds'])})", *(cell(src, k) for k in keys),
+                     _pct(src["one_nn_dtw"]["accuracy"], 0), chose])
+    nn = f["setup"]["one_nn_dtw"]
+    skipped = [k for k, v in f["sources"].items() if not v.get("runs")]
+    return "\n".join([
+        "The training demonstrations of each run (seeds as listed), partitioned by each method and scored against "
+        "their actions: the fraction of runs with the exact structure / the mean adjusted Rand index (the GHDBN rows "
+        "also give the mean XH used). Under each method, what it was given: K given is the true number of "
+        "actions, an oracle input; labels pick chooses, per run, the criterion whose partition scores best. The "
+        "1-NN column is a supervised accuracy (leave-one-out, DTW distance), not an ARI; the last column counts the "
+        "criteria `growth='auto'` chose"
+        + (f"; no run of {', '.join(f'`{k}`' for k in skipped)}" if skipped else "") + ":",
+        "",
+        _table(["source (runs: seeds)", *(f"{setup[k]['name']}<br>{setup[k]['labels']}" for k in keys),
+                f"{nn['name']}<br>{nn['labels']}", "`growth='auto'` chose"], rows),
+    ])
+
+
 def _structure_found(f: dict) -> str:
     """One recognition file's structure over its seeds, in words."""
     sm, n = f["summary"], len(f["rows"])
