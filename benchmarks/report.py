@@ -509,13 +509,18 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                  for c, r in (("occupancy", ""), ("spread", "_spread"), ("gaussian", "_gaussian"),
                               ("auto", "_select"))),
                ("map-first-revised, `auto`, + `specialise: \"auto\"`", "robustness_tuning_batch_specialised",
-                "recognition_tuning_batch_specialised", None))
+                "recognition_tuning_batch_specialised", None),
+               ("map-first-revised, `auto`, + `tune: \"auto\"` (the protocol's default)", "robustness_tuning_tune",
+                "recognition_tuning_tune", None),
+               ("map-first-revised, `auto`, + `tune` + `specialise`", "robustness_tuning_tune_spec",
+                "recognition_tuning_tune_spec", None))
 
 
 @renderer("batch_structure", *_study_sources(BATCH_STUDY))
 def _batch_structure(*docs: dict) -> str:
     """The tuning-seed study behind the protocol's structure learning: online against map-first-revised under each
-    criterion and under the one cross-validation chooses, with the mean diagonal over the six sources."""
+    criterion and under the one cross-validation chooses, then with specialised emissions, with the recognition
+    settings tuned (``tune``), and with both; the mean diagonal over the six sources."""
     sources, rows = _study_rows(_study_groups(BATCH_STUDY, docs), mean_column=True)
     return "\n".join([
         "Tuning seeds 0–9 only, no baseline; each cell: adjusted Rand index / runs with the exact structure / mean "

@@ -34,8 +34,11 @@ __all__ = ["BATCH_STRUCTURE", "GROWTH_FOLDS", "LearnedDemos", "ProtocolState", "
 #: make and revised on the evidence of all of them (``"map-first-revised"``), under the criterion that predicts
 #: held-out training demonstrations best (``growth="auto"``, :func:`~ghdbn_torch.models.select.choose_growth`).
 #: Chosen on tuning seeds 0-9 against the online default (``benchmarks/results/robustness_tuning_*.json``,
-#: ``recognition_tuning_*.json``, ``growth_tuning_*.json``; README block ``batch_structure``).
-BATCH_STRUCTURE: dict = {"structure": "map-first-revised", "growth": "auto"}
+#: ``recognition_tuning_*.json``, ``growth_tuning_*.json``; README block ``batch_structure``). The recognition
+#: settings are then chosen the same way, on the training demonstrations and learning's own XH
+#: (``tune="auto"``, :func:`~ghdbn_torch.models.tune.choose_settings`; ``robustness_tuning_tune.json``,
+#: ``recognition_tuning_tune.json``); ``{"tune": None}`` keeps the settings as given.
+BATCH_STRUCTURE: dict = {"structure": "map-first-revised", "growth": "auto", "tune": "auto"}
 #: the folds of ``growth="auto"``'s cross-validation where the settings give no ``"growth_folds"``
 GROWTH_FOLDS = 3
 
@@ -318,7 +321,8 @@ def protocol_settings(model_kwargs: dict | None, scaling: str = "train", num_dem
 
     Naming either takes the structure learning out of the protocol's hands: ``{"growth": "spread"}`` learns
     online with that criterion (the :class:`GHDBN` default, as a live feed does), ``{"structure": "online"}``
-    online with the model's default criterion. With fewer training demonstrations (``num_demos``) than the
+    online with the model's default criterion; neither then tunes the recognition settings unless ``"tune"`` is
+    named too. With fewer training demonstrations (``num_demos``) than the
     cross-validation has folds there is nothing to hold out, and the criterion is the :class:`GHDBN` default.
     """
     kwargs = dict(model_kwargs or {})
