@@ -101,7 +101,8 @@ def register(subparsers) -> None:
     r.add_argument("--model", default=None,
                    help=f"JSON GHDBN settings over the defaults {DEFAULT_MODEL}; naming neither 'structure' nor "
                         "'growth' leaves the structure to the protocol (decided on all the training demonstrations: "
-                        "map-first-revised, growth 'auto'); '{\"structure\": \"online\"}' learns them one by one")
+                        "map-first-revised, growth 'auto') and tunes the recognition settings on them (tune 'auto'); "
+                        "'{\"structure\": \"online\"}' learns them one by one; '{\"tune\": null}' keeps the settings")
     r.add_argument("--no-baseline", action="store_true", help="skip the supervised hmmlearn baseline")
     r.add_argument("--no-studies", action="store_true", help="skip the eta, order and idle studies")
     r.add_argument("--no-figures", action="store_true", help="skip the figures")
