@@ -634,7 +634,8 @@ def _recognition(*docs: dict) -> str:
     found = " ".join(f"{c[2]}: {_structure_found(g)}." for c, g in zip(columns, figs))
     return "\n".join([
         f"Mean diagonal over seeds {_seeds(f['seeds'])} (mean ± sd over seeds, and the lowest seed; "
-        f"naming: {f['naming']}); the structure decided on all the training demonstrations (the protocol's default), "
+        f"naming: {f['naming']}); the structure decided on all the training demonstrations and the recognition "
+        f"settings tuned on them (the protocol's default), "
         f"learned online, demonstration by demonstration (`--model '{{\"structure\": \"online\"}}'`), and the default "
         f"with action-specific emissions (`--model '{{\"specialise\": \"auto\"}}'`):",
         "",
