@@ -50,12 +50,10 @@ import argparse  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
-from concurrent.futures import ProcessPoolExecutor, as_completed  # noqa: E402
-from multiprocessing import get_context  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _args import add_model_arguments, model_settings  # noqa: E402
+from _args import add_model_arguments, add_source_arguments, model_settings, run_pool, seed_list  # noqa: E402
 from _results import write_results  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 from tqdm import tqdm  # noqa: E402
 
@@ -189,12 +187,7 @@ def summarise(source: str, rows: list[dict], seeds: list[int]) -> dict:
     return out
 
 
-def _seeds(text: list[str]) -> list[int]:
-    out = []
-    for t in text:
-        a, _, b = t.partition("-")
-        out += list(range(int(a), int(b) + 1)) if b else [int(a)]
-    return out
+_seeds = seed_list  # (ceiling_sources.py imports it from here)
 
 
 def _pct(s: dict | None) -> str:
@@ -217,10 +210,7 @@ def table(summary: dict) -> str:
 def main() -> None:
     """Run the chosen sources over their seeds, print the table, write the results file."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sources", nargs="+", default=list(SOURCES), choices=list(SOURCES), metavar="SOURCE",
-                    help=f"which sources (default all: {', '.join(SOURCES)})")
-    ap.add_argument("--seeds", nargs="+", metavar="SEED",
-                    help="seeds for every chosen source, e.g. 100-119 or 100 101 (default: each source's own)")
+    add_source_arguments(ap, SOURCES)
     ap.add_argument("--quick", action="store_true",
                     help="2 seeds a source (videos: 1, with 6 test activities) and a small baseline grid; "
                          "written to the temporary folder unless --out is given")
@@ -237,20 +227,18 @@ def main() -> None:
     tasks = sorted(((s, seed) for s, seeds in plan.items() for seed in seeds), key=lambda t: -SOURCES[t[0]]["cost"])
     rows: dict[str, list] = {s: [] for s in plan}
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=max(1, args.jobs), mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(run_one, s, seed, args.quick, not args.no_baseline, args.scaling, model): (s, seed)
-                   for s, seed in tasks}
-        bar = tqdm(as_completed(futures), total=len(futures), desc="robustness", unit="run")
-        for f in bar:
-            r = f.result()
-            rows[r["source"]].append(r)
-            if "num_xh" in r:
-                base = "-" if r["baseline"] is None else f"{100 * r['baseline']:.1f}%"
-                tqdm.write(f"{r['source']:<24} seed {r['seed']}: XH {r['num_xh']} (of {r['num_actions']}), "
-                           f"ARI {r['adjusted_rand']:.2f}, ours {100 * r['mean_diagonal']:.1f}%, baseline {base}, "
-                           f"{r['time_s']['make'] + r['time_s']['protocol']:.0f} s")
-            else:
-                tqdm.write(f"{r['source']:<24} seed {r['seed']}: {r.get('skipped') or r.get('error')}")
+    def show(r: dict) -> None:
+        if "num_xh" in r:
+            base = "-" if r["baseline"] is None else f"{100 * r['baseline']:.1f}%"
+            tqdm.write(f"{r['source']:<24} seed {r['seed']}: XH {r['num_xh']} (of {r['num_actions']}), "
+                       f"ARI {r['adjusted_rand']:.2f}, ours {100 * r['mean_diagonal']:.1f}%, baseline {base}, "
+                       f"{r['time_s']['make'] + r['time_s']['protocol']:.0f} s")
+        else:
+            tqdm.write(f"{r['source']:<24} seed {r['seed']}: {r.get('skipped') or r.get('error')}")
+
+    args_of = (args.quick, not args.no_baseline, args.scaling, model)
+    for r in run_pool([(s, seed, *args_of) for s, seed in tasks], run_one, args.jobs, "robustness", show):
+        rows[r["source"]].append(r)
     wall = time.perf_counter() - t0
     summary = {s: summarise(s, rows[s], plan[s]) for s in plan}
     print(table(summary))

@@ -48,11 +48,10 @@ import argparse  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
-from concurrent.futures import ProcessPoolExecutor, as_completed  # noqa: E402
-from multiprocessing import get_context  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _results import write_results  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _args import add_source_arguments, run_pool, seed_list  # noqa: E402  (benchmarks/ is on sys.path as a script)
+from _results import write_results  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 PAPER = "paper-protocol"
@@ -363,14 +362,6 @@ def summarise(source: str, runs: list[dict], seeds: list[int]) -> dict:
             "details": sorted(runs, key=lambda r: r["seed"])}
 
 
-def _seeds(text: list[str]) -> list[int]:
-    out = []
-    for t in text:
-        a, _, b = t.partition("-")
-        out += list(range(int(a), int(b) + 1)) if b else [int(a)]
-    return out
-
-
 def table(summary: dict) -> str:
     """The per-source table, as printed: exact fraction / mean ARI per row, the 1-NN accuracy."""
     keys = list(ROWS)
@@ -394,29 +385,25 @@ def table(summary: dict) -> str:
 def main() -> None:
     """Run the chosen sources over their seeds, print the table, write the results file."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sources", nargs="+", default=list(SOURCES), choices=list(SOURCES), metavar="SOURCE",
-                    help=f"which sources (default all: {', '.join(SOURCES)})")
-    ap.add_argument("--seeds", nargs="+", metavar="SEED",
-                    help="seeds for every chosen source, e.g. 100-119 or 100 101 (default: each source's own)")
+    add_source_arguments(ap, SOURCES)
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--out", help="results file (default benchmarks/results/structure_ceiling.json)")
     args = ap.parse_args()
-    plan = {s: _seeds(args.seeds) if args.seeds else SOURCES[s]["seeds"] for s in args.sources}
+    plan = {s: seed_list(args.seeds) if args.seeds else SOURCES[s]["seeds"] for s in args.sources}
     tasks = sorted(((s, seed) for s, seeds in plan.items() for seed in seeds), key=lambda t: -SOURCES[t[0]]["cost"])
     runs: dict[str, list] = {s: [] for s in plan}
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=max(1, args.jobs), mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(run_one, s, seed): (s, seed) for s, seed in tasks}
-        for f in tqdm(as_completed(futures), total=len(futures), desc="structure ceiling", unit="run"):
-            r = f.result()
-            runs[r["source"]].append(r)
-            if "methods" in r:
-                cells = " ".join(f"{k}={m['adjusted_rand']:.2f}{'*' if m['exact'] else ''}" if "error" not in m
-                                 else f"{k}=error" for k, m in r["methods"].items())
-                tqdm.write(f"{r['source']:<24} seed {r['seed']} K={r['K']} N={r['N']}: ARI {cells} "
-                           f"1nn={r['one_nn_dtw']}, {r['time_s']['total']:.0f} s")
-            else:
-                tqdm.write(f"{r['source']:<24} seed {r['seed']}: {r.get('skipped') or r.get('error')}")
+    def show(r: dict) -> None:
+        if "methods" in r:
+            cells = " ".join(f"{k}={m['adjusted_rand']:.2f}{'*' if m['exact'] else ''}" if "error" not in m
+                             else f"{k}=error" for k, m in r["methods"].items())
+            tqdm.write(f"{r['source']:<24} seed {r['seed']} K={r['K']} N={r['N']}: ARI {cells} "
+                       f"1nn={r['one_nn_dtw']}, {r['time_s']['total']:.0f} s")
+        else:
+            tqdm.write(f"{r['source']:<24} seed {r['seed']}: {r.get('skipped') or r.get('error')}")
+
+    for r in run_pool(tasks, run_one, args.jobs, "structure ceiling", show):
+        runs[r["source"]].append(r)
     wall = time.perf_counter() - t0
     summary = {s: summarise(s, runs[s], plan[s]) for s in plan}
     print(table(summary))

@@ -51,8 +51,8 @@ from ..inference.chain import sequence_log_likelihood
 from .growth import GROWTH_CRITERIA
 from .specialise import _folds
 
-__all__ = ["CANDIDATES", "SCORES", "check_candidates", "choose_growth", "demonstration_log_likelihood", "fold_of",
-           "held_out_scores"]
+__all__ = ["CANDIDATES", "SCORES", "check_candidates", "check_demos", "choose_growth", "demonstration_log_likelihood",
+           "fold_of", "held_out_scores"]
 
 #: the criteria ``growth="auto"`` chooses among (each works with ``structure="map-first-revised"``)
 CANDIDATES = ("occupancy", "spread", "gaussian")
@@ -76,13 +76,19 @@ def check_candidates(candidates, allowed=GROWTH_CRITERIA) -> tuple[str, ...]:
     return out
 
 
-def _check(demos, learn, candidates, folds, score) -> tuple[list, tuple[str, ...]]:
+def check_demos(demos) -> list:
+    """The demonstrations as a list of non-empty (T, D) tensors; TypeError/ValueError saying which are not."""
     if isinstance(demos, torch.Tensor) or not hasattr(demos, "__len__"):
         raise TypeError(f"demos must be a list of (T, D) demonstrations, got {type(demos).__name__}")
     demos = list(demos)
     bad = [i for i, d in enumerate(demos) if not isinstance(d, torch.Tensor) or d.ndim != 2 or len(d) == 0]
     if bad:
         raise ValueError(f"every demonstration must be a non-empty (T, D) tensor; demos{bad[:3]} are not")
+    return demos
+
+
+def _check(demos, learn, candidates, folds, score) -> tuple[list, tuple[str, ...]]:
+    demos = check_demos(demos)
     if len({int(d.shape[1]) for d in demos}) > 1:
         raise ValueError(f"the demonstrations must share one D, got {sorted({int(d.shape[1]) for d in demos})}")
     if not callable(learn):

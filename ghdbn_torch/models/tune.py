@@ -38,6 +38,7 @@ import math
 
 import torch
 
+from .select import check_demos
 from .specialise import _folds
 
 __all__ = ["CANDIDATES", "RULES", "candidate_settings", "chain_score", "choose_settings"]
@@ -78,12 +79,7 @@ def _renumbered(given: list[int]) -> tuple[list[int], dict[int, int]]:
 
 
 def _check(demos, assignment, learn, candidates, folds, orders, rule) -> tuple[list, list[int], dict]:
-    if isinstance(demos, torch.Tensor) or not hasattr(demos, "__len__"):
-        raise TypeError(f"demos must be a list of (T, D) demonstrations, got {type(demos).__name__}")
-    demos = list(demos)
-    bad = [i for i, d in enumerate(demos) if not isinstance(d, torch.Tensor) or d.ndim != 2 or len(d) == 0]
-    if bad:
-        raise ValueError(f"every demonstration must be a non-empty (T, D) tensor; demos{bad[:3]} are not")
+    demos = check_demos(demos)
     hs = [int(h) for h in assignment]
     if len(hs) != len(demos) or any(h < 0 for h in hs):
         raise ValueError(f"assignment needs one XH >= 0 per demonstration ({len(demos)}), got {list(assignment)}")
