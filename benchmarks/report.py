@@ -513,7 +513,9 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                ("map-first-revised, `auto`, + `tune: \"auto\"` (the protocol's default)", "robustness_tuning_tune",
                 "recognition_tuning_tune", None),
                ("map-first-revised, `auto`, + `tune` + `specialise`", "robustness_tuning_tune_spec",
-                "recognition_tuning_tune_spec", None))
+                "recognition_tuning_tune_spec", None),
+               ("map-first-revised, `gaussian`, + `tune`", "robustness_tuning_gaussian_tune",
+                "recognition_tuning_gaussian_tune", "growth_tuning_mfr_gaussian"))
 
 
 @renderer("batch_structure", *_study_sources(BATCH_STUDY))
