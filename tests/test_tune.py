@@ -159,6 +159,9 @@ def test_learn_demos_refuses_a_bad_tune_setting(tune):
     ({"assignment": [0, 1]}, "one XH"), ({"folds": 1}, "folds"), ({"orders": 0}, "orders"),
     ({"rule": "worst"}, "rule"), ({"candidates": {}}, "candidates"), ({"learn": 3}, "learn"),
     ({"candidates": {"finer map": CANDIDATES["finer map"]}}, "resolve"),
+    ({"demos": [torch.zeros(3, 1), torch.zeros(3, 2), torch.zeros(3, 1), torch.zeros(3, 1)]}, "share one D"),
+    ({"demos": [torch.zeros(3, 1), torch.zeros(0, 1), torch.zeros(3, 1), torch.zeros(3, 1)]}, "non-empty"),
+    ({"demos": torch.zeros(4, 3, 1)}, "list"),
 ])
 def test_choose_settings_refuses_bad_arguments(kwargs, match):
     hs = [0, 1, 0, 1]

@@ -77,20 +77,21 @@ def check_candidates(candidates, allowed=GROWTH_CRITERIA) -> tuple[str, ...]:
 
 
 def check_demos(demos) -> list:
-    """The demonstrations as a list of non-empty (T, D) tensors; TypeError/ValueError saying which are not."""
+    """The demonstrations as a list of non-empty (T, D) tensors sharing one D; TypeError/ValueError saying which
+    are not."""
     if isinstance(demos, torch.Tensor) or not hasattr(demos, "__len__"):
         raise TypeError(f"demos must be a list of (T, D) demonstrations, got {type(demos).__name__}")
     demos = list(demos)
     bad = [i for i, d in enumerate(demos) if not isinstance(d, torch.Tensor) or d.ndim != 2 or len(d) == 0]
     if bad:
         raise ValueError(f"every demonstration must be a non-empty (T, D) tensor; demos{bad[:3]} are not")
+    if len({int(d.shape[1]) for d in demos}) > 1:
+        raise ValueError(f"the demonstrations must share one D, got {sorted({int(d.shape[1]) for d in demos})}")
     return demos
 
 
 def _check(demos, learn, candidates, folds, score) -> tuple[list, tuple[str, ...]]:
     demos = check_demos(demos)
-    if len({int(d.shape[1]) for d in demos}) > 1:
-        raise ValueError(f"the demonstrations must share one D, got {sorted({int(d.shape[1]) for d in demos})}")
     if not callable(learn):
         raise TypeError(f"learn must be a function (demos, criterion) -> GHDBN, got {type(learn).__name__}")
     ks = check_candidates(candidates)
