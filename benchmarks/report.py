@@ -510,12 +510,14 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                               ("auto", "_select"))),
                ("map-first-revised, `auto`, + `specialise: \"auto\"`", "robustness_tuning_batch_specialised",
                 "recognition_tuning_batch_specialised", None),
-               ("map-first-revised, `auto`, + `tune: \"auto\"` (the protocol's default)", "robustness_tuning_tune",
+               ("map-first-revised, `auto`, + `tune` with a finer map among the candidates", "robustness_tuning_tune",
                 "recognition_tuning_tune", None),
-               ("map-first-revised, `auto`, + `tune` + `specialise`", "robustness_tuning_tune_spec",
+               ("map-first-revised, `auto`, + `tune` (finer map) + `specialise`", "robustness_tuning_tune_spec",
                 "recognition_tuning_tune_spec", None),
-               ("map-first-revised, `gaussian`, + `tune`", "robustness_tuning_gaussian_tune",
-                "recognition_tuning_gaussian_tune", "growth_tuning_mfr_gaussian"))
+               ("map-first-revised, `gaussian`, + `tune` (finer map)", "robustness_tuning_gaussian_tune",
+                "recognition_tuning_gaussian_tune", "growth_tuning_mfr_gaussian"),
+               ("map-first-revised, `auto`, + `tune: \"auto\"` (the protocol's default)",
+                "robustness_tuning_tune_nofine", "recognition_tuning_tune_nofine", None))
 
 
 @renderer("batch_structure", *_study_sources(BATCH_STUDY))
