@@ -510,14 +510,39 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                               ("auto", "_select"))),
                ("map-first-revised, `auto`, + `specialise: \"auto\"`", "robustness_tuning_batch_specialised",
                 "recognition_tuning_batch_specialised", None),
-               ("map-first-revised, `auto`, + `tune` with a finer map among the candidates", "robustness_tuning_tune",
+               ("map-first-revised, `auto`, + `tune: \"auto\"` (the protocol's default)", "robustness_tuning_tune",
                 "recognition_tuning_tune", None),
-               ("map-first-revised, `auto`, + `tune` (finer map) + `specialise`", "robustness_tuning_tune_spec",
+               ("map-first-revised, `auto`, + `tune` + `specialise`", "robustness_tuning_tune_spec",
                 "recognition_tuning_tune_spec", None),
-               ("map-first-revised, `gaussian`, + `tune` (finer map)", "robustness_tuning_gaussian_tune",
-                "recognition_tuning_gaussian_tune", "growth_tuning_mfr_gaussian"),
-               ("map-first-revised, `auto`, + `tune: \"auto\"` (the protocol's default)",
-                "robustness_tuning_tune_nofine", "recognition_tuning_tune_nofine", None))
+               ("map-first-revised, `gaussian`, + `tune`", "robustness_tuning_gaussian_tune",
+                "recognition_tuning_gaussian_tune", "growth_tuning_mfr_gaussian"))
+
+#: tune's candidate set: the four of ``tune.CANDIDATES`` against the three without the finer map, on the tuning
+#: seeds 0-9, on further tuning seeds 20-29 and on the held-out seeds; rows as DEFAULT_STUDY's
+TUNE_STUDY = (("four candidates (the default), seeds 0–9", "robustness_tuning_tune", "recognition_tuning_tune", None),
+              ("without the finer map, seeds 0–9", "robustness_tuning_tune_nofine", "recognition_tuning_tune_nofine",
+               None),
+              ("four candidates (the default), seeds 20–29", "robustness_tuning2_tune", "recognition_tuning2_tune",
+               None),
+              ("without the finer map, seeds 20–29", "robustness_tuning2_tune_without_finer_map",
+               "recognition_tuning2_tune_without_finer_map", None),
+              ("four candidates (the default), held-out seeds", "robustness", "recognition", None),
+              ("without the finer map, held-out seeds", "robustness_tune_without_finer_map",
+               "recognition_tune_without_finer_map", None))
+
+
+@renderer("tune_candidates", *_study_sources(TUNE_STUDY))
+def _tune_candidates(*docs: dict) -> str:
+    """tune's candidate set, with and without the finer map, on both tuning seed sets and the held-out seeds."""
+    sources, rows = _study_rows(_study_groups(TUNE_STUDY, docs), mean_column=True)
+    return "\n".join([
+        "Each cell: adjusted Rand index / runs with the exact structure / mean diagonal (naming: train); the paper's "
+        "protocol (`benchmarks/recognition.py`); the last column the mean diagonal over the five sources and the "
+        "paper's protocol. The structure is the same in each pair of rows (tune decides no XH):",
+        "",
+        _table(["tune's candidates", *(f"`{s}`" for s in sources), "paper protocol", "synthetic", "mean diagonal"],
+               rows),
+    ])
 
 
 @renderer("batch_structure", *_study_sources(BATCH_STUDY))

@@ -9,7 +9,7 @@ import torch
 
 from ghdbn_torch.experiments.protocol import learn_demos
 from ghdbn_torch.models.specialise import _folds
-from ghdbn_torch.models.tune import CANDIDATES, OPTIONAL_CANDIDATES, candidate_settings, chain_score, choose_settings
+from ghdbn_torch.models.tune import CANDIDATES, candidate_settings, chain_score, choose_settings
 
 F64 = torch.float64
 SETTINGS = {"dtype": F64, "scaling": "fixed", "feature_mean": [0.0, 0.0], "feature_std": [1.0, 1.0]}
@@ -38,7 +38,7 @@ def test_chain_score_is_the_mean_diagonal_by_hand():
 
 
 def test_candidate_settings_resolve_the_map_scale_from_the_models_own_e_max():
-    assert candidate_settings(OPTIONAL_CANDIDATES["finer map"], 1.2) == {"e_max": pytest.approx(0.6), "max_nodes": 600}
+    assert candidate_settings(CANDIDATES["finer map"], 1.2) == {"e_max": pytest.approx(0.6), "max_nodes": 600}
     assert candidate_settings({"prob_floor": 1e-4}, 1.2) == {"prob_floor": 1e-4}
     with pytest.raises(ValueError, match="e_max_scale"):
         candidate_settings({"e_max_scale": -1}, 1.0)
@@ -149,23 +149,6 @@ def test_learn_demos_tune_keeps_the_model_where_the_settings_as_given_are_chosen
     assert kept.assignment == only.assignment
 
 
-def test_learn_demos_tune_resolves_an_optional_finer_map_from_the_models_own_e_max(monkeypatch):
-    import ghdbn_torch.models.tune as T
-
-    seen = {}
-
-    def last(demos, assignment, learn, candidates, **kw):
-        seen.update(candidates)
-        return "finer map", {"chosen": "finer map"}
-
-    monkeypatch.setattr(T, "choose_settings", last)
-    demos = _three_actions(seed=2)
-    base = learn_demos(demos, {**SETTINGS, "growth": "spread"}).model
-    tuned = learn_demos(demos, {**SETTINGS, "growth": "spread", "tune": ["finer map"]}).model
-    assert seen == {"default": {}, "finer map": {"e_max": pytest.approx(0.5 * base.config["e_max"]), "max_nodes": 600}}
-    assert tuned.config["e_max"] == pytest.approx(0.5 * base.config["e_max"]) and tuned.config["max_nodes"] == 600
-
-
 @pytest.mark.parametrize("tune", ["yes", ["no such"], [], 3])
 def test_learn_demos_refuses_a_bad_tune_setting(tune):
     with pytest.raises(ValueError, match="tune must be"):
@@ -175,7 +158,7 @@ def test_learn_demos_refuses_a_bad_tune_setting(tune):
 @pytest.mark.parametrize("kwargs, match", [
     ({"assignment": [0, 1]}, "one XH"), ({"folds": 1}, "folds"), ({"orders": 0}, "orders"),
     ({"rule": "worst"}, "rule"), ({"candidates": {}}, "candidates"), ({"learn": 3}, "learn"),
-    ({"candidates": {"finer map": OPTIONAL_CANDIDATES["finer map"]}}, "resolve"),
+    ({"candidates": {"finer map": CANDIDATES["finer map"]}}, "resolve"),
     ({"demos": [torch.zeros(3, 1), torch.zeros(3, 2), torch.zeros(3, 1), torch.zeros(3, 1)]}, "share one D"),
     ({"demos": [torch.zeros(3, 1), torch.zeros(0, 1), torch.zeros(3, 1), torch.zeros(3, 1)]}, "non-empty"),
     ({"demos": torch.zeros(4, 3, 1)}, "list"),

@@ -145,9 +145,8 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             settings (``"growth_folds"``, default 3, folds; ``"growth_score"``, default ``"log_likelihood"``), and
             learning goes on with it; the model's attribute ``growth_selected`` (plain JSON) holds the choice and
             the scores; and optionally ``"tune"``: None (default), ``"auto"`` or a list of names of
-            :data:`~ghdbn_torch.models.tune.CANDIDATES` or ``OPTIONAL_CANDIDATES``: the recognition settings
-            (row smoothing, covariances; optionally a finer ITM map) are then chosen by
-            :func:`~ghdbn_torch.models.tune.choose_settings` over ``train``, on
+            :data:`~ghdbn_torch.models.tune.CANDIDATES`: the recognition settings (ITM map, row smoothing,
+            covariances) are then chosen by :func:`~ghdbn_torch.models.tune.choose_settings` over ``train``, on
             chains of held-out demonstrations scored by learning's own ``assignment`` (no label), and the model is
             learned again with them and that assignment as its given structure (one pass); the model's attribute
             ``tuned`` (plain JSON) holds the choice and the scores. It runs before ``"specialise"``.
@@ -216,15 +215,14 @@ def _tune_settings(model: GHDBN, train: list[torch.Tensor], assignment: list[int
     :func:`~ghdbn_torch.models.tune.choose_settings` on ``train`` with learning's own ``assignment``; the model
     learned again with the chosen settings and that structure (``model`` itself where the first candidate, the
     settings as given, is chosen), the XH of each demonstration in it, and the record of the choice."""
-    from ..models.tune import CANDIDATES, OPTIONAL_CANDIDATES, candidate_settings, choose_settings
+    from ..models.tune import CANDIDATES, candidate_settings, choose_settings
 
-    known = {**CANDIDATES, **OPTIONAL_CANDIDATES}
     if tune == "auto":
         named = CANDIDATES
-    elif isinstance(tune, (list, tuple)) and tune and all(isinstance(n, str) and n in known for n in tune):
-        named = {n: known[n] for n in dict.fromkeys(["default", *tune])}
+    elif isinstance(tune, (list, tuple)) and tune and all(isinstance(n, str) and n in CANDIDATES for n in tune):
+        named = {n: CANDIDATES[n] for n in dict.fromkeys(["default", *tune])}
     else:
-        raise ValueError(f"tune must be 'auto' or a list of candidate names from {list(known)}, got {tune!r}")
+        raise ValueError(f"tune must be 'auto' or a list of candidate names from {list(CANDIDATES)}, got {tune!r}")
     cands = {n: candidate_settings(s, model.config["e_max"]) for n, s in named.items()}
 
     def learn(demos: list[torch.Tensor], given: list[int], settings: dict) -> GHDBN:

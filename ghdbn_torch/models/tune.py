@@ -5,9 +5,9 @@ Notation: N = training demonstrations, z_i = the XH demonstration i was given by
 decision, never a label), H = XH states.
 
 **Why.** The settings that shape what an XH sees, but not which XH a demonstration is, differ in what suits them
-from one data source to another: how far each XH's transition rows are smoothed toward the map's edges
-(``prob_floor``), whether the node Gaussians learn their covariances (``covariance``), how fine the ITM's map is
-(its insertion distance ``e_max``). One value for all of them is a compromise; the supervised baseline
+from one data source to another: how fine the ITM's map is (its insertion distance ``e_max``), how far each XH's
+transition rows are smoothed toward the map's edges (``prob_floor``), whether the node Gaussians learn their
+covariances (``covariance``). One value for all of them is a compromise; the supervised baseline
 (:func:`~ghdbn_torch.experiments.baseline.tune_baseline`) meanwhile chooses its own settings per run, on chains of
 held-out training demonstrations scored by their labels. :func:`choose_settings` gives the GHDBN the same budget with
 its own structure in place of the labels.
@@ -41,16 +41,13 @@ import torch
 from .select import check_demos
 from .specialise import _folds
 
-__all__ = ["CANDIDATES", "OPTIONAL_CANDIDATES", "RULES", "candidate_settings", "chain_score", "choose_settings"]
+__all__ = ["CANDIDATES", "RULES", "candidate_settings", "chain_score", "choose_settings"]
 
-#: the candidate settings ``tune="auto"`` chooses among, by name; the first is the model's own. ``"sharp rows"``
-#: leaves each XH's rows nearly unsmoothed; ``"fixed covariances"`` keeps the node Gaussians at init_variance·I.
-#: Chosen on tuning seeds 0-9 (``benchmarks/results/robustness_tuning_tune*.json``, README block ``batch_structure``)
-CANDIDATES = {"default": {}, "sharp rows": {"prob_floor": 1e-4}, "fixed covariances": {"covariance": "fixed"}}
-#: candidates a list may name beyond :data:`CANDIDATES`. ``"finer map"`` halves the ITM's insertion distance (from
-#: the model's own e_max) with room for 600 nodes: among the candidates on the tuning seeds, the runs it was chosen
-#: in gained nothing on average (a few points either way), and the three without it score as well
-OPTIONAL_CANDIDATES = {"finer map": {"e_max_scale": 0.5, "max_nodes": 600}}
+#: the candidate settings ``tune="auto"`` chooses among, by name; the first is the model's own. ``"finer map"``
+#: halves the ITM's insertion distance (from the model's own e_max) with room for 600 nodes; ``"sharp rows"``
+#: leaves each XH's rows nearly unsmoothed; ``"fixed covariances"`` keeps the node Gaussians at init_variance·I
+CANDIDATES = {"default": {}, "finer map": {"e_max_scale": 0.5, "max_nodes": 600}, "sharp rows": {"prob_floor": 1e-4},
+              "fixed covariances": {"covariance": "fixed"}}
 RULES = ("one-standard-error", "best")
 
 
@@ -111,8 +108,8 @@ def choose_settings(demos, assignment, learn, candidates=None, *, folds: int = 3
             demonstration (numbered by first appearance) and the GHDBN keyword arguments ``settings`` over the
             caller's own.
         candidates: name -> settings (GHDBN keyword arguments, already resolved: see :func:`candidate_settings`);
-            the first is the reference the rule keeps unless another does clearly better. Default :data:`CANDIDATES`.
-            A candidate with ``e_max_scale`` left unresolved is refused: resolve it first.
+            the first is the reference the rule keeps unless another does clearly better. Default :data:`CANDIDATES`
+            with ``e_max_scale`` left unresolved is refused: resolve it first.
         folds: k ≥ 2 folds over each XH's demonstrations.
         orders: chained activities per fold, each in a seeded order.
         seed: the chain orders' ``torch.Generator`` seed.
