@@ -150,7 +150,13 @@ def test_learn_demos_tune_keeps_the_model_where_the_settings_as_given_are_chosen
 
 
 @pytest.mark.parametrize("tune", ["yes", ["no such"], [], 3])
-def test_learn_demos_refuses_a_bad_tune_setting(tune):
+def test_learn_demos_refuses_a_bad_tune_setting_before_learning(tune, monkeypatch):
+    from ghdbn_torch import GHDBN
+
+    def never(*a, **k):
+        raise AssertionError("learned before the tune setting was checked")
+
+    monkeypatch.setattr(GHDBN, "learn", never)
     with pytest.raises(ValueError, match="tune must be"):
         learn_demos(_three_actions(reps=2), {**SETTINGS, "growth": "spread", "tune": tune})
 

@@ -161,6 +161,7 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     structure = kwargs.pop("structure", "online")
     special = kwargs.pop("specialise", None)
     tune = kwargs.pop("tune", None)
+    tune = None if tune is None else _tune_candidates(tune)  # checked before anything is learned
     if special is not None and not isinstance(special, dict):
         special = {"strength": special}
     decided = None
@@ -209,20 +210,26 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     return LearnedDemos(model, log, assignment)
 
 
+def _tune_candidates(tune) -> dict:
+    """``tune`` of :func:`learn_demos` as the candidates it names (the settings as given first); ValueError for
+    anything but ``"auto"`` or a non-empty list of names of :data:`~ghdbn_torch.models.tune.CANDIDATES`."""
+    from ..models.tune import CANDIDATES
+
+    if isinstance(tune, str) and tune == "auto":
+        return dict(CANDIDATES)
+    if isinstance(tune, (list, tuple)) and tune and all(isinstance(n, str) and n in CANDIDATES for n in tune):
+        return {n: CANDIDATES[n] for n in dict.fromkeys(["default", *tune])}
+    raise ValueError(f"tune must be 'auto' or a list of candidate names from {list(CANDIDATES)}, got {tune!r}")
+
+
 def _tune_settings(model: GHDBN, train: list[torch.Tensor], assignment: list[int], kwargs: dict,
-                   tune) -> tuple[GHDBN, list[int], dict]:
-    """``tune`` of :func:`learn_demos`: the recognition settings chosen by
+                   named: dict) -> tuple[GHDBN, list[int], dict]:
+    """``tune`` of :func:`learn_demos`: the recognition settings chosen among ``named`` (:func:`_tune_candidates`) by
     :func:`~ghdbn_torch.models.tune.choose_settings` on ``train`` with learning's own ``assignment``; the model
     learned again with the chosen settings and that structure (``model`` itself where the first candidate, the
     settings as given, is chosen), the XH of each demonstration in it, and the record of the choice."""
-    from ..models.tune import CANDIDATES, candidate_settings, choose_settings
+    from ..models.tune import candidate_settings, choose_settings
 
-    if tune == "auto":
-        named = CANDIDATES
-    elif isinstance(tune, (list, tuple)) and tune and all(isinstance(n, str) and n in CANDIDATES for n in tune):
-        named = {n: CANDIDATES[n] for n in dict.fromkeys(["default", *tune])}
-    else:
-        raise ValueError(f"tune must be 'auto' or a list of candidate names from {list(CANDIDATES)}, got {tune!r}")
     cands = {n: candidate_settings(s, model.config["e_max"]) for n, s in named.items()}
 
     def learn(demos: list[torch.Tensor], given: list[int], settings: dict) -> GHDBN:
