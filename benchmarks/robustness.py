@@ -160,12 +160,18 @@ def _stats(rows: list[dict], key: str) -> dict | None:
             "n": len(v)}
 
 
+def summary_head(about: str, seeds: list[int], rows: list[dict], ok: list[dict]) -> dict:
+    """What every per-source summary opens with: the source, its seeds, the runs that succeeded (``ok``), the
+    reasons runs were skipped and the errors of those that failed (None where there are none)."""
+    return {"about": about, "seeds": seeds, "runs": len(ok),
+            "skipped": sorted({r["skipped"] for r in rows if "skipped" in r}) or None,
+            "errors": [{"seed": r["seed"], "error": r["error"]} for r in rows if "error" in r] or None}
+
+
 def summarise(source: str, rows: list[dict], seeds: list[int]) -> dict:
     """The per-source figures."""
     ok = [r for r in rows if "num_xh" in r]
-    out = {"about": SOURCES[source]["about"], "seeds": seeds, "runs": len(ok),
-           "skipped": sorted({r["skipped"] for r in rows if "skipped" in r}) or None,
-           "errors": [{"seed": r["seed"], "error": r["error"]} for r in rows if "error" in r] or None}
+    out = summary_head(SOURCES[source]["about"], seeds, rows, ok)
     if not ok:
         return {**out, "rows": rows}
     ours, base = _stats(ok, "mean_diagonal"), _stats(ok, "baseline")

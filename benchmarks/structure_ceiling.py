@@ -332,10 +332,10 @@ def run_one(source: str, seed: int) -> dict:
 # --------------------------------------------------------------------------------------------- summary
 def summarise(source: str, runs: list[dict], seeds: list[int]) -> dict:
     """The per-source figures: per row, the runs it succeeded on, exact fraction, mean ARI and clusters used."""
+    import robustness
+
     ok = [r for r in runs if "methods" in r]
-    out = {"about": SOURCES[source]["about"], "seeds": seeds, "runs": len(ok),
-           "skipped": sorted({r["skipped"] for r in runs if "skipped" in r}) or None,
-           "errors": [{"seed": r["seed"], "error": r["error"]} for r in runs if "error" in r] or None}
+    out = robustness.summary_head(SOURCES[source]["about"], seeds, runs, ok)
     if not ok:
         return {**out, "details": runs}
     rows = {}

@@ -228,6 +228,7 @@ def _tune_settings(model: GHDBN, train: list[torch.Tensor], assignment: list[int
     :func:`~ghdbn_torch.models.tune.choose_settings` on ``train`` with learning's own ``assignment``; the model
     learned again with the chosen settings and that structure (``model`` itself where the first candidate, the
     settings as given, is chosen), the XH of each demonstration in it, and the record of the choice."""
+    from ..models.specialise import renumbered
     from ..models.tune import candidate_settings, choose_settings
 
     cands = {n: candidate_settings(s, model.config["e_max"]) for n, s in named.items()}
@@ -238,8 +239,7 @@ def _tune_settings(model: GHDBN, train: list[torch.Tensor], assignment: list[int
     chosen, record = choose_settings(train, assignment, learn, cands)
     record["settings"] = _rounded(cands[chosen])
     if cands[chosen]:
-        order = list(dict.fromkeys(assignment))  # XH in order of first appearance, as a given structure needs
-        assignment = [order.index(h) for h in assignment]
+        assignment = renumbered(assignment)[0]  # XH in order of first appearance, as a given structure needs
         model = learn(train, assignment, cands[chosen])
     return model, assignment, record
 

@@ -92,7 +92,7 @@ from .structure import end_prior, standardised
 from .validation import check_sequence
 
 __all__ = ["EVIDENCE", "RESPONSIBILITIES", "RULES", "STRENGTHS", "choose_strength", "conjugate_update",
-           "responsibilities", "specialise"]
+           "renumbered", "responsibilities", "specialise"]
 
 RESPONSIBILITIES = ("smoothed", "nodes")
 #: what one observation of an XH at a node is (module docstring): a demonstration (default) or a frame
@@ -278,6 +278,12 @@ def _check_candidates(candidates) -> tuple[float, ...]:
     return tuple(out)
 
 
+def renumbered(hs: list[int]) -> tuple[list[int], dict[int, int]]:
+    """XH numbered in order of first appearance (what a given structure needs), and the map from old to new."""
+    new: dict[int, int] = {}
+    return [new.setdefault(int(h), len(new)) for h in hs], new
+
+
 def _folds(hs: list[int], folds: int) -> list[int]:
     """The fold of each demonstration: each XH's demonstrations dealt round the folds in order, the next XH
     starting where the last one stopped, so that every fold holds out about as many of each."""
@@ -326,13 +332,10 @@ def choose_strength(model, demos, assignment, learn, candidates=STRENGTHS, *, fo
     per_demo: list[dict[float, float]] = []  # a_ik of each held-out demonstration
     for f in range(folds):
         train = [i for i in range(len(hs)) if fold[i] != f]
-        index: dict[int, int] = {}
-        for i in train:
-            index.setdefault(hs[i], len(index))
+        structure, index = renumbered([hs[i] for i in train])
         held = [i for i in range(len(hs)) if fold[i] == f and hs[i] in index]
         if not held or not train:
             continue
-        structure = [index[hs[i]] for i in train]
         fitted = learn([demos[i] for i in train], structure)
         fz = [_standardised_like(fitted, demos[i]) for i in train]
         totals = _totals(_demo_statistics(fitted, fz, structure, kind, evidence), structure,

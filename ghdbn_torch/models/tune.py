@@ -39,7 +39,7 @@ import math
 import torch
 
 from .select import check_demos
-from .specialise import _folds
+from .specialise import _folds, renumbered
 
 __all__ = ["CANDIDATES", "RULES", "candidate_settings", "chain_score", "choose_settings"]
 
@@ -70,12 +70,6 @@ def chain_score(post: torch.Tensor, labels: torch.Tensor, classes: list[int]) ->
     pred = post.argmax(-1)
     fr = [float((pred[labels == c] == c).double().mean()) for c in classes if bool((labels == c).any())]
     return sum(fr) / len(fr)
-
-
-def _renumbered(given: list[int]) -> tuple[list[int], dict[int, int]]:
-    """XH numbered by first appearance (what a given structure needs), and the map from old to new."""
-    new: dict[int, int] = {}
-    return [new.setdefault(h, len(new)) for h in given], new
 
 
 def _check(demos, assignment, learn, candidates, folds, orders, rule) -> tuple[list, list[int], dict]:
@@ -134,7 +128,7 @@ def choose_settings(demos, assignment, learn, candidates=None, *, folds: int = 3
         train = [i for i, k in enumerate(fold) if k != f]
         if not train:
             continue
-        given, new = _renumbered([hs[i] for i in train])
+        given, new = renumbered([hs[i] for i in train])
         held = [i for i, k in enumerate(fold) if k == f and hs[i] in new]  # an XH the fold model has
         if len({hs[i] for i in held}) < 2:
             continue  # a chain of one XH cannot test switching
