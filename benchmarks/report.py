@@ -506,16 +506,21 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                 "growth_tuning_spread"),
                *((f"map-first-revised, `{c}`", f"robustness_tuning{r}_map_first_revised", f"recognition_tuning_mfr_{c}",
                   f"growth_tuning_mfr_{c}")
-                 for c, r in (("occupancy", ""), ("spread", "_spread"), ("gaussian", "_gaussian"),
-                              ("auto", "_select"))),
-               ("map-first-revised, `auto`, + `specialise: \"auto\"`", "robustness_tuning_batch_specialised",
+                 for c, r in (("occupancy", ""), ("spread", "_spread"), ("gaussian", "_gaussian"))),
+               ("map-first-revised, `auto` among occupancy, spread, gaussian (three)",
+                "robustness_tuning_select_map_first_revised", "recognition_tuning_mfr_auto", "growth_tuning_mfr_auto"),
+               ("map-first-revised, `auto` (three), + `specialise: \"auto\"`", "robustness_tuning_batch_specialised",
                 "recognition_tuning_batch_specialised", None),
-               ("map-first-revised, `auto`, + `tune: \"auto\"` (the protocol's default)", "robustness_tuning_tune",
+               ("map-first-revised, `auto` (three), + `tune: \"auto\"`", "robustness_tuning_tune",
                 "recognition_tuning_tune", None),
-               ("map-first-revised, `auto`, + `tune` + `specialise`", "robustness_tuning_tune_spec",
+               ("map-first-revised, `auto` (three), + `tune` + `specialise`", "robustness_tuning_tune_spec",
                 "recognition_tuning_tune_spec", None),
                ("map-first-revised, `gaussian`, + `tune`", "robustness_tuning_gaussian_tune",
-                "recognition_tuning_gaussian_tune", "growth_tuning_mfr_gaussian"))
+                "recognition_tuning_gaussian_tune", "growth_tuning_mfr_gaussian"),
+               ("map-first-revised, `auto` between spread and gaussian, + `tune`",
+                "robustness_tuning_growth_two", "recognition_tuning_growth_two", "growth_tuning_mfr_two"),
+               ("the same, + `tune`'s `specialised` candidate (the protocol's default)",
+                "robustness_tuning_tune_specialised", "recognition_tuning_tune_specialised", "growth_tuning_mfr_two"))
 
 #: tune's candidate set: the four of ``tune.CANDIDATES`` against the three without the finer map, on the tuning
 #: seeds 0-9, on further tuning seeds 20-29 and on the held-out seeds; rows as DEFAULT_STUDY's

@@ -149,6 +149,41 @@ def test_learn_demos_tune_keeps_the_model_where_the_settings_as_given_are_chosen
     assert kept.assignment == only.assignment
 
 
+def test_the_specialised_candidate_is_the_specialisation_of_the_given_structure(monkeypatch):
+    import ghdbn_torch.models.tune as T
+
+    monkeypatch.setattr(T, "choose_settings", lambda demos, assignment, learn, candidates, **kw: (
+        "specialised", {"chosen": "specialised"}))
+    demos = _three_actions(seed=2)
+    base = learn_demos(demos, {**SETTINGS, "growth": "spread"})
+    tuned = learn_demos(demos, {**SETTINGS, "growth": "spread", "tune": ["specialised"]})
+    order = list(dict.fromkeys(base.assignment))
+    given = [order.index(h) for h in base.assignment]
+    again = learn_demos(demos, {**SETTINGS, "growth": "spread", "structure": given, "specialise": "auto"})
+    assert tuned.model.tuned["settings"] == {"specialise": "auto"}
+    assert tuned.model.specialised == again.model.specialised  # the strength its own cross-validation chose
+    assert tuned.model.num_low_states == base.model.num_low_states * base.model.num_high_states  # a copy per XH
+    x = torch.cat(demos[:3])
+    torch.testing.assert_close(tuned.model.filter(x), again.model.filter(x))
+
+
+def test_a_named_specialise_leaves_the_specialised_candidate_out(monkeypatch):
+    import ghdbn_torch.models.tune as T
+
+    seen = {}
+
+    def first(demos, assignment, learn, candidates, **kw):
+        seen["candidates"] = list(candidates)
+        return "default", {"chosen": "default"}
+
+    monkeypatch.setattr(T, "choose_settings", first)
+    demos = _three_actions(seed=1)
+    learn_demos(demos, {**SETTINGS, "growth": "spread", "tune": "auto", "specialise": 8.0})
+    assert "specialised" not in seen["candidates"] and seen["candidates"][0] == "default"
+    learn_demos(demos, {**SETTINGS, "growth": "spread", "tune": "auto"})
+    assert seen["candidates"] == list(CANDIDATES)
+
+
 @pytest.mark.parametrize("tune", ["yes", ["no such"], [], 3])
 def test_learn_demos_refuses_a_bad_tune_setting_before_learning(tune, monkeypatch):
     from ghdbn_torch import GHDBN

@@ -146,10 +146,11 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             learning goes on with it; the model's attribute ``growth_selected`` (plain JSON) holds the choice and
             the scores; and optionally ``"tune"``: None (default), ``"auto"`` or a list of names of
             :data:`~ghdbn_torch.models.tune.CANDIDATES`: the recognition settings (ITM map, row smoothing,
-            covariances) are then chosen by :func:`~ghdbn_torch.models.tune.choose_settings` over ``train``, on
-            chains of held-out demonstrations scored by learning's own ``assignment`` (no label), and the model is
-            learned again with them and that assignment as its given structure (one pass); the model's attribute
-            ``tuned`` (plain JSON) holds the choice and the scores. It runs before ``"specialise"``.
+            covariances, action-specific nodes) are then chosen by :func:`~ghdbn_torch.models.tune.choose_settings`
+            over ``train``, on chains of held-out demonstrations scored by learning's own ``assignment`` (no
+            label), and the model is learned again with them and that assignment as its given structure (one
+            pass); the model's attribute ``tuned`` (plain JSON) holds the choice and the scores. It runs before
+            ``"specialise"``; where ``"specialise"`` is named, tune leaves its own ``"specialised"`` candidate out.
         epochs: passes over the demonstrations.
         labels: the true action of each demonstration, recorded in the log beside what the model
             did (never passed to the model).
@@ -164,6 +165,8 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     tune = None if tune is None else _tune_candidates(tune)  # checked before anything is learned
     if special is not None and not isinstance(special, dict):
         special = {"strength": special}
+    if special is not None and tune is not None:  # the caller decided specialisation: tune does not choose it
+        tune.pop("specialised", None)
     decided = None
     if not isinstance(structure, str):  # a given XH per demonstration
         decided = [int(h) for h in structure]

@@ -37,6 +37,17 @@ themselves, a structure finer than the actions can predict held-out demonstratio
 need not prefer the actions' partition. The choice avoids every criterion's worst failures but does not reach, on
 every source, the best fixed criterion of that source.
 
+**Which candidates.** :data:`CANDIDATES` are ``"spread"`` and ``"gaussian"``. It once included ``"occupancy"``
+(listed first). On the tuning seeds 0-9 of the structure ceiling
+(``benchmarks/results/structure_ceiling_tuning.json``) it was the worst of the three criteria on every source (exact
+structure 20/10/30/0/0/10% on tracks, videos, BasicMotions, GunPoint, vowels and the paper's protocol, against
+20/20/100/0/0/20% for ``"spread"`` and 70/70/40/0/0/70% for ``"gaussian"``), its partition was often ``"spread"``'s
+(``"spread"`` is its model with each node's frames' spread added), and where the held-out likelihood chose it, it
+took the place of a better criterion. Choosing between the two others alone, on the same seeds and the same scores:
+exact structure 70/40/80/0/0/70% against 60/40/80/0/0/50% with it, and the protocol's mean diagonal (with
+``tune="auto"``) 73.2/67.6/72.9/52.2/73.3/82.1% against 72.8/66.4/72.9/51.8/71.2/81.4%: no source lower
+(``benchmarks/results/robustness_tuning_growth_two.json``, ``recognition_tuning_growth_two.json``).
+
 The candidate of the highest score is chosen, the first listed among equals (within 1e-12). Learning is
 deterministic, so the choice is too. The costs: ``folds × len(candidates)`` learnings on (folds − 1)/folds of the
 demonstrations, then the caller's one with the chosen criterion.
@@ -54,8 +65,11 @@ from .specialise import _folds
 __all__ = ["CANDIDATES", "SCORES", "check_candidates", "check_demos", "choose_growth", "demonstration_log_likelihood",
            "fold_of", "held_out_scores"]
 
-#: the criteria ``growth="auto"`` chooses among (each works with ``structure="map-first-revised"``)
-CANDIDATES = ("occupancy", "spread", "gaussian")
+#: the criteria ``growth="auto"`` chooses among (each works with ``structure="map-first-revised"``). ``"occupancy"``
+#: can be named (``growth=["occupancy", ...]``) but is not among them: on the tuning seeds (module docstring, "Which
+#: candidates") it was the worst criterion on every source, and ``"spread"`` is its model with the frames' spread at
+#: each node added
+CANDIDATES = ("spread", "gaussian")
 #: the held-out scores :func:`choose_growth` can rank by
 SCORES = ("log_likelihood", "demonstration", "decisiveness")
 

@@ -28,6 +28,17 @@ deviation over the chains / √chains): held-out training demonstrations are nea
 than new performances are (:mod:`.specialise` measured it), so a small gain on them is not taken as a gain on test
 frames. ``"best"``: the best mean, the first listed among equals.
 
+**Action-specific nodes.** ``"specialised"`` learns as the settings as given do and then specialises the model
+(:mod:`.specialise`): the learner's ``settings`` are those of
+:func:`~ghdbn_torch.experiments.protocol.learn_demos`, where ``"specialise"`` is one of them. It joined the candidates
+after the other four, on the tuning seeds 0-9 (robustness suite and the paper's protocol, with ``growth="auto"``
+between ``"spread"`` and ``"gaussian"``): BasicMotions' mean diagonal rose from 72.9% to 78.6% (it was chosen in 7
+runs of 10, and gained in 6), GunPoint's from 52.2% to 52.4%, the paper's protocol moved from 82.13% to 82.07%, and
+the tabletop sources and the vowels were unchanged (``benchmarks/results/robustness_tuning_tune_specialised.json``,
+``recognition_tuning_tune_specialised.json``). Specialising always, instead, lowers the paper's protocol by 1.6
+points. Where it is chosen, the model has H·L XL states. A caller that names ``"specialise"`` itself has decided it,
+and :func:`~ghdbn_torch.experiments.protocol.learn_demos` then leaves this candidate out.
+
 Learning is deterministic and the chain orders come from ``seed``, so the choice is too. The cost:
 ``folds × len(candidates)`` learnings with a given structure on (folds − 1)/folds of the demonstrations, and the
 filtering of ``folds × orders × len(candidates)`` chains.
@@ -45,9 +56,11 @@ __all__ = ["CANDIDATES", "RULES", "candidate_settings", "chain_score", "choose_s
 
 #: the candidate settings ``tune="auto"`` chooses among, by name; the first is the model's own. ``"finer map"``
 #: halves the ITM's insertion distance (from the model's own e_max) with room for 600 nodes; ``"sharp rows"``
-#: leaves each XH's rows nearly unsmoothed; ``"fixed covariances"`` keeps the node Gaussians at init_variance·I
+#: leaves each XH's rows nearly unsmoothed; ``"fixed covariances"`` keeps the node Gaussians at init_variance·I;
+#: ``"specialised"`` gives every XH its own copy of the nodes (:func:`~ghdbn_torch.models.specialise.specialise`,
+#: its strength chosen by its own cross-validation, ``"auto"``, which may keep the shared nodes)
 CANDIDATES = {"default": {}, "finer map": {"e_max_scale": 0.5, "max_nodes": 600}, "sharp rows": {"prob_floor": 1e-4},
-              "fixed covariances": {"covariance": "fixed"}}
+              "fixed covariances": {"covariance": "fixed"}, "specialised": {"specialise": "auto"}}
 RULES = ("one-standard-error", "best")
 
 
@@ -99,8 +112,8 @@ def choose_settings(demos, assignment, learn, candidates=None, *, folds: int = 3
         demos: the N training demonstrations, each (T_i, D), in the units ``learn`` takes.
         assignment: the XH of each demonstration (learning's own; no label).
         learn: ``learn(demos, given, settings)`` -> a GHDBN learned from ``demos`` with ``given`` XH per
-            demonstration (numbered by first appearance) and the GHDBN keyword arguments ``settings`` over the
-            caller's own.
+            demonstration (numbered by first appearance) and the settings ``settings`` (GHDBN keyword arguments, and
+            ``"specialise"`` as :func:`~ghdbn_torch.experiments.protocol.learn_demos` takes it) over the caller's own.
         candidates: name -> settings (GHDBN keyword arguments, already resolved: see :func:`candidate_settings`);
             the first is the reference the rule keeps unless another does clearly better. Default :data:`CANDIDATES`
             with ``e_max_scale`` left unresolved is refused: resolve it first.
