@@ -129,7 +129,8 @@ def test_learn_demos_tune_learns_the_chosen_settings_on_its_own_structure():
     assert tuned.assignment == again.assignment
 
 
-def test_learn_demos_tune_keeps_the_model_where_the_settings_as_given_are_chosen(monkeypatch):
+def _choose_the_first(monkeypatch) -> dict:
+    """choose_settings replaced by one that records the candidates it is given and chooses the settings as given."""
     import ghdbn_torch.models.tune as T
 
     seen = {}
@@ -139,6 +140,11 @@ def test_learn_demos_tune_keeps_the_model_where_the_settings_as_given_are_chosen
         return "default", {"chosen": "default"}
 
     monkeypatch.setattr(T, "choose_settings", first)
+    return seen
+
+
+def test_learn_demos_tune_keeps_the_model_where_the_settings_as_given_are_chosen(monkeypatch):
+    seen = _choose_the_first(monkeypatch)
     demos = _three_actions(seed=1)
     only = learn_demos(demos, {**SETTINGS, "growth": "spread"})
     kept = learn_demos(demos, {**SETTINGS, "growth": "spread", "tune": ["sharp rows"]})
@@ -168,15 +174,7 @@ def test_the_specialised_candidate_is_the_specialisation_of_the_given_structure(
 
 
 def test_a_named_specialise_leaves_the_specialised_candidate_out(monkeypatch):
-    import ghdbn_torch.models.tune as T
-
-    seen = {}
-
-    def first(demos, assignment, learn, candidates, **kw):
-        seen["candidates"] = list(candidates)
-        return "default", {"chosen": "default"}
-
-    monkeypatch.setattr(T, "choose_settings", first)
+    seen = _choose_the_first(monkeypatch)
     demos = _three_actions(seed=1)
     learn_demos(demos, {**SETTINGS, "growth": "spread", "tune": "auto", "specialise": 8.0})
     assert "specialised" not in seen["candidates"] and seen["candidates"][0] == "default"
