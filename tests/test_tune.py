@@ -9,7 +9,8 @@ import torch
 
 from ghdbn_torch.experiments.protocol import learn_demos
 from ghdbn_torch.models.specialise import _folds
-from ghdbn_torch.models.tune import CANDIDATES, candidate_settings, chain_score, choose_settings
+from ghdbn_torch.models.tune import (CANDIDATES, OPTIONAL_CANDIDATES, candidate_settings, chain_score,
+                                     choose_settings)
 
 F64 = torch.float64
 SETTINGS = {"dtype": F64, "scaling": "fixed", "feature_mean": [0.0, 0.0], "feature_std": [1.0, 1.0]}
@@ -180,6 +181,32 @@ def test_a_named_specialise_leaves_the_specialised_candidate_out(monkeypatch):
     assert "specialised" not in seen["candidates"] and seen["candidates"][0] == "default"
     learn_demos(demos, {**SETTINGS, "growth": "spread", "tune": "auto"})
     assert seen["candidates"] == list(CANDIDATES)
+
+
+def test_action_gaussians_is_taken_by_name_only_and_gives_each_xh_its_own_gaussian(monkeypatch):
+    import ghdbn_torch.models.tune as T
+
+    seen = {}
+
+    def pick(demos, assignment, learn, candidates, **kw):
+        seen["candidates"] = list(candidates)
+        return list(candidates)[-1], {"chosen": list(candidates)[-1]}
+
+    monkeypatch.setattr(T, "choose_settings", pick)
+    demos = _three_actions(seed=3)
+    learn_demos(demos, {**SETTINGS, "growth": "spread", "tune": "auto"})
+    assert "action gaussians" not in seen["candidates"] and "action gaussians" not in CANDIDATES
+    res = learn_demos(demos, {**SETTINGS, "growth": "spread", "tune": ["action gaussians"]})
+    assert seen["candidates"] == ["default", "action gaussians"]
+    m, H = res.model, res.model.num_high_states
+    L = m.num_low_states // H
+    assert L <= 2 and m.num_low_states == H * L  # the ITM's first nodes only, copied per XH
+    blocks = m.params().means.reshape(H, L, -1).mean(1)  # each XH's copies, fitted to its own frames
+    own = torch.stack([torch.cat([d for d, a in zip(demos, res.assignment) if a == h]).mean(0) for h in range(H)])
+    assert torch.equal(torch.cdist(blocks, own).argmin(-1), torch.arange(H))  # nearest its own XH's frames
+    learn_demos(demos, {**SETTINGS, "growth": "spread", "tune": ["action gaussians", "sharp rows"], "specialise": 8.0})
+    assert seen["candidates"] == ["default", "sharp rows"]  # a named specialise leaves out what specialises
+    assert OPTIONAL_CANDIDATES["action gaussians"]["specialise"] == {"strength": 1.0, "evidence": "frame"}
 
 
 @pytest.mark.parametrize("tune", ["yes", ["no such"], [], 3])

@@ -145,12 +145,13 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             settings (``"growth_folds"``, default 3, folds; ``"growth_score"``, default ``"log_likelihood"``), and
             learning goes on with it; the model's attribute ``growth_selected`` (plain JSON) holds the choice and
             the scores; and optionally ``"tune"``: None (default), ``"auto"`` or a list of names of
-            :data:`~ghdbn_torch.models.tune.CANDIDATES`: the recognition settings (ITM map, row smoothing,
-            covariances, action-specific nodes) are then chosen by :func:`~ghdbn_torch.models.tune.choose_settings`
+            :data:`~ghdbn_torch.models.tune.CANDIDATES` (or of ``OPTIONAL_CANDIDATES``): the recognition settings
+            (ITM map, row smoothing, covariances, action-specific nodes) are then chosen by
+            :func:`~ghdbn_torch.models.tune.choose_settings`
             over ``train``, on chains of held-out demonstrations scored by learning's own ``assignment`` (no
             label), and the model is learned again with them and that assignment as its given structure (one
             pass); the model's attribute ``tuned`` (plain JSON) holds the choice and the scores. It runs before
-            ``"specialise"``; where ``"specialise"`` is named, tune leaves its own ``"specialised"`` candidate out.
+            ``"specialise"``; where ``"specialise"`` is named, tune leaves out its candidates that specialise.
         epochs: passes over the demonstrations.
         labels: the true action of each demonstration, recorded in the log beside what the model
             did (never passed to the model).
@@ -166,7 +167,7 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     if special is not None and not isinstance(special, dict):
         special = {"strength": special}
     if special is not None and tune is not None:  # the caller decided specialisation: tune does not choose it
-        tune.pop("specialised", None)
+        tune = {n: v for n, v in tune.items() if "specialise" not in v}
     decided = None
     if not isinstance(structure, str):  # a given XH per demonstration
         decided = [int(h) for h in structure]
@@ -216,13 +217,14 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
 def _tune_candidates(tune) -> dict:
     """``tune`` of :func:`learn_demos` as the candidates it names (the settings as given first); ValueError for
     anything but ``"auto"`` or a non-empty list of names of :data:`~ghdbn_torch.models.tune.CANDIDATES`."""
-    from ..models.tune import CANDIDATES
+    from ..models.tune import CANDIDATES, OPTIONAL_CANDIDATES
 
     if isinstance(tune, str) and tune == "auto":
         return dict(CANDIDATES)
-    if isinstance(tune, (list, tuple)) and tune and all(isinstance(n, str) and n in CANDIDATES for n in tune):
-        return {n: CANDIDATES[n] for n in dict.fromkeys(["default", *tune])}
-    raise ValueError(f"tune must be 'auto' or a list of candidate names from {list(CANDIDATES)}, got {tune!r}")
+    named = {**CANDIDATES, **OPTIONAL_CANDIDATES}
+    if isinstance(tune, (list, tuple)) and tune and all(isinstance(n, str) and n in named for n in tune):
+        return {n: named[n] for n in dict.fromkeys(["default", *tune])}
+    raise ValueError(f"tune must be 'auto' or a list of candidate names from {list(named)}, got {tune!r}")
 
 
 def _tune_settings(model: GHDBN, train: list[torch.Tensor], assignment: list[int], kwargs: dict,

@@ -39,6 +39,17 @@ the tabletop sources and the vowels were unchanged (``benchmarks/results/robustn
 points. Where it is chosen, the model has H·L XL states. A caller that names ``"specialise"`` itself has decided it,
 and :func:`~ghdbn_torch.experiments.protocol.learn_demos` then leaves this candidate out.
 
+**One Gaussian per action** (:data:`OPTIONAL_CANDIDATES`, by name only). The recognition ceiling's per-frame
+Gaussian per action, a supervised reference with no dynamics, matched the tuned baseline on the tabletop and the
+vowels, far above the GHDBN with the labelled structure. ``"action gaussians"`` gives each learned XH one Gaussian of
+its own, its XH-level dynamics kept. As a sixth candidate on the tuning seeds 0-9 it raised the tabletop tracks from
+73.2% to 79.1%, the tracked videos from 67.6% to 76.2% and BasicMotions from 78.6% to 85.3%, and left GunPoint and the
+vowels where they were. But it took the paper's protocol from 82.1% to 76.7%: the chains chose it on 3 of 10 seeds,
+and on two of them the continuous test videos fell to 51% and 59% (why was not measured; a continuous activity
+has frames between two actions, which chained demonstrations lack).
+(``benchmarks/results/robustness_tuning_action_gaussians.json``, ``recognition_tuning_action_gaussians.json``.) It
+is not among :data:`CANDIDATES` until the chains can tell such activities apart.
+
 Learning is deterministic and the chain orders come from ``seed``, so the choice is too. The cost:
 ``folds × len(candidates)`` learnings with a given structure on (folds − 1)/folds of the demonstrations, and the
 filtering of ``folds × orders × len(candidates)`` chains.
@@ -52,7 +63,7 @@ import torch
 from .select import check_demos
 from .specialise import _folds, renumbered
 
-__all__ = ["CANDIDATES", "RULES", "candidate_settings", "chain_score", "choose_settings"]
+__all__ = ["CANDIDATES", "OPTIONAL_CANDIDATES", "RULES", "candidate_settings", "chain_score", "choose_settings"]
 
 #: the candidate settings ``tune="auto"`` chooses among, by name; the first is the model's own. ``"finer map"``
 #: halves the ITM's insertion distance (from the model's own e_max) with room for 600 nodes; ``"sharp rows"``
@@ -61,6 +72,14 @@ __all__ = ["CANDIDATES", "RULES", "candidate_settings", "chain_score", "choose_s
 #: its strength chosen by its own cross-validation, ``"auto"``, which may keep the shared nodes)
 CANDIDATES = {"default": {}, "finer map": {"e_max_scale": 0.5, "max_nodes": 600}, "sharp rows": {"prob_floor": 1e-4},
               "fixed covariances": {"covariance": "fixed"}, "specialised": {"specialise": "auto"}}
+#: candidates ``tune`` takes only by name (``tune=[..., "action gaussians"]``), never under ``"auto"``. ``"action
+#: gaussians"``: one Gaussian per XH over all its frames, and no map to speak of: an insertion distance a thousand
+#: times the model's own leaves the ITM its first nodes (at most two), the node covariances start at
+#: init_variance 1 (standardised units), and every XH's copies are fitted to its own frames
+#: (:func:`~ghdbn_torch.models.specialise.specialise`, frames as the evidence, strength 1). Module docstring, "One
+#: Gaussian per action", for why it is not among :data:`CANDIDATES`
+OPTIONAL_CANDIDATES = {"action gaussians": {"e_max_scale": 1000.0, "init_variance": 1.0,
+                                            "specialise": {"strength": 1.0, "evidence": "frame"}}}
 RULES = ("one-standard-error", "best")
 
 
