@@ -522,7 +522,9 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                ("the same, + `tune`'s `specialised` candidate (the protocol's default)",
                 "robustness_tuning_tune_specialised", "recognition_tuning_tune_specialised", "growth_tuning_mfr_two"),
                ("the same, specialising always (`specialise: \"auto\"` named)", "robustness_tuning_tune_spec_always",
-                "recognition_tuning_tune_spec_always", None))
+                "recognition_tuning_tune_spec_always", None),
+               ("the default, + `tune`'s optional `action gaussians` (named)", "robustness_tuning_action_gaussians",
+                "recognition_tuning_action_gaussians", None))
 
 #: tune's candidate set: the four of ``tune.CANDIDATES`` against the three without the finer map, on the tuning
 #: seeds 0-9, on further tuning seeds 20-29 and on the held-out seeds; rows as DEFAULT_STUDY's
