@@ -41,10 +41,10 @@ and :func:`~ghdbn_torch.experiments.protocol.learn_demos` then leaves this candi
 
 **One Gaussian per action** (:data:`OPTIONAL_CANDIDATES`, by name only). The recognition ceiling's per-frame
 Gaussian per action, a supervised reference with no dynamics, matched the tuned baseline on the tabletop and the
-vowels, far above the GHDBN with the labelled structure. ``"action gaussians"`` gives each learned XH one Gaussian of
-its own, its XH-level dynamics kept. As a sixth candidate on the tuning seeds 0-9 it raised the tabletop tracks from
-73.2% to 79.1%, the tracked videos from 67.6% to 76.2% and BasicMotions from 78.6% to 85.3%, and left GunPoint and the
-vowels where they were. But it took the paper's protocol from 82.1% to 76.7%: the chains chose it on 3 of 10 seeds,
+vowels, far above the GHDBN with the labelled structure. ``"action gaussians"`` gives each learned XH a Gaussian of
+its own (two at most: the ITM's first two nodes, each copied per XH), its XH-level dynamics kept. As a sixth
+candidate on the tuning seeds 0-9 it raised the tabletop tracks from 73.2% to 79.1%, the tracked videos from 67.6% to
+76.2% and BasicMotions from 78.6% to 85.3%, and left GunPoint and the vowels where they were. But it took the paper's protocol from 82.1% to 76.7%: the chains chose it on 3 of 10 seeds,
 and on two of them the continuous test videos fell to 51% and 59% (why was not measured; a continuous activity
 has frames between two actions, which chained demonstrations lack).
 (``benchmarks/results/robustness_tuning_action_gaussians.json``, ``recognition_tuning_action_gaussians.json``.) It
@@ -73,8 +73,8 @@ __all__ = ["CANDIDATES", "OPTIONAL_CANDIDATES", "RULES", "candidate_settings", "
 CANDIDATES = {"default": {}, "finer map": {"e_max_scale": 0.5, "max_nodes": 600}, "sharp rows": {"prob_floor": 1e-4},
               "fixed covariances": {"covariance": "fixed"}, "specialised": {"specialise": "auto"}}
 #: candidates ``tune`` takes only by name (``tune=[..., "action gaussians"]``), never under ``"auto"``. ``"action
-#: gaussians"``: one Gaussian per XH over all its frames, and no map to speak of: an insertion distance a thousand
-#: times the model's own leaves the ITM its first nodes (at most two), the node covariances start at
+#: gaussians"``: each XH's own Gaussians (two at most) over its frames, and no map to speak of: an insertion distance
+#: a thousand times the model's own leaves the ITM its first nodes (at most two), the node covariances start at
 #: init_variance 1 (standardised units), and every XH's copies are fitted to its own frames
 #: (:func:`~ghdbn_torch.models.specialise.specialise`, frames as the evidence, strength 1). Module docstring, "One
 #: Gaussian per action", for why it is not among :data:`CANDIDATES`
