@@ -44,11 +44,12 @@ Gaussian per action, a supervised reference with no dynamics, matched the tuned 
 vowels, far above the GHDBN with the labelled structure. ``"action gaussians"`` gives each learned XH a Gaussian of
 its own (two at most: the ITM's first two nodes, each copied per XH), its XH-level dynamics kept. As a sixth
 candidate on the tuning seeds 0-9 it raised the tabletop tracks from 73.2% to 79.1%, the tracked videos from 67.6% to
-76.2% and BasicMotions from 78.6% to 85.3%, and left GunPoint and the vowels where they were. But it took the paper's protocol from 82.1% to 76.7%: the chains chose it on 3 of 10 seeds,
-and on two of them the continuous test videos fell to 51% and 59% (why was not measured; a continuous activity
-has frames between two actions, which chained demonstrations lack).
-(``benchmarks/results/robustness_tuning_action_gaussians.json``, ``recognition_tuning_action_gaussians.json``.) It
-is not among :data:`CANDIDATES` until the chains can tell such activities apart.
+76.2% and BasicMotions from 78.6% to 85.3%, and left GunPoint and the vowels where they were. But it took the paper's
+protocol from 82.1% to 76.7%: the chains chose it on 3 of 10 seeds, and on two of them the continuous test videos
+fell to 51% and 59% (why was not measured; a continuous activity has frames between two actions, which chained
+demonstrations lack). (``benchmarks/results/robustness_tuning_action_gaussians.json``,
+``recognition_tuning_action_gaussians.json``.) It is not among :data:`CANDIDATES` until the chains can tell such
+activities apart.
 
 Learning is deterministic and the chain orders come from ``seed``, so the choice is too. The cost:
 ``folds × len(candidates)`` learnings with a given structure on (folds − 1)/folds of the demonstrations, and the
