@@ -55,7 +55,8 @@ from multiprocessing import get_context  # noqa: E402
 import numpy as np  # noqa: E402
 from _args import model_settings  # noqa: E402
 from _results import write_results  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
-from robustness import SOURCES, _make, _seeds  # noqa: E402
+from _args import seed_list  # noqa: E402
+from robustness import SOURCES, _make  # noqa: E402
 
 DEFAULT_MODEL = '{"growth": "occupancy", "structure": "map-first"}'
 MORE_DEMOS = 10  # demonstrations per action of the "more demos" variant
@@ -267,7 +268,7 @@ def main() -> None:
     ap.add_argument("--out", help="results file (default benchmarks/results/ceiling_sources.json)")
     args = ap.parse_args()
     model = model_settings(ap, args)
-    plan = {s: (_seeds(args.seeds) if args.seeds else SOURCES[s]["seeds"])[:args.max_seeds] for s in args.sources}
+    plan = {s: (seed_list(args.seeds) if args.seeds else SOURCES[s]["seeds"])[:args.max_seeds] for s in args.sources}
     tasks = sorted(((s, x) for s, xs in plan.items() for x in xs), key=lambda t: -SOURCES[t[0]]["cost"])
     runs: dict[str, list] = {s: [] for s in plan}
     t0 = time.perf_counter()

@@ -36,7 +36,8 @@ import time
 import warnings
 
 import torch
-from _results import write_results  # benchmarks/ is on sys.path when run as a script
+from _args import seed_list  # benchmarks/ is on sys.path when run as a script
+from _results import write_results
 
 from ghdbn_torch import GHDBN, _numba, single_thread
 from ghdbn_torch.synthetic import synthetic_action
@@ -132,11 +133,6 @@ def first_compiled_call() -> float:
     return time.perf_counter() - t0
 
 
-def _seeds(text: str) -> list[int]:
-    a, _, b = text.partition("-")
-    return list(range(int(a), int(b or a) + 1))
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="L = 100 only, best of 2, agreement on seeds 0-1")
@@ -149,7 +145,7 @@ def main() -> None:
         raise SystemExit("benchmarks/learning.py compares the compiled path: it needs numba (pip install -e '.[fast]')")
     sizes = args.sizes or ([100] if args.quick else [20, 50, 100])
     repeats = args.repeats or (2 if args.quick else 5)
-    seeds = _seeds(args.seeds or ("0-1" if args.quick else "0-9"))
+    seeds = seed_list([args.seeds or ("0-1" if args.quick else "0-9")])
     cores = os.cpu_count() or 1
     load_start = load()
     verdict = "quiet" if load_start[0] < 0.25 * cores else "busy"

@@ -193,9 +193,6 @@ def summarise(source: str, rows: list[dict], seeds: list[int]) -> dict:
     return out
 
 
-_seeds = seed_list  # (ceiling_sources.py imports it from here)
-
-
 def _pct(s: dict | None) -> str:
     return "-" if s is None else f"{100 * s['mean']:5.1f} ± {100 * s['std']:4.1f} (min {100 * s['min']:5.1f})"
 
@@ -228,7 +225,7 @@ def main() -> None:
     model = model_settings(ap, args)
     plan = {}
     for s in args.sources:
-        seeds = _seeds(args.seeds) if args.seeds else SOURCES[s]["seeds"]
+        seeds = seed_list(args.seeds) if args.seeds else SOURCES[s]["seeds"]
         plan[s] = seeds[:1 if s == "tabletop-videos" else 2] if args.quick else seeds
     tasks = sorted(((s, seed) for s, seeds in plan.items() for seed in seeds), key=lambda t: -SOURCES[t[0]]["cost"])
     rows: dict[str, list] = {s: [] for s in plan}

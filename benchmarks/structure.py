@@ -38,7 +38,8 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 from _results import write_results  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
-from robustness import SOURCES, _make, _seeds  # noqa: E402
+from _args import seed_list  # noqa: E402
+from robustness import SOURCES, _make  # noqa: E402
 
 # (evidence, weighting, kappa): the candidates compared; ("occupancy", "frames") is the current criterion's model
 CANDIDATES = [("occupancy", "frames", 1.0), ("occupancy", "ar1", 1.0), ("occupancy", "residual", 1.0),
@@ -183,7 +184,7 @@ def main() -> None:
     names = [_name(c) for c in cands]
     if args.hmm_sources is not None:
         HMM_SOURCES[:] = args.hmm_sources
-    seeds = _seeds(args.seeds)
+    seeds = seed_list(args.seeds)
     t0 = time.perf_counter()
     rows: dict[str, list] = {}
     for s in sources:

@@ -147,11 +147,11 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             the scores; and optionally ``"tune"``: None (default), ``"auto"`` or a list of names of
             :data:`~ghdbn_torch.models.tune.CANDIDATES` (or of ``OPTIONAL_CANDIDATES``): the recognition settings
             (ITM map, row smoothing, covariances, action-specific nodes) are then chosen by
-            :func:`~ghdbn_torch.models.tune.choose_settings`
-            over ``train``, on chains of held-out demonstrations scored by learning's own ``assignment`` (no
-            label), and the model is learned again with them and that assignment as its given structure (one
-            pass); the model's attribute ``tuned`` (plain JSON) holds the choice and the scores. It runs before
-            ``"specialise"``; where ``"specialise"`` is named, tune leaves out its candidates that specialise.
+            :func:`~ghdbn_torch.models.tune.choose_settings` over ``train``, on chains of held-out demonstrations
+            scored by learning's own ``assignment`` (no label), and the model is learned again with them and that
+            assignment as its given structure (one pass); the model's attribute ``tuned`` (plain JSON) holds the
+            choice and the scores. It runs before ``"specialise"``; where ``"specialise"`` is named, tune leaves out
+            its candidates that specialise.
         epochs: passes over the demonstrations.
         labels: the true action of each demonstration, recorded in the log beside what the model
             did (never passed to the model).
@@ -163,11 +163,9 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     structure = kwargs.pop("structure", "online")
     special = kwargs.pop("specialise", None)
     tune = kwargs.pop("tune", None)
-    tune = None if tune is None else _tune_candidates(tune)  # checked before anything is learned
+    tune = None if tune is None else _tune_candidates(tune, special is not None)  # checked before learning
     if special is not None and not isinstance(special, dict):
         special = {"strength": special}
-    if special is not None and tune is not None:  # the caller decided specialisation: tune does not choose it
-        tune = {n: v for n, v in tune.items() if "specialise" not in v}
     decided = None
     if not isinstance(structure, str):  # a given XH per demonstration
         decided = [int(h) for h in structure]
@@ -214,17 +212,21 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     return LearnedDemos(model, log, assignment)
 
 
-def _tune_candidates(tune) -> dict:
-    """``tune`` of :func:`learn_demos` as the candidates it names (the settings as given first); ValueError for
-    anything but ``"auto"`` or a non-empty list of names of :data:`~ghdbn_torch.models.tune.CANDIDATES`."""
+def _tune_candidates(tune, specialise_named: bool = False) -> dict:
+    """``tune`` of :func:`learn_demos` as the candidates it names (the settings as given first), less those that
+    specialise where the caller named ``"specialise"`` itself (it has decided that); ValueError for anything but
+    ``"auto"`` or a non-empty list of names of :data:`~ghdbn_torch.models.tune.CANDIDATES` and
+    :data:`~ghdbn_torch.models.tune.OPTIONAL_CANDIDATES`."""
     from ..models.tune import CANDIDATES, OPTIONAL_CANDIDATES
 
-    if isinstance(tune, str) and tune == "auto":
-        return dict(CANDIDATES)
     named = {**CANDIDATES, **OPTIONAL_CANDIDATES}
-    if isinstance(tune, (list, tuple)) and tune and all(isinstance(n, str) and n in named for n in tune):
-        return {n: named[n] for n in dict.fromkeys(["default", *tune])}
-    raise ValueError(f"tune must be 'auto' or a list of candidate names from {list(named)}, got {tune!r}")
+    if isinstance(tune, str) and tune == "auto":
+        out = dict(CANDIDATES)
+    elif isinstance(tune, (list, tuple)) and tune and all(isinstance(n, str) and n in named for n in tune):
+        out = {n: named[n] for n in dict.fromkeys(["default", *tune])}
+    else:
+        raise ValueError(f"tune must be 'auto' or a list of candidate names from {list(named)}, got {tune!r}")
+    return {n: v for n, v in out.items() if not (specialise_named and "specialise" in v)}
 
 
 def _tune_settings(model: GHDBN, train: list[torch.Tensor], assignment: list[int], kwargs: dict,

@@ -37,7 +37,7 @@ runs of 10, and gained in 6), GunPoint's from 52.2% to 52.4%, the paper's protoc
 the tabletop sources and the vowels were unchanged (``benchmarks/results/robustness_tuning_tune_specialised.json``,
 ``recognition_tuning_tune_specialised.json``). Specialising always, instead, lowers the paper's protocol by 1.6
 points. Where it is chosen, the model has H·L XL states. A caller that names ``"specialise"`` itself has decided it,
-and :func:`~ghdbn_torch.experiments.protocol.learn_demos` then leaves this candidate out.
+and :func:`~ghdbn_torch.experiments.protocol.learn_demos` then leaves out every candidate that specialises.
 
 **One Gaussian per action** (:data:`OPTIONAL_CANDIDATES`, by name only). The recognition ceiling's per-frame
 Gaussian per action, a supervised reference with no dynamics, matched the tuned baseline on the tabletop and the
