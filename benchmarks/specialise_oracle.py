@@ -33,7 +33,8 @@ from multiprocessing import get_context  # noqa: E402
 import numpy as np  # noqa: E402
 from _args import model_settings  # noqa: E402
 from _results import write_results  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
-from robustness import SOURCES, _make, _seeds  # noqa: E402
+from _args import seed_list  # noqa: E402
+from robustness import SOURCES, _make  # noqa: E402
 
 DEFAULT_MODEL = '{"growth": "occupancy", "structure": "map-first"}'
 CHEAP = ("tabletop-tracks", "aeon-basicmotions", "aeon-gunpoint", "recorded-japanesevowels")
@@ -95,7 +96,7 @@ def main() -> None:
     ap.add_argument("--out", help="results file (default benchmarks/results/robustness_specialised_oracle.json)")
     args = ap.parse_args()
     model = model_settings(ap, args)
-    seeds = _seeds(args.seeds)
+    seeds = seed_list(args.seeds)
     tasks = sorted(((s, x) for s in args.sources for x in seeds), key=lambda t: -SOURCES[t[0]]["cost"])
     runs: dict[str, list] = {s: [] for s in args.sources}
     t0 = time.perf_counter()
