@@ -162,10 +162,20 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     kwargs = dict(model_kwargs or {})
     structure = kwargs.pop("structure", "online")
     special = kwargs.pop("specialise", None)
+    refined = kwargs.pop("refine", None)
+    if special is not None and refined is not None:
+        raise ValueError("name 'specialise' or 'refine', not both: each replaces the XL Gaussians learning gave, "
+                         f"got specialise={special!r} and refine={refined!r}")
     tune = kwargs.pop("tune", None)
-    tune = None if tune is None else _tune_candidates(tune, special is not None)  # checked before learning
+    # checked before learning; a caller that names specialise or refine has decided the emissions
+    tune = None if tune is None else _tune_candidates(tune, special is not None or refined is not None)
     if special is not None and not isinstance(special, dict):
         special = {"strength": special}
+    if refined is not None and not isinstance(refined, dict):
+        if isinstance(refined, bool) or not isinstance(refined, int):
+            raise ValueError(f"refine must be None, an int (XL states per XH) or a dict of refine's keywords, "
+                             f"got {refined!r}")
+        refined = {"states": refined}
     decided = None
     if not isinstance(structure, str):  # a given XH per demonstration
         decided = [int(h) for h in structure]
@@ -205,6 +215,10 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             return learn_demos(demos, {**kwargs, "structure": given}).model
 
         model = specialise(model, list(train), assignment, learn=relearn, **special)
+    if refined is not None:
+        from ..models.refine import refine
+
+        model = refine(model, list(train), assignment, **refined)
     if selected is not None:
         model.growth_selected = selected
     if tune is not None:
@@ -226,7 +240,7 @@ def _tune_candidates(tune, specialise_named: bool = False) -> dict:
         out = {n: named[n] for n in dict.fromkeys(["default", *tune])}
     else:
         raise ValueError(f"tune must be 'auto' or a list of candidate names from {list(named)}, got {tune!r}")
-    return {n: v for n, v in out.items() if not (specialise_named and "specialise" in v)}
+    return {n: v for n, v in out.items() if not (specialise_named and ("specialise" in v or "refine" in v))}
 
 
 def _tune_settings(model: GHDBN, train: list[torch.Tensor], assignment: list[int], kwargs: dict,

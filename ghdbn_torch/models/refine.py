@@ -1,0 +1,275 @@
+"""Each XH's low-level chain fitted again, by Baum-Welch, on the demonstrations learning gave it.
+
+Notation: H = XH states, K = ``states`` (XL states per XH in the result), D = features, N_h = the
+demonstrations of XH h, z = standardised frames (the model's own scaling).
+
+**Why.** Learning decides the structure (which demonstration is which action) and, at the same time, lays one
+ITM map that every XH shares, its Gaussians updated online by EM(η) in one pass. An action is then told apart only
+by the path it takes over nodes it shares with the others. Once the structure is decided and every demonstration is
+at hand, nothing stops each XH from having a chain of its own, fitted to its own frames until the fit stops
+improving: the supervised baseline's model, with learning's XH in place of the labels. Given learning's own
+assignment on the tuning seeds 0-9 (files ``robustness_tuning_tune_specialised.json``, the held-out structure as
+learned, no label), three states per XH fitted this way, in hmmlearn, recognised the robustness suite's chained
+test activities better than the learned GHDBN on four of the five sources (tracks 83.3% against 75.5% on seeds
+0, 1, 2, 4; BasicMotions 87.9% against 78.6%; the vowels 77.3% against 73.3%; GunPoint 53.7% against 52.4%).
+
+**The model.** XH h keeps its XH-level parameters (``high_init``, ``high_trans``, ``end_high``: when an action
+ends and which comes next) and gets K XL states of its own, states ``h·K … h·K + K − 1`` (block h), with a full
+(or diagonal) Gaussian each, π_h and A_h within its block (any state to any: the block is a complete graph in the
+ITM adjacency) and the end probabilities e_h. The result is a plain :class:`~ghdbn_torch.models.ghdbn.GHDBN`
+(H·K XL states): every filter, ``flatten``, ``save``/``load`` works on it. It is for recognition: its ITM nodes are
+the fitted Gaussians, not a map to learn on.
+
+**The fit**, per XH, in float64 in standardised units:
+
+1. k-means++ (seeded ``torch.Generator``), then Lloyd's iterations, on the XH's frames: K centres;
+   each state's covariance is its cluster's (the XH's own where a cluster has fewer than two frames), plus
+   ``regularisation`` · I.
+2. Baum-Welch on the XH's demonstrations, each one complete run of the chain: it starts from π, moves by
+   (1 − e) A at every frame but the last and ends at its last frame (:mod:`ghdbn_torch.inference.chain`'s
+   model). With γ_t and ξ_t the smoothed state and pair probabilities of each demonstration:
+   π ∝ Σ γ_1, A(l, ·) ∝ Σ_t ξ_t(l, ·), e(l) = Σ γ_T(l) / Σ_t γ_t(l) (within the model's ``end_floor``
+   bounds), μ_l and Σ_l the γ-weighted moments plus ``regularisation`` · I, as hmmlearn's ``min_covar``
+   regularises: a feature constant over an action's training frames (a tracked object hidden under the hand
+   reads a distance rate of exactly 0) keeps a spread that a new performance can fall in.
+3. Until the total log-likelihood rises by less than ``tol`` of itself, or ``iterations``.
+
+A state no frame reaches keeps its parameters, and π and A give it no mass. An XH that no demonstration was given
+(possible after merges) gets the fit of all the training frames, so that its block is a valid chain.
+
+**Cost.** Per iteration, a forward-backward pass over every demonstration on a K-state chain: O(T K²); the fit
+is a small fraction of learning.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from ..inference.online_em import floor_covariances
+from .invariants import model_problems
+
+__all__ = ["COVARIANCES", "refine"]
+
+COVARIANCES = ("full", "diag")
+
+
+def _check(model, demos, assignment, states, iterations, tol, regularisation, covariance, seed):
+    from .specialise import _check as check_demos_assignment
+
+    if isinstance(states, bool) or not isinstance(states, int) or states < 1:
+        raise ValueError(f"states must be an int >= 1 (XL states per XH), got {states!r}")
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
+        raise ValueError(f"iterations must be an int >= 0, got {iterations!r}")
+    for name, v in (("tol", tol), ("regularisation", regularisation)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+    if regularisation <= 0 and model.config["min_variance"] <= 0:  # pragma: no cover - min_variance is > 0
+        raise ValueError("regularisation must be > 0")
+    if covariance not in COVARIANCES:
+        raise ValueError(f"covariance must be one of {COVARIANCES}, got {covariance!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise TypeError(f"seed must be an int, got {type(seed).__name__} {seed!r}")
+    z, hs, _ = check_demos_assignment(model, demos, assignment, 1.0, "smoothed")
+    return z, hs
+
+
+def _kmeans(x: Tensor, k: int, g: torch.Generator, rounds: int = 25) -> Tensor:
+    """k centres (k, D) of the frames x (N, D): k-means++ seeding from ``g``, then Lloyd's rounds (an empty cluster
+    keeps its centre). With fewer distinct frames than k, some centres coincide."""
+    n = x.shape[0]
+    centres = [x[int(torch.randint(n, (1,), generator=g))]]
+    for _ in range(1, k):
+        d2 = torch.cdist(x, torch.stack(centres)).pow(2).min(1).values
+        total = float(d2.sum())
+        i = int(torch.multinomial(d2 / total, 1, generator=g)) if total > 0 else int(torch.randint(n, (1,), generator=g))
+        centres.append(x[i])
+    c = torch.stack(centres)
+    for _ in range(rounds):
+        lab = torch.cdist(x, c).argmin(1)
+        new = c.clone()
+        for j in range(k):
+            m = lab == j
+            if bool(m.any()):
+                new[j] = x[m].mean(0)
+        if torch.equal(new, c):
+            break
+        c = new
+    return c
+
+
+def _moments(x: Tensor, w: Tensor, reg: float, diag: bool, fallback: Tensor) -> tuple[Tensor, Tensor]:
+    """Weighted means (K, D) and covariances (K, D, D) of frames x (N, D) under weights w (N, K), plus reg·I; a
+    state with weight under 2 frames takes ``fallback`` (D, D) as its covariance."""
+    n = w.sum(0)
+    mu = (w.T @ x) / n.clamp_min(1e-300)[:, None]
+    d = x[:, None, :] - mu[None]
+    cov = torch.einsum("nk,nkd,nke->kde", w, d, d) / n.clamp_min(1e-300)[:, None, None]
+    cov = torch.where((n < 2)[:, None, None], fallback.expand_as(cov), cov)
+    if diag:
+        cov = torch.diag_embed(torch.diagonal(cov, dim1=-2, dim2=-1))
+    eye = torch.eye(x.shape[1], dtype=x.dtype, device=x.device)
+    return mu, 0.5 * (cov + cov.transpose(-1, -2)) + reg * eye
+
+
+def _log_gauss(z: Tensor, mu: Tensor, cov: Tensor) -> Tensor:
+    """(T, K) log N(z_t; μ_k, Σ_k)."""
+    chol = torch.linalg.cholesky(cov)
+    d = (z[None] - mu[:, None]).unsqueeze(-1)  # (K, T, D, 1)
+    sol = torch.linalg.solve_triangular(chol[:, None], d, upper=False)[..., 0]
+    logdet = 2 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
+    return (-0.5 * (sol * sol).sum(-1) - 0.5 * logdet[:, None] - 0.5 * z.shape[1] * math.log(2 * math.pi)).T
+
+
+def _forward_backward(init: Tensor, stay: Tensor, end: Tensor, logb: Tensor) -> tuple[Tensor, Tensor, float]:
+    """One complete demonstration on one chain (starts from π, moves by ``stay`` = (1 − e) A, ends at its last frame
+    with e): γ (T, K), Σ_t ξ_t (K, K) and the log-likelihood, by scaled messages in float64."""
+    T, K = logb.shape
+    tiny = torch.finfo(torch.float64).tiny
+    m = logb.max(-1, keepdim=True).values
+    b = torch.exp(logb - m)
+    alpha, c = torch.empty_like(b), torch.empty(T, dtype=b.dtype, device=b.device)
+    a = init * b[0]
+    for t in range(T):
+        if t:
+            a = (alpha[t - 1] @ stay) * b[t]
+        c[t] = a.sum().clamp_min(tiny)
+        alpha[t] = a / c[t]
+    last = (alpha[-1] * end).sum().clamp_min(tiny)
+    beta = torch.empty_like(b)
+    beta[-1] = end / last
+    for t in range(T - 2, -1, -1):
+        beta[t] = stay @ (b[t + 1] * beta[t + 1]) / c[t + 1]
+    gamma = alpha * beta
+    gamma = gamma / gamma.sum(-1, keepdim=True).clamp_min(tiny)
+    xi = stay * (alpha[:-1].T @ (b[1:] * beta[1:] / c[1:, None]))
+    return gamma, xi, float(torch.log(c).sum() + torch.log(last) + m.sum())
+
+
+def _fit_chain(z: list[Tensor], k: int, g: torch.Generator, iterations: int, tol: float, reg: float, diag: bool,
+               end_bounds: tuple[float, float]) -> dict:
+    """The K-state chain of one XH from its demonstrations z (each (T, D), standardised, float64): module docstring,
+    steps 1-3."""
+    x = torch.cat(z)
+    own = torch.cov(x.T).reshape(x.shape[1], x.shape[1]) if x.shape[0] > 1 else torch.eye(x.shape[1], dtype=x.dtype)
+    own = torch.nan_to_num(own)
+    centres = _kmeans(x, k, g)
+    w = torch.nn.functional.one_hot(torch.cdist(x, centres).argmin(1), k).to(x.dtype)
+    mu, cov = _moments(x, w, reg, diag, own)
+    init = torch.full((k,), 1.0 / k, dtype=x.dtype, device=x.device)
+    trans = torch.full((k, k), 1.0 / k, dtype=x.dtype, device=x.device)
+    lo, hi = end_bounds
+    end = torch.full((k,), min(max(len(z) / x.shape[0], lo), hi), dtype=x.dtype, device=x.device)
+    history: list[float] = []
+    converged = iterations == 0
+    for _ in range(iterations):
+        starts, pairs = torch.zeros_like(init), torch.zeros_like(trans)
+        ends, weights = torch.zeros_like(init), []
+        total = 0.0
+        for zi in z:
+            gamma, xi, ll = _forward_backward(init, (1 - end)[:, None] * trans, end, _log_gauss(zi, mu, cov))
+            starts += gamma[0]
+            pairs += xi
+            ends += gamma[-1]
+            weights.append(gamma)
+            total += ll
+        history.append(total)
+        w = torch.cat(weights)
+        occ = w.sum(0)
+        reached = occ > 1e-8
+        init = starts / starts.sum()
+        rows = pairs.sum(1, keepdim=True)
+        trans = torch.where(rows > 1e-12, pairs / rows.clamp_min(1e-300), trans)
+        end = torch.where(reached, (ends / occ.clamp_min(1e-300)).clamp(lo, hi), end)
+        new_mu, new_cov = _moments(x, w, reg, diag, own)
+        mu = torch.where(reached[:, None], new_mu, mu)
+        cov = torch.where(reached[:, None, None], new_cov, cov)
+        if len(history) > 1 and history[-1] - history[-2] < tol * abs(history[-2]):
+            converged = True
+            break
+    return {"init": init, "trans": trans, "end": end, "means": mu, "covariances": cov, "occupancy": w.sum(0) if
+            iterations else torch.zeros_like(init), "log_likelihood": history, "converged": converged}
+
+
+@torch.no_grad()
+def refine(model, demos, assignment, states: int = 3, *, iterations: int = 50, tol: float = 1e-4,
+           regularisation: float = 0.05, covariance: str = "full", seed: int = 0):
+    """A new GHDBN in which every XH has a K-state chain of its own, fitted by Baum-Welch to its demonstrations.
+
+    Args:
+        model: a learned :class:`~ghdbn_torch.models.ghdbn.GHDBN` (left unchanged).
+        demos: the training demonstrations, each (T_i, D), in the user's units (as given to learning).
+        assignment: the XH each demonstration belongs to (ints in [0, H)): learning's own, no label.
+        states: K ≥ 1, XL states per XH.
+        iterations: at most this many Baum-Welch iterations per XH (0: the k-means start).
+        tol: stop when the log-likelihood rises by less than ``tol`` times itself.
+        regularisation: added to every covariance's diagonal, in standardised units (hmmlearn's ``min_covar``);
+            the covariances are floored at the model's ``min_variance`` as well.
+        covariance: ``"full"`` or ``"diag"``.
+        seed: the k-means seeding's ``torch.Generator`` seed.
+
+    Returns:
+        The refined GHDBN (H XH, H·K XL states; same dtype, device, scaling, names, XH level). Its attribute
+        ``refined`` (not saved; plain JSON) holds the settings and, per XH, the iterations run, the final
+        log-likelihood and whether it converged.
+    """
+    z, hs = _check(model, demos, assignment, states, iterations, tol, regularisation, covariance, seed)
+    H, K, D = model.num_high_states, states, model.obs_dim
+    cfg = model.config
+    bounds = (float(cfg["end_floor"]), 1.0 - float(cfg["end_floor"]))
+    g = torch.Generator().manual_seed(int(seed))
+    fits = []
+    for h in range(H):
+        mine = [zi for zi, k in zip(z, hs) if k == h] or z  # an XH no demonstration was given: all of them
+        fits.append(_fit_chain(mine, K, g, iterations, float(tol), float(regularisation), covariance == "diag",
+                               bounds))
+    out = _assemble(model, fits, K)
+    out.refined = {"states": K, "iterations": iterations, "tol": tol, "regularisation": regularisation,
+                   "covariance": covariance, "seed": seed,
+                   "fits": [{"iterations": len(f["log_likelihood"]), "converged": bool(f["converged"]),
+                             "log_likelihood": round(f["log_likelihood"][-1], 4) if f["log_likelihood"] else None}
+                            for f in fits]}
+    return out
+
+
+def _assemble(model, fits: list[dict], K: int):
+    """The GHDBN of the fitted chains: the input's XH level, scaling, names and configuration, and H blocks of K XL
+    states (counts: the fit's occupancies; the growth evidence zero, as on a fresh map)."""
+    from .specialise import _BLOCK_BUFFERS
+
+    H, D = model.num_high_states, model.obs_dim
+    L = H * K
+    state = model.state_dict()
+    dtype = state["scaled_covariances"].dtype
+    dev = state["scaled_covariances"].device
+    for name, dims in _BLOCK_BUFFERS.items():
+        shape = list(state[name].shape)
+        for d in dims:
+            shape[d] = L
+        state[name] = torch.zeros(shape, dtype=state[name].dtype, device=dev)
+    low_trans = torch.eye(L, dtype=dtype, device=dev).repeat(H, 1, 1)  # a valid row on the blocks XH h never reaches
+    end_low = torch.full((H, L), float(model.config["end_floor"]) or 0.05, dtype=dtype, device=dev)
+    for h, f in enumerate(fits):
+        b = slice(h * K, (h + 1) * K)
+        state["low_init"][h, b] = f["init"].to(dtype)
+        low_trans[h, b, b] = f["trans"].to(dtype)
+        end_low[h, b] = f["end"].to(dtype)
+        state["low_trans_count"][h, b] = f["occupancy"].to(dtype)
+        state["end_low_count"][h, b] = f["occupancy"].to(dtype)
+    state["low_trans"], state["end_low"] = low_trans, end_low
+    means = torch.cat([f["means"] for f in fits])
+    covs = floor_covariances(torch.cat([f["covariances"] for f in fits]), model.config["min_variance"], dtype)
+    block = torch.ones(K, K, dtype=torch.bool, device=dev) & ~torch.eye(K, dtype=torch.bool, device=dev)
+    state.update({"itm.nodes": means.to(dtype), "scaled_covariances": covs,
+                  "itm.adjacency": torch.block_diag(*([block.to(torch.uint8)] * H)).bool(),
+                  "cov_count": torch.cat([f["occupancy"] for f in fits]).to(dtype)})
+    config = dict(model.config, max_nodes=max(int(model.config["max_nodes"]), L))
+    out = type(model)(**config, dtype=dtype, device=dev)
+    out.load_state_dict(state)
+    for h, name in enumerate(model.high_state_names):
+        out.name_high_state(h, name)
+    problems = model_problems(out)
+    if problems:  # pragma: no cover - every table above is built valid
+        raise RuntimeError(f"refine built an invalid model: {'; '.join(problems[:3])}")
+    return out
