@@ -60,7 +60,7 @@ def main() -> None:
                "lag5": lag["5"], "lag12": lag["12"], "offline": lag["offline"], "num_xh": st["num_xh"],
                "exact": st["exact"], "adjusted_rand": st["adjusted_rand"], "num_xl": r["num_low_states"],
                "confusion": r["confusion"], "baseline_confusion": b.get("confusion"),
-               "tuned": r.get("tuned"), "learn_s": r["timings"]["learn_s"],
+               "tuned": r.get("tuned"), "refined": r.get("refined"), "learn_s": r["timings"]["learn_s"],
                "filter_ms_per_frame": r["timings"]["filter_ms_per_frame"]}
         rows.append(row)
         classes = r["classes"]

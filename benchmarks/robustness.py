@@ -142,7 +142,7 @@ def run_one(source: str, seed: int, quick: bool, baseline: bool, scaling: str, m
         "assignment": [h for _, h in st["assignment"]], "mapping": r["mapping"],
         "mean_diagonal": r["mean_diagonal"], "mean_diagonal_oracle_naming": r["mean_diagonal_oracle_naming"],
         "specialised": r.get("specialised"), "growth_selected": r.get("growth_selected"),
-        "tuned": r.get("tuned"),
+        "tuned": r.get("tuned"), "refined": r.get("refined"),
         "baseline": b.get("mean_diagonal"), "baseline_settings": b.get("settings", b.get("skipped")),
         "train_frames": r["timings"]["train_frames"], "test_frames": r["timings"]["test_frames"],
         "time_s": {"make": round(t1 - t0, 2), "protocol": round(t2 - t1, 2),

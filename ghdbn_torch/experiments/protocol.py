@@ -433,6 +433,7 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
     res["specialised"] = getattr(model, "specialised", None)  # model_kwargs["specialise"]: the strength used
     res["growth_selected"] = getattr(model, "growth_selected", None)  # model_kwargs["growth"] = "auto": the choice
     res["tuned"] = getattr(model, "tuned", None)  # model_kwargs["tune"]: the recognition settings chosen
+    res["refined"] = getattr(model, "refined", None)  # model_kwargs["refine"]: each XH's chain fitted again
     res["learning"] = log
     res["unscored"] = _unscored_report(post, labels, scored, names, actions)
     res["classes"] = [actions[c] for c in scored]

@@ -50,16 +50,20 @@ from torch import Tensor
 from ..inference.online_em import floor_covariances
 from .invariants import model_problems
 
-__all__ = ["COVARIANCES", "refine"]
+__all__ = ["COVARIANCES", "DEFAULT_STATES", "STATES", "refine"]
 
 COVARIANCES = ("full", "diag")
+#: K where ``refine`` is given none
+DEFAULT_STATES = 3
+#: the K ``states="auto"`` chooses among, per XH
+STATES = (1, 2, 3, 4, 6)
 
 
 def _check(model, demos, assignment, states, iterations, tol, regularisation, covariance, seed):
     from .specialise import _check as check_demos_assignment
 
-    if isinstance(states, bool) or not isinstance(states, int) or states < 1:
-        raise ValueError(f"states must be an int >= 1 (XL states per XH), got {states!r}")
+    if states != "auto" and (isinstance(states, bool) or not isinstance(states, int) or states < 1):
+        raise ValueError(f"states must be an int >= 1 (XL states per XH) or 'auto', got {states!r}")
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
         raise ValueError(f"iterations must be an int >= 0, got {iterations!r}")
     for name, v in (("tol", tol), ("regularisation", regularisation)):
@@ -193,7 +197,7 @@ def _fit_chain(z: list[Tensor], k: int, g: torch.Generator, iterations: int, tol
 
 
 @torch.no_grad()
-def refine(model, demos, assignment, states: int = 3, *, iterations: int = 50, tol: float = 1e-4,
+def refine(model, demos, assignment, states: int | str = DEFAULT_STATES, *, iterations: int = 50, tol: float = 1e-4,
            regularisation: float = 0.05, covariance: str = "full", seed: int = 0):
     """A new GHDBN in which every XH has a K-state chain of its own, fitted by Baum-Welch to its demonstrations.
 
@@ -215,31 +219,66 @@ def refine(model, demos, assignment, states: int = 3, *, iterations: int = 50, t
         log-likelihood and whether it converged.
     """
     z, hs = _check(model, demos, assignment, states, iterations, tol, regularisation, covariance, seed)
-    H, K, D = model.num_high_states, states, model.obs_dim
+    H = model.num_high_states
     cfg = model.config
-    bounds = (float(cfg["end_floor"]), 1.0 - float(cfg["end_floor"]))
+    fit = dict(iterations=iterations, tol=float(tol), reg=float(regularisation), diag=covariance == "diag",
+               end_bounds=(float(cfg["end_floor"]), 1.0 - float(cfg["end_floor"])))
     g = torch.Generator().manual_seed(int(seed))
-    fits = []
+    fits, chosen = [], []
     for h in range(H):
         mine = [zi for zi, k in zip(z, hs) if k == h] or z  # an XH no demonstration was given: all of them
-        fits.append(_fit_chain(mine, K, g, iterations, float(tol), float(regularisation), covariance == "diag",
-                               bounds))
-    out = _assemble(model, fits, K)
-    out.refined = {"states": K, "iterations": iterations, "tol": tol, "regularisation": regularisation,
+        k, scores = (_held_out_states(mine, g, fit) if states == "auto" else (states, None))
+        chosen.append({"states": k, "held_out": scores})
+        fits.append(_fit_chain(mine, k, g, **fit))
+    out = _assemble(model, fits)
+    out.refined = {"states": states, "iterations": iterations, "tol": tol, "regularisation": regularisation,
                    "covariance": covariance, "seed": seed,
-                   "fits": [{"iterations": len(f["log_likelihood"]), "converged": bool(f["converged"]),
+                   "fits": [{**c, "iterations": len(f["log_likelihood"]), "converged": bool(f["converged"]),
                              "log_likelihood": round(f["log_likelihood"][-1], 4) if f["log_likelihood"] else None}
-                            for f in fits]}
+                            for c, f in zip(chosen, fits)]}
     return out
 
 
-def _assemble(model, fits: list[dict], K: int):
-    """The GHDBN of the fitted chains: the input's XH level, scaling, names and configuration, and H blocks of K XL
-    states (counts: the fit's occupancies; the growth evidence zero, as on a fresh map)."""
+def _chain_log_likelihood(f: dict, z: Tensor) -> float:
+    """log p(z) of one complete demonstration under a fitted chain (the forward pass of :func:`_forward_backward`)."""
+    return _forward_backward(f["init"], (1 - f["end"])[:, None] * f["trans"], f["end"],
+                             _log_gauss(z, f["means"], f["covariances"]))[2]
+
+
+def _held_out_states(z: list[Tensor], g: torch.Generator, fit: dict) -> tuple[int, dict | None]:
+    """``states="auto"``: K for one XH from :data:`STATES`, the one whose chains, fitted without each demonstration
+    in turn, give the held-out demonstrations the highest total log-likelihood, then the fewest states whose total
+    is within one standard error of it (the paired differences over the demonstrations); :data:`DEFAULT_STATES`
+    for an XH of one demonstration (nothing to hold out)."""
+    if len(z) < 2:
+        return DEFAULT_STATES, None
+    per = {k: [] for k in STATES}
+    for k in STATES:
+        for j in range(len(z)):
+            f = _fit_chain([zi for i, zi in enumerate(z) if i != j], k, g, **fit)
+            per[k].append(_chain_log_likelihood(f, z[j]))
+    totals = {k: sum(v) for k, v in per.items()}
+    best = max(totals, key=lambda k: (totals[k], -k))
+    n = len(z)
+    for k in STATES:  # fewest states first
+        d = torch.tensor([a - b for a, b in zip(per[best], per[k])], dtype=torch.float64)
+        se = float(d.std(correction=1)) * math.sqrt(n) if n > 1 else math.inf  # SE of the total's difference
+        if k == best or float(d.sum()) <= se:
+            return k, {str(a): round(b, 4) for a, b in totals.items()}
+    return best, {str(a): round(b, 4) for a, b in totals.items()}  # pragma: no cover - best always qualifies
+
+
+def _assemble(model, fits: list[dict]):
+    """The GHDBN of the fitted chains: the input's XH level, scaling, names and configuration, and H blocks of XL
+    states, XH h's K_h states after those of XH 0 … h − 1 (counts: the fit's occupancies; the growth evidence zero,
+    as on a fresh map)."""
     from .specialise import _BLOCK_BUFFERS
 
-    H, D = model.num_high_states, model.obs_dim
-    L = H * K
+    sizes = [len(f["init"]) for f in fits]
+    offs = [0]
+    for k in sizes:
+        offs.append(offs[-1] + k)
+    H, L = model.num_high_states, offs[-1]
     state = model.state_dict()
     dtype = state["scaled_covariances"].dtype
     dev = state["scaled_covariances"].device
@@ -251,7 +290,7 @@ def _assemble(model, fits: list[dict], K: int):
     low_trans = torch.eye(L, dtype=dtype, device=dev).repeat(H, 1, 1)  # a valid row on the blocks XH h never reaches
     end_low = torch.full((H, L), float(model.config["end_floor"]) or 0.05, dtype=dtype, device=dev)
     for h, f in enumerate(fits):
-        b = slice(h * K, (h + 1) * K)
+        b = slice(offs[h], offs[h + 1])
         state["low_init"][h, b] = f["init"].to(dtype)
         low_trans[h, b, b] = f["trans"].to(dtype)
         end_low[h, b] = f["end"].to(dtype)
@@ -260,9 +299,9 @@ def _assemble(model, fits: list[dict], K: int):
     state["low_trans"], state["end_low"] = low_trans, end_low
     means = torch.cat([f["means"] for f in fits])
     covs = floor_covariances(torch.cat([f["covariances"] for f in fits]), model.config["min_variance"], dtype)
-    block = torch.ones(K, K, dtype=torch.bool, device=dev) & ~torch.eye(K, dtype=torch.bool, device=dev)
+    blocks = [(torch.ones(k, k, device=dev) - torch.eye(k, device=dev)).to(torch.uint8) for k in sizes]
     state.update({"itm.nodes": means.to(dtype), "scaled_covariances": covs,
-                  "itm.adjacency": torch.block_diag(*([block.to(torch.uint8)] * H)).bool(),
+                  "itm.adjacency": torch.block_diag(*blocks).bool(),
                   "cov_count": torch.cat([f["occupancy"] for f in fits]).to(dtype)})
     config = dict(model.config, max_nodes=max(int(model.config["max_nodes"]), L))
     out = type(model)(**config, dtype=dtype, device=dev)
