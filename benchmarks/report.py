@@ -524,7 +524,11 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                ("the same, specialising always (`specialise: \"auto\"` named)", "robustness_tuning_tune_spec_always",
                 "recognition_tuning_tune_spec_always", None),
                ("the default, + `tune`'s optional `action gaussians` (named)", "robustness_tuning_action_gaussians",
-                "recognition_tuning_action_gaussians", None))
+                "recognition_tuning_action_gaussians", None),
+               *((f"the same structure, each XH its own chain: `refine: {k}`", f"robustness_tuning_refine{k}",
+                  f"recognition_tuning_refine{k}", None) for k in (2, 3, 4, 6, 8)),
+               ("the same structure, `refine: \"auto\"` (K per XH by held-out demonstrations)",
+                "robustness_tuning_refine_auto", "recognition_tuning_refine_auto", None))
 
 #: tune's candidate set: the four of ``tune.CANDIDATES`` against the three without the finer map, on the tuning
 #: seeds 0-9, on further tuning seeds 20-29 and on the held-out seeds; rows as DEFAULT_STUDY's

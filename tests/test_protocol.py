@@ -10,8 +10,8 @@ import torch
 from ghdbn_torch.experiments.metrics import adjusted_rand, structure_report
 from ghdbn_torch import GHDBN
 from ghdbn_torch.experiments.data import standardiser
-from ghdbn_torch.experiments.protocol import (BATCH_STRUCTURE, Split, learn_demos, name_states, protocol_settings,
-                                           run_protocol)
+from ghdbn_torch.experiments.protocol import (BATCH_STRUCTURE, SHARED_MAP, Split, learn_demos, name_states,
+                                           protocol_settings, run_protocol)
 from ghdbn_torch.models.learning import map_first_structure
 from ghdbn_torch.synthetic import synthetic_action
 
@@ -176,7 +176,14 @@ def test_protocol_settings_leave_named_choices_alone():
     """The protocol decides the structure only where the settings name neither a structure nor a criterion, and
     only with a scaling that stays put."""
     assert protocol_settings(None) == BATCH_STRUCTURE == protocol_settings({}, "standardise")
-    assert protocol_settings({"specialise": "auto"}) == {**BATCH_STRUCTURE, "specialise": "auto"}
+    # keeping the shared map (refine None, or its emissions named: specialise, tune) gives the protocol's shared-map
+    # default, which tunes the map; refine would replace it
+    assert "refine" in BATCH_STRUCTURE and "refine" not in SHARED_MAP and SHARED_MAP["tune"] == "auto"
+    assert protocol_settings({"specialise": "auto"}) == {**SHARED_MAP, "specialise": "auto"}
+    assert protocol_settings({"tune": ["sharp rows"]}) == {**SHARED_MAP, "tune": ["sharp rows"]}
+    assert protocol_settings({"refine": None}) == {**SHARED_MAP, "refine": None}
+    assert protocol_settings({"tune": None}) == {**BATCH_STRUCTURE, "tune": None}
+    assert protocol_settings({"refine": 5}) == {**BATCH_STRUCTURE, "refine": 5}
     for named in ({"growth": "spread"}, {"structure": "online"}, {"structure": "map-first", "growth": "occupancy"}):
         assert protocol_settings(named) == named
     assert protocol_settings({}, "model") == {}  # a map laid first cannot follow an online scaling

@@ -12,9 +12,9 @@ import pytest
 import torch
 
 from ghdbn_torch import GHDBN
-from ghdbn_torch.experiments.protocol import _tune_candidates, learn_demos
+from ghdbn_torch.experiments.protocol import learn_demos
 from ghdbn_torch.models.invariants import model_problems
-from ghdbn_torch.models.refine import _fit_chain, _forward_backward, _log_gauss, refine
+from ghdbn_torch.models.refine import STATES, _fit_chain, _forward_backward, _log_gauss, refine
 
 F64 = torch.float64
 
@@ -151,7 +151,13 @@ def test_learn_demos_refines_and_refuses_two_emission_rewrites(learned):
         learn_demos(demos, {"structure": labels, "refine": 3, "specialise": 8})
     with pytest.raises(ValueError, match="refine must be"):
         learn_demos(demos, {"structure": labels, "refine": "yes"})
-    assert all("refine" not in v and "specialise" not in v for v in _tune_candidates("auto", True).values())
+    with pytest.raises(ValueError, match="not both"):
+        learn_demos(demos, {"structure": labels, "refine": 3, "tune": "auto"})
+    r = learn_demos(demos, {"dtype": F64, "structure": labels, "refine": "auto"})
+    ks = [f["states"] for f in r.model.refined["fits"]]
+    # each action has two well separated phases: one state is far worse on a held-out demonstration
+    assert all(k in STATES and k >= 2 for k in ks) and r.model.num_low_states == sum(ks)
+    assert all(f["held_out"]["2"] > f["held_out"]["1"] for f in r.model.refined["fits"])
 
 
 def test_log_gauss_matches_the_density_by_hand():

@@ -22,12 +22,13 @@ import torch
 from .._threads import single_thread
 from ..models.ghdbn import GHDBN
 from ..models.growth import renumber_after_merges
+from ..models.refine import DEFAULT_STATES
 from .baseline import HMMBaseline, hmmlearn_available, tune_baseline
 from .data import standardiser
 from .metrics import score, structure_report
 
-__all__ = ["BATCH_STRUCTURE", "GROWTH_FOLDS", "LearnedDemos", "ProtocolState", "Split", "learn_demos", "model_defaults",
-           "name_states", "protocol_settings", "SCALINGS", "run_baseline_split", "run_protocol"]
+__all__ = ["BATCH_STRUCTURE", "GROWTH_FOLDS", "LearnedDemos", "ProtocolState", "SHARED_MAP", "Split", "learn_demos",
+           "model_defaults", "name_states", "protocol_settings", "SCALINGS", "run_baseline_split", "run_protocol"]
 
 #: the protocol's structure learning where the settings leave it to the protocol (:func:`protocol_settings`): every
 #: training demonstration is at hand before learning starts, so the XH of each is decided on the map all of them
@@ -37,8 +38,16 @@ __all__ = ["BATCH_STRUCTURE", "GROWTH_FOLDS", "LearnedDemos", "ProtocolState", "
 #: ``recognition_tuning_*.json``, ``growth_tuning_*.json``; README block ``batch_structure``). The recognition
 #: settings are then chosen the same way, on the training demonstrations and learning's own XH
 #: (``tune="auto"``, :func:`~ghdbn_torch.models.tune.choose_settings`; ``robustness_tuning_tune.json``,
-#: ``recognition_tuning_tune.json``); ``{"tune": None}`` keeps the settings as given.
-BATCH_STRUCTURE: dict = {"structure": "map-first-revised", "growth": "auto", "tune": "auto"}
+#: ``recognition_tuning_tune.json``). With the structure decided, every XH then gets a chain of its own, fitted by
+#: Baum-Welch to learning's own demonstrations of it (``refine``, :func:`~ghdbn_torch.models.refine.refine`, K =
+#: :data:`~ghdbn_torch.models.refine.DEFAULT_STATES` states per XH; ``robustness_tuning_refine*.json``,
+#: ``recognition_tuning_refine*.json``), which replaces the shared map's Gaussians and so makes ``tune``'s choice of
+#: the map moot: ``tune`` is no longer part of the default. ``{"refine": None}``, or naming ``"tune"`` or
+#: ``"specialise"``, keeps the shared map under :data:`SHARED_MAP` instead.
+BATCH_STRUCTURE: dict = {"structure": "map-first-revised", "growth": "auto", "refine": DEFAULT_STATES}
+#: the protocol's default before ``refine`` (the same structure learning, the shared map's recognition settings
+#: tuned), used where the settings keep the shared map: ``{"refine": None}``, or ``"tune"`` or ``"specialise"`` named
+SHARED_MAP: dict = {"structure": "map-first-revised", "growth": "auto", "tune": "auto"}
 #: the folds of ``growth="auto"``'s cross-validation where the settings give no ``"growth_folds"``
 GROWTH_FOLDS = 3
 
@@ -151,7 +160,13 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             scored by learning's own ``assignment`` (no label), and the model is learned again with them and that
             assignment as its given structure (one pass); the model's attribute ``tuned`` (plain JSON) holds the
             choice and the scores. It runs before ``"specialise"``; where ``"specialise"`` is named, tune leaves out
-            its candidates that specialise.
+            its candidates that specialise; and optionally ``"refine"``: None (default), K (an int: XL states per
+            XH), ``"auto"`` (K per XH by held-out demonstrations) or a dict of
+            :func:`~ghdbn_torch.models.refine.refine`'s keywords: once learning has decided the structure, every XH
+            gets a K-state chain of its own, fitted by Baum-Welch to the demonstrations of learning's own
+            ``assignment`` (no label), in place of the shared map; the model's attribute ``refined`` (plain JSON)
+            records the fit. It replaces the XL Gaussians as ``"specialise"`` does and makes ``"tune"``'s choice
+            of the map moot, so naming it with either is refused.
         epochs: passes over the demonstrations.
         labels: the true action of each demonstration, recorded in the log beside what the model
             did (never passed to the model).
@@ -167,14 +182,17 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
         raise ValueError("name 'specialise' or 'refine', not both: each replaces the XL Gaussians learning gave, "
                          f"got specialise={special!r} and refine={refined!r}")
     tune = kwargs.pop("tune", None)
-    # checked before learning; a caller that names specialise or refine has decided the emissions
-    tune = None if tune is None else _tune_candidates(tune, special is not None or refined is not None)
+    if tune is not None and refined is not None:
+        raise ValueError("name 'tune' or 'refine', not both: tune chooses settings of the shared XL map, which "
+                         f"refine replaces, got tune={tune!r} and refine={refined!r}")
+    # checked before learning; a caller that names specialise has decided the emissions
+    tune = None if tune is None else _tune_candidates(tune, special is not None)
     if special is not None and not isinstance(special, dict):
         special = {"strength": special}
     if refined is not None and not isinstance(refined, dict):
-        if isinstance(refined, bool) or not isinstance(refined, int):
-            raise ValueError(f"refine must be None, an int (XL states per XH) or a dict of refine's keywords, "
-                             f"got {refined!r}")
+        if isinstance(refined, bool) or not (isinstance(refined, int) or refined == "auto"):
+            raise ValueError(f"refine must be None, an int (XL states per XH), 'auto' or a dict of refine's "
+                             f"keywords, got {refined!r}")
         refined = {"states": refined}
     decided = None
     if not isinstance(structure, str):  # a given XH per demonstration
@@ -240,7 +258,7 @@ def _tune_candidates(tune, specialise_named: bool = False) -> dict:
         out = {n: named[n] for n in dict.fromkeys(["default", *tune])}
     else:
         raise ValueError(f"tune must be 'auto' or a list of candidate names from {list(named)}, got {tune!r}")
-    return {n: v for n, v in out.items() if not (specialise_named and ("specialise" in v or "refine" in v))}
+    return {n: v for n, v in out.items() if not (specialise_named and "specialise" in v)}
 
 
 def _tune_settings(model: GHDBN, train: list[torch.Tensor], assignment: list[int], kwargs: dict,
@@ -355,7 +373,9 @@ def protocol_settings(model_kwargs: dict | None, scaling: str = "train", num_dem
     """
     kwargs = dict(model_kwargs or {})
     if scaling != "model" and "structure" not in kwargs and "growth" not in kwargs:
-        kwargs = {**BATCH_STRUCTURE, **kwargs}
+        shared = ("refine" in kwargs and kwargs["refine"] is None) or (
+            "refine" not in kwargs and any(kwargs.get(k) is not None for k in ("tune", "specialise")))
+        kwargs = {**(SHARED_MAP if shared else BATCH_STRUCTURE), **kwargs}  # shared: the caller keeps the map
         if num_demos is not None and num_demos < kwargs.get("growth_folds", GROWTH_FOLDS):
             kwargs["growth"] = model_defaults("growth")["growth"]
     return kwargs

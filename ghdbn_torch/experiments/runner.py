@@ -92,7 +92,7 @@ def run_experiment(config: RecognitionConfig, out, *, data_dir=None, baseline: b
         **{k: res[k] for k in ("naming", "confusion", "mean_diagonal", "mean_diagonal_oracle_naming", "mapping",
                                "structure", "notes", "auc", "frames", "mean_diagonal_by_lag", "num_high_states",
                                "num_low_states", "idle", "unscored", "learning", "scaling", "settings",
-                               "growth_selected", "tuned")},
+                               "growth_selected", "tuned", "refined")},
         "num_xh": res["num_high_states"], "num_xl": res["num_low_states"],
         "paper": PAPER_TABLE,
         "tracker_hand_error_px": _nanmean([v.hand_error for v in data.videos]),
@@ -164,6 +164,9 @@ def summary_text(results: dict) -> str:
         chosen = (results.get("growth_selected") or {}).get("growth")
         tuned = (results.get("tuned") or {}).get("chosen")
         picks = ([f"growth={chosen!r}"] if chosen else []) + ([f"settings {tuned!r}"] if tuned else [])
+        refined = results.get("refined")
+        if refined:
+            picks.append("XL states per XH " + str([f["states"] for f in refined["fits"]]) + " (refine)")
         lines.append("learning settings: " + (", ".join(f"{k}={v!r}" for k, v in settings.items()) or "GHDBN defaults")
                      + (f" (cross-validation chose {' and '.join(picks)})" if picks else ""))
     for n in results["notes"]:

@@ -7,11 +7,29 @@ demonstrations of XH h, z = standardised frames (the model's own scaling).
 ITM map that every XH shares, its Gaussians updated online by EM(η) in one pass. An action is then told apart only
 by the path it takes over nodes it shares with the others. Once the structure is decided and every demonstration is
 at hand, nothing stops each XH from having a chain of its own, fitted to its own frames until the fit stops
-improving: the supervised baseline's model, with learning's XH in place of the labels. Given learning's own
-assignment on the tuning seeds 0-9 (files ``robustness_tuning_tune_specialised.json``, the held-out structure as
-learned, no label), three states per XH fitted this way, in hmmlearn, recognised the robustness suite's chained
-test activities better than the learned GHDBN on four of the five sources (tracks 83.3% against 75.5% on seeds
-0, 1, 2, 4; BasicMotions 87.9% against 78.6%; the vowels 77.3% against 73.3%; GunPoint 53.7% against 52.4%).
+improving: the supervised baseline's model, with learning's XH in place of the labels.
+
+**Measured** on the tuning seeds 0-9 (robustness suite and the paper's protocol, the protocol's structure learning
+unchanged, so every row has the same XH; ``benchmarks/results/robustness_tuning_refine*.json``,
+``recognition_tuning_refine*.json``; mean diagonal, %):
+
+======================  ======  ======  ============  ========  ======  =====  ====
+K (``states``)          tracks  videos  BasicMotions  GunPoint  vowels  paper  mean
+======================  ======  ======  ============  ========  ======  =====  ====
+the shared map (tuned)  73.2    67.6    78.6          52.4      73.3    82.1   71.2
+2                       81.9    79.2    84.1          51.3      76.3    83.4   76.0
+3                       80.7    78.7    86.0          53.5      75.3    84.7   76.5
+4                       80.0    79.0    86.7          54.2      74.9    84.4   76.5
+6 (the default)         79.7    78.7    87.4          54.8      77.0    84.7   77.1
+8                       79.3    79.2    87.6          54.6      76.2    85.1   77.0
+``"auto"``              81.0    79.9    86.7          53.6      74.2    84.8   76.7
+======================  ======  ======  ============  ========  ======  =====  ====
+
+Every K raises every source but GunPoint at K = 2; the mean levels off from K = 6, the default by the rule the
+defaults are chosen by (the highest mean over the six). ``"auto"`` (K per XH among :data:`STATES`, by the
+likelihood of each demonstration held out in turn, the fewest states within one standard error of the best) is
+below it. Given the structure, the paper's tuning seeds rise from 82.1% to 84.7%: the chains within an XH that
+learning laid over a shared map in one pass lose more than the structure does.
 
 **The model.** XH h keeps its XH-level parameters (``high_init``, ``high_trans``, ``end_high``: when an action
 ends and which comes next) and gets K XL states of its own, states ``h·K … h·K + K − 1`` (block h), with a full
@@ -54,7 +72,7 @@ __all__ = ["COVARIANCES", "DEFAULT_STATES", "STATES", "refine"]
 
 COVARIANCES = ("full", "diag")
 #: K where ``refine`` is given none
-DEFAULT_STATES = 3
+DEFAULT_STATES = 6
 #: the K ``states="auto"`` chooses among, per XH
 STATES = (1, 2, 3, 4, 6)
 
@@ -87,7 +105,8 @@ def _kmeans(x: Tensor, k: int, g: torch.Generator, rounds: int = 25) -> Tensor:
     for _ in range(1, k):
         d2 = torch.cdist(x, torch.stack(centres)).pow(2).min(1).values
         total = float(d2.sum())
-        i = int(torch.multinomial(d2 / total, 1, generator=g)) if total > 0 else int(torch.randint(n, (1,), generator=g))
+        i = (int(torch.multinomial(d2 / total, 1, generator=g)) if total > 0
+             else int(torch.randint(n, (1,), generator=g)))
         centres.append(x[i])
     c = torch.stack(centres)
     for _ in range(rounds):
