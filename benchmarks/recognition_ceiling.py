@@ -8,11 +8,13 @@ recognition`` scores them (online, frame by frame, idle frames left out, mean di
 confusion matrix). Every video goes through rendering and the tracker and the same three
 features (paper IV-A). Rows:
 
-* ``GHDBN, 3 demos/action``: the experiment's own model (no labels), the seed's own 3 single-action
+* ``GHDBN, 3 demos/action``: the experiment's own model (no labels; the protocol's default: the structure decided
+  on all the demonstrations, then each XH's own chain fitted to them, ``refine``), the seed's own 3 single-action
   demonstrations per action;
 * ``GHDBN, labelled assignment``: the same model and learning rule, each demonstration assigned by
   hand to its action's XH (``learn(demo, high_state=k)``, no growth test, no merge), and each XH
-  named after its action: the model's capacity without the unsupervised growth decisions;
+  named after its action: the model's capacity without the unsupervised growth decisions, on the shared map
+  learned online; ``+ refine``: then each XH's own chain fitted to its demonstrations (``refine``);
 * ``GHDBN, ... pool``: our model learning the pool's single-action videos, with and without labels;
 * ``hmmlearn S states, 3 demos/action``: the experiment's supervised baseline (S = 3 there);
 * ``hmmlearn S states, pool``: the same supervised switching HMM trained on the single-action
@@ -42,6 +44,7 @@ from ghdbn_torch.experiments.metrics import score
 from ghdbn_torch import GHDBN
 from ghdbn_torch.experiments.recognition import DEFAULT_MODEL, PAPER_ORDER, RecognitionConfig, recognise
 from ghdbn_torch.experiments.runner import run_baseline
+from ghdbn_torch.models.refine import DEFAULT_STATES, refine
 from ghdbn_torch.scenes import ACTIONS
 from recognition_demos import _videos  # this folder is on sys.path when run as a script
 
@@ -65,20 +68,26 @@ def _hmm(train: list, own: VideoSet, states: int) -> float:
     return run_baseline(data, RecognitionConfig(seed=own.seed), num_states=states)["mean_diagonal"]
 
 
-def _ghdbn(demos: list[tuple[str, torch.Tensor]], test_sets, labelled: bool) -> list[float]:
-    """Learn ``(action, features)`` demonstrations in order; mean diagonal on each test set."""
+def _ghdbn(demos: list[tuple[str, torch.Tensor]], test_sets, labelled: bool, refined: bool = False) -> list[float]:
+    """Learn ``(action, features)`` demonstrations in order; mean diagonal on each test set. ``refined`` (with
+    ``labelled``): each XH's chain then fitted again to its demonstrations (``refine``, the protocol's K)."""
     x = torch.cat([f for _, f in demos])
     mean, std = x.mean(0), x.std(0)
     model = GHDBN(obs_dim=x.shape[1], **DEFAULT_MODEL)
     names: list[str] = []
+    ys, hs = [], []
     for a, f in demos:
         y = ((f - mean) / std).float()
         if labelled:
             if a not in names:
                 names.append(a)
             model.learn(y, high_state=names.index(a))
+            ys.append(y)
+            hs.append(names.index(a))
         else:
             model.learn(y)
+    if refined:
+        model = refine(model, ys, hs, states=DEFAULT_STATES)
     mapping = [ACTIONS.index(a) for a in names] if labelled else None
     out = []
     for tests in test_sets:
@@ -153,17 +162,21 @@ def main() -> None:
     pool = [_videos(POOL_SEED + j) for j in range(args.pool)]
     print(f"tracked {len(own) + len(pool)} data sets in {time.perf_counter() - t0:.0f} s; "
           f"test: composites of seeds {args.seeds}", flush=True)
-    _row("GHDBN, 3 demos/action (no labels)", [recognise(own[s], RecognitionConfig(seed=s))["mean_diagonal"]
-                                                for s in args.seeds])
+    _row("GHDBN, 3 demos/action (no labels; the protocol's default)",
+         [recognise(own[s], RecognitionConfig(seed=s))["mean_diagonal"] for s in args.seeds])
     tests = [own[s].tests() for s in args.seeds]
     _row("GHDBN, labelled assignment, 3 demos/action",
          [_ghdbn([(v.action, v.features) for v in own[s].demos(PAPER_ORDER)], [own[s].tests()], True)[0]
+          for s in args.seeds])
+    _row("GHDBN, labelled assignment + refine, 3 demos/action",
+         [_ghdbn([(v.action, v.features) for v in own[s].demos(PAPER_ORDER)], [own[s].tests()], True, True)[0]
           for s in args.seeds])
     singles = [v for d in pool for v in d.videos if v.single]
     ordered = [(a, v.features) for a in PAPER_ORDER for v in singles if v.action == a]
     n_pool = len(ordered) // len(PAPER_ORDER)
     _row(f"GHDBN, {n_pool} demos/action (no labels)", _ghdbn(ordered, tests, False))
     _row(f"GHDBN, labelled assignment, {n_pool} demos/action", _ghdbn(ordered, tests, True))
+    _row(f"GHDBN, labelled assignment + refine, {n_pool} demos/action", _ghdbn(ordered, tests, True, True))
     if hmmlearn_available():
         for S in args.states:
             _row(f"hmmlearn {S} states, 3 demos/action", [_hmm(own[s].demos(PAPER_ORDER), own[s], S)

@@ -651,16 +651,19 @@ def _structure_found(f: dict) -> str:
 
 
 #: the paper's protocol's columns: (results name, column header, how its structure is described)
-RECOGNITION_COLUMNS = (("recognition", "protocol default", "Structure the model found"),
+RECOGNITION_COLUMNS = (("recognition", "protocol default (`refine`)", "Structure the model found"),
+                       ("recognition_shared_map", "the shared map, tuned (`refine: null`, the default before)",
+                        "With the shared map (the same structure)"),
                        ("recognition_online", "learned online", "Learned online"),
-                       ("recognition_default_specialised", "protocol default + `specialise: \"auto\"`",
+                       ("recognition_default_specialised", "the shared map + `specialise: \"auto\"`",
                         "With specialised emissions (the same structure)"))
 
 
 @renderer("recognition", *(c[0] for c in RECOGNITION_COLUMNS))
 def _recognition(*docs: dict) -> str:
-    """The paper's protocol on the held-out seeds with the protocol's default structure learning, beside it the
-    same seeds learned online (``--model '{"structure": "online"}'``) and the default with specialised emissions."""
+    """The paper's protocol on the held-out seeds with the protocol's default (structure learning, then ``refine``),
+    beside it the same structure on the shared map (the default before), the same seeds learned online
+    (``--model '{"structure": "online"}'``) and the shared map with specialised emissions."""
     figs = [d["figures"] for d in docs]
     f, sm = figs[0], figs[0]["summary"]
     keys = [("ours, online (no labels; XH named from the training demonstrations)", "ours"),
@@ -676,9 +679,10 @@ def _recognition(*docs: dict) -> str:
     found = " ".join(f"{c[2]}: {_structure_found(g)}." for c, g in zip(columns, figs))
     return "\n".join([
         f"Mean diagonal over seeds {_seeds(f['seeds'])} (mean ± sd over seeds, and the lowest seed; "
-        f"naming: {f['naming']}); the structure decided on all the training demonstrations and the recognition "
-        f"settings tuned on them (the protocol's default), "
-        f"learned online, demonstration by demonstration (`--model '{{\"structure\": \"online\"}}'`), and the default "
+        f"naming: {f['naming']}); the structure decided on all the training demonstrations and each XH's own chain "
+        f"fitted to its demonstrations (the protocol's default), the same structure on the shared map with its "
+        f"recognition settings tuned (`--model '{{\"refine\": null}}'`, the default before `refine`), learned "
+        f"online, demonstration by demonstration (`--model '{{\"structure\": \"online\"}}'`), and the shared map "
         f"with action-specific emissions (`--model '{{\"specialise\": \"auto\"}}'`):",
         "",
         _table(["recogniser", *(c[1] for c in columns)], rows),
@@ -760,6 +764,7 @@ def _imitation(doc: dict) -> str:
 
 @renderer("robustness_online")
 @renderer("robustness_default_specialised")
+@renderer("robustness_shared_map")
 @renderer("robustness_tuning_select_map_first_revised")
 @renderer("robustness_gaussian_specialised")
 @renderer("robustness_spread_specialised")
