@@ -519,7 +519,7 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                 "recognition_tuning_gaussian_tune", "growth_tuning_mfr_gaussian"),
                ("map-first-revised, `auto` between spread and gaussian, + `tune`",
                 "robustness_tuning_growth_two", "recognition_tuning_growth_two", "growth_tuning_mfr_two"),
-               ("the same, + `tune`'s `specialised` candidate (the protocol's default)",
+               ("the same, + `tune`'s `specialised` candidate (the default before `refine`, `refine: null`)",
                 "robustness_tuning_tune_specialised", "recognition_tuning_tune_specialised", "growth_tuning_mfr_two"),
                ("the same, specialising always (`specialise: \"auto\"` named)", "robustness_tuning_tune_spec_always",
                 "recognition_tuning_tune_spec_always", None),

@@ -156,3 +156,20 @@ def test_imitation_on_cuda(state_filter):
     assert runs["cuda"].action_names == runs["cpu"].action_names
     if state_filter == "exact":  # the same steps, to rounding
         np.testing.assert_allclose(runs["cuda"].hand, runs["cpu"].hand, rtol=0, atol=1e-3)  # px
+
+
+@needs_cuda
+def test_refine_on_cuda_equals_the_cpu():
+    from ghdbn_torch import GHDBN
+    from ghdbn_torch.models.refine import refine
+
+    g = torch.Generator().manual_seed(0)
+    demos = [torch.randn(30, 2, generator=g, dtype=torch.float64) + 3 * (i // 2) for i in range(4)]
+    cpu = GHDBN(2, dtype=torch.float64)
+    hs = [cpu.learn(d, high_state=min(i // 2, cpu.num_high_states)).high_state for i, d in enumerate(demos)]
+    gpu = copy.deepcopy(cpu).to("cuda")
+    a = refine(cpu, demos, hs, states=3)
+    b = refine(gpu, [d.cuda() for d in demos], hs, states=3)
+    assert b.covariances.device.type == "cuda"
+    x = torch.cat(demos)
+    torch.testing.assert_close(b.filter(x.cuda()).cpu(), a.filter(x), **TOL)

@@ -227,8 +227,8 @@ def test_evaluation_renderers_by_hand(bench):
     assert ("| ours, online (no labels; XH named from the training demonstrations) | 85.0% ± 5.0, min 80.0% (seed 101) "
             "| 75.0% ± 5.0, min 70.0% (seed 100) |") in text and "| 80.0% ± 1.0, min 79.0% (seed 100) |" in text
     assert "upper bound" in text and "exact) in 1 of 2 seeds" in text and "XH grown: 3 in 1 seed, 4 in 1 seed;" in text
-    assert ("Learned online: one XH per action with no XH holding two (exact) in 0 of 2 seeds; XH grown: 5 in 2 "
-            "seeds") in text
+    assert ("With the shared map (the same structure): one XH per action with no XH holding two (exact) in 0 of 2 "
+            "seeds; XH grown: 5 in 2 seeds") in text  # the second column
     assert "| ours − baseline, per seed | +5.0 pt ± 4.0, min +1.0 pt (seed 101) | −5.0 pt ± 4.0, min −9.0 pt" in text
     assert "0.50 ± 0.50" in text and "seeds 100, 101" in text
     scene = {"seeds": [100, 101], "successes": 150, "trials": 200, "success_rate": 0.75,

@@ -20,16 +20,17 @@ the shared map (tuned)  73.2    67.6    78.6          52.4      73.3    82.1   7
 2                       81.9    79.2    84.1          51.3      76.3    83.4   76.0
 3                       80.7    78.7    86.0          53.5      75.3    84.7   76.5
 4                       80.0    79.0    86.7          54.2      74.9    84.4   76.5
-6 (the default)         79.7    78.7    87.4          54.8      77.0    84.7   77.1
+6 (the default)         79.7    78.7    87.4          54.8      77.0    84.7   77.0
 8                       79.3    79.2    87.6          54.6      76.2    85.1   77.0
 ``"auto"``              81.0    79.9    86.7          53.6      74.2    84.8   76.7
 ======================  ======  ======  ============  ========  ======  =====  ====
 
 Every K raises every source but GunPoint at K = 2; the mean levels off from K = 6, the default by the rule the
-defaults are chosen by (the highest mean over the six). ``"auto"`` (K per XH among :data:`STATES`, by the
-likelihood of each demonstration held out in turn, the fewest states within one standard error of the best) is
-below it. Given the structure, the paper's tuning seeds rise from 82.1% to 84.7%: the chains within an XH that
-learning laid over a shared map in one pass lose more than the structure does.
+defaults are chosen by (the highest mean over the six: 77.05% against 76.99% for K = 8). ``"auto"`` (K per XH
+among :data:`STATES`, by the likelihood of each demonstration held out in turn, the fewest states within one
+standard error of the best) is below it. Given the structure, the paper's tuning seeds rise from 82.1% to 84.7%:
+the chains within an XH that learning laid over a shared map in one pass lose more than the structure does. The
+regularisation, 0.05, is the supervised baseline's ``min_covar``, not tuned.
 
 **The model.** XH h keeps its XH-level parameters (``high_init``, ``high_trans``, ``end_high``: when an action
 ends and which comes next) and gets K XL states of its own, states ``h·K … h·K + K − 1`` (block h), with a full
@@ -175,7 +176,8 @@ def _fit_chain(z: list[Tensor], k: int, g: torch.Generator, iterations: int, tol
     """The K-state chain of one XH from its demonstrations z (each (T, D), standardised, float64): module docstring,
     steps 1-3."""
     x = torch.cat(z)
-    own = torch.cov(x.T).reshape(x.shape[1], x.shape[1]) if x.shape[0] > 1 else torch.eye(x.shape[1], dtype=x.dtype)
+    own = (torch.cov(x.T).reshape(x.shape[1], x.shape[1]) if x.shape[0] > 1
+           else torch.eye(x.shape[1], dtype=x.dtype, device=x.device))
     own = torch.nan_to_num(own)
     centres = _kmeans(x, k, g)
     w = torch.nn.functional.one_hot(torch.cdist(x, centres).argmin(1), k).to(x.dtype)
@@ -238,6 +240,7 @@ def refine(model, demos, assignment, states: int | str = DEFAULT_STATES, *, iter
         log-likelihood and whether it converged.
     """
     z, hs = _check(model, demos, assignment, states, iterations, tol, regularisation, covariance, seed)
+    z = [zi.cpu() for zi in z]  # the fit's frame-by-frame loops run on the CPU; the result goes to the model's device
     H = model.num_high_states
     cfg = model.config
     fit = dict(iterations=iterations, tol=float(tol), reg=float(regularisation), diag=covariance == "diag",
@@ -310,18 +313,18 @@ def _assemble(model, fits: list[dict]):
     end_low = torch.full((H, L), float(model.config["end_floor"]) or 0.05, dtype=dtype, device=dev)
     for h, f in enumerate(fits):
         b = slice(offs[h], offs[h + 1])
-        state["low_init"][h, b] = f["init"].to(dtype)
-        low_trans[h, b, b] = f["trans"].to(dtype)
-        end_low[h, b] = f["end"].to(dtype)
-        state["low_trans_count"][h, b] = f["occupancy"].to(dtype)
-        state["end_low_count"][h, b] = f["occupancy"].to(dtype)
+        state["low_init"][h, b] = f["init"].to(device=dev, dtype=dtype)
+        low_trans[h, b, b] = f["trans"].to(device=dev, dtype=dtype)
+        end_low[h, b] = f["end"].to(device=dev, dtype=dtype)
+        state["low_trans_count"][h, b] = f["occupancy"].to(device=dev, dtype=dtype)
+        state["end_low_count"][h, b] = f["occupancy"].to(device=dev, dtype=dtype)
     state["low_trans"], state["end_low"] = low_trans, end_low
-    means = torch.cat([f["means"] for f in fits])
-    covs = floor_covariances(torch.cat([f["covariances"] for f in fits]), model.config["min_variance"], dtype)
+    means = torch.cat([f["means"] for f in fits]).to(dev)
+    covs = floor_covariances(torch.cat([f["covariances"] for f in fits]).to(dev), model.config["min_variance"], dtype)
     blocks = [(torch.ones(k, k, device=dev) - torch.eye(k, device=dev)).to(torch.uint8) for k in sizes]
     state.update({"itm.nodes": means.to(dtype), "scaled_covariances": covs,
                   "itm.adjacency": torch.block_diag(*blocks).bool(),
-                  "cov_count": torch.cat([f["occupancy"] for f in fits]).to(dtype)})
+                  "cov_count": torch.cat([f["occupancy"] for f in fits]).to(device=dev, dtype=dtype)})
     config = dict(model.config, max_nodes=max(int(model.config["max_nodes"]), L))
     out = type(model)(**config, dtype=dtype, device=dev)
     out.load_state_dict(state)
