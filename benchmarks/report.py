@@ -528,7 +528,10 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                *((f"the same structure, each XH its own chain: `refine: {k}`", f"robustness_tuning_refine{k}",
                   f"recognition_tuning_refine{k}", None) for k in (2, 3, 4, 6, 8)),
                ("the same structure, `refine: \"auto\"` (K per XH by held-out demonstrations)",
-                "robustness_tuning_refine_auto", "recognition_tuning_refine_auto", None))
+                "robustness_tuning_refine_auto", "recognition_tuning_refine_auto", None),
+               *((f"`refine: 6`, {what}", f"robustness_tuning_refine6_{n}", f"recognition_tuning_refine6_{n}", None)
+                 for what, n in (("regularisation 0.02 (default 0.05)", "reg02"),
+                                 ("regularisation 0.1", "reg10"), ("diagonal covariances", "diag"))))
 
 #: tune's candidate set: the four of ``tune.CANDIDATES`` against the three without the finer map, on the tuning
 #: seeds 0-9, on further tuning seeds 20-29 and on the held-out seeds; rows as DEFAULT_STUDY's

@@ -30,7 +30,8 @@ defaults are chosen by (the highest mean over the six: 77.05% against 76.99% for
 among :data:`STATES`, by the likelihood of each demonstration held out in turn, the fewest states within one
 standard error of the best) is below it. Given the structure, the paper's tuning seeds rise from 82.1% to 84.7%:
 the chains within an XH that learning laid over a shared map in one pass lose more than the structure does. The
-regularisation, 0.05, is the supervised baseline's ``min_covar``, not tuned.
+regularisation, 0.05, is the supervised baseline's ``min_covar``; with K = 6, 0.02 and 0.1 gave lower means
+(76.9%, 76.9%) and so did diagonal covariances (76.2%; ``robustness_tuning_refine6_*.json``).
 
 **The model.** XH h keeps its XH-level parameters (``high_init``, ``high_trans``, ``end_high``: when an action
 ends and which comes next) and gets K XL states of its own, states ``h·K … h·K + K − 1`` (block h), with a full
