@@ -25,7 +25,8 @@ Sources (:mod:`ghdbn_torch.experiments.sources`), each run over held-out seeds:
 
 ``--model`` takes GHDBN settings. Where it names neither ``"structure"`` nor ``"growth"`` the protocol decides
 the structure on all the training demonstrations (``ghdbn_torch.experiments.protocol.BATCH_STRUCTURE``:
-map-first-revised under the criterion chosen by cross-validation); ``'{"structure": "online"}'`` learns
+map-first-revised under the criterion chosen by cross-validation, then each XH's own chain fitted to its
+demonstrations, ``refine``; ``'{"refine": null}'`` keeps the shared map); ``'{"structure": "online"}'`` learns
 demonstration by demonstration instead, as the GHDBN does on a live feed. ``"structure": "map-first"`` decides
 each demonstration's XH on the map all the training demonstrations make
 (:func:`ghdbn_torch.experiments.protocol.learn_demos`; needs the protocol's default fixed scaling), e.g.
