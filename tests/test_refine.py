@@ -126,6 +126,7 @@ def test_refine_is_the_same_in_any_units(learned):
 @pytest.mark.parametrize("kwargs, match", [({"states": 0}, "states"), ({"states": 2.5}, "states"),
                                            ({"iterations": -1}, "iterations"), ({"tol": float("nan")}, "tol"),
                                            ({"regularisation": -1.0}, "regularisation"),
+                                           ({"regularisation": 0.0}, "regularisation"),
                                            ({"covariance": "spherical"}, "covariance")])
 def test_bad_settings_are_refused_with_the_model_unchanged(learned, kwargs, match):
     model, demos, assignment, _ = learned

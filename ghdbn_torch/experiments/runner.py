@@ -164,11 +164,12 @@ def summary_text(results: dict) -> str:
         chosen = (results.get("growth_selected") or {}).get("growth")
         tuned = (results.get("tuned") or {}).get("chosen")
         picks = ([f"growth={chosen!r}"] if chosen else []) + ([f"settings {tuned!r}"] if tuned else [])
-        refined = results.get("refined")
-        if refined:
-            picks.append("XL states per XH " + str([f["states"] for f in refined["fits"]]) + " (refine)")
         lines.append("learning settings: " + (", ".join(f"{k}={v!r}" for k, v in settings.items()) or "GHDBN defaults")
                      + (f" (cross-validation chose {' and '.join(picks)})" if picks else ""))
+        refined = results.get("refined")
+        if refined:
+            lines.append("each XH's own chain, fitted by Baum-Welch to its demonstrations (refine): XL states per XH "
+                         + ", ".join(str(f["states"]) for f in refined["fits"]))
     for n in results["notes"]:
         lines.append(f"note: {n}")
     lines.append("ROC AUC: " + ", ".join(f"{k} {v:.3f}" for k, v in results["auc"].items()))

@@ -86,11 +86,10 @@ def _check(model, demos, assignment, states, iterations, tol, regularisation, co
         raise ValueError(f"states must be an int >= 1 (XL states per XH) or 'auto', got {states!r}")
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
         raise ValueError(f"iterations must be an int >= 0, got {iterations!r}")
-    for name, v in (("tol", tol), ("regularisation", regularisation)):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-            raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-    if regularisation <= 0 and model.config["min_variance"] <= 0:  # pragma: no cover - min_variance is > 0
-        raise ValueError("regularisation must be > 0")
+    for name, v, low in (("tol", tol, ">= 0"), ("regularisation", regularisation, "> 0")):
+        if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0
+                or (low == "> 0" and v == 0)):  # a zero ridge lets a state collapse onto one frame
+            raise ValueError(f"{name} must be a finite number {low}, got {v!r}")
     if covariance not in COVARIANCES:
         raise ValueError(f"covariance must be one of {COVARIANCES}, got {covariance!r}")
     if isinstance(seed, bool) or not isinstance(seed, int):
@@ -230,8 +229,8 @@ def refine(model, demos, assignment, states: int | str = DEFAULT_STATES, *, iter
         states: K ≥ 1, XL states per XH.
         iterations: at most this many Baum-Welch iterations per XH (0: the k-means start).
         tol: stop when the log-likelihood rises by less than ``tol`` times itself.
-        regularisation: added to every covariance's diagonal, in standardised units (hmmlearn's ``min_covar``);
-            the covariances are floored at the model's ``min_variance`` as well.
+        regularisation: > 0, added to every covariance's diagonal, in standardised units (hmmlearn's
+            ``min_covar``); the covariances are floored at the model's ``min_variance`` as well.
         covariance: ``"full"`` or ``"diag"``.
         seed: the k-means seeding's ``torch.Generator`` seed.
 
