@@ -34,6 +34,13 @@ each demonstration's XH on the map all the training demonstrations make
 ``"map-first-revised"`` then revises those decisions on the evidence of all of them
 (:func:`ghdbn_torch.models.occupancy.revise_assignment`).
 
+``--oracle-structure`` is the structure ceiling of the suite, not a result: the training labels decide each
+demonstration's XH (one per action, in order of first appearance) and the rest is ``--model``'s, so that with the
+default ``--model '{"refine": 6}'`` (given with the flag) the row is the protocol's recognition with the
+structure it should have found, e.g. ``--oracle-structure --model '{"refine": 6}' --out
+benchmarks/results/robustness_oracle_structure.json``. Labels reach the structure only; naming is from the
+training demonstrations as always.
+
 Per source: the fraction of runs with the exact structure, the mean adjusted Rand index, the mean
 diagonal (training-only naming) with its std and minimum, the tuned baseline beside it, and one
 row per run (seed, drawn settings, XH, ARI, mean diagonal, baseline). BLAS/OpenMP threads are set
@@ -113,8 +120,17 @@ def _chain_settings(split) -> dict:
             "chain_lengths": [n.count("+") + 1 for n in split.test_names]}
 
 
-def run_one(source: str, seed: int, quick: bool, baseline: bool, scaling: str, model: dict) -> dict:
-    """One run: make the split, run the protocol, keep the figures of a row."""
+def labelled_structure(train_labels) -> list[int]:
+    """``--oracle-structure``: each demonstration's XH from its training label, numbered in order of first
+    appearance (what :func:`~ghdbn_torch.experiments.protocol.learn_demos` takes as a given structure)."""
+    first: dict[int, int] = {}
+    return [first.setdefault(int(c), len(first)) for c in train_labels]
+
+
+def run_one(source: str, seed: int, quick: bool, baseline: bool, scaling: str, model: dict,
+            oracle: bool = False) -> dict:
+    """One run: make the split, run the protocol, keep the figures of a row (``oracle``: the training labels give
+    the structure, :func:`labelled_structure`)."""
     import torch
 
     from ghdbn_torch.experiments.protocol import run_protocol
@@ -127,6 +143,8 @@ def run_one(source: str, seed: int, quick: bool, baseline: bool, scaling: str, m
     except SourceUnavailable as e:
         return {"source": source, "seed": seed, "skipped": str(e)}
     t1 = time.perf_counter()
+    if oracle:
+        model = {**model, "structure": labelled_structure(split.train_labels)}
     try:
         r = run_protocol(split, model, baseline=baseline, scaling=scaling, seed=seed,
                          baseline_grid=QUICK_GRID if quick and baseline else None)
@@ -220,10 +238,15 @@ def main() -> None:
                          "written to the temporary folder unless --out is given")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the tuned supervised baseline")
+    ap.add_argument("--oracle-structure", action="store_true",
+                    help="the training labels decide each demonstration's XH (the structure ceiling; labels reach "
+                         "the structure only, naming stays training-only); --out is then required")
     add_model_arguments(ap)
     ap.add_argument("--out", help="results file (default benchmarks/results/robustness.json)")
     args = ap.parse_args()
     model = model_settings(ap, args)
+    if args.oracle_structure and (args.out is None or "structure" in model):
+        ap.error("--oracle-structure needs --out (it is not the suite's result) and no 'structure' in --model")
     plan = {}
     for s in args.sources:
         seeds = seed_list(args.seeds) if args.seeds else SOURCES[s]["seeds"]
@@ -240,7 +263,7 @@ def main() -> None:
         else:
             tqdm.write(f"{r['source']:<24} seed {r['seed']}: {r.get('skipped') or r.get('error')}")
 
-    args_of = (args.quick, not args.no_baseline, args.scaling, model)
+    args_of = (args.quick, not args.no_baseline, args.scaling, model, args.oracle_structure)
     for r in run_pool([(s, seed, *args_of) for s, seed in tasks], run_one, args.jobs, "robustness", show):
         rows[r["source"]].append(r)
     wall = time.perf_counter() - t0
@@ -250,10 +273,12 @@ def main() -> None:
     from ghdbn_torch.experiments.protocol import protocol_settings
 
     figures = {"protocol": {"naming": "train", "scaling": args.scaling, "model": model or "GHDBN defaults",
-                            "settings": protocol_settings(model, args.scaling),
+                            "settings": ({**model, "structure": "training labels"} if args.oracle_structure
+                                         else protocol_settings(model, args.scaling)),
                             "baseline": None if args.no_baseline else ("QUICK_GRID" if args.quick else
                                                                        "the protocol's default grid"),
-                            "quick": args.quick, "jobs": args.jobs, "wall_s": round(wall, 1)},
+                            "quick": args.quick, "jobs": args.jobs, "wall_s": round(wall, 1),
+                            "structure": "training labels (oracle)" if args.oracle_structure else "learned"},
                "sources": summary}
     out = args.out
     if out is None and args.quick:
