@@ -7,10 +7,11 @@ Tuning: python benchmarks/imitation.py --tuning --seeds-2d 0 1 2 --trials-2d 20 
 
 The imitation settings (``ImitationConfig``'s defaults, ``SKILL_MODEL``, ``learn_skill``'s) were
 chosen and first measured on seed 0 (the README's ``ghdbn imitate ... --seed 0`` runs; the tests use
-seeds 0-7; the skill's structure decision, ``learn_skill(structure="map-first")``, was chosen
-looking at the demonstrations of seeds 0-9, and the loop's rules of ``imitation/loop.py`` (no aim at a
-held object, the carried object measured against the aim, futures imagined as long as an action may
-run) were found reading the failed trials of seeds 0-9), so this reports seeds 100 and up. Each seed is one
+seeds 0-7; the skill's structure decision, ``learn_skill(structure="map-first-revised")``, was chosen
+looking at the demonstrations of seeds 0-29 (``benchmarks/skill_structure.py``), as ``"map-first"``
+before it on seeds 0-9, and the loop's rules of ``imitation/loop.py`` (no aim at a held object, the carried
+object measured against the aim, futures imagined as long as an action may run) were found reading the failed
+trials of seeds 0-9), so this reports seeds 100 and up. Each seed is one
 ``ghdbn imitate`` run, called through the CLI's ``main`` (the same parsing, defaults and
 ``run_experiment`` as on the command line) into a temporary folder, and read back from the
 ``results.json`` it writes: the seed draws the 10 demonstrated activities the skill is learned from

@@ -739,6 +739,20 @@ def _growth_separation(doc: dict) -> str:
     ])
 
 
+@renderer("skill_structure")
+def _skill_structure(doc: dict) -> str:
+    f = doc["figures"]
+    rows = [[name, f"**{v['exact']}/{v['runs']}**", f"{v['adjusted_rand']:.2f}", _counts(v["num_xh_counts"]),
+             f"{v['seconds']:.1f} s"] for name, v in f["summary"].items()]
+    return "\n".join([
+        f"The imitation skill's structure, seeds {_seeds(f['seeds'])}, {f['demos']} demonstrated activities a seed "
+        "(2 actions, approach and dislocate): runs with one XH per action against the generator's action of "
+        "every clip, the mean adjusted Rand index, the XH counts and the mean learning time a seed:",
+        "",
+        _table(["structure decision", "exact", "ARI", "XH (×runs)", "learning"], rows),
+    ])
+
+
 @renderer("imitation")
 def _imitation(doc: dict) -> str:
     f = doc["figures"]
@@ -765,6 +779,7 @@ def _imitation(doc: dict) -> str:
     ])
 
 
+@renderer("robustness_oracle_structure")
 @renderer("robustness_online")
 @renderer("robustness_default_specialised")
 @renderer("robustness_shared_map")
@@ -794,8 +809,12 @@ def _robustness(doc: dict) -> str:
                      _counts(src["num_xh"]["counts"])])
     p = f.get("protocol", {})
     settings = _settings_text(p)
+    oracle = ("**The structure ceiling, not a result: the training labels decide each demonstration's XH** "
+              "(`--oracle-structure`; exact structure 100% by construction). " if str(p.get("structure", ""))
+              .startswith("training labels") else "")
     return "\n".join([
-        f"GHDBN settings: {settings}. Each source, seeds as listed: mean diagonal ± sd over runs and the lowest "
+        f"{oracle}GHDBN settings: {settings}. Each source, seeds as listed: mean diagonal ± sd over runs and the "
+        "lowest "
         f"(naming: {p.get('naming')}; "
         "baseline: the supervised hmmlearn HMMs tuned on the training recordings; oracle naming uses the test "
         "labels and is an upper bound), runs where ours ≥ the baseline, runs with the exact structure, the mean "

@@ -258,22 +258,34 @@ def test_skill_reports_its_structure_against_the_demonstrated_actions(skill):
 
 
 def test_skill_has_one_xh_per_demonstrated_action_decided_on_the_whole_map(skill):
-    """The default structure ("map-first"): against the generator's actions of the clips, exactly one XH per
-    action, and every clip learned in the XH a scratch model decided for it on the map all the clips make."""
+    """The default structure ("map-first-revised", the recognition protocol's decision): against the generator's
+    actions of the clips, exactly one XH per action, and every clip learned in the XH that learn_demos decided for
+    it; the criterion chosen is recorded."""
+    from ghdbn_torch.experiments.protocol import learn_demos
     from ghdbn_torch.imitation.demos import Standardiser, demo_clips
-    from ghdbn_torch.models.ghdbn import GHDBN
-    from ghdbn_torch.models.learning import map_first_structure
 
     st = skill.structure()
     assert st["exact"] and st["num_xh"] == 2 and sorted(skill.names) == ["approach", "dislocate"]
     clips = demo_clips(10, 0)
     stdz = Standardiser.fit([c.features for c in clips])
-    scratch = GHDBN(3, e_max=0.6, prob_floor=1e-4, eta=0.05, scaling="none", growth="occupancy", merge_threshold=None)
-    decided = map_first_structure(scratch, [stdz(c.features) for c in clips])
+    decided = learn_demos([stdz(c.features) for c in clips],
+                          {"structure": "map-first-revised", "growth": "auto", "e_max": 0.6, "prob_floor": 1e-4,
+                           "eta": 0.05, "scaling": "none", "merge_threshold": None}).assignment
     assert [r["decided_high_state"] for r in skill.reports] == decided == [r["final_high_state"] for r in skill.reports]
     assert [r["action"] for r in skill.reports] == [c.action for c in clips]
+    assert skill.model.growth_selected["growth"] in ("spread", "gaussian")
     with pytest.raises(ValueError, match="structure must be one of"):
         learn_skill(1, seed=0, structure="offline")
+
+
+@pytest.mark.parametrize("seed", [2, 6])
+def test_revised_structure_mends_the_seeds_where_the_unrevised_map_grows_a_third_xh(seed):
+    """Seeds where "map-first" (occupancy, not revised) grows 3 XH for the 2 demonstrated actions: the default
+    finds one XH per action, checked against the generator's action of every clip."""
+    old = learn_skill(10, seed=seed, merge_threshold=None, structure="map-first").structure()
+    new = learn_skill(10, seed=seed, merge_threshold=None).structure()
+    assert old["num_xh"] == 3 and not old["exact"]
+    assert new["exact"] and new["num_xh"] == 2
 
 
 def test_assignments_are_renumbered_through_merges():

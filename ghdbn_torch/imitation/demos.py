@@ -11,8 +11,9 @@ complex activity, ``approach`` then ``dislocate``. The learner sees it as clips,
 began, or the target) nearest to where the hand comes to rest. Features are computed relative to
 that aim (paper IV-B: the "target position" of the action), standardised with statistics pooled
 over every clip (stored in :class:`Standardiser`), and each clip goes to :meth:`GHDBN.learn`.
-Which clips share an XH is decided without labels, by default on the map all the clips make
-(:func:`learn_skill`'s ``structure``).
+Which clips share an XH is decided without labels, by default as the recognition protocol decides it: on the
+map all the clips make, revised on the evidence of all of them, under the criterion that best predicts clips
+held out of its learning (:func:`learn_skill`'s ``structure``).
 
 After learning, XH states are named by what they do, for reporting only
 (:func:`name_high_states`): a state whose prior starts at contact is ``dislocate`` (it carries the
@@ -208,23 +209,32 @@ def name_high_states(model: GHDBN, standardiser: Standardiser) -> list[str]:
 SKILL_MODEL: dict = {"prob_floor": 1e-4, "eta": 0.05, "scaling": "none"}
 
 #: how :func:`learn_skill` decides which clips share an XH
-SKILL_STRUCTURES = ("map-first", "online")
+SKILL_STRUCTURES = ("map-first-revised", "map-first", "online")
 
 
 def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | None = None,
-                e_max: float | None = 0.6, progress: bool = False, structure: str = "map-first",
+                e_max: float | None = 0.6, progress: bool = False, structure: str = "map-first-revised",
                 **model_kwargs) -> LearnedSkill:
     """Learn the approach-and-dislocate skill from generated demonstrations, unsupervised.
 
     Which clips share an XH (``structure``):
 
-    * ``"map-first"`` (default): decided on the map all the clips make. A scratch GHDBN lays the ITM
+    * ``"map-first-revised"`` (default): the recognition protocol's decision
+      (:data:`~ghdbn_torch.experiments.protocol.BATCH_STRUCTURE`'s ``structure`` and ``growth``, through
+      :func:`~ghdbn_torch.experiments.protocol.learn_demos`): the map laid over every clip first, each clip's XH
+      decided on it and the decisions revised on the evidence of all of them, under the criterion (``spread`` or
+      ``gaussian``, unless ``growth`` is given) whose models best predict clips held out of their learning. The
+      skill's model then learns each clip with the XH decided (``high_state=``), its own map growing as the
+      clips come. Chosen on the demonstrations of seeds 0-29 (structure only, 10 activities each): the right
+      2 XH in 30/30 runs, against 21/30 for ``"map-first"`` (``gaussian`` alone 30/30, ``spread`` revised
+      29/30); where a fixed criterion ties, the protocol's own decision is kept, one mechanism for both.
+    * ``"map-first"``: decided on the map all the clips make, not revised. A scratch GHDBN lays the ITM
       map over every clip first, then learns them in order with ``growth="occupancy"`` (unless
       ``growth`` is given), and the skill's model learns each clip with the XH that decided
-      (``high_state=``), its own map growing as the clips come, as under ``"online"``
-      (:func:`~ghdbn_torch.models.learning.map_first_structure`). Online, a repeat of an action seen
-      once lays many of its frames on nodes of its own, which no XH has used yet, and the occupancy
-      evidence charges them to every existing XH: the map's growth, not the clip, then grows an XH.
+      (:func:`~ghdbn_torch.models.learning.map_first_structure`; the default until the protocol's decision
+      replaced it). Online, a repeat of an action seen once lays many of its frames on nodes of its own, which
+      no XH has used yet, and the occupancy evidence charges them to every existing XH: the map's growth, not
+      the clip, then grows an XH.
     * ``"online"``: the model's growth test decides clip by clip, as the clips come (the skills of
       earlier sessions: ``growth="adapt"``, whose statistic on repeats of an action seen once lies
       on both sides of its threshold).
@@ -236,12 +246,13 @@ def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | Non
         e_max: ITM insertion distance in standardised units (finer than the default so the
             end of a movement is pinned down well).
         progress: show a tqdm bar.
-        structure: ``"map-first"`` or ``"online"``, above.
+        structure: ``"map-first-revised"``, ``"map-first"`` or ``"online"``, above.
         **model_kwargs: passed to :class:`GHDBN`, over :data:`SKILL_MODEL`.
 
     Returns:
-        The :class:`LearnedSkill`; each entry of its ``reports`` says, under ``"map-first"``, the XH
-        the structure pass gave the clip (``decided_high_state``).
+        The :class:`LearnedSkill`; each entry of its ``reports`` says, under ``"map-first"`` and
+        ``"map-first-revised"``, the XH the structure pass gave the clip (``decided_high_state``); under
+        ``"map-first-revised"`` the model's ``growth_selected`` records the criterion chosen and its scores.
     """
     from tqdm.auto import tqdm
 
@@ -254,10 +265,17 @@ def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | Non
     model = GHDBN(obs_dim=3, e_max=e_max, **kwargs)
     reports = []
     with single_thread():
-        decided = None
+        decided, selected = None, None
         if structure == "map-first":
             scratch = GHDBN(obs_dim=3, e_max=e_max, **{"growth": "occupancy", **kwargs})
             decided = map_first_structure(scratch, [stdz(c.features) for c in clips])
+        elif structure == "map-first-revised":
+            from ..experiments.protocol import BATCH_STRUCTURE, learn_demos
+
+            batch = {k: BATCH_STRUCTURE[k] for k in ("structure", "growth")}
+            learned = learn_demos([stdz(c.features) for c in clips], {**batch, "e_max": e_max, **kwargs})
+            decided = learned.assignment
+            selected = getattr(learned.model, "growth_selected", None)
         for i, c in enumerate(tqdm(clips, desc="learning", disable=not progress)):
             r = model.learn(stdz(c.features), high_state=None if decided is None else decided[i])
             for earlier in reports:
@@ -268,6 +286,8 @@ def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | Non
                             "merged": [list(m) for m in r.merged]})
             if decided is not None:
                 reports[-1]["decided_high_state"] = decided[i]
+    if selected is not None:
+        model.growth_selected = selected
     names = name_high_states(model, stdz)
     return LearnedSkill(model=model, standardiser=stdz, names=names,
                         actions_per_activity=round(len(clips) / max(num_episodes, 1)),
