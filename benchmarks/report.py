@@ -739,6 +739,7 @@ def _growth_separation(doc: dict) -> str:
     ])
 
 
+@renderer("skill_structure_held_out")
 @renderer("skill_structure")
 def _skill_structure(doc: dict) -> str:
     f = doc["figures"]

@@ -225,9 +225,10 @@ def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | Non
       decided on it and the decisions revised on the evidence of all of them, under the criterion (``spread`` or
       ``gaussian``, unless ``growth`` is given) whose models best predict clips held out of their learning. The
       skill's model then learns each clip with the XH decided (``high_state=``), its own map growing as the
-      clips come. Chosen on the demonstrations of seeds 0-29 (structure only, 10 activities each): the right
-      2 XH in 30/30 runs, against 21/30 for ``"map-first"`` (``gaussian`` alone 30/30, ``spread`` revised
-      29/30); where a fixed criterion ties, the protocol's own decision is kept, one mechanism for both.
+      clips come. Chosen on the demonstrations of seeds 0-29 (structure only, 10 activities each;
+      ``benchmarks/skill_structure.py``, ``benchmarks/results/skill_structure.json``): the right 2 XH in 30/30
+      runs, against 21/30 for ``"map-first"`` (``gaussian`` alone 30/30, ``spread`` revised 29/30); where a
+      fixed criterion ties, the protocol's own decision is kept, one mechanism for both.
     * ``"map-first"``: decided on the map all the clips make, not revised. A scratch GHDBN lays the ITM
       map over every clip first, then learns them in order with ``growth="occupancy"`` (unless
       ``growth`` is given), and the skill's model learns each clip with the XH that decided
