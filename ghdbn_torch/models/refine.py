@@ -70,16 +70,18 @@ from torch import Tensor
 from ..inference.online_em import floor_covariances
 from .invariants import model_problems
 
-__all__ = ["COVARIANCES", "DEFAULT_STATES", "STATES", "refine"]
+__all__ = ["COVARIANCES", "DEFAULT_STATES", "STATES", "TOPOLOGIES", "refine"]
 
 COVARIANCES = ("full", "diag")
+#: the chains ``refine`` fits (module docstring, "Topology")
+TOPOLOGIES = ("complete", "left-right", "cyclic")
 #: K where ``refine`` is given none
 DEFAULT_STATES = 6
 #: the K ``states="auto"`` chooses among, per XH
 STATES = (1, 2, 3, 4, 6)
 
 
-def _check(model, demos, assignment, states, iterations, tol, regularisation, covariance, seed):
+def _check(model, demos, assignment, states, iterations, tol, regularisation, covariance, seed, topology="complete"):
     from .specialise import _check as check_demos_assignment
 
     if states != "auto" and (isinstance(states, bool) or not isinstance(states, int) or states < 1):
@@ -92,6 +94,8 @@ def _check(model, demos, assignment, states, iterations, tol, regularisation, co
             raise ValueError(f"{name} must be a finite number {low}, got {v!r}")
     if covariance not in COVARIANCES:
         raise ValueError(f"covariance must be one of {COVARIANCES}, got {covariance!r}")
+    if topology not in TOPOLOGIES:
+        raise ValueError(f"topology must be one of {TOPOLOGIES}, got {topology!r}")
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise TypeError(f"seed must be an int, got {type(seed).__name__} {seed!r}")
     z, hs, _ = check_demos_assignment(model, demos, assignment, 1.0, "smoothed")
@@ -171,19 +175,43 @@ def _forward_backward(init: Tensor, stay: Tensor, end: Tensor, logb: Tensor) -> 
     return gamma, xi, float(torch.log(c).sum() + torch.log(last) + m.sum())
 
 
+def _ordered_start(z: list[Tensor], k: int, cyclic: bool) -> tuple[Tensor, Tensor, Tensor]:
+    """The start of an ordered chain: every demonstration cut into k equal spans of time, frame t of T in state
+    ⌊t k / T⌋ (weights (N, k)); π on state 0; each row stays with 1 − k/T̄ (T̄ the mean length), and moves one
+    state on with 3/4 of the rest and two on with 1/4 (a demonstration shorter than k can still pass); past the
+    last state a ``cyclic`` chain wraps round to state 0, a left-right one stays."""
+    x0 = z[0]
+    w = torch.cat([torch.nn.functional.one_hot((torch.arange(len(zi)) * k) // len(zi), k) for zi in z]).to(x0)
+    mean_len = sum(len(zi) for zi in z) / len(z)
+    stay = min(max(1.0 - k / mean_len, 0.1), 0.95)
+    trans = torch.zeros(k, k, dtype=x0.dtype, device=x0.device)
+    for i in range(k):
+        for step, p in ((0, stay), (1, 0.75 * (1 - stay)), (2, 0.25 * (1 - stay))):
+            j = i + step
+            if j >= k:
+                j = j % k if cyclic else k - 1
+            trans[i, j] += p
+    init = torch.zeros(k, dtype=x0.dtype, device=x0.device)
+    init[0] = 1.0
+    return w, init, trans
+
+
 def _fit_chain(z: list[Tensor], k: int, g: torch.Generator, iterations: int, tol: float, reg: float, diag: bool,
-               end_bounds: tuple[float, float]) -> dict:
+               end_bounds: tuple[float, float], topology: str = "complete") -> dict:
     """The K-state chain of one XH from its demonstrations z (each (T, D), standardised, float64): module docstring,
     steps 1-3."""
     x = torch.cat(z)
     own = (torch.cov(x.T).reshape(x.shape[1], x.shape[1]) if x.shape[0] > 1
            else torch.eye(x.shape[1], dtype=x.dtype, device=x.device))
     own = torch.nan_to_num(own)
-    centres = _kmeans(x, k, g)
-    w = torch.nn.functional.one_hot(torch.cdist(x, centres).argmin(1), k).to(x.dtype)
+    if topology == "complete":
+        centres = _kmeans(x, k, g)
+        w = torch.nn.functional.one_hot(torch.cdist(x, centres).argmin(1), k).to(x.dtype)
+        init = torch.full((k,), 1.0 / k, dtype=x.dtype, device=x.device)
+        trans = torch.full((k, k), 1.0 / k, dtype=x.dtype, device=x.device)
+    else:  # Baum-Welch keeps a zero of π or A at zero: the order is kept
+        w, init, trans = _ordered_start(z, k, topology == "cyclic")
     mu, cov = _moments(x, w, reg, diag, own)
-    init = torch.full((k,), 1.0 / k, dtype=x.dtype, device=x.device)
-    trans = torch.full((k, k), 1.0 / k, dtype=x.dtype, device=x.device)
     lo, hi = end_bounds
     end = torch.full((k,), min(max(len(z) / x.shape[0], lo), hi), dtype=x.dtype, device=x.device)
     history: list[float] = []
@@ -219,7 +247,7 @@ def _fit_chain(z: list[Tensor], k: int, g: torch.Generator, iterations: int, tol
 
 @torch.no_grad()
 def refine(model, demos, assignment, states: int | str = DEFAULT_STATES, *, iterations: int = 50, tol: float = 1e-4,
-           regularisation: float = 0.05, covariance: str = "full", seed: int = 0):
+           regularisation: float = 0.05, covariance: str = "full", seed: int = 0, topology: str = "complete"):
     """A new GHDBN in which every XH has a K-state chain of its own, fitted by Baum-Welch to its demonstrations.
 
     Args:
@@ -233,18 +261,20 @@ def refine(model, demos, assignment, states: int | str = DEFAULT_STATES, *, iter
             ``min_covar``); the covariances are floored at the model's ``min_variance`` as well.
         covariance: ``"full"`` or ``"diag"``.
         seed: the k-means seeding's ``torch.Generator`` seed.
+        topology: ``"complete"`` (any state to any, started from k-means), ``"left-right"`` or ``"cyclic"``
+            (states in order, started from equal spans of time; module docstring, "Topology").
 
     Returns:
         The refined GHDBN (H XH, H·K XL states; same dtype, device, scaling, names, XH level). Its attribute
         ``refined`` (not saved; plain JSON) holds the settings and, per XH, the iterations run, the final
         log-likelihood and whether it converged.
     """
-    z, hs = _check(model, demos, assignment, states, iterations, tol, regularisation, covariance, seed)
+    z, hs = _check(model, demos, assignment, states, iterations, tol, regularisation, covariance, seed, topology)
     z = [zi.cpu() for zi in z]  # the fit's frame-by-frame loops run on the CPU; the result goes to the model's device
     H = model.num_high_states
     cfg = model.config
     fit = dict(iterations=iterations, tol=float(tol), reg=float(regularisation), diag=covariance == "diag",
-               end_bounds=(float(cfg["end_floor"]), 1.0 - float(cfg["end_floor"])))
+               end_bounds=(float(cfg["end_floor"]), 1.0 - float(cfg["end_floor"])), topology=topology)
     g = torch.Generator().manual_seed(int(seed))
     fits, chosen = [], []
     for h in range(H):
@@ -254,7 +284,7 @@ def refine(model, demos, assignment, states: int | str = DEFAULT_STATES, *, iter
         fits.append(_fit_chain(mine, k, g, **fit))
     out = _assemble(model, fits)
     out.refined = {"states": states, "iterations": iterations, "tol": tol, "regularisation": regularisation,
-                   "covariance": covariance, "seed": seed,
+                   "covariance": covariance, "seed": seed, "topology": topology,
                    "fits": [{**c, "iterations": len(f["log_likelihood"]), "converged": bool(f["converged"]),
                              "log_likelihood": round(f["log_likelihood"][-1], 4) if f["log_likelihood"] else None}
                             for c, f in zip(chosen, fits)]}
