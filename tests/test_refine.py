@@ -123,11 +123,37 @@ def test_refine_is_the_same_in_any_units(learned):
     torch.testing.assert_close(posts[0], posts[1], rtol=0, atol=1e-6)
 
 
+@pytest.mark.parametrize("topology", ["left-right", "cyclic"])
+def test_ordered_chains_keep_their_order_and_find_the_phases_in_time_order(learned, topology):
+    """An ordered chain starts in state 0 and never moves back (a cyclic one only wraps from the last state): its
+    zeros survive Baum-Welch, and each action's phases come out in the order the generator drew them."""
+    model, demos, assignment, truth = learned
+    out = refine(model, demos, assignment, states=2, topology=topology)
+    assert model_problems(out) == [] and out.refined["topology"] == topology
+    means = out.means.numpy()
+    for h in range(2):
+        action = 0 if h == assignment[0] else 1
+        b = slice(2 * h, 2 * h + 2)
+        assert np.abs(means[b] - truth[action]).max() < 0.3, (h, means[b], truth[action])  # in time order
+        init = out.low_init[h, b].double()
+        trans = out.low_trans[h, b, b].double()
+        assert float(init[1]) == 0.0 and float(init[0]) == pytest.approx(1.0)
+        # left-right: no way back at all; cyclic: the wrap round is allowed, and learned near zero because no
+        # demonstration comes back to its first phase
+        assert float(trans[1, 0]) == 0.0 if topology == "left-right" else float(trans[1, 0]) < 1e-3
+    x = torch.cat([demos[0], demos[-1]])
+    post = out.filter(x)
+    n0 = len(demos[0])
+    assert float((post[:n0].argmax(-1) == assignment[0]).double().mean()) > 0.95
+    assert float((post[n0 + 5:].argmax(-1) == assignment[-1]).double().mean()) > 0.95
+
+
 @pytest.mark.parametrize("kwargs, match", [({"states": 0}, "states"), ({"states": 2.5}, "states"),
                                            ({"iterations": -1}, "iterations"), ({"tol": float("nan")}, "tol"),
                                            ({"regularisation": -1.0}, "regularisation"),
                                            ({"regularisation": 0.0}, "regularisation"),
-                                           ({"covariance": "spherical"}, "covariance")])
+                                           ({"covariance": "spherical"}, "covariance"),
+                                           ({"topology": "ergodic"}, "topology")])
 def test_bad_settings_are_refused_with_the_model_unchanged(learned, kwargs, match):
     model, demos, assignment, _ = learned
     before = copy.deepcopy(model.state_dict())
