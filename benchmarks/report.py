@@ -531,7 +531,9 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                 "robustness_tuning_refine_auto", "recognition_tuning_refine_auto", None),
                *((f"`refine: 6`, {what}", f"robustness_tuning_refine6_{n}", f"recognition_tuning_refine6_{n}", None)
                  for what, n in (("regularisation 0.02 (default 0.05)", "reg02"),
-                                 ("regularisation 0.1", "reg10"), ("diagonal covariances", "diag"))))
+                                 ("regularisation 0.1", "reg10"), ("diagonal covariances", "diag"),
+                                 ("`topology: \"left-right\"` (ordered chains)", "leftright"),
+                                 ("`topology: \"cyclic\"` (ordered, wrapping round)", "cyclic"))))
 
 #: tune's candidate set: the four of ``tune.CANDIDATES`` against the three without the finer map, on the tuning
 #: seeds 0-9, on further tuning seeds 20-29 and on the held-out seeds; rows as DEFAULT_STUDY's

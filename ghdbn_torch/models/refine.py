@@ -177,7 +177,7 @@ def _forward_backward(init: Tensor, stay: Tensor, end: Tensor, logb: Tensor) -> 
 
 def _ordered_start(z: list[Tensor], k: int, cyclic: bool) -> tuple[Tensor, Tensor, Tensor]:
     """The start of an ordered chain: every demonstration cut into k equal spans of time, frame t of T in state
-    ⌊t k / T⌋ (weights (N, k)); π on state 0; each row stays with 1 − k/T̄ (T̄ the mean length), and moves one
+    ⌊t k / T⌋ (weights (N, k)); π on state 0 (``cyclic``: uniform, learned); each row stays with 1 − k/T̄ (T̄ the mean length), and moves one
     state on with 3/4 of the rest and two on with 1/4 (a demonstration shorter than k can still pass); past the
     last state a ``cyclic`` chain wraps round to state 0, a left-right one stays."""
     x0 = z[0]
@@ -191,8 +191,11 @@ def _ordered_start(z: list[Tensor], k: int, cyclic: bool) -> tuple[Tensor, Tenso
             if j >= k:
                 j = j % k if cyclic else k - 1
             trans[i, j] += p
-    init = torch.zeros(k, dtype=x0.dtype, device=x0.device)
-    init[0] = 1.0
+    if cyclic:  # a periodic action may be caught at any phase: where it starts is learned
+        init = torch.full((k,), 1.0 / k, dtype=x0.dtype, device=x0.device)
+    else:
+        init = torch.zeros(k, dtype=x0.dtype, device=x0.device)
+        init[0] = 1.0
     return w, init, trans
 
 
