@@ -125,8 +125,8 @@ def test_refine_is_the_same_in_any_units(learned):
 
 @pytest.mark.parametrize("topology", ["left-right", "cyclic"])
 def test_ordered_chains_keep_their_order_and_find_the_phases_in_time_order(learned, topology):
-    """An ordered chain starts in state 0 and never moves back (a cyclic one only wraps from the last state): its
-    zeros survive Baum-Welch, and each action's phases come out in the order the generator drew them."""
+    """An ordered chain never moves back (a cyclic one only wraps from the last state to the first): its zeros
+    survive Baum-Welch, and each action's phases come out in the order the generator drew them."""
     model, demos, assignment, truth = learned
     out = refine(model, demos, assignment, states=2, topology=topology)
     assert model_problems(out) == [] and out.refined["topology"] == topology
@@ -137,7 +137,10 @@ def test_ordered_chains_keep_their_order_and_find_the_phases_in_time_order(learn
         assert np.abs(means[b] - truth[action]).max() < 0.3, (h, means[b], truth[action])  # in time order
         init = out.low_init[h, b].double()
         trans = out.low_trans[h, b, b].double()
-        assert float(init[1]) == 0.0 and float(init[0]) == pytest.approx(1.0)
+        if topology == "left-right":  # starts in state 0 by construction
+            assert float(init[1]) == 0.0 and float(init[0]) == pytest.approx(1.0)
+        else:  # where a cyclic chain starts is learned: every demonstration starts in its first phase
+            assert float(init[0]) > 0.999
         # left-right: no way back at all; cyclic: the wrap round is allowed, and learned near zero because no
         # demonstration comes back to its first phase
         assert float(trans[1, 0]) == 0.0 if topology == "left-right" else float(trans[1, 0]) < 1e-3

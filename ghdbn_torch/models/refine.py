@@ -70,11 +70,12 @@ from torch import Tensor
 from ..inference.online_em import floor_covariances
 from .invariants import model_problems
 
-__all__ = ["COVARIANCES", "DEFAULT_STATES", "STATES", "TOPOLOGIES", "refine"]
+__all__ = ["AUTO_TOPOLOGIES", "COVARIANCES", "DEFAULT_STATES", "STATES", "TOPOLOGIES", "refine"]
 
 COVARIANCES = ("full", "diag")
-#: the chains ``refine`` fits (module docstring, "Topology")
-TOPOLOGIES = ("complete", "left-right", "cyclic")
+#: the chains ``refine`` fits (module docstring, "Topology"); ``"auto"`` chooses per XH among :data:`AUTO_TOPOLOGIES`
+TOPOLOGIES = ("complete", "left-right", "cyclic", "auto")
+AUTO_TOPOLOGIES = ("complete", "cyclic")
 #: K where ``refine`` is given none
 DEFAULT_STATES = 6
 #: the K ``states="auto"`` chooses among, per XH
@@ -177,9 +178,9 @@ def _forward_backward(init: Tensor, stay: Tensor, end: Tensor, logb: Tensor) -> 
 
 def _ordered_start(z: list[Tensor], k: int, cyclic: bool) -> tuple[Tensor, Tensor, Tensor]:
     """The start of an ordered chain: every demonstration cut into k equal spans of time, frame t of T in state
-    ⌊t k / T⌋ (weights (N, k)); π on state 0 (``cyclic``: uniform, learned); each row stays with 1 − k/T̄ (T̄ the mean length), and moves one
-    state on with 3/4 of the rest and two on with 1/4 (a demonstration shorter than k can still pass); past the
-    last state a ``cyclic`` chain wraps round to state 0, a left-right one stays."""
+    ⌊t k / T⌋ (weights (N, k)); π on state 0 (``cyclic``: uniform, learned); each row stays with 1 − k/T̄ (T̄ the
+    mean length), and moves one state on with 3/4 of the rest and two on with 1/4 (a demonstration shorter than k
+    can still pass); past the last state a ``cyclic`` chain wraps round to state 0, a left-right one stays."""
     x0 = z[0]
     w = torch.cat([torch.nn.functional.one_hot((torch.arange(len(zi)) * k) // len(zi), k) for zi in z]).to(x0)
     mean_len = sum(len(zi) for zi in z) / len(z)
@@ -282,9 +283,11 @@ def refine(model, demos, assignment, states: int | str = DEFAULT_STATES, *, iter
     fits, chosen = [], []
     for h in range(H):
         mine = [zi for zi, k in zip(z, hs) if k == h] or z  # an XH no demonstration was given: all of them
-        k, scores = (_held_out_states(mine, g, fit) if states == "auto" else (states, None))
-        chosen.append({"states": k, "held_out": scores})
-        fits.append(_fit_chain(mine, k, g, **fit))
+        here = dict(fit, topology="complete" if topology == "auto" else topology)
+        k, scores = (_held_out_states(mine, g, here) if states == "auto" else (states, None))
+        topo, topo_scores = (_held_out_topology(mine, k, g, fit) if topology == "auto" else (topology, None))
+        chosen.append({"states": k, "held_out": scores, "topology": topo, "topology_held_out": topo_scores})
+        fits.append(_fit_chain(mine, k, g, **dict(fit, topology=topo)))
     out = _assemble(model, fits)
     out.refined = {"states": states, "iterations": iterations, "tol": tol, "regularisation": regularisation,
                    "covariance": covariance, "seed": seed, "topology": topology,
@@ -321,6 +324,21 @@ def _held_out_states(z: list[Tensor], g: torch.Generator, fit: dict) -> tuple[in
         if k == best or float(d.sum()) <= se:
             return k, {str(a): round(b, 4) for a, b in totals.items()}
     return best, {str(a): round(b, 4) for a, b in totals.items()}  # pragma: no cover - best always qualifies
+
+
+def _held_out_topology(z: list[Tensor], k: int, g: torch.Generator, fit: dict) -> tuple[str, dict | None]:
+    """``topology="auto"``: for one XH, the topology of :data:`AUTO_TOPOLOGIES` whose K-state chains, fitted
+    without each demonstration in turn, give the held-out demonstrations the highest total log-likelihood
+    (``"complete"`` on a tie, and for an XH of one demonstration: nothing to hold out)."""
+    if len(z) < 2:
+        return "complete", None
+    totals = {}
+    for topo in AUTO_TOPOLOGIES:
+        totals[topo] = sum(
+            _chain_log_likelihood(_fit_chain([zi for i, zi in enumerate(z) if i != j], k, g,
+                                             **dict(fit, topology=topo)), z[j]) for j in range(len(z)))
+    best = max(AUTO_TOPOLOGIES, key=lambda t: totals[t])  # max keeps the first of equals: "complete"
+    return best, {t: round(v, 4) for t, v in totals.items()}
 
 
 def _assemble(model, fits: list[dict]):
