@@ -20,7 +20,7 @@ the shared map (tuned)  73.2    67.6    78.6          52.4      73.3    82.1   7
 2                       81.9    79.2    84.1          51.3      76.3    83.4   76.0
 3                       80.7    78.7    86.0          53.5      75.3    84.7   76.5
 4                       80.0    79.0    86.7          54.2      74.9    84.4   76.5
-6 (the default)         79.7    78.7    87.4          54.8      77.0    84.7   77.0
+6 (the default K)       79.7    78.7    87.4          54.8      77.0    84.7   77.0
 8                       79.3    79.2    87.6          54.6      76.2    85.1   77.0
 ``"auto"``              81.0    79.9    86.7          53.6      74.2    84.8   76.7
 ======================  ======  ======  ============  ========  ======  =====  ====
@@ -33,18 +33,39 @@ the chains within an XH that learning laid over a shared map in one pass lose mo
 regularisation, 0.05, is the supervised baseline's ``min_covar``; with K = 6, 0.02 and 0.1 gave lower means
 (76.9%, 76.9%) and so did diagonal covariances (76.2%; ``robustness_tuning_refine6_*.json``).
 
+**Topology.** ``"complete"``: any state to any, started from k-means (below). ``"left-right"``: states in order
+(stay, one on, two on), started from each demonstration cut into K equal spans of time, π on the first state.
+``"cyclic"``: the same with the last state wrapping round to the first and π learned (a periodic action, walking
+or running, may be caught at any phase). Baum-Welch keeps a zero of π or A at zero, so the order holds.
+``"auto"`` (the default): per XH, ``"complete"`` or ``"cyclic"``, whichever gives the XH's demonstrations, each
+held out in turn from a fit to the others, the higher total log-likelihood (``"complete"`` for an XH of one
+demonstration). Measured as the table above (K = 6; ``*_tuning_refine6_leftright``, ``_cyclic``, ``_auto``):
+
+======================  ======  ======  ============  ========  ======  =====  =====
+topology                tracks  videos  BasicMotions  GunPoint  vowels  paper  mean
+======================  ======  ======  ============  ========  ======  =====  =====
+complete                79.7    78.7    87.4          54.8      77.0    84.7   77.05
+left-right              80.5    79.5    81.5          53.8      77.0    84.4   76.1
+cyclic                  81.8    80.3    85.5          53.8      77.2    85.0   77.3
+``"auto"``              81.5    81.5    87.3          54.3      77.2    84.7   77.75
+======================  ======  ======  ============  ========  ======  =====  =====
+
+An ordered chain gains on the tabletop's actions, each one pass from start to end; BasicMotions' periodic
+activities lose under it and keep the complete chain where each XH chooses. The rows of K above are complete
+chains.
+
 **The model.** XH h keeps its XH-level parameters (``high_init``, ``high_trans``, ``end_high``: when an action
 ends and which comes next) and gets K XL states of its own, states ``h·K … h·K + K − 1`` (block h), with a full
-(or diagonal) Gaussian each, π_h and A_h within its block (any state to any: the block is a complete graph in the
-ITM adjacency) and the end probabilities e_h. The result is a plain :class:`~ghdbn_torch.models.ghdbn.GHDBN`
+(or diagonal) Gaussian each, π_h and A_h within its block (the block is a complete graph in the ITM adjacency, whatever
+zeros A_h holds) and the end probabilities e_h. The result is a plain :class:`~ghdbn_torch.models.ghdbn.GHDBN`
 (H·K XL states): every filter, ``flatten``, ``save``/``load`` works on it. It is for recognition: its ITM nodes are
 the fitted Gaussians, not a map to learn on.
 
 **The fit**, per XH, in float64 in standardised units:
 
-1. k-means++ (seeded ``torch.Generator``), then Lloyd's iterations, on the XH's frames: K centres;
-   each state's covariance is its cluster's (the XH's own where a cluster has fewer than two frames), plus
-   ``regularisation`` · I.
+1. k-means++ (seeded ``torch.Generator``), then Lloyd's iterations, on the XH's frames: K centres (an ordered
+   topology: the K spans of time instead); each state's covariance is its cluster's (the XH's own where a cluster
+   has fewer than two frames), plus ``regularisation`` · I.
 2. Baum-Welch on the XH's demonstrations, each one complete run of the chain: it starts from π, moves by
    (1 − e) A at every frame but the last and ends at its last frame (:mod:`ghdbn_torch.inference.chain`'s
    model). With γ_t and ξ_t the smoothed state and pair probabilities of each demonstration:
@@ -57,8 +78,8 @@ the fitted Gaussians, not a map to learn on.
 A state no frame reaches keeps its parameters, and π and A give it no mass. An XH that no demonstration was given
 (possible after merges) gets the fit of all the training frames, so that its block is a valid chain.
 
-**Cost.** Per iteration, a forward-backward pass over every demonstration on a K-state chain: O(T K²); the fit
-is a small fraction of learning.
+**Cost.** Per iteration, a forward-backward pass over every demonstration on a K-state chain: O(T K²). ``"auto"``
+(topology or states) fits each held-out fold as well: N_h fits per candidate.
 """
 from __future__ import annotations
 
@@ -70,12 +91,14 @@ from torch import Tensor
 from ..inference.online_em import floor_covariances
 from .invariants import model_problems
 
-__all__ = ["AUTO_TOPOLOGIES", "COVARIANCES", "DEFAULT_STATES", "STATES", "TOPOLOGIES", "refine"]
+__all__ = ["AUTO_TOPOLOGIES", "COVARIANCES", "DEFAULT_STATES", "DEFAULT_TOPOLOGY", "STATES", "TOPOLOGIES", "refine"]
 
 COVARIANCES = ("full", "diag")
 #: the chains ``refine`` fits (module docstring, "Topology"); ``"auto"`` chooses per XH among :data:`AUTO_TOPOLOGIES`
 TOPOLOGIES = ("complete", "left-right", "cyclic", "auto")
 AUTO_TOPOLOGIES = ("complete", "cyclic")
+#: the topology where ``refine`` is given none
+DEFAULT_TOPOLOGY = "auto"
 #: K where ``refine`` is given none
 DEFAULT_STATES = 6
 #: the K ``states="auto"`` chooses among, per XH
@@ -251,7 +274,8 @@ def _fit_chain(z: list[Tensor], k: int, g: torch.Generator, iterations: int, tol
 
 @torch.no_grad()
 def refine(model, demos, assignment, states: int | str = DEFAULT_STATES, *, iterations: int = 50, tol: float = 1e-4,
-           regularisation: float = 0.05, covariance: str = "full", seed: int = 0, topology: str = "complete"):
+           regularisation: float = 0.05, covariance: str = "full", seed: int = 0,
+           topology: str = DEFAULT_TOPOLOGY):
     """A new GHDBN in which every XH has a K-state chain of its own, fitted by Baum-Welch to its demonstrations.
 
     Args:
@@ -265,8 +289,9 @@ def refine(model, demos, assignment, states: int | str = DEFAULT_STATES, *, iter
             ``min_covar``); the covariances are floored at the model's ``min_variance`` as well.
         covariance: ``"full"`` or ``"diag"``.
         seed: the k-means seeding's ``torch.Generator`` seed.
-        topology: ``"complete"`` (any state to any, started from k-means), ``"left-right"`` or ``"cyclic"``
-            (states in order, started from equal spans of time; module docstring, "Topology").
+        topology: ``"auto"`` (per XH, complete or cyclic by held-out demonstrations), ``"complete"`` (any state
+            to any, started from k-means), ``"left-right"`` or ``"cyclic"`` (states in order, started from equal
+            spans of time); module docstring, "Topology".
 
     Returns:
         The refined GHDBN (H XH, H·K XL states; same dtype, device, scaling, names, XH level). Its attribute
