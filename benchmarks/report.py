@@ -525,15 +525,18 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                 "recognition_tuning_tune_spec_always", None),
                ("the default, + `tune`'s optional `action gaussians` (named)", "robustness_tuning_action_gaussians",
                 "recognition_tuning_action_gaussians", None),
-               *((f"the same structure, each XH its own chain: `refine: {k}`", f"robustness_tuning_refine{k}",
+               *((f"the same structure, each XH its own chain: `refine: {k}`, complete chains",
+                  f"robustness_tuning_refine{k}",
                   f"recognition_tuning_refine{k}", None) for k in (2, 3, 4, 6, 8)),
-               ("the same structure, `refine: \"auto\"` (K per XH by held-out demonstrations)",
+               ("the same structure, `refine: \"auto\"` (K per XH by held-out demonstrations), complete chains",
                 "robustness_tuning_refine_auto", "recognition_tuning_refine_auto", None),
                *((f"`refine: 6`, {what}", f"robustness_tuning_refine6_{n}", f"recognition_tuning_refine6_{n}", None)
-                 for what, n in (("regularisation 0.02 (default 0.05)", "reg02"),
-                                 ("regularisation 0.1", "reg10"), ("diagonal covariances", "diag"),
+                 for what, n in (("complete chains, regularisation 0.02 (default 0.05)", "reg02"),
+                                 ("complete chains, regularisation 0.1", "reg10"),
+                                 ("complete chains, diagonal covariances", "diag"),
                                  ("`topology: \"left-right\"` (ordered chains)", "leftright"),
-                                 ("`topology: \"cyclic\"` (ordered, wrapping round)", "cyclic"))))
+                                 ("`topology: \"cyclic\"` (ordered, wrapping round)", "cyclic"),
+                                 ("`topology: \"auto\"` (complete or cyclic per XH; the default)", "auto"))))
 
 #: tune's candidate set: the four of ``tune.CANDIDATES`` against the three without the finer map, on the tuning
 #: seeds 0-9, on further tuning seeds 20-29 and on the held-out seeds; rows as DEFAULT_STUDY's
