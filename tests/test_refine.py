@@ -151,6 +151,29 @@ def test_ordered_chains_keep_their_order_and_find_the_phases_in_time_order(learn
     assert float((post[n0 + 5:].argmax(-1) == assignment[-1]).double().mean()) > 0.95
 
 
+def test_auto_topology_keeps_the_complete_chain_where_an_action_runs_both_ways():
+    """XH 0 passes four places forwards in some demonstrations and backwards in others: a cyclic chain of 4 states
+    cannot step back, so held out, the complete chain predicts it better and is chosen; XH 1, one demonstration
+    only, has nothing to hold out and keeps the complete chain; each choice is the higher of its recorded totals."""
+    g = np.random.default_rng(3)
+    places = np.array([[-4.0, 0.0], [0.0, 4.0], [4.0, 0.0], [0.0, -4.0]])
+    demos = []
+    for i in range(4):
+        order = places if i % 2 == 0 else places[::-1]
+        demos.append(torch.tensor(np.concatenate([p + 0.3 * g.standard_normal((15, 2)) for p in order])))
+    demos.append(torch.tensor(np.concatenate([p + 0.3 * g.standard_normal((15, 2)) for p in places[:2] + 9.0])))
+    labels = [0, 0, 0, 0, 1]
+    r = learn_demos(demos, {"dtype": F64, "structure": labels})
+    out = refine(r.model, demos, r.assignment, states=4, topology="auto")
+    fits = out.refined["fits"]
+    assert out.refined["topology"] == "auto" and model_problems(out) == []
+    h0, h1 = r.assignment[0], r.assignment[-1]
+    assert fits[h0]["topology"] == "complete"
+    totals = fits[h0]["topology_held_out"]
+    assert totals["complete"] > totals["cyclic"] + 10.0
+    assert fits[h1]["topology"] == "complete" and fits[h1]["topology_held_out"] is None
+
+
 @pytest.mark.parametrize("kwargs, match", [({"states": 0}, "states"), ({"states": 2.5}, "states"),
                                            ({"iterations": -1}, "iterations"), ({"tol": float("nan")}, "tol"),
                                            ({"regularisation": -1.0}, "regularisation"),
