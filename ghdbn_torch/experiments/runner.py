@@ -169,7 +169,9 @@ def summary_text(results: dict) -> str:
         refined = results.get("refined")
         if refined:
             lines.append("each XH's own chain, fitted by Baum-Welch to its demonstrations (refine): XL states per XH "
-                         + ", ".join(str(f["states"]) for f in refined["fits"]))
+                         + ", ".join(str(f["states"]) for f in refined["fits"]) + "; topology per XH "
+                         + ", ".join(str(f.get("topology", refined.get("topology", "complete")))
+                                     for f in refined["fits"]))
     for n in results["notes"]:
         lines.append(f"note: {n}")
     lines.append("ROC AUC: " + ", ".join(f"{k} {v:.3f}" for k, v in results["auc"].items()))
