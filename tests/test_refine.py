@@ -174,6 +174,22 @@ def test_auto_topology_keeps_the_complete_chain_where_an_action_runs_both_ways()
     assert fits[h1]["topology"] == "complete" and fits[h1]["topology_held_out"] is None
 
 
+@pytest.mark.parametrize("n, fits", [(4, 4), (10, 10), (12, 10), (25, 10)])
+def test_held_out_fits_grow_with_the_demonstrations_only_up_to_ten_folds(monkeypatch, n, fits):
+    """Leave-one-out up to 10 demonstrations; beyond, 10 folds, every demonstration held out exactly once."""
+    import ghdbn_torch.models.refine as R
+
+    g = np.random.default_rng(0)
+    z = [torch.tensor(g.standard_normal((12, 2))) for _ in range(n)]
+    seen = []
+    real = R._fit_chain
+    monkeypatch.setattr(R, "_fit_chain", lambda train, *a, **k: (seen.append(len(train)), real(train, *a, **k))[1])
+    ll = R._held_out_log_likelihoods(z, 2, torch.Generator().manual_seed(0),
+                                     dict(iterations=3, tol=1e-4, reg=0.05, diag=False, end_bounds=(1e-3, 1 - 1e-3)))
+    assert len(seen) == fits and sum(n - t for t in seen) == n  # each demonstration held out once
+    assert len(ll) == n and all(math.isfinite(v) for v in ll)
+
+
 @pytest.mark.parametrize("kwargs, match", [({"states": 0}, "states"), ({"states": 2.5}, "states"),
                                            ({"iterations": -1}, "iterations"), ({"tol": float("nan")}, "tol"),
                                            ({"regularisation": -1.0}, "regularisation"),

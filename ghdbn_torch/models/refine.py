@@ -79,7 +79,8 @@ A state no frame reaches keeps its parameters, and π and A give it no mass. An 
 (possible after merges) gets the fit of all the training frames, so that its block is a valid chain.
 
 **Cost.** Per iteration, a forward-backward pass over every demonstration on a K-state chain: O(T K²). ``"auto"``
-(topology or states) fits each held-out fold as well: N_h fits per candidate.
+(topology or states) fits each held-out fold as well: N_h fits per candidate, at most ``MAX_FOLDS`` (10; beyond
+10 demonstrations an XH's are held out in 10 folds).
 """
 from __future__ import annotations
 
@@ -99,6 +100,8 @@ TOPOLOGIES = ("complete", "left-right", "cyclic", "auto")
 AUTO_TOPOLOGIES = ("complete", "cyclic")
 #: the topology where ``refine`` is given none
 DEFAULT_TOPOLOGY = "auto"
+#: ``"auto"``'s held-out fits: one per demonstration up to this many, then this many folds
+MAX_FOLDS = 10
 #: K where ``refine`` is given none
 DEFAULT_STATES = 6
 #: the K ``states="auto"`` chooses among, per XH
@@ -328,6 +331,21 @@ def _chain_log_likelihood(f: dict, z: Tensor) -> float:
                              _log_gauss(z, f["means"], f["covariances"]))[2]
 
 
+def _held_out_log_likelihoods(z: list[Tensor], k: int, g: torch.Generator, fit: dict) -> list[float]:
+    """log p(z_j) of each demonstration under the K-state chain fitted without it: one fit per demonstration up to
+    :data:`MAX_FOLDS` of them, beyond that :data:`MAX_FOLDS` folds (demonstration j in fold j mod MAX_FOLDS), so
+    that the cost grows as N_h, not N_h², with many demonstrations."""
+    n = len(z)
+    folds = n if n <= MAX_FOLDS else MAX_FOLDS
+    out = [0.0] * n
+    for f in range(folds):
+        held = [j for j in range(n) if j % folds == f]
+        chain = _fit_chain([zi for i, zi in enumerate(z) if i % folds != f], k, g, **fit)
+        for j in held:
+            out[j] = _chain_log_likelihood(chain, z[j])
+    return out
+
+
 def _held_out_states(z: list[Tensor], g: torch.Generator, fit: dict) -> tuple[int, dict | None]:
     """``states="auto"``: K for one XH from :data:`STATES`, the one whose chains, fitted without each demonstration
     in turn, give the held-out demonstrations the highest total log-likelihood, then the fewest states whose total
@@ -335,11 +353,7 @@ def _held_out_states(z: list[Tensor], g: torch.Generator, fit: dict) -> tuple[in
     for an XH of one demonstration (nothing to hold out)."""
     if len(z) < 2:
         return DEFAULT_STATES, None
-    per = {k: [] for k in STATES}
-    for k in STATES:
-        for j in range(len(z)):
-            f = _fit_chain([zi for i, zi in enumerate(z) if i != j], k, g, **fit)
-            per[k].append(_chain_log_likelihood(f, z[j]))
+    per = {k: _held_out_log_likelihoods(z, k, g, fit) for k in STATES}
     totals = {k: sum(v) for k, v in per.items()}
     best = max(totals, key=lambda k: (totals[k], -k))
     n = len(z)
@@ -357,11 +371,7 @@ def _held_out_topology(z: list[Tensor], k: int, g: torch.Generator, fit: dict) -
     (``"complete"`` on a tie, and for an XH of one demonstration: nothing to hold out)."""
     if len(z) < 2:
         return "complete", None
-    totals = {}
-    for topo in AUTO_TOPOLOGIES:
-        totals[topo] = sum(
-            _chain_log_likelihood(_fit_chain([zi for i, zi in enumerate(z) if i != j], k, g,
-                                             **dict(fit, topology=topo)), z[j]) for j in range(len(z)))
+    totals = {topo: sum(_held_out_log_likelihoods(z, k, g, dict(fit, topology=topo))) for topo in AUTO_TOPOLOGIES}
     best = max(AUTO_TOPOLOGIES, key=lambda t: totals[t])  # max keeps the first of equals: "complete"
     return best, {t: round(v, 4) for t, v in totals.items()}
 
