@@ -120,17 +120,10 @@ def _chain_settings(split) -> dict:
             "chain_lengths": [n.count("+") + 1 for n in split.test_names]}
 
 
-def labelled_structure(train_labels) -> list[int]:
-    """``--oracle-structure``: each demonstration's XH from its training label, numbered in order of first
-    appearance (what :func:`~ghdbn_torch.experiments.protocol.learn_demos` takes as a given structure)."""
-    first: dict[int, int] = {}
-    return [first.setdefault(int(c), len(first)) for c in train_labels]
-
-
 def run_one(source: str, seed: int, quick: bool, baseline: bool, scaling: str, model: dict,
             oracle: bool = False) -> dict:
     """One run: make the split, run the protocol, keep the figures of a row (``oracle``: the training labels give
-    the structure, :func:`labelled_structure`)."""
+    the structure, :func:`ghdbn_torch.experiments.studies.oracle_assignment`)."""
     import torch
 
     from ghdbn_torch.experiments.protocol import run_protocol
@@ -144,7 +137,9 @@ def run_one(source: str, seed: int, quick: bool, baseline: bool, scaling: str, m
         return {"source": source, "seed": seed, "skipped": str(e)}
     t1 = time.perf_counter()
     if oracle:
-        model = {**model, "structure": labelled_structure(split.train_labels)}
+        from ghdbn_torch.experiments.studies import oracle_assignment
+
+        model = {**model, "structure": oracle_assignment([int(c) for c in split.train_labels])}
     try:
         r = run_protocol(split, model, baseline=baseline, scaling=scaling, seed=seed,
                          baseline_grid=QUICK_GRID if quick and baseline else None)

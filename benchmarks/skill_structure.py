@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections import Counter
 
 from _args import run_pool, seed_list
 from _results import write_results  # benchmarks/ is on sys.path when run as a script
@@ -72,9 +73,7 @@ def main() -> None:
     summary = {}
     for name in DECISIONS:
         cells = [r[name] for r in rows]
-        counts: dict[str, int] = {}
-        for c in cells:
-            counts[str(c["num_xh"])] = counts.get(str(c["num_xh"]), 0) + 1
+        counts = Counter(str(c["num_xh"]) for c in cells)
         summary[name] = {"exact": sum(c["exact"] for c in cells), "runs": len(cells),
                          "adjusted_rand": sum(c["adjusted_rand"] for c in cells) / len(cells),
                          "num_xh_counts": dict(sorted(counts.items())),

@@ -108,7 +108,7 @@ DEFAULT_STATES = 6
 STATES = (1, 2, 3, 4, 6)
 
 
-def _check(model, demos, assignment, states, iterations, tol, regularisation, covariance, seed, topology="complete"):
+def _check(model, demos, assignment, states, iterations, tol, regularisation, covariance, seed, topology):
     from .specialise import _check as check_demos_assignment
 
     if states != "auto" and (isinstance(states, bool) or not isinstance(states, int) or states < 1):
@@ -306,16 +306,16 @@ def refine(model, demos, assignment, states: int | str = DEFAULT_STATES, *, iter
     H = model.num_high_states
     cfg = model.config
     fit = dict(iterations=iterations, tol=float(tol), reg=float(regularisation), diag=covariance == "diag",
-               end_bounds=(float(cfg["end_floor"]), 1.0 - float(cfg["end_floor"])), topology=topology)
+               end_bounds=(float(cfg["end_floor"]), 1.0 - float(cfg["end_floor"])))
     g = torch.Generator().manual_seed(int(seed))
     fits, chosen = [], []
     for h in range(H):
         mine = [zi for zi, k in zip(z, hs) if k == h] or z  # an XH no demonstration was given: all of them
-        here = dict(fit, topology="complete" if topology == "auto" else topology)
-        k, scores = (_held_out_states(mine, g, here) if states == "auto" else (states, None))
+        given = "complete" if topology == "auto" else topology  # "auto": K is chosen on complete chains
+        k, scores = (_held_out_states(mine, g, {**fit, "topology": given}) if states == "auto" else (states, None))
         topo, topo_scores = (_held_out_topology(mine, k, g, fit) if topology == "auto" else (topology, None))
         chosen.append({"states": k, "held_out": scores, "topology": topo, "topology_held_out": topo_scores})
-        fits.append(_fit_chain(mine, k, g, **dict(fit, topology=topo)))
+        fits.append(_fit_chain(mine, k, g, **fit, topology=topo))
     out = _assemble(model, fits)
     out.refined = {"states": states, "iterations": iterations, "tol": tol, "regularisation": regularisation,
                    "covariance": covariance, "seed": seed, "topology": topology,
@@ -371,7 +371,7 @@ def _held_out_topology(z: list[Tensor], k: int, g: torch.Generator, fit: dict) -
     (``"complete"`` on a tie, and for an XH of one demonstration: nothing to hold out)."""
     if len(z) < 2:
         return "complete", None
-    totals = {topo: sum(_held_out_log_likelihoods(z, k, g, dict(fit, topology=topo))) for topo in AUTO_TOPOLOGIES}
+    totals = {topo: sum(_held_out_log_likelihoods(z, k, g, {**fit, "topology": topo})) for topo in AUTO_TOPOLOGIES}
     best = max(AUTO_TOPOLOGIES, key=lambda t: totals[t])  # max keeps the first of equals: "complete"
     return best, {t: round(v, 4) for t, v in totals.items()}
 
