@@ -14,7 +14,9 @@ import torch
 from ghdbn_torch import GHDBN
 from ghdbn_torch.experiments.protocol import learn_demos
 from ghdbn_torch.models.invariants import model_problems
-from ghdbn_torch.models.refine import STATES, _fit_chain, _forward_backward, _log_gauss, refine
+from ghdbn_torch import _numba
+from ghdbn_torch.models.refine import (STATES, _fit_chain, _forward_backward, _forward_backward_torch, _log_gauss,
+                                       refine)
 
 F64 = torch.float64
 
@@ -40,9 +42,20 @@ def learned():
     return r.model, demos, r.assignment, truth
 
 
-def test_forward_backward_matches_path_enumeration():
+@pytest.fixture
+def kernels_switch():
+    before = _numba.set_enabled(None)
+    yield _numba.set_enabled
+    _numba.set_enabled(before)
+
+
+@pytest.mark.parametrize("impl", ["dispatch", "torch"])
+@pytest.mark.parametrize("K, T", [(3, 5), (1, 4), (2, 1)])
+def test_forward_backward_matches_path_enumeration(impl, K, T):
+    """Both the compiled kernel (where numba is installed, what ``_forward_backward`` dispatches to) and the torch
+    code against the sum over every path."""
+    forward_backward = _forward_backward if impl == "dispatch" else _forward_backward_torch
     g = torch.Generator().manual_seed(1)
-    K, T = 3, 5
     init = torch.rand(K, generator=g, dtype=F64) + 0.1
     init /= init.sum()
     trans = torch.rand(K, K, generator=g, dtype=F64) + 0.1
@@ -50,7 +63,7 @@ def test_forward_backward_matches_path_enumeration():
     end = torch.rand(K, generator=g, dtype=F64) * 0.5 + 0.1
     stay = (1 - end)[:, None] * trans
     logb = torch.randn(T, K, generator=g, dtype=F64) * 2
-    gamma, xi, ll = _forward_backward(init, stay, end, logb)
+    gamma, xi, ll = forward_backward(init, stay, end, logb)
     b = logb.exp()
     total, marg, pairs = 0.0, torch.zeros(T, K, dtype=F64), torch.zeros(K, K, dtype=F64)
     for path in itertools.product(range(K), repeat=T):
@@ -65,6 +78,24 @@ def test_forward_backward_matches_path_enumeration():
     assert ll == pytest.approx(math.log(total), rel=1e-12)
     torch.testing.assert_close(gamma, marg / total, rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(xi, pairs / total, rtol=1e-10, atol=1e-12)
+
+
+def test_refine_is_the_same_with_the_compiled_kernel_and_without(learned, kernels_switch):
+    """The numba forward-backward and the torch one give the same refined model (to rounding) and the same choice of
+    topology per XH; skipped where numba is not installed."""
+    pytest.importorskip("numba")
+    model, demos, assignment, _ = learned
+    out = {}
+    for on in (True, False):
+        kernels_switch(on)
+        out[on] = refine(model, demos, assignment, states=3, topology="auto")
+    assert [f["topology"] for f in out[True].refined["fits"]] == [f["topology"] for f in out[False].refined["fits"]]
+    a, b = out[True].state_dict(), out[False].state_dict()
+    for name in a:
+        if a[name].is_floating_point():
+            torch.testing.assert_close(a[name], b[name], rtol=1e-9, atol=1e-10, msg=name)
+        else:
+            assert torch.equal(a[name], b[name]), name
 
 
 def test_baum_welch_never_lowers_the_likelihood(learned):

@@ -89,6 +89,7 @@ import math
 import torch
 from torch import Tensor
 
+from .. import _numba
 from ..inference.online_em import floor_covariances
 from .invariants import model_problems
 
@@ -179,7 +180,18 @@ def _log_gauss(z: Tensor, mu: Tensor, cov: Tensor) -> Tensor:
 
 def _forward_backward(init: Tensor, stay: Tensor, end: Tensor, logb: Tensor) -> tuple[Tensor, Tensor, float]:
     """One complete demonstration on one chain (starts from π, moves by ``stay`` = (1 − e) A, ends at its last frame
-    with e): γ (T, K), Σ_t ξ_t (K, K) and the log-likelihood, by scaled messages in float64."""
+    with e): γ (T, K), Σ_t ξ_t (K, K) and the log-likelihood, by scaled messages in float64; by the numba kernel of
+    :mod:`._refine_kernels` where the compiled kernels are on (the same arithmetic, to rounding), else by
+    :func:`_forward_backward_torch`."""
+    k = _numba.kernels(__package__ + "._refine_kernels")
+    if k is None or logb.device.type != "cpu":
+        return _forward_backward_torch(init, stay, end, logb)
+    gamma, xi, ll = k.forward_backward(*(t.detach().double().contiguous().numpy() for t in (init, stay, end, logb)))
+    return torch.from_numpy(gamma), torch.from_numpy(xi), float(ll)
+
+
+def _forward_backward_torch(init: Tensor, stay: Tensor, end: Tensor, logb: Tensor) -> tuple[Tensor, Tensor, float]:
+    """:func:`_forward_backward` in torch, frame by frame (the code the kernel is tested against)."""
     T, K = logb.shape
     tiny = torch.finfo(torch.float64).tiny
     m = logb.max(-1, keepdim=True).values
