@@ -24,6 +24,14 @@ protocol's fixed scaling and default model, float32) both paths learn the same d
 the structure is the same (each demonstration's XH, H, L, the map), the largest difference of any learned
 tensor relative to that tensor's largest entry, and every run whose structure differs.
 
+**The protocol's learning.** What a user of the recognition protocol waits for: its default learning
+(:data:`ghdbn_torch.experiments.protocol.BATCH_STRUCTURE`: the structure decided on all the demonstrations, the
+growth criterion chosen over three folds, each XH's chain refined with its topology chosen by held-out
+demonstrations) on both paths, per run of the same sources on tuning seeds ``--protocol-seeds`` (default 0-4): wall
+seconds under one thread, whether the structure and every XH's topology are the same, and the largest relative
+difference of a learned tensor. The compiled path includes refine's forward-backward kernel
+(:mod:`ghdbn_torch.models._refine_kernels`).
+
 **Load.** ``os.getloadavg()`` at the start and end and a verdict, as in ``filter.py``: quiet when the 1-minute
 load at the start was under a quarter of the cores (and at the end under that plus our one thread).
 """
@@ -119,6 +127,48 @@ def tuning_agreement(seeds: list[int]) -> dict:
     return out
 
 
+def protocol_timing(seeds: list[int]) -> dict:
+    """The protocol's learning (its default: structure decided on all the demonstrations, ``growth="auto"``'s folds,
+    ``refine``'s chains with their held-out topology fits) on both paths, per run of the robustness suite's tuning
+    seeds: wall seconds under one thread, the structure and the refined chains compared."""
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import robustness
+
+    from ghdbn_torch.experiments.protocol import learn_demos, protocol_settings, standardiser
+
+    out = {}
+    for source in SOURCES:
+        runs = []
+        for seed in seeds:
+            split, _, _ = robustness._make(source, seed, True)
+            mean, std = standardiser(split.train)
+            kw = {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist(),
+                  **protocol_settings(None, "train", len(split.train))}
+            train = [x.float() for x in split.train]
+            learned, wall = [], []
+            for compiled in (False, True):
+                _numba.set_enabled(compiled)
+                with warnings.catch_warnings(), single_thread():
+                    warnings.simplefilter("ignore")
+                    t0 = time.perf_counter()
+                    m, _, assignment = learn_demos(train, kw)
+                    wall.append(time.perf_counter() - t0)
+                learned.append((m, list(assignment), [f["topology"] for f in m.refined["fits"]]))
+            (a, xa, ta), (b, xb, tb) = learned
+            r = {"seed": seed, "demos": len(train), "frames": sum(len(x) for x in train), "torch_s": wall[0],
+                 "compiled_s": wall[1], "topologies_same": ta == tb, **agreement(a, b, xa, xb)}
+            runs.append(r)
+            print(f"  {source} seed {seed}: protocol learning {r['torch_s']:.2f} s torch, {r['compiled_s']:.2f} s "
+                  f"compiled; structure {'same' if r['structure_same'] else 'DIFFERENT'}, topologies "
+                  f"{'same' if r['topologies_same'] else 'DIFFERENT'}, max rel diff {r['max_rel_diff']:.1e}")
+        out[source] = {"runs": len(runs), "torch_s": sum(r["torch_s"] for r in runs),
+                       "compiled_s": sum(r["compiled_s"] for r in runs),
+                       "structure_same": sum(r["structure_same"] for r in runs),
+                       "topologies_same": sum(r["topologies_same"] for r in runs),
+                       "max_rel_diff": max(r["max_rel_diff"] for r in runs), "rows": runs}
+    return out
+
+
 def first_compiled_call() -> float:
     """Seconds for the first compiled learning of the process: the kernels imported, loaded from numba's cache
     or compiled (float32)."""
@@ -139,6 +189,7 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", metavar="L", help="ITM caps (default 20 50 100)")
     ap.add_argument("--repeats", type=int, help="best of N fresh models per path (default 5)")
     ap.add_argument("--seeds", help="the agreement's tuning seeds, A-B (default 0-9)")
+    ap.add_argument("--protocol-seeds", help="the protocol timing's tuning seeds, A-B (default 0-4; --quick 0)")
     ap.add_argument("--out", help="results file (default benchmarks/results/learning.json)")
     args = ap.parse_args()
     if not _numba.enabled():
@@ -174,6 +225,9 @@ def main() -> None:
               f"{'same' if row['structure_same'] else 'DIFFERENT'}, max rel diff {row['max_rel_diff']:.1e}")
     print(f"agreement on the robustness tuning seeds {seeds[0]}-{seeds[-1]}:")
     tuning = tuning_agreement(seeds)
+    protocol_seeds = seed_list([args.protocol_seeds or ("0" if args.quick else "0-4")])
+    print(f"the protocol's learning on both paths, tuning seeds {protocol_seeds[0]}-{protocol_seeds[-1]}:")
+    protocol = protocol_timing(protocol_seeds)
     _numba.set_enabled(None)
     load_end = load()
     if load_end[0] >= 0.25 * cores + 1:
@@ -182,7 +236,8 @@ def main() -> None:
     write_results("learning", {
         "threads": 1, "dtype": "float32", "repeats": repeats, "quick": args.quick, "demos": 30, "timed_demos": 24,
         "compile_s": compile_s, "load_start": load_start, "load_end": load_end, "verdict": verdict,
-        "rows": rows, "tuning_seeds": seeds, "tuning": tuning, "target_fps": 10_000, "target_L": 100,
+        "rows": rows, "tuning_seeds": seeds, "tuning": tuning,
+        "protocol_seeds": protocol_seeds, "protocol": protocol, "target_fps": 10_000, "target_L": 100,
     }, out=args.out)
 
 

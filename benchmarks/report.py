@@ -297,7 +297,23 @@ def _learning(doc: dict) -> str:
         _table(["source", "structure the same", "map identical", "largest rel. diff"], tune),
         "",
         "Decisions that flipped: " + (", ".join(flips) if flips else "none") + ".",
+        *_learning_protocol(f),
     ])
+
+
+def _learning_protocol(f: dict) -> list[str]:
+    """learning.json's protocol timing, where the file has it (files written before it was measured do not)."""
+    prot = f.get("protocol")
+    if not prot:
+        return []
+    rows = [[s, str(t["runs"]), f"{t['torch_s']:.1f}", f"{t['compiled_s']:.1f}", _ratio(t["torch_s"], t["compiled_s"]),
+             f"{t['structure_same']} of {t['runs']}", f"{t['topologies_same']} of {t['runs']}",
+             f"{t['max_rel_diff']:.0e}"] for s, t in prot.items()]
+    return ["", "The protocol's default learning (structure decided on all the demonstrations, `growth='auto'`'s "
+            f"folds, `refine`'s chains and their held-out topology fits), wall seconds summed over tuning seeds "
+            f"{_seeds(f['protocol_seeds'])}, 1 thread, both paths in one run:", "",
+            _table(["source", "runs", "torch s", "compiled s", "speed-up", "structure the same", "topologies the same",
+                    "largest rel. diff"], rows)]
 
 
 @renderer("particles")
