@@ -28,8 +28,10 @@ tensor relative to that tensor's largest entry, and every run whose structure di
 (:data:`ghdbn_torch.experiments.protocol.BATCH_STRUCTURE`: the structure decided on all the demonstrations, the
 growth criterion chosen over three folds, each XH's chain refined with its topology chosen by held-out
 demonstrations) on both paths, per run of the same sources on tuning seeds ``--protocol-seeds`` (default 0-4): wall
-seconds under one thread, whether the structure and every XH's topology are the same, and the largest relative
-difference of a learned tensor. The compiled path includes refine's forward-backward kernel
+seconds under one thread; whether the partition of the demonstrations, the criterion ``growth="auto"`` chose, the
+structure (partition, H, L, map) and every XH's topology are the same; and the largest relative difference of a
+learned tensor. Where the two criteria's held-out scores tie to rounding, the two paths may choose differently: the
+run is listed with both choices and scores. The compiled path includes refine's forward-backward kernel
 (:mod:`ghdbn_torch.models._refine_kernels`).
 
 **Load.** ``os.getloadavg()`` at the start and end and a verdict, as in ``filter.py``: quiet when the 1-minute
@@ -153,17 +155,26 @@ def protocol_timing(seeds: list[int]) -> dict:
                     t0 = time.perf_counter()
                     m, _, assignment = learn_demos(train, kw)
                     wall.append(time.perf_counter() - t0)
-                learned.append((m, list(assignment), [f["topology"] for f in m.refined["fits"]]))
-            (a, xa, ta), (b, xb, tb) = learned
+                learned.append((m, list(assignment), [f["topology"] for f in m.refined["fits"]],
+                                getattr(m, "growth_selected", None)))
+            (a, xa, ta, ga), (b, xb, tb, gb) = learned
             r = {"seed": seed, "demos": len(train), "frames": sum(len(x) for x in train), "torch_s": wall[0],
-                 "compiled_s": wall[1], "topologies_same": ta == tb, **agreement(a, b, xa, xb)}
+                 "compiled_s": wall[1], "partition_same": xa == xb, "topologies_same": ta == tb,
+                 "criterion": [None if g is None else g["growth"] for g in (ga, gb)],
+                 "criterion_scores": [None if g is None else g["scores"] for g in (ga, gb)], **agreement(a, b, xa, xb)}
             runs.append(r)
             print(f"  {source} seed {seed}: protocol learning {r['torch_s']:.2f} s torch, {r['compiled_s']:.2f} s "
-                  f"compiled; structure {'same' if r['structure_same'] else 'DIFFERENT'}, topologies "
+                  f"compiled; partition {'same' if r['partition_same'] else 'DIFFERENT'}, criterion "
+                  f"{' / '.join(map(str, r['criterion']))}, structure "
+                  f"{'same' if r['structure_same'] else 'DIFFERENT'}, topologies "
                   f"{'same' if r['topologies_same'] else 'DIFFERENT'}, max rel diff {r['max_rel_diff']:.1e}")
         out[source] = {"runs": len(runs), "torch_s": sum(r["torch_s"] for r in runs),
                        "compiled_s": sum(r["compiled_s"] for r in runs),
                        "structure_same": sum(r["structure_same"] for r in runs),
+                       "partition_same": sum(r["partition_same"] for r in runs),
+                       "criterion_same": sum(r["criterion"][0] == r["criterion"][1] for r in runs),
+                       "flips": [{"seed": r["seed"], "criterion": r["criterion"], "scores": r["criterion_scores"],
+                                  "partition_same": r["partition_same"]} for r in runs if not r["structure_same"]],
                        "topologies_same": sum(r["topologies_same"] for r in runs),
                        "max_rel_diff": max(r["max_rel_diff"] for r in runs), "rows": runs}
     return out
