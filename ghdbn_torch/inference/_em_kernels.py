@@ -22,7 +22,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["em_run", "chain_log_likelihood"]
+__all__ = ["shifted_emissions", "em_run", "chain_log_likelihood"]
 
 
 
@@ -270,6 +270,24 @@ def em_run(init, trans, end, init_count, trans_count, end_count, logb, act, deca
 
 
 @numba.njit(cache=True)
+def shifted_emissions(logb):
+    """Each frame's largest log emission m_t (T,), in logb's dtype, and b = exp(logb − m_t) (T, L) in float64
+    (the difference taken in the dtype, its exponential kept exactly in float64)."""
+    T, L = logb.shape
+    mx = np.empty(T, logb.dtype)
+    b = np.empty((T, L))
+    for t in range(T):
+        m = logb[t, 0]
+        for j in range(1, L):
+            if logb[t, j] > m:
+                m = logb[t, j]
+        mx[t] = m
+        for j in range(L):
+            b[t, j] = math.exp(logb[t, j] - m)
+    return mx, b
+
+
+@numba.njit(cache=True)
 def chain_log_likelihood(init, trans, end, logb, tiny):
     """:func:`~.chain.chain_filter`'s log-likelihood (M,): init (M, L), trans (M, L, L), end (M, L), logb (T, L);
     the per-frame arithmetic in float64 rounded to the dtype (:func:`_r`)."""
@@ -279,18 +297,10 @@ def chain_log_likelihood(init, trans, end, logb, tiny):
     tiny64 = np.float64(tiny)
     one = tiny / tiny
     zero = tiny - tiny
-    mx = np.empty(T, logb.dtype)
-    b = np.empty((T, L))
+    mx, b = shifted_emissions(logb)
     msum = zero
     for t in range(T):
-        m = logb[t, 0]
-        for j in range(1, L):
-            if logb[t, j] > m:
-                m = logb[t, j]
-        mx[t] = m
-        msum += m
-        for j in range(L):
-            b[t, j] = math.exp(logb[t, j] - m)  # in the dtype, kept exactly in float64
+        msum += mx[t]
     ptr = np.empty(L + 1, np.int64)
     cols = np.empty(L * L, np.int64)
     sn = np.empty(L * L, logb.dtype)

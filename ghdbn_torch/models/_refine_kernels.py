@@ -12,6 +12,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from ..inference._em_kernels import shifted_emissions
+
 __all__ = ["forward_backward"]
 
 
@@ -20,16 +22,7 @@ def forward_backward(init, stay, end, logb):
     """γ (T, K), Σ_t ξ_t (K, K) and log p of one complete demonstration: :func:`.refine._forward_backward_torch`."""
     T, K = logb.shape
     tiny = np.finfo(np.float64).tiny
-    m = np.empty(T)
-    b = np.empty((T, K))
-    for t in range(T):
-        mt = logb[t, 0]
-        for k in range(1, K):
-            if logb[t, k] > mt:
-                mt = logb[t, k]
-        m[t] = mt
-        for k in range(K):
-            b[t, k] = np.exp(logb[t, k] - mt)
+    m, b = shifted_emissions(logb)
     alpha = np.empty((T, K))
     c = np.empty(T)
     a = np.empty(K)
