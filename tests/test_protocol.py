@@ -187,20 +187,31 @@ def test_protocol_settings_leave_named_choices_alone():
     for named in ({"growth": "spread"}, {"structure": "online"}, {"structure": "map-first", "growth": "occupancy"}):
         assert protocol_settings(named) == named
     assert protocol_settings({}, "model") == {}  # a map laid first cannot follow an online scaling
-    # fewer demonstrations than folds: nothing to hold out, the GHDBN's own criterion decides on the whole map
-    assert protocol_settings({}, "train", 2) == {**BATCH_STRUCTURE, "growth": GHDBN(obs_dim=1).config["growth"]}
-    assert protocol_settings({}, "train", 3) == BATCH_STRUCTURE
+    # the default's minimax regret holds nothing out: two demonstrations are enough for it
+    assert BATCH_STRUCTURE["growth_score"] == "regret"
+    assert protocol_settings({}, "train", 2) == BATCH_STRUCTURE == protocol_settings({}, "train", 3)
+    # a held-out score with fewer demonstrations than folds: nothing to hold out, the GHDBN's own criterion decides
+    held = {"growth_score": "log_likelihood"}
+    fixed = {k: v for k, v in BATCH_STRUCTURE.items() if k != "growth_score"}
+    assert protocol_settings(held, "train", 2) == {**fixed, "growth": GHDBN(obs_dim=1).config["growth"]}
+    assert protocol_settings(held, "train", 3) == {**BATCH_STRUCTURE, **held}
 
 
 def test_two_demonstrations_are_learned_with_the_protocols_default():
-    """A split with fewer training demonstrations than the cross-validation's folds is learned, not refused: the
-    structure is decided on both, under the model's default criterion, and recorded."""
+    """A split with fewer training demonstrations than a cross-validation would have folds is learned, not refused:
+    the default's minimax regret chooses the criterion on both; with a held-out score named, the structure is
+    decided on both under the model's default criterion; either is recorded."""
     sp = _split(5, per_action=1)
     two = Split(**{**sp.__dict__, "actions": ("a", "b"), "train": sp.train[:2], "train_labels": [0, 1],
                    "tests": [sp.tests[0][:100]], "test_labels": [sp.test_labels[0][:100]]})  # actions a, b
     r = run_protocol(two, baseline=False)
-    assert r["settings"] == {**BATCH_STRUCTURE, "growth": GHDBN(obs_dim=1).config["growth"]}
+    assert r["settings"] == BATCH_STRUCTURE
+    assert r["growth_selected"]["score"] == "regret" and r["growth_selected"]["growth"] in ("spread", "gaussian")
     assert r["num_high_states"] == len(set(h for _, h in r["structure"]["assignment"]))
+    held = run_protocol(two, {"growth_score": "log_likelihood"}, baseline=False)
+    fixed = {k: v for k, v in BATCH_STRUCTURE.items() if k != "growth_score"}
+    assert held["settings"] == {**fixed, "growth": GHDBN(obs_dim=1).config["growth"]}
+    assert held["num_high_states"] == len(set(h for _, h in held["structure"]["assignment"]))
 
 
 def test_default_structure_is_decided_on_every_demonstration():

@@ -10,7 +10,9 @@ import torch
 
 from ghdbn_torch import GHDBN
 from ghdbn_torch.experiments.protocol import learn_demos
-from ghdbn_torch.models.select import CANDIDATES, choose_growth, demonstration_log_likelihood, fold_of
+from ghdbn_torch.models.learning import map_first_structure
+from ghdbn_torch.models.select import (CANDIDATES, REGRET_CANDIDATES, choose_growth, choose_growth_by_regret,
+                                       demonstration_log_likelihood, fold_of)
 
 F64 = torch.float64
 SETTINGS = {"dtype": F64, "scaling": "fixed", "feature_mean": [0.0, 0.0], "feature_std": [0.7, 0.7], "e_max": 5.0}
@@ -146,3 +148,83 @@ def test_learn_demos_refuses_a_bad_auto_setting_before_learning(monkeypatch, kwa
     monkeypatch.setattr(GHDBN, "learn", no_learning)
     with pytest.raises(ValueError, match=match):
         learn_demos(_still_and_shake(), {**SETTINGS, **kwargs})
+
+
+def _scratch(criterion):
+    return GHDBN(obs_dim=2, **{**SETTINGS, "growth": criterion})
+
+
+def test_regret_choice_is_the_smallest_largest_shortfall_of_evidence():
+    """choose_growth_by_regret against its definition, computed here from independent calls: each candidate's
+    partition by map_first_structure on a fresh model, every partition scored under every candidate's revision
+    evidence; the chosen one has the smallest largest shortfall, and a regret is never negative."""
+
+    demos = _still_and_shake()
+    best, regrets, details = choose_growth_by_regret(demos, _scratch)
+    _check_regret(demos, _scratch, best, regrets, details)
+    # the two actions differ by their spread: the chosen partition is theirs
+    assert details["partitions"][best] == [0, 1] * 3
+
+
+def _check_regret(demos, scratch, best, regrets, details):
+    from ghdbn_torch.models.learning import revision_block
+    from ghdbn_torch.models.structure_evidence import partition_score
+
+    parts, blocks = {}, {}
+    for k in REGRET_CANDIDATES:
+        m = scratch(k)
+        parts[k] = map_first_structure(m, demos, revise=True)
+        blocks[k] = revision_block(m, demos)
+    assert details["partitions"] == parts
+    ev = {m: {k: partition_score(parts[k], blocks[m], 1.0) for k in parts} for m in parts}
+    for m in ev:
+        assert details["evidence"][m] == pytest.approx(ev[m], rel=1e-12)
+    want = {k: max(max(ev[m].values()) - ev[m][k] for m in ev) for k in parts}
+    assert regrets == pytest.approx(want, rel=1e-12, abs=1e-9) and min(regrets.values()) >= 0
+    assert regrets[best] == min(regrets.values())
+    return parts
+
+
+def test_regret_choice_where_the_criteria_disagree():
+    """On a recording where the two criteria's partitions differ (aeon BasicMotions, the robustness suite's split of
+    seed 0: 12 demonstrations of 4 activities), the choice still follows the definition, and the partition chosen
+    is the one whose largest shortfall is smaller."""
+    pytest.importorskip("aeon")
+    from ghdbn_torch.experiments.aeon import aeon_split
+    from ghdbn_torch.experiments.data import standardiser
+
+    split = aeon_split("BasicMotions", 0, demos_per_class=3)
+    mean, std = standardiser(split.train)
+    kw = {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist()}
+    train = [x.float() for x in split.train]
+
+    def scratch(k):
+        return GHDBN(obs_dim=6, **kw, growth=k)
+
+    best, regrets, details = choose_growth_by_regret(train, scratch)
+    parts = _check_regret(train, scratch, best, regrets, details)
+    assert parts["spread"] != parts["gaussian"]
+    other = next(k for k in REGRET_CANDIDATES if k != best)
+    assert regrets[best] < regrets[other]
+
+
+def test_regret_is_the_protocols_default_and_is_recorded(chosen):
+    demos, _ = chosen
+    res = learn_demos(demos, {**SETTINGS, "structure": "map-first-revised", "growth": "auto", "growth_score": "regret"})
+    record = res.model.growth_selected
+    best, regrets, _ = choose_growth_by_regret(demos, _scratch)
+    assert record["score"] == "regret" and record["growth"] == best == res.model.config["growth"]
+    assert record["scores"] == {k: round(v, 6) for k, v in regrets.items()}
+    assert res.assignment == map_first_structure(_scratch(best), demos, revise=True)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"growth": "auto", "growth_score": "regret", "structure": "online"}, "needs structure='map-first-revised'"),
+    ({"growth": ["occupancy", "spread"], "growth_score": "regret", "structure": "map-first-revised"},
+     "every candidate must be one of"),
+])
+def test_regret_refuses_what_it_cannot_compare(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        learn_demos(_still_and_shake(), {**SETTINGS, **kwargs})
+    with pytest.raises(TypeError, match="scratch must be a function"):
+        choose_growth_by_regret(_still_and_shake(), None)

@@ -44,7 +44,8 @@ __all__ = ["BATCH_STRUCTURE", "GROWTH_FOLDS", "LearnedDemos", "ProtocolState", "
 #: ``recognition_tuning_refine*.json``), which replaces the shared map's Gaussians and so makes ``tune``'s choice of
 #: the map moot: ``tune`` is no longer part of the default. ``{"refine": None}``, or naming ``"tune"`` or
 #: ``"specialise"``, keeps the shared map under :data:`SHARED_MAP` instead.
-BATCH_STRUCTURE: dict = {"structure": "map-first-revised", "growth": "auto", "refine": DEFAULT_STATES}
+BATCH_STRUCTURE: dict = {"structure": "map-first-revised", "growth": "auto", "growth_score": "regret",
+                         "refine": DEFAULT_STATES}
 #: the protocol's default before ``refine`` (the same structure learning, the shared map's recognition settings
 #: tuned), used where the settings keep the shared map: ``{"refine": None}``, or ``"tune"`` or ``"specialise"`` named
 SHARED_MAP: dict = {"structure": "map-first-revised", "growth": "auto", "tune": "auto"}
@@ -296,7 +297,8 @@ def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: i
     """``growth="auto"`` (or a list of criteria) of :func:`learn_demos`: the settings with the criterion chosen by
     :func:`~ghdbn_torch.models.select.choose_growth` over ``train``, and the record of the choice."""
     from ..models.growth import GROWTH_CRITERIA
-    from ..models.select import CANDIDATES, check_candidates, choose_growth
+    from ..models.select import (CANDIDATES, REGRET_CANDIDATES, SCORES, check_candidates, choose_growth,
+                                 choose_growth_by_regret)
 
     kwargs = dict(kwargs)
     growth = kwargs.pop("growth")
@@ -304,9 +306,22 @@ def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: i
     if not isinstance(structure, str):
         raise ValueError("growth='auto' chooses the criterion that decides the structure; a given structure leaves "
                          "it nothing to decide (use structure='online', 'map-first' or 'map-first-revised')")
-    allowed = ("occupancy", "spread", "gaussian") if structure == "map-first-revised" else GROWTH_CRITERIA
+    if by not in SCORES + ("regret",):
+        raise ValueError(f"growth_score must be one of {SCORES + ('regret',)}, got {by!r}")
+    if by == "regret" and structure != "map-first-revised":
+        raise ValueError(f"growth_score='regret' compares the joint evidences map-first-revised revises on; needs "
+                         f"structure='map-first-revised', got structure={structure!r}")
+    allowed = (REGRET_CANDIDATES if by == "regret" else ("occupancy", "spread", "gaussian")
+               if structure == "map-first-revised" else GROWTH_CRITERIA)
     candidates = CANDIDATES if growth == "auto" else check_candidates(growth, allowed)
     GHDBN(obs_dim=int(train[0].shape[1]), **kwargs, growth=candidates[0])  # the other settings checked first
+    if by == "regret":
+        D = int(train[0].shape[1])
+        best, regrets, details = choose_growth_by_regret(train, lambda k: GHDBN(obs_dim=D, **{**kwargs, "growth": k}),
+                                                         candidates)
+        record = {"growth": best, "score": "regret", "candidates": list(candidates), "scores": _rounded(regrets),
+                  "details": _rounded(details)}
+        return {**kwargs, "growth": best}, record
 
     def learn(demos: list[torch.Tensor], criterion: str) -> GHDBN:
         return learn_demos(demos, {**kwargs, "growth": criterion, "structure": structure}, epochs).model
@@ -368,16 +383,19 @@ def protocol_settings(model_kwargs: dict | None, scaling: str = "train", num_dem
     Naming either takes the structure learning out of the protocol's hands: ``{"growth": "spread"}`` learns
     online with that criterion (the :class:`GHDBN` default, as a live feed does), ``{"structure": "online"}``
     online with the model's default criterion; neither then tunes the recognition settings unless ``"tune"`` is
-    named too. With fewer training demonstrations (``num_demos``) than the
-    cross-validation has folds there is nothing to hold out, and the criterion is the :class:`GHDBN` default.
+    named too. The default chooses the criterion by minimax regret (``growth_score="regret"``), which holds nothing
+    out; where a held-out score is named instead and there are fewer training demonstrations (``num_demos``) than
+    its cross-validation has folds, there is nothing to hold out, and the criterion is the :class:`GHDBN` default.
     """
     kwargs = dict(model_kwargs or {})
     if scaling != "model" and "structure" not in kwargs and "growth" not in kwargs:
         shared = ("refine" in kwargs and kwargs["refine"] is None) or (
             "refine" not in kwargs and any(kwargs.get(k) is not None for k in ("tune", "specialise")))
         kwargs = {**(SHARED_MAP if shared else BATCH_STRUCTURE), **kwargs}  # shared: the caller keeps the map
-        if num_demos is not None and num_demos < kwargs.get("growth_folds", GROWTH_FOLDS):
-            kwargs["growth"] = model_defaults("growth")["growth"]
+        if (num_demos is not None and num_demos < kwargs.get("growth_folds", GROWTH_FOLDS)
+                and kwargs.get("growth_score") != "regret"):  # regret holds nothing out: any number will do
+            kwargs["growth"] = model_defaults("growth")["growth"]  # no choice left: its settings go with it
+            kwargs = {k: v for k, v in kwargs.items() if k not in ("growth_score", "growth_folds")}
     return kwargs
 
 

@@ -273,7 +273,7 @@ def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | Non
         elif structure == "map-first-revised":
             from ..experiments.protocol import BATCH_STRUCTURE, learn_demos
 
-            batch = {k: BATCH_STRUCTURE[k] for k in ("structure", "growth")}
+            batch = {k: BATCH_STRUCTURE[k] for k in ("structure", "growth", "growth_score")}
             learned = learn_demos([stdz(c.features) for c in clips], {**batch, "e_max": e_max, **kwargs})
             decided = learned.assignment
             selected = getattr(learned.model, "growth_selected", None)

@@ -42,7 +42,7 @@ from .structure_evidence import (GAUSSIAN_PRIOR_WEIGHT, BlockEvidence, demo_gaus
 
 __all__ = ["Decision", "Demo", "LearnReport", "PassResult", "Scores", "commit_step", "covariance_step", "em_step",
            "evidence_step", "growth_step", "itm_step", "lay_map", "learn_standardised", "map_first_structure",
-           "merge_step", "score_step"]
+           "merge_step", "revision_block", "score_step"]
 
 
 @dataclass
@@ -239,11 +239,7 @@ def map_first_structure(scratch, demos: list[Tensor], revise: bool = False) -> l
         final = [renumber_after_merges(h, r.merged, before) for h in final] + [r.high_state]
     c = scratch.config
     if revise and c["growth"] in ("spread", "gaussian"):
-        nodes, covs = scratch.itm.nodes.double(), scratch.scaled_covariances.double()
-        stats = [demo_stats(scratch.standardise(y).double(), nodes, covs) for y in demos]
-        block = (BlockEvidence(stats, nodes, covs, "nodes", "frames", c["occupancy_concentration"])
-                 if c["growth"] == "spread" else
-                 BlockEvidence(stats, nodes, covs, "gaussian", "residual", kappa=GAUSSIAN_PRIOR_WEIGHT))
+        block = revision_block(scratch, demos)
         order0: dict[int, int] = {}
         g = c["crp_concentration"]
         found = [local_search(z, block, g, births=False) for z in
@@ -256,6 +252,21 @@ def map_first_structure(scratch, demos: list[Tensor], revise: bool = False) -> l
         final = revise_assignment(counts, final, c["occupancy_concentration"], c["crp_concentration"])
     order: dict[int, int] = {}
     return [order.setdefault(h, len(order)) for h in final]
+
+
+def revision_block(scratch, demos: list[Tensor]) -> BlockEvidence:
+    """The joint evidence :func:`map_first_structure` revises on, for ``scratch``'s criterion (``"spread"``: the
+    ``"nodes"`` evidence, frames counted as they are; ``"gaussian"``: one Gaussian per XH, ``"residual"``
+    weighting, κ = :data:`~.structure_evidence.GAUSSIAN_PRIOR_WEIGHT`), on the map and covariances ``scratch`` holds;
+    ``demos`` in the user's units. :func:`~.structure_evidence.partition_score` of it scores a partition."""
+    c = scratch.config
+    if c["growth"] not in ("spread", "gaussian"):
+        raise ValueError(f"a revision evidence exists for growth='spread' or 'gaussian', got {c['growth']!r}")
+    nodes, covs = scratch.itm.nodes.double(), scratch.scaled_covariances.double()
+    stats = [demo_stats(scratch.standardise(y).double(), nodes, covs) for y in demos]
+    if c["growth"] == "spread":
+        return BlockEvidence(stats, nodes, covs, "nodes", "frames", c["occupancy_concentration"])
+    return BlockEvidence(stats, nodes, covs, "gaussian", "residual", kappa=GAUSSIAN_PRIOR_WEIGHT)
 
 
 def itm_step(model, z: Tensor, counts: dict[str, int]) -> Demo:

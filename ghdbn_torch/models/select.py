@@ -62,8 +62,8 @@ from ..inference.chain import sequence_log_likelihood
 from .growth import GROWTH_CRITERIA
 from .specialise import _folds
 
-__all__ = ["CANDIDATES", "SCORES", "check_candidates", "check_demos", "choose_growth", "demonstration_log_likelihood",
-           "fold_of", "held_out_scores"]
+__all__ = ["CANDIDATES", "REGRET_CANDIDATES", "SCORES", "check_candidates", "check_demos", "choose_growth",
+           "choose_growth_by_regret", "demonstration_log_likelihood", "fold_of", "held_out_scores"]
 
 #: the criteria ``growth="auto"`` chooses among (each works with ``structure="map-first-revised"``). ``"occupancy"``
 #: can be named (``growth=["occupancy", ...]``) but is not among them: on the tuning seeds (module docstring, "Which
@@ -72,6 +72,8 @@ __all__ = ["CANDIDATES", "SCORES", "check_candidates", "check_demos", "choose_gr
 CANDIDATES = ("spread", "gaussian")
 #: the held-out scores :func:`choose_growth` can rank by
 SCORES = ("log_likelihood", "demonstration", "decisiveness")
+#: the criteria :func:`choose_growth_by_regret` can compare: those whose map-first revision has a joint evidence
+REGRET_CANDIDATES = ("spread", "gaussian")
 
 
 def check_candidates(candidates, allowed=GROWTH_CRITERIA) -> tuple[str, ...]:
@@ -189,3 +191,42 @@ def choose_growth(demos, learn, candidates=CANDIDATES, *, folds: int = 3,
     top = max(finite, default=math.nan)
     best = next((k for k in ks if scores[k] >= top - 1e-12), ks[0])  # all NaN: the first candidate
     return best, scores, details
+
+
+@torch.no_grad()
+def choose_growth_by_regret(demos, scratch, candidates=CANDIDATES) -> tuple[str, dict[str, float], dict]:
+    """The criterion whose partition of the demonstrations loses least evidence under any candidate's model: minimax
+    regret over the candidates' joint evidences (module docstring, "Minimax regret").
+
+    Args:
+        demos: the N training demonstrations, each (T_i, D), in the user's units, in learning order.
+        scratch: ``scratch(criterion)`` -> an empty GHDBN with ``growth=criterion`` and the caller's settings (a scaling
+            that stays put), on which :func:`~.learning.map_first_structure` decides that criterion's partition.
+        candidates: names from :data:`REGRET_CANDIDATES`.
+
+    Returns:
+        ``(best, regrets, details)``: the chosen criterion (the first listed among regrets equal within 1e-9 nats);
+        each candidate's regret (nats: its partition's largest shortfall, over the candidates' evidences, from the best
+        partition found under that evidence); and ``details``: ``"partitions"`` (each candidate's, numbered by first
+        appearance) and ``"evidence"`` (``evidence[m][k]``: the joint log evidence of candidate k's partition under
+        candidate m's model, CRP prior included).
+    """
+    from .learning import map_first_structure, revision_block
+    from .structure_evidence import partition_score
+
+    demos = check_demos(demos)
+    if not callable(scratch):
+        raise TypeError(f"scratch must be a function (criterion) -> empty GHDBN, got {type(scratch).__name__}")
+    ks = check_candidates(candidates, REGRET_CANDIDATES)
+    partitions, blocks = {}, {}
+    for k in ks:
+        model = scratch(k)
+        partitions[k] = map_first_structure(model, demos, revise=True)
+        blocks[k] = (revision_block(model, demos), float(model.config["crp_concentration"]))
+    evidence = {m: {k: partition_score(partitions[k], *blocks[m]) for k in ks} for m in ks}
+    best = {m: max(evidence[m].values()) for m in ks}
+    regrets = {k: max(best[m] - evidence[m][k] for m in ks) for k in ks}
+    top = min(regrets.values())
+    chosen = next(k for k in ks if regrets[k] <= top + 1e-9)
+    return chosen, regrets, {"partitions": partitions, "evidence": evidence}
+
