@@ -556,7 +556,9 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                                  ("complete chains, diagonal covariances", "diag"),
                                  ("`topology: \"left-right\"` (ordered chains)", "leftright"),
                                  ("`topology: \"cyclic\"` (ordered, wrapping round)", "cyclic"),
-                                 ("`topology: \"auto\"` (complete or cyclic per XH; the default)", "auto"))))
+                                 ("`topology: \"auto\"` (complete or cyclic per XH; the default)", "auto"))),
+               ("the same, the criterion by minimax regret (`growth_score: \"regret\"`; the default)",
+                "robustness_tuning_refine6_regret", "recognition_tuning_refine6_regret", None))
 
 #: tune's candidate set: the four of ``tune.CANDIDATES`` against the three without the finer map, on the tuning
 #: seeds 0-9, on further tuning seeds 20-29 and on the held-out seeds; rows as DEFAULT_STUDY's

@@ -32,8 +32,11 @@ __all__ = ["BATCH_STRUCTURE", "GROWTH_FOLDS", "LearnedDemos", "ProtocolState", "
 
 #: the protocol's structure learning where the settings leave it to the protocol (:func:`protocol_settings`): every
 #: training demonstration is at hand before learning starts, so the XH of each is decided on the map all of them
-#: make and revised on the evidence of all of them (``"map-first-revised"``), under the criterion that predicts
-#: held-out training demonstrations best (``growth="auto"``, :func:`~ghdbn_torch.models.select.choose_growth`).
+#: make and revised on the evidence of all of them (``"map-first-revised"``), under the criterion, ``"spread"`` or
+#: ``"gaussian"``, whose partition loses least joint evidence under either one's model (``growth="auto"`` with
+#: ``growth_score="regret"``, :func:`~ghdbn_torch.models.select.choose_growth_by_regret`; it replaced the held-out
+#: likelihood of :func:`~ghdbn_torch.models.select.choose_growth`, still selectable, on the tuning seeds:
+#: ``robustness_tuning_refine6_regret.json``, ``recognition_tuning_refine6_regret.json``).
 #: Chosen on tuning seeds 0-9 against the online default (``benchmarks/results/robustness_tuning_*.json``,
 #: ``recognition_tuning_*.json``, ``growth_tuning_*.json``; README block ``batch_structure``). The recognition
 #: settings are then chosen the same way, on the training demonstrations and learning's own XH
@@ -152,7 +155,10 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             ``assignment`` (no label); and ``"growth"`` may be ``"auto"`` or a list of criteria: the criterion
             is then chosen by :func:`~ghdbn_torch.models.select.choose_growth` among
             :data:`~ghdbn_torch.models.select.CANDIDATES` (or the list), each fold of ``train`` learned with these
-            settings (``"growth_folds"``, default 3, folds; ``"growth_score"``, default ``"log_likelihood"``), and
+            settings (``"growth_folds"``, default 3, folds; ``"growth_score"``, default ``"log_likelihood"``), or,
+            with ``"growth_score": "regret"`` (the protocol's default, :data:`BATCH_STRUCTURE`; structure
+            ``"map-first-revised"`` only), by :func:`~ghdbn_torch.models.select.choose_growth_by_regret`: the
+            criterion whose partition loses least joint evidence under either criterion's model, no fold; and
             learning goes on with it; the model's attribute ``growth_selected`` (plain JSON) holds the choice and
             the scores; and optionally ``"tune"``: None (default), ``"auto"`` or a list of names of
             :data:`~ghdbn_torch.models.tune.CANDIDATES` (or of ``OPTIONAL_CANDIDATES``): the recognition settings

@@ -1,4 +1,5 @@
-"""The growth criterion chosen per data set, without labels, by how well held-out training demonstrations are predicted.
+"""The growth criterion chosen per data set, without labels: by minimax regret between the criteria's evidences, or by
+how well held-out training demonstrations are predicted.
 
 Notation: N = training demonstrations, T_i = frames of demonstration i, H = XH states.
 
@@ -51,6 +52,19 @@ exact structure 70/40/80/0/0/70% against 60/40/80/0/0/50% with it, and the proto
 The candidate of the highest score is chosen, the first listed among equals (within 1e-12). Learning is
 deterministic, so the choice is too. The costs: ``folds × len(candidates)`` learnings on (folds − 1)/folds of the
 demonstrations, then the caller's one with the chosen criterion.
+
+**Minimax regret** (:func:`choose_growth_by_regret`, the protocol's default since it replaced the held-out score).
+Under ``structure="map-first-revised"`` each of ``"spread"`` and ``"gaussian"`` is a stated Bayesian model of the
+demonstrations (a CRP prior over partitions times a marginal likelihood per block,
+:func:`~.learning.revision_block`), and each proposes the partition it revises to. With E_m(P) the joint log
+evidence of partition P under model m and B_m the best of the candidates' partitions under m, the regret of a
+candidate's partition P_k is max_m (B_m − E_m(P_k)), the most evidence it gives up under either model; the
+candidate of the smaller regret is chosen (the first listed among equals, within 1e-9 nats). A criterion that
+splits an action its rival's model sees as one pays what the rival loses on that split, and the other way round,
+in the same unit-free nats: no folds, no constant, two map-first learnings. Measured on the tuning seeds 0-9 (the
+five sources and the paper's protocol, ``refine: 6``; ``benchmarks/results/robustness_tuning_refine6_regret.json``,
+``recognition_tuning_refine6_regret.json``; README block ``batch_structure``) against the held-out score it
+replaced; chosen there by the defaults' rule (the mean diagonal over the six).
 """
 from __future__ import annotations
 
