@@ -296,3 +296,10 @@ def test_assignments_are_renumbered_through_merges():
     assert renumber_after_merges(3, [], 4) == 3
     with pytest.raises(ValueError, match="not one of the 4 states"):
         renumber_after_merges(4, [], 4)
+
+
+@pytest.mark.parametrize("criterion", ["spread", "gaussian"])
+def test_skill_structure_takes_a_named_criterion(criterion):
+    """A criterion named leaves the protocol's decision nothing to choose: no record, that criterion learned."""
+    skill = learn_skill(6, seed=0, merge_threshold=None, growth=criterion)
+    assert getattr(skill.model, "growth_selected", None) is None and skill.model.config["growth"] == criterion

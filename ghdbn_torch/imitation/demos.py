@@ -273,8 +273,10 @@ def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | Non
         elif structure == "map-first-revised":
             from ..experiments.protocol import BATCH_STRUCTURE, learn_demos
 
-            batch = {k: BATCH_STRUCTURE[k] for k in ("structure", "growth", "growth_score")}
-            learned = learn_demos([stdz(c.features) for c in clips], {**batch, "e_max": e_max, **kwargs})
+            settings = {**{k: BATCH_STRUCTURE[k] for k in ("structure", "growth")}, "e_max": e_max, **kwargs}
+            if settings["growth"] == "auto":  # the protocol's choice of criterion (a named one leaves none)
+                settings["growth_score"] = BATCH_STRUCTURE["growth_score"]
+            learned = learn_demos([stdz(c.features) for c in clips], settings)
             decided = learned.assignment
             selected = getattr(learned.model, "growth_selected", None)
         for i, c in enumerate(tqdm(clips, desc="learning", disable=not progress)):
