@@ -569,7 +569,8 @@ TUNE_STUDY = (("four candidates (the default), seeds 0–9", "robustness_tuning_
                None),
               ("without the finer map, seeds 20–29", "robustness_tuning2_tune_without_finer_map",
                "recognition_tuning2_tune_without_finer_map", None),
-              ("four candidates (the default), held-out seeds", "robustness", "recognition", None),
+              ("four candidates (the shared map's default, `refine: null`), held-out seeds", "robustness_shared_map",
+               "recognition_shared_map", None),
               ("without the finer map, held-out seeds", "robustness_tune_without_finer_map",
                "recognition_tune_without_finer_map", None))
 
