@@ -215,7 +215,9 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
     if kwargs.get("growth") == "auto" or isinstance(kwargs.get("growth"), (list, tuple)):
         kwargs, selected = _select_growth(train, kwargs, structure, epochs)
     model = GHDBN(obs_dim=int(train[0].shape[1]), **kwargs)
-    if structure in ("map-first", "map-first-revised"):
+    if selected is not None and selected["score"] == "regret":  # the chosen criterion's partition, decided already
+        decided = list(selected["details"]["partitions"][kwargs["growth"]])
+    elif structure in ("map-first", "map-first-revised"):
         from ..models.learning import map_first_structure
 
         decided = map_first_structure(GHDBN(obs_dim=model.obs_dim, **kwargs), list(train),
@@ -301,7 +303,9 @@ def _rounded(v):
 
 def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: int) -> tuple[dict, dict]:
     """``growth="auto"`` (or a list of criteria) of :func:`learn_demos`: the settings with the criterion chosen by
-    :func:`~ghdbn_torch.models.select.choose_growth` over ``train``, and the record of the choice."""
+    :func:`~ghdbn_torch.models.select.choose_growth` over ``train`` (``growth_score="regret"``:
+    :func:`~ghdbn_torch.models.select.choose_growth_by_regret`, whose record keeps every candidate's partition, so
+    that learning takes the chosen one instead of deciding it again), and the record of the choice."""
     from ..models.growth import GROWTH_CRITERIA
     from ..models.select import (CANDIDATES, REGRET_CANDIDATES, SCORES, check_candidates, choose_growth,
                                  choose_growth_by_regret)
