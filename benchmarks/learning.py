@@ -138,7 +138,7 @@ def protocol_timing(seeds: list[int]) -> dict:
 
     from ghdbn_torch.experiments.protocol import learn_demos, protocol_settings, standardiser
 
-    out = {}
+    out = {"settings": protocol_settings(None, "train", None)}
     for source in SOURCES:
         runs = []
         for seed in seeds:

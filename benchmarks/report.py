@@ -306,15 +306,18 @@ def _learning_protocol(f: dict) -> list[str]:
     prot = f.get("protocol")
     if not prot:
         return []
+    prot = {k: v for k, v in prot.items() if k != "settings"}
     rows = [[s, str(t["runs"]), f"{t['torch_s']:.1f}", f"{t['compiled_s']:.1f}", _ratio(t["torch_s"], t["compiled_s"]),
              f"{t['partition_same']} of {t['runs']}", f"{t['criterion_same']} of {t['runs']}",
              f"{t['topologies_same']} of {t['runs']}", f"{t['max_rel_diff']:.0e}"] for s, t in prot.items()]
     flips = [f"{s} seed {x['seed']}: criterion {x['criterion'][0]} (torch) / {x['criterion'][1]} (compiled), held-out "
              f"scores {x['scores'][0]} / {x['scores'][1]}; partition "
              + ("the same" if x["partition_same"] else "**different**") for s, t in prot.items() for x in t["flips"]]
-    return ["", "The protocol's default learning (structure decided on all the demonstrations, `growth='auto'`'s "
-            f"folds, `refine`'s chains and their held-out topology fits), wall seconds summed over tuning seeds "
-            f"{_seeds(f['protocol_seeds'])}, 1 thread, both paths in one run:", "",
+    used = f["protocol"].get("settings")
+    what = (f"settings {', '.join(f'{k}={v!r}' for k, v in used.items())}" if used else
+            "structure decided on all the demonstrations, the criterion chosen by held-out folds")
+    return ["", f"The protocol's default learning ({what}; `refine`'s chains and their held-out topology fits), wall "
+            f"seconds summed over tuning seeds {_seeds(f['protocol_seeds'])}, 1 thread, both paths in one run:", "",
             _table(["source", "runs", "torch s", "compiled s", "speed-up", "partition the same", "criterion the same",
                     "topologies the same", "largest rel. diff"], rows), "",
             "Runs whose learned model differs: " + ("; ".join(flips) if flips else "none") + "."]
