@@ -310,7 +310,7 @@ def _learning_protocol(f: dict) -> list[str]:
     rows = [[s, str(t["runs"]), f"{t['torch_s']:.1f}", f"{t['compiled_s']:.1f}", _ratio(t["torch_s"], t["compiled_s"]),
              f"{t['partition_same']} of {t['runs']}", f"{t['criterion_same']} of {t['runs']}",
              f"{t['topologies_same']} of {t['runs']}", f"{t['max_rel_diff']:.0e}"] for s, t in prot.items()]
-    flips = [f"{s} seed {x['seed']}: criterion {x['criterion'][0]} (torch) / {x['criterion'][1]} (compiled), held-out "
+    flips = [f"{s} seed {x['seed']}: criterion {x['criterion'][0]} (torch) / {x['criterion'][1]} (compiled), selection "
              f"scores {x['scores'][0]} / {x['scores'][1]}; partition "
              + ("the same" if x["partition_same"] else "**different**") for s, t in prot.items() for x in t["flips"]]
     used = f["protocol"].get("settings")
