@@ -25,12 +25,12 @@ the structure is the same (each demonstration's XH, H, L, the map), the largest 
 tensor relative to that tensor's largest entry, and every run whose structure differs.
 
 **The protocol's learning.** What a user of the recognition protocol waits for: its default learning
-(:data:`ghdbn_torch.experiments.protocol.BATCH_STRUCTURE`: the structure decided on all the demonstrations, the
-growth criterion chosen over three folds, each XH's chain refined with its topology chosen by held-out
-demonstrations) on both paths, per run of the same sources on tuning seeds ``--protocol-seeds`` (default 0-4): wall
-seconds under one thread; whether the partition of the demonstrations, the criterion ``growth="auto"`` chose, the
-structure (partition, H, L, map) and every XH's topology are the same; and the largest relative difference of a
-learned tensor. Where the two criteria's held-out scores tie to rounding, the two paths may choose differently: the
+(:data:`ghdbn_torch.experiments.protocol.BATCH_STRUCTURE`: the structure decided on all the demonstrations under the
+growth criterion it chooses, each XH's chain refined with its topology chosen by held-out demonstrations; the file
+records the settings) on both paths, per run of the same sources on tuning seeds ``--protocol-seeds`` (default 0-4):
+wall seconds under one thread; whether the partition of the demonstrations, the criterion ``growth="auto"`` chose,
+the structure (partition, H, L, map) and every XH's topology are the same; and the largest relative difference of a
+learned tensor. Where the two criteria's selection scores tie to rounding, the two paths may choose differently: the
 run is listed with both choices and scores. The compiled path includes refine's forward-backward kernel
 (:mod:`ghdbn_torch.models._refine_kernels`).
 
@@ -40,6 +40,7 @@ load at the start was under a quarter of the cores (and at the end under that pl
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -92,29 +93,37 @@ def agreement(a: GHDBN, b: GHDBN, xa: list[int], xb: list[int]) -> dict:
     return {"structure_same": bool(same), "max_rel_diff": rel, "worst_tensor": worst, "map_identical": bool(same_map)}
 
 
-def tuning_agreement(seeds: list[int]) -> dict:
-    """Both paths on the robustness suite's tuning runs (training demonstrations learned as the protocol does)."""
+def learn_on_both_paths(source: str, seed: int, settings, one_thread: bool = False):
+    """One tuning run of the robustness suite's ``source`` learned by :func:`learn_demos` on the torch path, then the
+    compiled one, with the protocol's fixed scaling and ``settings(num_demos)`` over it (``one_thread``: under
+    :func:`single_thread`); the training demonstrations and, per path, (model, assignment, wall seconds)."""
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import robustness
 
     from ghdbn_torch.experiments.protocol import learn_demos, standardiser
 
+    split, _, _ = robustness._make(source, seed, True)
+    mean, std = standardiser(split.train)
+    kw = {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist(), **settings(len(split.train))}
+    train = [x.float() for x in split.train]
+    learned = []
+    for compiled in (False, True):
+        _numba.set_enabled(compiled)
+        with warnings.catch_warnings(), (single_thread() if one_thread else contextlib.nullcontext()):
+            warnings.simplefilter("ignore")
+            t0 = time.perf_counter()
+            m, _, assignment = learn_demos(train, kw)
+            learned.append((m, list(assignment), time.perf_counter() - t0))
+    return train, learned
+
+
+def tuning_agreement(seeds: list[int]) -> dict:
+    """Both paths on the robustness suite's tuning runs (training demonstrations learned as the protocol does)."""
     out = {}
     for source in SOURCES:
         runs, flips = [], []
         for seed in seeds:
-            split, _, _ = robustness._make(source, seed, True)
-            mean, std = standardiser(split.train)
-            kw = {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist()}
-            train = [x.float() for x in split.train]
-            learned = []
-            for compiled in (False, True):
-                _numba.set_enabled(compiled)
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    m, _, assignment = learn_demos(train, kw)
-                learned.append((m, list(assignment)))
-            (a, xa), (b, xb) = learned
+            train, ((a, xa, _), (b, xb, _)) = learn_on_both_paths(source, seed, lambda n: {})
             r = {"seed": seed, "D": int(train[0].shape[1]), "frames": sum(len(x) for x in train),
                  "H": a.num_high_states, "L": a.num_low_states, **agreement(a, b, xa, xb)}
             if not r["structure_same"]:
@@ -130,36 +139,22 @@ def tuning_agreement(seeds: list[int]) -> dict:
 
 
 def protocol_timing(seeds: list[int]) -> dict:
-    """The protocol's learning (its default: structure decided on all the demonstrations, ``growth="auto"``'s folds,
-    ``refine``'s chains with their held-out topology fits) on both paths, per run of the robustness suite's tuning
-    seeds: wall seconds under one thread, the structure and the refined chains compared."""
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    import robustness
-
-    from ghdbn_torch.experiments.protocol import learn_demos, protocol_settings, standardiser
+    """The protocol's default learning (:data:`~ghdbn_torch.experiments.protocol.BATCH_STRUCTURE`: the structure
+    decided on all the demonstrations, the criterion chosen, ``refine``'s chains with their held-out topology fits)
+    on both paths, per run of the robustness suite's tuning seeds: wall seconds under one thread, the structure and
+    the refined chains compared."""
+    from ghdbn_torch.experiments.protocol import protocol_settings
 
     out = {"settings": protocol_settings(None, "train", None)}
     for source in SOURCES:
         runs = []
         for seed in seeds:
-            split, _, _ = robustness._make(source, seed, True)
-            mean, std = standardiser(split.train)
-            kw = {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist(),
-                  **protocol_settings(None, "train", len(split.train))}
-            train = [x.float() for x in split.train]
-            learned, wall = [], []
-            for compiled in (False, True):
-                _numba.set_enabled(compiled)
-                with warnings.catch_warnings(), single_thread():
-                    warnings.simplefilter("ignore")
-                    t0 = time.perf_counter()
-                    m, _, assignment = learn_demos(train, kw)
-                    wall.append(time.perf_counter() - t0)
-                learned.append((m, list(assignment), [f["topology"] for f in m.refined["fits"]],
-                                getattr(m, "growth_selected", None)))
-            (a, xa, ta, ga), (b, xb, tb, gb) = learned
-            r = {"seed": seed, "demos": len(train), "frames": sum(len(x) for x in train), "torch_s": wall[0],
-                 "compiled_s": wall[1], "partition_same": xa == xb, "topologies_same": ta == tb,
+            train, learned = learn_on_both_paths(source, seed, lambda n: protocol_settings(None, "train", n), True)
+            (a, xa, wa), (b, xb, wb) = learned
+            ta, tb = ([f["topology"] for f in m.refined["fits"]] for m in (a, b))
+            ga, gb = (getattr(m, "growth_selected", None) for m in (a, b))
+            r = {"seed": seed, "demos": len(train), "frames": sum(len(x) for x in train), "torch_s": wa,
+                 "compiled_s": wb, "partition_same": xa == xb, "topologies_same": ta == tb,
                  "criterion": [None if g is None else g["growth"] for g in (ga, gb)],
                  "criterion_scores": [None if g is None else g["scores"] for g in (ga, gb)], **agreement(a, b, xa, xb)}
             runs.append(r)

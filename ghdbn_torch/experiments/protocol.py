@@ -213,11 +213,9 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
                          f"got {structure!r}")
     selected = None
     if kwargs.get("growth") == "auto" or isinstance(kwargs.get("growth"), (list, tuple)):
-        kwargs, selected = _select_growth(train, kwargs, structure, epochs)
+        kwargs, selected, decided = _select_growth(train, kwargs, structure, epochs)
     model = GHDBN(obs_dim=int(train[0].shape[1]), **kwargs)
-    if selected is not None and selected["score"] == "regret":  # the chosen criterion's partition, decided already
-        decided = list(selected["details"]["partitions"][kwargs["growth"]])
-    elif structure in ("map-first", "map-first-revised"):
+    if decided is None and structure in ("map-first", "map-first-revised"):
         from ..models.learning import map_first_structure
 
         decided = map_first_structure(GHDBN(obs_dim=model.obs_dim, **kwargs), list(train),
@@ -301,11 +299,12 @@ def _rounded(v):
     return [_rounded(x) for x in v] if isinstance(v, list) else v
 
 
-def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: int) -> tuple[dict, dict]:
+def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: int) -> tuple[dict, dict, list | None]:
     """``growth="auto"`` (or a list of criteria) of :func:`learn_demos`: the settings with the criterion chosen by
     :func:`~ghdbn_torch.models.select.choose_growth` over ``train`` (``growth_score="regret"``:
-    :func:`~ghdbn_torch.models.select.choose_growth_by_regret`, whose record keeps every candidate's partition, so
-    that learning takes the chosen one instead of deciding it again), and the record of the choice."""
+    :func:`~ghdbn_torch.models.select.choose_growth_by_regret`), the record of the choice, and the chosen
+    criterion's partition where the choice decided it (regret: learning takes it instead of deciding it again),
+    else None."""
     from ..models.growth import GROWTH_CRITERIA
     from ..models.select import (CANDIDATES, REGRET_CANDIDATES, SCORES, check_candidates, choose_growth,
                                  choose_growth_by_regret)
@@ -331,7 +330,7 @@ def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: i
                                                          candidates)
         record = {"growth": best, "score": "regret", "candidates": list(candidates), "scores": _rounded(regrets),
                   "details": _rounded(details)}
-        return {**kwargs, "growth": best}, record
+        return {**kwargs, "growth": best}, record, list(details["partitions"][best])
 
     def learn(demos: list[torch.Tensor], criterion: str) -> GHDBN:
         return learn_demos(demos, {**kwargs, "growth": criterion, "structure": structure}, epochs).model
@@ -339,7 +338,7 @@ def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: i
     best, scores, details = choose_growth(train, learn, candidates, folds=folds, score=by)
     record = {"growth": best, "score": by, "folds": folds, "candidates": list(candidates),
               "scores": _rounded(scores), "details": _rounded(details)}
-    return {**kwargs, "growth": best}, record
+    return {**kwargs, "growth": best}, record, None
 
 
 def name_states(model: GHDBN, assignment: list[int], train_labels: list[int], train: list[torch.Tensor],
