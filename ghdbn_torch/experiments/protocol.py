@@ -52,6 +52,9 @@ BATCH_STRUCTURE: dict = {"structure": "map-first-revised", "growth": "auto", "gr
 #: the protocol's default before ``refine`` (the same structure learning, the shared map's recognition settings
 #: tuned), used where the settings keep the shared map: ``{"refine": None}``, or ``"tune"`` or ``"specialise"`` named
 SHARED_MAP: dict = {"structure": "map-first-revised", "growth": "auto", "tune": "auto"}
+#: the ``growth_score`` values that choose by minimax regret (:func:`~ghdbn_torch.models.select.choose_growth_by_regret`):
+#: in nats, or in nats per frame each model's evidence counts (``per_frame``)
+REGRET_SCORES = ("regret", "regret-per-frame")
 #: the folds of ``growth="auto"``'s cross-validation where the settings give no ``"growth_folds"``
 GROWTH_FOLDS = 3
 
@@ -307,7 +310,7 @@ def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: i
     else None."""
     from ..models.growth import GROWTH_CRITERIA
     from ..models.select import (CANDIDATES, REGRET_CANDIDATES, SCORES, check_candidates, choose_growth,
-                                 choose_growth_by_regret)
+                                 choose_growth_by_regret, growth_of)
 
     kwargs = dict(kwargs)
     growth = kwargs.pop("growth")
@@ -315,22 +318,23 @@ def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: i
     if not isinstance(structure, str):
         raise ValueError("growth='auto' chooses the criterion that decides the structure; a given structure leaves "
                          "it nothing to decide (use structure='online', 'map-first' or 'map-first-revised')")
-    if by not in SCORES + ("regret",):
-        raise ValueError(f"growth_score must be one of {SCORES + ('regret',)}, got {by!r}")
-    if by == "regret" and structure != "map-first-revised":
-        raise ValueError(f"growth_score='regret' compares the joint evidences map-first-revised revises on; needs "
+    regret = by in REGRET_SCORES
+    if by not in SCORES + REGRET_SCORES:
+        raise ValueError(f"growth_score must be one of {SCORES + REGRET_SCORES}, got {by!r}")
+    if regret and structure != "map-first-revised":
+        raise ValueError(f"growth_score={by!r} compares the joint evidences map-first-revised revises on; needs "
                          f"structure='map-first-revised', got structure={structure!r}")
-    allowed = (REGRET_CANDIDATES if by == "regret" else ("occupancy", "spread", "gaussian")
+    allowed = (REGRET_CANDIDATES if regret else ("occupancy", "spread", "gaussian")
                if structure == "map-first-revised" else GROWTH_CRITERIA)
     candidates = CANDIDATES if growth == "auto" else check_candidates(growth, allowed)
-    GHDBN(obs_dim=int(train[0].shape[1]), **kwargs, growth=candidates[0])  # the other settings checked first
-    if by == "regret":
+    GHDBN(obs_dim=int(train[0].shape[1]), **kwargs, growth=growth_of(candidates[0]))  # the other settings checked
+    if regret:
         D = int(train[0].shape[1])
         best, regrets, details = choose_growth_by_regret(train, lambda k: GHDBN(obs_dim=D, **{**kwargs, "growth": k}),
-                                                         candidates)
-        record = {"growth": best, "score": "regret", "candidates": list(candidates), "scores": _rounded(regrets),
-                  "details": _rounded(details)}
-        return {**kwargs, "growth": best}, record, list(details["partitions"][best])
+                                                         candidates, per_frame=by == "regret-per-frame")
+        record = {"growth": best, "criterion": growth_of(best), "score": by, "candidates": list(candidates),
+                  "scores": _rounded(regrets), "details": _rounded(details)}
+        return {**kwargs, "growth": growth_of(best)}, record, list(details["partitions"][best])
 
     def learn(demos: list[torch.Tensor], criterion: str) -> GHDBN:
         return learn_demos(demos, {**kwargs, "growth": criterion, "structure": structure}, epochs).model
@@ -402,7 +406,7 @@ def protocol_settings(model_kwargs: dict | None, scaling: str = "train", num_dem
             "refine" not in kwargs and any(kwargs.get(k) is not None for k in ("tune", "specialise")))
         kwargs = {**(SHARED_MAP if shared else BATCH_STRUCTURE), **kwargs}  # shared: the caller keeps the map
         if (num_demos is not None and num_demos < kwargs.get("growth_folds", GROWTH_FOLDS)
-                and kwargs.get("growth_score") != "regret"):  # regret holds nothing out: any number will do
+                and kwargs.get("growth_score") not in REGRET_SCORES):  # regret holds nothing out: any number will do
             kwargs["growth"] = model_defaults("growth")["growth"]  # no choice left: its settings go with it
             kwargs = {k: v for k, v in kwargs.items() if k not in ("growth_score", "growth_folds")}
     return kwargs

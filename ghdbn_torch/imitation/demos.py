@@ -274,7 +274,7 @@ def learn_skill(num_episodes: int = 10, seed: int = 0, config: SceneConfig | Non
             from ..experiments.protocol import BATCH_STRUCTURE, learn_demos
 
             settings = {**{k: BATCH_STRUCTURE[k] for k in ("structure", "growth")}, "e_max": e_max, **kwargs}
-            if settings["growth"] == "auto":  # the protocol's choice of criterion (a named one leaves none)
+            if settings["growth"] == "auto" or "growth" not in kwargs:  # the protocol's choice of criterion
                 settings["growth_score"] = BATCH_STRUCTURE["growth_score"]
             learned = learn_demos([stdz(c.features) for c in clips], settings)
             decided = learned.assignment

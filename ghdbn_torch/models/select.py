@@ -77,7 +77,8 @@ from .growth import GROWTH_CRITERIA
 from .specialise import _folds
 
 __all__ = ["CANDIDATES", "REGRET_CANDIDATES", "SCORES", "check_candidates", "check_demos", "choose_growth",
-           "choose_growth_by_regret", "demonstration_log_likelihood", "fold_of", "held_out_scores"]
+           "choose_growth_by_regret", "demonstration_log_likelihood", "fold_of", "growth_of", "held_out_scores",
+           "OFFSETS_GROWTH"]
 
 #: the criteria ``growth="auto"`` chooses among (each works with ``structure="map-first-revised"``). ``"occupancy"``
 #: can be named (``growth=["occupancy", ...]``) but is not among them: on the tuning seeds (module docstring, "Which
@@ -86,8 +87,13 @@ __all__ = ["CANDIDATES", "REGRET_CANDIDATES", "SCORES", "check_candidates", "che
 CANDIDATES = ("spread", "gaussian")
 #: the held-out scores :func:`choose_growth` can rank by
 SCORES = ("log_likelihood", "demonstration", "decisiveness")
-#: the criteria :func:`choose_growth_by_regret` can compare: those whose map-first revision has a joint evidence
-REGRET_CANDIDATES = ("spread", "gaussian")
+#: the candidates :func:`choose_growth_by_regret` can compare: the criteria whose map-first revision has a joint
+#: evidence, and ``"offsets"``, the partition of highest ``"offsets"`` evidence (each demonstration its own offset
+#: about its action's mean, :mod:`.structure_evidence`), which no online criterion decides
+REGRET_CANDIDATES = ("spread", "gaussian", "offsets")
+#: the growth criterion a model learns on where ``"offsets"`` decided its partition (the given XH of its
+#: demonstrations; later demonstrations are decided online by it): ``"gaussian"``, one Gaussian per XH as there
+OFFSETS_GROWTH = "gaussian"
 
 
 def check_candidates(candidates, allowed=GROWTH_CRITERIA) -> tuple[str, ...]:
@@ -208,25 +214,38 @@ def choose_growth(demos, learn, candidates=CANDIDATES, *, folds: int = 3,
 
 
 @torch.no_grad()
-def choose_growth_by_regret(demos, scratch, candidates=CANDIDATES) -> tuple[str, dict[str, float], dict]:
-    """The criterion whose partition of the demonstrations loses least evidence under any candidate's model: minimax
+def growth_of(candidate: str) -> str:
+    """The growth criterion a model learns on where ``candidate`` of :func:`choose_growth_by_regret` was chosen."""
+    return OFFSETS_GROWTH if candidate == "offsets" else candidate
+
+
+def choose_growth_by_regret(demos, scratch, candidates=CANDIDATES,
+                            per_frame: bool = False) -> tuple[str, dict[str, float], dict]:
+    """The candidate whose partition of the demonstrations loses least evidence under any candidate's model: minimax
     regret over the candidates' joint evidences (module docstring, "Minimax regret").
 
     Args:
         demos: the N training demonstrations, each (T_i, D), in the user's units, in learning order.
         scratch: ``scratch(criterion)`` -> an empty GHDBN with ``growth=criterion`` and the caller's settings (a scaling
             that stays put), on which :func:`~.learning.map_first_structure` decides that criterion's partition.
-        candidates: names from :data:`REGRET_CANDIDATES`.
+        candidates: names from :data:`REGRET_CANDIDATES`. ``"offsets"``'s partition is searched for on its evidence
+            (:func:`~.structure_evidence.offsets_partition`, in a scratch model's standardised units, started also
+            from the other candidates' partitions), not learned.
+        per_frame: each shortfall divided by the frames its model's evidence counts
+            (:attr:`~.structure_evidence.BlockEvidence.effective_frames`): nats per frame instead of nats, so that a
+            model that counts every frame (``"spread"``) does not outvote one that counts a demonstration's frames
+            as the few independent ones they are (``"gaussian"``, ``"offsets"``) by its larger count alone.
 
     Returns:
-        ``(best, regrets, details)``: the chosen criterion (the first listed among regrets equal within 1e-9 nats);
-        each candidate's regret (nats: its partition's largest shortfall, over the candidates' evidences, from the best
-        partition found under that evidence); and ``details``: ``"partitions"`` (each candidate's, numbered by first
-        appearance) and ``"evidence"`` (``evidence[m][k]``: the joint log evidence of candidate k's partition under
-        candidate m's model, CRP prior included).
+        ``(best, regrets, details)``: the chosen candidate (the first listed among regrets equal within 1e-9 of its
+        unit); each candidate's regret (its partition's largest shortfall, over the candidates' evidences, from the
+        best partition found under that evidence; nats, or nats per frame); and ``details``: ``"partitions"`` (each
+        candidate's, numbered by first appearance), ``"evidence"`` (``evidence[m][k]``: the joint log evidence of
+        candidate k's partition under candidate m's model, CRP prior included) and ``"frames"`` (each model's
+        effective frames).
     """
     from .learning import map_first_structure, revision_block
-    from .structure_evidence import partition_score
+    from .structure_evidence import offsets_block, offsets_partition, partition_score
 
     demos = check_demos(demos)
     if not callable(scratch):
@@ -234,13 +253,23 @@ def choose_growth_by_regret(demos, scratch, candidates=CANDIDATES) -> tuple[str,
     ks = check_candidates(candidates, REGRET_CANDIDATES)
     partitions, blocks = {}, {}
     for k in ks:
-        model = scratch(k)
-        partitions[k] = map_first_structure(model, demos, revise=True)
-        blocks[k] = (revision_block(model, demos), float(model.config["crp_concentration"]))
+        if k != "offsets":
+            model = scratch(k)
+            partitions[k] = map_first_structure(model, demos, revise=True)
+            blocks[k] = (revision_block(model, demos), float(model.config["crp_concentration"]))
+    if "offsets" in ks:
+        model = scratch(OFFSETS_GROWTH)
+        g = float(model.config["crp_concentration"])
+        block = offsets_block([model.standardise(y) for y in demos])
+        partitions["offsets"] = offsets_partition(block, g, [partitions[k] for k in ks if k != "offsets"])
+        blocks["offsets"] = (block, g)
+    partitions = {k: partitions[k] for k in ks}
     evidence = {m: {k: partition_score(partitions[k], *blocks[m]) for k in ks} for m in ks}
+    frames = {m: blocks[m][0].effective_frames for m in ks}
+    unit = {m: max(frames[m], 1e-12) if per_frame else 1.0 for m in ks}
     best = {m: max(evidence[m].values()) for m in ks}
-    regrets = {k: max(best[m] - evidence[m][k] for m in ks) for k in ks}
+    regrets = {k: max((best[m] - evidence[m][k]) / unit[m] for m in ks) for k in ks}
     top = min(regrets.values())
-    chosen = next(k for k in ks if regrets[k] <= top + 1e-9)
-    return chosen, regrets, {"partitions": partitions, "evidence": evidence}
+    chosen = next(k for k in ks if regrets[k] <= top + 1e-9 * (1.0 if not per_frame else 1e-3))
+    return chosen, regrets, {"partitions": partitions, "evidence": evidence, "frames": frames}
 

@@ -40,6 +40,22 @@ over blocks of a block's marginal likelihood E(block) of what its demonstrations
   node and leave it differently. Centring the rows on where the block goes charges a merged block for
   the nodes of the other action.
 
+* ``"offsets"``: each demonstration its own offset about its action's mean (a random-effects model; no map). Frame t
+  of demonstration i in block k is z_it = μ_k + b_i + e_it, the demonstration's offset b_i ~ N(0, Ω_k) and the
+  frame's deviation e_it ~ N(0, Σ_k). The demonstration's mean z̄_i and its frames' scatter about it,
+  W_i = Σ_t (z_it − z̄_i)(z_it − z̄_i)ᵀ, then carry separate parts: the means of the block's demonstrations, one
+  point each, under NIW(m̄, κ, κ S_b, κ + D + 1) with the block's own (μ_k, Ω_k) integrated out (S_b the covariance
+  of all the demonstrations' means plus the mean within-demonstration covariance over the mean length: the spread
+  of a demonstration's mean under the model, never singular, two demonstrations enough); and the scatters under
+  one Σ_k ~ IW(κ S_w, κ + D + 1) (S_w the within-demonstration covariance pooled over all), each W_i weighing
+  (T_i − 1) f_i frames (f_i its ``weighting`` factor; the default ``"ar1"``: 1/τ_i, τ_i of the frames about their
+  own mean), log E = log NIW(z̄'s) + log IW(W's), the latter −(n D/2) log π + log Γ_D((ν_0 + n)/2) − log Γ_D(ν_0/2)
+  + (ν_0/2) log|Ψ_0| − ((ν_0 + n)/2) log|Ψ_0 + Σ f_i W_i|, n = Σ (T_i − 1) f_i. What ``"gaussian"`` counts as
+  frames (a demonstration's offset, paid on every frame of it) counts here once per demonstration: two
+  demonstrations of one action done a little apart are one block, two actions are two where their means lie
+  farther apart than demonstrations of one action do, or their frames spread differently about their means.
+  κ = :data:`OFFSETS_PRIOR_WEIGHT`.
+
 The soft statistics of a demonstration at node l are W = Σ_t r_t(l), Σ_t r_t(l) z_t and
 Σ_t r_t(l) z_t z_tᵀ, in the model's standardised units; with weights the NIW evidence is the usual
 closed form (Murphy, "Conjugate Bayesian analysis of the Gaussian distribution", 2007, eq. 266) with
@@ -82,12 +98,12 @@ from ..inference.emission import GaussianEmission
 from .occupancy import crp_log_prior, demo_moves, log_polya
 
 __all__ = ["DYNAMICS", "EVIDENCES", "GAUSSIAN_PRIOR_WEIGHT", "HMM_ITERATIONS", "HMM_TOLERANCE", "SPREAD_PRIOR_WEIGHT",
-           "WEIGHTINGS", "BlockEvidence", "DemoStats", "autocorrelation_time", "demo_gaussian", "demo_spread",
-           "demo_stats", "dirichlet_kl", "gaussian_scores", "hmm_log_evidence", "local_search", "log_mvgamma",
-           "niw_log_evidence", "partition_score", "responsibilities", "sequential", "set_partitions",
+           "OFFSETS_PRIOR_WEIGHT", "WEIGHTINGS", "BlockEvidence", "DemoStats", "autocorrelation_time", "demo_gaussian", "demo_spread",
+           "demo_stats", "dirichlet_kl", "iw_zero_mean_log_evidence", "gaussian_scores", "hmm_log_evidence", "local_search", "log_mvgamma",
+           "niw_log_evidence", "offsets_block", "offsets_partition", "partition_score", "responsibilities", "sequential", "set_partitions",
            "spread_scores"]
 
-EVIDENCES = ("occupancy", "nodes", "gaussian", "markov", "markov-centred", "hmm", "hmm-centred")
+EVIDENCES = ("occupancy", "nodes", "gaussian", "markov", "markov-centred", "hmm", "hmm-centred", "offsets")
 WEIGHTINGS = ("frames", "ar1", "residual", "demo")
 DYNAMICS = ("markov", "markov-centred", "hmm", "hmm-centred")  # the evidences of the node path's order
 #: κ of ``growth="spread"``: the per-(XH, node) NIW prior's weight in pseudo-frames (chosen on tuning seeds 0-9
@@ -95,6 +111,9 @@ DYNAMICS = ("markov", "markov-centred", "hmm", "hmm-centred")  # the evidences o
 SPREAD_PRIOR_WEIGHT = 30.0
 #: κ of ``growth="gaussian"`` (``"gaussian"`` evidence, ``"residual"`` weighting), chosen the same way
 GAUSSIAN_PRIOR_WEIGHT = 1.0
+#: κ of the ``"offsets"`` evidence (its two priors' weight, in demonstrations and in frames; with the ``"ar1"``
+#: weighting): the least that keeps both priors proper, as ``"gaussian"``'s; not tuned
+OFFSETS_PRIOR_WEIGHT = 1.0
 #: the most VB-EM iterations of :func:`hmm_log_evidence` and its stopping rule (a rise of the bound below this, nats)
 HMM_ITERATIONS, HMM_TOLERANCE = 20, 1e-3
 
@@ -169,6 +188,17 @@ def niw_log_evidence(w: Tensor, s1: Tensor, s2: Tensor, mu0: Tensor, kappa0: flo
     nu0_t = torch.as_tensor(nu0, dtype=torch.float64, device=w.device).expand_as(w)
     return (-0.5 * w * D * math.log(math.pi) + log_mvgamma(nun / 2.0, D) - log_mvgamma(nu0_t / 2.0, D)
             + 0.5 * nu0 * torch.logdet(psi0) - 0.5 * nun * torch.logdet(psin) + 0.5 * D * (math.log(kappa0) - kn.log()))
+
+
+def iw_zero_mean_log_evidence(n: Tensor | float, scatter: Tensor, psi0: Tensor, nu0: float) -> Tensor:
+    """log ∫ Π N(x | 0, Σ) IW(Σ | Ψ_0, ν_0) dΣ of points about a known mean, given by their weight n ≥ 0 and scatter
+    Σ w x xᵀ (D, D): −(n D/2) log π + log Γ_D((ν_0 + n)/2) − log Γ_D(ν_0/2) + (ν_0/2) log|Ψ_0| − ((ν_0 + n)/2)
+    log|Ψ_0 + scatter| (the ``"offsets"`` evidence's within part, module docstring)."""
+    D = scatter.shape[-1]
+    n = torch.as_tensor(n, dtype=torch.float64, device=scatter.device)
+    nu = torch.as_tensor(nu0, dtype=torch.float64, device=scatter.device)
+    return (-0.5 * n * D * math.log(math.pi) + log_mvgamma((nu + n) / 2.0, D) - log_mvgamma(nu / 2.0, D)
+            + 0.5 * nu0 * torch.logdet(psi0) - 0.5 * (nu0 + n) * torch.logdet(psi0 + scatter))
 
 
 def dirichlet_kl(a: Tensor, b: Tensor) -> Tensor:
@@ -265,7 +295,8 @@ class BlockEvidence:
         nodes, covariances: the map's (L, D) means and (L, D, D) covariances (standardised units).
         evidence: one of :data:`EVIDENCES`. weighting: one of :data:`WEIGHTINGS`.
         concentration: α of the occupancy part (and of ``"markov"``'s and ``"hmm"``'s initial state). kappa: κ, the
-            NIW priors' weight in pseudo-frames (``"markov"``, ``"hmm"``: each transition row's total pseudo-count).
+            NIW priors' weight in pseudo-frames (``"markov"``, ``"hmm"``: each transition row's total pseudo-count;
+            ``"offsets"``: both its priors', :data:`OFFSETS_PRIOR_WEIGHT`).
     """
 
     def __init__(self, stats: list[DemoStats], nodes: Tensor, covariances: Tensor, evidence: str = "occupancy",
@@ -301,6 +332,22 @@ class BlockEvidence:
             for i, s in enumerate(stats):
                 self.b[i, :s.frames] = s.resp
             self.valid = torch.arange(self.b.shape[1])[None, :] < torch.tensor(self.lengths)[:, None]
+        frames = torch.tensor([float(st.frames) for st in stats], dtype=torch.float64)
+        #: the frames the evidence counts, Σ_i T_i f_i (``"offsets"``: its scatters' Σ_i (T_i − 1) f_i): the unit of
+        #: :func:`~.select.choose_growth_by_regret`'s ``per_frame`` regrets
+        self.effective_frames = float(((frames - 1.0) * f if evidence == "offsets" else frames * f).sum())
+        if evidence == "offsets":
+            raw1 = torch.stack([st.s1.sum(0) for st in stats])  # Σ_t z_t (N, D): r_t sums to one over the nodes
+            raw2 = torch.stack([st.s2.sum(0) for st in stats])
+            means = raw1 / frames[:, None]
+            scatter = raw2 - frames[:, None, None] * means[:, :, None] * means[:, None, :]  # W_i
+            within = scatter.sum(0) / (frames - 1.0).sum().clamp_min(1.0)
+            centred = means - means.mean(0)
+            between = centred.T @ centred / max(self.n - 1, 1) + within / float(frames.mean())
+            eye = 1e-9 * torch.eye(D, dtype=torch.float64)
+            self.means, self.scatter, self.within_frames = means, scatter * f[:, None, None], (frames - 1.0) * f
+            self.mu0, self.psi0 = means.mean(0), kappa * (between + eye)
+            self.psi_within = kappa * (within + eye)
         self._cache: dict[int, float] = {}
 
     def __call__(self, mask: int) -> float:
@@ -309,7 +356,13 @@ class BlockEvidence:
         if got is None:
             idx = [i for i in range(self.n) if mask >> i & 1]
             w, s1, s2 = self.w[idx].sum(0), self.s1[idx].sum(0), self.s2[idx].sum(0)
-            if self.evidence == "gaussian":
+            if self.evidence == "offsets":
+                x = self.means[idx]
+                got = float(niw_log_evidence(torch.tensor(float(len(idx)), dtype=torch.float64), x.sum(0), x.T @ x,
+                                             self.mu0, self.kappa, self.psi0, self.nu0)
+                            + iw_zero_mean_log_evidence(self.within_frames[idx].sum(), self.scatter[idx].sum(0),
+                                                        self.psi_within, self.nu0))
+            elif self.evidence == "gaussian":
                 got = float(niw_log_evidence(w.sum(), s1.sum(0), s2.sum(0), self.mu0, self.kappa, self.psi0,
                                              self.nu0))
             elif self.evidence in DYNAMICS:
@@ -427,6 +480,31 @@ def random_partition(n: int, rng: random.Random) -> list[int]:
     """A random partition of n items: each into one of ⌈√n⌉ + 1 labels, uniformly."""
     k = int(math.isqrt(n)) + 1
     return _canonical([rng.randrange(k) for _ in range(n)])
+
+
+def offsets_block(demos: list[Tensor], concentration: float = 10.0) -> BlockEvidence:
+    """The ``"offsets"`` evidence (``"ar1"`` weighting, κ = :data:`OFFSETS_PRIOR_WEIGHT`) of (T_i, D) demonstrations in
+    standardised units: it needs no map (each demonstration's statistics taken on one node that holds every frame)."""
+    if not demos:
+        raise ValueError("offsets_block needs at least one demonstration")
+    D = int(demos[0].shape[-1])
+    node, cov = torch.zeros(1, D, dtype=torch.float64), torch.eye(D, dtype=torch.float64)[None]
+    stats = [demo_stats(z.double(), node, cov) for z in demos]
+    return BlockEvidence(stats, node, cov, "offsets", "ar1", concentration, kappa=OFFSETS_PRIOR_WEIGHT)
+
+
+def offsets_partition(block: Callable[[int], float], crp_concentration: float,
+                      starts: list[list[int]] = ()) -> list[int]:
+    """The partition of the demonstrations of highest :func:`partition_score` found by :func:`local_search` (births on)
+    from one block, a block each, the online MAP decisions (:func:`sequential`) and the ``starts`` given, in that
+    order (the first found among equal scores): the ``"offsets"`` evidence's decision, which no online criterion
+    makes (it needs no map: :func:`~.select.choose_growth_by_regret`'s candidate ``"offsets"``)."""
+    n = block.n
+    tried = [[0] * n, list(range(n)), sequential(n, block, crp_concentration), *[list(z) for z in starts]]
+    found = [local_search(z, block, crp_concentration, births=True) for z in tried]
+    scores = [partition_score(z, block, crp_concentration) for z in found]
+    top = max(scores)
+    return next(z for z, sc in zip(found, scores) if sc >= top - 1e-9)
 
 
 def demo_spread(logb: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
