@@ -171,7 +171,7 @@ def _check_regret(demos, scratch, best, regrets, details):
     from ghdbn_torch.models.structure_evidence import partition_score
 
     parts, blocks = {}, {}
-    for k in REGRET_CANDIDATES:
+    for k in CANDIDATES:
         m = scratch(k)
         parts[k] = map_first_structure(m, demos, revise=True)
         blocks[k] = revision_block(m, demos)
@@ -204,7 +204,7 @@ def test_regret_choice_where_the_criteria_disagree():
     best, regrets, details = choose_growth_by_regret(train, scratch)
     parts = _check_regret(train, scratch, best, regrets, details)
     assert parts["spread"] != parts["gaussian"]
-    other = next(k for k in REGRET_CANDIDATES if k != best)
+    other = next(k for k in CANDIDATES if k != best)
     assert regrets[best] < regrets[other]
 
 
@@ -228,3 +228,46 @@ def test_regret_refuses_what_it_cannot_compare(kwargs, match):
         learn_demos(_still_and_shake(), {**SETTINGS, **kwargs})
     with pytest.raises(TypeError, match="scratch must be a function"):
         choose_growth_by_regret(_still_and_shake(), None)
+
+
+def test_offsets_candidate_and_regrets_per_frame_follow_their_definitions(chosen):
+    """``"offsets"`` among the candidates: its partition is the search on its own evidence from the others' partitions
+    (:func:`offsets_partition`, in the scratch model's standardised units); ``per_frame`` divides each model's
+    shortfalls by the frames its evidence counts; recomputed here from the pieces."""
+    from ghdbn_torch.models.learning import revision_block
+    from ghdbn_torch.models.structure_evidence import offsets_block, offsets_partition, partition_score
+
+    demos, _ = chosen
+    ks = ("spread", "gaussian", "offsets")
+    assert REGRET_CANDIDATES == ks
+    for per_frame in (False, True):
+        best, regrets, details = choose_growth_by_regret(demos, _scratch, ks, per_frame=per_frame)
+        parts, blocks = {}, {}
+        for k in ks[:2]:
+            m = _scratch(k)
+            parts[k] = map_first_structure(m, demos, revise=True)
+            blocks[k] = revision_block(m, demos)
+        blocks["offsets"] = offsets_block([_scratch("gaussian").standardise(y) for y in demos])
+        parts["offsets"] = offsets_partition(blocks["offsets"], 1.0, [parts["spread"], parts["gaussian"]])
+        assert details["partitions"] == parts
+        unit = {m: blocks[m].effective_frames if per_frame else 1.0 for m in ks}
+        ev = {m: {k: partition_score(parts[k], blocks[m], 1.0) for k in ks} for m in ks}
+        want = {k: max((max(ev[m].values()) - ev[m][k]) / unit[m] for m in ks) for k in ks}
+        assert regrets == pytest.approx(want, rel=1e-12, abs=1e-12)
+        assert details["frames"] == pytest.approx({m: blocks[m].effective_frames for m in ks}, rel=1e-12)
+        assert regrets[best] == min(regrets.values())
+    # the spread of the frames, not their means, tells still from shake: the offsets model sees it in its within part
+    assert parts["offsets"] == [0, 1] * 3
+
+
+def test_offsets_chosen_learns_on_the_gaussian_criterion_with_its_partition(chosen):
+    demos, _ = chosen
+    res = learn_demos(demos, {**SETTINGS, "structure": "map-first-revised", "growth": ["offsets"],
+                              "growth_score": "regret-per-frame"})
+    record = res.model.growth_selected
+    assert record["growth"] == "offsets" and record["criterion"] == "gaussian" == res.model.config["growth"]
+    assert record["score"] == "regret-per-frame" and record["scores"] == {"offsets": 0.0}
+    assert res.assignment == record["details"]["partitions"]["offsets"] == [0, 1] * 3
+    with pytest.raises(ValueError, match="growth_score must be one of"):
+        learn_demos(demos, {**SETTINGS, "structure": "map-first-revised", "growth": ["offsets"],
+                            "growth_score": "regrets"})

@@ -452,3 +452,123 @@ def test_dynamics_evidences_reject_bad_input():
         E.hmm_log_evidence(b, valid, **{**ok, "weights": torch.tensor([1.0, 0.0], dtype=torch.float64)})
     with pytest.raises(ValueError, match="at least one frame"):
         E.hmm_log_evidence(b, torch.zeros_like(valid), **ok)
+
+
+# ---- "offsets": each demonstration its own offset about its action's mean -------------------------------------------
+
+
+def test_zero_mean_iw_evidence_is_the_integral_over_the_variance():
+    """D = 1: IW(ψ0, ν0) is inverse-gamma(ν0/2, ψ0/2); p(x_1..4 | mean 0) integrated numerically over σ², and a
+    weight of 2 on every point is each point counted twice."""
+    x = np.array([0.3, -0.4, 1.1, 0.2])
+    psi0, nu0 = 1.5, 3.0
+
+    def integrand(log_var):
+        var = math.exp(log_var)
+        prior = psi0 ** (nu0 / 2) / (2 ** (nu0 / 2) * math.gamma(nu0 / 2)) * var ** (-nu0 / 2 - 1) * math.exp(
+            -psi0 / (2 * var))
+        return np.prod(np.exp(-x ** 2 / (2 * var)) / np.sqrt(2 * math.pi * var)) * prior * var
+
+    want, _ = integrate.quad(integrand, -12, 8, epsabs=1e-14)
+    psi = torch.tensor([[psi0]], dtype=torch.float64)
+    got = E.iw_zero_mean_log_evidence(4.0, torch.tensor([[float((x * x).sum())]], dtype=torch.float64), psi, nu0)
+    assert float(got) == pytest.approx(math.log(want), abs=1e-6)
+    twice = E.iw_zero_mean_log_evidence(8.0, torch.tensor([[2 * float((x * x).sum())]], dtype=torch.float64), psi,
+                                        nu0)
+    y = np.repeat(x, 2)
+    want2, _ = integrate.quad(lambda lv: np.prod(np.exp(-y ** 2 / (2 * math.exp(lv))) / np.sqrt(
+        2 * math.pi * math.exp(lv))) * psi0 ** (nu0 / 2) / (2 ** (nu0 / 2) * math.gamma(nu0 / 2)) * math.exp(lv) ** (
+        -nu0 / 2) * math.exp(-psi0 / (2 * math.exp(lv))), -12, 8, epsabs=1e-16)
+    assert float(twice) == pytest.approx(math.log(want2), abs=1e-6)
+
+
+def _offset_demos(seed: int, reps: int = 3, T: int = 80):
+    """Three actions 4 apart in 2-D (means (0, 0), (4, 0), (0, 4)) whose frames spread differently (sd 0.2, 0.6,
+    1.2: an AR(1) path, ρ = 0.9, about the demonstration's mean), each demonstration shifted by its own offset
+    ~ N(0, 0.5² I): the ``"offsets"`` model itself; labels from the generator."""
+    g = torch.Generator().manual_seed(seed)
+    means = torch.tensor([[0.0, 0.0], [4.0, 0.0], [0.0, 4.0]], dtype=torch.float64)
+    demos, labels = [], []
+    for r in range(reps):
+        for k, sd in enumerate((0.2, 0.6, 1.2)):
+            b = 0.5 * torch.randn(2, generator=g, dtype=torch.float64)
+            e = torch.zeros(T, 2, dtype=torch.float64)
+            for t in range(1, T):
+                e[t] = 0.9 * e[t - 1] + sd * math.sqrt(1 - 0.81) * torch.randn(2, generator=g, dtype=torch.float64)
+            demos.append(means[k] + b + e)
+            labels.append(k)
+    return demos, labels
+
+
+def _by_hand_offsets_block_score(demos, idx):
+    """The ``"offsets"`` log E of the demonstrations ``idx`` written out from the module docstring, numpy."""
+    D = demos[0].shape[1]
+    X = [d.numpy() for d in demos]
+    T = np.array([len(x) for x in X], dtype=float)
+    means = np.array([x.mean(0) for x in X])
+    W = [(x - x.mean(0)).T @ (x - x.mean(0)) for x in X]
+    tau = np.array([E.autocorrelation_time(torch.from_numpy(x)) for x in X])
+    within = sum(W) / (T - 1).sum()
+    between = np.cov(means.T, ddof=1).reshape(D, D) + within / T.mean()
+    k, nu = E.OFFSETS_PRIOR_WEIGHT, E.OFFSETS_PRIOR_WEIGHT + D + 1
+    m0, psi_b, psi_w = means.mean(0), k * between, k * within
+
+    def lmvg(a):
+        return D * (D - 1) / 4 * math.log(math.pi) + sum(gammaln(a - j / 2) for j in range(D))
+
+    x = means[idx]
+    n = len(idx)
+    kn, mun = k + n, (k * m0 + x.sum(0)) / (k + n)
+    psin = psi_b + x.T @ x + k * np.outer(m0, m0) - kn * np.outer(mun, mun)
+    ld = np.linalg.slogdet
+    niw = (-n * D / 2 * math.log(math.pi) + lmvg((nu + n) / 2) - lmvg(nu / 2) + nu / 2 * ld(psi_b)[1]
+           - (nu + n) / 2 * ld(psin)[1] + D / 2 * math.log(k / kn))
+    w = ((T[idx] - 1) / tau[idx]).sum()
+    S = sum(W[i] / tau[i] for i in idx)
+    iw = (-w * D / 2 * math.log(math.pi) + lmvg((nu + w) / 2) - lmvg(nu / 2) + nu / 2 * ld(psi_w)[1]
+          - (nu + w) / 2 * ld(psi_w + S)[1])
+    return niw + iw
+
+
+def test_offsets_block_evidence_is_the_model_written_out():
+    demos, _ = _offset_demos(0)
+    block = E.offsets_block(demos)
+    for idx in ([0], [0, 3], [0, 3, 6], [1, 2, 5, 7], list(range(9))):
+        mask = sum(1 << i for i in idx)
+        assert block(mask) == pytest.approx(_by_hand_offsets_block_score(demos, idx), rel=1e-8, abs=1e-6)
+    T = sum(len(d) - 1 for d in demos)
+    assert 0 < block.effective_frames < T  # frames about their own mean, counted 1/τ each
+
+
+def test_offsets_partition_is_the_actions_where_each_demo_is_shifted():
+    """Demonstrations drawn from the ``"offsets"`` model: it finds the generator's three actions on every seed, and
+    :func:`offsets_partition` is the brute-force best of every partition of the nine; where the demonstrations of one
+    action lie apart, ``"gaussian"`` (one Gaussian per XH over the frames, the same search) splits it (seed 2)."""
+    for seed in range(4):
+        demos, labels = _offset_demos(seed)
+        block = E.offsets_block(demos)
+        got = E.offsets_partition(block, 1.0)
+        assert got == E._canonical(labels), seed
+        if seed == 0:
+            best = max(E.set_partitions(len(demos)), key=lambda z: E.partition_score(z, block, 1.0))
+            assert E.partition_score(got, block, 1.0) == pytest.approx(E.partition_score(best, block, 1.0), abs=1e-9)
+    demos, labels = _offset_demos(2)
+    node, cov = torch.zeros(1, 2, dtype=torch.float64), torch.eye(2, dtype=torch.float64)[None]
+    gauss = E.BlockEvidence([E.demo_stats(x, node, cov) for x in demos], node, cov, "gaussian", "residual", kappa=1.0)
+    assert len(set(E.offsets_partition(gauss, 1.0))) > 3
+
+
+def test_offsets_evidence_is_the_same_in_any_units():
+    """Differences between partitions do not move under an affine change of the features (z -> A z + b, A
+    invertible): every prior is centred on the demonstrations themselves."""
+    demos, labels = _offset_demos(3)
+    A = torch.tensor([[3e3, 0.0], [0.0, 0.5]], dtype=torch.float64)  # per-feature units (τ is per feature)
+    moved = [d @ A.T + torch.tensor([1e3, -7.0], dtype=torch.float64) for d in demos]
+    b0, b1 = E.offsets_block(demos), E.offsets_block(moved)
+    z_true, z_merged = E._canonical(labels), [0] * len(demos)
+    d0 = E.partition_score(z_true, b0, 1.0) - E.partition_score(z_merged, b0, 1.0)
+    d1 = E.partition_score(z_true, b1, 1.0) - E.partition_score(z_merged, b1, 1.0)
+    assert d1 == pytest.approx(d0, rel=1e-7)
+    assert E.offsets_partition(b1, 1.0) == E.offsets_partition(b0, 1.0)
+    with pytest.raises(ValueError, match="at least one demonstration"):
+        E.offsets_block([])

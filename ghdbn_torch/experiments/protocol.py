@@ -53,8 +53,9 @@ BATCH_STRUCTURE: dict = {"structure": "map-first-revised", "growth": "auto", "gr
 #: tuned), used where the settings keep the shared map: ``{"refine": None}``, or ``"tune"`` or ``"specialise"`` named
 SHARED_MAP: dict = {"structure": "map-first-revised", "growth": "auto", "tune": "auto"}
 #: the ``growth_score`` values that choose by minimax regret (:func:`~ghdbn_torch.models.select.choose_growth_by_regret`):
-#: in nats, or in nats per frame each model's evidence counts (``per_frame``)
-REGRET_SCORES = ("regret", "regret-per-frame")
+#: in nats, in nats per frame each model's evidence counts (``per_frame``), or in nats with ``"spread"``'s evidence
+#: counting frames as ``"gaussian"``'s does (``tempered``)
+REGRET_SCORES = ("regret", "regret-per-frame", "regret-tempered")
 #: the folds of ``growth="auto"``'s cross-validation where the settings give no ``"growth_folds"``
 GROWTH_FOLDS = 3
 
@@ -331,7 +332,8 @@ def _select_growth(train: list[torch.Tensor], kwargs: dict, structure, epochs: i
     if regret:
         D = int(train[0].shape[1])
         best, regrets, details = choose_growth_by_regret(train, lambda k: GHDBN(obs_dim=D, **{**kwargs, "growth": k}),
-                                                         candidates, per_frame=by == "regret-per-frame")
+                                                         candidates, per_frame=by == "regret-per-frame",
+                                                         tempered=by == "regret-tempered")
         record = {"growth": best, "criterion": growth_of(best), "score": by, "candidates": list(candidates),
                   "scores": _rounded(regrets), "details": _rounded(details)}
         return {**kwargs, "growth": growth_of(best)}, record, list(details["partitions"][best])

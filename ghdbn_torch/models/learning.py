@@ -254,19 +254,20 @@ def map_first_structure(scratch, demos: list[Tensor], revise: bool = False) -> l
     return [order.setdefault(h, len(order)) for h in final]
 
 
-def revision_block(scratch, demos: list[Tensor]) -> BlockEvidence:
+def revision_block(scratch, demos: list[Tensor], weighting: str | None = None) -> BlockEvidence:
     """The joint evidence :func:`map_first_structure` revises on, for ``scratch``'s criterion (``"spread"``: the
     ``"nodes"`` evidence, frames counted as they are; ``"gaussian"``: one Gaussian per XH, ``"residual"``
     weighting, κ = :data:`~.structure_evidence.GAUSSIAN_PRIOR_WEIGHT`), on the map and covariances ``scratch`` holds;
-    ``demos`` in the user's units. :func:`~.structure_evidence.partition_score` of it scores a partition."""
+    ``demos`` in the user's units; ``weighting`` (one of :data:`~.structure_evidence.WEIGHTINGS`) in place of the
+    criterion's own. :func:`~.structure_evidence.partition_score` of it scores a partition."""
     c = scratch.config
     if c["growth"] not in ("spread", "gaussian"):
         raise ValueError(f"a revision evidence exists for growth='spread' or 'gaussian', got {c['growth']!r}")
     nodes, covs = scratch.itm.nodes.double(), scratch.scaled_covariances.double()
     stats = [demo_stats(scratch.standardise(y).double(), nodes, covs) for y in demos]
     if c["growth"] == "spread":
-        return BlockEvidence(stats, nodes, covs, "nodes", "frames", c["occupancy_concentration"])
-    return BlockEvidence(stats, nodes, covs, "gaussian", "residual", kappa=GAUSSIAN_PRIOR_WEIGHT)
+        return BlockEvidence(stats, nodes, covs, "nodes", weighting or "frames", c["occupancy_concentration"])
+    return BlockEvidence(stats, nodes, covs, "gaussian", weighting or "residual", kappa=GAUSSIAN_PRIOR_WEIGHT)
 
 
 def itm_step(model, z: Tensor, counts: dict[str, int]) -> Demo:

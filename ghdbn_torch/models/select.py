@@ -65,6 +65,20 @@ in the same unit-free nats: no folds, no constant, two map-first learnings. Meas
 five sources and the paper's protocol, ``refine: 6``; ``benchmarks/results/robustness_tuning_refine6_regret.json``,
 ``recognition_tuning_refine6_regret.json``; README block ``batch_structure``) against the held-out score it
 replaced; chosen there by the defaults' rule (the mean diagonal over the six).
+
+**A third model, and regrets per frame.** ``"spread"`` and ``"gaussian"`` count a demonstration's frames as
+draws about its XH's own Gaussians, so a demonstration done a little apart from the others of its action (its own
+offset, paid on every frame) can take an XH of its own. The ``"offsets"`` evidence
+(:mod:`.structure_evidence`) models that offset: each demonstration's mean is one draw about its action's mean,
+its frames are draws about its own mean; it needs no map and no online criterion, and its partition is searched for
+on its evidence alone (:func:`~.structure_evidence.offsets_partition`). It is a candidate of
+:func:`choose_growth_by_regret` (``"offsets"``; a model given its partition learns with
+:data:`OFFSETS_GROWTH`). The three evidences count different numbers of frames: ``"spread"`` every frame,
+``"gaussian"`` and ``"offsets"`` a demonstration's frames divided by their autocorrelation time, so a shortfall
+of the same per-frame size weighs several times more in nats under ``"spread"``. ``per_frame=True``
+(``growth_score="regret-per-frame"``) compares shortfalls in nats per frame the model counts
+(:attr:`~.structure_evidence.BlockEvidence.effective_frames`), a log evidence rate, which is what the models'
+different counts leave comparable.
 """
 from __future__ import annotations
 
@@ -219,8 +233,8 @@ def growth_of(candidate: str) -> str:
     return OFFSETS_GROWTH if candidate == "offsets" else candidate
 
 
-def choose_growth_by_regret(demos, scratch, candidates=CANDIDATES,
-                            per_frame: bool = False) -> tuple[str, dict[str, float], dict]:
+def choose_growth_by_regret(demos, scratch, candidates=CANDIDATES, per_frame: bool = False,
+                            tempered: bool = False) -> tuple[str, dict[str, float], dict]:
     """The candidate whose partition of the demonstrations loses least evidence under any candidate's model: minimax
     regret over the candidates' joint evidences (module docstring, "Minimax regret").
 
@@ -235,6 +249,10 @@ def choose_growth_by_regret(demos, scratch, candidates=CANDIDATES,
             (:attr:`~.structure_evidence.BlockEvidence.effective_frames`): nats per frame instead of nats, so that a
             model that counts every frame (``"spread"``) does not outvote one that counts a demonstration's frames
             as the few independent ones they are (``"gaussian"``, ``"offsets"``) by its larger count alone.
+        tempered: ``"spread"``'s evidence, as a judge of every candidate's partition, counts each demonstration's
+            frames divided by their autocorrelation time about the nodes (the ``"residual"`` weighting, as
+            ``"gaussian"``'s does) instead of every frame; its own partition is still its criterion's (module
+            docstring, "Judges that count frames alike").
 
     Returns:
         ``(best, regrets, details)``: the chosen candidate (the first listed among regrets equal within 1e-9 of its
@@ -256,7 +274,8 @@ def choose_growth_by_regret(demos, scratch, candidates=CANDIDATES,
         if k != "offsets":
             model = scratch(k)
             partitions[k] = map_first_structure(model, demos, revise=True)
-            blocks[k] = (revision_block(model, demos), float(model.config["crp_concentration"]))
+            weighting = "residual" if tempered and k == "spread" else None
+            blocks[k] = (revision_block(model, demos, weighting), float(model.config["crp_concentration"]))
     if "offsets" in ks:
         model = scratch(OFFSETS_GROWTH)
         g = float(model.config["crp_concentration"])
