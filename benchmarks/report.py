@@ -561,7 +561,15 @@ BATCH_STUDY = (("online, `spread` (the GHDBN default)", "robustness_tuning_onlin
                                  ("`topology: \"cyclic\"` (ordered, wrapping round)", "cyclic"),
                                  ("`topology: \"auto\"` (complete or cyclic per XH; the default)", "auto"))),
                ("the same, the criterion by minimax regret (`growth_score: \"regret\"`; the default)",
-                "robustness_tuning_refine6_regret", "recognition_tuning_refine6_regret", None))
+                "robustness_tuning_refine6_regret", "recognition_tuning_refine6_regret", None),
+               ("minimax regret per frame, between `spread` and `offsets` (`growth_score: \"regret-per-frame\"`)",
+                "robustness_tuning_regret_frame_offsets", "recognition_tuning_regret_frame_offsets", None),
+               ("the same among `spread`, `gaussian` and `offsets`",
+                "robustness_tuning_regret_frame_three", "recognition_tuning_regret_frame_three", None),
+               ("minimax regret in nats, `spread`'s judge tempered (`growth_score: \"regret-tempered\"`)",
+                "robustness_tuning_regret_tempered", "recognition_tuning_regret_tempered", None),
+               ("the same among `spread`, `gaussian` and `offsets`",
+                "robustness_tuning_regret_tempered_three", "recognition_tuning_regret_tempered_three", None))
 
 #: tune's candidate set: the four of ``tune.CANDIDATES`` against the three without the finer map, on the tuning
 #: seeds 0-9, on further tuning seeds 20-29 and on the held-out seeds; rows as DEFAULT_STUDY's
