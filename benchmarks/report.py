@@ -698,7 +698,9 @@ RECOGNITION_COLUMNS = (("recognition", "protocol default (`refine`)", "Structure
                         "With the shared map (the same structure)"),
                        ("recognition_online", "learned online", "Learned online"),
                        ("recognition_default_specialised", "the shared map + `specialise: \"auto\"`",
-                        "With specialised emissions (the same structure)"))
+                        "With specialised emissions (the same structure)"),
+                       ("recognition_regret_tempered_three", "`offsets` among the candidates, tempered judges "
+                        "(not the default)", "With `offsets` among the candidates, tempered judges"))
 
 
 @renderer("recognition", *(c[0] for c in RECOGNITION_COLUMNS))
@@ -725,7 +727,11 @@ def _recognition(*docs: dict) -> str:
         f"fitted to its demonstrations (the protocol's default), the same structure on the shared map with its "
         f"recognition settings tuned (`--model '{{\"refine\": null}}'`, the default before `refine`), learned "
         f"online, demonstration by demonstration (`--model '{{\"structure\": \"online\"}}'`), and the shared map "
-        f"with action-specific emissions (`--model '{{\"specialise\": \"auto\"}}'`):",
+        f"with action-specific emissions (`--model '{{\"specialise\": \"auto\"}}'`)"
+        + (", and the structure chosen among `spread`, `gaussian` and `offsets` by minimax regret with tempered "
+           "judges (`--model '{\"structure\": \"map-first-revised\", \"growth\": [\"spread\", \"gaussian\", "
+           "\"offsets\"], \"growth_score\": \"regret-tempered\", \"refine\": 6}'`; below the table: why it is not "
+           "the default)" if len(figs) > 4 else "") + ":",
         "",
         _table(["recogniser", *(c[1] for c in columns)], rows),
         "",
@@ -819,6 +825,7 @@ def _imitation(doc: dict) -> str:
     ])
 
 
+@renderer("robustness_regret_tempered_three")
 @renderer("robustness_oracle_structure")
 @renderer("robustness_online")
 @renderer("robustness_default_specialised")

@@ -271,3 +271,23 @@ def test_offsets_chosen_learns_on_the_gaussian_criterion_with_its_partition(chos
     with pytest.raises(ValueError, match="growth_score must be one of"):
         learn_demos(demos, {**SETTINGS, "structure": "map-first-revised", "growth": ["offsets"],
                             "growth_score": "regrets"})
+
+
+def test_tempered_judges_score_spread_over_its_autocorrelation_time(chosen):
+    """``tempered``: ``"spread"``'s judge is its ``"nodes"`` evidence with the ``"residual"`` weighting, on the same
+    map; its partition, and ``"gaussian"``'s judge, are unchanged."""
+    from ghdbn_torch.models.learning import revision_block
+    from ghdbn_torch.models.structure_evidence import partition_score
+
+    demos, _ = chosen
+    _, _, plain = choose_growth_by_regret(demos, _scratch)
+    best, regrets, details = choose_growth_by_regret(demos, _scratch, tempered=True)
+    assert details["partitions"] == plain["partitions"]
+    m = _scratch("spread")
+    map_first_structure(m, demos, revise=True)
+    judge = revision_block(m, demos, "residual")
+    for k, part in details["partitions"].items():
+        assert details["evidence"]["spread"][k] == pytest.approx(partition_score(part, judge, 1.0), rel=1e-12)
+        assert details["evidence"]["gaussian"][k] == pytest.approx(plain["evidence"]["gaussian"][k], rel=1e-12)
+    assert details["frames"]["spread"] < sum(len(d) for d in demos) == plain["frames"]["spread"]
+    assert regrets[best] == min(regrets.values())

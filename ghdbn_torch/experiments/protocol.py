@@ -162,7 +162,11 @@ def learn_demos(train: list[torch.Tensor], model_kwargs: dict | None = None, epo
             settings (``"growth_folds"``, default 3, folds; ``"growth_score"``, default ``"log_likelihood"``), or,
             with ``"growth_score": "regret"`` (the protocol's default, :data:`BATCH_STRUCTURE`; structure
             ``"map-first-revised"`` only), by :func:`~ghdbn_torch.models.select.choose_growth_by_regret`: the
-            criterion whose partition loses least joint evidence under either criterion's model, no fold; and
+            criterion whose partition loses least joint evidence under either criterion's model, no fold
+            (``"regret-per-frame"``: shortfalls per frame each evidence counts; ``"regret-tempered"``: ``"spread"``'s
+            evidence, as a judge, counting frames over their autocorrelation time; a list of criteria may then
+            name ``"offsets"``, the partition of the demonstration-offsets evidence, learned on with
+            ``"gaussian"``; the record's ``"criterion"`` names the one learning goes on with); and
             learning goes on with it; the model's attribute ``growth_selected`` (plain JSON) holds the choice and
             the scores; and optionally ``"tune"``: None (default), ``"auto"`` or a list of names of
             :data:`~ghdbn_torch.models.tune.CANDIDATES` (or of ``OPTIONAL_CANDIDATES``): the recognition settings
