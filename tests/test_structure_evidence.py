@@ -489,7 +489,7 @@ def _offset_demos(seed: int, reps: int = 3, T: int = 80):
     g = torch.Generator().manual_seed(seed)
     means = torch.tensor([[0.0, 0.0], [4.0, 0.0], [0.0, 4.0]], dtype=torch.float64)
     demos, labels = [], []
-    for r in range(reps):
+    for _ in range(reps):
         for k, sd in enumerate((0.2, 0.6, 1.2)):
             b = 0.5 * torch.randn(2, generator=g, dtype=torch.float64)
             e = torch.zeros(T, 2, dtype=torch.float64)

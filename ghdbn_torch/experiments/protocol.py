@@ -52,9 +52,10 @@ BATCH_STRUCTURE: dict = {"structure": "map-first-revised", "growth": "auto", "gr
 #: the protocol's default before ``refine`` (the same structure learning, the shared map's recognition settings
 #: tuned), used where the settings keep the shared map: ``{"refine": None}``, or ``"tune"`` or ``"specialise"`` named
 SHARED_MAP: dict = {"structure": "map-first-revised", "growth": "auto", "tune": "auto"}
-#: the ``growth_score`` values that choose by minimax regret (:func:`~ghdbn_torch.models.select.choose_growth_by_regret`):
-#: in nats, in nats per frame each model's evidence counts (``per_frame``), or in nats with ``"spread"``'s evidence
-#: counting frames as ``"gaussian"``'s does (``tempered``)
+#: the ``growth_score`` values that choose by minimax regret
+#: (:func:`~ghdbn_torch.models.select.choose_growth_by_regret`): in nats, in nats per frame each model's evidence
+#: counts (``per_frame``), or in nats with ``"spread"``'s evidence counting frames as ``"gaussian"``'s does
+#: (``tempered``)
 REGRET_SCORES = ("regret", "regret-per-frame", "regret-tempered")
 #: the folds of ``growth="auto"``'s cross-validation where the settings give no ``"growth_folds"``
 GROWTH_FOLDS = 3

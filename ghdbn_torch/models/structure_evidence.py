@@ -97,11 +97,12 @@ from torch import Tensor
 from ..inference.emission import GaussianEmission
 from .occupancy import crp_log_prior, demo_moves, log_polya
 
-__all__ = ["DYNAMICS", "EVIDENCES", "GAUSSIAN_PRIOR_WEIGHT", "HMM_ITERATIONS", "HMM_TOLERANCE", "SPREAD_PRIOR_WEIGHT",
-           "OFFSETS_PRIOR_WEIGHT", "WEIGHTINGS", "BlockEvidence", "DemoStats", "autocorrelation_time", "demo_gaussian", "demo_spread",
-           "demo_stats", "dirichlet_kl", "iw_zero_mean_log_evidence", "gaussian_scores", "hmm_log_evidence", "local_search", "log_mvgamma",
-           "niw_log_evidence", "offsets_block", "offsets_partition", "partition_score", "responsibilities", "sequential", "set_partitions",
-           "spread_scores"]
+__all__ = ["DYNAMICS", "EVIDENCES", "GAUSSIAN_PRIOR_WEIGHT", "HMM_ITERATIONS", "HMM_TOLERANCE",
+           "OFFSETS_PRIOR_WEIGHT", "SPREAD_PRIOR_WEIGHT", "WEIGHTINGS", "BlockEvidence", "DemoStats",
+           "autocorrelation_time", "demo_gaussian", "demo_spread", "demo_stats", "dirichlet_kl", "gaussian_scores",
+           "hmm_log_evidence", "iw_zero_mean_log_evidence", "local_search", "log_mvgamma", "niw_log_evidence",
+           "offsets_block", "offsets_partition", "partition_score", "responsibilities", "sequential",
+           "set_partitions", "spread_scores"]
 
 EVIDENCES = ("occupancy", "nodes", "gaussian", "markov", "markov-centred", "hmm", "hmm-centred", "offsets")
 WEIGHTINGS = ("frames", "ar1", "residual", "demo")
