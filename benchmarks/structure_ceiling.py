@@ -14,6 +14,9 @@ adjusted Rand index, XH or clusters used). Rows (``labels`` in the results file 
 * ``GHDBN, protocol default``: exactly what :func:`~ghdbn_torch.experiments.protocol.run_protocol` learns
   (:func:`~ghdbn_torch.experiments.protocol.protocol_settings`: map-first-revised, ``growth="auto"``; the training
   frames' mean and deviation as the fixed scaling); no K, no labels. The criterion ``"auto"`` chose is recorded.
+* ``GHDBN, offsets evidence``: the partition of highest ``"offsets"`` evidence (each demonstration its own offset
+  about its action's mean; :func:`ghdbn_torch.models.structure_evidence.offsets_partition`), and ``GHDBN, best of
+  spread, gaussian, offsets``: the one of those three with the highest ARI in each run (labels pick).
 * ``GHDBN, growth=<c>``: map-first-revised under each candidate criterion (occupancy, spread, gaussian), and
   ``GHDBN, best criterion``: the one of the three with the highest ARI in each run (labels pick: an oracle on the
   selection, the headroom of choosing the criterion).
@@ -63,6 +66,8 @@ ROWS: dict[str, tuple[str, str]] = {
     "ghdbn_default": ("GHDBN, protocol default", "no labels"),
     **{f"ghdbn_{c}": (f"GHDBN, growth={c}", "no labels") for c in CRITERIA},
     "ghdbn_best": ("GHDBN, best of the three criteria", "labels pick (oracle)"),
+    "ghdbn_offsets": ("GHDBN, offsets evidence", "no labels"),
+    "ghdbn_best_offsets": ("GHDBN, best of spread, gaussian, offsets", "labels pick (oracle)"),
     "ward_moments": ("Ward on moments", "K given (oracle)"),
     "dtw_average": ("DTW, average linkage", "K given (oracle)"),
     "hmm_cross": ("HMM cross-likelihood", "K given (oracle)"),
@@ -273,17 +278,17 @@ def run_one(source: str, seed: int) -> dict:
     rows: dict = {}
     chosen = {}
 
-    def ghdbn(settings: dict):
+    def ghdbn(settings: dict, default: bool = False):
         def fn():
             with single_thread():
                 model, _, assignment = learn_demos(train, {**scaling, **settings})
             sel = getattr(model, "growth_selected", None)
-            if sel is not None:
+            if sel is not None and default:  # the default's choice of criterion is the last column
                 chosen.update(sel)
             return assignment, ({"growth": sel["growth"], "scores": sel["scores"]} if sel else {})
         return fn
 
-    _method(rows, "ghdbn_default", ghdbn(protocol_settings(None, "train", N)), actions)
+    _method(rows, "ghdbn_default", ghdbn(protocol_settings(None, "train", N), default=True), actions)
     for c in CRITERIA:
         _method(rows, f"ghdbn_{c}", ghdbn({"growth": c, "structure": "map-first-revised"}), actions)
     done = [c for c in CRITERIA if "error" not in rows[f"ghdbn_{c}"]]
@@ -293,6 +298,15 @@ def run_one(source: str, seed: int) -> dict:
                                                                         "assignment")}, "growth": best}
     else:
         rows["ghdbn_best"] = {"error": "no criterion's learning succeeded"}
+    _method(rows, "ghdbn_offsets", ghdbn({"growth": ["offsets"], "growth_score": "regret",
+                                          "structure": "map-first-revised"}), actions)
+    done = [k for k in ("ghdbn_spread", "ghdbn_gaussian", "ghdbn_offsets") if "error" not in rows[k]]
+    if done:  # as ghdbn_best, among the two criteria of the default and the offsets evidence
+        best = max(done, key=lambda k: (rows[k]["adjusted_rand"], rows[k]["exact"]))
+        rows["ghdbn_best_offsets"] = {**{k: rows[best][k] for k in ("exact", "adjusted_rand", "num_xh",
+                                                                     "assignment")}, "growth": best[6:]}
+    else:
+        rows["ghdbn_best_offsets"] = {"error": "no candidate's learning succeeded"}
     g = rows["ghdbn_default"].get("growth") or protocol_settings(None, "train", N).get("growth")
     if "error" not in rows["ghdbn_default"] and f"ghdbn_{g}" in rows and "error" not in rows[f"ghdbn_{g}"]:
         rows["ghdbn_default"]["matches_criterion_row"] = rows["ghdbn_default"]["assignment"] == rows[f"ghdbn_{g}"][
