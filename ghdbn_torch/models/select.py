@@ -78,7 +78,16 @@ on its evidence alone (:func:`~.structure_evidence.offsets_partition`). It is a 
 of the same per-frame size weighs several times more in nats under ``"spread"``. ``per_frame=True``
 (``growth_score="regret-per-frame"``) compares shortfalls in nats per frame the model counts
 (:attr:`~.structure_evidence.BlockEvidence.effective_frames`), a log evidence rate, which is what the models'
-different counts leave comparable.
+different counts leave comparable. ``tempered=True`` (``growth_score="regret-tempered"``) instead makes the judges
+count alike: ``"spread"``'s evidence, when it scores the candidates' partitions, divides each demonstration's
+frames by their autocorrelation time about the nodes (the ``"residual"`` weighting ``"gaussian"``'s evidence uses);
+``"spread"``'s own partition is still the one its criterion revises to. Measured on the tuning seeds 0-9 (README
+block ``batch_structure``, the last four rows: ``robustness_tuning_regret_frame_*.json``,
+``robustness_tuning_regret_tempered*.json`` and their ``recognition_tuning_*``): per frame, ``"offsets"`` wins on
+every run of the vowels, whose short utterances give it the fewest counted frames, and they collapse; tempered, the
+paper's protocol rises and GunPoint falls (``"gaussian"`` and ``"offsets"`` merge its two classes). Neither raised
+the mean diagonal over the six, so the protocol's default stays the plain regret between ``"spread"`` and
+``"gaussian"``.
 """
 from __future__ import annotations
 
@@ -227,12 +236,12 @@ def choose_growth(demos, learn, candidates=CANDIDATES, *, folds: int = 3,
     return best, scores, details
 
 
-@torch.no_grad()
 def growth_of(candidate: str) -> str:
     """The growth criterion a model learns on where ``candidate`` of :func:`choose_growth_by_regret` was chosen."""
     return OFFSETS_GROWTH if candidate == "offsets" else candidate
 
 
+@torch.no_grad()
 def choose_growth_by_regret(demos, scratch, candidates=CANDIDATES, per_frame: bool = False,
                             tempered: bool = False) -> tuple[str, dict[str, float], dict]:
     """The candidate whose partition of the demonstrations loses least evidence under any candidate's model: minimax
@@ -252,7 +261,7 @@ def choose_growth_by_regret(demos, scratch, candidates=CANDIDATES, per_frame: bo
         tempered: ``"spread"``'s evidence, as a judge of every candidate's partition, counts each demonstration's
             frames divided by their autocorrelation time about the nodes (the ``"residual"`` weighting, as
             ``"gaussian"``'s does) instead of every frame; its own partition is still its criterion's (module
-            docstring, "Judges that count frames alike").
+            docstring, "A third model, and regrets per frame").
 
     Returns:
         ``(best, regrets, details)``: the chosen candidate (the first listed among regrets equal within 1e-9 of its
@@ -288,7 +297,7 @@ def choose_growth_by_regret(demos, scratch, candidates=CANDIDATES, per_frame: bo
     unit = {m: max(frames[m], 1e-12) if per_frame else 1.0 for m in ks}
     best = {m: max(evidence[m].values()) for m in ks}
     regrets = {k: max((best[m] - evidence[m][k]) / unit[m] for m in ks) for k in ks}
-    top = min(regrets.values())
-    chosen = next(k for k in ks if regrets[k] <= top + 1e-9 * (1.0 if not per_frame else 1e-3))
+    top, tie = min(regrets.values()), 1e-12 if per_frame else 1e-9
+    chosen = next(k for k in ks if regrets[k] <= top + tie)
     return chosen, regrets, {"partitions": partitions, "evidence": evidence, "frames": frames}
 
