@@ -246,6 +246,17 @@ def _method(out: dict, key: str, fn, actions: list[str]) -> None:
     out[key]["time_s"] = round(time.perf_counter() - t0, 2)
 
 
+def _labels_pick(rows: dict, names) -> dict:
+    """The labels' pick among the rows ``ghdbn_<name>``: the highest ARI, ties to exact, then the listed order (an
+    oracle on the selection); its figures and its name as ``"growth"``."""
+    done = [c for c in names if "error" not in rows[f"ghdbn_{c}"]]
+    if not done:
+        return {"error": "no criterion's learning succeeded"}
+    best = max(done, key=lambda c: (rows[f"ghdbn_{c}"]["adjusted_rand"], rows[f"ghdbn_{c}"]["exact"]))
+    return {**{k: rows[f"ghdbn_{best}"][k] for k in ("exact", "adjusted_rand", "num_xh", "assignment")},
+            "growth": best}
+
+
 def run_one(source: str, seed: int) -> dict:
     """One run: the split's training demonstrations, every row's partition, scored."""
     import warnings
@@ -291,22 +302,10 @@ def run_one(source: str, seed: int) -> dict:
     _method(rows, "ghdbn_default", ghdbn(protocol_settings(None, "train", N), default=True), actions)
     for c in CRITERIA:
         _method(rows, f"ghdbn_{c}", ghdbn({"growth": c, "structure": "map-first-revised"}), actions)
-    done = [c for c in CRITERIA if "error" not in rows[f"ghdbn_{c}"]]
-    if done:  # labels pick the criterion: the highest ARI, ties to exact, then the listed order
-        best = max(done, key=lambda c: (rows[f"ghdbn_{c}"]["adjusted_rand"], rows[f"ghdbn_{c}"]["exact"]))
-        rows["ghdbn_best"] = {**{k: rows[f"ghdbn_{best}"][k] for k in ("exact", "adjusted_rand", "num_xh",
-                                                                        "assignment")}, "growth": best}
-    else:
-        rows["ghdbn_best"] = {"error": "no criterion's learning succeeded"}
+    rows["ghdbn_best"] = _labels_pick(rows, CRITERIA)
     _method(rows, "ghdbn_offsets", ghdbn({"growth": ["offsets"], "growth_score": "regret",
                                           "structure": "map-first-revised"}), actions)
-    done = [k for k in ("ghdbn_spread", "ghdbn_gaussian", "ghdbn_offsets") if "error" not in rows[k]]
-    if done:  # as ghdbn_best, among the two criteria of the default and the offsets evidence
-        best = max(done, key=lambda k: (rows[k]["adjusted_rand"], rows[k]["exact"]))
-        rows["ghdbn_best_offsets"] = {**{k: rows[best][k] for k in ("exact", "adjusted_rand", "num_xh",
-                                                                     "assignment")}, "growth": best[6:]}
-    else:
-        rows["ghdbn_best_offsets"] = {"error": "no candidate's learning succeeded"}
+    rows["ghdbn_best_offsets"] = _labels_pick(rows, ("spread", "gaussian", "offsets"))
     g = rows["ghdbn_default"].get("growth") or protocol_settings(None, "train", N).get("growth")
     if "error" not in rows["ghdbn_default"] and f"ghdbn_{g}" in rows and "error" not in rows[f"ghdbn_{g}"]:
         rows["ghdbn_default"]["matches_criterion_row"] = rows["ghdbn_default"]["assignment"] == rows[f"ghdbn_{g}"][

@@ -494,7 +494,7 @@ def offsets_block(demos: list[Tensor], concentration: float = 10.0) -> BlockEvid
     return BlockEvidence(stats, node, cov, "offsets", "ar1", concentration, kappa=OFFSETS_PRIOR_WEIGHT)
 
 
-def offsets_partition(block: Callable[[int], float], crp_concentration: float,
+def offsets_partition(block: BlockEvidence, crp_concentration: float,
                       starts: list[list[int]] = ()) -> list[int]:
     """The partition of the demonstrations of highest :func:`partition_score` found by :func:`local_search` (births on)
     from one block, a block each, the online MAP decisions (:func:`sequential`) and the ``starts`` given, in that
