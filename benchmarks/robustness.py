@@ -82,12 +82,16 @@ SOURCES: dict[str, dict] = {
                                          "names): aeon JapaneseVowels, 12-D, 9 speakers; 3 TRAIN utterances a "
                                          "speaker, 24 chains of 2-4 TEST utterances; the data set's own order"},
 }
+#: the sources whose demonstrations are recordings drawn from a pool (``--demos-per-class`` applies to these)
+RECORDED = ("aeon-basicmotions", "aeon-gunpoint", "recorded-japanesevowels")
+DEMOS_PER_CLASS = 3  # the suite's own number of demonstrations a class for the recorded sources
 # --quick: a small baseline grid (the default grid is the protocol's, issue 11's fair budget)
 QUICK_GRID = {"covariance_types": ("diag", "full"), "states": (2, 4), "switches": (0.03,)}
 
 
-def _make(source: str, seed: int, quick: bool):
-    """The split of one run, its drawn settings and what making it reported."""
+def _make(source: str, seed: int, quick: bool, demos_per_class: int = DEMOS_PER_CLASS):
+    """The split of one run, its drawn settings and what making it reported (``demos_per_class``: the recorded
+    sources' training recordings a class; the tabletop sources draw theirs from the seed)."""
     from ghdbn_torch.experiments import sources as S
 
     if source == "tabletop-tracks":
@@ -100,18 +104,39 @@ def _make(source: str, seed: int, quick: bool):
         return split, {**settings, "smooth_frames": v.smooth}, rep
     if source in ("aeon-basicmotions", "aeon-gunpoint"):
         problem = {"aeon-basicmotions": "BasicMotions", "aeon-gunpoint": "GunPoint"}[source]
-        split = S.aeon_split(problem, seed, demos_per_class=3, max_tests=16 if source == "aeon-gunpoint" else None)
+        split = S.aeon_split(problem, seed, demos_per_class=demos_per_class,
+                             max_tests=16 if source == "aeon-gunpoint" else None)
         return split, _chain_settings(split), {}
     if source == "recorded-japanesevowels":
         from ghdbn_torch.experiments.recorded import load_recorded
 
-        split = S.aeon_split("JapaneseVowels", seed, demos_per_class=3, max_tests=24)
+        split = S.aeon_split("JapaneseVowels", seed, demos_per_class=demos_per_class, max_tests=24)
         with tempfile.TemporaryDirectory(prefix="ghdbn-recorded-") as d:
             S.write_recorded(split, d)
             data = load_recorded(d)
             user = S.recorded_split(data, name=f"recorded JapaneseVowels seed {seed}")
         return user, _chain_settings(user), {}
     raise ValueError(f"unknown source {source!r}; expected one of {list(SOURCES)}")
+
+
+def add_demos_argument(ap: argparse.ArgumentParser) -> None:
+    """``--demos-per-class`` (the recorded sources' training recordings a class)."""
+    ap.add_argument("--demos-per-class", type=int, default=DEMOS_PER_CLASS, metavar="N",
+                    help=f"training recordings a class for the recorded sources ({', '.join(RECORDED)}; default "
+                         f"{DEMOS_PER_CLASS}); another number needs --out and only those sources")
+
+
+def check_demos_argument(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """An argparse error (exit 2) where ``--demos-per-class`` is not the suite's own and the run would write the
+    suite's results file, or names a source that draws its demonstrations from the seed."""
+    if args.demos_per_class == DEMOS_PER_CLASS:
+        return
+    if args.demos_per_class < 1:
+        ap.error(f"--demos-per-class must be at least 1, got {args.demos_per_class}")
+    other = [s for s in args.sources if s not in RECORDED]
+    if args.out is None or other:
+        ap.error(f"--demos-per-class {args.demos_per_class} needs --out (it is not the suite's result) and only the "
+                 f"recorded sources {list(RECORDED)}; got --out {args.out}, sources {args.sources}")
 
 
 def _chain_settings(split) -> dict:
@@ -121,9 +146,10 @@ def _chain_settings(split) -> dict:
 
 
 def run_one(source: str, seed: int, quick: bool, baseline: bool, scaling: str, model: dict,
-            oracle: bool = False) -> dict:
+            oracle: bool = False, demos_per_class: int = DEMOS_PER_CLASS) -> dict:
     """One run: make the split, run the protocol, keep the figures of a row (``oracle``: the training labels give
-    the structure, :func:`ghdbn_torch.experiments.studies.oracle_assignment`)."""
+    the structure, :func:`ghdbn_torch.experiments.studies.oracle_assignment`; ``demos_per_class``: as
+    :func:`_make`)."""
     import torch
 
     from ghdbn_torch.experiments.protocol import run_protocol
@@ -132,7 +158,7 @@ def run_one(source: str, seed: int, quick: bool, baseline: bool, scaling: str, m
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     try:
-        split, settings, made = _make(source, seed, quick)
+        split, settings, made = _make(source, seed, quick, demos_per_class)
     except SourceUnavailable as e:
         return {"source": source, "seed": seed, "skipped": str(e)}
     t1 = time.perf_counter()
@@ -182,10 +208,18 @@ def summary_head(about: str, seeds: list[int], rows: list[dict], ok: list[dict])
             "errors": [{"seed": r["seed"], "error": r["error"]} for r in rows if "error" in r] or None}
 
 
-def summarise(source: str, rows: list[dict], seeds: list[int]) -> dict:
+def source_about(source: str, demos_per_class: int = DEMOS_PER_CLASS) -> str:
+    """What a source is, as the results file says, with the recorded sources' training recordings a class."""
+    about = SOURCES[source]["about"]
+    if source in RECORDED and demos_per_class != DEMOS_PER_CLASS:
+        about = about.replace(f"{DEMOS_PER_CLASS} TRAIN", f"{demos_per_class} TRAIN")
+    return about
+
+
+def summarise(source: str, rows: list[dict], seeds: list[int], demos_per_class: int = DEMOS_PER_CLASS) -> dict:
     """The per-source figures."""
     ok = [r for r in rows if "num_xh" in r]
-    out = summary_head(SOURCES[source]["about"], seeds, rows, ok)
+    out = summary_head(source_about(source, demos_per_class), seeds, rows, ok)
     if not ok:
         return {**out, "rows": rows}
     ours, base = _stats(ok, "mean_diagonal"), _stats(ok, "baseline")
@@ -237,11 +271,13 @@ def main() -> None:
                     help="the training labels decide each demonstration's XH (the structure ceiling; labels reach "
                          "the structure only, naming stays training-only); --out is then required")
     add_model_arguments(ap)
+    add_demos_argument(ap)
     ap.add_argument("--out", help="results file (default benchmarks/results/robustness.json)")
     args = ap.parse_args()
     model = model_settings(ap, args)
     if args.oracle_structure and (args.out is None or "structure" in model):
         ap.error("--oracle-structure needs --out (it is not the suite's result) and no 'structure' in --model")
+    check_demos_argument(ap, args)
     plan = {}
     for s in args.sources:
         seeds = seed_list(args.seeds) if args.seeds else SOURCES[s]["seeds"]
@@ -258,11 +294,11 @@ def main() -> None:
         else:
             tqdm.write(f"{r['source']:<24} seed {r['seed']}: {r.get('skipped') or r.get('error')}")
 
-    args_of = (args.quick, not args.no_baseline, args.scaling, model, args.oracle_structure)
+    args_of = (args.quick, not args.no_baseline, args.scaling, model, args.oracle_structure, args.demos_per_class)
     for r in run_pool([(s, seed, *args_of) for s, seed in tasks], run_one, args.jobs, "robustness", show):
         rows[r["source"]].append(r)
     wall = time.perf_counter() - t0
-    summary = {s: summarise(s, rows[s], plan[s]) for s in plan}
+    summary = {s: summarise(s, rows[s], plan[s], args.demos_per_class) for s in plan}
     print(table(summary))
     print(f"wall time {wall / 60:.1f} min with {args.jobs} worker(s)")
     from ghdbn_torch.experiments.protocol import protocol_settings
@@ -273,6 +309,7 @@ def main() -> None:
                             "baseline": None if args.no_baseline else ("QUICK_GRID" if args.quick else
                                                                        "the protocol's default grid"),
                             "quick": args.quick, "jobs": args.jobs, "wall_s": round(wall, 1),
+                            "demos_per_class": args.demos_per_class,
                             "structure": "training labels (oracle)" if args.oracle_structure else "learned"},
                "sources": summary}
     out = args.out

@@ -215,7 +215,7 @@ def one_nn_accuracy(dist: np.ndarray, labels: list) -> float:
 
 
 # --------------------------------------------------------------------------------------------- one run
-def _split(source: str, seed: int):
+def _split(source: str, seed: int, demos_per_class: int):
     if source == PAPER:
         from ghdbn_torch.experiments.data import prepare_videos
         from ghdbn_torch.experiments.recognition import RecognitionConfig, video_split
@@ -224,7 +224,7 @@ def _split(source: str, seed: int):
             return video_split(prepare_videos(seed, d), RecognitionConfig().order)
     import robustness
 
-    return robustness._make(source, seed, quick=False)[0]
+    return robustness._make(source, seed, quick=False, demos_per_class=demos_per_class)[0]
 
 
 def _score(assignment: list[int], actions: list[str]) -> dict:
@@ -257,8 +257,9 @@ def _labels_pick(rows: dict, names) -> dict:
             "growth": best}
 
 
-def run_one(source: str, seed: int) -> dict:
-    """One run: the split's training demonstrations, every row's partition, scored."""
+def run_one(source: str, seed: int, demos_per_class: int = 3) -> dict:
+    """One run: the split's training demonstrations (``demos_per_class``: the recorded sources' recordings a class,
+    ``robustness._make``), every row's partition, scored."""
     import warnings
 
     import torch
@@ -273,7 +274,7 @@ def run_one(source: str, seed: int) -> dict:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            split = _split(source, seed)
+            split = _split(source, seed, demos_per_class)
     except SourceUnavailable as e:
         return {"source": source, "seed": seed, "skipped": str(e)}
     except Exception as e:
@@ -343,12 +344,13 @@ def run_one(source: str, seed: int) -> dict:
 
 
 # --------------------------------------------------------------------------------------------- summary
-def summarise(source: str, runs: list[dict], seeds: list[int]) -> dict:
+def summarise(source: str, runs: list[dict], seeds: list[int], demos_per_class: int = 3) -> dict:
     """The per-source figures: per row, the runs it succeeded on, exact fraction, mean ARI and clusters used."""
     import robustness
 
     ok = [r for r in runs if "methods" in r]
-    out = robustness.summary_head(SOURCES[source]["about"], seeds, runs, ok)
+    about = SOURCES[source]["about"] if source == PAPER else robustness.source_about(source, demos_per_class)
+    out = robustness.summary_head(about, seeds, runs, ok)
     if not ok:
         return {**out, "details": runs}
     rows = {}
@@ -401,9 +403,14 @@ def main() -> None:
     add_source_arguments(ap, SOURCES)
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--out", help="results file (default benchmarks/results/structure_ceiling.json)")
+    import robustness
+
+    robustness.add_demos_argument(ap)
     args = ap.parse_args()
+    robustness.check_demos_argument(ap, args)
     plan = {s: seed_list(args.seeds) if args.seeds else SOURCES[s]["seeds"] for s in args.sources}
-    tasks = sorted(((s, seed) for s, seeds in plan.items() for seed in seeds), key=lambda t: -SOURCES[t[0]]["cost"])
+    tasks = sorted(((s, seed, args.demos_per_class) for s, seeds in plan.items() for seed in seeds),
+                   key=lambda t: -SOURCES[t[0]]["cost"])
     runs: dict[str, list] = {s: [] for s in plan}
     t0 = time.perf_counter()
     def show(r: dict) -> None:
@@ -418,14 +425,14 @@ def main() -> None:
     for r in run_pool(tasks, run_one, args.jobs, "structure ceiling", show):
         runs[r["source"]].append(r)
     wall = time.perf_counter() - t0
-    summary = {s: summarise(s, runs[s], plan[s]) for s in plan}
+    summary = {s: summarise(s, runs[s], plan[s], args.demos_per_class) for s in plan}
     print(table(summary))
     print(f"wall time {wall / 60:.1f} min with {args.jobs} worker(s)")
     figures = {"setup": {"rows": {k: {"name": n, "labels": lab} for k, (n, lab) in ROWS.items()},
                          "one_nn_dtw": {"name": ONE_NN[0], "labels": ONE_NN[1]}, "criteria": list(CRITERIA),
                          "hmm": HMM_SETTINGS, "dtw": "squared Euclidean frame cost, path sum / (n + m)",
                          "standardised": "the training frames' mean and deviation (protocol.standardiser)",
-                         "jobs": args.jobs, "wall_s": round(wall, 1)},
+                         "demos_per_class": args.demos_per_class, "jobs": args.jobs, "wall_s": round(wall, 1)},
                "sources": summary}
     write_results("structure_ceiling", figures, out=args.out)
 
