@@ -645,6 +645,13 @@ def _recognition_ceiling(doc: dict) -> str:
     ])
 
 
+def _demos_note(n) -> str:
+    """Where a run drew another number of training recordings a class than the suite's own 3, that number."""
+    return ("" if n in (None, 3) else f"**{n} training recordings a class** on the recorded sources "
+            f"(`--demos-per-class {n}`; the suite's own is 3). ")
+
+
+@renderer("structure_ceiling_demos10")
 @renderer("structure_ceiling")
 def _structure_ceiling(doc: dict) -> str:
     f = doc["figures"]
@@ -667,6 +674,7 @@ def _structure_ceiling(doc: dict) -> str:
     nn = f["setup"]["one_nn_dtw"]
     skipped = [k for k, v in f["sources"].items() if not v.get("runs")]
     return "\n".join([
+        _demos_note(f["setup"].get("demos_per_class")) +
         "The training demonstrations of each run (seeds as listed), partitioned by each method and scored against "
         "their actions: the fraction of runs with the exact structure / the mean adjusted Rand index (the GHDBN rows "
         "also give the mean XH used). Under each method, what it was given: K given is the true number of "
@@ -825,6 +833,7 @@ def _imitation(doc: dict) -> str:
     ])
 
 
+@renderer("robustness_demos10")
 @renderer("robustness_regret_tempered_three")
 @renderer("robustness_oracle_structure")
 @renderer("robustness_online")
@@ -860,7 +869,8 @@ def _robustness(doc: dict) -> str:
               "(`--oracle-structure`; exact structure 100% by construction). " if str(p.get("structure", ""))
               .startswith("training labels") else "")
     return "\n".join([
-        f"{oracle}GHDBN settings: {settings}. Each source, seeds as listed: mean diagonal ± sd over runs and the "
+        f"{oracle}{_demos_note(p.get('demos_per_class'))}GHDBN settings: {settings}. Each source, seeds as listed: "
+        "mean diagonal ± sd over runs and the "
         "lowest "
         f"(naming: {p.get('naming')}; "
         "baseline: the supervised hmmlearn HMMs tuned on the training recordings; oracle naming uses the test "

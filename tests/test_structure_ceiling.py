@@ -128,3 +128,41 @@ def test_cut_handles_negative_and_infinite_distances(sc):
     assignment, bad = sc.cut(d, 2)
     assert bad == 2
     assert assignment[0] == assignment[1] != assignment[2]
+
+
+def test_demos_per_class_draws_that_many_recordings_and_is_refused_where_it_cannot_apply(sc):
+    """``--demos-per-class`` reaches the recorded sources' splits (N recordings of every class), is written into the
+    sources' descriptions, and is refused (argparse exit 2) without ``--out`` or with a source that draws its
+    demonstrations from the seed. (The test activities come from the same seeded stream after the demonstrations,
+    so they differ with N: a comparison across N is over the same distribution, not the same chains.)"""
+    import argparse
+    from collections import Counter
+
+    pytest.importorskip("aeon")
+    import robustness
+
+    own, more = (robustness._make("aeon-gunpoint", 100, False, n)[0] for n in (3, 5))
+    assert set(Counter(own.train_labels).values()) == {3} and set(Counter(more.train_labels).values()) == {5}
+    assert len(more.tests) == len(own.tests) == 16  # GunPoint's max_tests
+    assert "5 TRAIN" in robustness.source_about("aeon-gunpoint", 5)
+    assert robustness.source_about("aeon-gunpoint") == robustness.SOURCES["aeon-gunpoint"]["about"]
+    assert robustness.source_about("tabletop-tracks", 5) == robustness.SOURCES["tabletop-tracks"]["about"]
+
+    def parse(argv):
+        ap = argparse.ArgumentParser()
+        ap.add_argument("--sources", nargs="+", default=list(robustness.SOURCES))
+        ap.add_argument("--out")
+        robustness.add_demos_argument(ap)
+        args = ap.parse_args(argv)
+        robustness.check_demos_argument(ap, args)
+        return args
+
+    assert parse([]).demos_per_class == 3
+    recorded = ["--sources", *robustness.RECORDED]
+    assert parse(["--demos-per-class", "10", "--out", "x.json", *recorded]).demos_per_class == 10
+    for argv in (["--demos-per-class", "10", "--sources", "aeon-gunpoint"],
+                 ["--demos-per-class", "10", "--out", "x.json"],
+                 ["--demos-per-class", "0", "--out", "x.json", "--sources", "aeon-gunpoint"]):
+        with pytest.raises(SystemExit) as e:
+            parse(argv)
+        assert e.value.code == 2
