@@ -41,6 +41,12 @@ structure it should have found, e.g. ``--oracle-structure --model '{"refine": 6}
 benchmarks/results/robustness_oracle_structure.json``. Labels reach the structure only; naming is from the
 training demonstrations as always.
 
+``--demos-per-class N`` (not the suite's result either; ``--out`` required, the recorded sources only) draws N
+TRAIN recordings a class instead of 3, e.g. ``--sources aeon-basicmotions aeon-gunpoint recorded-japanesevowels
+--demos-per-class 10 --out benchmarks/results/robustness_demos10.json``: whether a source's miss is the few
+demonstrations. The test activities are drawn from the same seeded stream after the demonstrations, so another N
+gives other chains of the same TEST recordings (the baseline, refitted in the run, sees the same ones).
+
 Per source: the fraction of runs with the exact structure, the mean adjusted Rand index, the mean
 diagonal (training-only naming) with its std and minimum, the tuned baseline beside it, and one
 row per run (seed, drawn settings, XH, ARI, mean diagonal, baseline). BLAS/OpenMP threads are set

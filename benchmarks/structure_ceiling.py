@@ -3,6 +3,8 @@
     python benchmarks/structure_ceiling.py                              # every source, its held-out seeds
     python benchmarks/structure_ceiling.py --seeds 0-9 --out benchmarks/results/structure_ceiling_tuning.json
     python benchmarks/structure_ceiling.py --sources aeon-gunpoint --seeds 100 101
+    python benchmarks/structure_ceiling.py --sources aeon-basicmotions aeon-gunpoint recorded-japanesevowels \
+        --demos-per-class 10 --out benchmarks/results/structure_ceiling_demos10.json   # 10 recordings a class
 
 The GHDBN's unsupervised structure learning should put each action's training demonstrations in one XH (the
 exact structure, issue 12). Where it does not, this study asks whether the demonstrations separate at all: it
