@@ -833,6 +833,7 @@ def _imitation(doc: dict) -> str:
     ])
 
 
+@renderer("robustness_demos10_oracle")
 @renderer("robustness_demos10")
 @renderer("robustness_regret_tempered_three")
 @renderer("robustness_oracle_structure")
