@@ -883,6 +883,38 @@ def _robustness(doc: dict) -> str:
     ])
 
 
+@renderer("targets", "robustness", "recognition")
+def _targets(rob: dict, rec: dict) -> str:
+    """Issue 12's targets with the protocol's default, each met or missed, from the suite's results file (every
+    source: exact structure in at least 90% of the runs, a mean diagonal at or above the tuned baseline) and the
+    paper's protocol's (at least 85% over its held-out seeds)."""
+    def mark(ok) -> str:
+        return "—" if ok is None else ("met" if ok else "**missed**")
+
+    rows = []
+    for name, src in rob["figures"]["sources"].items():
+        if not src.get("runs"):
+            rows.append([f"`{name}`", "no run", "—", "—"])
+            continue
+        ours, base = src["mean_diagonal"]["mean"], (src.get("baseline") or {}).get("mean")
+        exact = src["exact_fraction"]
+        rows.append([f"`{name}`", f"{_pct(exact, 0)} ({mark(exact >= 0.9)})",
+                     f"{_pct(ours)} vs {_pct(base)} ({mark(None if base is None else ours >= base)})", "—"])
+    sm = rec["figures"]["summary"]
+    ours, base, exact = sm["ours"]["mean"], sm["baseline"]["mean"], sm["exact_fraction"]
+    rows.append([f"paper's protocol (seeds {_seeds(rec['figures']['seeds'])})",
+                 f"{_pct(exact, 0)} ({mark(exact >= 0.9)})",
+                 f"{_pct(ours)} vs {_pct(base)} ({mark(ours >= base)})", f"{_pct(ours)} ({mark(ours >= 0.85)})"])
+    return "\n".join([
+        "Issue 12's targets with the protocol's default, on the held-out seeds (from "
+        "`benchmarks/results/robustness.json` and `recognition.json`, the blocks `robustness` and `recognition`): "
+        "exact structure in at least 90% of the runs; a mean diagonal at or above the tuned supervised baseline "
+        "(ours vs baseline); the paper's protocol at least 85%:",
+        "",
+        _table(["source", "exact structure ≥ 90%", "mean diagonal ≥ baseline", "paper's protocol ≥ 85%"], rows),
+    ])
+
+
 def _row_grid(f: dict, present: str) -> tuple[dict, list[str]]:
     """The sources of a results file's figures that have ``present`` (non-empty), and the names of their rows in
     first-seen order: a table of one row per name and one column per source."""

@@ -256,3 +256,23 @@ def test_evaluation_renderers_by_hand(bench):
             "growth='auto').") in named
     assert ("| `s` | 10 (100–109) | 60.0% ± 10.0, min 40.0% (seed 104) | 80.0% ± 5.0, min 70.0% (seed 100) | — | 2/10 "
             "| 10% | 0.46 | 3 ×9, 10 ×1 |") in text
+
+
+def test_targets_are_marked_met_at_their_thresholds_and_missed_below(bench):
+    """The targets block: exact ≥ 90% (90% itself met), ours ≥ the baseline (equal met), the paper's ≥ 85% (85%
+    itself met); one point under each is missed; a source with no run says so."""
+    _, report = bench
+
+    def src(exact, ours, base):
+        return {"runs": 10, "exact_fraction": exact, "mean_diagonal": {"mean": ours}, "baseline": {"mean": base}}
+
+    rob = {"figures": {"sources": {"a": src(0.9, 0.8, 0.8), "b": src(0.89, 0.79, 0.8), "c": {"runs": 0}}}}
+    rec = {"figures": {"seeds": [100, 101], "summary": {"ours": {"mean": 0.85}, "baseline": {"mean": 0.86},
+                                                        "exact_fraction": 1.0}}}
+    lines = {ln.split("|")[1].strip(): ln for ln in report.RENDERERS["targets"].render(rob, rec).splitlines()
+             if ln.startswith("| ") and "---" not in ln}
+    assert "90% (met)" in lines["`a`"] and "80.0% vs 80.0% (met)" in lines["`a`"]
+    assert "89% (**missed**)" in lines["`b`"] and "79.0% vs 80.0% (**missed**)" in lines["`b`"]
+    assert "no run" in lines["`c`"]
+    paper = next(v for k, v in lines.items() if k.startswith("paper"))
+    assert "100% (met)" in paper and "85.0% vs 86.0% (**missed**)" in paper and paper.endswith("85.0% (met) |")
