@@ -915,6 +915,35 @@ def _targets(rob: dict, rec: dict) -> str:
     ])
 
 
+@renderer("refine_ridge")
+def _refine_ridge(doc: dict) -> str:
+    f = doc["figures"]
+    srcs = {k: v for k, v in f["sources"].items() if v.get("fixed")}
+    default = str(f["setup"]["default"])
+
+    def row(label: str, values: list[float]) -> list[str]:
+        return [label, *(_pct(v) for v in values), _pct(sum(values) / len(values))]
+
+    rows = [row(f"ridge {r}" + (" (the default)" if r == default else ""), [v["fixed"][r] for v in srcs.values()])
+            for r in next(iter(srcs.values()))["fixed"]]
+    rows += [row(f"{rule} (label-free, per run)", [v["rules"][rule] for v in srcs.values()])
+             for rule in f["setup"]["rules"]]
+    picks = "; ".join(f"{rule}: " + ", ".join(f"{r} ×{n}" for r, n in
+                                              {r: sum(v["picks"][rule][r] for v in srcs.values())
+                                               for r in next(iter(srcs.values()))["fixed"]}.items() if n)
+                      for rule in f["setup"]["rules"])
+    seeds = sorted({_seeds(v["seeds"]) for v in srcs.values()})
+    return "\n".join([
+        f"Mean diagonal over seeds {', '.join(seeds)} per source (the structure learned once per run, as the "
+        "protocol learns it; each XH's chain refined with the ridge of the row; XH named from the training "
+        "demonstrations), and the mean over the sources:",
+        "",
+        _table(["ridge", *(f"`{k}`" for k in srcs), "mean"], rows),
+        "",
+        f"The ridges the label-free rules chose, over all runs: {picks}.",
+    ])
+
+
 def _row_grid(f: dict, present: str) -> tuple[dict, list[str]]:
     """The sources of a results file's figures that have ``present`` (non-empty), and the names of their rows in
     first-seen order: a table of one row per name and one column per source."""
