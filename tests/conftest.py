@@ -1,6 +1,10 @@
 """Shared fixtures: small learned models on synthetic demonstrations, one torch thread."""
 from __future__ import annotations
 
+import importlib
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -16,6 +20,18 @@ def _one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+def benchmark_module(name: str):
+    """Import ``benchmarks/<name>.py`` as its script imports its siblings (``benchmarks/`` on ``sys.path``), a fresh
+    copy; yields it and takes the path off again (a fixture's body: ``yield from benchmark_module(...)``)."""
+    bench = str(Path(__file__).resolve().parent.parent / "benchmarks")
+    sys.path.insert(0, bench)
+    try:
+        sys.modules.pop(name, None)
+        yield importlib.import_module(name)
+    finally:
+        sys.path.remove(bench)
 
 
 def standardised_demos(dim: int, reps: int, seed: int, noise: float = 0.15):

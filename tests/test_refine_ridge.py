@@ -2,25 +2,16 @@
 the validation itself on two actions far apart (every held-out frame recognised, at every ridge)."""
 from __future__ import annotations
 
-import importlib
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
 
-BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
+from conftest import benchmark_module
 
 
 @pytest.fixture(scope="module")
 def rr():
-    sys.path.insert(0, str(BENCH))
-    try:
-        sys.modules.pop("refine_ridge", None)
-        yield importlib.import_module("refine_ridge")
-    finally:
-        sys.path.remove(str(BENCH))
+    yield from benchmark_module("refine_ridge")
 
 
 def test_rules_pick_the_best_the_larger_on_ties_and_the_largest_within_one_standard_error(rr):

@@ -2,26 +2,17 @@
 cross-likelihood distances against direct hmmlearn and GHDBN scores, and two well-separated groups found exactly."""
 from __future__ import annotations
 
-import importlib
 import itertools
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
 
-BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
+from conftest import benchmark_module
 
 
 @pytest.fixture(scope="module")
 def sc():
-    sys.path.insert(0, str(BENCH))
-    try:
-        sys.modules.pop("structure_ceiling", None)
-        yield importlib.import_module("structure_ceiling")
-    finally:
-        sys.path.remove(str(BENCH))
+    yield from benchmark_module("structure_ceiling")
 
 
 def _brute_dtw(a: np.ndarray, b: np.ndarray) -> float:
