@@ -924,14 +924,12 @@ def _refine_ridge(doc: dict) -> str:
     def row(label: str, values: list[float]) -> list[str]:
         return [label, *(_pct(v) for v in values), _pct(sum(values) / len(values))]
 
+    ridges, rules = list(next(iter(srcs.values()))["fixed"]), f["setup"]["rules"]
     rows = [row(f"ridge {r}" + (" (the default)" if r == default else ""), [v["fixed"][r] for v in srcs.values()])
-            for r in next(iter(srcs.values()))["fixed"]]
-    rows += [row(f"{rule} (label-free, per run)", [v["rules"][rule] for v in srcs.values()])
-             for rule in f["setup"]["rules"]]
-    picks = "; ".join(f"{rule}: " + ", ".join(f"{r} ×{n}" for r, n in
-                                              {r: sum(v["picks"][rule][r] for v in srcs.values())
-                                               for r in next(iter(srcs.values()))["fixed"]}.items() if n)
-                      for rule in f["setup"]["rules"])
+            for r in ridges]
+    rows += [row(f"{rule} (label-free, per run)", [v["rules"][rule] for v in srcs.values()]) for rule in rules]
+    counts = {rule: {r: sum(v["picks"][rule][r] for v in srcs.values()) for r in ridges} for rule in rules}
+    picks = "; ".join(f"{rule}: " + ", ".join(f"{r} ×{n}" for r, n in c.items() if n) for rule, c in counts.items())
     seeds = sorted({_seeds(v["seeds"]) for v in srcs.values()})
     return "\n".join([
         f"Mean diagonal over seeds {', '.join(seeds)} per source (the structure learned once per run, as the "
