@@ -100,11 +100,10 @@ def learn_on_both_paths(source: str, seed: int, settings, one_thread: bool = Fal
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import robustness
 
-    from ghdbn_torch.experiments.protocol import learn_demos, standardiser
+    from ghdbn_torch.experiments.protocol import fixed_scaling, learn_demos, standardiser
 
     split, _, _ = robustness._make(source, seed, True)
-    mean, std = standardiser(split.train)
-    kw = {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist(), **settings(len(split.train))}
+    kw = {**fixed_scaling(*standardiser(split.train)), **settings(len(split.train))}
     train = [x.float() for x in split.train]
     learned = []
     for compiled in (False, True):

@@ -112,8 +112,8 @@ def run_one(source: str, seed: int) -> dict:
 
     from ghdbn_torch._threads import single_thread
     from ghdbn_torch.experiments.data import standardiser
-    from ghdbn_torch.experiments.metrics import score
-    from ghdbn_torch.experiments.protocol import _check_split, learn_demos, name_states, protocol_settings
+    from ghdbn_torch.experiments.protocol import (_check_split, fixed_scaling, learn_demos, protocol_settings,
+                                                  training_named_score)
     from ghdbn_torch.experiments.sources import SourceUnavailable
     from ghdbn_torch.models.refine import refine
     from structure_ceiling import _split
@@ -123,15 +123,13 @@ def run_one(source: str, seed: int) -> dict:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            split = _split(source, seed, 3)
+            split = _split(source, seed)
     except SourceUnavailable as e:
         return {"source": source, "seed": seed, "skipped": str(e)}
     try:
         _, scored = _check_split(split)
         actions = tuple(split.actions)
-        mean, std = standardiser(split.train)
-        settings = protocol_settings({}, "train", len(split.train))
-        kwargs = {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist(), **settings}
+        kwargs = {**fixed_scaling(*standardiser(split.train)), **protocol_settings({}, "train", len(split.train))}
         states = kwargs.pop("refine")
         refine_kwargs = dict(states) if isinstance(states, dict) else {"states": states}
         train, tests = [x.float() for x in split.train], [x.float() for x in split.tests]
@@ -144,9 +142,8 @@ def run_one(source: str, seed: int) -> dict:
             for r in RIDGES:
                 m = refine(model, train, assignment, **refine_kwargs, regularisation=r)
                 post = np.concatenate([m.filter(x).double().cpu().numpy() for x in tests])
-                names = name_states(m, assignment, train_labels, train, len(actions))
-                mapping = [n if n in scored else None for n in names]
-                diag[r] = score(post, labels, list(scored), list(actions), mapping=mapping)["mean_diagonal"]
+                diag[r] = training_named_score(m, assignment, train, train_labels, post, labels, actions,
+                                               scored)[0]["mean_diagonal"]
             cv = cv_scores(model, train, [int(h) for h in assignment], refine_kwargs, seed)
     except Exception as e:  # recorded, not hidden
         return {"source": source, "seed": seed, "error": f"{type(e).__name__}: {e}",

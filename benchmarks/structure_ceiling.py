@@ -57,6 +57,7 @@ import traceback  # noqa: E402
 import numpy as np  # noqa: E402
 from _args import add_source_arguments, run_pool, seed_list  # noqa: E402  (benchmarks/ is on sys.path as a script)
 from _results import write_results  # noqa: E402
+from robustness import DEMOS_PER_CLASS  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 PAPER = "paper-protocol"
@@ -217,7 +218,7 @@ def one_nn_accuracy(dist: np.ndarray, labels: list) -> float:
 
 
 # --------------------------------------------------------------------------------------------- one run
-def _split(source: str, seed: int, demos_per_class: int):
+def _split(source: str, seed: int, demos_per_class: int = DEMOS_PER_CLASS):
     if source == PAPER:
         from ghdbn_torch.experiments.data import prepare_videos
         from ghdbn_torch.experiments.recognition import RecognitionConfig, video_split
@@ -259,7 +260,7 @@ def _labels_pick(rows: dict, names) -> dict:
             "growth": best}
 
 
-def run_one(source: str, seed: int, demos_per_class: int = 3) -> dict:
+def run_one(source: str, seed: int, demos_per_class: int = DEMOS_PER_CLASS) -> dict:
     """One run: the split's training demonstrations (``demos_per_class``: the recorded sources' recordings a class,
     ``robustness._make``), every row's partition, scored."""
     import warnings
@@ -268,7 +269,7 @@ def run_one(source: str, seed: int, demos_per_class: int = 3) -> dict:
 
     from ghdbn_torch._threads import single_thread
     from ghdbn_torch.experiments.data import standardiser
-    from ghdbn_torch.experiments.protocol import learn_demos, protocol_settings
+    from ghdbn_torch.experiments.protocol import fixed_scaling, learn_demos, protocol_settings
     from ghdbn_torch.experiments.sources import SourceUnavailable
 
     torch.set_num_threads(1)
@@ -286,7 +287,7 @@ def run_one(source: str, seed: int, demos_per_class: int = 3) -> dict:
     actions = [split.actions[c] for c in split.train_labels]
     K, N = len(set(actions)), len(actions)
     mean, std = standardiser(split.train)
-    scaling = {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist()}
+    scaling = fixed_scaling(mean, std)
     train = [x.float() for x in split.train]  # the model's input, as run_protocol's "train" scaling gives it
     z = [((x.double() - mean) / std).numpy() for x in split.train]
     rows: dict = {}
@@ -346,7 +347,7 @@ def run_one(source: str, seed: int, demos_per_class: int = 3) -> dict:
 
 
 # --------------------------------------------------------------------------------------------- summary
-def summarise(source: str, runs: list[dict], seeds: list[int], demos_per_class: int = 3) -> dict:
+def summarise(source: str, runs: list[dict], seeds: list[int], demos_per_class: int = DEMOS_PER_CLASS) -> dict:
     """The per-source figures: per row, the runs it succeeded on, exact fraction, mean ARI and clusters used."""
     import robustness
 

@@ -27,8 +27,9 @@ from .baseline import HMMBaseline, hmmlearn_available, tune_baseline
 from .data import standardiser
 from .metrics import score, structure_report
 
-__all__ = ["BATCH_STRUCTURE", "GROWTH_FOLDS", "LearnedDemos", "ProtocolState", "SHARED_MAP", "Split", "learn_demos",
-           "model_defaults", "name_states", "protocol_settings", "SCALINGS", "run_baseline_split", "run_protocol"]
+__all__ = ["BATCH_STRUCTURE", "GROWTH_FOLDS", "LearnedDemos", "ProtocolState", "SHARED_MAP", "Split", "fixed_scaling",
+           "learn_demos", "model_defaults", "name_states", "protocol_settings", "SCALINGS", "run_baseline_split",
+           "run_protocol", "training_named_score"]
 
 #: the protocol's structure learning where the settings leave it to the protocol (:func:`protocol_settings`): every
 #: training demonstration is at hand before learning starts, so the XH of each is decided on the map all of them
@@ -419,6 +420,22 @@ def protocol_settings(model_kwargs: dict | None, scaling: str = "train", num_dem
     return kwargs
 
 
+def fixed_scaling(mean: torch.Tensor, std: torch.Tensor) -> dict:
+    """The model settings of the protocol's ``"train"`` scaling: ``mean`` and ``std`` (the training frames',
+    :func:`~ghdbn_torch.experiments.data.standardiser`) as the model's fixed feature scaling."""
+    return {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist()}
+
+
+def training_named_score(model: GHDBN, assignment: list[int], train: list[torch.Tensor], train_labels: list[int],
+                         post: np.ndarray, labels: np.ndarray, actions, scored) -> tuple[dict, list, list]:
+    """:func:`~ghdbn_torch.experiments.metrics.score` of the test posteriors ``post`` (T, H) against ``labels``,
+    each XH named from the training demonstrations only (:func:`name_states`; an XH named after an action the
+    tests do not score counts as unnamed): the scores, the names (action indices or None) and the mapping used."""
+    names = name_states(model, assignment, train_labels, train, len(actions))
+    mapping = [n if n in scored else None for n in names]
+    return score(post, labels, list(scored), list(actions), mapping=mapping), names, mapping
+
+
 def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bool = True,
                  scaling: str = "train", seed: int = 0, epochs: int = 1, lags=(),
                  baseline_grid: dict | None = None, keep: bool = False) -> dict:
@@ -460,8 +477,7 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
     actions = tuple(split.actions)
     standardise = scaling == "standardise"
     mean, std = standardiser(split.train)
-    kwargs = {"train": {"scaling": "fixed", "feature_mean": mean.tolist(), "feature_std": std.tolist()},
-              "model": {}, "standardise": {"scaling": "none"}}[scaling]
+    kwargs = {"train": fixed_scaling(mean, std), "model": {}, "standardise": {"scaling": "none"}}[scaling]
     settings = protocol_settings(model_kwargs, scaling, len(split.train))
     kwargs = {**kwargs, **settings}
 
@@ -476,12 +492,11 @@ def run_protocol(split: Split, model_kwargs: dict | None = None, *, baseline: bo
         t1 = time.perf_counter()
         posts = [model.filter(x).double().cpu().numpy() for x in tests]
         t2 = time.perf_counter()
-        names = name_states(model, assignment, train_labels, train, len(actions))
+        post, labels = np.concatenate(posts), np.concatenate([np.asarray(v) for v in split.test_labels])
+        res, names, mapping = training_named_score(model, assignment, train, train_labels, post, labels, actions,
+                                                   scored)
     for h, n in enumerate(names):  # the model (saved by the runner) carries the training-data naming
         model.name_high_state(h, None if n is None else actions[n])
-    post, labels = np.concatenate(posts), np.concatenate([np.asarray(v) for v in split.test_labels])
-    mapping = [n if n in scored else None for n in names]
-    res = score(post, labels, list(scored), list(actions), mapping=mapping)
     res["mapping"] = [None if n is None else actions[n] for n in names]
     res["naming"] = "train"
     res["mean_diagonal_oracle_naming"] = score(post, labels, list(scored), list(actions))["mean_diagonal"]
