@@ -4,12 +4,20 @@ structure the GHDBN found.
 
     python benchmarks/recognition.py                      # the headline: seeds 100-119
     python benchmarks/recognition.py --seeds 0 1 2        # tuning seeds (defaults were chosen on 0-9)
+    python benchmarks/recognition.py --oracle-structure --no-baseline --model '{"refine": 6}' \
+        --out benchmarks/results/recognition_oracle_structure.json   # the structure ceiling, not a result
 
 Per seed: the paper's 24 videos are rendered and tracked, the 9 single-action videos learned in the
 paper's order, the 12 composites filtered online. The ``lag`` columns classify each frame 5 or 12
 frames late (fixed-lag smoothing) or offline, with the same naming; ``oracle`` names each XH after
 the test frames it claims (test labels used: an upper bound, never the headline). The figures go to
 ``benchmarks/results/recognition.json`` (``--out``), which ``benchmarks/report.py`` renders.
+
+``--oracle-structure`` is the protocol's ceiling, not a result: the training labels decide each demonstration's XH
+(:func:`ghdbn_torch.experiments.studies.oracle_assignment`), everything after is the protocol's (XH named from the
+training demonstrations, online filtering). Naming a structure takes it out of the protocol's hands, so the
+recognition settings are named with it (``--model '{"refine": 6}'``, the default's); it needs ``--out``, so that it
+cannot overwrite the headline.
 """
 from __future__ import annotations
 
@@ -24,7 +32,8 @@ from tqdm import tqdm
 
 from ghdbn_torch.experiments.data import prepare_videos
 from ghdbn_torch.experiments.protocol import protocol_settings
-from ghdbn_torch.experiments.recognition import RecognitionConfig, recognise
+from ghdbn_torch.experiments.recognition import RecognitionConfig, recognise, video_split
+from ghdbn_torch.experiments.studies import oracle_assignment
 
 HELD_OUT = list(range(100, 120))
 
@@ -41,9 +50,14 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=HELD_OUT)
     add_model_arguments(ap)
     ap.add_argument("--no-baseline", action="store_true", help="skip the tuned baseline")
+    ap.add_argument("--oracle-structure", action="store_true",
+                    help="the training labels decide each demonstration's XH (the structure ceiling; labels reach "
+                         "the structure only, naming stays training-only); --out is then required")
     ap.add_argument("--out", help="results file (default benchmarks/results/recognition.json)")
     args = ap.parse_args()
     model = model_settings(ap, args)
+    if args.oracle_structure and (args.out is None or "structure" in model):
+        ap.error("--oracle-structure needs --out (it is not the headline) and no 'structure' in --model")
     head = (f"{'seed':>4} {'ours':>7} {'oracle':>7} {'tuned HMM':>9} {'lag 5':>7} {'lag 12':>7} {'offline':>7} "
             f"{'XH':>3} {'exact':>5} {'ARI':>5}  baseline setting")
     tqdm.write(head)
@@ -52,8 +66,11 @@ def main() -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             data = prepare_videos(s, tempfile.mkdtemp(prefix=f"ghdbn-bench-{s}-"))
-        r = recognise(data, RecognitionConfig(seed=s, model=model), baseline=not args.no_baseline,
-                      scaling=args.scaling)
+        config = RecognitionConfig(seed=s, model=model)
+        if args.oracle_structure:
+            labels = [int(c) for c in video_split(data, config.order).train_labels]
+            config = RecognitionConfig(seed=s, model={**model, "structure": oracle_assignment(labels)})
+        r = recognise(data, config, baseline=not args.no_baseline, scaling=args.scaling)
         b, st, lag = r.get("baseline") or {}, r["structure"], r["mean_diagonal_by_lag"]
         row = {"seed": s, "ours": r["mean_diagonal"], "oracle_naming": r["mean_diagonal_oracle_naming"],
                "baseline": b.get("mean_diagonal"), "baseline_settings": (b.get("tuning") or {}).get("chosen"),
@@ -94,7 +111,10 @@ def main() -> None:
         "protocol": "paper IV-A: 24 tracked videos per seed, 9 single-action demos learned in the paper's order "
                     "without labels, 12 composites filtered online",
         "naming": "train", "metric": "mean diagonal (fraction)", "rows": rows, "summary": summary,
-        "model": model, "settings": protocol_settings(model, args.scaling), "scaling": args.scaling,
+        "model": model, "scaling": args.scaling,
+        "settings": ({**model, "structure": "training labels"} if args.oracle_structure
+                     else protocol_settings(model, args.scaling)),
+        "structure": "training labels (oracle)" if args.oracle_structure else "learned",
     }, out=args.out)
 
 
