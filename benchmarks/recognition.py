@@ -6,6 +6,8 @@ structure the GHDBN found.
     python benchmarks/recognition.py --seeds 0 1 2        # tuning seeds (defaults were chosen on 0-9)
     python benchmarks/recognition.py --oracle-structure --no-baseline --model '{"refine": 6}' \
         --out benchmarks/results/recognition_oracle_structure.json   # the structure ceiling, not a result
+    python benchmarks/recognition.py --singleton-structure --no-baseline --model '{"refine": 6}' \
+        --out benchmarks/results/recognition_singletons.json         # no structure at all, a reference
 
 Per seed: the paper's 24 videos are rendered and tracked, the 9 single-action videos learned in the
 paper's order, the 12 composites filtered online. The ``lag`` columns classify each frame 5 or 12
@@ -17,7 +19,9 @@ the test frames it claims (test labels used: an upper bound, never the headline)
 (:func:`ghdbn_torch.experiments.studies.oracle_assignment`), everything after is the protocol's (XH named from the
 training demonstrations, online filtering). Naming a structure takes it out of the protocol's hands, so the
 recognition settings are named with it (``--model '{"refine": 6}'``, the default's); it needs ``--out``, so that it
-cannot overwrite the headline.
+cannot overwrite the headline. ``--singleton-structure`` is the other end: every demonstration its own XH, named
+from its own training label, no structure learned; what the learned structure adds to the recogniser is measured
+against it (the training-only naming gives even this partition the action names).
 """
 from __future__ import annotations
 
@@ -26,14 +30,14 @@ import tempfile
 import warnings
 
 import numpy as np
-from _args import add_model_arguments, model_settings
+from _args import (add_model_arguments, add_reference_arguments, check_reference, model_settings,
+                   reference_assignment, reference_texts)
 from _results import write_results  # benchmarks/ is on sys.path when run as a script
 from tqdm import tqdm
 
 from ghdbn_torch.experiments.data import prepare_videos
 from ghdbn_torch.experiments.protocol import protocol_settings
 from ghdbn_torch.experiments.recognition import RecognitionConfig, recognise, video_split
-from ghdbn_torch.experiments.studies import oracle_assignment
 
 HELD_OUT = list(range(100, 120))
 
@@ -50,14 +54,11 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=HELD_OUT)
     add_model_arguments(ap)
     ap.add_argument("--no-baseline", action="store_true", help="skip the tuned baseline")
-    ap.add_argument("--oracle-structure", action="store_true",
-                    help="the training labels decide each demonstration's XH (the structure ceiling; labels reach "
-                         "the structure only, naming stays training-only); --out is then required")
+    add_reference_arguments(ap)
     ap.add_argument("--out", help="results file (default benchmarks/results/recognition.json)")
     args = ap.parse_args()
     model = model_settings(ap, args)
-    if args.oracle_structure and (args.out is None or "structure" in model):
-        ap.error("--oracle-structure needs --out (it is not the headline) and no 'structure' in --model")
+    check_reference(ap, args, model)
     head = (f"{'seed':>4} {'ours':>7} {'oracle':>7} {'tuned HMM':>9} {'lag 5':>7} {'lag 12':>7} {'offline':>7} "
             f"{'XH':>3} {'exact':>5} {'ARI':>5}  baseline setting")
     tqdm.write(head)
@@ -67,9 +68,9 @@ def main() -> None:
             warnings.simplefilter("ignore")
             data = prepare_videos(s, tempfile.mkdtemp(prefix=f"ghdbn-bench-{s}-"))
         config = RecognitionConfig(seed=s, model=model)
-        if args.oracle_structure:
-            labels = [int(c) for c in video_split(data, config.order).train_labels]
-            config = RecognitionConfig(seed=s, model={**model, "structure": oracle_assignment(labels)})
+        if args.reference is not None:
+            given = reference_assignment(args.reference, video_split(data, config.order).train_labels)
+            config = RecognitionConfig(seed=s, model={**model, "structure": given})
         r = recognise(data, config, baseline=not args.no_baseline, scaling=args.scaling)
         b, st, lag = r.get("baseline") or {}, r["structure"], r["mean_diagonal_by_lag"]
         row = {"seed": s, "ours": r["mean_diagonal"], "oracle_naming": r["mean_diagonal_oracle_naming"],
@@ -106,15 +107,13 @@ def main() -> None:
     tqdm.write(f"mean {100 * o['mean']:.2f}% ± {100 * o['std']:.2f} (min {100 * o['min']:.2f}%, seed {o['min_seed']}); "
                f"tuned baseline {100 * bl['mean']:.2f}% ± {100 * bl['std']:.2f}; exact structure in "
                f"{100 * summary['exact_fraction']:.0f}% of runs; XH counts {summary['num_xh_counts']}")
+    settings, structure = reference_texts(args.reference, model, protocol_settings(model, args.scaling))
     write_results("recognition", {
         "seeds": args.seeds, "held_out": args.seeds == HELD_OUT,
         "protocol": "paper IV-A: 24 tracked videos per seed, 9 single-action demos learned in the paper's order "
                     "without labels, 12 composites filtered online",
         "naming": "train", "metric": "mean diagonal (fraction)", "rows": rows, "summary": summary,
-        "model": model, "scaling": args.scaling,
-        "settings": ({**model, "structure": "training labels"} if args.oracle_structure
-                     else protocol_settings(model, args.scaling)),
-        "structure": "training labels (oracle)" if args.oracle_structure else "learned",
+        "model": model, "scaling": args.scaling, "settings": settings, "structure": structure,
     }, out=args.out)
 
 

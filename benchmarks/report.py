@@ -103,6 +103,9 @@ def _settings_text(protocol: dict) -> str:
     protocol decides the structure itself, what the protocol used where the settings left that to it."""
     model = protocol.get("model")
     named = model if isinstance(model, dict) else {}
+    if protocol.get("structure") not in (None, "learned"):  # a reference: the structure was given, not learned
+        text = ", ".join(f"{k}={v!r}" for k, v in named.items()) or "GHDBN defaults"
+        return f"{text}, the structure given ({protocol['structure']})"
     used = protocol.get("settings") or named
     added = ", ".join(f"{k}={v!r}" for k, v in used.items() if k not in named)
     if not named:
@@ -833,6 +836,19 @@ def _imitation(doc: dict) -> str:
     ])
 
 
+def _reference_banner(structure) -> str:
+    """The opening words of a table whose structure was given, not learned (``--oracle-structure``,
+    ``--singleton-structure``); none for a learned one."""
+    structure = str(structure or "")
+    if structure.startswith("training labels"):
+        return ("**The structure ceiling, not a result: the training labels decide each demonstration's XH** "
+                "(`--oracle-structure`; exact structure 100% by construction). ")
+    if structure.startswith("each demonstration its own XH"):
+        return ("**A reference, not a result: every demonstration its own XH, no structure learned** "
+                "(`--singleton-structure`; each XH named from its one demonstration's training label). ")
+    return ""
+
+
 @renderer("robustness_demos10_oracle")
 @renderer("robustness_demos10")
 @renderer("robustness_regret_tempered_three")
@@ -866,9 +882,7 @@ def _robustness(doc: dict) -> str:
                      _counts(src["num_xh"]["counts"])])
     p = f.get("protocol", {})
     settings = _settings_text(p)
-    oracle = ("**The structure ceiling, not a result: the training labels decide each demonstration's XH** "
-              "(`--oracle-structure`; exact structure 100% by construction). " if str(p.get("structure", ""))
-              .startswith("training labels") else "")
+    oracle = _reference_banner(p.get("structure"))
     return "\n".join([
         f"{oracle}{_demos_note(p.get('demos_per_class'))}GHDBN settings: {settings}. Each source, seeds as listed: "
         "mean diagonal ± sd over runs and the "
@@ -912,6 +926,88 @@ def _targets(rob: dict, rec: dict) -> str:
         "(ours vs baseline); the paper's protocol at least 85%:",
         "",
         _table(["source", "exact structure ≥ 90%", "mean diagonal ≥ baseline", "paper's protocol ≥ 85%"], rows),
+    ])
+
+
+#: the paper's protocol's source name in ``structure_ceiling.json``
+PAPER_SOURCE = "paper-protocol"
+
+
+def _best_row(src: dict, setup: dict, labels: str) -> str:
+    """The structure-ceiling row of the highest exact fraction (then ARI) among those given ``labels``: "x% (name)"."""
+    rows = [(r["exact_fraction"], r["adjusted_rand"], setup[k]["name"]) for k, r in src["rows"].items()
+            if setup[k]["labels"] == labels and r.get("exact_fraction") is not None]
+    if not rows:
+        return "—"
+    exact, _, name = max(rows, key=lambda r: (r[0], r[1]))
+    return f"{_pct(exact, 0)} ({name.removeprefix('GHDBN, ')})"
+
+
+@renderer("targets_reach", "robustness", "robustness_oracle_structure", "recognition", "recognition_oracle_structure",
+          "structure_ceiling")
+def _targets_reach(rob: dict, rob_oracle: dict, rec: dict, rec_oracle: dict, ceiling: dict) -> str:
+    """How far each of issue 12's targets is from what anything measured reaches on the same held-out seeds: exact
+    structure by the default, by the best label-free partition, by the best clusterer told the number of actions and
+    by the labels' pick among the GHDBN's criteria (``structure_ceiling``), the supervised 1-NN accuracy beside them;
+    the mean diagonal of the default and with the training labels' structure (``--oracle-structure``) against the
+    tuned baseline."""
+    setup = ceiling["figures"]["setup"]["rows"]
+    csrc = ceiling["figures"]["sources"]
+    oracle = rob_oracle["figures"]["sources"]
+
+    def row(label, ours_exact, cs, ours, labelled, base):
+        reach = ([_best_row(cs, setup, "no labels"), _best_row(cs, setup, "K given (oracle)"),
+                  _best_row(cs, setup, "labels pick (oracle)"), _pct(cs["one_nn_dtw"]["accuracy"], 0)]
+                 if cs and cs.get("runs") else ["—"] * 4)
+        return [label, _pct(ours_exact, 0), *reach, _pct(ours), "—" if labelled is None else _pct(labelled),
+                "—" if base is None else _pct(base)]
+
+    rows = []
+    for name, src in rob["figures"]["sources"].items():
+        if not src.get("runs"):
+            continue
+        lab = (oracle.get(name) or {}).get("mean_diagonal") or {}
+        rows.append(row(f"`{name}`", src["exact_fraction"], csrc.get(name), src["mean_diagonal"]["mean"],
+                        lab.get("mean"), (src.get("baseline") or {}).get("mean")))
+    sm, so = rec["figures"]["summary"], rec_oracle["figures"]["summary"]
+    rows.append(row(f"paper's protocol (seeds {_seeds(rec['figures']['seeds'])})", sm["exact_fraction"],
+                    csrc.get(PAPER_SOURCE), sm["ours"]["mean"], so["ours"]["mean"], sm["baseline"]["mean"]))
+    seeds = {"robustness": [s["seeds"] for s in rob["figures"]["sources"].values() if s.get("runs")],
+             "oracle": [s["seeds"] for s in oracle.values() if s.get("runs")]}
+    same = seeds["robustness"] == seeds["oracle"] and rec["figures"]["seeds"] == rec_oracle["figures"]["seeds"]
+    return "\n".join([
+        "What each target asks against what was measured to reach it, on the same held-out seeds"
+        + ("" if same else " (**the labelled-structure runs used other seeds**)") + ". Exact structure: the "
+        "protocol's default, the best partition found with no labels (any GHDBN criterion or evidence), the best "
+        "clusterer told the number of actions, and the labels' pick among the GHDBN's criteria, with the supervised "
+        "1-NN DTW accuracy (leave-one-out) for how far the recordings carry their classes (block "
+        "`structure_ceiling`). Mean diagonal: the default, the same recogniser on the training labels' structure "
+        "(`--oracle-structure`: blocks `robustness_oracle_structure` and `recognition_oracle_structure`) and the "
+        "tuned supervised baseline. Where the labels' structure is below the baseline, no structure learner can "
+        "meet the diagonal target with this recogniser; where no method reaches 90% exact, not even one told the "
+        "number of actions, the exact-structure target asks for more than any measured method can find:",
+        "",
+        _table(["source", "exact: default", "exact: best with no labels", "exact: best told K", "exact: labels pick",
+                "1-NN DTW (supervised)", "diagonal: default", "diagonal: labels' structure", "diagonal: baseline"],
+               rows),
+    ])
+
+
+@renderer("recognition_singletons")
+@renderer("recognition_oracle_structure")
+def _recognition_reference(doc: dict) -> str:
+    f = doc["figures"]
+    sm = f["summary"]
+    return "\n".join([
+        _reference_banner(f.get("structure")) +
+        f"The paper's protocol, seeds {_seeds(f['seeds'])}, GHDBN settings: "
+        f"{_settings_text(f)}; everything after the structure is the protocol's (naming: {f['naming']}, online "
+        "filtering). Mean diagonal ± sd over seeds and the lowest:",
+        "",
+        _table(["recogniser", "mean diagonal"],
+               [["ours, online, on the structure given", _stat(sm["ours"])],
+                ["ours, 5 frames late", _stat(sm["lag5"])], ["ours, 12 frames late", _stat(sm["lag12"])],
+                ["ours, offline (whole video)", _stat(sm["offline"])]]),
     ])
 
 

@@ -39,7 +39,10 @@ demonstration's XH (one per action, in order of first appearance) and the rest i
 default ``--model '{"refine": 6}'`` (given with the flag) the row is the protocol's recognition with the
 structure it should have found, e.g. ``--oracle-structure --model '{"refine": 6}' --out
 benchmarks/results/robustness_oracle_structure.json``. Labels reach the structure only; naming is from the
-training demonstrations as always.
+training demonstrations as always. ``--singleton-structure`` (``--out`` required too) is the other end, a reference:
+every demonstration its own XH, named from its own training label, no structure learned, e.g.
+``--singleton-structure --model '{"refine": 6}' --out benchmarks/results/robustness_singletons.json``; what the
+learned structure adds to the recogniser is measured against it.
 
 ``--demos-per-class N`` (not the suite's result either; ``--out`` required, the recorded sources only) draws N
 TRAIN recordings a class instead of 3, e.g. ``--sources aeon-basicmotions aeon-gunpoint recorded-japanesevowels
@@ -67,7 +70,8 @@ import traceback  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _args import add_model_arguments, add_source_arguments, model_settings, run_pool, seed_list  # noqa: E402
+from _args import (add_model_arguments, add_reference_arguments, add_source_arguments, check_reference,  # noqa: E402
+                   model_settings, reference_assignment, reference_texts, run_pool, seed_list)
 from _results import write_results  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 from tqdm import tqdm  # noqa: E402
 
@@ -152,10 +156,10 @@ def _chain_settings(split) -> dict:
 
 
 def run_one(source: str, seed: int, quick: bool, baseline: bool, scaling: str, model: dict,
-            oracle: bool = False, demos_per_class: int = DEMOS_PER_CLASS) -> dict:
-    """One run: make the split, run the protocol, keep the figures of a row (``oracle``: the training labels give
-    the structure, :func:`ghdbn_torch.experiments.studies.oracle_assignment`; ``demos_per_class``: as
-    :func:`_make`)."""
+            reference: str | None = None, demos_per_class: int = DEMOS_PER_CLASS) -> dict:
+    """One run: make the split, run the protocol, keep the figures of a row (``reference``: a structure given
+    instead of learned, ``"labels"`` or ``"singletons"``, :func:`_args.reference_assignment`; ``demos_per_class``:
+    as :func:`_make`)."""
     import torch
 
     from ghdbn_torch.experiments.protocol import run_protocol
@@ -168,10 +172,8 @@ def run_one(source: str, seed: int, quick: bool, baseline: bool, scaling: str, m
     except SourceUnavailable as e:
         return {"source": source, "seed": seed, "skipped": str(e)}
     t1 = time.perf_counter()
-    if oracle:
-        from ghdbn_torch.experiments.studies import oracle_assignment
-
-        model = {**model, "structure": oracle_assignment([int(c) for c in split.train_labels])}
+    if reference is not None:
+        model = {**model, "structure": reference_assignment(reference, split.train_labels)}
     try:
         r = run_protocol(split, model, baseline=baseline, scaling=scaling, seed=seed,
                          baseline_grid=QUICK_GRID if quick and baseline else None)
@@ -273,16 +275,13 @@ def main() -> None:
                          "written to the temporary folder unless --out is given")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the tuned supervised baseline")
-    ap.add_argument("--oracle-structure", action="store_true",
-                    help="the training labels decide each demonstration's XH (the structure ceiling; labels reach "
-                         "the structure only, naming stays training-only); --out is then required")
+    add_reference_arguments(ap)
     add_model_arguments(ap)
     add_demos_argument(ap)
     ap.add_argument("--out", help="results file (default benchmarks/results/robustness.json)")
     args = ap.parse_args()
     model = model_settings(ap, args)
-    if args.oracle_structure and (args.out is None or "structure" in model):
-        ap.error("--oracle-structure needs --out (it is not the suite's result) and no 'structure' in --model")
+    check_reference(ap, args, model)
     check_demos_argument(ap, args)
     plan = {}
     for s in args.sources:
@@ -300,7 +299,7 @@ def main() -> None:
         else:
             tqdm.write(f"{r['source']:<24} seed {r['seed']}: {r.get('skipped') or r.get('error')}")
 
-    args_of = (args.quick, not args.no_baseline, args.scaling, model, args.oracle_structure, args.demos_per_class)
+    args_of = (args.quick, not args.no_baseline, args.scaling, model, args.reference, args.demos_per_class)
     for r in run_pool([(s, seed, *args_of) for s, seed in tasks], run_one, args.jobs, "robustness", show):
         rows[r["source"]].append(r)
     wall = time.perf_counter() - t0
@@ -309,14 +308,14 @@ def main() -> None:
     print(f"wall time {wall / 60:.1f} min with {args.jobs} worker(s)")
     from ghdbn_torch.experiments.protocol import protocol_settings
 
+    settings, structure = reference_texts(args.reference, model, protocol_settings(model, args.scaling))
     figures = {"protocol": {"naming": "train", "scaling": args.scaling, "model": model or "GHDBN defaults",
-                            "settings": ({**model, "structure": "training labels"} if args.oracle_structure
-                                         else protocol_settings(model, args.scaling)),
+                            "settings": settings,
                             "baseline": None if args.no_baseline else ("QUICK_GRID" if args.quick else
                                                                        "the protocol's default grid"),
                             "quick": args.quick, "jobs": args.jobs, "wall_s": round(wall, 1),
                             "demos_per_class": args.demos_per_class,
-                            "structure": "training labels (oracle)" if args.oracle_structure else "learned"},
+                            "structure": structure},
                "sources": summary}
     out = args.out
     if out is None and args.quick:

@@ -276,3 +276,42 @@ def test_targets_are_marked_met_at_their_thresholds_and_missed_below(bench):
     assert "no run" in lines["`c`"]
     paper = next(v for k, v in lines.items() if k.startswith("paper"))
     assert "100% (met)" in paper and "85.0% vs 86.0% (**missed**)" in paper and paper.endswith("85.0% (met) |")
+
+
+def test_targets_reach_takes_each_best_by_what_it_was_given(bench):
+    """The targets_reach block: per source the best exact fraction among the rows given no labels, the rows told K
+    and the labels' picks (each named; a tie on the exact fraction goes to the higher ARI), the 1-NN accuracy, and
+    the diagonals of the default, the labelled structure and the baseline; the paper's row from the two recognition
+    files; other seeds than the suite's are flagged."""
+    _, report = bench
+    setup = {"rows": {"a": {"name": "GHDBN, growth=a", "labels": "no labels"},
+                      "b": {"name": "GHDBN, offsets evidence", "labels": "no labels"},
+                      "w": {"name": "Ward on moments", "labels": "K given (oracle)"},
+                      "p": {"name": "GHDBN, best of the three criteria", "labels": "labels pick (oracle)"}}}
+
+    def cs(a, b, w, p, nn):
+        rows = {k: {"exact_fraction": x, "adjusted_rand": ari}
+                for k, x, ari in (("a", a, 0.5), ("b", b, 0.6), ("w", w, 0.1), ("p", p, 0.9))}
+        return {"runs": 10, "one_nn_dtw": {"accuracy": nn}, "rows": rows}
+
+    def src(exact, ours, base, seeds=(100, 101)):
+        return {"runs": 2, "seeds": list(seeds), "exact_fraction": exact, "mean_diagonal": {"mean": ours},
+                "baseline": None if base is None else {"mean": base}}
+
+    ceiling = {"figures": {"setup": setup, "sources": {"s": cs(0.4, 0.8, 0.7, 0.9, 0.97),
+                                                       "paper-protocol": cs(0.5, 0.5, 0.2, 1.0, 0.98)}}}
+    rob = {"figures": {"sources": {"s": src(0.4, 0.8, 0.78), "t": {"runs": 0}}}}
+    rob_oracle = {"figures": {"sources": {"s": src(1.0, 0.83, None)}}}
+    rec = {"figures": {"seeds": [100, 101], "summary": {"ours": {"mean": 0.842}, "baseline": {"mean": 0.804},
+                                                        "exact_fraction": 0.75}}}
+    rec_oracle = {"figures": {"seeds": [100, 101], "summary": {"ours": {"mean": 0.8517}, "exact_fraction": 1.0}}}
+    render = report.RENDERERS["targets_reach"].render
+    text = render(rob, rob_oracle, rec, rec_oracle, ceiling)
+    lines = [ln for ln in text.splitlines() if ln.startswith("| ") and "---" not in ln]
+    assert lines[1] == ("| `s` | 40% | 80% (offsets evidence) | 70% (Ward on moments) | "
+                        "90% (best of the three criteria) | 97% | 80.0% | 83.0% | 78.0% |")
+    assert lines[2] == ("| paper's protocol (seeds 100, 101) | 75% | 50% (offsets evidence) | 20% (Ward on moments) | "
+                        "100% (best of the three criteria) | 98% | 84.2% | 85.2% | 80.4% |")
+    assert len(lines) == 3 and "other seeds" not in text  # the source with no run has no row
+    rob_oracle["figures"]["sources"]["s"]["seeds"] = [100, 102]
+    assert "other seeds" in render(rob, rob_oracle, rec, rec_oracle, ceiling)
