@@ -105,7 +105,8 @@ def _settings_text(protocol: dict) -> str:
     named = model if isinstance(model, dict) else {}
     if protocol.get("structure") not in (None, "learned"):  # a reference: the structure was given, not learned
         text = ", ".join(f"{k}={v!r}" for k, v in named.items()) or "GHDBN defaults"
-        return f"{text}, the structure given ({protocol['structure']})"
+        given = (protocol.get("settings") or {}).get("structure") or protocol["structure"]
+        return f"{text}; the structure given, not learned: {given}"
     used = protocol.get("settings") or named
     added = ", ".join(f"{k}={v!r}" for k, v in used.items() if k not in named)
     if not named:
@@ -852,6 +853,7 @@ def _reference_banner(structure) -> str:
 @renderer("robustness_demos10_oracle")
 @renderer("robustness_demos10")
 @renderer("robustness_regret_tempered_three")
+@renderer("robustness_singletons")
 @renderer("robustness_oracle_structure")
 @renderer("robustness_online")
 @renderer("robustness_default_specialised")
@@ -940,56 +942,65 @@ def _best_row(src: dict, setup: dict, labels: str) -> str:
     if not rows:
         return "—"
     exact, _, name = max(rows, key=lambda r: (r[0], r[1]))
-    return f"{_pct(exact, 0)} ({name.removeprefix('GHDBN, ')})"
+    return f"{_pct(exact, 0)} ({name.removeprefix('GHDBN, ')})" if exact > 0 else _pct(exact, 0)
 
 
-@renderer("targets_reach", "robustness", "robustness_oracle_structure", "recognition", "recognition_oracle_structure",
-          "structure_ceiling")
-def _targets_reach(rob: dict, rob_oracle: dict, rec: dict, rec_oracle: dict, ceiling: dict) -> str:
+@renderer("targets_reach", "robustness", "robustness_oracle_structure", "robustness_singletons", "recognition",
+          "recognition_oracle_structure", "recognition_singletons", "structure_ceiling")
+def _targets_reach(rob: dict, rob_oracle: dict, rob_single: dict, rec: dict, rec_oracle: dict, rec_single: dict,
+                   ceiling: dict) -> str:
     """How far each of issue 12's targets is from what anything measured reaches on the same held-out seeds: exact
     structure by the default, by the best label-free partition, by the best clusterer told the number of actions and
     by the labels' pick among the GHDBN's criteria (``structure_ceiling``), the supervised 1-NN accuracy beside them;
-    the mean diagonal of the default and with the training labels' structure (``--oracle-structure``) against the
-    tuned baseline."""
+    the mean diagonal of the default, with the training labels' structure (``--oracle-structure``) and with none
+    (``--singleton-structure``: every demonstration its own XH) against the tuned baseline."""
     setup = ceiling["figures"]["setup"]["rows"]
     csrc = ceiling["figures"]["sources"]
-    oracle = rob_oracle["figures"]["sources"]
+    given = {"labels": rob_oracle["figures"]["sources"], "singletons": rob_single["figures"]["sources"]}
 
-    def row(label, ours_exact, cs, ours, labelled, base):
+    def diagonal(kind: str, name: str):
+        return ((given[kind].get(name) or {}).get("mean_diagonal") or {}).get("mean")
+
+    def row(label, ours_exact, cs, ours, labelled, single, base):
         reach = ([_best_row(cs, setup, "no labels"), _best_row(cs, setup, "K given (oracle)"),
                   _best_row(cs, setup, "labels pick (oracle)"), _pct(cs["one_nn_dtw"]["accuracy"], 0)]
                  if cs and cs.get("runs") else ["—"] * 4)
-        return [label, _pct(ours_exact, 0), *reach, _pct(ours), "—" if labelled is None else _pct(labelled),
-                "—" if base is None else _pct(base)]
+        return [label, _pct(ours_exact, 0), *reach, _pct(ours),
+                *("—" if x is None else _pct(x) for x in (labelled, single, base))]
 
     rows = []
     for name, src in rob["figures"]["sources"].items():
         if not src.get("runs"):
             continue
-        lab = (oracle.get(name) or {}).get("mean_diagonal") or {}
         rows.append(row(f"`{name}`", src["exact_fraction"], csrc.get(name), src["mean_diagonal"]["mean"],
-                        lab.get("mean"), (src.get("baseline") or {}).get("mean")))
-    sm, so = rec["figures"]["summary"], rec_oracle["figures"]["summary"]
+                        diagonal("labels", name), diagonal("singletons", name),
+                        (src.get("baseline") or {}).get("mean")))
+    sm = rec["figures"]["summary"]
     rows.append(row(f"paper's protocol (seeds {_seeds(rec['figures']['seeds'])})", sm["exact_fraction"],
-                    csrc.get(PAPER_SOURCE), sm["ours"]["mean"], so["ours"]["mean"], sm["baseline"]["mean"]))
-    seeds = {"robustness": [s["seeds"] for s in rob["figures"]["sources"].values() if s.get("runs")],
-             "oracle": [s["seeds"] for s in oracle.values() if s.get("runs")]}
-    same = seeds["robustness"] == seeds["oracle"] and rec["figures"]["seeds"] == rec_oracle["figures"]["seeds"]
+                    csrc.get(PAPER_SOURCE), sm["ours"]["mean"], rec_oracle["figures"]["summary"]["ours"]["mean"],
+                    rec_single["figures"]["summary"]["ours"]["mean"], sm["baseline"]["mean"]))
+    seeds = [[s["seeds"] for s in d["figures"]["sources"].values() if s.get("runs")]
+             for d in (rob, rob_oracle, rob_single)]
+    same = (seeds[0] == seeds[1] == seeds[2]
+            and rec["figures"]["seeds"] == rec_oracle["figures"]["seeds"] == rec_single["figures"]["seeds"])
     return "\n".join([
         "What each target asks against what was measured to reach it, on the same held-out seeds"
-        + ("" if same else " (**the labelled-structure runs used other seeds**)") + ". Exact structure: the "
+        + ("" if same else " (**the given-structure runs used other seeds**)") + ". Exact structure: the "
         "protocol's default, the best partition found with no labels (any GHDBN criterion or evidence), the best "
         "clusterer told the number of actions, and the labels' pick among the GHDBN's criteria, with the supervised "
         "1-NN DTW accuracy (leave-one-out) for how far the recordings carry their classes (block "
-        "`structure_ceiling`). Mean diagonal: the default, the same recogniser on the training labels' structure "
-        "(`--oracle-structure`: blocks `robustness_oracle_structure` and `recognition_oracle_structure`) and the "
-        "tuned supervised baseline. Where the labels' structure is below the baseline, no structure learner can "
-        "meet the diagonal target with this recogniser; where no method reaches 90% exact, not even one told the "
-        "number of actions, the exact-structure target asks for more than any measured method can find:",
+        "`structure_ceiling`). Mean diagonal: the default; the same recogniser on the training labels' structure "
+        "(`--oracle-structure`) and on none, every demonstration its own XH named from its own label "
+        "(`--singleton-structure`; blocks `robustness_oracle_structure`, `robustness_singletons`, "
+        "`recognition_oracle_structure`, `recognition_singletons`); and the tuned supervised baseline. Where the "
+        "labels' structure is below the baseline, no structure learner can meet the diagonal target with this "
+        "recogniser; where no structure does as well as the learned one, the diagonal measures the recogniser and the "
+        "naming, not the structure; where no method reaches 90% exact, not even one told the number of actions, the "
+        "exact-structure target asks for more than any measured method finds:",
         "",
         _table(["source", "exact: default", "exact: best with no labels", "exact: best told K", "exact: labels pick",
-                "1-NN DTW (supervised)", "diagonal: default", "diagonal: labels' structure", "diagonal: baseline"],
-               rows),
+                "1-NN DTW (supervised)", "diagonal: default", "diagonal: labels' structure",
+                "diagonal: no structure", "diagonal: baseline"], rows),
     ])
 
 

@@ -281,8 +281,8 @@ def test_targets_are_marked_met_at_their_thresholds_and_missed_below(bench):
 def test_targets_reach_takes_each_best_by_what_it_was_given(bench):
     """The targets_reach block: per source the best exact fraction among the rows given no labels, the rows told K
     and the labels' picks (each named; a tie on the exact fraction goes to the higher ARI), the 1-NN accuracy, and
-    the diagonals of the default, the labelled structure and the baseline; the paper's row from the two recognition
-    files; other seeds than the suite's are flagged."""
+    the diagonals of the default, the labelled structure, no structure and the baseline; the paper's row from the
+    recognition files; other seeds than the suite's are flagged."""
     _, report = bench
     setup = {"rows": {"a": {"name": "GHDBN, growth=a", "labels": "no labels"},
                       "b": {"name": "GHDBN, offsets evidence", "labels": "no labels"},
@@ -302,16 +302,18 @@ def test_targets_reach_takes_each_best_by_what_it_was_given(bench):
                                                        "paper-protocol": cs(0.5, 0.5, 0.2, 1.0, 0.98)}}}
     rob = {"figures": {"sources": {"s": src(0.4, 0.8, 0.78), "t": {"runs": 0}}}}
     rob_oracle = {"figures": {"sources": {"s": src(1.0, 0.83, None)}}}
+    rob_single = {"figures": {"sources": {"s": src(0.0, 0.79, None)}}}
     rec = {"figures": {"seeds": [100, 101], "summary": {"ours": {"mean": 0.842}, "baseline": {"mean": 0.804},
                                                         "exact_fraction": 0.75}}}
     rec_oracle = {"figures": {"seeds": [100, 101], "summary": {"ours": {"mean": 0.8517}, "exact_fraction": 1.0}}}
+    rec_single = {"figures": {"seeds": [100, 101], "summary": {"ours": {"mean": 0.70}, "exact_fraction": 0.0}}}
     render = report.RENDERERS["targets_reach"].render
-    text = render(rob, rob_oracle, rec, rec_oracle, ceiling)
+    text = render(rob, rob_oracle, rob_single, rec, rec_oracle, rec_single, ceiling)
     lines = [ln for ln in text.splitlines() if ln.startswith("| ") and "---" not in ln]
     assert lines[1] == ("| `s` | 40% | 80% (offsets evidence) | 70% (Ward on moments) | "
-                        "90% (best of the three criteria) | 97% | 80.0% | 83.0% | 78.0% |")
+                        "90% (best of the three criteria) | 97% | 80.0% | 83.0% | 79.0% | 78.0% |")
     assert lines[2] == ("| paper's protocol (seeds 100, 101) | 75% | 50% (offsets evidence) | 20% (Ward on moments) | "
-                        "100% (best of the three criteria) | 98% | 84.2% | 85.2% | 80.4% |")
+                        "100% (best of the three criteria) | 98% | 84.2% | 85.2% | 70.0% | 80.4% |")
     assert len(lines) == 3 and "other seeds" not in text  # the source with no run has no row
     rob_oracle["figures"]["sources"]["s"]["seeds"] = [100, 102]
-    assert "other seeds" in render(rob, rob_oracle, rec, rec_oracle, ceiling)
+    assert "other seeds" in render(rob, rob_oracle, rob_single, rec, rec_oracle, rec_single, ceiling)
