@@ -470,11 +470,13 @@ def _growth(doc: dict) -> str:
     ])
 
 
-def _study_rows(groups, mean_column: bool = False) -> tuple[list[str], list[list[str]]]:
+def _study_rows(groups, mean_column: bool = False,
+                structure_column: bool = False) -> tuple[list[str], list[list[str]]]:
     """A tuning study's table rows: per (label, robustness file, recognition file, synthetic file or None), every
     robustness source's ARI / exact / mean diagonal, the paper's protocol the same, the synthetic generator's runs
-    with one XH per action, and (``mean_column``) the mean diagonal over the robustness sources and the paper's
-    protocol. Returns the robustness sources (of the first file) and the rows."""
+    with one XH per action, (``mean_column``) the mean diagonal over the robustness sources and the paper's
+    protocol, and (``structure_column``) their mean ARI / mean exact fraction. Returns the robustness sources (of
+    the first file) and the rows."""
     rows, sources = [], None
     for label, *group in groups:
         rob, rec, syn = (None if d is None else d["figures"] for d in group)
@@ -484,9 +486,11 @@ def _study_rows(groups, mean_column: bool = False) -> tuple[list[str], list[list
         sm = rec["summary"]
         cells.append((sm["adjusted_rand"]["mean"], sm["exact_fraction"], sm["ours"]))
         mean = sum(diag["mean"] for _, _, diag in cells) / len(cells)
+        structure = (f"{sum(ari for ari, _, _ in cells) / len(cells):.2f} / "
+                     f"{_pct(sum(exact for _, exact, _ in cells) / len(cells), 0)}")
         cells = [f"{ari:.2f} / {_pct(exact, 0)} / {_pct(diag['mean'])}" for ari, exact, diag in cells]
         cells.append("—" if syn is None else f"{syn['exact']}/{syn['runs']}")
-        rows.append([label] + cells + ([_pct(mean)] if mean_column else []))
+        rows.append([label] + cells + ([_pct(mean)] if mean_column else []) + ([structure] if structure_column else []))
     return sources, rows
 
 
@@ -609,14 +613,16 @@ def _batch_structure(*docs: dict) -> str:
     """The tuning-seed study behind the protocol's structure learning: online against map-first-revised under each
     criterion and under the one cross-validation chooses, then with specialised emissions, with the recognition
     settings tuned (``tune``), and with both; the mean diagonal over the six sources."""
-    sources, rows = _study_rows(_study_groups(BATCH_STUDY, docs), mean_column=True)
+    sources, rows = _study_rows(_study_groups(BATCH_STUDY, docs), mean_column=True, structure_column=True)
     return "\n".join([
         "Tuning seeds 0–9 only, no baseline; each cell: adjusted Rand index / runs with the exact structure / mean "
         "diagonal (naming: train); the paper's protocol (`benchmarks/recognition.py --seeds 0 … 9`); the synthetic "
-        "generator (`benchmarks/growth.py`: runs with one XH per action, D ∈ {2, 3, 6, 12}); the last column the mean "
-        "diagonal over the five sources and the paper's protocol:",
+        "generator (`benchmarks/growth.py`: runs with one XH per action, D ∈ {2, 3, 6, 12}); the mean diagonal over "
+        "the five sources and the paper's protocol (the rule the defaults are chosen by); last, their mean adjusted "
+        "Rand index / mean fraction of runs with the exact structure (a structure measure, shown beside the rule):",
         "",
-        _table(["structure", *(f"`{s}`" for s in sources), "paper protocol", "synthetic", "mean diagonal"], rows),
+        _table(["structure", *(f"`{s}`" for s in sources), "paper protocol", "synthetic", "mean diagonal",
+                "mean ARI / exact"], rows),
     ])
 
 

@@ -317,3 +317,20 @@ def test_targets_reach_takes_each_best_by_what_it_was_given(bench):
     assert len(lines) == 3 and "other seeds" not in text  # the source with no run has no row
     rob_oracle["figures"]["sources"]["s"]["seeds"] = [100, 102]
     assert "other seeds" in render(rob, rob_oracle, rob_single, rec, rec_oracle, rec_single, ceiling)
+
+
+def test_study_rows_mean_diagonal_and_structure_columns(bench):
+    """A study row's last columns: the mean diagonal over the sources and the paper's protocol, then (asked for)
+    their mean ARI / mean exact fraction, each over the same six-or-fewer cells."""
+    _, report = bench
+
+    def src(ari, exact, diag):
+        return {"adjusted_rand": ari, "exact_fraction": exact, "mean_diagonal": {"mean": diag}}
+
+    rob = {"figures": {"sources": {"a": src(0.9, 0.7, 0.8), "b": src(0.3, 0.0, 0.5)}}}
+    rec = {"figures": {"summary": {"adjusted_rand": {"mean": 0.6}, "exact_fraction": 0.5, "ours": {"mean": 0.83}}}}
+    sources, rows = report._study_rows([("row", rob, rec, None)], mean_column=True, structure_column=True)
+    assert sources == ["a", "b"]
+    assert rows == [["row", "0.90 / 70% / 80.0%", "0.30 / 0% / 50.0%", "0.60 / 50% / 83.0%", "—", "71.0%",
+                     "0.60 / 40%"]]
+    assert report._study_rows([("row", rob, rec, None)])[1][0][-1] == "—"  # neither column unless asked
