@@ -890,9 +890,9 @@ def _robustness(doc: dict) -> str:
                      _counts(src["num_xh"]["counts"])])
     p = f.get("protocol", {})
     settings = _settings_text(p)
-    oracle = _reference_banner(p.get("structure"))
+    banner = _reference_banner(p.get("structure"))
     return "\n".join([
-        f"{oracle}{_demos_note(p.get('demos_per_class'))}GHDBN settings: {settings}. Each source, seeds as listed: "
+        f"{banner}{_demos_note(p.get('demos_per_class'))}GHDBN settings: {settings}. Each source, seeds as listed: "
         "mean diagonal ± sd over runs and the "
         "lowest "
         f"(naming: {p.get('naming')}; "
@@ -987,11 +987,14 @@ def _targets_reach(rob: dict, rob_oracle: dict, rob_single: dict, rec: dict, rec
                     rec_single["figures"]["summary"]["ours"]["mean"], sm["baseline"]["mean"]))
     seeds = [[s["seeds"] for s in d["figures"]["sources"].values() if s.get("runs")]
              for d in (rob, rob_oracle, rob_single)]
+    ran = [name for name, s in rob["figures"]["sources"].items() if s.get("runs")]
     same = (seeds[0] == seeds[1] == seeds[2]
-            and rec["figures"]["seeds"] == rec_oracle["figures"]["seeds"] == rec_single["figures"]["seeds"])
+            and rec["figures"]["seeds"] == rec_oracle["figures"]["seeds"] == rec_single["figures"]["seeds"]
+            and all((csrc.get(n) or {}).get("seeds") in (None, s) for n, s in zip(ran, seeds[0]))
+            and (csrc.get(PAPER_SOURCE) or {}).get("seeds") in (None, rec["figures"]["seeds"]))
     return "\n".join([
         "What each target asks against what was measured to reach it, on the same held-out seeds"
-        + ("" if same else " (**the given-structure runs used other seeds**)") + ". Exact structure: the "
+        + ("" if same else " (**some of the files used other seeds**)") + ". Exact structure: the "
         "protocol's default, the best partition found with no labels (any GHDBN criterion or evidence), the best "
         "clusterer told the number of actions, and the labels' pick among the GHDBN's criteria, with the supervised "
         "1-NN DTW accuracy (leave-one-out) for how far the recordings carry their classes (block "

@@ -315,6 +315,11 @@ def test_targets_reach_takes_each_best_by_what_it_was_given(bench):
     assert lines[2] == ("| paper's protocol (seeds 100, 101) | 75% | 50% (offsets evidence) | 20% (Ward on moments) | "
                         "100% (best of the three criteria) | 98% | 84.2% | 85.2% | 70.0% | 80.4% |")
     assert len(lines) == 3 and "other seeds" not in text  # the source with no run has no row
+    ceiling["figures"]["sources"]["s"]["seeds"] = [100, 101]
+    assert "other seeds" not in render(rob, rob_oracle, rob_single, rec, rec_oracle, rec_single, ceiling)
+    ceiling["figures"]["sources"]["s"]["seeds"] = [100, 103]
+    assert "other seeds" in render(rob, rob_oracle, rob_single, rec, rec_oracle, rec_single, ceiling)
+    ceiling["figures"]["sources"]["s"]["seeds"] = [100, 101]
     rob_oracle["figures"]["sources"]["s"]["seeds"] = [100, 102]
     assert "other seeds" in render(rob, rob_oracle, rob_single, rec, rec_oracle, rec_single, ceiling)
 
