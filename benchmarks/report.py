@@ -37,8 +37,10 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import math
 import os
 import re
+import statistics
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -1010,6 +1012,50 @@ def _targets_reach(rob: dict, rob_oracle: dict, rob_single: dict, rec: dict, rec
         _table(["source", "exact: default", "exact: best with no labels", "exact: best told K", "exact: labels pick",
                 "1-NN DTW (supervised)", "diagonal: default", "diagonal: labels' structure",
                 "diagonal: no structure", "diagonal: baseline"], rows),
+    ])
+
+
+def _paired(a: dict, b: dict) -> str:
+    """Mean ± standard error over the seeds both ``a`` and ``b`` have (seed -> value, fractions), in points."""
+    seeds = sorted(set(a) & set(b))
+    if len(seeds) < 2:
+        return "—"
+    d = [a[s] - b[s] for s in seeds]
+    mean = f"{100 * statistics.fmean(d):+.1f}".replace("-", "−")
+    return f"{mean} ± {100 * statistics.stdev(d) / math.sqrt(len(d)):.1f} pt"
+
+
+@renderer("targets_paired", "robustness", "robustness_oracle_structure", "robustness_singletons", "recognition",
+          "recognition_oracle_structure", "recognition_singletons")
+def _targets_paired(rob: dict, rob_oracle: dict, rob_single: dict, rec: dict, rec_oracle: dict,
+                    rec_single: dict) -> str:
+    """The mean diagonal's differences run by run (same seed, same split): the default, the labels' structure and no
+    structure each against the tuned baseline of that run, and the default against no structure; mean ± standard
+    error over the runs, so that a gap can be read against the noise of the runs."""
+    def by_seed(rows, key):
+        return {r["seed"]: r[key] for r in rows if r.get(key) is not None}
+
+    def cells(ours, labels, none, base):
+        return [_paired(ours, base), _paired(labels, base), _paired(none, base), _paired(ours, none)]
+
+    rows = []
+    for name, src in rob["figures"]["sources"].items():
+        if not src.get("runs"):
+            continue
+        given = [by_seed(((d["figures"]["sources"].get(name) or {}).get("rows") or []), "mean_diagonal")
+                 for d in (rob_oracle, rob_single)]
+        rows.append([f"`{name}`", *cells(by_seed(src["rows"], "mean_diagonal"), *given,
+                                         by_seed(src["rows"], "baseline"))])
+    rec_rows = rec["figures"]["rows"]
+    rows.append([f"paper's protocol (seeds {_seeds(rec['figures']['seeds'])})",
+                 *cells(by_seed(rec_rows, "ours"), by_seed(rec_oracle["figures"]["rows"], "ours"),
+                        by_seed(rec_single["figures"]["rows"], "ours"), by_seed(rec_rows, "baseline"))])
+    return "\n".join([
+        "The same runs paired by seed (the same split, the baseline fitted in the default's run): mean difference of "
+        "the mean diagonal ± its standard error over the runs, in points:",
+        "",
+        _table(["source", "default − baseline", "labels' structure − baseline", "no structure − baseline",
+                "default − no structure"], rows),
     ])
 
 

@@ -339,3 +339,32 @@ def test_study_rows_mean_diagonal_and_structure_columns(bench):
     assert rows == [["row", "0.90 / 70% / 80.0%", "0.30 / 0% / 50.0%", "0.60 / 50% / 83.0%", "—", "71.0%",
                      "0.60 / 40%"]]
     assert report._study_rows([("row", rob, rec, None)])[1][0][-1] == "—"  # neither column unless asked
+
+
+def test_targets_paired_differences_by_seed(bench):
+    """Each difference is taken run by run over the seeds both files have, as mean ± standard error in points; the
+    paper's given-structure rows are paired with the headline file's baseline; one common seed is too few."""
+    _, report = bench
+    assert report._paired({1: 0.80, 2: 0.70, 3: 0.9}, {1: 0.75, 2: 0.70}) == "+2.5 ± 2.5 pt"
+    assert report._paired({1: 0.6, 2: 0.6}, {1: 0.7, 2: 0.7}) == "−10.0 ± 0.0 pt"
+    assert report._paired({1: 0.8}, {1: 0.7}) == "—"
+
+    def rows(pairs, base=None):
+        return [{"seed": s, "mean_diagonal": v, "ours": v, "baseline": None if base is None else base[i]}
+                for i, (s, v) in enumerate(pairs)]
+
+    def rob(pairs, base=None):
+        return {"figures": {"sources": {"s": {"runs": len(pairs), "rows": rows(pairs, base)}, "t": {"runs": 0}}}}
+
+    def rec(pairs, base=None):
+        return {"figures": {"seeds": [s for s, _ in pairs], "rows": rows(pairs, base)}}
+
+    ours = [(100, 0.8), (101, 0.6)]
+    text = report.RENDERERS["targets_paired"].render(
+        rob(ours, [0.7, 0.7]), rob([(100, 0.9), (101, 0.7)]), rob([(100, 0.8), (101, 0.8)]),
+        rec(ours, [0.7, 0.5]), rec([(100, 0.9), (101, 0.7)]), rec([(100, 0.6), (101, 0.6)]))
+    lines = [ln for ln in text.splitlines() if ln.startswith("| ") and "---" not in ln]
+    assert lines[1] == "| `s` | +0.0 ± 10.0 pt | +10.0 ± 10.0 pt | +10.0 ± 0.0 pt | −10.0 ± 10.0 pt |"
+    assert lines[2] == ("| paper's protocol (seeds 100, 101) | +10.0 ± 0.0 pt | +20.0 ± 0.0 pt | +0.0 ± 10.0 pt | "
+                        "+10.0 ± 10.0 pt |")
+    assert len(lines) == 3  # the source with no run has no row
