@@ -67,11 +67,13 @@ def main() -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             data = prepare_videos(s, tempfile.mkdtemp(prefix=f"ghdbn-bench-{s}-"))
-        config = RecognitionConfig(seed=s, model=model)
-        if args.reference is not None:
-            given = reference_assignment(args.reference, video_split(data, config.order).train_labels)
-            config = RecognitionConfig(seed=s, model={**model, "structure": given})
-        r = recognise(data, config, baseline=not args.no_baseline, scaling=args.scaling)
+        seed_model = model
+        if args.reference is not None:  # the demonstrations in the order recognise learns them
+            order = RecognitionConfig.order
+            seed_model = {**model, "structure": reference_assignment(args.reference,
+                                                                     video_split(data, order).train_labels)}
+        r = recognise(data, RecognitionConfig(seed=s, model=seed_model), baseline=not args.no_baseline,
+                      scaling=args.scaling)
         b, st, lag = r.get("baseline") or {}, r["structure"], r["mean_diagonal_by_lag"]
         row = {"seed": s, "ours": r["mean_diagonal"], "oracle_naming": r["mean_diagonal_oracle_naming"],
                "baseline": b.get("mean_diagonal"), "baseline_settings": (b.get("tuning") or {}).get("chosen"),

@@ -46,7 +46,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from _results import RESULTS_DIR, ROOT, load_results  # benchmarks/ is on sys.path when run as a script
+from _args import REFERENCE_STRUCTURES  # benchmarks/ is on sys.path when run as a script
+from _results import RESULTS_DIR, ROOT, load_results
 
 __all__ = ["RENDERERS", "Renderer", "ReportError", "render_readme", "renderer", "main"]
 
@@ -145,6 +146,11 @@ def _min_seed(values: list, seeds: list) -> str:
     return f"{_pct(v)} (seed {s})"
 
 
+def _signed(x: float) -> str:
+    """A difference of fractions in points with its sign, the minus typeset: '+3.8', '−0.9'."""
+    return f"{100 * x:+.1f}".replace("-", "−")
+
+
 def _stat(st: dict | None, points: bool = False) -> str:
     """A ``{"mean", "std", "min", "min_seed"}`` summary of fractions: '83.6% ± 2.6, min 79.0% (seed 104)'; of
     differences (``points``): '−4.2 pt ± 2.0, min −6.3 pt'."""
@@ -152,7 +158,7 @@ def _stat(st: dict | None, points: bool = False) -> str:
         return "—"
 
     def show(x):
-        return f"{100 * x:+.1f} pt".replace("-", "−") if points else _pct(x)
+        return f"{_signed(x)} pt" if points else _pct(x)
 
     lo = f", min {show(st['min'])}" + (f" (seed {st['min_seed']})" if st.get("min_seed") is not None else "")
     return f"{show(st['mean'])} ± {100 * st['std']:.1f}{lo}"
@@ -845,16 +851,22 @@ def _imitation(doc: dict) -> str:
     ])
 
 
+#: the opening words of a table whose structure was given, per :data:`_args.REFERENCE_STRUCTURES` name (``{flag}``:
+#: its flag)
+REFERENCE_BANNERS = {
+    "labels": "**The structure ceiling, not a result: the training labels decide each demonstration's XH** "
+              "(`{flag}`; exact structure 100% by construction). ",
+    "singletons": "**A reference, not a result: every demonstration its own XH, no structure learned** "
+                  "(`{flag}`; each XH named from its one demonstration's training label). ",
+}
+
+
 def _reference_banner(structure) -> str:
-    """The opening words of a table whose structure was given, not learned (``--oracle-structure``,
-    ``--singleton-structure``); none for a learned one."""
-    structure = str(structure or "")
-    if structure.startswith("training labels"):
-        return ("**The structure ceiling, not a result: the training labels decide each demonstration's XH** "
-                "(`--oracle-structure`; exact structure 100% by construction). ")
-    if structure.startswith("each demonstration its own XH"):
-        return ("**A reference, not a result: every demonstration its own XH, no structure learned** "
-                "(`--singleton-structure`; each XH named from its one demonstration's training label). ")
+    """The banner of a results file whose ``"structure"`` is a reference's description
+    (:data:`_args.REFERENCE_STRUCTURES`); none for a learned one."""
+    for name, (flag, _, description) in REFERENCE_STRUCTURES.items():
+        if structure == description:
+            return REFERENCE_BANNERS[name].format(flag=flag)
     return ""
 
 
@@ -1021,8 +1033,7 @@ def _paired(a: dict, b: dict) -> str:
     if len(seeds) < 2:
         return "—"
     d = [a[s] - b[s] for s in seeds]
-    mean = f"{100 * statistics.fmean(d):+.1f}".replace("-", "−")
-    return f"{mean} ± {100 * statistics.stdev(d) / math.sqrt(len(d)):.1f} pt"
+    return f"{_signed(statistics.fmean(d))} ± {100 * statistics.stdev(d) / math.sqrt(len(d)):.1f} pt"
 
 
 @renderer("targets_paired", "robustness", "robustness_oracle_structure", "robustness_singletons", "recognition",
